@@ -1,0 +1,15 @@
+"""pilevision: surface profiles, BCRE fits and v(H) tables from images of 2D granular piles.
+
+Public API (see ``docs/architecture.md``).
+"""
+
+from ._version import __version__
+from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
+
+__all__ = [
+    "__version__",
+    "PilevisionError",
+    "ImageReadError",
+    "CalibrationError",
+    "SegmentationError",
+]

@@ -1,0 +1,82 @@
+"""The ``pilevision`` command line: a thin dispatcher over per-command modules.
+
+Each command lives in ``pilevision/_cli_<name>.py`` with ``add_parser(subparsers)``,
+which registers its options and sets ``func`` to ``run(args) -> int``.
+User errors (:class:`~pilevision.errors.PilevisionError`, bad arguments) come out as one
+line on stderr and a non-zero exit code, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from ._version import __version__
+from .errors import PilevisionError
+
+COMMANDS = ("fit", "calibrate", "batch", "report", "synth")
+
+log = logging.getLogger("pilevision")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pilevision",
+        description="Surface profiles, BCRE fits and v(H) tables from photographs and "
+                    "videos of 2D granular piles.")
+    parser.add_argument("--version", action="version", version=f"pilevision {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            mod = importlib.import_module(f"pilevision._cli_{name}")
+        except ModuleNotFoundError as exc:  # command not built yet
+            if exc.name != f"pilevision._cli_{name}":
+                raise
+            continue
+        mod.add_parser(sub)
+    return parser
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Options every command shares: -v/-q and --force."""
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    p.add_argument("-q", "--quiet", action="store_true", help="only errors")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+
+def _setup_logging(args) -> None:
+    level = logging.WARNING
+    if getattr(args, "quiet", False):
+        level = logging.ERROR
+    elif getattr(args, "verbose", 0) >= 2:
+        level = logging.DEBUG
+    elif getattr(args, "verbose", 0) == 1:
+        level = logging.INFO
+    logging.basicConfig(level=level, format="pilevision: %(levelname)s: %(message)s",
+                        force=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: 0 for --help/--version, 2 for usage errors
+        return int(exc.code or 0)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    _setup_logging(args)
+    try:
+        return int(args.func(args) or 0)
+    except PilevisionError as exc:
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("pilevision: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

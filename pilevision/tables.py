@@ -1,0 +1,23 @@
+"""Column sets of the tables pilevision writes (one place, so every writer agrees).
+
+Units are in the column names. A row exists for every frame, whatever happened to it:
+failed frames carry NaN values, ``status`` and ``error``.
+"""
+
+#: ``frames.csv``: one row per frame (``FrameResult.to_row()`` plus source/frame/time).
+FRAME_COLUMNS = (
+    "source", "frame", "time_s", "status", "error",
+    "h_m_cm", "x_peak_cm", "angle_deg", "angle_err_deg",
+    "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s",
+    "H_cm", "u_cm_s", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
+)
+
+#: ``v_vs_H.csv``: the table behind the paper's Fig. 3b.
+V_VS_H_COLUMNS = ("frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "half_v2_cm2_s2")
+
+#: ``profiles.csv``: decimated surface profiles per frame (long format), for figures.
+PROFILE_COLUMNS = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
+
+#: values of the ``status`` column
+STATUS_OK = "ok"                # fitted
+STATUS_FAILED = "failed"        # decode, calibration, segmentation or fit failed; see error
