@@ -27,7 +27,8 @@ def _check(response):
 def encode(linear, response="linear") -> np.ndarray:
     """Linear light in [0, 1] -> camera values in [0, 1]."""
     r = _check(response)
-    x = np.clip(np.asarray(linear, dtype=np.float64), 0.0, 1.0)
+    x = np.asarray(linear)
+    x = np.clip(x if x.dtype in (np.float32, np.float64) else x.astype(np.float64), 0.0, 1.0)
     if r == "linear":
         return x
     if r == "srgb":
