@@ -575,6 +575,11 @@ def _camera_pipeline(lin: np.ndarray, camera: Camera, rng) -> tuple[np.ndarray, 
     return dec, encoded
 
 
+def _plain(obj) -> dict:
+    """A dataclass as JSON-native types (tuples become lists), so truth round-trips."""
+    return json.loads(json.dumps(dataclasses.asdict(obj)))
+
+
 def render(scene: Scene | None = None, camera: Camera | None = None, seed: int | None = 0,
            keep_linear: bool = False) -> Render:
     """Render a scene as the camera sees it.
@@ -604,7 +609,7 @@ def render(scene: Scene | None = None, camera: Camera | None = None, seed: int |
     W, C = scene.cell_w_cm, scene.cell_h_cm
     cu, cv_ = _apply_h(H, np.array([0, W, W, 0.0]), np.array([C, C, 0, 0.0]))
     xs = np.arange(0.0, W + 1e-9, 0.01)
-    truth = Truth(scene=dataclasses.asdict(scene), camera=dataclasses.asdict(camera),
+    truth = Truth(scene=_plain(scene), camera=_plain(camera),
                   seed=seed, H_cm2px=H, corners_px=np.c_[cu, cv_],
                   funnel_outlet_cm=(scene.x_p_cm, scene.outlet_h_cm),
                   image_size=(camera.width, camera.height),
