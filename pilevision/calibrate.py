@@ -1,0 +1,574 @@
+"""Cell calibration: the four inner corners of the backlit cell and the px <-> cm homography.
+
+Conventions (``docs/architecture.md``): the centre of pixel (row i, col j) is at
+``(u=j, v=i)``; cell-plane ``x_cm`` runs from the inner left wall to the right, ``h_cm`` up
+from the inner floor; corners are always ordered TL, TR, BR, BL, i.e. the cell-plane points
+``(0, H), (W, H), (W, 0), (0, 0)``.
+
+:func:`find_cell` finds the corners automatically. It thresholds a reduced copy of the
+image, takes the largest bright region (the lit interior), finds each of the four inner
+edges coarsely with a RANSAC line restricted to near-horizontal/vertical directions (the
+pile, funnel and stray grains give outliers), then refines each edge at full resolution:
+the 50 % crossing (in linear light) between the dark frame and the bright interior on
+profiles across the edge, a trimmed least-squares line through those points, and the
+corners as intersections of adjacent lines. Corners hidden behind the pile (the bottom-left
+one usually is) are found by extrapolating the visible parts of the edges.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ._version import __version__
+from .errors import CalibrationError
+from .imageio import to_linear
+
+__all__ = ["Calibration", "find_cell", "from_corners", "from_scale"]
+
+_METHODS = ("auto", "corners", "scale")
+
+
+def _apply_h(H, x, y):
+    x = np.asarray(x, dtype=float)
+    y = np.asarray(y, dtype=float)
+    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+    return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+
+
+def _cell_points(w_cm, h_cm):
+    return np.array([[0.0, h_cm], [w_cm, h_cm], [w_cm, 0.0], [0.0, 0.0]])
+
+
+def _homography(corners_px, w_cm, h_cm):
+    H = cv2.getPerspectiveTransform(_cell_points(w_cm, h_cm).astype(np.float32),
+                                    np.asarray(corners_px, np.float32))
+    # refine in float64 (getPerspectiveTransform solves in float64 from float32 inputs)
+    src = _cell_points(w_cm, h_cm)
+    dst = np.asarray(corners_px, float)
+    A = []
+    b = []
+    for (x, y), (u, v) in zip(src, dst):
+        A.append([x, y, 1, 0, 0, 0, -u * x, -u * y])
+        b.append(u)
+        A.append([0, 0, 0, x, y, 1, -v * x, -v * y])
+        b.append(v)
+    try:
+        p = np.linalg.solve(np.array(A), np.array(b))
+        H = np.append(p, 1.0).reshape(3, 3)
+    except np.linalg.LinAlgError:
+        H = H / H[2, 2]
+    return H
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """Mapping between image pixels and cell-plane centimetres.
+
+    Parameters
+    ----------
+    corners_px : ndarray (4, 2)
+        Inner corners ``(u, v)`` in px, ordered TL, TR, BR, BL.
+    cell_w_cm, cell_h_cm : float
+        Inner width (along x) and height (along h) of the cell.
+    image_size : tuple (width, height) or None
+        Size of the images the calibration belongs to.
+    H_cm2px : ndarray (3, 3) or None
+        Homography ``(x_cm, h_cm, 1) -> (u, v, w)``; computed from the corners when None.
+    method : {"auto", "corners", "scale"}
+        How it was obtained (:func:`find_cell`, :func:`from_corners`, :func:`from_scale`).
+    version : str
+        pilevision version that made it.
+    uncertainty_cm : float
+        Estimated 1-sigma uncertainty of the corner positions in cm (statistical, from the
+        edge-line fits); NaN when unknown (manual calibrations).
+    residual_px : float
+        RMS distance of the edge points from the fitted edge lines (px); NaN if none.
+    source : str or None
+        The image the calibration was made from.
+    """
+
+    corners_px: np.ndarray
+    cell_w_cm: float = 45.0
+    cell_h_cm: float = 22.0
+    image_size: tuple | None = None
+    H_cm2px: np.ndarray | None = None
+    method: str = "corners"
+    version: str = __version__
+    uncertainty_cm: float = math.nan
+    residual_px: float = math.nan
+    source: str | None = field(default=None)
+
+    def __post_init__(self):
+        c = np.array(self.corners_px, dtype=float)
+        if c.shape != (4, 2) or not np.all(np.isfinite(c)):
+            raise ValueError(f"corners_px must be a finite (4, 2) array, got {c.shape}")
+        for name in ("cell_w_cm", "cell_h_cm"):
+            v = float(getattr(self, name))
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+        if self.method not in _METHODS:
+            raise ValueError(f"method must be one of {_METHODS}, got {self.method!r}")
+        # the quadrilateral must be convex and ordered TL, TR, BR, BL (clockwise on screen)
+        cross = []
+        for i in range(4):
+            a, b, d = c[i], c[(i + 1) % 4], c[(i + 2) % 4]
+            cross.append((b[0] - a[0]) * (d[1] - b[1]) - (b[1] - a[1]) * (d[0] - b[0]))
+        if not all(x > 0 for x in cross):
+            raise ValueError("corners_px must be a convex quadrilateral ordered TL, TR, BR, BL "
+                             f"(u right, v down), got {c.tolist()}")
+        c.setflags(write=False)
+        object.__setattr__(self, "corners_px", c)
+        if self.H_cm2px is None:
+            H = _homography(c, self.cell_w_cm, self.cell_h_cm)
+        else:
+            H = np.array(self.H_cm2px, dtype=float)
+            if H.shape != (3, 3):
+                raise ValueError(f"H_cm2px must be 3x3, got {H.shape}")
+            H = H / H[2, 2]
+        H.setflags(write=False)
+        object.__setattr__(self, "H_cm2px", H)
+        inv = np.linalg.inv(H)
+        inv.setflags(write=False)
+        object.__setattr__(self, "_H_px2cm", inv)
+        if self.image_size is not None:
+            object.__setattr__(self, "image_size", (int(self.image_size[0]),
+                                                    int(self.image_size[1])))
+        object.__setattr__(self, "uncertainty_cm", float(self.uncertainty_cm))
+        object.__setattr__(self, "residual_px", float(self.residual_px))
+
+    # ---------------------------------------------------------------- mapping
+    def px_to_cm(self, u, v):
+        """Pixel ``(u, v)`` -> cell-plane ``(x_cm, h_cm)`` (arrays broadcast)."""
+        return _apply_h(self._H_px2cm, u, v)
+
+    def cm_to_px(self, x, h):
+        """Cell-plane ``(x_cm, h_cm)`` -> pixel ``(u, v)`` (arrays broadcast)."""
+        return _apply_h(self.H_cm2px, x, h)
+
+    @property
+    def px_per_cm_x(self) -> float:
+        """Mean length of the top and bottom edges in px, per cm of cell width."""
+        c = self.corners_px
+        return float((np.hypot(*(c[1] - c[0])) + np.hypot(*(c[2] - c[3])))
+                     / 2 / self.cell_w_cm)
+
+    @property
+    def px_per_cm_h(self) -> float:
+        """Mean length of the left and right edges in px, per cm of cell height."""
+        c = self.corners_px
+        return float((np.hypot(*(c[3] - c[0])) + np.hypot(*(c[2] - c[1])))
+                     / 2 / self.cell_h_cm)
+
+    @property
+    def px_per_cm(self) -> float:
+        """Mean of :attr:`px_per_cm_x` and :attr:`px_per_cm_h`."""
+        return 0.5 * (self.px_per_cm_x + self.px_per_cm_h)
+
+    def bbox_px(self, margin_px: int = 0, image_shape=None) -> tuple[int, int, int, int]:
+        """Integer bounding box ``(u0, v0, u1, v1)`` (end exclusive) of the corners.
+
+        Clipped to ``image_shape`` (rows, cols) when given, else to :attr:`image_size`.
+        """
+        c = self.corners_px
+        u0 = int(math.floor(c[:, 0].min())) - margin_px
+        v0 = int(math.floor(c[:, 1].min())) - margin_px
+        u1 = int(math.ceil(c[:, 0].max())) + 1 + margin_px
+        v1 = int(math.ceil(c[:, 1].max())) + 1 + margin_px
+        if image_shape is not None:
+            w, h = image_shape[1], image_shape[0]
+        elif self.image_size is not None:
+            w, h = self.image_size
+        else:
+            return u0, v0, u1, v1
+        return max(u0, 0), max(v0, 0), min(u1, w), min(v1, h)
+
+    def check_image(self, image_shape, source=None) -> None:
+        """Raise :class:`CalibrationError` unless the image fits this calibration."""
+        name = source or "the image"
+        h, w = int(image_shape[0]), int(image_shape[1])
+        if self.image_size is not None and (w, h) != tuple(self.image_size):
+            raise CalibrationError(
+                f"calibration does not fit {name}: it was made for {self.image_size[0]}x"
+                f"{self.image_size[1]} px images, this one is {w}x{h} px")
+        c = self.corners_px
+        if c[:, 0].max() < 0 or c[:, 1].max() < 0 or c[:, 0].min() > w - 1 \
+                or c[:, 1].min() > h - 1:
+            raise CalibrationError(f"calibration does not fit {name}: the cell lies outside "
+                                   f"the {w}x{h} px image")
+
+    # ---------------------------------------------------------------- JSON
+    def to_dict(self) -> dict:
+        """Plain-JSON representation (NaN written as null)."""
+        def num(v):
+            return None if not math.isfinite(v) else float(v)
+        return {"corners_px": self.corners_px.tolist(), "cell_w_cm": self.cell_w_cm,
+                "cell_h_cm": self.cell_h_cm,
+                "image_size": None if self.image_size is None else list(self.image_size),
+                "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
+                "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
+                "residual_px": num(self.residual_px), "source": self.source,
+                "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Calibration:
+        """Inverse of :meth:`to_dict`; derived keys (px_per_cm_*) are ignored."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        missing = {"corners_px", "cell_w_cm", "cell_h_cm"} - set(d)
+        if missing:
+            raise ValueError(f"calibration data lacks {sorted(missing)}")
+        kw = {k: v for k, v in d.items() if k in names}
+        for k in ("uncertainty_cm", "residual_px"):
+            if kw.get(k) is None:
+                kw[k] = math.nan
+        if kw.get("image_size") is not None:
+            kw["image_size"] = tuple(kw["image_size"])
+        return cls(**kw)
+
+    def to_json(self, path=None) -> str:
+        """JSON text; also written to ``path`` when given."""
+        text = json.dumps(self.to_dict(), indent=1)
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_json(cls, path) -> Calibration:
+        """Load from a JSON file (or JSON text); :class:`CalibrationError` if unusable."""
+        s = str(path)
+        try:
+            text = s if s.lstrip().startswith("{") else Path(s).read_text()
+            return cls.from_dict(json.loads(text))
+        except (OSError, ValueError, TypeError, KeyError) as exc:
+            raise CalibrationError(f"cannot read calibration {s}: {exc}") from None
+
+
+# ----------------------------------------------------------------------------- manual
+
+def _ordered_size(corners, cell_size_cm, size_order):
+    w_cm, h_cm = (float(v) for v in cell_size_cm)
+    if not (w_cm > 0 and h_cm > 0):
+        raise ValueError(f"cell_size_cm must be two positive numbers, got {cell_size_cm!r}")
+    if size_order == "given":
+        return w_cm, h_cm
+    if size_order != "longer":
+        raise ValueError(f"size_order must be 'longer' or 'given', got {size_order!r}")
+    c = np.asarray(corners, float)
+    wide = (np.hypot(*(c[1] - c[0])) + np.hypot(*(c[2] - c[3]))) / 2
+    tall = (np.hypot(*(c[3] - c[0])) + np.hypot(*(c[2] - c[1]))) / 2
+    lo, hi = sorted((w_cm, h_cm))
+    return (hi, lo) if wide >= tall else (lo, hi)
+
+
+def from_corners(corners_px, cell_size_cm=(45.0, 22.0), image_size=None, *,
+                 size_order="longer", uncertainty_px=math.nan, source=None) -> Calibration:
+    """Calibration from four inner corners given in px, ordered TL, TR, BR, BL.
+
+    Parameters
+    ----------
+    corners_px : array-like (4, 2)
+        ``(u, v)`` of the inner corners.
+    cell_size_cm : (float, float)
+        Inner size of the cell. With ``size_order="longer"`` the longer of the two goes to
+        the longer side of the quadrilateral; ``"given"`` takes it as (width, height).
+    image_size : (width, height) or None
+    uncertainty_px : float
+        Uncertainty of the clicked corners (px), if known; converted to cm.
+    """
+    c = np.asarray(corners_px, dtype=float)
+    if c.shape != (4, 2):
+        raise ValueError(f"corners_px must have shape (4, 2), got {c.shape}")
+    w_cm, h_cm = _ordered_size(c, cell_size_cm, size_order)
+    cal = Calibration(c, w_cm, h_cm, image_size=image_size, method="corners", source=source)
+    if math.isfinite(uncertainty_px):
+        cal = dataclasses.replace(cal, uncertainty_cm=uncertainty_px / cal.px_per_cm,
+                                  H_cm2px=cal.H_cm2px)
+    return cal
+
+
+def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.0),
+               image_size=None, px_per_cm_h=None, source=None) -> Calibration:
+    """Calibration from a plain scale with the floor line and the left wall.
+
+    The image is taken as square to the cell (no rotation or perspective): ``x_cm =
+    (u - left_wall_u_px) / px_per_cm``, ``h_cm = (floor_v_px - v) / px_per_cm_h``.
+    ``cell_size_cm`` is (width, height) as given.
+    """
+    s = float(px_per_cm)
+    sh = s if px_per_cm_h is None else float(px_per_cm_h)
+    if not (s > 0 and math.isfinite(s)):
+        raise ValueError(f"px_per_cm must be positive, got {px_per_cm!r}")
+    if not (sh > 0 and math.isfinite(sh)):
+        raise ValueError(f"px_per_cm_h must be positive, got {px_per_cm_h!r}")
+    u0, v0 = float(left_wall_u_px), float(floor_v_px)
+    if not (math.isfinite(u0) and math.isfinite(v0)):
+        raise ValueError("floor_v_px and left_wall_u_px must be finite numbers")
+    w_cm, h_cm = (float(v) for v in cell_size_cm)
+    H = np.array([[s, 0.0, u0], [0.0, -sh, v0], [0.0, 0.0, 1.0]])
+    corners = np.array(_apply_h(H, *_cell_points(w_cm, h_cm).T)).T
+    return Calibration(corners, w_cm, h_cm, image_size=image_size, H_cm2px=H,
+                       method="scale", source=source)
+
+
+# ----------------------------------------------------------------------------- automatic
+
+def _fail(source, what):
+    name = source or "the image"
+    raise CalibrationError(f"no backlit cell found in {name}: {what}")
+
+
+def _ransac_line(t, s, max_slope, tol, rng, n_iter=300):
+    """Robust line ``s = a + b t`` with ``|b| <= max_slope``; returns (a, b, inlier mask)."""
+    n = t.size
+    best = None
+    best_count = -1
+    if n < 2:
+        return None
+    i = rng.integers(0, n, size=(n_iter, 2))
+    t1, t2, s1, s2 = t[i[:, 0]], t[i[:, 1]], s[i[:, 0]], s[i[:, 1]]
+    dt = t2 - t1
+    ok = np.abs(dt) > 1e-9
+    b = np.where(ok, (s2 - s1) / np.where(ok, dt, 1), np.inf)
+    ok &= np.abs(b) <= max_slope
+    for k in np.flatnonzero(ok):
+        r = np.abs(s - (s1[k] + b[k] * (t - t1[k])))
+        count = int((r < tol).sum())
+        if count > best_count:
+            best_count, best = count, (s1[k] - b[k] * t1[k], b[k])
+    if best is None:
+        return None
+    inl = np.abs(s - (best[0] + best[1] * t)) < tol
+    if inl.sum() >= 2:
+        b, a = np.polyfit(t[inl], s[inl], 1)
+        best = (a, b)
+        inl = np.abs(s - (a + b * t)) < tol
+    return best[0], best[1], inl
+
+
+def _trimmed_line(t, s, n_round=4):
+    """Least-squares line with iterative 3-sigma trimming; returns a, b, mask, rms."""
+    keep = np.ones(t.size, bool)
+    a = b = 0.0
+    for _ in range(n_round):
+        if keep.sum() < 3:
+            break
+        b, a = np.polyfit(t[keep], s[keep], 1)
+        r = s - (a + b * t)
+        sig = max(1.4826 * np.median(np.abs(r[keep])), 0.05)
+        keep = np.abs(r) < 3 * sig
+    r = s - (a + b * t)
+    rms = float(np.sqrt(np.mean(r[keep] ** 2))) if keep.any() else math.nan
+    return a, b, keep, rms
+
+
+def _crossings(profiles, k=3):
+    """Sub-pixel 50 % crossing in each row of ``profiles`` (outside dark -> inside bright).
+
+    Returns position (index units, NaN where there is no clean step) and the contrast.
+    """
+    dark = np.median(profiles[:, :k], axis=1)
+    bright = np.median(profiles[:, -k:], axis=1)
+    level = 0.5 * (dark + bright)
+    above = profiles >= level[:, None]
+    n = profiles.shape[1]
+    centre = (n - 1) / 2
+    # candidate crossings between i and i+1 where the profile goes from below to above
+    up = ~above[:, :-1] & above[:, 1:]
+    idx = np.arange(n - 1)
+    dist = np.where(up, np.abs(idx - centre + 0.5), np.inf)
+    j = np.argmin(dist, axis=1)
+    found = np.isfinite(dist[np.arange(len(j)), j])
+    rows = np.arange(len(j))
+    p0 = profiles[rows, j]
+    p1 = profiles[rows, np.minimum(j + 1, n - 1)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(p1 != p0, (level - p0) / (p1 - p0), 0.5)
+    pos = np.where(found & (bright > 1.8 * dark) & (bright > 0), j + np.clip(frac, 0, 1),
+                   np.nan)
+    return pos, bright - dark
+
+
+def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear",
+              size_order="longer") -> Calibration:
+    """Find the backlit cell's four inner corners and calibrate px -> cm.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey or RGB, uint8/uint16/float, as read by :func:`pilevision.imageio.read_image`.
+    cell_size_cm : (float, float)
+        Inner size of the cell; see ``size_order``.
+    source : str, optional
+        File name, for messages and the calibration's record.
+    response : {"linear", "srgb"} or float
+        Camera tone curve, undone before edges are located (an sRGB curve moves a blurred
+        edge by about 0.8 blur-sigma).
+    size_order : {"longer", "given"}
+        "longer": the longer of ``cell_size_cm`` is the longer side of the found
+        quadrilateral; "given": ``cell_size_cm`` is (width, height).
+
+    Returns
+    -------
+    Calibration
+        ``method="auto"``, with ``uncertainty_cm`` and ``residual_px``.
+
+    Raises
+    ------
+    CalibrationError
+        When no bright interior surrounded by a darker frame can be found, or its edges do
+        not form a plausible cell. The message names ``source`` and the reason.
+    """
+    image = np.asarray(image)
+    if image.ndim not in (2, 3) or image.shape[0] < 32 or image.shape[1] < 32:
+        raise ValueError(f"image must be a (rows, cols[, 3]) array of at least 32x32 px, "
+                         f"got shape {image.shape}")
+    lin = to_linear(image, response)
+    rows, cols = lin.shape
+    f = max(1, int(round(max(rows, cols) / 640)))
+    small = cv2.resize(lin, (cols // f, rows // f), interpolation=cv2.INTER_AREA) \
+        if f > 1 else lin
+    hi = float(np.percentile(small, 99.5))
+    lo = float(np.percentile(small, 2))
+    if hi < 0.02:
+        _fail(source, f"the image is black (99.5th percentile {hi:.3f} of full scale)")
+    if hi - lo < 0.05 * hi or hi - lo < 0.01:
+        _fail(source, "the image is uniform: no bright interior against a darker frame")
+    u8 = np.clip(small * (255.0 / hi), 0, 255).astype(np.uint8)
+    thr, bright = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    # bridge the falling stream, which splits off the lit corner beside the funnel
+    kw = max(3, int(round(min(rows, cols) / f / 60)) | 1)
+    bright = cv2.morphologyEx(bright, cv2.MORPH_CLOSE, np.ones((1, kw), np.uint8))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(bright, connectivity=4)
+    if n < 2:
+        _fail(source, "no bright region")
+    k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    x0, y0, bw, bh, area = stats[k]
+    frac = area / small.size
+    if frac < 0.08:
+        _fail(source, f"the brightest region covers {100 * frac:.0f} % of the image")
+    sh, sw = small.shape
+    if x0 == 0 or y0 == 0 or x0 + bw >= sw or y0 + bh >= sh:
+        _fail(source, f"the bright region covers {100 * frac:.0f} % of the image and reaches "
+                      "its border: no dark frame around the cell (give the corners with "
+                      "from_corners)")
+    M = lab == k
+    inside = float(np.median(small[M]))
+    ring = cv2.dilate(M.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    ring &= ~M & (bright == 0)
+    outside = float(np.median(small[ring])) if ring.any() else 0.0
+    if not inside > 1.5 * outside:
+        _fail(source, f"the bright region is only {inside / max(outside, 1e-6):.1f} times "
+                      "brighter than its surroundings")
+
+    # --- coarse edges from the bright region (small-image pixel indices)
+    rng = np.random.default_rng(0)
+    has_r = M.any(axis=1)
+    has_c = M.any(axis=0)
+    rr = np.flatnonzero(has_r)
+    cc = np.flatnonzero(has_c)
+    first_c = np.argmax(M[rr], axis=1)
+    last_c = sw - 1 - np.argmax(M[rr, ::-1], axis=1)
+    first_r = np.argmax(M[:, cc], axis=0)
+    last_r = sh - 1 - np.argmax(M[::-1, cc], axis=0)
+    sides = {  # name: (t, s, vertical?)
+        "left": (rr, first_c - 0.5, True), "right": (rr, last_c + 0.5, True),
+        "top": (cc, first_r - 0.5, False), "bottom": (cc, last_r + 0.5, False)}
+    coarse = {}
+    for name, (t, s, _vert) in sides.items():
+        res = _ransac_line(t.astype(float), s.astype(float), 0.2, 1.5, rng)
+        if res is None or res[2].sum() < 10:
+            _fail(source, f"the {name} inner edge of the cell is not visible")
+        coarse[name] = res[:2]
+
+    # --- refine each edge at full resolution (full-res coordinates)
+    half = 2 * f + 6
+    lines = {}
+    stats_fit = {}
+
+    def to_full(p):
+        return (p + 0.5) * f - 0.5
+
+    for name, (a, b) in coarse.items():
+        vert = name in ("left", "right")
+        # extent of the side along t from the other coarse lines
+        if vert:
+            t_lo = _intersect(coarse[name], coarse["top"], vert)[1]
+            t_hi = _intersect(coarse[name], coarse["bottom"], vert)[1]
+        else:
+            t_lo = _intersect(coarse["left"], coarse[name], True)[0]
+            t_hi = _intersect(coarse["right"], coarse[name], True)[0]
+        t_lo, t_hi = to_full(t_lo), to_full(t_hi)
+        span = t_hi - t_lo
+        t_full = np.arange(math.ceil(t_lo + 0.03 * span), math.floor(t_hi - 0.03 * span) + 1)
+        s_c = to_full(a + b * ((t_full + 0.5) / f - 0.5))
+        lim_t, lim_s = (rows, cols) if vert else (cols, rows)
+        ok = (t_full >= 0) & (t_full < lim_t) & (s_c - half >= 0) & (s_c + half < lim_s - 1)
+        t_full, s_c = t_full[ok], s_c[ok]
+        base = np.round(s_c).astype(int)
+        offs = np.arange(-half, half + 1)
+        idx = base[:, None] + offs[None, :]
+        prof = lin[t_full[:, None], idx] if vert else lin[idx, t_full[:, None]]
+        inward = name in ("left", "top")
+        if not inward:
+            prof = prof[:, ::-1]
+        pos, _ = _crossings(prof)
+        s_edge = (base - half + pos) if inward else (base + half - pos)
+        # the crossing is between samples i and i+1 of dark->bright, both pixel centres
+        good = np.isfinite(s_edge)
+        if good.sum() < 20:
+            _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
+                          "step")
+        tt, ss = t_full[good].astype(float), s_edge[good]
+        a2, b2, keep, rms = _trimmed_line(tt, ss)
+        if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < 0.2 * span:
+            _fail(source, f"too little of the {name} inner edge is visible")
+        lines[name] = (a2, b2)
+        stats_fit[name] = (tt[keep], rms)
+
+    tl = _intersect(lines["left"], lines["top"], True)
+    tr = _intersect(lines["right"], lines["top"], True)
+    br = _intersect(lines["right"], lines["bottom"], True)
+    bl = _intersect(lines["left"], lines["bottom"], True)
+    corners = np.array([tl, tr, br, bl])
+    try:
+        w_cm, h_cm = _ordered_size(corners, cell_size_cm, size_order)
+        cal = Calibration(corners, w_cm, h_cm, image_size=(cols, rows), method="auto",
+                          source=None if source is None else str(source))
+    except ValueError as exc:
+        _fail(source, f"the edges do not form a cell ({exc})")
+    aspect_img = cal.px_per_cm_x * cal.cell_w_cm / (cal.px_per_cm_h * cal.cell_h_cm)
+    aspect_cell = cal.cell_w_cm / cal.cell_h_cm
+    if not 0.8 < aspect_img / aspect_cell < 1.25:
+        _fail(source, f"the bright quadrilateral has aspect {aspect_img:.2f}, but the cell is "
+                      f"{cal.cell_w_cm:g} x {cal.cell_h_cm:g} cm ({aspect_cell:.2f}); pass "
+                      "cell_size_cm or give the corners")
+    # statistical uncertainty of each corner from the two lines through it
+    sig_c = []
+    pairs = {0: ("left", "top"), 1: ("right", "top"), 2: ("right", "bottom"),
+             3: ("left", "bottom")}
+    for i, (l1, l2) in pairs.items():
+        var = 0.0
+        for ln in (l1, l2):
+            tt, rms = stats_fit[ln]
+            t0 = corners[i][1] if ln in ("left", "right") else corners[i][0]
+            stt = np.sum((tt - tt.mean()) ** 2)
+            var += rms ** 2 * (1 / tt.size + (t0 - tt.mean()) ** 2 / max(stt, 1e-9))
+        sig_c.append(math.sqrt(var))
+    rms_all = float(np.sqrt(np.mean([stats_fit[k][1] ** 2 for k in stats_fit])))
+    return dataclasses.replace(cal, uncertainty_cm=max(sig_c) / cal.px_per_cm,
+                               residual_px=rms_all, H_cm2px=cal.H_cm2px)
+
+
+def _intersect(vline, hline, _unused=True):
+    """Intersection of ``u = a + b v`` (vline) and ``v = c + d u`` (hline) -> (u, v)."""
+    a, b = vline
+    c, d = hline
+    u = (a + b * c) / (1 - b * d)
+    return float(u), float(c + d * u)
