@@ -1,0 +1,507 @@
+"""Across frames of a growing pile: front velocity u, and v^2/2 against the drop height H.
+
+Everything here works on the frames table (``tables.FRAME_COLUMNS``), one row per frame,
+failed rows included (they carry NaN and are ignored). Nothing here reads images or plots.
+
+Front velocity
+    The away flank of a growing pile advances. Its position is measured on the *fitted*
+    curve (not the noisy foot): the x at which the curve crosses a fixed reference height
+    ``h_ref``,
+
+        x_ref = x_p + away * [ (h_m - h_ref)/t_r + (a/t_r) ln(h_m/h_ref) ],
+
+    and ``u`` is the slope of a local straight-line regression of ``away * x_ref`` against
+    ``time_s`` over a window of ok frames centred on each frame. ``u << v`` is the
+    quasi-static assumption of the paper; ``u_over_v`` is the check.
+
+Energy against drop height
+    The paper finds v^2/2 linear in H for large H and levelling off to a constant as H -> 0.
+    :func:`fit_energy_vs_H` fits a straight line and the two-segment (hinge) model
+
+        v^2/2 = c0 + g_eff * max(H - H_star, 0)
+
+    by weighted least squares (sigma of v^2/2 = v * v_err), profiling the chi-square over
+    ``H_star``, and states the evidence for the levelling off (delta AIC, F-test).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from scipy import optimize, stats
+
+from .tables import STATUS_OK, V_VS_H_COLUMNS
+
+__all__ = [
+    "EnergyFit",
+    "add_growth_columns",
+    "fit_energy_vs_H",
+    "front_position",
+    "front_velocity",
+    "ok_mask",
+    "v_vs_H_table",
+]
+
+# chi-square increments of the profile-likelihood intervals (one parameter)
+_DCHI2_68 = 1.0
+_DCHI2_95 = 3.841458820694124
+
+
+def _num(df: pd.DataFrame, col: str) -> np.ndarray:
+    """Column as float array (NaN when the column is absent or not numeric)."""
+    if col not in df.columns:
+        return np.full(len(df), np.nan)
+    return pd.to_numeric(df[col], errors="coerce").to_numpy(dtype=float)
+
+
+def ok_mask(frames_df: pd.DataFrame) -> np.ndarray:
+    """Boolean array: rows whose ``status`` is ``"ok"``."""
+    if "status" not in frames_df.columns:
+        raise ValueError("frames_df must have a 'status' column")
+    return (frames_df["status"].astype(str).str.strip() == STATUS_OK).to_numpy()
+
+
+def _groups(frames_df: pd.DataFrame) -> list[np.ndarray]:
+    """Positional index arrays, one per source (one group when there is no source column)."""
+    if "source" not in frames_df.columns or len(frames_df) == 0:
+        return [np.arange(len(frames_df))]
+    codes, _ = pd.factorize(frames_df["source"].astype(str), sort=True)
+    return [np.flatnonzero(codes == c) for c in range(codes.max() + 1)]
+
+
+def _directions(frames_df: pd.DataFrame, direction) -> np.ndarray:
+    if direction == "auto":
+        if "away" in frames_df.columns:
+            d = np.sign(_num(frames_df, "away"))
+            return np.where(np.isfinite(d) & (d != 0), d, 1.0)
+        return np.ones(len(frames_df))
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be +1, -1 or 'auto', got {direction!r}")
+    return np.full(len(frames_df), float(direction))
+
+
+def front_position(frames_df: pd.DataFrame, h_ref_cm, *, direction="auto") -> np.ndarray:
+    """x (cm) where each frame's fitted away-flank curve has height ``h_ref_cm``.
+
+    Parameters
+    ----------
+    frames_df : DataFrame
+        Frames table with ``x_p_fit_cm``, ``h_m_cm``, ``angle_deg``, ``a_cm``.
+    h_ref_cm : float or array of shape (n_rows,)
+        Reference height(s) in cm, > 0.
+    direction : {+1, -1, "auto"}
+        Side of the away flank (+1: towards increasing x). ``"auto"`` uses an ``away``
+        column when the table has one, else +1 (pour point at the left wall).
+
+    Returns
+    -------
+    ndarray of shape (n_rows,)
+        NaN for failed rows and where the fitted curve is undefined. ``a_cm`` NaN is taken
+        as 0 (the wedge has no tail).
+    """
+    d = _directions(frames_df, direction)
+    x_p = _num(frames_df, "x_p_fit_cm")
+    h_m = _num(frames_df, "h_m_cm")
+    ang = _num(frames_df, "angle_deg")
+    a = np.nan_to_num(_num(frames_df, "a_cm"), nan=0.0)
+    h_ref = np.broadcast_to(np.asarray(h_ref_cm, dtype=float), x_p.shape)
+    good = (ok_mask(frames_df) & np.isfinite(x_p) & np.isfinite(h_m) & (h_m > 0)
+            & np.isfinite(ang) & (ang > 0) & (ang < 90) & np.isfinite(h_ref) & (h_ref > 0)
+            & (a >= 0))
+    out = np.full(len(frames_df), np.nan)
+    t_r = np.tan(np.radians(ang[good]))
+    hm, hr, aa = h_m[good], h_ref[good], a[good]
+    s = (hm - hr) / t_r + (aa / t_r) * np.log(hm / hr)
+    out[good] = x_p[good] + d[good] * s
+    return out
+
+
+def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int = 3,
+                   h_ref_cm: float | None = None, h_ref_fraction: float = 0.5,
+                   direction="auto") -> pd.Series:
+    """Front velocity u (cm/s) of the away flank, per frame.
+
+    Parameters
+    ----------
+    frames_df : DataFrame
+        Frames table (``source``, ``time_s``, ``status``, ``x_p_fit_cm``, ``h_m_cm``,
+        ``angle_deg``, ``a_cm``). Rows may be in any order; several sources are handled
+        separately.
+    window : int
+        Number of ok frames (odd; >= 2) in the local linear regression of the front
+        position against time, centred on each frame (shifted inwards at the ends).
+    min_frames : int
+        Fewest ok frames with a front position needed in a window; fewer gives NaN.
+    h_ref_cm : float, optional
+        Fixed reference height (cm). Default: ``h_ref_fraction`` times the lowest peak
+        height in each window, so the reference height stays on every curve of the window.
+    h_ref_fraction : float
+        See ``h_ref_cm``; in (0, 1].
+    direction : {+1, -1, "auto"}
+        See :func:`front_position`. u > 0 means the flank advances away from the peak.
+
+    Returns
+    -------
+    Series ``u_cm_s`` aligned with ``frames_df.index``; NaN for failed rows, rows without
+    time, and windows with too few ok frames.
+    """
+    window = int(window)
+    if window < 2:
+        raise ValueError(f"window must be >= 2 frames, got {window}")
+    if not 2 <= int(min_frames) <= window:
+        raise ValueError(f"min_frames must be in [2, window], got {min_frames}")
+    if h_ref_cm is not None and not (np.isfinite(h_ref_cm) and h_ref_cm > 0):
+        raise ValueError(f"h_ref_cm must be a positive number, got {h_ref_cm!r}")
+    if not 0 < h_ref_fraction <= 1:
+        raise ValueError(f"h_ref_fraction must be in (0, 1], got {h_ref_fraction!r}")
+    d = _directions(frames_df, direction)
+    t = _num(frames_df, "time_s")
+    h_m = _num(frames_df, "h_m_cm")
+    u = np.full(len(frames_df), np.nan)
+    usable = ok_mask(frames_df) & np.isfinite(t)
+    if h_ref_cm is not None:
+        x_fixed = front_position(frames_df, h_ref_cm, direction=direction)
+        usable &= np.isfinite(x_fixed)
+    else:
+        usable &= np.isfinite(front_position(frames_df, 0.5 * h_m, direction=direction))
+    for idx in _groups(frames_df):
+        idx = idx[usable[idx]]
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        n = len(idx)
+        if n < min_frames:
+            continue
+        half = (window - 1) // 2
+        for k in range(n):
+            lo = min(max(k - half, 0), max(n - window, 0))
+            w = idx[lo:lo + window]
+            if h_ref_cm is None:
+                x = front_position(frames_df.iloc[w], h_ref_fraction * np.min(h_m[w]),
+                                   direction=direction)
+            else:
+                x = x_fixed[w]
+            tw = t[w]
+            fin = np.isfinite(x)
+            if fin.sum() < min_frames or np.ptp(tw[fin]) <= 0:
+                continue
+            slope = np.polyfit(tw[fin], d[w][fin] * x[fin], 1)[0]
+            u[idx[k]] = slope
+    return pd.Series(u, index=frames_df.index, name="u_cm_s")
+
+
+def add_growth_columns(frames_df: pd.DataFrame, **kw) -> pd.DataFrame:
+    """Copy of ``frames_df`` with ``u_cm_s`` and ``u_over_v`` filled.
+
+    Keyword arguments go to :func:`front_velocity`.
+    """
+    out = frames_df.copy()
+    u = front_velocity(out, **kw).to_numpy()
+    v = _num(out, "v_cm_s")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(np.isfinite(v) & (v != 0), u / v, np.nan)
+    out["u_cm_s"] = u
+    out["u_over_v"] = ratio
+    return out
+
+
+def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
+    """The table behind the paper's Fig. 3b (columns ``tables.V_VS_H_COLUMNS``).
+
+    Ok frames with finite ``H_cm`` and ``v_cm_s`` only, in frames-table order (sorted by
+    source then time). ``half_v2_cm2_s2`` = v^2/2.
+    """
+    H = _num(frames_df, "H_cm")
+    v = _num(frames_df, "v_cm_s")
+    keep = ok_mask(frames_df) & np.isfinite(H) & np.isfinite(v)
+    sub = frames_df.loc[keep]
+    if "source" in sub.columns:
+        sub = sub.assign(_src=sub["source"].astype(str),
+                         _t=_num(sub, "time_s")).sort_values(["_src", "_t"], kind="stable")
+    out = pd.DataFrame({
+        "frame": sub["frame"].to_numpy() if "frame" in sub.columns else np.arange(len(sub)),
+        "time_s": _num(sub, "time_s"),
+        "H_cm": _num(sub, "H_cm"),
+        "v_cm_s": _num(sub, "v_cm_s"),
+        "v_err_cm_s": _num(sub, "v_err_cm_s"),
+    })
+    out["half_v2_cm2_s2"] = 0.5 * out["v_cm_s"] ** 2
+    return out.loc[:, list(V_VS_H_COLUMNS)].reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- energy fit
+
+@dataclass(frozen=True)
+class EnergyFit:
+    """Fit of v^2/2 against H: straight line and two-segment (hinge) model.
+
+    ``slope_cm_s2`` / ``intercept_cm2_s2`` are those of the preferred model (``model``):
+    the hinge's rising segment (extrapolated to H = 0) when ``levels_off``, else the line.
+    Errors are 1-sigma, scaled by sqrt(reduced chi-square) (the per-frame v errors set the
+    weights, the scatter sets the scale). NaN where not computable, with a flag.
+    """
+
+    success: bool
+    message: str
+    n_points: int
+    model: str = "none"                       # "line" or "hinge"
+    slope_cm_s2: float = math.nan
+    slope_err_cm_s2: float = math.nan
+    intercept_cm2_s2: float = math.nan
+    intercept_err_cm2_s2: float = math.nan
+    # straight line v^2/2 = b0 + b1 H
+    line_slope_cm_s2: float = math.nan
+    line_slope_err_cm_s2: float = math.nan
+    line_intercept_cm2_s2: float = math.nan
+    line_intercept_err_cm2_s2: float = math.nan
+    chi2_line: float = math.nan
+    redchi_line: float = math.nan
+    aic_line: float = math.nan
+    # hinge v^2/2 = c0 + g_eff max(H - H_star, 0)
+    g_eff_cm_s2: float = math.nan
+    g_eff_err_cm_s2: float = math.nan
+    c0_cm2_s2: float = math.nan
+    c0_err_cm2_s2: float = math.nan
+    H_star_cm: float = math.nan
+    H_star_err_cm: float = math.nan
+    H_star_ci68_cm: tuple = (math.nan, math.nan)
+    H_star_ci95_cm: tuple = (math.nan, math.nan)
+    n_below_H_star: int = 0
+    chi2_hinge: float = math.nan
+    redchi_hinge: float = math.nan
+    aic_hinge: float = math.nan
+    # evidence for the levelling off
+    delta_aic: float = math.nan               # aic_line - aic_hinge (> 0 favours the hinge)
+    f_stat: float = math.nan
+    f_pvalue: float = math.nan                # nominal: H_star is not a regular parameter
+    levels_off: bool = False
+    weighted: bool = False
+    H_range_cm: tuple = (math.nan, math.nan)
+    flags: tuple = field(default_factory=tuple)
+
+    def __bool__(self) -> bool:
+        return bool(self.success)
+
+    def predict_line(self, H_cm) -> np.ndarray:
+        """Straight-line v^2/2 (cm^2/s^2) at ``H_cm``."""
+        H = np.asarray(H_cm, dtype=float)
+        return self.line_intercept_cm2_s2 + self.line_slope_cm_s2 * H
+
+    def predict_hinge(self, H_cm) -> np.ndarray:
+        """Two-segment v^2/2 (cm^2/s^2) at ``H_cm``."""
+        H = np.asarray(H_cm, dtype=float)
+        return self.c0_cm2_s2 + self.g_eff_cm_s2 * np.maximum(H - self.H_star_cm, 0.0)
+
+    def summary(self) -> dict:
+        """JSON-ready dict (NaN -> None, tuples -> lists)."""
+        out = {}
+        for name in self.__dataclass_fields__:
+            out[name] = _jsonable(getattr(self, name))
+        out["units"] = {"slope": "cm/s^2", "intercept": "cm^2/s^2", "H_star": "cm"}
+        out["law"] = "v^2/2 = c0 + g_eff * max(H - H_star, 0)"
+        return out
+
+
+def _jsonable(x):
+    if isinstance(x, (tuple, list)):
+        return [_jsonable(y) for y in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray):
+    """Weighted least squares; returns (beta, cov_unscaled, chi2)."""
+    sw = np.sqrt(w)
+    A = X * sw[:, None]
+    b = y * sw
+    beta, *_ = np.linalg.lstsq(A, b, rcond=None)
+    r = b - A @ beta
+    cov = np.linalg.pinv(A.T @ A)
+    return beta, cov, float(r @ r)
+
+
+def _hinge_chi2(Hs: np.ndarray, H: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Profile chi-square of the hinge over candidate H_star values (vectorised)."""
+    Z = np.maximum(H[None, :] - Hs[:, None], 0.0)          # (m, n)
+    S0, Sy = w.sum(), (w * y).sum()
+    Sz = (Z * w).sum(1)
+    Szz = (Z * Z * w).sum(1)
+    Szy = (Z * w * y).sum(1)
+    det = S0 * Szz - Sz ** 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(det > 0, (S0 * Szy - Sz * Sy) / det, 0.0)
+        c0 = np.where(det > 0, (Sy - g * Sz) / S0, Sy / S0)
+    R = y[None, :] - c0[:, None] - g[:, None] * Z
+    return (R * R * w[None, :]).sum(1)
+
+
+def _aic(chi2: float, n: int, k: int) -> float:
+    return n * math.log(max(chi2, 1e-300) / n) + 2 * k
+
+
+def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
+                    min_below: int = 2, n_grid: int = 400) -> EnergyFit:
+    """Fit v^2/2 against H with a straight line and the two-segment (hinge) model.
+
+    Parameters
+    ----------
+    H_cm, v_cm_s : array_like of shape (n,)
+        Drop height (cm) and rolling-layer velocity (cm/s) per frame. Non-finite pairs
+        are dropped.
+    v_err_cm_s : array_like of shape (n,), optional
+        1-sigma errors of v. The error of v^2/2 is ``|v| * v_err``. Missing or non-positive
+        errors are replaced by the median of the others (flag ``some_v_err_missing``);
+        with none at all the fit is unweighted (flag ``unweighted``).
+    alpha : float
+        Significance level of the F-test for the levelling off.
+    min_below : int
+        Fewest points on the plateau (H < H_star) to call it levelling off.
+    n_grid : int
+        Grid size of the H_star profile (refined by a bounded 1-D minimisation).
+
+    Returns
+    -------
+    EnergyFit
+        ``success`` False with a reason for fewer than 3 usable points; the hinge needs at
+        least 6 (flag ``too_few_points_for_hinge`` otherwise).
+
+    Notes
+    -----
+    ``H_star`` is searched in [min H, the third-largest H] (at least two points on the
+    rising segment); ``H_star`` = min H is the straight line, so the models are nested.
+    ``levels_off`` is True when the F-test p-value < ``alpha``, delta AIC > 2 and at least
+    ``min_below`` points lie on the plateau. H_star is not a regular parameter under the
+    straight-line null (it is undefined there), so the nominal p-value is optimistic; the
+    threshold is chosen strict for that reason.
+    """
+    H = np.asarray(H_cm, dtype=float).ravel()
+    v = np.asarray(v_cm_s, dtype=float).ravel()
+    if H.shape != v.shape:
+        raise ValueError(f"H_cm and v_cm_s must have the same length, got {H.size} and "
+                         f"{v.size}")
+    if v_err_cm_s is None:
+        ve = np.full(H.shape, np.nan)
+    else:
+        ve = np.asarray(v_err_cm_s, dtype=float).ravel()
+        if ve.shape != H.shape:
+            raise ValueError(f"v_err_cm_s must have the length of H_cm ({H.size}), got "
+                             f"{ve.size}")
+    if not 0 < alpha < 1:
+        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    keep = np.isfinite(H) & np.isfinite(v)
+    H, v, ve = H[keep], v[keep], ve[keep]
+    n = int(H.size)
+    flags = []
+    if n < 3 or np.ptp(H) <= 0:
+        return EnergyFit(success=False, n_points=n,
+                         message=f"need at least 3 frames with distinct finite H and v, "
+                                 f"got {n}", flags=("too_few_points",))
+    y = 0.5 * v * v
+    sig = np.abs(v) * ve
+    bad = ~(np.isfinite(sig) & (sig > 0))
+    weighted = not bad.all()
+    if not weighted:
+        sig = np.ones(n)
+        flags.append("unweighted")
+    elif bad.any():
+        sig[bad] = np.median(sig[~bad])
+        flags.append("some_v_err_missing")
+    w = 1.0 / sig ** 2
+    order = np.argsort(H)
+    H, y, w = H[order], y[order], w[order]
+
+    # --- straight line
+    X = np.column_stack([np.ones(n), H])
+    beta, cov, chi2_l = _wls(X, y, w)
+    dof_l = n - 2
+    redchi_l = chi2_l / dof_l if dof_l > 0 else math.nan
+    scale_l = redchi_l if dof_l > 0 else math.nan
+    err_l = np.sqrt(np.diag(cov) * scale_l)
+    line = dict(line_intercept_cm2_s2=float(beta[0]), line_slope_cm_s2=float(beta[1]),
+                line_intercept_err_cm2_s2=float(err_l[0]),
+                line_slope_err_cm_s2=float(err_l[1]),
+                chi2_line=chi2_l, redchi_line=redchi_l, aic_line=_aic(chi2_l, n, 2))
+    common = dict(success=True, n_points=n, weighted=weighted,
+                  H_range_cm=(float(H[0]), float(H[-1])))
+    if n < 6 or np.unique(H).size < 4:
+        flags.append("too_few_points_for_hinge")
+        return EnergyFit(message="straight line only: too few points for the two-segment fit",
+                         model="line", slope_cm_s2=line["line_slope_cm_s2"],
+                         slope_err_cm_s2=line["line_slope_err_cm_s2"],
+                         intercept_cm2_s2=line["line_intercept_cm2_s2"],
+                         intercept_err_cm2_s2=line["line_intercept_err_cm2_s2"],
+                         flags=tuple(flags), **line, **common)
+
+    # --- hinge: profile chi2 over H_star in [H_min, H_(n-3)] (>= 2 points above)
+    lo, hi = float(H[0]), float(H[-3])
+    grid = np.unique(np.concatenate([np.linspace(lo, hi, n_grid), H[(H >= lo) & (H <= hi)]]))
+    prof = _hinge_chi2(grid, H, y, w)
+    k = int(np.argmin(prof))
+    a_, b_ = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    best_hs, best_chi2 = float(grid[k]), float(prof[k])
+    if b_ > a_:
+        res = optimize.minimize_scalar(lambda s: _hinge_chi2(np.array([s]), H, y, w)[0],
+                                       bounds=(a_, b_), method="bounded",
+                                       options={"xatol": 1e-6 * max(hi - lo, 1e-12)})
+        if res.success and res.fun < best_chi2:
+            best_hs, best_chi2 = float(res.x), float(res.fun)
+    z = np.maximum(H - best_hs, 0.0)
+    (c0, g), _, chi2_h = _wls(np.column_stack([np.ones(n), z]), y, w)
+    dof_h = n - 3
+    redchi_h = chi2_h / dof_h
+    # 3-parameter covariance from the Jacobian at the optimum (includes H_star's spread)
+    J = np.column_stack([np.ones(n), z, -g * (H > best_hs)]) * np.sqrt(w)[:, None]
+    cov_h = np.linalg.pinv(J.T @ J) * redchi_h
+    err_h = np.sqrt(np.clip(np.diag(cov_h), 0, None))
+    if np.linalg.cond(J.T @ J) > 1e12:
+        flags.append("hinge_covariance_singular")
+        err_h = np.array([err_h[0], err_h[1], math.nan])
+    # profile-likelihood intervals of H_star (chi2 scaled by the reduced chi-square)
+    fine = np.unique(np.concatenate([grid, [best_hs]]))
+    pf = _hinge_chi2(fine, H, y, w)
+    s = max(redchi_h, 1e-300)
+
+    def _interval(dchi2):
+        inside = fine[pf <= best_chi2 + dchi2 * s]
+        return (float(inside.min()), float(inside.max()))
+
+    ci68, ci95 = _interval(_DCHI2_68), _interval(_DCHI2_95)
+    if ci95[0] <= lo or ci95[1] >= hi:
+        flags.append("H_star_interval_reaches_search_bound")
+    hs_err = 0.5 * (ci68[1] - ci68[0])
+    n_below = int(np.sum(H < best_hs))
+    # --- evidence
+    aic_h = _aic(chi2_h, n, 3)
+    d_aic = line["aic_line"] - aic_h
+    f_stat = max(chi2_l - chi2_h, 0.0) / (chi2_h / dof_h) if chi2_h > 0 else math.inf
+    f_p = float(stats.f.sf(f_stat, 1, dof_h)) if math.isfinite(f_stat) else 0.0
+    levels = bool(f_p < alpha and d_aic > 2 and n_below >= min_below)
+    if best_hs <= lo:
+        flags.append("H_star_at_lower_bound")
+    hinge = dict(g_eff_cm_s2=float(g), g_eff_err_cm_s2=float(err_h[1]), c0_cm2_s2=float(c0),
+                 c0_err_cm2_s2=float(err_h[0]), H_star_cm=best_hs, H_star_err_cm=hs_err,
+                 H_star_ci68_cm=ci68, H_star_ci95_cm=ci95, n_below_H_star=n_below,
+                 chi2_hinge=chi2_h, redchi_hinge=redchi_h, aic_hinge=aic_h,
+                 delta_aic=d_aic, f_stat=f_stat, f_pvalue=f_p, levels_off=levels)
+    if levels:
+        # intercept of the rising segment at H = 0: c0 - g H_star
+        grad = np.array([1.0, -best_hs, -g])
+        icpt_err = float(np.sqrt(max(grad @ cov_h @ grad, 0.0)))
+        pref = dict(model="hinge", slope_cm_s2=float(g), slope_err_cm_s2=float(err_h[1]),
+                    intercept_cm2_s2=float(c0 - g * best_hs), intercept_err_cm2_s2=icpt_err)
+        msg = (f"v^2/2 levels off below H* = {best_hs:.3g} cm (delta AIC {d_aic:.1f}, "
+               f"F-test p = {f_p:.2g})")
+    else:
+        pref = dict(model="line", slope_cm_s2=line["line_slope_cm_s2"],
+                    slope_err_cm_s2=line["line_slope_err_cm_s2"],
+                    intercept_cm2_s2=line["line_intercept_cm2_s2"],
+                    intercept_err_cm2_s2=line["line_intercept_err_cm2_s2"])
+        msg = (f"no significant levelling off: straight line preferred (delta AIC "
+               f"{d_aic:.1f}, F-test p = {f_p:.2g})")
+    return EnergyFit(message=msg, flags=tuple(flags), **pref, **line, **hinge, **common)

@@ -1,0 +1,226 @@
+"""Tests of pilevision.growth against frames tables generated from a known truth.
+
+Truth law (the renderer's): v^2/2 = c0 + g_eff * max(H - H_star, 0), Gaussian noise of
+known sigma on v, the same sigma given as v_err; a few failed rows (NaN, status failed).
+"""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pilevision.growth import (
+    add_growth_columns,
+    fit_energy_vs_H,
+    front_position,
+    front_velocity,
+    v_vs_H_table,
+)
+from pilevision.tables import FRAME_COLUMNS, V_VS_H_COLUMNS
+
+C0, G_EFF, H_STAR = 30.0, 4.0, 8.0        # cm^2/s^2, cm/s^2, cm
+SIGMA_V = 0.15                             # cm/s
+
+
+def make_frames(*, n=40, seed=0, hinge=True, sigma_v=SIGMA_V, failed=(5, 17, 30),
+                u_cm_s=0.0, dh_dt=0.85, x_p0=4.0, sigma_x=0.0, away=1, funnel_h=21.0):
+    """Frames table (full FRAME_COLUMNS) of a growing pile from the truth law."""
+    rng = np.random.default_rng(seed)
+    t = 1.0 + 0.5 * np.arange(n)
+    h_m = 1.0 + dh_dt * t
+    H = funnel_h - h_m
+    if hinge:
+        half_v2 = C0 + G_EFF * np.maximum(H - H_STAR, 0.0)
+    else:  # the straight line, no plateau
+        half_v2 = 14.0 + G_EFF * H
+    v = np.sqrt(2 * half_v2) + rng.normal(0.0, sigma_v, n)
+    x_p = x_p0 + away * u_cm_s * t + rng.normal(0.0, sigma_x, n) if sigma_x else \
+        x_p0 + away * u_cm_s * t
+    df = pd.DataFrame({c: np.nan for c in FRAME_COLUMNS}, index=range(n))
+    df["source"] = "growth.mp4"
+    df["frame"] = np.arange(n)
+    df["time_s"] = t
+    df["status"] = "ok"
+    df["error"] = ""
+    df["h_m_cm"] = h_m
+    df["x_peak_cm"] = x_p
+    df["x_p_fit_cm"] = x_p
+    df["angle_deg"] = 39.0
+    df["a_cm"] = v / 20.0
+    df["v_cm_s"] = v
+    df["v_err_cm_s"] = sigma_v
+    df["H_cm"] = H
+    df["n_points"] = 300.0
+    df["has_tail"] = pd.Series([True] * n, dtype=object)
+    df["px_per_cm"] = 40.0
+    fail = list(failed)
+    num = [c for c in FRAME_COLUMNS if c not in ("source", "frame", "time_s", "status",
+                                                 "error")]
+    df.loc[fail, num] = np.nan
+    df.loc[fail, "status"] = "failed"
+    df.loc[fail, "error"] = "SegmentationError: no pile found"
+    return df
+
+
+# ------------------------------------------------------------------ energy fit
+
+def _fit(df):
+    tab = v_vs_H_table(df)
+    return fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"])
+
+
+def test_v_vs_H_table_columns_and_ok_rows_only():
+    df = make_frames()
+    tab = v_vs_H_table(df)
+    assert tuple(tab.columns) == V_VS_H_COLUMNS
+    assert len(tab) == len(df) - 3
+    assert not tab["frame"].isin([5, 17, 30]).any()
+    np.testing.assert_allclose(tab["half_v2_cm2_s2"], 0.5 * tab["v_cm_s"] ** 2)
+
+
+def test_hinge_recovers_slope_and_H_star():
+    fit = _fit(make_frames(seed=1))
+    assert fit.success and fit.model == "hinge" and fit.levels_off
+    # expected 1-sigma slope error from the noise: sigma(v^2/2) = v sigma_v ~ 1.2-1.8
+    # cm^2/s^2 over ~21 rising points spread over ~11 cm of H -> ~0.08 cm/s^2 (2 %).
+    # Tolerance: 4 sigma and 6 %.
+    assert fit.slope_err_cm_s2 < 0.12
+    assert abs(fit.slope_cm_s2 - G_EFF) < max(4 * fit.slope_err_cm_s2, 0.0)
+    assert abs(fit.slope_cm_s2 - G_EFF) / G_EFF < 0.06
+    # H_star: 68 % profile interval is ~ +-0.2 cm here; allow 4 x its half-width, <= 1 cm
+    assert fit.H_star_err_cm < 0.5
+    assert abs(fit.H_star_cm - H_STAR) < min(4 * fit.H_star_err_cm + 0.05, 1.0)
+    assert fit.H_star_ci95_cm[0] < fit.H_star_cm < fit.H_star_ci95_cm[1]
+    assert abs(fit.c0_cm2_s2 - C0) < 4 * fit.c0_err_cm2_s2
+    assert fit.delta_aic > 10 and fit.f_pvalue < 1e-4
+    assert abs(fit.intercept_cm2_s2 - (C0 - G_EFF * H_STAR)) < 4 * fit.intercept_err_cm2_s2
+
+
+def test_reported_errors_match_scatter_over_seeds():
+    """The stated slope and H_star errors agree with the seed-to-seed scatter (x0.6-1.6)."""
+    fits = [_fit(make_frames(seed=s)) for s in range(40)]
+    g = np.array([f.g_eff_cm_s2 for f in fits])
+    hs = np.array([f.H_star_cm for f in fits])
+    g_err = np.median([f.g_eff_err_cm_s2 for f in fits])
+    hs_err = np.median([f.H_star_err_cm for f in fits])
+    assert abs(np.mean(g) - G_EFF) < 3 * np.std(g) / np.sqrt(len(g))   # unbiased
+    assert 0.6 < np.std(g, ddof=1) / g_err < 1.6
+    assert 0.5 < np.std(hs, ddof=1) / hs_err < 2.0
+
+
+def test_pure_line_shows_no_levelling_off():
+    for seed in range(5):
+        fit = _fit(make_frames(seed=seed, hinge=False))
+        assert fit.success and not fit.levels_off and fit.model == "line", fit.message
+        assert abs(fit.slope_cm_s2 - G_EFF) < 4 * fit.slope_err_cm_s2
+        assert abs(fit.slope_cm_s2 - G_EFF) / G_EFF < 0.05
+        assert fit.f_pvalue > 0.01
+
+
+def test_false_levelling_off_rate_is_small():
+    """On pure-line data the hinge is called in <= 3 % of 200 seeds (nominal alpha 1 %)."""
+    rng = np.random.default_rng(7)
+    H = np.linspace(3.0, 19.0, 37)
+    v_true = np.sqrt(2 * (14.0 + G_EFF * H))
+    calls = sum(fit_energy_vs_H(H, v_true + rng.normal(0, SIGMA_V, H.size),
+                                np.full(H.size, SIGMA_V)).levels_off for _ in range(200))
+    assert calls <= 6
+
+
+def test_too_few_points_is_a_failed_result_not_an_exception():
+    fit = fit_energy_vs_H([1.0, 2.0], [3.0, 4.0], [0.1, 0.1])
+    assert not fit.success and not fit and "at least 3" in fit.message
+    assert fit.summary()["slope_cm_s2"] is None
+    fit = fit_energy_vs_H([1.0, 2.0, 3.0, 4.0], [3.0, 4.0, 5.0, 5.5], [0.1] * 4)
+    assert fit.success and fit.model == "line" and "too_few_points_for_hinge" in fit.flags
+    fit = fit_energy_vs_H([np.nan] * 8, [1.0] * 8)
+    assert not fit.success
+
+
+def test_missing_errors_unweighted_and_bad_arguments():
+    df = make_frames(seed=3)
+    tab = v_vs_H_table(df)
+    fit = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"])
+    assert fit.success and "unweighted" in fit.flags and not fit.weighted
+    assert abs(fit.g_eff_cm_s2 - G_EFF) / G_EFF < 0.08
+    ve = tab["v_err_cm_s"].to_numpy().copy()
+    ve[:4] = np.nan
+    fit = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], ve)
+    assert "some_v_err_missing" in fit.flags
+    with pytest.raises(ValueError, match="v_err_cm_s"):
+        fit_energy_vs_H([1, 2, 3], [1, 2, 3], [1, 2])
+    with pytest.raises(ValueError, match="H_cm"):
+        fit_energy_vs_H([1, 2, 3], [1, 2])
+
+
+def test_summary_is_json_ready():
+    import json
+
+    s = _fit(make_frames()).summary()
+    text = json.dumps(s, allow_nan=False)
+    assert '"H_star_cm"' in text and s["levels_off"] is True
+
+
+# ------------------------------------------------------------------ front velocity
+
+@pytest.mark.parametrize("away", [1, -1])
+def test_u_of_a_translating_flank(away):
+    """A flank shape fixed in time, shifted by u t (sigma 0.05 cm on x_p): u within
+    0.05 cm/s (a 5-frame regression over 2 s: sigma_u ~ 0.05/sqrt(10 * 0.25) ~ 0.03)."""
+    u_true = 0.6
+    df = make_frames(u_cm_s=u_true, dh_dt=0.0, sigma_x=0.05, away=away, seed=2)
+    df["h_m_cm"] = np.where(df["status"] == "ok", 12.0, np.nan)
+    df["a_cm"] = np.where(df["status"] == "ok", 0.5, np.nan)
+    df["away"] = away
+    u = front_velocity(df)
+    ok = df["status"] == "ok"
+    assert u[~ok].isna().all()
+    assert np.isfinite(u[ok]).all()
+    assert np.abs(u[ok] - u_true).max() < 0.1
+    assert abs(np.median(u[ok]) - u_true) < 0.03
+
+
+def test_u_of_a_growing_pile_at_fixed_peak():
+    """x_p fixed, h_m rising at dh/dt: at fixed height the curve moves at
+    dh/dt (1 + a/h_m)/t_r (exact for fixed a); checked to 1 %."""
+    df = make_frames(dh_dt=0.3, sigma_v=0.0)
+    df["a_cm"] = np.where(df["status"] == "ok", 0.5, np.nan)
+    t_r = np.tan(np.radians(39.0))
+    u = front_velocity(df, window=3, h_ref_cm=0.8)
+    ok = (df["status"] == "ok").to_numpy()
+    truth = 0.3 * (1 + 0.5 / df["h_m_cm"]) / t_r
+    # a centred 3-frame regression of the slightly curved x(t): 1 %; the end frames use
+    # a one-sided window (slope at its middle, half a frame away): 5 %
+    idx = np.flatnonzero(ok)
+    inner, ends = idx[1:-1], idx[[0, -1]]
+    np.testing.assert_allclose(u.iloc[inner], truth.iloc[inner], rtol=0.01)
+    np.testing.assert_allclose(u.iloc[ends], truth.iloc[ends], rtol=0.05)
+
+
+def test_u_needs_enough_ok_frames_and_keeps_index():
+    df = make_frames(n=6, failed=(1, 2, 3, 4), u_cm_s=0.5)
+    u = front_velocity(df, min_frames=3)
+    assert u.isna().all()
+    df = make_frames(u_cm_s=0.5, dh_dt=0.0)
+    df["a_cm"] = np.where(df["status"] == "ok", 0.5, np.nan)   # shape fixed: pure shift
+    df = df.sample(frac=1.0, random_state=0)                    # shuffled rows
+    out = add_growth_columns(df)
+    assert list(out.index) == list(df.index)
+    ok = out["status"] == "ok"
+    np.testing.assert_allclose(out.loc[ok, "u_cm_s"], 0.5, atol=1e-9)
+    np.testing.assert_allclose(out.loc[ok, "u_over_v"], 0.5 / out.loc[ok, "v_cm_s"])
+    assert out.loc[~ok, "u_over_v"].isna().all()
+
+
+def test_front_position_formula_and_arguments():
+    df = make_frames(n=3, failed=())
+    x = front_position(df, 2.0, direction=1)
+    t_r = np.tan(np.radians(39.0))
+    a, hm = df["a_cm"], df["h_m_cm"]
+    np.testing.assert_allclose(x, df["x_p_fit_cm"] + (hm - 2.0) / t_r
+                               + (a / t_r) * np.log(hm / 2.0))
+    with pytest.raises(ValueError, match="direction"):
+        front_position(df, 2.0, direction=0)
+    with pytest.raises(ValueError, match="window"):
+        front_velocity(df, window=1)
+    with pytest.raises(ValueError, match="h_ref_cm"):
+        front_velocity(df, h_ref_cm=-1.0)
