@@ -1,0 +1,36 @@
+import json
+
+import cv2
+
+from pilevision.cli import main
+
+
+def test_synth_still_and_refuses_overwrite(tmp_path, capsys):
+    out = tmp_path / "s.png"
+    args = [str(out), "--size", "320x180", "--material", "sand", "--seed", "3", "-q"]
+    assert main(["synth", *args]) == 0
+    img = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    assert img.shape == (180, 320, 3)
+    truth = json.loads(out.with_suffix(".json").read_text())
+    assert truth["scene"]["material"] == "sand" and truth["image_size"] == [320, 180]
+    assert main(["synth", *args]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exists" in err[0] and str(out) in err[0]
+    assert main(["synth", *args, "--force"]) == 0
+
+
+def test_synth_video(tmp_path):
+    out = tmp_path / "g.mp4"
+    assert main(["synth", str(out), "--video", "--frames", "3", "--size", "160x90", "-q"]) == 0
+    assert out.exists() and (tmp_path / "g_truth.csv").exists()
+
+
+def test_synth_bad_values_are_one_line_errors(tmp_path, capsys):
+    assert main(["synth", str(tmp_path / "x.png"), "--h-m", "40", "-q"]) == 1
+    assert "h_m_cm" in capsys.readouterr().err
+    assert main(["synth", str(tmp_path / "x.png"), "--size", "big"]) == 1
+
+
+def test_version(capsys):
+    assert main(["--version"]) == 0
+    assert "pilevision" in capsys.readouterr().out
