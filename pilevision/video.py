@@ -1,0 +1,436 @@
+"""Frame sources: video files, folders of images and globs, streamed one frame at a time.
+
+Every frame comes out as a :class:`FrameItem` that carries its source, its frame index and
+its time (taken from the decoder, not counted by the caller) and either a grey image or the
+reason it could not be decoded. A corrupt frame or a non-image file in a folder is an item
+with ``error`` set; the iteration goes on.
+
+Videos are decoded with PyAV (container timestamps, the luma plane straight to a grey
+array); OpenCV's ``VideoCapture`` is the fallback when PyAV cannot open a file. Image files
+are read with OpenCV as grey (``IMREAD_GRAYSCALE | IMREAD_ANYDEPTH``: 8- or 16-bit kept,
+EXIF orientation respected, colour converted with the Rec. 601 luma weights, which is what
+the luma plane of a video is).
+
+Frame selection (``start``, ``stop``, ``step``) applies to each source's frame index with
+Python slice semantics. Times: a video frame's ``time_s`` is ``pts * time_base`` of the
+container; ``fps`` overrides it with ``frame / fps``; image sequences use ``frame / fps``
+and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+import os
+import re
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ImageReadError
+
+__all__ = [
+    "VIDEO_EXTENSIONS",
+    "IMAGE_EXTENSIONS",
+    "FrameItem",
+    "Source",
+    "natural_key",
+    "expand_inputs",
+    "iter_source",
+    "iter_frames",
+    "read_grey",
+]
+
+log = logging.getLogger(__name__)
+
+VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg",
+                              ".mpeg", ".wmv", ".mjpeg", ".mj2", ".nut", ".y4m"})
+IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp",
+                              ".pgm", ".ppm", ".pnm", ".pbm", ".jp2", ".exr", ".hdr"})
+#: files in an image folder that are not frames (sidecars such as synth's truth .json);
+#: skipped with a log line. Any other file is a frame, which fails if it is not an image.
+SIDECAR_EXTENSIONS = frozenset({".json", ".txt", ".csv", ".md", ".yaml", ".yml", ".log",
+                                ".html", ".py", ".ini", ".toml"})
+
+
+@dataclass(frozen=True)
+class FrameItem:
+    """One frame of one source, decoded or not.
+
+    Attributes
+    ----------
+    source : str
+        The source's name (the video path, the folder, the glob pattern).
+    frame : int
+        Frame index within the source, from 0 (from the container timestamps for videos).
+    time_s : float
+        Time of the frame in seconds (container timestamp, ``frame / fps`` or the index).
+    image : ndarray or None
+        Grey image ``(rows, cols)``, uint8 or uint16; None if not decoded (``error`` set) or
+        not loaded yet (``path`` set, see :meth:`load`).
+    error : str or None
+        Why the frame could not be decoded; None when fine.
+    path : str or None
+        Image file to read lazily (image sequences with ``lazy=True``).
+    """
+
+    source: str
+    frame: int
+    time_s: float
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    error: str | None = None
+    path: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True unless the frame is known to be undecodable."""
+        return self.error is None
+
+    def load(self) -> np.ndarray:
+        """The grey image, read from ``path`` if needed.
+
+        Raises
+        ------
+        ImageReadError
+            If the frame carries a decode error or the file is not an image.
+        """
+        if self.error is not None:
+            raise ImageReadError(self.error)
+        if self.image is not None:
+            return self.image
+        if self.path is None:
+            raise ImageReadError(f"{self.source}: frame {self.frame} has no image")
+        return read_grey(self.path)
+
+
+@dataclass(frozen=True)
+class Source:
+    """One input: a video file or an ordered sequence of image files."""
+
+    name: str
+    kind: str                      # "video" or "images"
+    paths: tuple[str, ...]         # one path for a video; the frames for images
+
+    def __len__(self) -> int:
+        return 1 if self.kind == "video" else len(self.paths)
+
+
+def natural_key(text: str) -> tuple:
+    """Sort key that orders embedded numbers by value (``frame2`` before ``frame10``)."""
+    parts = re.split(r"(\d+)", str(text))
+    folded = tuple((0, int(p), "") if p.isdigit() else (1, 0, p.lower()) for p in parts)
+    return folded, str(text)          # case-insensitive first, the exact text breaks ties
+
+
+def read_grey(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as a grey array (uint8 or uint16).
+
+    Raises
+    ------
+    ImageReadError
+        The file does not exist or is not an image OpenCV can decode.
+    """
+    import cv2
+
+    path = os.fspath(path)
+    data = np.fromfile(path, dtype=np.uint8) if os.path.isfile(path) else None
+    if data is None:
+        raise ImageReadError(f"{path}: no such file")
+    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH) if data.size else None
+    if image is None:
+        raise ImageReadError(f"{path}: not an image (cannot decode)")
+    return image
+
+
+def _is_video(path: str) -> bool:
+    return Path(path).suffix.lower() in VIDEO_EXTENSIONS
+
+
+def _folder_frames(folder: str) -> list[str]:
+    paths = []
+    for entry in sorted(os.scandir(folder), key=lambda e: natural_key(e.name)):
+        if entry.name.startswith(".") or not entry.is_file():
+            continue
+        if Path(entry.name).suffix.lower() in SIDECAR_EXTENSIONS:
+            log.debug("%s: skipping %s (not a frame)", folder, entry.name)
+            continue
+        paths.append(entry.path)
+    return paths
+
+
+def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Source]:
+    """Turn command-line inputs into an ordered list of sources.
+
+    A video file is one source; a folder is one image sequence (its files in natural order,
+    sidecar files such as ``.json`` skipped); a glob pattern gives one image sequence of the
+    image files it matches (plus one source per video it matches); image files given one by
+    one (a shell-expanded glob) are grouped per folder into one sequence.
+
+    Raises
+    ------
+    ImageReadError
+        An input that does not exist or a pattern that matches nothing.
+    ValueError
+        If ``inputs`` is empty.
+    """
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    inputs = [os.fspath(p) for p in inputs]
+    if not inputs:
+        raise ValueError("inputs: at least one video, folder, image or glob is needed")
+    sources: list[Source] = []
+    loose: dict[str, list[str]] = {}          # parent folder -> image files given one by one
+
+    def add_files(name: str, files: list[str]) -> None:
+        images = [f for f in files if not _is_video(f)]
+        for f in files:
+            if _is_video(f):
+                sources.append(Source(f, "video", (f,)))
+        if images:
+            sources.append(Source(name, "images", tuple(sorted(images, key=natural_key))))
+
+    for item in inputs:
+        if os.path.isdir(item):
+            files = _folder_frames(item)
+            if not files:
+                raise ImageReadError(f"{item}: folder has no frames")
+            sources.append(Source(item, "images", tuple(files)))
+        elif os.path.isfile(item):
+            if _is_video(item):
+                sources.append(Source(item, "video", (item,)))
+            else:
+                parent = os.path.dirname(item) or "."
+                if parent not in loose:
+                    loose[parent] = []
+                    sources.append(Source(parent, "images", ()))   # placeholder, keeps order
+                loose[parent].append(item)
+        elif glob.has_magic(item):
+            matches = [m for m in glob.glob(item) if os.path.isfile(m)]
+            if not matches:
+                raise ImageReadError(f"{item}: pattern matches no files")
+            add_files(item, sorted(matches, key=natural_key))
+        else:
+            raise ImageReadError(f"{item}: no such file or folder")
+    out = []
+    for s in sources:
+        if s.kind == "images" and not s.paths:
+            s = Source(s.name, "images", tuple(sorted(loose[s.name], key=natural_key)))
+        out.append(s)
+    return out
+
+
+def _selected(index: int, start: int | None, stop: int | None, step: int) -> bool:
+    if start is not None and index < start:
+        return False
+    if stop is not None and index >= stop:
+        return False
+    return (index - (start or 0)) % step == 0
+
+
+def _check_selection(start, stop, step) -> None:
+    if start is not None and (int(start) != start or start < 0):
+        raise ValueError(f"start: must be a non-negative integer, got {start!r}")
+    if stop is not None and (int(stop) != stop or stop < 0):
+        raise ValueError(f"stop: must be a non-negative integer, got {stop!r}")
+    if int(step) != step or step < 1:
+        raise ValueError(f"step: must be a positive integer, got {step!r}")
+
+
+def _iter_images(src: Source, start, stop, step, fps, lazy) -> Iterator[FrameItem]:
+    if fps is None:
+        log.info("%s: no --fps for an image sequence: time_s is the frame index", src.name)
+    for i, path in enumerate(src.paths):
+        if not _selected(i, start, stop, step):
+            continue
+        t = i / fps if fps else float(i)
+        if lazy:
+            yield FrameItem(src.name, i, t, path=path)
+            continue
+        try:
+            yield FrameItem(src.name, i, t, image=read_grey(path), path=path)
+        except ImageReadError as exc:
+            yield FrameItem(src.name, i, t, error=f"{type(exc).__name__}: {exc}", path=path)
+
+
+_Y_PLANE_FORMATS = frozenset({"yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p",
+                              "yuv410p", "nv12", "nv21"})
+_FULL_RANGE_FORMATS = frozenset({"gray", "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p"})
+
+
+def _luma(frame) -> np.ndarray:
+    """Grey array of a decoded PyAV frame.
+
+    The Y plane is taken as it is when it is already full range (grey, MJPEG's yuvj*,
+    full-range flagged video); limited-range video (16-235) goes through swscale's
+    conversion to full-range grey, which is what a still image of the same scene reads as.
+    """
+    name = frame.format.name
+    if name in _FULL_RANGE_FORMATS or (name in _Y_PLANE_FORMATS
+                                       and int(getattr(frame, "color_range", 0) or 0) == 2):
+        plane = frame.planes[0]
+        arr = np.frombuffer(plane, np.uint8).reshape(frame.height, plane.line_size)
+        return arr[:, :frame.width].copy()
+    if name.startswith("gray"):          # gray16le and friends: keep the depth
+        return frame.to_ndarray()
+    return frame.to_ndarray(format="gray")
+
+
+def _iter_video_pyav(path: str, start, stop, step, fps) -> Iterator[FrameItem]:
+    import av
+
+    container = av.open(path)
+    try:
+        stream = container.streams.video[0]
+        stream.thread_type = "AUTO"
+        tb = stream.time_base
+        rate = stream.average_rate or stream.guessed_rate
+        t0 = stream.start_time
+        counter = 0
+
+        def index_of(pts) -> int:
+            nonlocal t0
+            if pts is None or not rate or tb is None:
+                return counter
+            if t0 is None:
+                t0 = pts
+            return int(round(float((pts - t0) * tb * Fraction(rate))))
+
+        def item(index: int, pts, image=None, error=None) -> FrameItem:
+            if fps:
+                t = index / fps
+            elif pts is not None and tb is not None:
+                t = float(pts * tb)
+            else:
+                t = index / float(rate) if rate else float(index)
+            return FrameItem(path, index, t, image=image, error=error)
+
+        done = False
+        packets = container.demux(stream)
+        while not done:
+            try:
+                packet = next(packets)
+            except StopIteration:
+                break
+            except av.error.FFmpegError as exc:     # broken container: stop this source
+                yield item(counter, None, error=f"{path}: frame {counter}: demux: {exc}")
+                break
+            try:
+                frames = packet.decode()
+            except av.error.FFmpegError as exc:
+                index = index_of(packet.pts)
+                counter = index + 1
+                if _selected(index, start, stop, step):
+                    yield item(index, packet.pts, error=f"{path}: frame {index}: {exc}")
+                continue
+            for frame in frames:
+                index = index_of(frame.pts)
+                counter = index + 1
+                if stop is not None and index >= stop:
+                    done = True
+                    break
+                if _selected(index, start, stop, step):
+                    yield item(index, frame.pts, image=_luma(frame))
+    finally:
+        container.close()
+
+
+def _iter_video_opencv(path: str, start, stop, step, fps) -> Iterator[FrameItem]:
+    import cv2
+
+    cap = cv2.VideoCapture(path)
+    if not cap.isOpened():
+        raise ImageReadError(f"{path}: cannot open as a video")
+    try:
+        rate = cap.get(cv2.CAP_PROP_FPS) or 0.0
+        index = -1
+        while True:
+            ok = cap.grab()
+            if not ok:
+                break
+            index += 1
+            if stop is not None and index >= stop:
+                break
+            if not _selected(index, start, stop, step):
+                continue
+            t = index / fps if fps else cap.get(cv2.CAP_PROP_POS_MSEC) / 1000.0
+            if not fps and t == 0.0 and index > 0 and rate:
+                t = index / rate
+            ok, image = cap.retrieve()
+            if not ok or image is None:
+                yield FrameItem(path, index, t, error=f"{path}: frame {index}: cannot decode")
+                continue
+            if image.ndim == 3:
+                image = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+            yield FrameItem(path, index, t, image=image)
+    finally:
+        cap.release()
+
+
+def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameItem]:
+    path = src.paths[0]
+    if backend in ("auto", "pyav"):
+        try:
+            import av
+            av.open(path).close()       # probe: fall back only if PyAV cannot open it
+        except ImportError:
+            if backend == "pyav":
+                raise
+        except Exception as exc:  # av.error.FFmpegError and friends
+            if backend == "pyav":
+                yield FrameItem(src.name, 0, 0.0, error=f"{path}: cannot open: {exc}")
+                return
+            log.info("%s: PyAV cannot open it (%s); trying OpenCV", path, exc)
+        else:
+            yield from _iter_video_pyav(path, start, stop, step, fps)
+            return
+    try:
+        yield from _iter_video_opencv(path, start, stop, step, fps)
+    except ImageReadError as exc:
+        yield FrameItem(src.name, 0, 0.0, error=str(exc))
+
+
+def iter_source(src: Source, *, start: int | None = None, stop: int | None = None,
+                step: int = 1, fps: float | None = None, lazy: bool = False,
+                backend: str = "auto") -> Iterator[FrameItem]:
+    """Stream the frames of one source.
+
+    Parameters
+    ----------
+    src : Source
+        From :func:`expand_inputs`.
+    start, stop, step : int
+        Frame selection on the source's frame index (slice semantics).
+    fps : float, optional
+        Frames per second: ``time_s = frame / fps`` (overrides container timestamps).
+    lazy : bool
+        Image sequences: yield items with ``path`` set and no image (read later with
+        :meth:`FrameItem.load`, e.g. in a worker process). Videos are always decoded.
+    backend : {"auto", "pyav", "opencv"}
+        Video decoder; "auto" uses PyAV and falls back to OpenCV.
+    """
+    _check_selection(start, stop, step)
+    if fps is not None and not fps > 0:
+        raise ValueError(f"fps: must be positive, got {fps!r}")
+    if backend not in ("auto", "pyav", "opencv"):
+        raise ValueError(f"backend: must be 'auto', 'pyav' or 'opencv', got {backend!r}")
+    if src.kind == "video":
+        return _iter_video(src, start, stop, step, fps, backend)
+    return _iter_images(src, start, stop, step, fps, lazy)
+
+
+def iter_frames(inputs, *, start: int | None = None, stop: int | None = None, step: int = 1,
+                fps: float | None = None, lazy: bool = False,
+                backend: str = "auto") -> Iterator[FrameItem]:
+    """Stream the frames of all inputs, source after source (see :func:`iter_source`).
+
+    Examples
+    --------
+    >>> for item in iter_frames(["run1.mp4", "stills/"], step=10):  # doctest: +SKIP
+    ...     print(item.source, item.frame, item.time_s, item.ok)
+    """
+    for src in expand_inputs(inputs):
+        yield from iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy,
+                               backend=backend)

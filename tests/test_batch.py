@@ -1,0 +1,249 @@
+"""The batch layer: rows, sinks, resume after a kill, failed frames, executors agree.
+
+The per-frame function here is a dummy whose answer is known exactly: every test frame
+carries its own index as the length of a bright bar on its top rows (see ``make_frames``),
+so a row that ends up with another frame's values is caught.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import pytest
+from test_video import H, N, W, make_frames, write_folder, write_video
+
+from pilevision import tables
+from pilevision.batch import decimate_profile, process_frame, read_frames_table, run_batch
+from pilevision.errors import PilevisionError
+
+
+@dataclass(frozen=True)
+class Cal:
+    """Stand-in calibration: pixel corners and a scale."""
+    corners_px: tuple
+    px_per_cm: float = 2.0
+
+
+def bar_length(image) -> int:
+    return int(np.count_nonzero(image[1:3, :].mean(axis=0) > 219))   # bar 250, rest < 190
+
+
+def find_cal(image) -> Cal:
+    return Cal(((0.0, 0.0), (W - 1.0, 0.0), (W - 1.0, H - 1.0), (0.0, H - 1.0)))
+
+
+def find_cal_late(image) -> Cal:
+    """Finds the 'cell' only from frame 2 on; from frame 6 on the cell has moved 5 px."""
+    n = bar_length(image) // 4 - 1
+    if n < 2:
+        raise ValueError("no cell here")
+    d = 5.0 if n >= 6 else 0.0
+    return Cal(((d, 0.0), (W - 1.0 + d, 0.0), (W - 1.0 + d, H - 1.0), (d, H - 1.0)))
+
+
+def dummy_fn(image, calibration, scale=1.0, fail_at=()):
+    """A row whose values follow from the image exactly; fails on chosen frames."""
+    n = bar_length(image) // 4 - 1          # the frame index written into the image
+    if n in fail_at:
+        raise ValueError(f"fit failed on purpose at {n}")
+    cols = image.astype(float).mean(axis=0)
+    x = np.arange(image.shape[1], dtype=float)
+    return {"row": {"n_points": n, "h_m_cm": float(image.mean()) * scale,
+                    "x_peak_cm": float(np.argmax(cols[8:])) + 8,
+                    "px_per_cm": calibration.px_per_cm, "has_tail": bool(n % 2),
+                    "not_a_column": 1},
+            "profile": np.column_stack([x, cols, cols * scale])}
+
+
+def flat_fn(image, calibration):
+    return {"n_points": bar_length(image) // 4 - 1, "status": "ok"}
+
+
+def interrupt_at_4(image, calibration):
+    if bar_length(image) // 4 - 1 == 4:
+        raise KeyboardInterrupt
+    return dummy_fn(image, calibration)
+
+
+def run(inputs, out, **kw):
+    kw.setdefault("executor", "serial")
+    kw.setdefault("progress", False)
+    kw.setdefault("report", False)
+    kw.setdefault("frame_fn", dummy_fn)
+    kw.setdefault("calibrate_fn", find_cal)
+    return run_batch(inputs, out, **kw)
+
+
+@pytest.fixture(scope="module")
+def media(tmp_path_factory):
+    d = tmp_path_factory.mktemp("media")
+    frames = make_frames(N)
+    write_video(d / "v.avi", frames, codec="mjpeg", pix_fmt="yuvj420p",
+                options={"qscale": "2"}, corrupt={5})
+    write_video(d / "ok.mkv", frames)
+    write_folder(d / "imgs", frames)
+    (d / "imgs" / "frame7.png").write_bytes(b"not an image")
+    return d, frames
+
+
+def test_rows_profiles_and_run_json(media, tmp_path):
+    d, frames = media
+    s = run([d / "ok.mkv", d / "imgs"], tmp_path / "out", options={"scale": 2.0}, fps=5.0)
+    df = read_frames_table(tmp_path / "out" / "frames.csv")
+    assert tuple(df.columns) == tables.FRAME_COLUMNS
+    assert len(df) == 2 * N and s.n_frames == 2 * N and s.n_processed == 2 * N
+    assert list(df["source"].unique()) == [str(d / "ok.mkv"), str(d / "imgs")]
+    assert list(df["frame"]) == list(range(N)) * 2
+    np.testing.assert_allclose(df["time_s"], np.tile(np.arange(N) / 5.0, 2))
+    good = df[df.status == "ok"]
+    assert (good["n_points"] == good["frame"]).all()          # each row has its own frame
+    for _, r in good.iterrows():
+        assert r.h_m_cm == pytest.approx(frames[r.frame].mean() * 2.0, rel=1e-12)
+    assert df.loc[df.status == "ok", "px_per_cm"].eq(2.0).all()
+    assert df["angle_deg"].isna().all() and df["u_cm_s"].isna().all()   # missing -> NaN
+    bad = df[df.status == "failed"]
+    assert list(bad["frame"]) == [7] and "decode" in bad["error"].iloc[0]
+    assert s.counts == {"ok": 2 * N - 1, "failed": 1} and not s.all_ok
+    prof = pd.read_csv(tmp_path / "out" / "profiles.csv")
+    assert tuple(prof.columns) == tables.PROFILE_COLUMNS
+    assert len(prof) == (2 * N - 1) * W                        # W < 200: not decimated
+    p3 = prof[(prof.source == str(d / "imgs")) & (prof.frame == 3)]
+    np.testing.assert_allclose(p3.h_cm, frames[3].mean(axis=0), rtol=1e-12)
+    np.testing.assert_allclose(p3.h_fit_cm, 2 * frames[3].mean(axis=0), rtol=1e-12)
+    info = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert info["counts"] == {"ok": 2 * N - 1, "failed": 1}
+    assert info["options"] == {"scale": 2.0} and info["selection"]["fps"] == 5.0
+    assert set(info["calibration"]) == {str(d / "ok.mkv"), str(d / "imgs")}
+    assert info["calibration"][str(d / "imgs")]["px_per_cm"] == 2.0
+    assert info["pilevision_version"] and info["timings"]["wall_s"] > 0
+
+
+def test_corrupt_video_frame_and_failing_fit_are_failed_rows(media, tmp_path):
+    d, _ = media
+    s = run(d / "v.avi", tmp_path / "o", options={"fail_at": (9,)})
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    assert list(df["frame"]) == list(range(N))
+    assert list(df.loc[df.status == "failed", "frame"]) == [5, 9]
+    assert "frame 5" in df.loc[5, "error"] and "on purpose at 9" in df.loc[9, "error"]
+    assert df.loc[df.status == "failed", "h_m_cm"].isna().all()
+    assert s.n_failed == 2
+
+
+def test_calibration_on_first_frame_where_found_and_moved_cell(media, tmp_path, caplog):
+    d, _ = media
+    s = run(d / "ok.mkv", tmp_path / "o", calibrate_fn=find_cal_late, recheck_every=2)
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    assert list(df.loc[df.status == "failed", "frame"]) == [0, 1]
+    assert df.loc[0, "error"].startswith("calibration: ValueError: no cell here")
+    # rechecks at every 2nd processed frame (frames 3, 5, 7, ...): moved from frame 6 on
+    assert [f for _, f, _ in s.cell_moved] == [7, 9, 11]
+    assert all(abs(shift - 5.0) < 1e-9 for *_, shift in s.cell_moved)
+    assert "moved by 5.0 px" in caplog.text
+    # a given calibration is used as is; calibrate_fn=False: frame_fn gets None
+    s = run(d / "ok.mkv", tmp_path / "o2", calibration=Cal((), 3.0), calibrate_fn=False)
+    assert read_frames_table(tmp_path / "o2" / "frames.csv")["px_per_cm"].eq(3.0).all()
+
+
+def test_flat_rows_and_decimated_profiles():
+    rows = process_frame({"source": "s", "frame": 3, "time_s": 0.3, "calibration": None,
+                          "image": make_frames(5)[2]}, flat_fn, None, {})
+    assert rows["row"]["n_points"] == 2 and rows["profile"] is None
+    assert rows["row"]["frame"] == 3 and rows["row"]["status"] == "ok"
+    prof = np.column_stack([np.arange(1000.0)] * 3)
+    dec = decimate_profile(prof)
+    assert len(dec) == 200 and dec[0, 0] == 0 and dec[-1, 0] == 999
+    assert np.all(np.diff(dec[:, 0]) > 0)
+    assert decimate_profile({"x_cm": [0, 1], "h_cm": [2, 3]}).shape == (2, 3)
+    with pytest.raises(ValueError, match="profile"):
+        decimate_profile(np.zeros((4, 2)))
+
+
+def test_out_dir_refused_unless_force_or_resume(media, tmp_path):
+    d, _ = media
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "something").write_text("x")
+    with pytest.raises(PilevisionError, match="not empty"):
+        run(d / "ok.mkv", out)
+    assert run(d / "ok.mkv", out, force=True).n_frames == N
+    with pytest.raises(ValueError, match="executor"):
+        run(d / "ok.mkv", out, force=True, executor="threads")
+    with pytest.raises(ValueError, match="workers"):
+        run(d / "ok.mkv", out, force=True, executor="processes", workers=0)
+
+
+def test_interrupted_then_resumed_equals_one_run(media, tmp_path):
+    d, _ = media
+    inputs = [d / "v.avi", d / "imgs"]
+    run(inputs, tmp_path / "ref")
+    ref = (tmp_path / "ref" / "frames.csv").read_text()
+    with pytest.raises(KeyboardInterrupt):
+        run(inputs, tmp_path / "o", frame_fn=interrupt_at_4)
+    partial = read_frames_table(tmp_path / "o" / "frames.csv")
+    assert list(partial["frame"]) == [0, 1, 2, 3]               # flushed before the kill
+    s = run(inputs, tmp_path / "o", resume=True)
+    assert s.n_skipped == 4 and s.n_processed == 2 * N - 4
+    assert (tmp_path / "o" / "frames.csv").read_text() == ref
+    assert ((tmp_path / "o" / "profiles.csv").read_text()
+            == (tmp_path / "ref" / "profiles.csv").read_text())
+
+
+def test_torn_last_line_is_dropped_on_resume(media, tmp_path):
+    d, _ = media
+    run(d / "imgs", tmp_path / "ref", calibrate_fn=find_cal_late)
+    ref = (tmp_path / "ref" / "frames.csv").read_text()
+    out = tmp_path / "o"
+    out.mkdir()
+    lines = ref.splitlines(keepends=True)
+    # header + 6 rows, then half of the 7th row as a killed writer leaves it
+    (out / "frames.csv").write_text("".join(lines[:7]) + lines[7][: len(lines[7]) // 2])
+    s = run(d / "imgs", out, resume=True, calibrate_fn=find_cal_late)
+    assert s.n_skipped == 6
+    assert (out / "frames.csv").read_text() == ref
+
+
+def test_hard_kill_of_the_process_then_resume(media, tmp_path):
+    d, _ = media
+    run(d / "ok.mkv", tmp_path / "ref")
+    script = textwrap.dedent(f"""
+        import os, sys
+        sys.path.insert(0, {str(tmp_path.parent)!r})
+        sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
+        from test_batch import dummy_fn, find_cal, bar_length
+        from pilevision.batch import run_batch
+        def killer(image, cal):
+            if bar_length(image) // 4 - 1 == 7:
+                os._exit(9)
+            return dummy_fn(image, cal)
+        run_batch({str(d / "ok.mkv")!r}, {str(tmp_path / "o")!r}, executor="serial",
+                  frame_fn=killer, calibrate_fn=find_cal, progress=False, report=False)
+    """)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
+    assert r.returncode == 9, r.stderr.decode()
+    assert len(read_frames_table(tmp_path / "o" / "frames.csv")) == 7
+    run(d / "ok.mkv", tmp_path / "o", resume=True)
+    for name in ("frames.csv", "profiles.csv"):
+        assert (tmp_path / "o" / name).read_text() == (tmp_path / "ref" / name).read_text()
+
+
+def test_executors_give_the_same_rows(media, tmp_path):
+    d, _ = media
+    inputs = [d / "v.avi", d / "imgs"]
+    kw = {"options": {"fail_at": (2,)}}
+    run(inputs, tmp_path / "serial", **kw)
+    s2 = run(inputs, tmp_path / "p2", executor="processes", workers=2, **kw)
+    s1 = run(inputs, tmp_path / "p1", executor="processes", workers=1, **kw)
+    sd = run(inputs, tmp_path / "dask", executor="dask", workers=2, **kw)
+    assert (s2.workers, s1.workers, sd.workers) == (2, 1, 2)
+    ref = (tmp_path / "serial" / "frames.csv").read_text()
+    assert ref.count("\n") == 2 * N + 1
+    for name in ("p2", "p1", "dask"):
+        assert (tmp_path / name / "frames.csv").read_text() == ref, name
+        assert ((tmp_path / name / "profiles.csv").read_text()
+                == (tmp_path / "serial" / "profiles.csv").read_text()), name

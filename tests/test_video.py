@@ -1,0 +1,213 @@
+"""Frame sources: videos read against the arrays they were written from and the same frames
+read as images; folders, globs, frame selection, times, corrupt and non-image frames."""
+
+from __future__ import annotations
+
+import os
+
+import av
+import cv2
+import numpy as np
+import pytest
+
+from pilevision.errors import ImageReadError
+from pilevision.video import expand_inputs, iter_frames, natural_key, read_grey
+
+H, W, N, RATE = 48, 64, 12, 10
+
+
+def make_frames(n: int = N) -> list[np.ndarray]:
+    """Smooth moving pattern (lossy codecs keep it well) with a frame-number bar."""
+    yy, xx = np.mgrid[0:H, 0:W]
+    frames = []
+    for i in range(n):
+        f = 128 + 60 * np.sin(xx / 9 + i / 3) * np.cos(yy / 7)
+        f[:4, : 4 * (i + 1)] = 250           # makes every frame distinct at the top
+        frames.append(np.clip(f, 0, 255).astype(np.uint8))
+    return frames
+
+
+def write_video(path, frames, codec="ffv1", pix_fmt="gray", rate=RATE, corrupt=(),
+                options=None) -> None:
+    """Encode grey arrays with PyAV; packets of the frames in ``corrupt`` are zeroed."""
+    with av.open(str(path), "w") as c:
+        s = c.add_stream(codec, rate=rate, options=options or {})
+        s.width, s.height, s.pix_fmt = W, H, pix_fmt
+        for i, f in enumerate(frames):
+            for p in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
+                if i in corrupt:
+                    q = av.Packet(bytes(p.size))
+                    q.pts, q.dts, q.time_base, q.stream = p.pts, p.dts, p.time_base, s
+                    p = q
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+
+
+def write_folder(folder, frames, pattern="frame{}.png") -> list[str]:
+    folder.mkdir(exist_ok=True)
+    paths = []
+    for i, f in enumerate(frames):
+        p = folder / pattern.format(i)
+        assert cv2.imwrite(str(p), f)
+        paths.append(str(p))
+    return paths
+
+
+def test_natural_key_orders_numbers_by_value():
+    names = ["frame10.png", "frame2.png", "frame1.png", "Frame3.png"]
+    assert sorted(names, key=natural_key) == ["frame1.png", "frame2.png", "Frame3.png",
+                                              "frame10.png"]
+
+
+def test_ffv1_video_equals_arrays_and_image_folder(tmp_path):
+    frames = make_frames()
+    write_video(tmp_path / "v.mkv", frames)
+    paths = write_folder(tmp_path / "imgs", frames)
+    video = list(iter_frames(tmp_path / "v.mkv"))
+    images = list(iter_frames(tmp_path / "imgs"))
+    assert [it.frame for it in video] == list(range(N))
+    assert [it.frame for it in images] == list(range(N))
+    for it, im, f, p in zip(video, images, frames, paths):
+        assert it.ok and im.ok and it.image.dtype == np.uint8 and it.image.shape == (H, W)
+        np.testing.assert_array_equal(it.image, f)          # FFV1 is lossless
+        np.testing.assert_array_equal(it.image, im.image)   # reader == image reader
+        np.testing.assert_array_equal(read_grey(p), f)
+        assert im.path == p
+    # container timestamps: 10 fps
+    np.testing.assert_allclose([it.time_s for it in video], np.arange(N) / RATE, atol=1e-9)
+    assert {it.source for it in video} == {str(tmp_path / "v.mkv")}
+
+
+@pytest.mark.parametrize("name, codec, pix_fmt, options, mean_tol, p99_tol", [
+    # lossy: mean and 99th-percentile error in grey levels; measured on this 64x48 pattern
+    # (the sharp frame-number bar rings in 8x8 DCT blocks): MJPEG/MPEG-4 ~3.4-4.5 mean,
+    # 15-28 p99; H.264 at crf 10 ~0.5 mean, 2 p99. A neighbouring frame is ~22 levels off.
+    ("v.avi", "mjpeg", "yuvj420p", {"qscale": "2"}, 5.0, 25),
+    ("v.mov", "mjpeg", "yuvj422p", {"qscale": "2"}, 5.0, 25),
+    ("v.mp4", "libx264", "yuv420p", {"crf": "10"}, 1.0, 4),
+    ("v.mkv", "mpeg4", "yuv420p", {"qscale": "2"}, 6.0, 40),
+])
+def test_lossy_video_matches_arrays_within_tolerance(tmp_path, name, codec, pix_fmt,
+                                                     options, mean_tol, p99_tol):
+    frames = make_frames()
+    write_video(tmp_path / name, frames, codec=codec, pix_fmt=pix_fmt, options=options)
+    items = list(iter_frames(tmp_path / name))
+    assert [it.frame for it in items] == list(range(N))
+    np.testing.assert_allclose([it.time_s for it in items], np.arange(N) / RATE, atol=1e-6)
+    for it, f in zip(items, frames):
+        d = np.abs(it.image.astype(float) - f)
+        assert d.mean() < mean_tol and np.percentile(d, 99) <= p99_tol, (it.frame, d.mean())
+        # the frame is the right one: much closer to its own array than to a neighbour's
+        other = frames[(it.frame + 3) % N]
+        assert d.mean() < np.abs(it.image.astype(float) - other).mean()
+
+
+def test_opencv_fallback_reads_same_frames(tmp_path):
+    frames = make_frames()
+    write_video(tmp_path / "v.avi", frames, codec="mjpeg", pix_fmt="yuvj420p",
+                options={"qscale": "2"})
+    src = expand_inputs(tmp_path / "v.avi")[0]
+    from pilevision.video import iter_source
+    a = list(iter_source(src, backend="pyav"))
+    b = list(iter_source(src, backend="opencv"))
+    assert [i.frame for i in a] == [i.frame for i in b] == list(range(N))
+    np.testing.assert_allclose([i.time_s for i in b], np.arange(N) / RATE, atol=1e-6)
+    for x, y in zip(a, b):
+        # OpenCV goes through BGR and back: at most a couple of grey levels apart
+        assert np.abs(x.image.astype(int) - y.image).max() <= 3
+
+
+def test_selection_and_fps(tmp_path):
+    frames = make_frames()
+    write_video(tmp_path / "v.mkv", frames)
+    write_folder(tmp_path / "imgs", frames)
+    for inp in (tmp_path / "v.mkv", tmp_path / "imgs"):
+        items = list(iter_frames(inp, start=2, stop=11, step=3))
+        assert [it.frame for it in items] == [2, 5, 8]
+        for it in items:
+            np.testing.assert_array_equal(it.image, frames[it.frame])
+        items = list(iter_frames(inp, fps=4.0, stop=3))
+        np.testing.assert_allclose([it.time_s for it in items], [0, 0.25, 0.5])
+    # an image folder without fps: time is the index
+    assert [it.time_s for it in iter_frames(tmp_path / "imgs", stop=3)] == [0.0, 1.0, 2.0]
+    with pytest.raises(ValueError, match="step"):
+        list(iter_frames(tmp_path / "imgs", step=0))
+    with pytest.raises(ValueError, match="fps"):
+        list(iter_frames(tmp_path / "imgs", fps=-1))
+
+
+def test_corrupt_frame_in_video_is_an_error_item_and_reading_goes_on(tmp_path):
+    frames = make_frames()
+    write_video(tmp_path / "v.avi", frames, codec="mjpeg", pix_fmt="yuvj420p",
+                options={"qscale": "2"}, corrupt={5})
+    items = list(iter_frames(tmp_path / "v.avi"))
+    assert [it.frame for it in items] == list(range(N))
+    assert [it.ok for it in items] == [i != 5 for i in range(N)]
+    assert "frame 5" in items[5].error and items[5].image is None
+    assert items[5].time_s == pytest.approx(0.5)
+    assert np.abs(items[6].image.astype(float) - frames[6]).mean() < 3
+
+
+def test_folder_natural_order_non_image_and_sidecars(tmp_path):
+    frames = make_frames(11)
+    folder = tmp_path / "imgs"
+    write_folder(folder, frames, pattern="f{}.png")          # f0 ... f10
+    (folder / "f3.png").write_text("this is not a png")      # corrupt frame 3
+    (folder / "f10.json").write_text("{}")                   # sidecar: not a frame
+    (folder / ".hidden.png").write_bytes(b"")
+    items = list(iter_frames(folder))
+    assert [os.path.basename(it.path) for it in items] == [f"f{i}.png" for i in range(11)]
+    assert [it.ok for it in items] == [i != 3 for i in range(11)]
+    assert "f3.png" in items[3].error
+    np.testing.assert_array_equal(items[10].image, frames[10])
+    lazy = list(iter_frames(folder, lazy=True))
+    assert all(it.image is None for it in lazy)
+    np.testing.assert_array_equal(lazy[10].load(), frames[10])
+    with pytest.raises(ImageReadError, match="f3.png"):
+        lazy[3].load()
+
+
+def test_sixteen_bit_images_keep_their_depth(tmp_path):
+    f = (np.arange(H * W, dtype=np.uint16).reshape(H, W) * 20)
+    folder = tmp_path / "d"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a1.png"), f)
+    (it,) = list(iter_frames(folder))
+    assert it.image.dtype == np.uint16
+    np.testing.assert_array_equal(it.image, f)
+
+
+def test_globs_several_inputs_and_loose_files(tmp_path):
+    frames = make_frames(4)
+    paths = write_folder(tmp_path / "imgs", frames)
+    write_video(tmp_path / "v.mkv", frames)
+    srcs = expand_inputs([str(tmp_path / "imgs" / "frame*.png"), tmp_path / "v.mkv"])
+    assert [(s.kind, len(s.paths)) for s in srcs] == [("images", 4), ("video", 1)]
+    # shell-expanded files in lexical order: one natural-order sequence per folder
+    srcs = expand_inputs(sorted(paths + [str(tmp_path / "v.mkv")]))
+    assert [s.kind for s in srcs] == ["images", "video"]
+    assert list(srcs[0].paths) == paths
+    items = list(iter_frames([tmp_path / "imgs", tmp_path / "v.mkv"]))
+    assert len(items) == 8 and [it.frame for it in items] == [0, 1, 2, 3] * 2
+    with pytest.raises(ImageReadError, match="nope"):
+        expand_inputs([tmp_path / "nope.mp4"])
+    with pytest.raises(ImageReadError, match="matches no files"):
+        expand_inputs([str(tmp_path / "*.tif")])
+    with pytest.raises(ValueError, match="inputs"):
+        expand_inputs([])
+
+
+def test_unopenable_video_is_one_error_item(tmp_path):
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(b"not a video at all" * 10)
+    items = list(iter_frames(bad))
+    assert len(items) == 1 and not items[0].ok and "bad.mp4" in items[0].error
+
+
+def test_streaming_decodes_lazily(tmp_path):
+    write_video(tmp_path / "v.mkv", make_frames())
+    it = iter_frames(tmp_path / "v.mkv")
+    first = next(it)
+    assert first.frame == 0
+    it.close()                  # a generator: nothing else was decoded or held
