@@ -1,0 +1,202 @@
+"""Tests of pilevision.report and ``pilevision report DIR`` on a synthetic run folder.
+
+The run folder is what the batch layer writes: frames.csv (truth law v^2/2 = c0 + g_eff
+max(H - H*, 0) with noise on v, a few failed rows), profiles.csv (BCRE curves, noisy
+measured heights) and run.json.
+"""
+
+import json
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pilevision.cli import main
+from pilevision.models import h_of_s
+from pilevision.report import FIGURE_NAMES, build_report, choose_stages
+from pilevision.tables import FRAME_COLUMNS, PROFILE_COLUMNS, V_VS_H_COLUMNS
+
+C0, G_EFF, H_STAR, SIGMA_V, GAMMA = 30.0, 4.0, 8.0, 0.15, 20.0
+FAILED = (4, 11)
+
+
+def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
+    """Write a synthetic batch-run folder; returns the frames DataFrame written."""
+    rng = np.random.default_rng(seed)
+    t = 2.0 + 0.8 * np.arange(n)
+    h_m = 1.0 + 0.85 * t
+    H = 21.0 - h_m
+    v = np.sqrt(2 * (C0 + G_EFF * np.maximum(H - H_STAR, 0))) + rng.normal(0, SIGMA_V, n)
+    x_p = np.full(n, 3.0)
+    t_r = np.tan(np.radians(39.0))
+    rows = []
+    for i in range(n):
+        failed = i in FAILED
+        r = {c: np.nan for c in FRAME_COLUMNS}
+        r.update(source="growth.mp4", frame=i, time_s=t[i], status="ok", error="")
+        if failed:
+            r.update(status="failed", error="SegmentationError: no pile found in frame")
+        else:
+            r.update(h_m_cm=h_m[i], x_peak_cm=x_p[i], x_p_fit_cm=x_p[i], angle_deg=39.0,
+                     angle_err_deg=0.2, tail_length_cm=1.0, tail_length_err_cm=0.1,
+                     a_cm=v[i] / GAMMA, v_cm_s=v[i], v_err_cm_s=SIGMA_V, H_cm=H[i],
+                     rms_residual_cm=0.02, n_points=400, has_tail=True, px_per_cm=40.0)
+        rows.append(r)
+    frames = pd.DataFrame(rows, columns=list(FRAME_COLUMNS))
+    frames.to_csv(folder / "frames.csv", index=False)
+    if profiles:
+        prof = []
+        x = np.arange(0.0, 45.0, 0.25)
+        for i in range(n):
+            if i in FAILED:
+                continue
+            s = x - x_p[i]
+            h_true = np.where(s >= 0, h_of_s(np.clip(s, 0, None), h_m=h_m[i], t_r=t_r,
+                                              a=v[i] / GAMMA), h_m[i])
+            h_meas = h_true + rng.normal(0, 0.03, x.size)
+            h_meas[h_true < 0.05] = np.nan
+            h_fit = np.where(s >= 0, h_true, np.nan)
+            prof.append(pd.DataFrame({"source": "growth.mp4", "frame": i, "x_cm": x,
+                                      "h_cm": h_meas, "h_fit_cm": h_fit}))
+        pd.concat(prof).to_csv(folder / "profiles.csv", index=False)
+    if run_json:
+        (folder / "run.json").write_text(json.dumps({
+            "options": {"model": "bcre", "gamma": GAMMA, "workers": 2},
+            "inputs": ["growth.mp4"],
+            "calibration": {"px_per_cm": 40.0},
+            "version": "0.1.0",
+            "counts": {"ok": n - len(FAILED), "failed": len(FAILED)},
+            "timings": {"total_s": 12.5},
+        }))
+    return frames
+
+
+@pytest.fixture
+def run_dir(tmp_path):
+    make_run(tmp_path)
+    return tmp_path
+
+
+def test_build_report_writes_every_file_with_the_right_columns(run_dir):
+    before = pd.read_csv(run_dir / "frames.csv", dtype=str, keep_default_na=False)
+    summary = build_report(run_dir)
+    for name in ("v_vs_H.csv", "summary.json", "report.html"):
+        assert (run_dir / name).is_file(), name
+    for name in FIGURE_NAMES.values():
+        assert (run_dir / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    tab = pd.read_csv(run_dir / "v_vs_H.csv")
+    assert tuple(tab.columns) == V_VS_H_COLUMNS
+    assert len(tab) == 24 - len(FAILED) and not tab["frame"].isin(FAILED).any()
+    # frames.csv: same columns and rows, u filled for ok rows, every other cell unchanged
+    after = pd.read_csv(run_dir / "frames.csv", dtype=str, keep_default_na=False)
+    assert tuple(after.columns) == FRAME_COLUMNS and len(after) == len(before)
+    others = [c for c in FRAME_COLUMNS if c not in ("u_cm_s", "u_over_v")]
+    pd.testing.assert_frame_equal(after[others], before[others])
+    u = pd.to_numeric(after["u_cm_s"], errors="coerce")
+    ok = after["status"] == "ok"
+    assert u[ok].notna().all() and u[~ok].isna().all()
+    # the pile grows at 0.85 cm/s at a fixed peak x: the flank advances at ~0.85/tan 39
+    assert 0.9 < u[ok].median() < 1.3
+    # summary: fit within tolerance of the truth, run.json merged, counts by status
+    on_disk = json.loads((run_dir / "summary.json").read_text())
+    assert on_disk == summary
+    ef = summary["energy_fit"]
+    assert ef["success"] and ef["levels_off"] and ef["model"] == "hinge"
+    assert abs(ef["slope_cm_s2"] - G_EFF) < 4 * ef["slope_err_cm_s2"]
+    assert abs(ef["H_star_cm"] - H_STAR) < 1.0
+    assert summary["frame_counts"]["by_status"] == {"ok": 22, "failed": 2}
+    assert summary["options"]["gamma"] == GAMMA and summary["timings"]["total_s"] == 12.5
+    assert summary["inputs"] == ["growth.mp4"] and "pilevision_version" in summary
+
+
+def test_second_build_leaves_frames_csv_alone(run_dir):
+    build_report(run_dir)
+    first = (run_dir / "frames.csv").read_bytes()
+    mtime = (run_dir / "frames.csv").stat().st_mtime_ns
+    build_report(run_dir)
+    assert (run_dir / "frames.csv").read_bytes() == first
+    assert (run_dir / "frames.csv").stat().st_mtime_ns == mtime
+    assert not list(run_dir.glob(".*.tmp"))            # no temporary files left behind
+
+
+def test_html_is_self_contained(run_dir):
+    build_report(run_dir)
+    page = (run_dir / "report.html").read_text(encoding="utf-8")
+    srcs = re.findall(r'src="([^"]*)"', page)
+    assert len(srcs) == len(FIGURE_NAMES)
+    assert all(s.startswith("data:image/png;base64,") for s in srcs)
+    assert not re.search(r"<(script|link|iframe)\b", page, re.I)
+    text = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", page)
+    assert not re.search(r"(https?:|file:)?//[a-z]", text, re.I)
+    assert not re.search(r"url\(", text, re.I)
+    assert "<table>" in page and "Failed frames" in page
+    assert "SegmentationError: no pile found in frame" in page
+
+
+def test_missing_profiles_and_run_json_are_tolerated(tmp_path):
+    make_run(tmp_path, profiles=False, run_json=False)
+    summary = build_report(tmp_path)
+    assert summary["energy_fit"]["success"]
+    assert summary["figure_stages"] == []
+    assert (tmp_path / "figures" / FIGURE_NAMES["profiles"]).is_file()  # says "no profiles"
+    assert not (tmp_path / "figures" / FIGURE_NAMES["contours"]).exists()
+    page = (tmp_path / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(FIGURE_NAMES) - 1
+
+
+def test_all_failed_frames_still_give_a_report(tmp_path):
+    frames = make_run(tmp_path, profiles=False)
+    frames["status"] = "failed"
+    frames.to_csv(tmp_path / "frames.csv", index=False)
+    summary = build_report(tmp_path)
+    assert not summary["energy_fit"]["success"]
+    assert "at least 3" in summary["energy_fit"]["message"]
+    assert (tmp_path / "report.html").is_file()
+
+
+def test_choose_stages_spans_the_growth(run_dir):
+    frames = pd.read_csv(run_dir / "frames.csv")
+    prof = pd.read_csv(run_dir / "profiles.csv")
+    st = choose_stages(frames, prof, 5)
+    assert len(st) == 5 and st[0] == ("growth.mp4", 0) and st[-1] == ("growth.mp4", 23)
+    assert not {f for _, f in st} & set(FAILED)
+
+
+# ------------------------------------------------------------------ command line
+
+def test_cli_report_rebuilds(run_dir, capsys):
+    assert main(["report", str(run_dir), "-q"]) == 0
+    assert (run_dir / "report.html").is_file()
+    (run_dir / "report.html").unlink()
+    assert main(["report", str(run_dir), "--stages", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "report.html" in out and "slope" in out
+    assert len(json.loads((run_dir / "summary.json").read_text())["figure_stages"]) == 3
+
+
+def test_cli_missing_frames_csv_is_one_line_naming_the_folder(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(tmp_path) in err and "frames.csv" in err
+    assert main(["report", str(tmp_path / "nope")]) == 1
+    assert "nope" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("content", ["", "a,b\n1,2\n", "frame,time_s\n\"unclosed,1\n"])
+def test_cli_malformed_frames_csv(tmp_path, capsys, content):
+    (tmp_path / "frames.csv").write_text(content)
+    assert main(["report", str(tmp_path)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "frames.csv" in err and "Traceback" not in err
+
+
+def test_cli_usage_errors_exit_2(run_dir, capsys):
+    assert main(["report"]) == 2
+    assert main(["report", str(run_dir), "--stages", "-1"]) == 2
+    assert main(["report", str(run_dir), "--u-window", "1"]) == 2
+    capsys.readouterr()
+
+
+def test_profiles_csv_columns_are_the_shared_set(run_dir):
+    assert tuple(pd.read_csv(run_dir / "profiles.csv").columns) == PROFILE_COLUMNS
