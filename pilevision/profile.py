@@ -1,0 +1,342 @@
+"""The pile's surface profile h(x) in cell-plane centimetres, located to sub-pixel precision.
+
+Pixel convention (the one place it is stated for this stage, as in
+``docs/architecture.md``): image arrays are ``(rows, cols[, 3])``; the centre of pixel
+(row i, col j) is at ``(u=j, v=i)``, ``v`` grows downwards. Cell-plane ``x_cm`` runs from
+the inner left wall to the right, ``h_cm`` up from the inner floor; pixels are mapped to cm
+through the calibration's homography (points are mapped, the frame is never warped).
+
+Method: :mod:`pilevision.segment` gives a coarse surface per ~1 mm working column and the
+columns the stream hides. For every full-resolution column of the cell, a short vertical
+band of pixels around the coarse surface is taken, converted to linear light (the camera's
+tone curve undone, ``response``), and the surface placed at the sub-pixel 50 % crossing
+between the local backlight level (top of the band) and the local pile level (bottom of the
+band), both smoothed along the surface over a few columns. Because the optics blur in
+linear light symmetrically about the edge, this crossing is the true edge. Columns with no
+clean step, a grain hanging just above the surface, or hidden by the stream are marked
+invalid (``h_cm`` NaN), never guessed.
+
+The peak (x_p, h_m) is the intersection of straight lines fitted to the two flanks within
+1.5 cm of the apex, which is robust to the stream landing on the peak; the *away* flank is
+the longer one (running away from the pour point), its *foot* the first point where the
+surface meets the floor within the noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pandas as pd
+from scipy.ndimage import median_filter
+
+from .calibrate import Calibration
+from .errors import SegmentationError
+from .imageio import _LUMA, _lut
+from .response import _check, decode
+from .segment import Segmentation, _segment_working, working_crop, working_step
+
+__all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
+
+FLAG_NO_PILE = "no pile found: the cell looks empty"
+FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
+FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
+FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
+FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """Surface profile of a pile (see the module notes for the conventions).
+
+    Attributes
+    ----------
+    x_cm, h_cm : ndarray (n,)
+        Surface points, x increasing; ``h_cm`` NaN where not measured.
+    quality : ndarray (n,)
+        Edge contrast ``(backlight - pile) / backlight``; 0 where invalid.
+    valid : ndarray of bool (n,)
+    x_peak_cm, h_m_cm : float
+        Peak position and height (NaN without a pile).
+    away : int
+        +1 when the flank running away from the pour point goes to increasing x, else -1.
+    foot_x_cm : float
+        Where the away flank meets the floor within the noise; NaN if it does not in the
+        cell (then a "tail cut off" flag is set).
+    noise_cm : float
+        Estimated per-point noise of ``h_cm``.
+    flags : tuple of str
+    calibration : Calibration
+    u_px, v_px : ndarray (n,)
+        Image position of each point (v NaN where invalid).
+    """
+
+    x_cm: np.ndarray
+    h_cm: np.ndarray
+    quality: np.ndarray
+    valid: np.ndarray
+    x_peak_cm: float
+    h_m_cm: float
+    away: int
+    foot_x_cm: float
+    noise_cm: float
+    flags: tuple
+    calibration: Calibration
+    u_px: np.ndarray | None = None
+    v_px: np.ndarray | None = None
+
+    @property
+    def x_p_cm(self) -> float:
+        """Alias of :attr:`x_peak_cm`."""
+        return self.x_peak_cm
+
+    def flank(self, which: str = "away"):
+        """Valid points ``(x_cm, h_cm)`` of one flank, ordered from the peak outward."""
+        if which not in ("away", "toward"):
+            raise ValueError(f"which must be 'away' or 'toward', got {which!r}")
+        if not math.isfinite(self.x_peak_cm):
+            return np.empty(0), np.empty(0)
+        d = self.away if which == "away" else -self.away
+        sel = self.valid & (d * (self.x_cm - self.x_peak_cm) > 0)
+        x, h = self.x_cm[sel], self.h_cm[sel]
+        order = np.argsort(d * (x - self.x_peak_cm))
+        return x[order], h[order]
+
+    def to_frame(self) -> pd.DataFrame:
+        """DataFrame with columns ``x_cm, h_cm, quality, valid``."""
+        return pd.DataFrame({"x_cm": self.x_cm, "h_cm": self.h_cm, "quality": self.quality,
+                             "valid": self.valid})
+
+
+def _linearise(raw, response):
+    """Camera values (any shape, trailing 3 = colour) -> float32 linear grey."""
+    colour = raw.ndim >= 2 and raw.shape[-1] == 3 and raw.dtype != np.float64 \
+        and raw.ndim == 3
+    if raw.dtype == np.uint8:
+        lin = _lut(response, 8)[raw]
+    elif raw.dtype == np.uint16:
+        lin = _lut(response, 16)[raw]
+    else:
+        lin = decode(raw, response)
+    if colour:
+        lin = lin @ _LUMA
+    return lin.astype(np.float32, copy=False)
+
+
+def _working_image(crop, step, response):
+    """Reduce a raw crop by ``step`` (area average of camera values), then linear grey."""
+    c = np.ascontiguousarray(crop)
+    if c.dtype not in (np.uint8, np.uint16):
+        c = c.astype(np.float32)
+    h, w = c.shape[0] // step, c.shape[1] // step
+    small = cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA) if step > 1 else c
+    if small.ndim == 3:
+        if small.dtype == np.uint8 or small.dtype == np.uint16:
+            small = cv2.transform(small, _LUMA[None, :]).reshape(h, w).astype(small.dtype)
+        else:
+            small = small @ _LUMA
+    if small.dtype == np.uint8:
+        return cv2.LUT(small, _lut(response, 8))
+    return _linearise(small, response)
+
+
+def _trimmed_line(x, y):
+    keep = np.ones(x.size, bool)
+    m = c = math.nan
+    for _ in range(3):
+        if keep.sum() < 4:
+            return math.nan, math.nan
+        m, c = np.polyfit(x[keep], y[keep], 1)
+        r = y - (m * x + c)
+        s = max(1.4826 * np.median(np.abs(r[keep])), 1e-4)
+        keep = np.abs(r) < 3 * s
+    return m, c
+
+
+def _peak(x, h, valid, gap_cm, window_cm=1.5):
+    """Peak from the intersection of lines on both flanks; returns x_p, h_m, flags."""
+    xv, hv = x[valid], h[valid]
+    if xv.size < 3:
+        return math.nan, math.nan, ()
+    hs = median_filter(hv, size=5, mode="nearest")
+    x0 = float(xv[int(np.argmax(hs))])
+    # a hidden stretch next to the highest point: the peak is behind the stream
+    flags = ()
+    for _ in range(2):
+        left = (xv >= x0 - window_cm) & (xv < x0 - gap_cm)
+        right = (xv > x0 + gap_cm) & (xv <= x0 + window_cm)
+        if left.sum() < 6 or right.sum() < 6:
+            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
+        mL, cL = _trimmed_line(xv[left], hv[left])
+        mR, cR = _trimmed_line(xv[right], hv[right])
+        if not (mL > 0.05 and mR < -0.05):
+            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
+        xp = (cR - cL) / (mL - mR)
+        if abs(xp - x0) > window_cm / 2:
+            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
+        x0 = float(xp)
+    hm = float(mL * x0 + cL)
+    return x0, hm, flags
+
+
+def extract_profile(image, calibration: Calibration, *, response="linear", source=None,
+                    band_px=None, level_columns=9, min_contrast=0.3,
+                    segmentation_out: list | None = None) -> Profile:
+    """Surface profile of the pile in one image.
+
+    Parameters
+    ----------
+    image : ndarray
+        As read (uint8/uint16/float, grey ``(rows, cols)`` or RGB ``(rows, cols, 3)``),
+        camera values, not yet linearised.
+    calibration : Calibration
+        Must belong to images of this size.
+    response : {"linear", "srgb"} or float
+        The camera's tone curve, undone before the edge is located. Use "srgb" for
+        ordinary 8-bit JPEGs, "linear" for raw/scientific cameras.
+    source : str, optional
+        Name for messages.
+    band_px : int, optional
+        Half-height of the search band around the coarse surface (full-res px); default
+        ``1.5 * working step + 6``.
+    level_columns : int
+        Columns over which the pile and backlight levels are smoothed (median).
+    min_contrast : float
+        Smallest ``(backlight - pile) / backlight`` accepted for a point.
+    segmentation_out : list, optional
+        If given, the :class:`~pilevision.segment.Segmentation` is appended to it.
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    SegmentationError
+        When the cell is dark (no backlight to measure against).
+    CalibrationError
+        When the calibration does not fit the image.
+    """
+    _check(response)
+    img = np.asarray(image)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
+        raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {img.shape}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration, got {type(calibration).__name__}")
+    calibration.check_image(img.shape, source)
+    cal = calibration
+    step = working_step(cal)
+    u0, v0, u1, v1 = working_crop(cal, img.shape, step)
+    if u1 - u0 < 4 * step or v1 - v0 < 4 * step:
+        raise SegmentationError(f"cannot measure {source or 'the image'}: the cell is only "
+                                f"{u1 - u0}x{v1 - v0} px in the image")
+    small = _working_image(img[v0:v1, u0:u1], step, response)
+    seg = _segment_working(small, cal, (u0, v0), step, source)
+    if segmentation_out is not None:
+        segmentation_out.append(seg)
+    return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
+
+
+def _empty(cal, flags):
+    e = np.empty(0)
+    return Profile(e, e, e, np.empty(0, bool), math.nan, math.nan, 1, math.nan, math.nan,
+                   tuple(flags), cal, e, e)
+
+
+def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
+                  level_columns, min_contrast) -> Profile:
+    flags = list(seg.flags)
+    if FLAG_NO_PILE in flags:
+        return _empty(cal, flags)
+    rows, cols = img.shape[:2]
+    step = seg.step_px
+    u0, _ = seg.origin_px
+    good = np.isfinite(seg.surface_v_px)
+    if good.sum() < 2:
+        flags.append("no measurable surface column")
+        return _empty(cal, flags)
+    # full-resolution columns spanned by the interior's working columns
+    cu = seg.column_u_px
+    any_col = seg.interior.any(axis=0)
+    ua = int(math.ceil(cu[any_col].min() - step / 2 + 0.5))
+    ub = int(math.floor(cu[any_col].max() + step / 2 - 0.5))
+    u = np.arange(max(ua, 0), min(ub, cols - 1) + 1)
+    wcol = np.clip((u - u0) // step, 0, cu.size - 1)
+    obstructed = seg.obstructed[wcol] | ~any_col[wcol]
+    v_c = np.interp(u, cu[good], seg.surface_v_px[good])
+    w = int(band_px) if band_px else int(math.ceil(1.5 * step + 6))
+    offs = np.arange(-w, w + 1)
+    base = np.round(v_c).astype(int)
+    rr = np.clip(base[:, None] + offs[None, :], 0, rows - 1)
+    lin = _linearise(img[rr, u[:, None]], response)  # (n, 2w+1)
+    k = 4
+    b = lin[:, :k].mean(axis=1)
+    p = lin[:, -k:].mean(axis=1)
+    size = max(1, int(level_columns))
+    b_s = median_filter(b, size=size, mode="nearest")
+    p_s = median_filter(p, size=size, mode="nearest")
+    level = 0.5 * (b_s + p_s)
+    above = lin >= level[:, None]
+    down = above[:, :-1] & ~above[:, 1:]  # bright at i, dark at i+1
+    idx = np.arange(2 * w)
+    dist = np.where(down, np.abs(idx - w + 0.5), np.inf)
+    j = np.argmin(dist, axis=1)
+    n = u.size
+    ar = np.arange(n)
+    found = np.isfinite(dist[ar, j])
+    a0 = lin[ar, j]
+    a1 = lin[ar, j + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(a0 != a1, (a0 - level) / (a0 - a1), 0.5)
+    v_edge = base - w + j + np.clip(frac, 0, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        quality = np.where(b_s > 0, (b_s - p_s) / b_s, 0.0)
+    # a grain (or anything dark) hanging in the band above the edge spoils the crossing
+    clear = np.where(idx[None, :] < (j - 3)[:, None], ~above[:, :-1], False).any(axis=1)
+    valid = found & ~obstructed & (quality >= min_contrast) & ~clear
+    valid &= (j > 3) & (j < 2 * w - 4)
+    x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
+    edge_px = 3.0 / cal.px_per_cm_x
+    valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)
+    h = np.where(valid, h, np.nan)
+    quality = np.where(valid, quality, 0.0)
+    order = np.argsort(x, kind="stable")
+    x, h, quality, valid = x[order], h[order], quality[order], valid[order]
+    uo, vo = u[order].astype(float), np.where(valid, v_edge[order], np.nan)
+    if valid.sum() < 10:
+        flags.append("fewer than 10 surface points measured")
+
+    # noise from second differences of consecutive valid points
+    hv = h[valid]
+    noise = math.nan
+    if hv.size > 10:
+        d2 = hv[2:] - 2 * hv[1:-1] + hv[:-2]
+        noise = float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6))
+    # stream: hidden columns near the top; the gap to skip near the apex
+    gap = max(3.0 / cal.px_per_cm_x, 0.03)
+    x_p, h_m, pflags = _peak(x, h, valid, gap)
+    flags.extend(pflags)
+    if math.isfinite(x_p):
+        near = (np.abs(x - x_p) < 0.3) & ~valid
+        if near.sum() > 3:
+            flags.append(FLAG_PEAK_HIDDEN)
+    away = 1 if not math.isfinite(x_p) or x_p <= cal.cell_w_cm / 2 else -1
+    foot = math.nan
+    if math.isfinite(x_p):
+        thr = max(3 * (noise if math.isfinite(noise) else 0.0), 0.5 / cal.px_per_cm_h)
+        sel = valid & (away * (x - x_p) > 0)
+        xs, hs = x[sel], h[sel]
+        o = np.argsort(away * (xs - x_p))
+        xs, hs = xs[o], hs[o]
+        low = np.flatnonzero(hs <= thr)
+        if low.size:
+            foot = float(xs[low[0]])
+        elif xs.size:
+            flags.append(FLAG_TAIL_CUT if away > 0 else FLAG_TAIL_CUT_LEFT)
+    return Profile(x_cm=x, h_cm=h, quality=quality, valid=valid, x_peak_cm=float(x_p),
+                   h_m_cm=float(h_m), away=away, foot_x_cm=foot, noise_cm=noise,
+                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo)

@@ -1,0 +1,323 @@
+"""Pile segmentation: the dark pile resting on the floor of the backlit cell.
+
+Works on a reduced copy of the cell's bounding box (about 1 mm per working pixel, see
+:func:`working_step`), which is all the coarse mask needs; the sub-pixel surface is then
+located at full resolution by :mod:`pilevision.profile`.
+
+Steps:
+
+1. *Flatten the backlight*: a smooth tensor-product polynomial (degree 3 in u and in v) is
+   fitted to the bright pixels inside the cell (twice, the second time without the pixels
+   the first fit calls dark), and the image is divided by it, so that gradients and
+   vignetting do not move the threshold.
+2. *Threshold* the normalised image with Otsu's method over the cell interior.
+3. *Clean*: bright specks inside the dark region (glints, gaps between grains) are filled;
+   the dark components touching the floor are kept (pile, plus the stream joined to it).
+4. *Columns*: per working column the surface is the boundary above the lowest bright pixel;
+   columns whose space above the surface is mostly dark (the falling stream, a funnel
+   reaching into the cell) are *obstructed*. Airborne and stray grains are small dark specks
+   above the surface and are ignored; glare only brightens the backlight locally.
+5. The resting pile is the cell interior below that surface (interpolated across
+   obstructed columns).
+
+Pixel convention: the centre of full-resolution pixel (row i, col j) is at ``(u=j, v=i)``;
+working pixel ``(r, c)`` covers full-resolution rows ``v0 + r*step .. v0 + (r+1)*step - 1``,
+its centre at ``v = v0 + (r + 0.5) * step - 0.5`` (likewise for u).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .calibrate import Calibration
+from .errors import SegmentationError
+
+__all__ = ["Segmentation", "segment_pile", "working_step"]
+
+
+@dataclass(frozen=True, eq=False)
+class Segmentation:
+    """Result of :func:`segment_pile` (arrays at working resolution, see module notes).
+
+    Attributes
+    ----------
+    mask : ndarray of bool (rows_w, cols_w)
+        The resting pile.
+    interior : ndarray of bool (rows_w, cols_w)
+        Inside the cell.
+    backlight : ndarray of float32 (rows_w, cols_w)
+        Estimated empty-cell illumination (linear light).
+    normalised : ndarray of float32 (rows_w, cols_w)
+        Image divided by the backlight (1 = empty cell, ~0 = pile).
+    origin_px : (int, int)
+        Full-resolution ``(u0, v0)`` of working pixel (0, 0)'s top-left corner.
+    step_px : int
+        Working pixel size in full-resolution px.
+    column_u_px : ndarray (cols_w,)
+        Full-resolution u of each working column's centre.
+    surface_v_px : ndarray (cols_w,)
+        Coarse surface row (full-resolution v) per working column; NaN outside the cell or
+        where obstructed.
+    obstructed : ndarray of bool (cols_w,)
+        Columns where the stream (or the funnel) hides the surface.
+    threshold : float
+        Otsu threshold on the normalised image.
+    pile_level, backlight_level : float
+        Median linear intensity of the pile and of the lit background.
+    pile_fraction : float
+        Fraction of the cell interior covered by the resting pile.
+    flags : tuple of str
+        Findings, e.g. "no pile found: the cell looks empty".
+    """
+
+    mask: np.ndarray
+    interior: np.ndarray
+    backlight: np.ndarray
+    normalised: np.ndarray
+    origin_px: tuple
+    step_px: int
+    column_u_px: np.ndarray
+    surface_v_px: np.ndarray
+    obstructed: np.ndarray
+    threshold: float
+    pile_level: float
+    backlight_level: float
+    pile_fraction: float
+    flags: tuple = ()
+
+    @property
+    def has_pile(self) -> bool:
+        return self.pile_fraction > 0
+
+    def full_mask(self, image_shape) -> np.ndarray:
+        """The pile mask at full resolution, shape ``image_shape[:2]`` (nearest sampling)."""
+        rows, cols = int(image_shape[0]), int(image_shape[1])
+        out = np.zeros((rows, cols), bool)
+        u0, v0 = self.origin_px
+        s = self.step_px
+        big = np.repeat(np.repeat(self.mask, s, axis=0), s, axis=1)
+        r1, c1 = min(rows, v0 + big.shape[0]), min(cols, u0 + big.shape[1])
+        out[v0:r1, u0:c1] = big[:r1 - v0, :c1 - u0]
+        return out
+
+
+def working_step(calibration: Calibration) -> int:
+    """Working pixel size (full-resolution px): about 1 mm, at least 1."""
+    return max(1, int(round(calibration.px_per_cm / 10.0)))
+
+
+def _poly_basis(n, deg):
+    t = np.linspace(-1.0, 1.0, n)
+    return np.stack([t ** k for k in range(deg + 1)], axis=1)
+
+
+def _fit_backlight(img, use, deg=3, stride=2):
+    """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model."""
+    rows, cols = img.shape
+    By = _poly_basis(rows, deg)
+    Bx = _poly_basis(cols, deg)
+    rr = np.arange(0, rows, stride)
+    cc = np.arange(0, cols, stride)
+    sub_use = use[np.ix_(rr, cc)]
+    ri, ci = np.nonzero(sub_use)
+    if ri.size < (deg + 1) ** 2 * 4:
+        return None
+    y = img[rr[ri], cc[ci]].astype(np.float64)
+    A = (By[rr[ri], :, None] * Bx[cc[ci], None, :]).reshape(ri.size, -1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    C = coef.reshape(deg + 1, deg + 1)
+    return (By @ C @ Bx.T).astype(np.float32)
+
+
+def _otsu(values, lo=0.0, hi=1.5, nbins=256):
+    hist = np.bincount(np.clip(((values - lo) / (hi - lo) * (nbins - 1)).astype(np.int64),
+                               0, nbins - 1), minlength=nbins).astype(np.float64)
+    p = hist / max(hist.sum(), 1)
+    w0 = np.cumsum(p)
+    mu = np.cumsum(p * np.arange(nbins))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sb = (mu[-1] * w0 - mu) ** 2 / (w0 * (1 - w0))
+    sb = np.nan_to_num(sb, nan=0.0, posinf=0.0)
+    k = int(np.argmax(sb))
+    return lo + (k + 0.5) / (nbins - 1) * (hi - lo)
+
+
+def _interior_mask(cal, origin, step, shape):
+    u0, v0 = origin
+    c = cal.corners_px
+    pts = np.c_[(c[:, 0] - u0 + 0.5) / step - 0.5, (c[:, 1] - v0 + 0.5) / step - 0.5]
+    m = np.zeros(shape, np.uint8)
+    cv2.fillPoly(m, [np.round(pts * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+    return m.astype(bool)
+
+
+def _segment_working(small, calibration, origin, step, source=None) -> Segmentation:
+    """Segmentation of a working-resolution linear grey crop (see module notes)."""
+    rows, cols = small.shape
+    u0, v0 = origin
+    name = source or "the image"
+    interior = _interior_mask(calibration, origin, step, small.shape)
+    if interior.sum() < 50:
+        raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
+                                "image (fewer than 50 working pixels)")
+    inner = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    vals = small[inner]
+    top = float(np.percentile(vals, 95))
+    if top < 0.02:
+        raise SegmentationError(f"cannot segment {name}: the cell is dark (95th percentile "
+                                f"{top:.3f} of full scale): no backlight")
+    bl = _fit_backlight(small, inner & (small > 0.5 * top))
+    if bl is None:
+        raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
+                                "estimate the backlight")
+    bl = np.maximum(bl, 0.05 * top)
+    norm = small / bl
+    bl2 = _fit_backlight(small, inner & (norm > 0.7) & (norm < 1.3))
+    if bl2 is not None:
+        bl = np.maximum(bl2, 0.05 * top)
+        norm = small / bl
+    thr = float(np.clip(_otsu(norm[inner]), 0.2, 0.8))
+    dark = (norm < thr) & interior
+    flags = []
+
+    # fill bright specks inside dark regions (glints, gaps): bright blobs smaller than ~3 mm
+    bright = (~dark & interior).astype(np.uint8)
+    n, lab, st, _ = cv2.connectedComponentsWithStats(bright, connectivity=4)
+    speck = max(4, int(round((0.3 * calibration.px_per_cm / step) ** 2)))
+    small_ids = np.flatnonzero(st[:, cv2.CC_STAT_AREA] <= speck)
+    small_ids = small_ids[small_ids > 0]
+    if small_ids.size:
+        dark |= np.isin(lab, small_ids)
+
+    # per-column geometry of the cell: floor and top rows (working coordinates)
+    col_u = u0 + (np.arange(cols) + 0.5) * step - 0.5
+    rr = np.arange(rows)[:, None]
+    in_rows = interior
+    any_in = in_rows.any(axis=0)
+    floor_r = np.where(any_in, rows - 1 - np.argmax(in_rows[::-1], axis=0), -1)
+    top_r = np.where(any_in, np.argmax(in_rows, axis=0), rows)
+
+    # dark components touching the floor
+    n, lab, st, _ = cv2.connectedComponentsWithStats(dark.astype(np.uint8), connectivity=8)
+    cidx = np.flatnonzero(any_in)
+    floor_band = np.zeros_like(dark)
+    for d in (0, 1):
+        r = np.clip(floor_r[cidx] - d, 0, rows - 1)
+        floor_band[r, cidx] = True
+    ids = np.unique(lab[floor_band & dark])
+    ids = ids[ids > 0]
+    ids = ids[st[ids, cv2.CC_STAT_AREA] >= max(3, speck // 2)]
+    pile = np.isin(lab, ids) if ids.size else np.zeros_like(dark)
+
+    # lowest bright pixel of each column -> coarse surface
+    lit = interior & ~pile
+    lowest = np.where(lit, rr, -1).max(axis=0)
+    surf_r = lowest + 0.5  # boundary between the lowest lit pixel and the one below
+    # refine within the working grid: 50 % crossing of the normalised image
+    ok = (lowest >= 0) & (lowest + 1 < rows)
+    c_ok = np.flatnonzero(ok)
+    a = norm[lowest[c_ok], c_ok]
+    b = norm[np.minimum(lowest[c_ok] + 1, rows - 1), c_ok]
+    p_norm = min(0.3, float(np.median(norm[pile]))) if pile.any() else 0.1
+    level = 0.5 * (1.0 + p_norm)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fr = np.where(a > b, (a - level) / (a - b), 0.5)
+    surf_r[c_ok] = lowest[c_ok] + np.clip(fr, 0, 1)
+
+    # obstructed columns: the space above the surface is mostly dark (stream, funnel)
+    above = interior & (rr < lowest[None, :] - 1) & (rr > top_r[None, :] + 1)
+    n_above = above.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean_above = np.where(n_above > 0, (np.minimum(norm, 1.2) * above).sum(axis=0)
+                              / np.maximum(n_above, 1), np.nan)
+    dark_frac = np.where(n_above > 0, (dark & above).sum(axis=0) / np.maximum(n_above, 1),
+                         0.0)
+    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.25)
+                           | (np.nan_to_num(mean_above, nan=1.0) < 0.75))
+    # a surface at the very top of the cell with nothing lit above it is not measured
+    obstructed |= any_in & (lowest <= top_r)
+    if obstructed.any():
+        margin = max(1, int(math.ceil(0.15 * calibration.px_per_cm / step)))
+        k = np.ones(2 * margin + 1, np.uint8)
+        obstructed = np.convolve(obstructed.astype(np.uint8), k, mode="same") > 0
+        obstructed &= any_in
+
+    surface_v = np.where(any_in & ~obstructed & (lowest >= 0),
+                         v0 + (surf_r + 0.5) * step - 0.5, np.nan)
+    # resting pile = interior below the surface (interpolated across obstructed columns)
+    good = np.isfinite(surface_v)
+    if good.sum() >= 2:
+        sr_all = np.interp(np.arange(cols), np.flatnonzero(good), surf_r[good])
+    else:
+        sr_all = np.full(cols, float(rows))
+    rest = interior & (rr + 0.5 > sr_all[None, :]) & (pile | obstructed[None, :])
+    pile_fraction = float(rest.sum() / max(interior.sum(), 1))
+    floor_px = np.where(any_in, floor_r + 0.5, np.nan)
+    height_w = floor_px - sr_all
+    if not ids.size or pile_fraction < 0.002 or np.nanmax(np.where(good, height_w, 0)) < 1.5:
+        flags.append("no pile found: the cell looks empty")
+        rest = np.zeros_like(rest)
+        pile_fraction = 0.0
+    if obstructed.any():
+        flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
+                     "columns")
+    pile_level = float(np.median(small[rest])) if rest.any() else math.nan
+    backlight_level = float(np.median(small[inner & (norm > thr)])) \
+        if (inner & (norm > thr)).any() else math.nan
+    return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
+                        origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,
+                        surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
+                        pile_level=pile_level, backlight_level=backlight_level,
+                        pile_fraction=pile_fraction, flags=tuple(flags))
+
+
+def working_crop(calibration: Calibration, image_shape, step=None):
+    """Full-resolution crop ``(u0, v0, u1, v1)`` whose size is a multiple of ``step``."""
+    step = step or working_step(calibration)
+    u0, v0, u1, v1 = calibration.bbox_px(margin_px=2 * step, image_shape=image_shape)
+    u1 = u0 + (u1 - u0) // step * step
+    v1 = v0 + (v1 - v0) // step * step
+    return u0, v0, u1, v1
+
+
+def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
+                 source=None) -> Segmentation:
+    """Segment the resting pile in a linear-light grey image.
+
+    Parameters
+    ----------
+    grey_linear : ndarray (rows, cols), float
+        Linear light (see :func:`pilevision.imageio.to_linear`).
+    calibration : Calibration
+    step_px : int, optional
+        Working pixel size (full-resolution px); default :func:`working_step`.
+    source : str, optional
+        Name for messages.
+
+    Returns
+    -------
+    Segmentation
+
+    Raises
+    ------
+    SegmentationError
+        When the cell is dark (no backlight) or too small to segment.
+    """
+    img = np.asarray(grey_linear)
+    if img.ndim != 2:
+        raise ValueError(f"grey_linear must be a 2-D array, got shape {img.shape}")
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration, got {type(calibration).__name__}")
+    calibration.check_image(img.shape, source)
+    step = int(step_px) if step_px else working_step(calibration)
+    if step < 1:
+        raise ValueError(f"step_px must be >= 1, got {step_px!r}")
+    u0, v0, u1, v1 = working_crop(calibration, img.shape, step)
+    crop = np.ascontiguousarray(img[v0:v1, u0:u1], dtype=np.float32)
+    small = cv2.resize(crop, ((u1 - u0) // step, (v1 - v0) // step),
+                       interpolation=cv2.INTER_AREA) if step > 1 else crop
+    return _segment_working(small, calibration, (u0, v0), step, source)
