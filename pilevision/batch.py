@@ -18,19 +18,27 @@ already there; the final, sorted tables replace the working files atomically.
 
 from __future__ import annotations
 
-import csv
-import json
+import functools
 import logging
 import math
 import os
 import time
-from collections.abc import Callable, Iterable, Iterator
-from dataclasses import asdict, dataclass, field, is_dataclass
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import tables
+from ._batch_io import (
+    CsvAppender,
+    calibration_dict,
+    fmt_cell,
+    read_csv_rows,
+    read_frames_table,
+    write_csv_atomic,
+    write_json_atomic,
+)
 from ._version import __version__
 from .errors import PilevisionError
 from .video import FrameItem, Source, expand_inputs, iter_source
@@ -347,110 +355,6 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
 _EXECUTORS = {"serial": _run_serial, "processes": _run_processes, "dask": _run_dask}
 
 
-# --------------------------------------------------------------------------- sinks
-def _fmt(value) -> str:
-    """One CSV cell: None/NaN empty, floats with full precision (round-trip exact)."""
-    if value is None:
-        return ""
-    if isinstance(value, (bool, np.bool_)):
-        return "True" if value else "False"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        v = float(value)
-        return "" if math.isnan(v) else repr(v)
-    return str(value).replace("\r", " ").replace("\n", " ")
-
-
-class _CsvAppender:
-    """Append rows to a CSV file, flushed after every write (header when the file is new)."""
-
-    def __init__(self, path: Path, columns: tuple[str, ...]):
-        self.path, self.columns = path, columns
-        new = not path.exists() or path.stat().st_size == 0
-        self._fh = open(path, "a", newline="", encoding="utf-8")
-        self._w = csv.writer(self._fh, lineterminator="\n")
-        if new:
-            self._w.writerow(columns)
-            self._fh.flush()
-
-    def write(self, rows: Iterable) -> None:
-        self._w.writerows(rows)
-        self._fh.flush()
-
-    def close(self) -> None:
-        self._fh.close()
-
-
-def _read_csv(path: Path, columns: tuple[str, ...]) -> list[list[str]]:
-    """Rows of a working CSV, without a torn last line (a kill mid-write)."""
-    if not path.exists() or path.stat().st_size == 0:
-        return []
-    with open(path, newline="", encoding="utf-8") as fh:
-        text = fh.read()
-    if not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    rows = list(csv.reader(text.splitlines()))
-    if not rows:
-        return []
-    if tuple(rows[0]) != tuple(columns):
-        raise PilevisionError(f"{path}: columns differ from this version's "
-                              f"{path.name}; use --force to start again")
-    return [r for r in rows[1:] if len(r) == len(columns)]
-
-
-def _write_csv_atomic(path: Path, columns, rows) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh, lineterminator="\n")
-        w.writerow(columns)
-        w.writerows(rows)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
-
-
-def _jsonable(obj):
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, (tuple, set, frozenset)):
-        return list(obj)
-    if hasattr(obj, "to_dict"):
-        return obj.to_dict()
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return asdict(obj)
-    return repr(obj)
-
-
-def _calibration_dict(cal):
-    if cal is None:
-        return None
-    if hasattr(cal, "to_json"):
-        try:
-            return json.loads(cal.to_json())
-        except (TypeError, ValueError):
-            pass
-    return json.loads(json.dumps(cal, default=_jsonable))
-
-
-def read_frames_table(path: str | os.PathLike):
-    """``frames.csv`` as a DataFrame with the documented dtypes (source, status, error str)."""
-    import pandas as pd
-
-    return pd.read_csv(path, dtype={"source": str, "status": str, "error": str},
-                       keep_default_na=True)
-
-
 # --------------------------------------------------------------------------- run
 def _default_frame_fn():
     try:
@@ -461,13 +365,15 @@ def _default_frame_fn():
     return analyze_frame_row
 
 
-def _default_calibrate_fn():
+def _default_calibrate_fn(options: dict):
+    """``find_cell`` with the run's cell size and camera response (picklable partial)."""
     try:
         from .calibrate import find_cell
     except ImportError as exc:
         raise PilevisionError(f"no cell finder: pilevision.calibrate is not available "
                               f"({exc}); pass calibration= or calibrate_fn=") from None
-    return find_cell
+    kw = {k: options[k] for k in ("cell_size_cm", "response") if options.get(k) is not None}
+    return functools.partial(find_cell, **kw)
 
 
 def _expected_frames(src: Source, start, stop, step) -> int | None:
@@ -602,7 +508,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         need_cal = calibration is None
         if calibrate_fn is None and (need_cal or recheck_every):
             try:
-                calibrate_fn = _default_calibrate_fn()
+                calibrate_fn = _default_calibrate_fn(options)
             except PilevisionError:
                 if need_cal:
                     raise
@@ -612,19 +518,19 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
     done: set[tuple[str, int]] = set()
     if resume:
-        kept = [r for r in _read_csv(frames_path, tables.FRAME_COLUMNS)
+        kept = [r for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS)
                 if r[3] in _DONE_STATUSES]
         done = {(r[0], int(r[1])) for r in kept}
-        _write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
+        write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
         if profiles_path.exists():
-            prof = [r for r in _read_csv(profiles_path, tables.PROFILE_COLUMNS)
+            prof = [r for r in read_csv_rows(profiles_path, tables.PROFILE_COLUMNS)
                     if (r[0], int(r[1])) in done]
-            _write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
+            write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
     else:
         for path in (frames_path, profiles_path):
             path.unlink(missing_ok=True)
-    frames_sink = _CsvAppender(frames_path, tables.FRAME_COLUMNS)
-    profiles_sink: list = [_CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
+    frames_sink = CsvAppender(frames_path, tables.FRAME_COLUMNS)
+    profiles_sink: list = [CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
                            if profiles_path.exists() else None]
 
     # ---- progress
@@ -645,10 +551,11 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         row = res["row"]
         if res.get("profile") is not None and len(res["profile"]):
             if profiles_sink[0] is None:
-                profiles_sink[0] = _CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
-            profiles_sink[0].write([row["source"], row["frame"], _fmt(x), _fmt(h), _fmt(hf)]
-                                   for x, h, hf in res["profile"])
-        frames_sink.write([[_fmt(row[c]) for c in tables.FRAME_COLUMNS]])
+                profiles_sink[0] = CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
+            profiles_sink[0].write(
+                [row["source"], row["frame"], fmt_cell(x), fmt_cell(h), fmt_cell(hf)]
+                for x, h, hf in res["profile"])
+        frames_sink.write([[fmt_cell(row[c]) for c in tables.FRAME_COLUMNS]])
         if row["status"] == tables.STATUS_FAILED:
             log.warning("%s frame %d failed: %s", row["source"], row["frame"], row["error"])
         shift = res.get("shift_px", math.nan)
@@ -736,15 +643,15 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     def key(r):
         return (order.get(r[0], len(order)), r[0], int(r[1]))
 
-    rows = _read_csv(frames_path, tables.FRAME_COLUMNS)
+    rows = read_csv_rows(frames_path, tables.FRAME_COLUMNS)
     latest: dict = {}
     for r in rows:                  # a frame written twice (killed mid-resume): keep the last
         latest[(r[0], int(r[1]))] = r
     rows = sorted(latest.values(), key=key)
-    _write_csv_atomic(frames_path, tables.FRAME_COLUMNS, rows)
+    write_csv_atomic(frames_path, tables.FRAME_COLUMNS, rows)
     if profiles_path.exists():
-        prof = sorted(_read_csv(profiles_path, tables.PROFILE_COLUMNS), key=key)
-        _write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
+        prof = sorted(read_csv_rows(profiles_path, tables.PROFILE_COLUMNS), key=key)
+        write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r[3]] = counts.get(r[3], 0) + 1
@@ -765,8 +672,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         "executor": executor, "workers": n_workers, "scheduler": scheduler,
         "resume": bool(resume),
         "calibration_given": calibration is not None,
-        "calibration": ({"*": _calibration_dict(calibration)} if calibration is not None
-                        else {k: _calibration_dict(v) for k, v in calibrations.items()}),
+        "calibration": ({"*": calibration_dict(calibration)} if calibration is not None
+                        else {k: calibration_dict(v) for k, v in calibrations.items()}),
         "cell_moved": [{"source": s, "frame": f, "shift_px": d} for s, f, d in moved],
         "counts": counts,
         "n_frames": len(rows),
@@ -776,7 +683,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                     "decode_s": stats["decode_s"], "frame_s_total": stats["fn_s"],
                     "frame_s_mean": stats["fn_s"] / n if n else math.nan},
     }
-    _write_json_atomic(out / "run.json", run_info)
+    write_json_atomic(out / "run.json", run_info)
 
     built = False
     if report:

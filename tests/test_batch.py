@@ -247,3 +247,45 @@ def test_executors_give_the_same_rows(media, tmp_path):
         assert (tmp_path / name / "frames.csv").read_text() == ref, name
         assert ((tmp_path / name / "profiles.csv").read_text()
                 == (tmp_path / "serial" / "profiles.csv").read_text()), name
+
+
+def cli_fn(image, calibration, **options):
+    """For the command line: records what the options and calibration were."""
+    return {"n_points": bar_length(image) // 4 - 1, "px_per_cm": calibration.px_per_cm,
+            "a_cm": options["cell_size_cm"][0], "angle_deg": options["angle_deg"],
+            "error": options["model"]}
+
+
+def test_command_line(media, tmp_path, capsys):
+    from pilevision.calibrate import from_corners
+    from pilevision.cli import main
+
+    d, _ = media
+    corners = "0,0;63,0;63,47;0,47"
+    common = ["--executor", "serial", "--frame-fn", "test_batch:cli_fn", "--corners", corners,
+              "--cell-size", "40x20", "--angle", "33.5", "--model", "wedge", "-q"]
+    out = tmp_path / "o"
+    assert main(["batch", str(d / "ok.mkv"), "--out", str(out), "--no-report",
+                 "--stop", "6", *common]) == 0
+    df = read_frames_table(out / "frames.csv")
+    assert list(df["frame"]) == list(range(6)) and (df["n_points"] == df["frame"]).all()
+    cal = from_corners([[0, 0], [63, 0], [63, 47], [0, 47]], (40, 20))
+    assert df["px_per_cm"].eq(cal.px_per_cm).all() and df["a_cm"].eq(40).all()
+    assert df["angle_deg"].eq(33.5).all() and df["error"].eq("wedge").all()
+    info = json.loads((out / "run.json").read_text())
+    assert info["options"]["model"] == "wedge" and info["calibration_given"]
+    assert info["calibration"]["*"]["corners_px"][1] == [63.0, 0.0]
+    # a failed frame: exit 1; the non-empty folder is refused in one line; --force works
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--no-report", *common]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not empty" in err[0] and "--force" in err[0]
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--no-report", "--force",
+                 *common]) == 1
+    assert read_frames_table(out / "frames.csv").status.value_counts()["failed"] == 1
+    # usage errors: exit 2
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--step", "0"]) == 2
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--cell-size", "45"]) == 2
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--corners", "1,2;3"]) == 2
+    assert main(["batch", str(d / "imgs"), "--out", str(tmp_path / "n"), "--executor",
+                 "serial", "--scheduler", "tcp://x:1", "--frame-fn", "test_batch:cli_fn",
+                 "-q"]) == 2

@@ -1,0 +1,125 @@
+"""CSV and JSON sinks of the batch layer (private): appended, flushed, atomic finals.
+
+Cells are written so that they read back exactly: floats with ``repr`` (round-trip), None
+and NaN as empty cells, booleans as ``True``/``False``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PilevisionError
+
+__all__ = ["fmt_cell", "CsvAppender", "read_csv_rows", "write_csv_atomic", "write_json_atomic",
+           "calibration_dict", "read_frames_table"]
+
+
+def fmt_cell(value) -> str:
+    """One CSV cell: None/NaN empty, floats with full precision (round-trip exact)."""
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "True" if value else "False"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return "" if math.isnan(v) else repr(v)
+    return str(value).replace("\r", " ").replace("\n", " ")
+
+
+class CsvAppender:
+    """Append rows to a CSV file, flushed after every write (header when the file is new)."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]):
+        self.path, self.columns = path, columns
+        new = not path.exists() or path.stat().st_size == 0
+        self._fh = open(path, "a", newline="", encoding="utf-8")
+        self._w = csv.writer(self._fh, lineterminator="\n")
+        if new:
+            self._w.writerow(columns)
+            self._fh.flush()
+
+    def write(self, rows: Iterable) -> None:
+        self._w.writerows(rows)
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def read_csv_rows(path: Path, columns: tuple[str, ...]) -> list[list[str]]:
+    """Rows of a working CSV, without a torn last line (a kill mid-write)."""
+    if not path.exists() or path.stat().st_size == 0:
+        return []
+    with open(path, newline="", encoding="utf-8") as fh:
+        text = fh.read()
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.reader(text.splitlines()))
+    if not rows:
+        return []
+    if tuple(rows[0]) != tuple(columns):
+        raise PilevisionError(f"{path}: columns differ from this version's "
+                              f"{path.name}; use --force to start again")
+    return [r for r in rows[1:] if len(r) == len(columns)]
+
+
+def write_csv_atomic(path: Path, columns, rows) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(columns)
+        w.writerows(rows)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, (tuple, set, frozenset)):
+        return list(obj)
+    if hasattr(obj, "to_dict"):
+        return obj.to_dict()
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return asdict(obj)
+    return repr(obj)
+
+
+def calibration_dict(cal):
+    if cal is None:
+        return None
+    if hasattr(cal, "to_json"):
+        try:
+            return json.loads(cal.to_json())
+        except (TypeError, ValueError):
+            pass
+    return json.loads(json.dumps(cal, default=_jsonable))
+
+
+def read_frames_table(path: str | os.PathLike):
+    """``frames.csv`` as a DataFrame with the documented dtypes (source, status, error str)."""
+    import pandas as pd
+
+    return pd.read_csv(path, dtype={"source": str, "status": str, "error": str},
+                       keep_default_na=True)

@@ -1,0 +1,138 @@
+"""Command-line options shared by the per-frame commands (``fit``, ``batch``).
+
+``add_frame_options(parser)`` registers the fit options and the calibration options;
+``frame_options_from_args(args)`` turns them into the keyword arguments of
+``pilevision.pipeline.analyze_image`` (and of the batch layer's ``frame_fn``);
+``calibration_from_args(args)`` gives the calibration they ask for (a JSON file or four
+clicked corners), or None to find the cell automatically.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = [
+    "MODELS",
+    "FLANKS",
+    "add_frame_options",
+    "frame_options_from_args",
+    "calibration_from_args",
+    "parse_cell_size",
+    "parse_corners",
+    "parse_response",
+]
+
+MODELS = ("wedge", "alonso-herrmann", "bcre", "bcre-growth")
+FLANKS = ("away", "toward", "both")
+
+
+def parse_cell_size(text: str) -> tuple[float, float]:
+    """``"45x22"`` -> ``(45.0, 22.0)`` (width x height, cm)."""
+    try:
+        w, h = (float(v) for v in str(text).lower().replace("*", "x").split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"cell size must look like 45x22 (width x height in cm), got {text!r}") from None
+    if not (w > 0 and h > 0):
+        raise argparse.ArgumentTypeError(f"cell size must be positive, got {text!r}")
+    return w, h
+
+
+def parse_corners(text: str) -> tuple[tuple[float, float], ...]:
+    """``"x,y;x,y;x,y;x,y"`` (px, TL TR BR BL) -> four ``(u, v)`` pairs."""
+    try:
+        pts = tuple(tuple(float(v) for v in p.split(",")) for p in str(text).split(";"))
+        if len(pts) != 4 or any(len(p) != 2 for p in pts):
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"corners must be four x,y pairs separated by ';' (TL;TR;BR;BL in px), "
+            f"got {text!r}") from None
+    return pts
+
+
+def parse_response(text: str) -> str | float:
+    """``linear``, ``srgb`` or a number (a power-law gamma such as 2.2)."""
+    t = str(text).strip().lower()
+    if t in ("linear", "srgb"):
+        return t
+    try:
+        g = float(t)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"response must be linear, srgb or a gamma such as 2.2, got {text!r}") from None
+    if not g > 0:
+        raise argparse.ArgumentTypeError(f"response gamma must be positive, got {text!r}")
+    return g
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return v
+
+
+def add_frame_options(parser: argparse.ArgumentParser) -> None:
+    """Register the per-frame fit and calibration options on ``parser``."""
+    g = parser.add_argument_group("fit options (as for pilevision fit)")
+    g.add_argument("--material", metavar="NAME",
+                   help="material preset from the paper's Table 1 (angle, gamma ...)")
+    g.add_argument("--gamma", type=_positive, metavar="PER_S",
+                   help="exchange rate gamma in 1/s (overrides the material's)")
+    g.add_argument("--angle", type=float, dest="angle_deg", metavar="DEG",
+                   help="fix the repose angle in degrees (default: fitted)")
+    g.add_argument("--model", choices=MODELS, default="bcre", help="profile model")
+    g.add_argument("--flank", choices=FLANKS, default="away",
+                   help="which flank to fit (relative to the pour point)")
+    g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",
+                   help="height of the funnel outlet above the cell floor (cm), for H")
+    g.add_argument("--response", type=parse_response, default="linear",
+                   metavar="{linear,srgb,GAMMA}", help="camera tone curve to undo")
+    c = parser.add_argument_group("calibration")
+    c.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0),
+                   dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
+    c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
+                   help="inner cell corners in px, TL;TR;BR;BL (default: found)")
+    c.add_argument("--calibration", metavar="FILE.json",
+                   help="a saved calibration (pilevision calibrate) for every frame")
+
+
+def frame_options_from_args(args: argparse.Namespace) -> dict:
+    """The keyword arguments of ``analyze_image`` (minus image and calibration)."""
+    return {
+        "material": args.material,
+        "gamma": args.gamma,
+        "angle_deg": args.angle_deg,
+        "model": args.model,
+        "flank": args.flank,
+        "funnel_outlet_cm": args.funnel_outlet_cm,
+        "response": args.response,
+        "cell_size_cm": tuple(args.cell_size_cm),
+    }
+
+
+def calibration_from_args(args: argparse.Namespace):
+    """The calibration from ``--calibration`` or ``--corners``; None: find the cell.
+
+    Raises
+    ------
+    CalibrationError
+        The file cannot be read as a calibration.
+    ValueError
+        Both options given, or corners that do not make a convex TL, TR, BR, BL quadrangle.
+    """
+    path = getattr(args, "calibration", None)
+    corners = getattr(args, "corners", None)
+    if path and corners:
+        raise ValueError("--calibration and --corners: give one of them, not both")
+    if path:
+        from .calibrate import Calibration
+        return Calibration.from_json(path)
+    if corners:
+        from .calibrate import from_corners
+        return from_corners(corners, tuple(args.cell_size_cm))
+    return None
