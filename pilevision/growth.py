@@ -83,13 +83,31 @@ def _directions(frames_df: pd.DataFrame, direction) -> np.ndarray:
     return np.full(len(frames_df), float(direction))
 
 
+def _flank_arrays(frames_df: pd.DataFrame, direction):
+    """(ok-and-finite mask, direction, x_p, h_m, t_r, a) as float arrays."""
+    d = _directions(frames_df, direction)
+    x_p = _num(frames_df, "x_p_fit_cm")
+    h_m = _num(frames_df, "h_m_cm")
+    ang = _num(frames_df, "angle_deg")
+    a = np.nan_to_num(_num(frames_df, "a_cm"), nan=0.0)
+    good = (ok_mask(frames_df) & np.isfinite(x_p) & np.isfinite(h_m) & (h_m > 0)
+            & np.isfinite(ang) & (ang > 0) & (ang < 90) & (a >= 0))
+    t_r = np.where(good, np.tan(np.radians(np.where(good, ang, 45.0))), np.nan)
+    return good, d, x_p, h_m, t_r, a
+
+
+def _x_at(h_ref, x_p, h_m, t_r, a, d):
+    """x of the fitted curve at height h_ref (arrays of equal shape, all valid)."""
+    return x_p + d * ((h_m - h_ref) / t_r + (a / t_r) * np.log(h_m / h_ref))
+
+
 def front_position(frames_df: pd.DataFrame, h_ref_cm, *, direction="auto") -> np.ndarray:
     """x (cm) where each frame's fitted away-flank curve has height ``h_ref_cm``.
 
     Parameters
     ----------
     frames_df : DataFrame
-        Frames table with ``x_p_fit_cm``, ``h_m_cm``, ``angle_deg``, ``a_cm``.
+        Frames table with ``status``, ``x_p_fit_cm``, ``h_m_cm``, ``angle_deg``, ``a_cm``.
     h_ref_cm : float or array of shape (n_rows,)
         Reference height(s) in cm, > 0.
     direction : {+1, -1, "auto"}
@@ -102,20 +120,11 @@ def front_position(frames_df: pd.DataFrame, h_ref_cm, *, direction="auto") -> np
         NaN for failed rows and where the fitted curve is undefined. ``a_cm`` NaN is taken
         as 0 (the wedge has no tail).
     """
-    d = _directions(frames_df, direction)
-    x_p = _num(frames_df, "x_p_fit_cm")
-    h_m = _num(frames_df, "h_m_cm")
-    ang = _num(frames_df, "angle_deg")
-    a = np.nan_to_num(_num(frames_df, "a_cm"), nan=0.0)
+    good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
     h_ref = np.broadcast_to(np.asarray(h_ref_cm, dtype=float), x_p.shape)
-    good = (ok_mask(frames_df) & np.isfinite(x_p) & np.isfinite(h_m) & (h_m > 0)
-            & np.isfinite(ang) & (ang > 0) & (ang < 90) & np.isfinite(h_ref) & (h_ref > 0)
-            & (a >= 0))
+    good = good & np.isfinite(h_ref) & (h_ref > 0)
     out = np.full(len(frames_df), np.nan)
-    t_r = np.tan(np.radians(ang[good]))
-    hm, hr, aa = h_m[good], h_ref[good], a[good]
-    s = (hm - hr) / t_r + (aa / t_r) * np.log(hm / hr)
-    out[good] = x_p[good] + d[good] * s
+    out[good] = _x_at(h_ref[good], x_p[good], h_m[good], t_r[good], a[good], d[good])
     return out
 
 
@@ -131,13 +140,13 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
         ``angle_deg``, ``a_cm``). Rows may be in any order; several sources are handled
         separately.
     window : int
-        Number of ok frames (odd; >= 2) in the local linear regression of the front
-        position against time, centred on each frame (shifted inwards at the ends).
+        Number of ok frames (>= 2) in the local linear regression of the front position
+        against time, centred on each frame (shifted inwards at the ends of a run).
     min_frames : int
-        Fewest ok frames with a front position needed in a window; fewer gives NaN.
+        Fewest ok frames needed in a window; fewer gives NaN.
     h_ref_cm : float, optional
         Fixed reference height (cm). Default: ``h_ref_fraction`` times the lowest peak
-        height in each window, so the reference height stays on every curve of the window.
+        height in each window, so the reference height lies on every curve of the window.
     h_ref_fraction : float
         See ``h_ref_cm``; in (0, 1].
     direction : {+1, -1, "auto"}
@@ -147,6 +156,12 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
     -------
     Series ``u_cm_s`` aligned with ``frames_df.index``; NaN for failed rows, rows without
     time, and windows with too few ok frames.
+
+    Notes
+    -----
+    Any fixed height gives the same u for a flank that translates without changing shape;
+    for a growing pile u is the advance of the curve at the reference height. A frame's
+    own fit noise (on x_p, h_m, angle, a) is averaged over the window.
     """
     window = int(window)
     if window < 2:
@@ -157,37 +172,26 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
         raise ValueError(f"h_ref_cm must be a positive number, got {h_ref_cm!r}")
     if not 0 < h_ref_fraction <= 1:
         raise ValueError(f"h_ref_fraction must be in (0, 1], got {h_ref_fraction!r}")
-    d = _directions(frames_df, direction)
+    good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
     t = _num(frames_df, "time_s")
-    h_m = _num(frames_df, "h_m_cm")
+    usable = good & np.isfinite(t)
     u = np.full(len(frames_df), np.nan)
-    usable = ok_mask(frames_df) & np.isfinite(t)
-    if h_ref_cm is not None:
-        x_fixed = front_position(frames_df, h_ref_cm, direction=direction)
-        usable &= np.isfinite(x_fixed)
-    else:
-        usable &= np.isfinite(front_position(frames_df, 0.5 * h_m, direction=direction))
+    half = (window - 1) // 2
     for idx in _groups(frames_df):
         idx = idx[usable[idx]]
         idx = idx[np.argsort(t[idx], kind="stable")]
         n = len(idx)
         if n < min_frames:
             continue
-        half = (window - 1) // 2
         for k in range(n):
             lo = min(max(k - half, 0), max(n - window, 0))
             w = idx[lo:lo + window]
-            if h_ref_cm is None:
-                x = front_position(frames_df.iloc[w], h_ref_fraction * np.min(h_m[w]),
-                                   direction=direction)
-            else:
-                x = x_fixed[w]
+            h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
+            x = d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
             tw = t[w]
-            fin = np.isfinite(x)
-            if fin.sum() < min_frames or np.ptp(tw[fin]) <= 0:
+            if np.ptp(tw) <= 0:
                 continue
-            slope = np.polyfit(tw[fin], d[w][fin] * x[fin], 1)[0]
-            u[idx[k]] = slope
+            u[idx[k]] = np.polyfit(tw, x, 1)[0]
     return pd.Series(u, index=frames_df.index, name="u_cm_s")
 
 

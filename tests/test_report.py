@@ -7,11 +7,13 @@ measured heights) and run.json.
 
 import json
 import re
+import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
 
+import pilevision.cli
 from pilevision.cli import main
 from pilevision.models import h_of_s
 from pilevision.report import FIGURE_NAMES, build_report, choose_stages
@@ -72,15 +74,25 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
     return frames
 
 
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A run folder reported once (figures are the slow part): (folder, frames.csv as
+    written by the batch layer, summary)."""
+    folder = tmp_path_factory.mktemp("run")
+    make_run(folder)
+    before = pd.read_csv(folder / "frames.csv", dtype=str, keep_default_na=False)
+    return folder, before, build_report(folder)
+
+
 @pytest.fixture
-def run_dir(tmp_path):
-    make_run(tmp_path)
+def run_dir(built, tmp_path):
+    """A private copy of the reported run folder."""
+    shutil.copytree(built[0], tmp_path, dirs_exist_ok=True)
     return tmp_path
 
 
-def test_build_report_writes_every_file_with_the_right_columns(run_dir):
-    before = pd.read_csv(run_dir / "frames.csv", dtype=str, keep_default_na=False)
-    summary = build_report(run_dir)
+def test_build_report_writes_every_file_with_the_right_columns(built):
+    run_dir, before, summary = built
     for name in ("v_vs_H.csv", "summary.json", "report.html"):
         assert (run_dir / name).is_file(), name
     for name in FIGURE_NAMES.values():
@@ -111,7 +123,6 @@ def test_build_report_writes_every_file_with_the_right_columns(run_dir):
 
 
 def test_second_build_leaves_frames_csv_alone(run_dir):
-    build_report(run_dir)
     first = (run_dir / "frames.csv").read_bytes()
     mtime = (run_dir / "frames.csv").stat().st_mtime_ns
     build_report(run_dir)
@@ -120,8 +131,8 @@ def test_second_build_leaves_frames_csv_alone(run_dir):
     assert not list(run_dir.glob(".*.tmp"))            # no temporary files left behind
 
 
-def test_html_is_self_contained(run_dir):
-    build_report(run_dir)
+def test_html_is_self_contained(built):
+    run_dir = built[0]
     page = (run_dir / "report.html").read_text(encoding="utf-8")
     srcs = re.findall(r'src="([^"]*)"', page)
     assert len(srcs) == len(FIGURE_NAMES)
@@ -155,7 +166,8 @@ def test_all_failed_frames_still_give_a_report(tmp_path):
     assert (tmp_path / "report.html").is_file()
 
 
-def test_choose_stages_spans_the_growth(run_dir):
+def test_choose_stages_spans_the_growth(built):
+    run_dir = built[0]
     frames = pd.read_csv(run_dir / "frames.csv")
     prof = pd.read_csv(run_dir / "profiles.csv")
     st = choose_stages(frames, prof, 5)
@@ -165,11 +177,17 @@ def test_choose_stages_spans_the_growth(run_dir):
 
 # ------------------------------------------------------------------ command line
 
+@pytest.fixture(autouse=True)
+def only_report_command(monkeypatch):
+    """Register only the report command: the dispatcher imports every _cli_*.py, and these
+    tests must not depend on other commands (built in parallel)."""
+    monkeypatch.setattr(pilevision.cli, "COMMANDS", ("report",))
+
+
 def test_cli_report_rebuilds(run_dir, capsys):
-    assert main(["report", str(run_dir), "-q"]) == 0
-    assert (run_dir / "report.html").is_file()
     (run_dir / "report.html").unlink()
     assert main(["report", str(run_dir), "--stages", "3"]) == 0
+    assert (run_dir / "report.html").is_file()
     out = capsys.readouterr().out
     assert "report.html" in out and "slope" in out
     assert len(json.loads((run_dir / "summary.json").read_text())["figure_stages"]) == 3
@@ -191,12 +209,14 @@ def test_cli_malformed_frames_csv(tmp_path, capsys, content):
     assert len(err.splitlines()) == 1 and "frames.csv" in err and "Traceback" not in err
 
 
-def test_cli_usage_errors_exit_2(run_dir, capsys):
+def test_cli_usage_errors_exit_2(built, capsys):
+    run_dir = built[0]
     assert main(["report"]) == 2
     assert main(["report", str(run_dir), "--stages", "-1"]) == 2
     assert main(["report", str(run_dir), "--u-window", "1"]) == 2
     capsys.readouterr()
 
 
-def test_profiles_csv_columns_are_the_shared_set(run_dir):
+def test_profiles_csv_columns_are_the_shared_set(built):
+    run_dir = built[0]
     assert tuple(pd.read_csv(run_dir / "profiles.csv").columns) == PROFILE_COLUMNS
