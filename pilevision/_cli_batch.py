@@ -7,7 +7,7 @@ import importlib
 import logging
 import sys
 
-from ._cli_common import add_frame_options, calibration_from_args, frame_options_from_args
+from ._cli_common import add_frame_options, frame_options_from_args
 from .cli import add_common
 
 __all__ = ["add_parser", "run"]
@@ -107,13 +107,12 @@ def run(args: argparse.Namespace) -> int:
     from .batch import run_batch
 
     try:
-        options = frame_options_from_args(args)
-        calibration = calibration_from_args(args)
+        options = frame_options_from_args(args)     # calibration/corners: run_batch
         summary = run_batch(
             args.inputs, args.out, options=options, workers=args.workers,
             executor=args.executor, scheduler=args.scheduler, resume=args.resume,
             force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
-            step=args.step, fps=args.fps, calibration=calibration, frame_fn=args.frame_fn,
+            step=args.step, fps=args.fps, frame_fn=args.frame_fn,
             recheck_every=args.recheck_every, report=args.report)
     except ValueError as exc:
         print(f"pilevision batch: error: {exc}", file=sys.stderr)

@@ -2,9 +2,9 @@
 
 ``add_frame_options(parser)`` registers the fit options and the calibration options;
 ``frame_options_from_args(args)`` turns them into the keyword arguments of
-``pilevision.pipeline.analyze_image`` (and of the batch layer's ``frame_fn``);
-``calibration_from_args(args)`` gives the calibration they ask for (a JSON file or four
-clicked corners), or None to find the cell automatically.
+``pilevision.pipeline.analyze_image``; ``add_calibration_options`` /
+``calibration_from_args(args, image)`` serve ``pilevision calibrate`` (a JSON file, four
+clicked corners or the cell found in the image).
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import argparse
 __all__ = [
     "MODELS",
     "FLANKS",
+    "add_calibration_options",
     "add_frame_options",
     "frame_options_from_args",
     "calibration_from_args",
@@ -76,8 +77,21 @@ def _positive(text: str) -> float:
     return v
 
 
+def add_calibration_options(parser: argparse.ArgumentParser) -> None:
+    """Register ``--cell-size``, ``--corners`` and ``--response`` (what finding the cell
+    needs; ``pilevision calibrate`` uses only these)."""
+    c = parser.add_argument_group("calibration")
+    c.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0),
+                   dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
+    c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
+                   help="inner cell corners in px, TL;TR;BR;BL (default: found)")
+    c.add_argument("--response", type=parse_response, default="linear",
+                   metavar="{linear,srgb,GAMMA}", help="camera tone curve to undo")
+
+
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
-    """Register the per-frame fit and calibration options on ``parser``."""
+    """Register the per-frame fit options and the calibration options on ``parser``
+    (the calibration options of :func:`add_calibration_options` plus ``--calibration``)."""
     g = parser.add_argument_group("fit options (as for pilevision fit)")
     g.add_argument("--material", metavar="NAME",
                    help="material preset from the paper's Table 1 (angle, gamma ...)")
@@ -90,19 +104,33 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
                    help="which flank to fit (relative to the pour point)")
     g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",
                    help="height of the funnel outlet above the cell floor (cm), for H")
-    g.add_argument("--response", type=parse_response, default="linear",
-                   metavar="{linear,srgb,GAMMA}", help="camera tone curve to undo")
-    c = parser.add_argument_group("calibration")
-    c.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0),
-                   dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
-    c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
-                   help="inner cell corners in px, TL;TR;BR;BL (default: found)")
-    c.add_argument("--calibration", metavar="FILE.json",
-                   help="a saved calibration (pilevision calibrate) for every frame")
+    add_calibration_options(parser)
+    parser.add_argument("--calibration", metavar="FILE.json",
+                        help="a saved calibration (pilevision calibrate) for every image")
 
 
 def frame_options_from_args(args: argparse.Namespace) -> dict:
-    """The keyword arguments of ``analyze_image`` (minus image and calibration)."""
+    """The keyword arguments of ``analyze_image`` (all but the image).
+
+    ``calibration`` is the Calibration loaded from ``--calibration`` (or None) and
+    ``corners`` the ``--corners`` pairs (or None), so ``analyze_image(path, **options)``
+    honours both. The batch layer takes these two out and calibrates once per input.
+
+    Raises
+    ------
+    CalibrationError
+        ``--calibration`` cannot be read.
+    ValueError
+        ``--calibration`` and ``--corners`` both given.
+    """
+    corners = getattr(args, "corners", None)
+    path = getattr(args, "calibration", None)
+    if path and corners:
+        raise ValueError("--calibration and --corners: give one of them, not both")
+    calibration = None
+    if path:
+        from .calibrate import Calibration
+        calibration = Calibration.from_json(path)
     return {
         "material": args.material,
         "gamma": args.gamma,
@@ -112,27 +140,39 @@ def frame_options_from_args(args: argparse.Namespace) -> dict:
         "funnel_outlet_cm": args.funnel_outlet_cm,
         "response": args.response,
         "cell_size_cm": tuple(args.cell_size_cm),
+        "corners": [list(p) for p in corners] if corners else None,
+        "calibration": calibration,
     }
 
 
-def calibration_from_args(args: argparse.Namespace):
-    """The calibration from ``--calibration`` or ``--corners``; None: find the cell.
+def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
+    """The calibration the options ask for.
+
+    ``--calibration FILE`` if given, else ``--corners`` (with ``--cell-size``), else the
+    cell found in ``image`` (with ``--cell-size`` and ``--response``), else None.
 
     Raises
     ------
     CalibrationError
-        The file cannot be read as a calibration.
+        The file cannot be read, or the cell is not found in ``image``.
     ValueError
-        Both options given, or corners that do not make a convex TL, TR, BR, BL quadrangle.
+        Both ``--calibration`` and ``--corners``, or corners that are not a convex
+        TL, TR, BR, BL quadrangle.
     """
     path = getattr(args, "calibration", None)
     corners = getattr(args, "corners", None)
     if path and corners:
         raise ValueError("--calibration and --corners: give one of them, not both")
+    size = tuple(getattr(args, "cell_size_cm", (45.0, 22.0)))
     if path:
         from .calibrate import Calibration
         return Calibration.from_json(path)
+    image_size = None if image is None else (image.shape[1], image.shape[0])
     if corners:
         from .calibrate import from_corners
-        return from_corners(corners, tuple(args.cell_size_cm))
+        return from_corners(corners, size, image_size, source=source)
+    if image is not None:
+        from .calibrate import find_cell
+        return find_cell(image, cell_size_cm=size, source=source,
+                         response=getattr(args, "response", "linear"))
     return None

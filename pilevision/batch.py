@@ -497,6 +497,16 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     if fps is not None and not fps > 0:
         raise ValueError(f"fps: must be positive, got {fps!r}")
     options = dict(options or {})
+    # analyze_image-style options may carry the calibration: resolve it once, here
+    given = options.pop("calibration", None)
+    corners = options.pop("corners", None)
+    if given is not None and corners is not None:
+        raise ValueError("options: give 'calibration' or 'corners', not both")
+    if calibration is None and given is not None:
+        calibration = given
+    if calibration is None and corners is not None:
+        from .calibrate import from_corners
+        calibration = from_corners(corners, tuple(options.get("cell_size_cm", (45.0, 22.0))))
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     out = Path(out_dir)
     _prepare_out_dir(out, resume=resume, force=force)
