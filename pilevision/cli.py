@@ -73,6 +73,12 @@ def main(argv: list[str] | None = None) -> int:
     except PilevisionError as exc:
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1
+    except ValueError as exc:  # an invalid option value, raised up front by the library
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("pilevision: interrupted", file=sys.stderr)
         return 130

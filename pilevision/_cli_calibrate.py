@@ -1,0 +1,86 @@
+"""``pilevision calibrate IMAGE --out calib.json``: find (or take) the cell's corners."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .errors import PilevisionError
+
+log = logging.getLogger("pilevision")
+
+
+def add_parser(sub) -> None:
+    from ._cli_common import add_calibration_options
+    from .cli import add_common
+
+    p = sub.add_parser(
+        "calibrate", help="find the cell's inner corners and save the px -> cm calibration",
+        description="Detect the four inner corners of the backlit cell (or take --corners), "
+                    "save the calibration as JSON for `fit`/`batch --calibration`, and "
+                    "optionally draw the found corners and cell outline on the image.")
+    p.add_argument("image", metavar="IMAGE")
+    p.add_argument("--out", required=True, metavar="CALIB.json", help="calibration file")
+    p.add_argument("--plot", metavar="CHECK.png", help="the image with the found cell drawn")
+    add_calibration_options(p)
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def draw_calibration(image, cal):
+    """The image (RGB uint8) with the cell outline, corners and a 5 cm grid drawn on it."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype == np.uint16:
+        img = (img / 257).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    img = np.ascontiguousarray(img.copy())
+    lw = max(1, int(round(img.shape[1] / 800)))
+    W, C = cal.cell_w_cm, cal.cell_h_cm
+    for x in np.arange(5.0, W, 5.0):
+        u, v = cal.cm_to_px(np.array([x, x]), np.array([0.0, C]))
+        cv2.line(img, (int(u[0]), int(v[0])), (int(u[1]), int(v[1])), (0, 160, 255), 1)
+    for h in np.arange(5.0, C, 5.0):
+        u, v = cal.cm_to_px(np.array([0.0, W]), np.array([h, h]))
+        cv2.line(img, (int(u[0]), int(v[0])), (int(u[1]), int(v[1])), (0, 160, 255), 1)
+    c = np.asarray(cal.corners_px)
+    cv2.polylines(img, [np.round(c * 16).astype(np.int32)], True, (255, 40, 40), lw,
+                  cv2.LINE_AA, 4)
+    for (u, v), name in zip(c, ("TL", "TR", "BR", "BL")):
+        cv2.circle(img, (int(round(u)), int(round(v))), 6 * lw, (255, 220, 0), lw)
+        cv2.putText(img, name, (int(u) + 8 * lw, int(v) - 8 * lw), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5 * lw, (255, 220, 0), lw, cv2.LINE_AA)
+    return img
+
+
+def run(args) -> int:
+    from ._cli_common import calibration_from_args
+    from .imageio import read_image
+
+    out = Path(args.out)
+    plot = Path(args.plot) if args.plot else None
+    if not args.force:
+        for p in (out, plot):
+            if p is not None and p.exists():
+                raise PilevisionError(f"{p} exists: use --force to overwrite")
+    image = read_image(args.image)
+    cal = calibration_from_args(args, image, source=args.image)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    cal.to_json(tmp)
+    tmp.replace(out)
+    if not args.quiet:
+        print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
+              f" {cal.px_per_cm_h:.3f} px/cm along h; corner uncertainty "
+              f"{cal.uncertainty_cm * 10:.3f} mm; wrote {out}")
+    if plot is not None:
+        import cv2
+        img = draw_calibration(image, cal)
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(plot), img[..., ::-1]):
+            raise PilevisionError(f"cannot write {plot}")
+    return 0

@@ -1,0 +1,304 @@
+"""One photograph in, the fitted physics out: the pure per-frame function.
+
+:func:`analyze_image` runs calibrate -> profile (segment inside) -> fit on one image and
+returns a :class:`FrameResult`. It never raises for problems of the data (unreadable file,
+no cell, no pile, fit failed): those give a result with ``status="failed"`` and a one-line
+``message`` that names the source. Invalid *arguments* (an unknown model, a negative
+gamma) raise ``ValueError`` up front. The batch layer calls it once per frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._version import __version__
+from .errors import PilevisionError
+from .models import MODEL_NAMES
+from .tables import FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
+
+__all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "ROW_COLUMNS"]
+
+#: the columns of :meth:`FrameResult.to_row` (the batch layer adds source, frame, time_s and
+#: the across-frame u_cm_s, u_over_v)
+ROW_COLUMNS = tuple(c for c in FRAME_COLUMNS
+                    if c not in ("source", "frame", "time_s", "u_cm_s", "u_over_v"))
+
+_NAN = math.nan
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Everything pilevision found in one image.
+
+    Attributes
+    ----------
+    source : str
+        File name or ``"<array>"``.
+    status : {"ok", "failed"}
+    message : str
+        Empty when ok; else one line naming the source and what went wrong.
+    calibration, profile, fit
+        The stage results (None where the stage was not reached).
+    H_cm : float
+        Funnel drop height: outlet height above the floor minus h_m (cm).
+    funnel_outlet_cm : float
+        Outlet height used for H (cm).
+    funnel_outlet_assumed : bool
+        True when the outlet was taken at the cell's top edge (no value given).
+    gamma_per_s : float
+        gamma used for v (NaN when unknown: then v is NaN, a and the tail length are not).
+    material : str or None
+    model : str
+    options : dict
+        The options of the call, for provenance.
+    timings_s : dict
+        Wall time per stage (s).
+    flags : tuple of str
+        Warnings from every stage (profile flags, fit flags).
+    """
+
+    source: str
+    status: str
+    message: str
+    calibration: object = None
+    profile: object = None
+    fit: object = None
+    H_cm: float = _NAN
+    funnel_outlet_cm: float = _NAN
+    funnel_outlet_assumed: bool = True
+    gamma_per_s: float = _NAN
+    material: str | None = None
+    model: str = "bcre"
+    options: dict = field(default_factory=dict)
+    timings_s: dict = field(default_factory=dict)
+    flags: tuple = ()
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+    def to_row(self) -> dict:
+        """The frames-table columns :data:`ROW_COLUMNS` (NaN where not available)."""
+        row = {c: _NAN for c in ROW_COLUMNS}
+        row["status"] = self.status
+        row["error"] = self.message if self.status != STATUS_OK else ""
+        row["H_cm"] = self.H_cm
+        if self.calibration is not None:
+            row["px_per_cm"] = float(self.calibration.px_per_cm)
+        if self.profile is not None:
+            row["h_m_cm"] = float(self.profile.h_m_cm)
+            row["x_peak_cm"] = float(self.profile.x_peak_cm)
+        f = self.fit
+        if f is not None:
+            for c in ("angle_deg", "angle_err_deg", "tail_length_cm", "tail_length_err_cm",
+                      "a_cm", "v_cm_s", "v_err_cm_s", "rms_residual_cm"):
+                row[c] = float(getattr(f, c))
+            row["x_p_fit_cm"] = float(f.x_p_cm)
+            row["n_points"] = int(f.n_points)
+            row["has_tail"] = bool(f.has_tail) if f.success else _NAN
+        return row
+
+    def summary(self) -> dict:
+        """JSON-ready dict: the row, the fit summary and provenance."""
+        d = {"source": self.source, **self.to_row(), "message": self.message,
+             "model": self.model, "material": self.material,
+             "gamma_per_s": self.gamma_per_s, "funnel_outlet_cm": self.funnel_outlet_cm,
+             "funnel_outlet_assumed": self.funnel_outlet_assumed,
+             "flags": list(self.flags), "timings_s": self.timings_s,
+             "options": self.options, "pilevision_version": __version__}
+        d.pop("error", None)
+        if self.fit is not None:
+            d["fit"] = self.fit.summary()
+        if self.calibration is not None:
+            d["calibration"] = self.calibration.to_dict()
+        return d
+
+
+def _check_options(model, flank, gamma, angle_deg):
+    if model not in MODEL_NAMES:
+        raise ValueError(f"model must be one of {MODEL_NAMES}, got {model!r}")
+    if flank not in ("away", "toward", "both"):
+        raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
+    if gamma is not None and not (gamma > 0 and math.isfinite(gamma)):
+        raise ValueError(f"gamma must be a positive number (1/s), got {gamma!r}")
+    if angle_deg is not None and not 0 < angle_deg < 90:
+        raise ValueError(f"angle_deg must be in (0, 90), got {angle_deg!r}")
+
+
+def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
+                  angle_deg=None, model="bcre", flank="away", funnel_outlet_cm=None,
+                  response="linear", cell_size_cm=(45.0, 22.0), corners=None,
+                  u_cm_s=0.0, source=None) -> FrameResult:
+    """Calibrate, extract the surface profile and fit one image of a pile.
+
+    Parameters
+    ----------
+    image_or_path : ndarray or str or Path
+        The image (grey or RGB; uint8, uint16 or float) or its file.
+    calibration : Calibration, optional
+        Reuse a calibration (one serves every frame of a video); else ``corners`` are used,
+        else the cell is found automatically.
+    material : str, optional
+        A preset of :mod:`pilevision.materials`: its angle of repose is the starting value
+        of the fit (not a truth), its gamma is used unless ``gamma`` is given.
+    gamma : float, optional
+        gamma (1/s) for v = a gamma. Unknown gamma: v is NaN with a reason.
+    angle_deg : float, optional
+        Fix the angle of repose (the paper's procedure); fitted when None.
+    model : {"wedge", "alonso-herrmann", "bcre", "bcre-growth"}
+    flank : {"away", "toward", "both"}
+        Which flank to fit: "away" runs away from the pour point (the longer one).
+    funnel_outlet_cm : float, optional
+        Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default the
+        cell's top edge (``funnel_outlet_assumed`` says so).
+    response : {"linear", "srgb"} or float
+        The camera's tone curve, undone before edges are located. Most 8-bit JPEGs from
+        cameras are "srgb"; raw/linear 16-bit data is "linear".
+    cell_size_cm : (float, float)
+        Inner width and height of the cell (cm).
+    corners : array (4, 2), optional
+        Inner corners in px (TL, TR, BR, BL) instead of automatic detection.
+    u_cm_s : float
+        Front velocity for the "bcre-growth" model (the batch layer measures it).
+    source : str, optional
+        Name for messages (default: the path, or "<array>").
+
+    Returns
+    -------
+    FrameResult
+    """
+    _check_options(model, flank, gamma, angle_deg)
+    if isinstance(image_or_path, (str, Path)):
+        name = source or str(image_or_path)
+    else:
+        name = source or "<array>"
+    options = {"material": material, "gamma": gamma, "angle_deg": angle_deg, "model": model,
+               "flank": flank, "funnel_outlet_cm": funnel_outlet_cm,
+               "response": response, "cell_size_cm": list(cell_size_cm),
+               "corners": None if corners is None else np.asarray(corners).tolist(),
+               "u_cm_s": u_cm_s}
+    timings: dict[str, float] = {}
+    partial = dict(source=name, model=model, material=material, options=options,
+                   timings_s=timings)
+
+    def failed(stage, exc, **kw):
+        msg = str(exc)
+        if name not in msg:
+            msg = f"{name}: {msg}"
+        return FrameResult(status=STATUS_FAILED, message=f"{stage}: {msg}", **partial, **kw)
+
+    # --- material presets
+    from .materials import get_material
+    angle_guess = None
+    gamma_used = gamma
+    if material is not None:
+        mat = get_material(material)  # unknown name: ValueError listing the presets
+        angle_guess = mat.angle_deg
+        if gamma_used is None and math.isfinite(mat.gamma_per_s):
+            gamma_used = mat.gamma_per_s
+    gamma_used = _NAN if gamma_used is None else float(gamma_used)
+    partial["gamma_per_s"] = gamma_used
+
+    # --- decode
+    t0 = time.perf_counter()
+    try:
+        if isinstance(image_or_path, (str, Path)):
+            from .imageio import read_image
+            image = read_image(image_or_path)
+        else:
+            image = np.asarray(image_or_path)
+            if image.ndim not in (2, 3) or image.size == 0:
+                raise PilevisionError(f"{name}: expected a 2-D grey or (H, W, 3) colour "
+                                      f"image, got shape {image.shape}")
+    except PilevisionError as exc:
+        return failed("read", exc)
+    timings["decode"] = time.perf_counter() - t0
+
+    # --- calibrate
+    t0 = time.perf_counter()
+    from . import calibrate as _cal
+    try:
+        if calibration is None:
+            if corners is not None:
+                calibration = _cal.from_corners(
+                    np.asarray(corners, float), cell_size_cm,
+                    image_size=(image.shape[1], image.shape[0]))
+            else:
+                calibration = _cal.find_cell(image, cell_size_cm=cell_size_cm, source=name,
+                                             response=response)
+        else:
+            calibration.check_image(image.shape, source=name)
+    except (PilevisionError, ValueError) as exc:
+        return failed("calibrate", exc)
+    timings["calibrate"] = time.perf_counter() - t0
+    partial["calibration"] = calibration
+
+    outlet = funnel_outlet_cm
+    partial["funnel_outlet_assumed"] = outlet is None
+    outlet = float(calibration.cell_h_cm if outlet is None else outlet)
+    partial["funnel_outlet_cm"] = outlet
+
+    # --- profile (segmentation inside)
+    t0 = time.perf_counter()
+    from .profile import extract_profile
+    try:
+        profile = extract_profile(image, calibration, response=response, source=name)
+    except PilevisionError as exc:
+        return failed("profile", exc)
+    timings["profile"] = time.perf_counter() - t0
+    partial["profile"] = profile
+    partial["H_cm"] = outlet - float(profile.h_m_cm)
+    flags = list(getattr(profile, "flags", ()))
+
+    # --- fit
+    t0 = time.perf_counter()
+    from .fit import fit_profile
+    fit = fit_profile(profile, flank=flank, model=model,
+                      gamma_per_s=None if math.isnan(gamma_used) else gamma_used,
+                      angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s)
+    timings["fit"] = time.perf_counter() - t0
+    flags += [f for f in _flag_names(fit) if f not in flags]
+    partial["flags"] = tuple(flags)
+    if not fit.success:
+        return FrameResult(status=STATUS_FAILED, message=f"fit: {name}: {fit.message}",
+                           fit=fit, **partial)
+    return FrameResult(status=STATUS_OK, message="", fit=fit, **partial)
+
+
+def _flag_names(fit) -> list[str]:
+    flags = getattr(fit, "flags", ())
+    if isinstance(flags, (list, tuple)):
+        return [str(f) for f in flags]
+    names = getattr(flags, "names", None)
+    if names is not None:
+        return list(names() if callable(names) else names)
+    return [] if not flags else [str(flags)]
+
+
+def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
+                      **options) -> dict:
+    """The batch layer's per-frame function: ``{"row": dict, "profile": ndarray | None}``.
+
+    ``row`` has :data:`ROW_COLUMNS`; ``profile`` is ``(n, 3)`` of x_cm, h_cm and the fitted
+    h at x (decimated to about ``n_profile_points``), for the report's figures.
+    """
+    res = analyze_image(image, calibration=calibration, **options)
+    prof = None
+    if res.profile is not None:
+        x = np.asarray(res.profile.x_cm, float)
+        h = np.asarray(res.profile.h_cm, float)
+        keep = np.isfinite(h)
+        x, h = x[keep], h[keep]
+        if x.size:
+            step = max(1, x.size // n_profile_points)
+            x, h = x[::step], h[::step]
+            hf = np.full_like(h, np.nan)
+            if res.fit is not None and res.fit.success:
+                hf = np.asarray(res.fit.h_fit(x), float)
+            prof = np.c_[x, h, hf]
+    return {"row": res.to_row(), "profile": prof}
