@@ -5,6 +5,8 @@ Public API (see ``docs/architecture.md``).
 
 from ._version import __version__
 from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
+from .fit import FitResult, Param, fit_flank, fit_profile
+from .materials import Material, get_material
 
 __all__ = [
     "__version__",
@@ -12,4 +14,10 @@ __all__ = [
     "ImageReadError",
     "CalibrationError",
     "SegmentationError",
+    "fit_flank",
+    "fit_profile",
+    "FitResult",
+    "Param",
+    "Material",
+    "get_material",
 ]

@@ -1,0 +1,270 @@
+"""Oracle tests of pilevision.fit on exact model profiles plus seeded noise."""
+
+from __future__ import annotations
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pilevision.fit import FitFlag, FitResult, fit_flank, fit_profile
+from pilevision.models import MODEL_NAMES, h_of_x, s_of_h, slope_of_x
+
+
+def flank(rng, *, h_m, angle_deg, a, x_p=4.0, direction=1, sigma=0.01, n=2000,
+          h_end=None, outliers=0, vertical=False):
+    """Exact model flank from the peak to where h = h_end, with normal (or vertical)
+    Gaussian noise sigma (cm), plus ``outliers`` points displaced by 0.5-2 cm."""
+    t_r = math.tan(math.radians(angle_deg))
+    h_end = 0.3 * sigma if h_end is None else h_end
+    s_end = float(s_of_h(h_end, h_m=h_m, t_r=t_r, a=a)) if a > 0 else (h_m - h_end) / t_r
+    x = x_p + direction * np.linspace(0.0, s_end, n)
+    h = h_of_x(x, x_p=x_p, h_m=h_m, t_r=t_r, a=a, direction=direction)
+    m = slope_of_x(x, x_p=x_p, h_m=h_m, t_r=t_r, a=a, direction=direction)
+    scale = 1.0 if vertical else np.sqrt(1 + m * m)
+    hn = h + sigma * scale * rng.normal(size=n)
+    if outliers:
+        i = rng.choice(n, outliers, replace=False)
+        hn[i] += rng.choice([-1, 1], outliers) * rng.uniform(0.5, 2.0, outliers)
+    return x, hn
+
+
+def _case(i):
+    """Random case i: model, truth, data, fit keywords."""
+    rng = np.random.default_rng(1000 + i)
+    model = MODEL_NAMES[i % 4]
+    h_m = rng.uniform(5.0, 20.0)
+    angle = rng.uniform(25.0, 50.0)
+    t_r = math.tan(math.radians(angle))
+    gamma = rng.uniform(10.0, 30.0)
+    a = 0.0 if model == "wedge" else rng.uniform(0.2, 1.0)
+    u = rng.uniform(0.0, 5.0) if model == "bcre-growth" else 0.0
+    sigma = math.exp(rng.uniform(math.log(0.005), math.log(0.05)))
+    n = int(rng.integers(300, 4001))
+    direction = int(rng.choice([-1, 1]))
+    x_p = rng.uniform(-5.0, 10.0)
+    x, h = flank(rng, h_m=h_m, angle_deg=angle, a=a, x_p=x_p, direction=direction,
+                 sigma=sigma, n=n)
+    truth = {"angle_deg": angle, "tail_length_cm": a / t_r, "a_cm": a, "x_p_cm": x_p,
+             "v_cm_s": a * gamma + u}
+    kw = dict(h_m_cm=h_m, direction=direction, model=model, gamma_per_s=gamma, u_cm_s=u,
+              noise_cm=sigma if i % 2 else None)
+    return truth, x, h, kw, sigma, n
+
+
+def test_random_cases_recovered_and_intervals_calibrated():
+    """200 seeded cases over all models: recovery within noise-derived tolerances and
+    95 % intervals covering the truth in 90-99 % of cases (binomial sd at 200: 1.5 %)."""
+    inside = {"angle_deg": [], "tail_length_cm": [], "v_cm_s": []}
+    for i in range(200):
+        truth, x, h, kw, sigma, n = _case(i)
+        r = fit_flank(x, h, **kw)
+        assert r.success, (i, r.message)
+        assert r.model == kw["model"]
+        # angle: a straight flank of height h_m sampled by n points with noise sigma has a
+        # slope error ~ sigma*sqrt(12)/(L sqrt(n)); allow 10x that (the tail adds some)
+        t_r = math.tan(math.radians(truth["angle_deg"]))
+        L = kw["h_m_cm"] * math.sqrt(1 + 1 / t_r**2)
+        tol_deg = 10 * math.degrees(sigma * math.sqrt(12) / (L * math.sqrt(n)))
+        assert abs(r.angle_deg - truth["angle_deg"]) < max(tol_deg, 5 * r.angle_err_deg), i
+        assert abs(r.angle_deg - truth["angle_deg"]) < 5 * r.angle_err_deg, i
+        assert abs(r.x_p_cm - truth["x_p_cm"]) < 5 * r.x_p_err_cm + 1e-9, i
+        # noise estimate (when not given) within 15 % of the truth
+        assert abs(r.noise_cm / sigma - 1) < 0.15, (i, r.noise_cm, sigma)
+        for k in inside:
+            if k == "angle_deg":
+                lo, hi = r.params["angle_deg"].ci95
+            elif k == "tail_length_cm":
+                if kw["model"] == "wedge":
+                    continue
+                lo = r.tail_length_cm - 1.959964 * r.tail_length_err_cm
+                hi = r.tail_length_cm + 1.959964 * r.tail_length_err_cm
+                assert abs(r.a_cm - truth["a_cm"]) < 0.2 * truth["a_cm"], i
+            else:
+                if kw["model"] not in ("bcre", "bcre-growth"):
+                    continue
+                lo, hi = r.params["v_cm_s"].ci95
+            inside[k].append(lo <= truth[k] <= hi)
+    for k, v in inside.items():
+        frac = float(np.mean(v))
+        assert 0.90 <= frac <= 0.99, (k, frac, len(v))
+
+
+SUGAR = dict(h_m=15.0, angle_deg=45.0, a=11.5 / 23.0)
+
+
+def test_paper_sugar_case_v_within_2_percent():
+    rng = np.random.default_rng(7)
+    x, h = flank(rng, sigma=0.01, n=2000, **SUGAR)
+    fixed = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, angle_deg=45.0, noise_cm=0.01)
+    free = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, angle_guess_deg=40.0)
+    for r in (fixed, free):
+        assert r.success and r.has_tail, r.message
+        assert abs(r.v_cm_s / 11.5 - 1) < 0.02
+        assert abs(r.a_cm - 0.5) < 0.01
+        assert r.gamma_per_s == 23.0
+    # the paper's way (angle fixed) and the fitted angle agree within uncertainty
+    dv = abs(fixed.v_cm_s - free.v_cm_s)
+    assert dv < 3 * math.hypot(fixed.v_err_cm_s, free.v_err_cm_s)
+    assert fixed.params["angle_deg"].free is False and fixed.angle_err_deg == 0.0
+    assert free.params["angle_deg"].free is True and 0 < free.angle_err_deg < 0.05
+    assert abs(free.angle_deg - 45.0) < 5 * free.angle_err_deg
+
+
+def test_wedge_without_tail_and_sugar_with_one():
+    rng = np.random.default_rng(3)
+    xg, hg = flank(rng, h_m=12.0, angle_deg=30.0, a=0.0, sigma=0.015, n=1500)
+    glass = fit_flank(xg, hg, h_m_cm=12.0, model="wedge")
+    assert glass.success and glass.has_tail is False and glass.delta_aic_tail < 10
+    assert abs(glass.angle_deg - 30.0) < 5 * glass.angle_err_deg
+    xs, hs = flank(rng, sigma=0.015, n=1500, **SUGAR)
+    sugar = fit_flank(xs, hs, h_m_cm=15.0, model="wedge")
+    assert sugar.has_tail is True and sugar.delta_aic_tail > 100
+    # a tail asked for on a straight flank: failed, with the reason
+    r = fit_flank(xg, hg, h_m_cm=12.0, model="bcre", gamma_per_s=23.0)
+    assert not r.success and "no_tail" in r.flags and "straight" in r.message
+    assert FitFlag.NO_TAIL in r.flag_bits
+
+
+def test_far_tail_and_outliers_do_not_drag_the_fit():
+    rng = np.random.default_rng(11)
+    x, h = flank(rng, sigma=0.02, n=3000, outliers=40, **SUGAR)
+    # the tracer clamps at the floor: the far tail is h >= 0 noise, not the model
+    h = np.where(h < 0.02, np.abs(h), h)
+    x = np.concatenate([x, x[-1] + np.linspace(0.01, 5.0, 300)])
+    h = np.concatenate([h, np.abs(0.02 * rng.normal(size=300))])
+    r = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, noise_cm=0.02)
+    assert r.success, r.message
+    assert abs(r.v_cm_s / 11.5 - 1) < 0.03
+    assert abs(r.angle_deg - 45.0) < 0.1
+    lin = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, noise_cm=0.02, loss="linear")
+    assert abs(r.v_cm_s - 11.5) < abs(lin.v_cm_s - 11.5)  # the robust loss is what helps
+
+
+def test_covariance_agrees_with_bootstrap():
+    rng = np.random.default_rng(5)
+    x, h = flank(rng, h_m=10.0, angle_deg=38.0, a=0.4, sigma=0.03, n=800)
+    r = fit_flank(x, h, h_m_cm=10.0, gamma_per_s=20.0, bootstrap=150, seed=1)
+    assert r.uncertainty == "bootstrap" and "bootstrap" in r.flags
+    for name in ("angle_deg", "v_cm_s", "x_p_cm"):
+        cov, boot = r.stderr_covariance[name], r.params[name].stderr
+        assert 0.75 < boot / cov < 1.33, (name, boot, cov)   # 150 draws: sd of sd ~6 %
+        lo, hi = r.params[name].ci95
+        assert lo < r.params[name].value < hi
+    assert r.v_err_cm_s == r.params["v_cm_s"].stderr
+    again = fit_flank(x, h, h_m_cm=10.0, gamma_per_s=20.0, bootstrap=150, seed=1)
+    assert again.v_err_cm_s == r.v_err_cm_s
+
+
+def test_unknown_gamma_gives_nan_v_with_reason():
+    rng = np.random.default_rng(2)
+    x, h = flank(rng, sigma=0.01, n=1000, **SUGAR)
+    r = fit_flank(x, h, h_m_cm=15.0, model="bcre")
+    assert r.success and math.isnan(r.v_cm_s) and math.isnan(r.v_err_cm_s)
+    assert "no_gamma" in r.flags and "gamma" in r.message
+    assert abs(r.a_cm - 0.5) < 0.02 and abs(r.tail_length_cm - 0.5) < 0.02
+    assert np.isfinite(r.tail_length_err_cm)
+
+
+def test_growth_model_reports_u_and_R_m():
+    rng = np.random.default_rng(4)
+    gamma, v, u = 20.0, 10.0, 2.0
+    a = (v - u) / gamma
+    x, h = flank(rng, h_m=12.0, angle_deg=39.0, a=a, sigma=0.01, n=2000)
+    r = fit_flank(x, h, h_m_cm=12.0, model="bcre-growth", gamma_per_s=gamma, u_cm_s=u)
+    assert r.success, r.message
+    assert abs(r.v_cm_s - v) < 5 * r.v_err_cm_s
+    assert r.u_cm_s == u and r.params["u_cm_s"].free is False
+    R_m = u * 12.0 / (v - u)
+    assert abs(r.R_m_cm - R_m) < 5 * r.R_m_err_cm
+
+
+def test_mirrored_flank_and_h_fit():
+    rng = np.random.default_rng(8)
+    x, h = flank(rng, x_p=30.0, direction=-1, sigma=0.01, n=1500, **SUGAR)
+    r = fit_flank(x, h, h_m_cm=15.0, direction=-1, gamma_per_s=23.0)
+    assert r.success and r.direction == -1
+    assert abs(r.x_p_cm - 30.0) < 5 * r.x_p_err_cm
+    xt = np.linspace(20.0, 30.0, 50)
+    truth = h_of_x(xt, x_p=30.0, h_m=15.0, t_r=1.0, a=0.5, direction=-1)
+    assert np.max(np.abs(r.h_fit(xt) - truth)) < 0.01
+
+
+@pytest.mark.parametrize("x, h, why", [
+    (np.arange(3.0), np.array([3.0, 2.0, 1.0]), "points"),
+    (np.full(100, np.nan), np.full(100, np.nan), "points"),
+    (np.linspace(0, 5, 100), np.full(100, -1.0), "noise"),
+    (np.linspace(0, 5, 100), np.zeros(100), "noise"),
+])
+def test_degenerate_input_gives_failed_result(x, h, why):
+    r = fit_flank(x, h, h_m_cm=10.0, gamma_per_s=23.0, noise_cm=0.01)
+    assert isinstance(r, FitResult) and not r.success and not r
+    assert why in r.message
+    assert math.isnan(r.v_cm_s) and math.isnan(r.angle_deg)
+    assert np.all(np.isnan(r.h_fit([1.0, 2.0])))
+    assert json.loads(json.dumps(r.summary()))["success"] is False
+
+
+def test_nan_peak_height_is_a_failed_result():
+    x = np.linspace(0, 10, 200)
+    r = fit_flank(x, 10 - x, h_m_cm=float("nan"))
+    assert not r.success and "h_m_cm" in r.message and "bad_input" in r.flags
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(model="parabola"), "model"),
+    (dict(gamma_per_s=-1.0), "gamma_per_s"),
+    (dict(angle_deg=95.0), "angle_deg"),
+    (dict(angle_guess_deg=0.0), "angle_guess_deg"),
+    (dict(loss="l2"), "loss"),
+    (dict(bootstrap=-3), "bootstrap"),
+    (dict(direction=0), "direction"),
+    (dict(noise_cm=-0.1), "noise_cm"),
+])
+def test_bad_arguments_raise_naming_them(kw, name):
+    x = np.linspace(0, 10, 200)
+    with pytest.raises(ValueError, match=name):
+        fit_flank(x, 10 - x, h_m_cm=10.0, **kw)
+
+
+def test_summary_is_json_ready():
+    rng = np.random.default_rng(9)
+    x, h = flank(rng, sigma=0.01, n=500, **SUGAR)
+    r = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0)
+    d = json.loads(json.dumps(r.summary()))
+    assert d["model"] == "bcre" and d["params"]["v_cm_s"]["unit"] == "cm/s"
+    assert "gamma" in d["v_note"] and d["has_tail"] is True
+    assert set(d["params"]) >= {"x_p_cm", "angle_deg", "a_cm", "v_cm_s", "h_m_cm"}
+    assert d["params"]["h_m_cm"]["free"] is False
+
+
+def _profile(rng, away=1):
+    """A stand-in for pilevision.profile.Profile: a symmetric-ish sugar pile."""
+    xa, ha = flank(rng, x_p=10.0, direction=away, sigma=0.01, n=1200, **SUGAR)
+    xt, ht = flank(rng, x_p=9.5, direction=-away, sigma=0.01, n=400, h_end=8.0, **SUGAR)
+    sides = {"away": (xa, ha), "toward": (xt, ht)}
+    return SimpleNamespace(h_m_cm=15.0, x_peak_cm=9.8, away=away, noise_cm=0.01,
+                           flank=lambda which: sides[which])
+
+
+@pytest.mark.parametrize("away", [1, -1])
+def test_fit_profile_away_toward_both(away):
+    rng = np.random.default_rng(12)
+    prof = _profile(rng, away)
+    ra = fit_profile(prof, gamma_per_s=23.0)
+    assert ra.success and ra.direction == away and abs(ra.x_p_cm - 10.0) < 0.01
+    rt = fit_profile(prof, flank="toward", gamma_per_s=23.0, angle_deg=45.0,
+                     compare_tail=False)
+    assert rt.success and rt.direction == -away and abs(rt.x_p_cm - 9.5) < 0.01
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert rb.success and rb.flank == "both"
+    assert abs(rb.params["x_p_toward_cm"].value - 9.5) < 0.01
+    assert abs(rb.v_cm_s - 11.5) < 5 * rb.v_err_cm_s
+    assert rb.v_err_cm_s <= ra.v_err_cm_s * 1.01  # more points, shared shape
+    xs = np.array([9.75, 15.0, 5.0])
+    assert np.all(np.isfinite(rb.h_fit(xs)))
+    assert rb.h_fit([9.75])[0] <= 15.0 + 0.3
+    with pytest.raises(ValueError, match="flank"):
+        fit_profile(prof, flank="left")
