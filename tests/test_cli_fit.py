@@ -1,0 +1,189 @@
+"""`pilevision fit` / `calibrate` end to end, against the truth of the bundled samples."""
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from PIL import Image
+
+from pilevision.cli import main
+from pilevision.synth import Camera, Scene, Truth, render
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
+SUGAR = SAMPLES / "sugar.jpg"
+
+
+@pytest.fixture(scope="module")
+def sugar_truth():
+    return Truth.from_json(SUGAR.with_suffix(".json"))
+
+
+def _json_lines(out):
+    return [json.loads(line) for line in out.strip().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def sugar_json(tmp_path_factory):
+    """One run of `pilevision fit --json --plot` on the sugar sample (shared by tests)."""
+    d = tmp_path_factory.mktemp("fit")
+    import contextlib
+    import io
+    buf, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
+        code = main(["fit", str(SUGAR), "--material", "sugar", "--response", "srgb", "--json",
+                     "--plot", str(d / "fig2.png"), "--profile-csv", str(d / "prof.csv"), "-q"])
+    return code, _json_lines(buf.getvalue()), err.getvalue(), d
+
+
+def test_fit_sugar_sample_against_truth(sugar_json, sugar_truth):
+    code, (rec,), err, _ = sugar_json
+    assert code == 0 and err == ""
+    from pilevision._cli_fit import JSON_KEYS
+    assert tuple(rec) == JSON_KEYS
+    assert rec["status"] == "ok" and rec["model"] == "bcre" and rec["material"] == "sugar"
+    assert rec["gamma_per_s"] == 23.0
+    t = sugar_truth
+    assert abs(rec["v_cm_s"] - t.v_cm_s) <= 0.03 * t.v_cm_s            # v within 3 %
+    assert abs(rec["angle_deg"] - t.angle_deg) <= 0.3                   # angle within 0.3 deg
+    assert abs(rec["h_m_cm"] - t.h_m_cm) <= 0.1                         # h_m within 1 mm
+    assert abs(rec["a_cm"] - t.a_cm) <= 0.03 * t.a_cm
+    assert abs(rec["tail_length_cm"] - t.tail_length_cm) <= 0.03 * t.tail_length_cm
+    assert abs(rec["H_cm"] - t.H_cm) <= 0.1 and rec["funnel_outlet_assumed"] is True
+    assert abs(rec["px_per_cm"] - t.px_per_cm) <= 0.005 * t.px_per_cm
+    assert rec["has_tail"] is True and rec["angle_fixed"] is False
+    assert rec["v_err_cm_s"] > 0 and rec["angle_err_deg"] > 0
+    assert rec["pilevision_version"]
+
+
+def test_plot_and_profile_csv(sugar_json, sugar_truth):
+    _, _, _, d = sugar_json
+    img = cv2.imread(str(d / "fig2.png"))
+    assert img is not None and img.shape[0] > 500 and img.shape[1] > 800
+    import pandas as pd
+    prof = pd.read_csv(d / "prof.csv")
+    assert list(prof.columns[:2]) == ["x_cm", "h_cm"]
+    good = prof[prof["valid"].astype(bool)]
+    err = good["h_cm"] - sugar_truth.h_at(good["x_cm"].to_numpy())
+    assert np.median(np.abs(err)) < 0.25 / sugar_truth.px_per_cm   # 0.25 px
+
+
+def test_human_table_and_fixed_angle(capsys):
+    assert main(["fit", str(SUGAR), "--material", "sugar", "--response", "srgb",
+                 "--angle", "45", "--funnel-outlet-cm", "24"]) == 0
+    out = capsys.readouterr().out
+    assert "45.00 (fixed)" in out and "angle fixed" in out
+    assert "v " in out and "cm/s" in out and "outlet at 24 cm" in out
+    v = float(out.split("v                 ")[1].split()[0])
+    assert abs(v - 11.5) <= 0.03 * 11.5  # the paper's procedure gives the same v
+
+
+def test_corners_and_calibration_file_agree_with_auto(tmp_path, capsys, sugar_json,
+                                                      sugar_truth):
+    _, (auto,), _, _ = sugar_json
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "--plot",
+                 str(tmp_path / "check.png"), "--response", "srgb", "-q"]) == 0
+    assert cv2.imread(str(tmp_path / "check.png")) is not None
+    saved = json.loads(cal.read_text())
+    np.testing.assert_allclose(saved["corners_px"], sugar_truth.corners_px, atol=0.5)
+    corners = ";".join(f"{u:.3f},{v:.3f}" for u, v in sugar_truth.corners_px)
+    for extra in (["--calibration", str(cal)], ["--corners", corners]):
+        assert main(["fit", str(SUGAR), "--material", "sugar", "--response", "srgb",
+                     "--json", *extra]) == 0
+        (rec,) = _json_lines(capsys.readouterr().out)
+        assert abs(rec["v_cm_s"] - auto["v_cm_s"]) < 0.01 * auto["v_cm_s"]
+        assert abs(rec["h_m_cm"] - auto["h_m_cm"]) < 0.02
+        assert abs(rec["angle_deg"] - auto["angle_deg"]) < 0.05
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 1   # no overwrite
+    assert "exists" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------ bad input
+def _bad_inputs(d: Path) -> dict:
+    files = {}
+    data = SUGAR.read_bytes()
+    files["truncated"] = d / "truncated.jpg"
+    files["truncated"].write_bytes(data[: len(data) // 4])
+    files["not_image"] = d / "notes.jpg"
+    files["not_image"].write_text("this is not an image\n")
+    files["empty_file"] = d / "empty.png"
+    files["empty_file"].write_bytes(b"")
+    files["tiny"] = d / "tiny.png"
+    cv2.imwrite(str(files["tiny"]), np.full((6, 8), 200, np.uint8))
+    files["white"] = d / "white.png"
+    cv2.imwrite(str(files["white"]), np.full((360, 640), 250, np.uint8))
+    files["black"] = d / "black.png"
+    cv2.imwrite(str(files["black"]), np.zeros((360, 640), np.uint8))
+    files["missing"] = d / "missing.jpg"
+    return files
+
+
+@pytest.mark.parametrize("kind, words", [
+    ("truncated", ["truncated"]), ("not_image", ["not an image"]), ("empty_file", ["empty"]),
+    ("tiny", ["only 8x6 px"]), ("white", ["cell"]), ("black", ["cell"]), ("missing", ["no such"]),
+])
+def test_bad_input_is_one_line_and_exit_1(tmp_path, capsys, kind, words):
+    path = _bad_inputs(tmp_path)[kind]
+    assert main(["fit", str(path), "--response", "srgb"]) == 1
+    cap = capsys.readouterr()
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1, cap.err
+    assert str(path) in lines[0]
+    assert any(w in lines[0].lower() for w in words), lines[0]
+    assert "Traceback" not in cap.err
+
+
+def test_some_fail_others_still_reported(tmp_path, capsys):
+    bad = _bad_inputs(tmp_path)["not_image"]
+    assert main(["fit", str(bad), str(SUGAR), "--material", "sugar", "--response", "srgb",
+                 "--json"]) == 1
+    cap = capsys.readouterr()
+    recs = _json_lines(cap.out)
+    assert [r["status"] for r in recs] == ["failed", "ok"]
+    assert recs[0]["v_cm_s"] is None and recs[0]["message"]
+    assert len(cap.err.strip().splitlines()) == 1
+
+
+def test_exif_rotation_is_respected(tmp_path, capsys, sugar_json):
+    _, (auto,), _, _ = sugar_json
+    im = Image.open(SUGAR)
+    rotated = im.transpose(Image.Transpose.ROTATE_90)   # stored sideways ...
+    exif = Image.Exif()
+    exif[0x0112] = 6                                     # ... and tagged "rotate 90 CW"
+    path = tmp_path / "sideways.jpg"
+    rotated.save(path, quality=95, exif=exif)
+    assert main(["fit", str(path), "--material", "sugar", "--response", "srgb", "--json"]) == 0
+    (rec,) = _json_lines(capsys.readouterr().out)
+    assert abs(rec["v_cm_s"] - auto["v_cm_s"]) < 0.02 * auto["v_cm_s"]
+    assert abs(rec["h_m_cm"] - auto["h_m_cm"]) < 0.05
+
+
+def test_pile_touching_right_wall_is_flagged(tmp_path, capsys):
+    r = render(Scene(material="sand", angle_deg=25.0, gamma_per_s=20, v_cm_s=10, h_m_cm=19.0,
+                     x_p_cm=4.0), Camera(width=960, height=540), seed=5)
+    path = r.save(tmp_path / "wide.jpg")
+    # the pile hides the whole floor edge, so the corners are given (as a user would)
+    corners = ";".join(f"{u:.3f},{v:.3f}" for u, v in r.truth.corners_px)
+    code = main(["fit", str(path), "--material", "sand", "--response", "srgb", "--json",
+                 "--corners", corners])
+    (rec,) = _json_lines(capsys.readouterr().out)
+    assert any("right wall" in f for f in rec["flags"]) or "right wall" in rec["message"]
+    assert code in (0, 1)
+
+
+def test_usage_errors_exit_2(capsys):
+    assert main(["fit"]) == 2
+    assert main(["fit", str(SUGAR), "--model", "cone"]) == 2
+    assert main(["fit", str(SUGAR), "--material", "unobtainium"]) == 2
+    assert "unobtainium" in capsys.readouterr().err
+
+
+def test_unknown_gamma_gives_nan_v_but_tail(capsys):
+    assert main(["fit", str(SUGAR), "--response", "srgb", "--json"]) == 0
+    (rec,) = _json_lines(capsys.readouterr().out)
+    assert rec["v_cm_s"] is None and rec["gamma_per_s"] is None
+    assert rec["a_cm"] == pytest.approx(0.5, rel=0.03)
+    assert math.isfinite(rec["tail_length_cm"])
