@@ -1,0 +1,70 @@
+"""analyze_image: the pure per-frame function, on arrays, against synth truth."""
+
+import math
+
+import numpy as np
+import pytest
+
+from pilevision.pipeline import ROW_COLUMNS, analyze_frame_row, analyze_image
+from pilevision.synth import Camera, Scene, render
+from pilevision.tables import FRAME_COLUMNS
+
+
+@pytest.fixture(scope="module")
+def sand():
+    return render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=9.0, h_m_cm=12),
+                  Camera(width=1280, height=720, rotation_deg=-2.0), seed=21)
+
+
+def test_array_in_result_out(sand):
+    t = sand.truth
+    res = analyze_image(sand.image, material="sand", response="srgb",
+                        funnel_outlet_cm=23.0)
+    assert res.ok, res.message
+    row = res.to_row()
+    assert tuple(row) == ROW_COLUMNS
+    assert set(ROW_COLUMNS) | {"source", "frame", "time_s", "u_cm_s", "u_over_v"} \
+        == set(FRAME_COLUMNS)
+    assert abs(row["v_cm_s"] - 9.0) < 0.03 * 9.0
+    assert abs(row["angle_deg"] - 39.0) < 0.3
+    assert abs(row["h_m_cm"] - 12.0) < 0.1
+    assert row["H_cm"] == pytest.approx(23.0 - row["h_m_cm"])
+    assert res.funnel_outlet_assumed is False
+    assert abs(row["px_per_cm"] - t.px_per_cm) < 0.005 * t.px_per_cm
+    assert set(res.timings_s) >= {"decode", "calibrate", "profile", "fit"}
+    s = res.summary()
+    assert s["gamma_per_s"] == 20.0 and s["fit"]["model"] == "bcre"
+
+
+def test_calibration_reuse_gives_same_answer(sand):
+    first = analyze_image(sand.image, material="sand", response="srgb")
+    again = analyze_image(sand.image, material="sand", response="srgb",
+                          calibration=first.calibration)
+    assert again.to_row()["v_cm_s"] == pytest.approx(first.to_row()["v_cm_s"], rel=1e-9)
+
+
+def test_frame_row_carries_decimated_profile(sand):
+    out = analyze_frame_row(sand.image, None, material="sand", response="srgb")
+    prof = out["profile"]
+    assert prof.shape[1] == 3 and 100 <= len(prof) <= 400
+    fitted = np.isfinite(prof[:, 2])
+    err = prof[fitted, 2] - sand.truth.h_at(prof[fitted, 0])
+    assert np.median(np.abs(err)) < 0.02  # the fitted curve lies on the true surface
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(model="cone"), "model"), (dict(flank="up"), "flank"),
+    (dict(gamma=-1.0), "gamma"), (dict(angle_deg=95.0), "angle_deg"),
+])
+def test_invalid_arguments_raise(sand, kw, match):
+    with pytest.raises(ValueError, match=match):
+        analyze_image(sand.image, **kw)
+
+
+def test_degenerate_data_is_a_failed_result():
+    res = analyze_image(np.full((360, 640), 255, np.uint8))
+    assert res.status == "failed" and "<array>" in res.message
+    row = res.to_row()
+    assert math.isnan(row["v_cm_s"]) and row["error"]
+    res = analyze_image(np.zeros((0, 0), np.uint8))
+    assert res.status == "failed"
