@@ -466,19 +466,34 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
     if np.linalg.cond(J.T @ J) > 1e12:
         flags.append("hinge_covariance_singular")
         err_h = np.array([err_h[0], err_h[1], math.nan])
-    # profile-likelihood intervals of H_star (chi2 scaled by the reduced chi-square)
-    fine = np.unique(np.concatenate([grid, [best_hs]]))
-    pf = _hinge_chi2(fine, H, y, w)
-    s = max(redchi_h, 1e-300)
+    # profile-likelihood intervals of H_star (chi2 scaled by the reduced chi-square): the
+    # contiguous region around the optimum, its ends located by root finding on the profile
+    scale = max(redchi_h, 1e-300)
+
+    def _chi2_at(hs_):
+        return float(_hinge_chi2(np.array([hs_]), H, y, w)[0])
 
     def _interval(dchi2):
-        inside = fine[pf <= best_chi2 + dchi2 * s]
-        return (float(inside.min()), float(inside.max()))
+        thr = best_chi2 + dchi2 * scale
+        ends = []
+        for side in (-1, 1):
+            pts = grid[grid < best_hs][::-1] if side < 0 else grid[grid > best_hs]
+            inner, end = best_hs, lo if side < 0 else hi
+            for p_, c_ in zip(pts, _hinge_chi2(pts, H, y, w) if pts.size else []):
+                if c_ > thr:
+                    end = optimize.brentq(lambda s_: _chi2_at(s_) - thr, *sorted((inner, p_)),
+                                          xtol=1e-9 * max(hi - lo, 1.0))
+                    break
+                inner = p_
+            ends.append(float(end))
+        return (ends[0], ends[1])
 
     ci68, ci95 = _interval(_DCHI2_68), _interval(_DCHI2_95)
     if ci95[0] <= lo or ci95[1] >= hi:
         flags.append("H_star_interval_reaches_search_bound")
-    hs_err = 0.5 * (ci68[1] - ci68[0])
+    # 1-sigma error from the 3-parameter covariance (checked against seed-to-seed scatter in
+    # the tests); the profile intervals are the robust statement, asymmetric when needed
+    hs_err = float(err_h[2])
     n_below = int(np.sum(H < best_hs))
     # --- evidence
     aic_h = _aic(chi2_h, n, 3)

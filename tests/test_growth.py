@@ -96,7 +96,8 @@ def test_hinge_recovers_slope_and_H_star():
 
 
 def test_reported_errors_match_scatter_over_seeds():
-    """The stated slope and H_star errors agree with the seed-to-seed scatter (x0.6-1.6)."""
+    """The stated slope and H_star errors agree with the seed-to-seed scatter (x0.6-1.6;
+    40 seeds estimate a standard deviation to ~11 %)."""
     fits = [_fit(make_frames(seed=s)) for s in range(40)]
     g = np.array([f.g_eff_cm_s2 for f in fits])
     hs = np.array([f.H_star_cm for f in fits])
@@ -104,7 +105,10 @@ def test_reported_errors_match_scatter_over_seeds():
     hs_err = np.median([f.H_star_err_cm for f in fits])
     assert abs(np.mean(g) - G_EFF) < 3 * np.std(g) / np.sqrt(len(g))   # unbiased
     assert 0.6 < np.std(g, ddof=1) / g_err < 1.6
-    assert 0.5 < np.std(hs, ddof=1) / hs_err < 2.0
+    assert 0.6 < np.std(hs, ddof=1) / hs_err < 1.6
+    # the 95 % profile interval of H_star covers the truth in about 95 % of the seeds
+    cover = np.mean([f.H_star_ci95_cm[0] < H_STAR < f.H_star_ci95_cm[1] for f in fits])
+    assert cover >= 0.85
 
 
 def test_pure_line_shows_no_levelling_off():
