@@ -111,27 +111,44 @@ class Profile:
 
 
 def _linearise(raw, response):
-    """Camera values (any shape, trailing 3 = colour) -> float32 linear grey."""
-    colour = raw.ndim >= 2 and raw.shape[-1] == 3 and raw.dtype != np.float64 \
-        and raw.ndim == 3
+    """Camera values (``(..., 3)`` colour or grey) -> float32 linear grey."""
+    colour = raw.ndim == 3 and raw.shape[-1] == 3
     if raw.dtype == np.uint8:
-        lin = _lut(response, 8)[raw]
+        lin = cv2.LUT(raw, _lut(response, 8))
     elif raw.dtype == np.uint16:
         lin = _lut(response, 16)[raw]
     else:
         lin = decode(raw, response)
+    lin = np.asarray(lin, dtype=np.float32)
     if colour:
-        lin = lin @ _LUMA
-    return lin.astype(np.float32, copy=False)
+        lin = cv2.transform(lin, _LUMA[None, :]).reshape(raw.shape[:-1])
+    return lin
+
+
+def _box_nanmean(a, size):
+    """Running mean over ``size`` neighbours, ignoring NaN (NaN where all are NaN)."""
+    ok = np.isfinite(a)
+    v = np.where(ok, a, 0.0)
+    h = size // 2
+    cs = np.concatenate([[0.0], np.cumsum(v)])
+    cn = np.concatenate([[0], np.cumsum(ok)])
+    i = np.arange(a.size)
+    lo = np.clip(i - h, 0, a.size)
+    hi = np.clip(i + h + 1, 0, a.size)
+    n = cn[hi] - cn[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, (cs[hi] - cs[lo]) / np.maximum(n, 1), np.nan)
 
 
 def _working_image(crop, step, response):
-    """Reduce a raw crop by ``step`` (area average of camera values), then linear grey."""
-    c = np.ascontiguousarray(crop)
+    """Reduce a raw crop by ``step`` (camera values), then linear grey."""
+    c = crop
     if c.dtype not in (np.uint8, np.uint16):
         c = c.astype(np.float32)
     h, w = c.shape[0] // step, c.shape[1] // step
-    small = cv2.resize(c, (w, h), interpolation=cv2.INTER_AREA) if step > 1 else c
+    # INTER_LINEAR at an integer factor averages the 2x2 pixels around each working
+    # centre ((r + 0.5) * step - 0.5): cheap, and centred as the module notes say
+    small = cv2.resize(c, (w, h), interpolation=cv2.INTER_LINEAR) if step > 1 else c
     if small.ndim == 3:
         if small.dtype == np.uint8 or small.dtype == np.uint16:
             small = cv2.transform(small, _LUMA[None, :]).reshape(h, w).astype(small.dtype)
@@ -142,16 +159,30 @@ def _working_image(crop, step, response):
     return _linearise(small, response)
 
 
+def _line(x, y):
+    """Least-squares slope and intercept (closed form: polyfit's SVD is slow here)."""
+    xm, ym = x.mean(), y.mean()
+    dx = x - xm
+    sxx = float(dx @ dx)
+    if sxx <= 0:
+        return math.nan, math.nan
+    m = float(dx @ (y - ym)) / sxx
+    return m, float(ym - m * xm)
+
+
 def _trimmed_line(x, y):
     keep = np.ones(x.size, bool)
     m = c = math.nan
     for _ in range(3):
         if keep.sum() < 4:
             return math.nan, math.nan
-        m, c = np.polyfit(x[keep], y[keep], 1)
-        r = y - (m * x + c)
-        s = max(1.4826 * np.median(np.abs(r[keep])), 1e-4)
-        keep = np.abs(r) < 3 * s
+        m, c = _line(x[keep], y[keep])
+        r = np.abs(y - (m * x + c))
+        s = max(1.4826 * float(np.median(r[keep])), 1e-4)
+        new = r < 3 * s
+        if np.array_equal(new, keep):
+            break
+        keep = new
     return m, c
 
 
@@ -274,20 +305,33 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     rr = np.clip(base[:, None] + offs[None, :], 0, rows - 1)
     lin = _linearise(img[rr, u[:, None]], response)  # (n, 2w+1)
     k = 4
-    b = lin[:, :k].mean(axis=1)
-    p = lin[:, -k:].mean(axis=1)
-    size = max(1, int(level_columns))
-    b_s = median_filter(b, size=size, mode="nearest")
-    p_s = median_filter(p, size=size, mode="nearest")
-    level = 0.5 * (b_s + p_s)
-    above = lin >= level[:, None]
-    down = above[:, :-1] & ~above[:, 1:]  # bright at i, dark at i+1
-    idx = np.arange(2 * w)
-    dist = np.where(down, np.abs(idx - w + 0.5), np.inf)
-    j = np.argmin(dist, axis=1)
     n = u.size
     ar = np.arange(n)
-    found = np.isfinite(dist[ar, j])
+    # backlight level: the segmentation's smooth backlight model at the surface, scaled to
+    # this band's top rows by one robust factor -- grains above the surface cannot bias it
+    wr = np.clip(((v_c - seg.origin_px[1] + 0.5) / step - 0.5).round().astype(int), 0,
+                 seg.backlight.shape[0] - 1)
+    b_model = seg.backlight[wr, wcol].astype(np.float64)
+    b_top = lin[:, :k].mean(axis=1)
+    ratio = b_top[~obstructed] / np.maximum(b_model[~obstructed], 1e-6)
+    kappa = float(np.median(ratio)) if ratio.size else 1.0
+    b_s = kappa * b_model
+    p = lin[:, -k:].mean(axis=1)
+    p[obstructed] = np.nan  # the stream's values must not leak into its neighbours
+    p_s = _box_nanmean(p, max(1, int(level_columns)))
+    p_s = np.where(np.isfinite(p_s), p_s, np.nanmedian(p) if np.isfinite(p).any() else 0.0)
+    level = 0.5 * (b_s + p_s)
+    above = lin >= level[:, None]
+    # candidate edges: >= 3 bright rows, then >= 2 dark rows; take the lowest (nearest the
+    # pile), so that a grain hanging above the surface is passed over
+    m = 2 * w + 1
+    cand = above[:, 2:m - 2] & above[:, 1:m - 3] & above[:, 0:m - 4] \
+        & ~above[:, 3:m - 1] & ~above[:, 4:m]
+    # index i of cand corresponds to the bright sample at band row i + 2
+    last = np.where(cand.any(axis=1), cand.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1),
+                    -1)
+    found = last >= 0
+    j = np.where(found, last + 2, w)
     a0 = lin[ar, j]
     a1 = lin[ar, j + 1]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -295,10 +339,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     v_edge = base - w + j + np.clip(frac, 0, 1)
     with np.errstate(divide="ignore", invalid="ignore"):
         quality = np.where(b_s > 0, (b_s - p_s) / b_s, 0.0)
-    # a grain (or anything dark) hanging in the band above the edge spoils the crossing
-    clear = np.where(idx[None, :] < (j - 3)[:, None], ~above[:, :-1], False).any(axis=1)
-    valid = found & ~obstructed & (quality >= min_contrast) & ~clear
-    valid &= (j > 3) & (j < 2 * w - 4)
+    valid = found & ~obstructed & (quality >= min_contrast)
+    valid &= (j >= 3) & (j < m - 5)
+    # isolated jumps (a grain touching the surface): far from the running median
+    if valid.sum() > 7:
+        vi = np.flatnonzero(valid)
+        med = median_filter(v_edge[vi], size=7, mode="nearest")
+        valid[vi[np.abs(v_edge[vi] - med) > 2.0]] = False
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
     edge_px = 3.0 / cal.px_per_cm_x
     valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)

@@ -1,6 +1,6 @@
 """Pile segmentation: the dark pile resting on the floor of the backlit cell.
 
-Works on a reduced copy of the cell's bounding box (about 1 mm per working pixel, see
+Works on a reduced copy of the cell's bounding box (about 1.7 mm per working pixel, see
 :func:`working_step`), which is all the coarse mask needs; the sub-pixel surface is then
 located at full resolution by :mod:`pilevision.profile`.
 
@@ -27,6 +27,7 @@ its centre at ``v = v0 + (r + 0.5) * step - 0.5`` (likewise for u).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -106,44 +107,61 @@ class Segmentation:
 
 
 def working_step(calibration: Calibration) -> int:
-    """Working pixel size (full-resolution px): about 1 mm, at least 1."""
-    return max(1, int(round(calibration.px_per_cm / 10.0)))
+    """Working pixel size (full-resolution px): about 1.7 mm, at least 1."""
+    return max(1, int(round(calibration.px_per_cm / 6.0)))
 
 
+@functools.lru_cache(maxsize=32)
 def _poly_basis(n, deg):
     t = np.linspace(-1.0, 1.0, n)
-    return np.stack([t ** k for k in range(deg + 1)], axis=1)
+    b = np.stack([t ** k for k in range(deg + 1)], axis=1)
+    b.setflags(write=False)
+    return b
 
 
-def _fit_backlight(img, use, deg=3, stride=2):
-    """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model."""
+def _fit_backlight(img, use, deg=3, block=4):
+    """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model.
+
+    The fit runs on ``block x block`` means of the used pixels (blocks at least 80 % used),
+    which is as good for a smooth illumination and many times faster.
+    """
     rows, cols = img.shape
-    By = _poly_basis(rows, deg)
-    Bx = _poly_basis(cols, deg)
-    rr = np.arange(0, rows, stride)
-    cc = np.arange(0, cols, stride)
-    sub_use = use[np.ix_(rr, cc)]
-    ri, ci = np.nonzero(sub_use)
-    if ri.size < (deg + 1) ** 2 * 4:
+    rb, cb = rows // block, cols // block
+    if rb < deg + 1 or cb < deg + 1:
+        block, rb, cb = 1, rows, cols
+    w = use.astype(np.float32)
+    sw = cv2.resize(w[:rb * block, :cb * block], (cb, rb), interpolation=cv2.INTER_AREA)
+    sv = cv2.resize((img * w)[:rb * block, :cb * block], (cb, rb),
+                    interpolation=cv2.INTER_AREA)
+    ok = sw > 0.8
+    ri, ci = np.nonzero(ok)
+    if ri.size < (deg + 1) ** 2 * 3:
         return None
-    y = img[rr[ri], cc[ci]].astype(np.float64)
-    A = (By[rr[ri], :, None] * Bx[cc[ci], None, :]).reshape(ri.size, -1)
-    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    y = (sv[ok] / sw[ok]).astype(np.float64)
+    # block centres in the [-1, 1] coordinates of the full working grid
+    ty = ((ri + 0.5) * block - 0.5) / max(rows - 1, 1) * 2 - 1
+    tx = ((ci + 0.5) * block - 0.5) / max(cols - 1, 1) * 2 - 1
+    py = np.stack([ty ** k for k in range(deg + 1)], axis=1)
+    px = np.stack([tx ** k for k in range(deg + 1)], axis=1)
+    A = (py[:, :, None] * px[:, None, :]).reshape(ri.size, -1)
+    try:
+        coef = np.linalg.solve(A.T @ A + 1e-9 * np.eye(A.shape[1]), A.T @ y)
+    except np.linalg.LinAlgError:
+        return None
     C = coef.reshape(deg + 1, deg + 1)
-    return (By @ C @ Bx.T).astype(np.float32)
+    return (_poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T).astype(np.float32)
 
 
-def _otsu(values, lo=0.0, hi=1.5, nbins=256):
-    hist = np.bincount(np.clip(((values - lo) / (hi - lo) * (nbins - 1)).astype(np.int64),
-                               0, nbins - 1), minlength=nbins).astype(np.float64)
-    p = hist / max(hist.sum(), 1)
-    w0 = np.cumsum(p)
-    mu = np.cumsum(p * np.arange(nbins))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sb = (mu[-1] * w0 - mu) ** 2 / (w0 * (1 - w0))
-    sb = np.nan_to_num(sb, nan=0.0, posinf=0.0)
-    k = int(np.argmax(sb))
-    return lo + (k + 0.5) / (nbins - 1) * (hi - lo)
+def _otsu(values, hi=1.5):
+    """Otsu threshold of ``values`` (1-D, in [0, hi])."""
+    u8 = np.clip(values * (255.0 / hi), 0, 255).astype(np.uint8).reshape(-1, 1)
+    t, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    return (float(t) + 0.5) * hi / 255.0
+
+
+def _sub(mask, step=3):
+    """A strided subsample of a mask, to take medians cheaply."""
+    return mask[::step, ::step]
 
 
 def _interior_mask(cal, origin, step, shape):
@@ -165,7 +183,9 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
                                 "image (fewer than 50 working pixels)")
     inner = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    vals = small[inner]
+    vals = _sub(small)[_sub(inner)]
+    if vals.size < 20:
+        vals = small[inner]
     top = float(np.percentile(vals, 95))
     if top < 0.02:
         raise SegmentationError(f"cannot segment {name}: the cell is dark (95th percentile "
@@ -176,42 +196,22 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
                                 "estimate the backlight")
     bl = np.maximum(bl, 0.05 * top)
     norm = small / bl
-    bl2 = _fit_backlight(small, inner & (norm > 0.7) & (norm < 1.3))
-    if bl2 is not None:
-        bl = np.maximum(bl2, 0.05 * top)
-        norm = small / bl
-    thr = float(np.clip(_otsu(norm[inner]), 0.2, 0.8))
-    dark = (norm < thr) & interior
+    thr = float(np.clip(_otsu(_sub(norm)[_sub(inner)]), 0.2, 0.8))
+    dark8 = ((norm < thr) & interior).astype(np.uint8)
+    # fill bright specks inside the pile (glints, gaps between grains)
+    dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
+    dark &= interior
     flags = []
-
-    # fill bright specks inside dark regions (glints, gaps): bright blobs smaller than ~3 mm
-    bright = (~dark & interior).astype(np.uint8)
-    n, lab, st, _ = cv2.connectedComponentsWithStats(bright, connectivity=4)
-    speck = max(4, int(round((0.3 * calibration.px_per_cm / step) ** 2)))
-    small_ids = np.flatnonzero(st[:, cv2.CC_STAT_AREA] <= speck)
-    small_ids = small_ids[small_ids > 0]
-    if small_ids.size:
-        dark |= np.isin(lab, small_ids)
 
     # per-column geometry of the cell: floor and top rows (working coordinates)
     col_u = u0 + (np.arange(cols) + 0.5) * step - 0.5
     rr = np.arange(rows)[:, None]
-    in_rows = interior
-    any_in = in_rows.any(axis=0)
-    floor_r = np.where(any_in, rows - 1 - np.argmax(in_rows[::-1], axis=0), -1)
-    top_r = np.where(any_in, np.argmax(in_rows, axis=0), rows)
-
-    # dark components touching the floor
-    n, lab, st, _ = cv2.connectedComponentsWithStats(dark.astype(np.uint8), connectivity=8)
-    cidx = np.flatnonzero(any_in)
-    floor_band = np.zeros_like(dark)
-    for d in (0, 1):
-        r = np.clip(floor_r[cidx] - d, 0, rows - 1)
-        floor_band[r, cidx] = True
-    ids = np.unique(lab[floor_band & dark])
-    ids = ids[ids > 0]
-    ids = ids[st[ids, cv2.CC_STAT_AREA] >= max(3, speck // 2)]
-    pile = np.isin(lab, ids) if ids.size else np.zeros_like(dark)
+    any_in = interior.any(axis=0)
+    floor_r = np.where(any_in, rows - 1 - np.argmax(interior[::-1], axis=0), -1)
+    top_r = np.where(any_in, np.argmax(interior, axis=0), rows)
+    # the pile is what is dark from the floor up to the lowest lit pixel of the column:
+    # dark things not resting on the floor (stray or airborne grains) never count
+    pile = dark
 
     # lowest bright pixel of each column -> coarse surface
     lit = interior & ~pile
@@ -222,7 +222,8 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     c_ok = np.flatnonzero(ok)
     a = norm[lowest[c_ok], c_ok]
     b = norm[np.minimum(lowest[c_ok] + 1, rows - 1), c_ok]
-    p_norm = min(0.3, float(np.median(norm[pile]))) if pile.any() else 0.1
+    pn = _sub(norm)[_sub(pile)]
+    p_norm = min(0.3, float(np.median(pn))) if pn.size else 0.1
     level = 0.5 * (1.0 + p_norm)
     with np.errstate(divide="ignore", invalid="ignore"):
         fr = np.where(a > b, (a - level) / (a - b), 0.5)
@@ -236,12 +237,12 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
                               / np.maximum(n_above, 1), np.nan)
     dark_frac = np.where(n_above > 0, (dark & above).sum(axis=0) / np.maximum(n_above, 1),
                          0.0)
-    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.25)
+    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.15)
                            | (np.nan_to_num(mean_above, nan=1.0) < 0.75))
     # a surface at the very top of the cell with nothing lit above it is not measured
     obstructed |= any_in & (lowest <= top_r)
     if obstructed.any():
-        margin = max(1, int(math.ceil(0.15 * calibration.px_per_cm / step)))
+        margin = max(1, int(math.ceil(0.2 * calibration.px_per_cm / step)))
         k = np.ones(2 * margin + 1, np.uint8)
         obstructed = np.convolve(obstructed.astype(np.uint8), k, mode="same") > 0
         obstructed &= any_in
@@ -258,16 +259,18 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     pile_fraction = float(rest.sum() / max(interior.sum(), 1))
     floor_px = np.where(any_in, floor_r + 0.5, np.nan)
     height_w = floor_px - sr_all
-    if not ids.size or pile_fraction < 0.002 or np.nanmax(np.where(good, height_w, 0)) < 1.5:
+    tall = np.where(good, height_w, 0.0) >= 2.0
+    if pile_fraction < 0.002 or tall.sum() < 3:
         flags.append("no pile found: the cell looks empty")
         rest = np.zeros_like(rest)
         pile_fraction = 0.0
     if obstructed.any():
         flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
                      "columns")
-    pile_level = float(np.median(small[rest])) if rest.any() else math.nan
-    backlight_level = float(np.median(small[inner & (norm > thr)])) \
-        if (inner & (norm > thr)).any() else math.nan
+    pv = _sub(small)[_sub(rest)]
+    pile_level = float(np.median(pv)) if pv.size else math.nan
+    lit_px = _sub(small)[_sub(inner & (norm > thr))]
+    backlight_level = float(np.median(lit_px)) if lit_px.size else math.nan
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
                         origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
@@ -319,5 +322,5 @@ def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
     u0, v0, u1, v1 = working_crop(calibration, img.shape, step)
     crop = np.ascontiguousarray(img[v0:v1, u0:u1], dtype=np.float32)
     small = cv2.resize(crop, ((u1 - u0) // step, (v1 - v0) // step),
-                       interpolation=cv2.INTER_AREA) if step > 1 else crop
+                       interpolation=cv2.INTER_LINEAR) if step > 1 else crop
     return _segment_working(small, calibration, (u0, v0), step, source)
