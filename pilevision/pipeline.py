@@ -298,7 +298,11 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
             step = max(1, x.size // n_profile_points)
             x, h = x[::step], h[::step]
             hf = np.full_like(h, np.nan)
-            if res.fit is not None and res.fit.success:
-                hf = np.asarray(res.fit.h_fit(x), float)
+            fit = res.fit
+            if fit is not None and fit.success:
+                # the fitted curve only on the fitted flank's side of the peak
+                d = int(getattr(fit, "direction", res.profile.away))
+                side = d * (x - fit.x_p_cm) >= 0
+                hf[side] = np.asarray(fit.h_fit(x[side]), float)
             prof = np.c_[x, h, hf]
     return {"row": res.to_row(), "profile": prof}

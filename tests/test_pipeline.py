@@ -48,6 +48,8 @@ def test_frame_row_carries_decimated_profile(sand):
     prof = out["profile"]
     assert prof.shape[1] == 3 and 100 <= len(prof) <= 400
     fitted = np.isfinite(prof[:, 2])
+    assert not fitted[prof[:, 0] < sand.truth.x_p_cm - 0.1].any()  # only the fitted flank
+    assert fitted.sum() > 0.5 * len(prof)
     err = prof[fitted, 2] - sand.truth.h_at(prof[fitted, 0])
     assert np.median(np.abs(err)) < 0.02  # the fitted curve lies on the true surface
 
