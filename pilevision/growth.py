@@ -477,9 +477,10 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         thr = best_chi2 + dchi2 * scale
         ends = []
         for side in (-1, 1):
-            pts = grid[grid < best_hs][::-1] if side < 0 else grid[grid > best_hs]
+            m = grid < best_hs if side < 0 else grid > best_hs
+            pts, chi = (grid[m][::-1], prof[m][::-1]) if side < 0 else (grid[m], prof[m])
             inner, end = best_hs, lo if side < 0 else hi
-            for p_, c_ in zip(pts, _hinge_chi2(pts, H, y, w) if pts.size else []):
+            for p_, c_ in zip(pts, chi):
                 if c_ > thr:
                     end = optimize.brentq(lambda s_: _chi2_at(s_) - thr, *sorted((inner, p_)),
                                           xtol=1e-9 * max(hi - lo, 1.0))
