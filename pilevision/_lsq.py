@@ -1,0 +1,239 @@
+"""Robust, projected Levenberg-Marquardt for the flank fit (private to :mod:`pilevision.fit`).
+
+Parameters ``p = [x_p_0 .. x_p_{K-1}, t_r, a]`` (one offset per flank, shared shape).
+The residual of a point is its vertical residual times a slope weight
+``1/sqrt(1 + (dh/dx)^2)`` held fixed in the Jacobian; the robust loss is minimised with
+its exact gradient and the Gauss-Newton Hessian including the loss's second-order term.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .models import h_derivatives
+
+F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
+H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
+_NAN = float("nan")
+
+# ----------------------------------------------------------------------------- losses
+def _loss(name: str, z: np.ndarray):
+    """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' for z = (r/f)^2."""
+    if name == "linear":
+        one = np.ones_like(z)
+        return z, one, one
+    if name == "soft_l1":
+        t = 1.0 + z
+        st = np.sqrt(t)
+        return 2.0 * (st - 1.0), 1.0 / st, 1.0 / (t * st)
+    if name == "huber":
+        big = z > 1.0
+        sz = np.sqrt(np.where(big, z, 1.0))
+        return (np.where(big, 2.0 * sz - 1.0, z), np.where(big, 1.0 / sz, 1.0),
+                np.where(big, 0.0, 1.0))
+    t = 1.0 + z  # cauchy
+    return np.log1p(z), 1.0 / t, (1.0 - z) / (t * t)
+
+
+# ----------------------------------------------------------------------------- core
+class _Problem:
+    """Data and settings of one fit; parameters p = [x_p_0 .. x_p_{K-1}, t_r, a]."""
+
+    def __init__(self, x, h, seg, dirs, h_m, tail, sigma, loss, orthogonal, f_scale):
+        self.x, self.h, self.seg = x, h, seg
+        self.K = len(dirs)
+        self.dpt = np.asarray(dirs, dtype=float)[seg]
+        self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
+        self.fixed = None   # a fixed set of points (no tail cut), for the AIC comparison
+        self.clip = False   # wedge clipped at the floor (h = max(line, 0))
+        self.set_sigma(sigma, f_scale)
+
+    def set_sigma(self, sigma, f_scale=F_SCALE_SIGMA):
+        self.sigma = sigma
+        self.f = f_scale * sigma
+        self.h_cut = H_CUT_SIGMA * sigma
+
+    def s_all(self, p):
+        K = self.K
+        xp = p[0] if K == 1 else p[:K][self.seg]
+        return self.dpt * (self.x - xp)
+
+    def active(self, p, s=None):
+        """Points where the curve at p is above the cut (h is monotone in s)."""
+        K = self.K
+        if self.fixed is not None:
+            return self.fixed
+        s = self.s_all(p) if s is None else s
+        if self.h_cut >= self.h_m:
+            return np.zeros(0, dtype=np.intp)
+        a = p[K + 1] if self.tail else 0.0
+        s_cut = (self.h_m - self.h_cut) / p[K]
+        if a > 0:
+            s_cut += a / p[K] * math.log(self.h_m / self.h_cut)
+        return np.flatnonzero(s <= s_cut)
+
+    def state(self, p, active=None, wts=None):
+        """Residuals, Jacobian, cost on ``active`` (default: the cut at p).
+
+        Slope weights from p unless ``wts`` is given.
+        """
+        K = self.K
+        s = self.s_all(p)
+        if active is None:
+            active = self.active(p, s)
+        sa = s[active]
+        da = self.dpt[active]
+        h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K],
+                                               a=p[K + 1] if self.tail else 0.0)
+        if self.clip:
+            below = h < 0
+            if np.any(below):
+                h = np.where(below, 0.0, h)
+                dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v) for v in (dh_ds, dh_dt, dh_da))
+        m = da * dh_ds
+        J = np.empty((active.size, K + 2))
+        if K == 1:
+            J[:, 0] = m
+        else:
+            J[:, :K] = 0.0
+            J[np.arange(active.size), self.seg[active]] = m
+        J[:, K] = -dh_dt
+        J[:, K + 1] = -dh_da
+        st = {"J0": J, "dh": self.h[active] - h, "m": m, "active": active}
+        return self.weigh(st, wts)
+
+    def weigh(self, st, wts=None):
+        """(Re)apply slope weights (fresh from the state's slopes if ``wts`` is None)."""
+        if wts is None:
+            m = st["m"]
+            wts = 1.0 / np.sqrt(1.0 + m * m) if self.orth else np.ones(m.size)
+        r = wts * st["dh"]
+        rho, r1, dpsi = _loss(self.loss, (r / self.f) ** 2)
+        cost = 0.5 * self.f**2 * float(np.sum(rho))
+        return dict(st, r=r, J=st["J0"] * wts[:, None], wts=wts, rho1=r1, dpsi=dpsi,
+                    cost=cost, finite=math.isfinite(cost))
+
+
+def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
+    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info)."""
+    p = p0.copy()
+    st = prob.state(p)
+    lam, it, converged = 1e-3, 0, False
+    for it in range(1, max_iter + 1):  # noqa: B007
+        if st["active"].size < 2:
+            break
+        # exact gradient; Gauss-Newton Hessian with the robust second-order term
+        # (psi' = rho' + 2 z rho'', floored to stay positive definite)
+        Jf = st["J"][:, free]
+        g = Jf.T @ (st["r"] * st["rho1"])
+        hw = np.maximum(st["dpsi"], 0.05 * st["rho1"])
+        A = Jf.T @ (Jf * hw[:, None])
+        accepted = False
+        while lam < 1e12:
+            step = _solve(A, g, lam)
+            if step is None:
+                lam *= 10.0
+                continue
+            trial = p.copy()
+            trial[free] += step
+            pinned = ((trial <= lo) & (p <= lo)) | ((trial >= hi) & (p >= hi))
+            if np.any(pinned & free):  # a parameter at its bound pushing outwards: hold it
+                keep = ~pinned[free]
+                sub = _solve(A[np.ix_(keep, keep)], g[keep], lam)
+                if sub is None:
+                    lam *= 10.0
+                    continue
+                trial = p.copy()
+                trial[np.flatnonzero(free)[keep]] += sub
+            trial = np.clip(trial, lo, hi)
+            cand = prob.state(trial, st["active"], st["wts"])
+            if cand["finite"] and cand["cost"] <= st["cost"]:
+                accepted = True
+                dp = np.abs(trial - p)
+                dcost = st["cost"] - cand["cost"]
+                p = trial
+                # the tail cut follows the fit, but is frozen after a while so that a
+                # point sitting on the threshold cannot make the iteration cycle
+                new_active = prob.active(p) if it < 12 else st["active"]
+                same = (new_active.size == st["active"].size
+                        and np.array_equal(new_active, st["active"]))
+                # fresh slope weights (and tail cut) at the new p
+                st = prob.weigh(cand) if same else prob.state(p, new_active)
+                lam = max(lam / 5.0, 1e-12)
+                small = np.all(dp <= xtol * (np.abs(p) + xtol)) or dcost <= ftol * cand["cost"]
+                converged = bool(small and same)
+                break
+            lam *= 4.0
+        if not accepted or converged:
+            converged = converged or (not accepted and np.linalg.norm(g) <= 1e-8 * (1 + st["cost"]))
+            break
+    return p, st, {"iterations": it, "converged": converged}
+
+
+def _solve(A, g, lam):
+    """Solve (A + lam diag(A)) step = -g; Gaussian elimination in floats (k <= 4 here:
+    numpy's per-call overhead would dominate), None when singular."""
+    k = len(g)
+    M = [[float(A[i, j]) for j in range(k)] + [-float(g[i])] for i in range(k)]
+    for i in range(k):
+        M[i][i] += lam * (M[i][i] + 1e-300)
+    for c in range(k):
+        piv = max(range(c, k), key=lambda r: abs(M[r][c]))
+        if M[piv][c] == 0.0 or not math.isfinite(M[piv][c]):
+            return None
+        M[c], M[piv] = M[piv], M[c]
+        for r in range(c + 1, k):
+            f = M[r][c] / M[c][c]
+            if f:
+                for j in range(c, k + 1):
+                    M[r][j] -= f * M[c][j]
+    step = [0.0] * k
+    for i in range(k - 1, -1, -1):
+        acc = M[i][k] - sum(M[i][j] * step[j] for j in range(i + 1, k))
+        step[i] = acc / M[i][i]
+    out = np.array(step)
+    return out if np.all(np.isfinite(out)) else None
+
+
+def _sandwich(prob, st, free):
+    """Robust sandwich covariance of the free parameters (None if singular)."""
+    r, J = st["r"], st["J"][:, free]
+    n, k = J.shape
+    if n <= k:
+        return None
+    z = (r / prob.f) ** 2
+    _, r1, dpsi = _loss(prob.loss, z)
+    A = J.T @ (dpsi[:, None] * J)
+    psi = r1 * r
+    B = (J * psi[:, None]).T @ (J * psi[:, None]) * (n / (n - k))
+    try:
+        if np.linalg.cond(A) > 1e13:
+            return None
+        Ai = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return None
+    C = Ai @ B @ Ai
+    return C if np.all(np.isfinite(C)) and np.all(np.diag(C) >= 0) else None
+
+
+def _noise_from_data(x, h, seg):
+    """Vertical noise (cm) from the residual of linear interpolation between neighbours."""
+    vals = []
+    for k in np.unique(seg):
+        o = np.argsort(x[seg == k], kind="stable")
+        xs, hs = x[seg == k][o], h[seg == k][o]
+        if xs.size < 5:
+            continue
+        dl, dr = xs[1:-1] - xs[:-2], xs[2:] - xs[1:-1]
+        ok = (dl > 0) & (dr > 0)
+        wl = np.where(ok, dr / np.where(ok, dl + dr, 1.0), 0.5)
+        e = hs[1:-1] - (wl * hs[:-2] + (1 - wl) * hs[2:])
+        vals.append((np.abs(e) / np.sqrt(1 + wl**2 + (1 - wl) ** 2))[ok])
+    if not vals:
+        return _NAN
+    v = np.concatenate(vals)
+    return float(1.4826 * np.median(v)) if v.size else _NAN
+
+

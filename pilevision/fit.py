@@ -1,0 +1,627 @@
+"""Fit surface-shape models to the flank of a pile, with honest uncertainties.
+
+The fit works in the explicit form ``h(x)`` of :mod:`pilevision.models` with the peak
+height ``h_m`` taken from the data and the curve's offset ``x_p``, ``t_r = tan(theta_c)``
+(unless the angle is fixed) and the shape length ``a`` fitted (see ``docs/physics.md``:
+``h_m`` and ``x_p`` cannot both be fitted on one flank).
+
+Method
+------
+- Residuals: the vertical residual divided by ``sqrt(1 + (dh/dx)^2)``, i.e. the distance
+  from the curve along its normal (errors in x and h treated alike). The slope weights are
+  evaluated at the current estimate and held fixed in the Jacobian ("weights from the local
+  slope"): minimising the exact orthogonal distance would favour steeper curves when the
+  noise is vertical.
+- Robust loss (``soft_l1`` by default, or ``huber``, ``cauchy``, ``linear``) with a scale of
+  ``F_SCALE_SIGMA`` noise levels, minimised by Levenberg-Marquardt with the analytic
+  Jacobian (iteratively reweighted: the gradient is exact).
+- The far tail: points where the *fitted curve* lies below ``H_CUT_SIGMA`` noise levels
+  are left out (cutting on the model, not the noisy data, avoids truncation bias); the set
+  is updated as the fit moves.
+- Covariance: the robust sandwich ``A^-1 B A^-1`` (``A = sum psi' J J^T``,
+  ``B = sum psi^2 J J^T n/(n-p)``), which stays right when the noise is not uniform.
+  ``bootstrap=N`` refits N pairs-bootstrap resamples and reports their spread instead.
+  Both assume independent points: correlated edge noise makes them too small.
+- Tail or not: the wedge and the tail model are both fitted and compared by AIC on the
+  same points; ``has_tail`` when ``delta_aic_tail > TAIL_DELTA_AIC``. A tail model asked
+  for on a straight flank gives ``success=False`` (flag ``no_tail``), with the fitted values
+  kept for diagnosis.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA, _lm, _noise_from_data, _Problem, _sandwich
+from .models import get_model, guess_shape, h_of_x
+
+__all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
+           "TAIL_DELTA_AIC", "H_CUT_SIGMA", "F_SCALE_SIGMA", "MIN_POINTS"]
+
+TAIL_DELTA_AIC = 10.0   # AIC(wedge) - AIC(tail) above which the tail is real
+MIN_POINTS = 10         # fewer used points than this: failed fit
+_A_MIN_REL = 1e-7       # lower bound of a, relative to h_m
+_LOSSES = ("linear", "soft_l1", "huber", "cauchy")
+_Z95 = 1.959963984540054
+
+
+class FitFlag(enum.IntFlag):
+    """Bit flags of fit outcomes (photutils style); ``FitResult.flags`` holds their names."""
+
+    NO_CONVERGENCE = 1
+    NO_COVARIANCE = 2
+    AT_BOUND = 4
+    FEW_POINTS = 8
+    BAD_INPUT = 16
+    NO_GAMMA = 32
+    NO_TAIL = 64
+    NOISE_ESTIMATED = 128
+    DROPPED_POINTS = 256
+    BOOTSTRAP = 512
+    BOOTSTRAP_FAILURES = 1024
+
+
+@dataclass(frozen=True)
+class Param:
+    """One parameter: value, standard error, 95 % interval, free or fixed, at a bound.
+
+    A fixed (given or measured) parameter has ``free=False``, ``stderr=0`` and a
+    zero-width interval: its value is an assumption. A free parameter whose error is
+    unknown has ``stderr=NaN`` (and a flag on the result).
+    """
+
+    value: float
+    stderr: float
+    ci95: tuple
+    free: bool
+    at_bound: bool
+    unit: str
+
+    def to_dict(self) -> dict:
+        return {"value": self.value, "stderr": self.stderr, "ci95": list(self.ci95),
+                "free": self.free, "at_bound": self.at_bound, "unit": self.unit}
+
+
+_NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Result of :func:`fit_flank` / :func:`fit_profile`.
+
+    Lengths in cm, angles in degrees, velocities in cm/s, gamma in 1/s. ``a_cm = v/gamma``
+    (BCRE) is the shape length, ``tail_length_cm = a/t_r`` the log coefficient ``l_e``.
+    ``v_cm_s`` is ``gamma * a (+ u)``: it scales with the gamma assumed and its error
+    excludes gamma's. Failed fits have ``success=False``, a ``message`` and ``flags``.
+    """
+
+    model: str
+    params: dict
+    angle_deg: float = _NAN
+    angle_err_deg: float = _NAN
+    t_r: float = _NAN
+    a_cm: float = _NAN
+    a_err_cm: float = _NAN
+    tail_length_cm: float = _NAN
+    tail_length_err_cm: float = _NAN
+    v_cm_s: float = _NAN
+    v_err_cm_s: float = _NAN
+    gamma_per_s: float = _NAN
+    u_cm_s: float = _NAN
+    R_m_cm: float = _NAN
+    R_m_err_cm: float = _NAN
+    x_p_cm: float = _NAN
+    x_p_err_cm: float = _NAN
+    h_m_cm: float = _NAN
+    noise_cm: float = _NAN
+    rms_residual_cm: float = _NAN
+    redchi: float = _NAN
+    aic: float = _NAN
+    bic: float = _NAN
+    n_points: int = 0
+    n_used: int = 0
+    success: bool = False
+    message: str = ""
+    flags: tuple = ()
+    has_tail: bool | None = None
+    delta_aic_tail: float = _NAN
+    direction: int = 1
+    flank: str = "away"
+    uncertainty: str = "covariance"
+    stderr_covariance: dict = field(default_factory=dict)
+    n_iterations: int = 0
+    curves: tuple = ()      # ((direction, x_p_cm), ...) one per fitted flank
+
+    def __bool__(self) -> bool:
+        return bool(self.success)
+
+    @property
+    def flag_bits(self) -> FitFlag:
+        """The flags as a :class:`FitFlag` bit set."""
+        out = FitFlag(0)
+        for name in self.flags:
+            out |= FitFlag[name.upper()]
+        return out
+
+    def h_fit(self, x_cm) -> np.ndarray:
+        """The fitted curve h (cm) at cell coordinates ``x_cm`` (NaN for a failed fit).
+
+        With both flanks fitted, the lower of the two curves (the peaked surface).
+        """
+        x = np.asarray(x_cm, dtype=float)
+        if not self.curves or not np.isfinite(self.t_r):
+            return np.full(x.shape, np.nan)
+        a = self.a_cm if np.isfinite(self.a_cm) else 0.0
+        hs = [h_of_x(x, x_p=xp, h_m=self.h_m_cm, t_r=self.t_r, a=a, direction=d)
+              for d, xp in self.curves]
+        return np.minimum.reduce(hs) if len(hs) > 1 else hs[0]
+
+    def summary(self) -> dict:
+        """A JSON-ready dict of the result (NaN kept as NaN)."""
+        out = {}
+        for k in ("model", "angle_deg", "angle_err_deg", "t_r", "a_cm", "a_err_cm",
+                  "tail_length_cm", "tail_length_err_cm", "v_cm_s", "v_err_cm_s",
+                  "gamma_per_s", "u_cm_s", "R_m_cm", "R_m_err_cm", "x_p_cm", "x_p_err_cm",
+                  "h_m_cm", "noise_cm", "rms_residual_cm", "redchi", "aic", "bic",
+                  "n_points", "n_used", "success", "message", "has_tail", "delta_aic_tail",
+                  "direction", "flank", "uncertainty", "n_iterations"):
+            v = getattr(self, k)
+            out[k] = v.item() if isinstance(v, np.generic) else v
+        out["flags"] = list(self.flags)
+        out["params"] = {k: p.to_dict() for k, p in self.params.items()}
+        out["stderr_covariance"] = dict(self.stderr_covariance)
+        out["h_m_source"] = "measured (peak of the profile); x_p fitted"
+        out["v_note"] = (f"v = gamma*a + u scales with the gamma assumed "
+                         f"(gamma_per_s = {self.gamma_per_s}); v_err excludes gamma's error")
+        return out
+
+
+def _ic(prob, st, k):
+    """AIC and BIC from the robust cost (equal to RSS/2 for inliers)."""
+    n = st["active"].size
+    rss = max(2.0 * st["cost"], 1e-300)
+    base = n * math.log(rss / n)
+    return base + 2 * k, base + k * math.log(n)
+
+
+def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, loss, orth,
+              p0=None, fixed=None):
+    K = len(dirs)
+    prob = _Problem(x, h, seg, dirs, h_m, tail, sigma, loss, orth, F_SCALE_SIGMA)
+    if fixed is not None:
+        prob.fixed, prob.clip = fixed, not tail
+    lo = np.full(K + 2, -np.inf)
+    hi = np.full(K + 2, np.inf)
+    lo[K], hi[K] = math.tan(math.radians(1.0)), math.tan(math.radians(85.0))
+    a_min = _A_MIN_REL * h_m
+    lo[K + 1], hi[K + 1] = (a_min, 20.0 * h_m) if tail else (0.0, 0.0)
+    if p0 is None:
+        xps, ts, as_ = [], [], []
+        for k, d in enumerate(dirs):
+            m = seg == k
+            g = guess_shape(x[m], h[m], h_m=h_m, direction=d,
+                            t_r=t_fixed if t_fixed is not None else t_start,
+                            tail=tail, h_min=3.0 * sigma)
+            xps.append(g[0])
+            ts.append(g[1])
+            as_.append(g[2])
+        t0 = t_fixed if t_fixed is not None else ts[0]
+        a0 = max(float(np.nanmean(as_)) if np.any(np.isfinite(as_)) else 0.0, 1e-3 * h_m)
+        p0 = np.array(xps + [t0, a0 if tail else 0.0], dtype=float)
+        if not np.all(np.isfinite(p0)):
+            return None
+        p0[K] = min(max(p0[K], lo[K]), hi[K])
+    free = np.ones(K + 2, dtype=bool)
+    free[K] = t_fixed is None
+    free[K + 1] = tail
+    p, st, info = _lm(prob, np.asarray(p0, dtype=float), free, lo, hi)
+    iters = info["iterations"]
+    if est_noise:
+        for _ in range(3):
+            n, k = st["active"].size, int(free.sum())
+            if n <= k:
+                break
+            s_new = float(1.4826 * np.median(np.abs(st["r"])) * math.sqrt(n / (n - k)))
+            if not (s_new > 0) or abs(s_new / prob.sigma - 1.0) < 0.05:
+                break
+            prob.set_sigma(s_new)
+            p, st, info = _lm(prob, p, free, lo, hi)
+            iters += info["iterations"]
+    at_lo = free & (p <= lo * (1 + 1e-9) + 1e-15)
+    at_hi = free & (p >= hi * (1 - 1e-9))
+    at_bound = at_lo | at_hi
+    fcov = free & ~at_bound
+    cov = _sandwich(prob, st, fcov) if np.any(fcov) else np.zeros((0, 0))
+    C = np.zeros((K + 2, K + 2))
+    C[np.ix_(free, free)] = np.nan
+    if cov is not None:
+        C[np.ix_(fcov, fcov)] = cov
+    aic, bic = _ic(prob, st, int(free.sum()))
+    return {"p": p, "C": C, "cov_ok": cov is not None, "state": st, "prob": prob,
+            "free": free, "at_bound": at_bound, "lo": lo, "hi": hi,
+            "converged": info["converged"], "iterations": iters, "aic": aic, "bic": bic}
+
+
+def _derived(model, p, K, h_m, gamma, u):
+    """Derived quantities and their gradients with respect to p = [x_p.., t_r, a]."""
+    P = K + 2
+    t, a = p[K], p[K + 1]
+    out = {}
+
+    def put(name, val, idx_grad):
+        g = np.zeros(P)
+        for i, v in idx_grad:
+            g[i] = v
+        out[name] = (float(val), g)
+
+    put("angle_deg", math.degrees(math.atan(t)), [(K, math.degrees(1.0) / (1 + t * t))])
+    for k in range(K):
+        put(f"x_p_{k}", p[k], [(k, 1.0)])
+    if model.has_tail:
+        put("a_cm", a, [(K + 1, 1.0)])
+        put("l_e_cm", a / t, [(K, -a / t**2), (K + 1, 1.0 / t)])
+        if model.needs_gamma:
+            if np.isfinite(gamma):
+                put("v_cm_s", a * gamma + u, [(K + 1, gamma)])
+                if model.name == "bcre-growth":
+                    put("R_m_cm", u * h_m / (a * gamma), [(K + 1, -u * h_m / (a * a * gamma))])
+            else:
+                out["v_cm_s"] = (_NAN, np.zeros(P))
+    else:
+        put("a_cm", 0.0, [])
+        put("l_e_cm", 0.0, [])
+    return out
+
+
+def _err(grad, C):
+    nz = np.flatnonzero(grad)
+    if nz.size == 0:
+        return 0.0
+    var = float(grad[nz] @ C[np.ix_(nz, nz)] @ grad[nz])
+    return math.sqrt(var) if var >= 0 else _NAN
+
+
+def _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
+                bootstrap, direction=1):
+    m = get_model(model)
+    if gamma_per_s is not None and not (np.isfinite(gamma_per_s) and gamma_per_s > 0):
+        raise ValueError(f"gamma_per_s must be a positive number or None, got {gamma_per_s!r}")
+    for name, val in (("angle_deg", angle_deg), ("angle_guess_deg", angle_guess_deg)):
+        if val is not None and not (np.isfinite(val) and 0 < val < 90):
+            raise ValueError(f"{name} must be in (0, 90) degrees or None, got {val!r}")
+    if not np.isfinite(u_cm_s):
+        raise ValueError(f"u_cm_s must be finite, got {u_cm_s!r}")
+    if noise_cm is not None and np.isfinite(noise_cm) and noise_cm <= 0:
+        raise ValueError(f"noise_cm must be positive or None, got {noise_cm!r}")
+    if loss not in _LOSSES:
+        raise ValueError(f"loss must be one of {_LOSSES}, got {loss!r}")
+    if int(bootstrap) != bootstrap or bootstrap < 0:
+        raise ValueError(f"bootstrap must be a non-negative integer, got {bootstrap!r}")
+    if direction not in (1, -1):
+        raise ValueError(f"direction must be +1 or -1, got {direction!r}")
+    return m
+
+
+def _failed(model, message, flags, *, n_points=0, h_m=_NAN, gamma=_NAN, u=_NAN,
+            direction=1, flank="away"):
+    return FitResult(model=model.name, params={}, n_points=int(n_points), h_m_cm=float(h_m),
+                     gamma_per_s=float(gamma), u_cm_s=float(u), success=False,
+                     message=message, flags=tuple(sorted(set(flags))), direction=direction,
+                     flank=flank)
+
+
+def fit_flank(x_cm, h_cm, *, h_m_cm, direction=+1, model="bcre", gamma_per_s=None,
+              angle_deg=None, angle_guess_deg=None, u_cm_s=0.0, noise_cm=None,
+              loss="soft_l1", bootstrap=0, seed=None, residual="orthogonal",
+              compare_tail=True) -> FitResult:
+    """Fit one flank of a pile with a surface-shape model.
+
+    Parameters
+    ----------
+    x_cm, h_cm : array_like, shape (n,)
+        Cell coordinates (cm) of the flank's points (any order; NaN points are dropped).
+    h_m_cm : float
+        Peak height (cm), measured on the profile; ``x_p`` is fitted.
+    direction : {+1, -1}
+        +1 when the flank runs to increasing x from the peak (``s = direction*(x - x_p)``).
+    model : {"wedge", "alonso-herrmann", "bcre", "bcre-growth"}
+    gamma_per_s : float, optional
+        Rate gamma (1/s) for the BCRE models. None: ``v`` is NaN (flag ``no_gamma``),
+        ``a_cm`` and ``tail_length_cm`` are still reported.
+    angle_deg : float, optional
+        Fixed angle of repose (the paper's procedure); None fits it.
+    angle_guess_deg : float, optional
+        Starting angle when fitted (e.g. a material preset); default from the data.
+    u_cm_s : float
+        Front velocity u (cm/s) of the ``bcre-growth`` model (a = (v - u)/gamma).
+    noise_cm : float, optional
+        Noise of a point normal to the surface (cm). None or NaN: estimated from the data.
+    loss : {"soft_l1", "huber", "cauchy", "linear"}
+    bootstrap : int
+        Number of pairs-bootstrap refits; > 0 replaces the covariance errors by the
+        bootstrap spread and percentile intervals (``stderr_covariance`` keeps the others).
+    seed : int, optional
+        Seed of the bootstrap.
+    residual : {"orthogonal", "vertical"}
+        Slope-weighted (normal distance) or plain vertical residuals.
+    compare_tail : bool
+        Also fit the alternative (wedge vs tail) to fill ``has_tail``/``delta_aic_tail``.
+
+    Returns
+    -------
+    FitResult
+        Never raises for degenerate data: ``success=False`` with ``message`` and ``flags``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown model or loss, a non-positive gamma, an angle outside (0, 90) ...
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from pilevision.models import h_of_x
+    >>> x = np.linspace(4.0, 25.0, 2000)
+    >>> h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5)
+    >>> r = fit_flank(x, h + 0.01 * np.random.default_rng(0).normal(size=x.size),
+    ...               h_m_cm=15.0, gamma_per_s=23.0, angle_deg=45.0)
+    >>> bool(abs(r.v_cm_s - 11.5) < 0.2)
+    True
+    """
+    x = np.asarray(x_cm, dtype=float).ravel()
+    h = np.asarray(h_cm, dtype=float).ravel()
+    if x.shape != h.shape:
+        raise ValueError(f"x_cm and h_cm must have the same length, got {x.size} and {h.size}")
+    return _fit([(x, h, direction)], h_m_cm=h_m_cm, model=model, gamma_per_s=gamma_per_s,
+                angle_deg=angle_deg, angle_guess_deg=angle_guess_deg, u_cm_s=u_cm_s,
+                noise_cm=noise_cm, loss=loss, bootstrap=bootstrap, seed=seed,
+                residual=residual, compare_tail=compare_tail, flank="given")
+
+
+def fit_profile(profile, *, flank="away", **kw) -> FitResult:
+    """Fit a :class:`pilevision.profile.Profile`'s flank(s).
+
+    ``h_m_cm`` and ``noise_cm`` come from the profile unless given in ``kw``; the other
+    keywords are those of :func:`fit_flank`. ``flank="both"`` fits the two flanks jointly:
+    one ``t_r`` and one ``a`` shared, one offset per flank (``x_p_cm`` for the away flank,
+    ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
+    """
+    if flank not in ("away", "toward", "both"):
+        raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
+    kw.setdefault("h_m_cm", profile.h_m_cm)
+    kw.setdefault("noise_cm", getattr(profile, "noise_cm", None))
+    kw.pop("direction", None)
+    away = int(profile.away)
+    which = ("away", "toward") if flank == "both" else (flank,)
+    flanks = []
+    for w in which:
+        xf, hf = profile.flank(w)
+        flanks.append((np.asarray(xf, dtype=float).ravel(), np.asarray(hf, dtype=float).ravel(),
+                       away if w == "away" else -away))
+    return _fit(flanks, flank=flank, **kw)
+
+
+def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
+         angle_guess_deg=None, u_cm_s=0.0, noise_cm=None, loss="soft_l1", bootstrap=0,
+         seed=None, residual="orthogonal", compare_tail=True, flank="away"):
+    mdl = _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
+                      bootstrap, flanks[0][2])
+    if residual not in ("orthogonal", "vertical"):
+        raise ValueError(f"residual must be 'orthogonal' or 'vertical', got {residual!r}")
+    gamma = float(gamma_per_s) if gamma_per_s is not None else _NAN
+    u = float(u_cm_s) if mdl.name == "bcre-growth" else 0.0
+    dirs = [d for _, _, d in flanks]
+    flags = set()
+    xs, hs, segs = [], [], []
+    for k, (xf, hf, _) in enumerate(flanks):
+        ok = np.isfinite(xf) & np.isfinite(hf)
+        if not np.all(ok):
+            flags.add("dropped_points")
+        xs.append(xf[ok])
+        hs.append(hf[ok])
+        segs.append(np.full(int(ok.sum()), k))
+    x, h, seg = np.concatenate(xs), np.concatenate(hs), np.concatenate(segs)
+    n_points = x.size
+    common = {"n_points": n_points, "gamma": gamma, "u": u, "direction": dirs[0],
+              "flank": flank}
+    h_m = float(h_m_cm) if h_m_cm is not None else _NAN
+    common["h_m"] = h_m
+    if not (np.isfinite(h_m) and h_m > 0):
+        return _failed(mdl, f"peak height h_m_cm must be a positive number, got {h_m_cm!r}",
+                       flags | {"bad_input"}, **common)
+    if n_points < MIN_POINTS:
+        return _failed(mdl, f"only {n_points} finite points on the flank (need {MIN_POINTS})",
+                       flags | {"few_points"}, **common)
+    est_noise = noise_cm is None or not np.isfinite(noise_cm)
+    sigma = _noise_from_data(x, h, seg) if est_noise else float(noise_cm)
+    if est_noise:
+        flags.add("noise_estimated")
+        if not (sigma > 0):
+            sigma = 1e-6 * h_m
+    above = h > H_CUT_SIGMA * sigma
+    if int(above.sum()) < MIN_POINTS:
+        return _failed(mdl, f"only {int(above.sum())} points above {H_CUT_SIGMA:g} noise "
+                       f"levels ({H_CUT_SIGMA * sigma:.3g} cm); h <= 0 or too few points",
+                       flags | {"few_points"}, **common)
+    if np.ptp(h[above]) < 5 * sigma:
+        return _failed(mdl, "the flank spans less than 5 noise levels in height",
+                       flags | {"bad_input"}, **common)
+    t_fixed = math.tan(math.radians(angle_deg)) if angle_deg is not None else None
+    t_start = math.tan(math.radians(angle_guess_deg)) if angle_guess_deg is not None else None
+    orth = residual == "orthogonal"
+    main = _fit_core(x, h, seg, dirs, h_m, mdl.has_tail, t_fixed, t_start, sigma, est_noise,
+                     loss, orth)
+    if main is None:
+        return _failed(mdl, "no starting values: the points do not look like a flank",
+                       flags | {"bad_input"}, **common)
+    if int(main["state"]["active"].size) < MIN_POINTS:
+        return _failed(mdl, "fewer than MIN_POINTS points above the noise floor after the fit",
+                       flags | {"few_points"}, **common)
+    result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common)
+    if compare_tail:
+        result = _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start,
+                                 est_noise, loss, orth)
+    if bootstrap and result.success:
+        result = _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed,
+                            int(bootstrap), seed, loss, orth)
+    return result
+
+
+def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common):
+    K = len(dirs)
+    p, C, st, prob = fit["p"], fit["C"], fit["state"], fit["prob"]
+    flags = set(flags)
+    msgs = []
+    if not fit["converged"]:
+        flags.add("no_convergence")
+        msgs.append("Levenberg-Marquardt did not converge")
+    if not fit["cov_ok"]:
+        flags.add("no_covariance")
+        msgs.append("covariance singular: stderr NaN")
+    if np.any(fit["at_bound"]):
+        flags.add("at_bound")
+        names = ["t_r" if i == K else "a" if i == K + 1 else "x_p" for i in
+                 np.flatnonzero(fit["at_bound"])]
+        msgs.append(f"{', '.join(names)} at a bound: stderr NaN")
+    der = _derived(mdl, p, K, h_m, gamma, u)
+    err = {k: _err(g, C) for k, (_, g) in der.items()}
+    if mdl.needs_gamma and not np.isfinite(gamma):
+        flags.add("no_gamma")
+        msgs.append("v not computed: gamma_per_s not given (a_cm, tail_length_cm are)")
+        err["v_cm_s"] = _NAN
+    if mdl.name == "bcre-growth" and np.isfinite(gamma) and "v_cm_s" in der \
+            and der["v_cm_s"][0] <= u:
+        msgs.append("v <= u: the growth model needs v > u")
+    angle_free = bool(fit["free"][K])
+    atb = fit["at_bound"]
+
+    def par(name, unit, free, bound=False):
+        v = der[name][0]
+        e = err[name] if free else 0.0
+        return Param(v, e, (v - _Z95 * e, v + _Z95 * e), free, bool(bound), unit)
+
+    params = {"x_p_cm": par("x_p_0", "cm", True)}
+    if K > 1:
+        params["x_p_toward_cm"] = par("x_p_1", "cm", True)
+    params["angle_deg"] = par("angle_deg", "deg", angle_free, atb[K])
+    if mdl.has_tail:
+        params["a_cm"] = par("a_cm", "cm", True, atb[K + 1])
+        if mdl.name == "alonso-herrmann":
+            params["l_e_cm"] = par("l_e_cm", "cm", True, atb[K + 1])
+        if mdl.needs_gamma:
+            params["v_cm_s"] = par("v_cm_s", "cm/s", True, atb[K + 1])
+            params["gamma_per_s"] = Param(gamma, 0.0, (gamma, gamma), False, False, "1/s")
+        if mdl.name == "bcre-growth":
+            params["u_cm_s"] = Param(u, 0.0, (u, u), False, False, "cm/s")
+    params["h_m_cm"] = Param(h_m, 0.0, (h_m, h_m), False, False, "cm")
+    n_used = int(st["active"].size)
+    k = int(fit["free"].sum())
+    r = st["r"]
+    rm = der.get("R_m_cm", (_NAN, None))[0]
+    return FitResult(
+        model=mdl.name, params=params,
+        angle_deg=der["angle_deg"][0], angle_err_deg=params["angle_deg"].stderr,
+        t_r=float(p[K]), a_cm=der["a_cm"][0], a_err_cm=err["a_cm"] if mdl.has_tail else 0.0,
+        tail_length_cm=der["l_e_cm"][0],
+        tail_length_err_cm=err["l_e_cm"] if mdl.has_tail else 0.0,
+        v_cm_s=der.get("v_cm_s", (_NAN,))[0], v_err_cm_s=err.get("v_cm_s", _NAN),
+        gamma_per_s=gamma, u_cm_s=u if mdl.name == "bcre-growth" else _NAN,
+        R_m_cm=rm, R_m_err_cm=err.get("R_m_cm", _NAN),
+        x_p_cm=float(p[0]), x_p_err_cm=err["x_p_0"], h_m_cm=h_m, noise_cm=prob.sigma,
+        rms_residual_cm=float(np.sqrt(np.mean(r**2))),
+        redchi=float(np.sum(r**2) / prob.sigma**2 / max(n_used - k, 1)),
+        aic=fit["aic"], bic=fit["bic"], n_points=common["n_points"], n_used=n_used,
+        success=fit["converged"], message="; ".join(msgs) if msgs else "ok",
+        flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
+        stderr_covariance={k2: (p2.stderr if p2.free else 0.0) for k2, p2 in params.items()},
+        n_iterations=fit["iterations"],
+        curves=tuple((int(d), float(p[i])) for i, d in enumerate(dirs)))
+
+
+def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, est_noise,
+                    loss, orth):
+    """Fit the alternative and compare wedge and tail by AIC on the same points.
+
+    The points are those the tail fit uses; the wedge, clipped at the floor, is refitted
+    on exactly those points (so the tail's points beyond the wedge's foot count against it).
+    """
+    prob = main["prob"]
+    if mdl.has_tail:
+        tail_fit = main
+    else:
+        tail_fit = _fit_core(x, h, seg, dirs, h_m, True, t_fixed, t_start, prob.sigma, False,
+                             loss, orth)
+        if tail_fit is None:
+            return result
+    idx = tail_fit["state"]["active"]
+    start = None if mdl.has_tail else main["p"].copy()  # None: the wedge's own guess
+    wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma, False,
+                          loss, orth, p0=start, fixed=idx)
+    delta = wedge_fit["aic"] - tail_fit["aic"]
+    has_tail = bool(delta > TAIL_DELTA_AIC)
+    changes = {"delta_aic_tail": float(delta), "has_tail": has_tail}
+    if mdl.has_tail and not has_tail:
+        changes["success"] = False
+        changes["flags"] = tuple(sorted(set(result.flags) | {"no_tail"}))
+        changes["message"] = (f"no tail: the flank is straight within the noise (delta AIC "
+                              f"{delta:.1f} <= {TAIL_DELTA_AIC:g}); fit model='wedge' "
+                              f"(values kept for diagnosis)")
+    return _replace(result, **changes)
+
+
+def _replace(result, **changes):
+    from dataclasses import replace
+    return replace(result, **changes)
+
+
+def _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed, n_boot, seed,
+               loss, orth):
+    """Pairs bootstrap: refit resamples from the best fit, report spread and percentiles."""
+    rng = np.random.default_rng(seed)
+    K = len(dirs)
+    prob = main["prob"]
+    free, lo, hi = main["free"], main["lo"], main["hi"]
+    keys = list(_derived(mdl, main["p"], K, h_m, gamma, u))
+    samples, fails = [], 0
+    for _ in range(n_boot):
+        i = rng.integers(0, x.size, x.size)
+        bp = _Problem(x[i], h[i], seg[i], dirs, h_m, mdl.has_tail, prob.sigma, loss, orth,
+                      F_SCALE_SIGMA)
+        p, _, info = _lm(bp, main["p"], free, lo, hi)
+        if not info["converged"]:
+            fails += 1
+            continue
+        d = _derived(mdl, p, K, h_m, gamma, u)
+        samples.append([d[k][0] for k in keys])
+    flags = set(result.flags) | {"bootstrap"}
+    if fails > 0.1 * n_boot:
+        flags.add("bootstrap_failures")
+    if len(samples) < 2:
+        return _replace(result, flags=tuple(sorted(flags)))
+    S = np.array(samples)
+    sd = dict(zip(keys, np.std(S, axis=0, ddof=1)))
+    lo95 = dict(zip(keys, np.percentile(S, 2.5, axis=0)))
+    hi95 = dict(zip(keys, np.percentile(S, 97.5, axis=0)))
+    name_map = {"x_p_cm": "x_p_0", "x_p_toward_cm": "x_p_1"}
+    params = {}
+    for name, prm in result.params.items():
+        key = name_map.get(name, name)
+        if prm.free and key in sd and np.isfinite(sd[key]):
+            prm = Param(prm.value, float(sd[key]), (float(lo95[key]), float(hi95[key])),
+                        prm.free, prm.at_bound, prm.unit)
+        params[name] = prm
+
+    def e(key, old):
+        return float(sd[key]) if key in sd and np.isfinite(sd[key]) else old
+
+    return _replace(
+        result, params=params, uncertainty="bootstrap", flags=tuple(sorted(flags)),
+        angle_err_deg=e("angle_deg", result.angle_err_deg) if t_fixed is None else 0.0,
+        a_err_cm=e("a_cm", result.a_err_cm), tail_length_err_cm=e("l_e_cm",
+                                                                  result.tail_length_err_cm),
+        v_err_cm_s=e("v_cm_s", result.v_err_cm_s), x_p_err_cm=e("x_p_0", result.x_p_err_cm),
+        R_m_err_cm=e("R_m_cm", result.R_m_err_cm))
