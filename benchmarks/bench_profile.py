@@ -44,26 +44,27 @@ def main(argv=None):
           f"{'profile':>12} {'stages 2-3':>14} {'extract_profile':>16}   (ms: min [median])")
     for s in args.sizes.split(","):
         w, h = (int(v) for v in s.split("x"))
-        r = render(Scene(), Camera(width=w, height=h), seed=1)
-        buf = np.frombuffer(r.encoded, np.uint8)
+        _bench_one(s, w, h, args.repeat)
 
-        def decode(buf=buf):
-            return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
-        img, d0, d1 = _t(decode, max(3, args.repeat // 3))
-        cal, c0, c1 = _t(lambda img=img: find_cell(img, response="srgb"), 3)
-        step = working_step(cal)
-        u0, v0, u1, v1 = working_crop(cal, img.shape, step)
-        small, w0, w1 = _t(lambda: _working_image(img[v0:v1, u0:u1], step, "srgb"),
-                           args.repeat)
-        seg, s0, s1 = _t(lambda: _segment_working(small, cal, (u0, v0), step), args.repeat)
-        _, p0, p1 = _t(lambda: _profile_from(img, cal, seg, "srgb", None, 9, 0.3),
-                       args.repeat)
-        _, e0, e1 = _t(lambda: extract_profile(img, cal, response="srgb"), args.repeat)
-        print(f"{s:>10} {d0:6.1f} [{d1:5.1f}] {c0:6.1f} [{c1:5.1f}] {w0:4.1f} [{w1:5.1f}] "
-              f"{s0:4.1f} [{s1:5.1f}] {p0:4.1f} [{p1:5.1f}] {w0 + s0 + p0:6.1f}        "
-              f"{e0:6.1f} [{e1:5.1f}]")
+def _bench_one(s, w, h, repeat):
+    r = render(Scene(), Camera(width=w, height=h), seed=1)
+    buf = np.frombuffer(r.encoded, np.uint8)
 
+    def decode():
+        return cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+
+    img, d0, d1 = _t(decode, max(3, repeat // 3))
+    cal, c0, c1 = _t(lambda: find_cell(img, response="srgb"), 3)
+    step = working_step(cal)
+    u0, v0, u1, v1 = working_crop(cal, img.shape, step)
+    small, w0, w1 = _t(lambda: _working_image(img[v0:v1, u0:u1], step, "srgb"), repeat)
+    seg, s0, s1 = _t(lambda: _segment_working(small, cal, (u0, v0), step), repeat)
+    _, p0, p1 = _t(lambda: _profile_from(img, cal, seg, "srgb", None, 9, 0.3), repeat)
+    _, e0, e1 = _t(lambda: extract_profile(img, cal, response="srgb"), repeat)
+    print(f"{s:>10} {d0:6.1f} [{d1:5.1f}] {c0:6.1f} [{c1:5.1f}] {w0:4.1f} [{w1:5.1f}] "
+          f"{s0:4.1f} [{s1:5.1f}] {p0:4.1f} [{p1:5.1f}] {w0 + s0 + p0:6.1f}        "
+          f"{e0:6.1f} [{e1:5.1f}]")
 
 if __name__ == "__main__":
     main()

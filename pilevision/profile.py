@@ -173,7 +173,7 @@ def _line(x, y):
 def _trimmed_line(x, y):
     keep = np.ones(x.size, bool)
     m = c = math.nan
-    for _ in range(3):
+    for _ in range(2):
         if keep.sum() < 4:
             return math.nan, math.nan
         m, c = _line(x[keep], y[keep])
@@ -191,25 +191,24 @@ def _peak(x, h, valid, gap_cm, window_cm=1.5):
     xv, hv = x[valid], h[valid]
     if xv.size < 3:
         return math.nan, math.nan, ()
-    hs = median_filter(hv, size=5, mode="nearest")
-    x0 = float(xv[int(np.argmax(hs))])
-    # a hidden stretch next to the highest point: the peak is behind the stream
-    flags = ()
+    i0 = int(np.argmax(hv))
+    x0, top = float(xv[i0]), float(hv[i0])
     for _ in range(2):
-        left = (xv >= x0 - window_cm) & (xv < x0 - gap_cm)
-        right = (xv > x0 + gap_cm) & (xv <= x0 + window_cm)
+        near = np.abs(xv - x0) <= window_cm
+        xn, hn = xv[near], hv[near]
+        left = xn < x0 - gap_cm
+        right = xn > x0 + gap_cm
         if left.sum() < 6 or right.sum() < 6:
-            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
-        mL, cL = _trimmed_line(xv[left], hv[left])
-        mR, cR = _trimmed_line(xv[right], hv[right])
+            return x0, top, (FLAG_ONE_FLANK,)
+        mL, cL = _trimmed_line(xn[left], hn[left])
+        mR, cR = _trimmed_line(xn[right], hn[right])
         if not (mL > 0.05 and mR < -0.05):
-            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
+            return x0, top, (FLAG_ONE_FLANK,)
         xp = (cR - cL) / (mL - mR)
         if abs(xp - x0) > window_cm / 2:
-            return x0, float(np.max(hs)), (FLAG_ONE_FLANK,)
+            return x0, top, (FLAG_ONE_FLANK,)
         x0 = float(xp)
-    hm = float(mL * x0 + cL)
-    return x0, hm, flags
+    return x0, float(mL * x0 + cL), ()
 
 
 def extract_profile(image, calibration: Calibration, *, response="linear", source=None,
@@ -299,11 +298,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     wcol = np.clip((u - u0) // step, 0, cu.size - 1)
     obstructed = seg.obstructed[wcol] | ~any_col[wcol]
     v_c = np.interp(u, cu[good], seg.surface_v_px[good])
-    w = int(band_px) if band_px else int(math.ceil(1.5 * step + 6))
+    w = int(band_px) if band_px else max(9, step + 4)
     offs = np.arange(-w, w + 1)
     base = np.round(v_c).astype(int)
     rr = np.clip(base[:, None] + offs[None, :], 0, rows - 1)
-    lin = _linearise(img[rr, u[:, None]], response)  # (n, 2w+1)
+    # np.take on the flat pixel array: several times faster than 2-D fancy indexing
+    flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
+    lin = _linearise(np.take(flat, rr * cols + u[:, None], axis=0), response)  # (n, 2w+1)
     k = 4
     n = u.size
     ar = np.arange(n)

@@ -119,7 +119,7 @@ def _poly_basis(n, deg):
     return b
 
 
-def _fit_backlight(img, use, deg=3, block=4):
+def _fit_backlight(img, use, deg=3, block=5):
     """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model.
 
     The fit runs on ``block x block`` means of the used pixels (blocks at least 80 % used),
@@ -186,7 +186,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     vals = _sub(small)[_sub(inner)]
     if vals.size < 20:
         vals = small[inner]
-    top = float(np.percentile(vals, 95))
+    top = float(np.partition(vals, int(0.95 * (vals.size - 1)))[int(0.95 * (vals.size - 1))])
     if top < 0.02:
         raise SegmentationError(f"cannot segment {name}: the cell is dark (95th percentile "
                                 f"{top:.3f} of full scale): no backlight")
@@ -267,9 +267,9 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     if obstructed.any():
         flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
                      "columns")
-    pv = _sub(small)[_sub(rest)]
+    pv = _sub(small, 5)[_sub(rest, 5)]
     pile_level = float(np.median(pv)) if pv.size else math.nan
-    lit_px = _sub(small)[_sub(inner & (norm > thr))]
+    lit_px = _sub(small, 5)[_sub(inner, 5) & (_sub(norm, 5) > thr)]
     backlight_level = float(np.median(lit_px)) if lit_px.size else math.nan
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
                         origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,
