@@ -1,0 +1,242 @@
+"""Throughput and memory of the batch layer on 1080p frames.
+
+Measured in one run, on media generated here (``pilevision.synth`` scenes when available,
+else plain arrays), all printed:
+
+1. decode-only throughput (frames decoded to grey, nothing else) against the full
+   per-frame function through ``run_batch`` on one core (serial executor), for a JPEG
+   folder and an H.264 video, and their ratio;
+2. ``--workers 2`` against ``--workers 1`` (process executor) and their ratio;
+3. peak memory (RSS) of a serial run over a long video, sampled every 100 frames, to show
+   it does not grow with the frame count.
+
+The per-frame function is ``pilevision.pipeline.analyze_frame_row`` when that module
+imports (``--frame-fn auto``, the default), else a dummy doing comparable pixel work
+(blur, vertical gradient, per-column edge). Note that on a 2-core machine shared with
+other jobs the ``--workers 2`` figure is only as good as the cores that were free.
+
+Run: ``python benchmarks/bench_batch.py`` (``--frames 40 --long-frames 1000``);
+``--quick`` for a smoke run (8 frames, 200-frame long video).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+W, H = 1920, 1080
+
+
+def dummy_frame_fn(image, calibration, **options):
+    """Stand-in per-frame work: smooth, vertical gradient, strongest edge per column."""
+    import cv2
+
+    g = cv2.GaussianBlur(image, (0, 0), 1.5)
+    dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    edge = np.argmax(np.abs(dy), axis=0).astype(float)
+    return {"row": {"h_m_cm": float(edge.min()), "x_peak_cm": float(np.argmin(edge)),
+                    "n_points": int(edge.size)},
+            "profile": np.column_stack([np.arange(edge.size, dtype=float), edge, edge])}
+
+
+def noop_frame_fn(image, calibration, **options):
+    return {}
+
+
+def make_media(work: Path, n_frames: int, n_distinct: int, long_frames: int):
+    """JPEG folder and H.264 videos of 1080p frames (``n_distinct`` scenes cycled)."""
+    import av
+    import cv2
+
+    try:
+        from pilevision.synth import Camera, Scene, render
+        cam = Camera(width=W, height=H)
+        renders = [render(Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0,
+                                h_m_cm=6.0 + 9.0 * i / max(1, n_distinct - 1)), cam, seed=i)
+                   for i in range(n_distinct)]
+        jpegs = [r.encoded for r in renders]
+        rgbs = [r.image if r.image.ndim == 3 else np.repeat(r.image[..., None], 3, 2)
+                for r in renders]
+        kind = "pilevision.synth sand piles"
+    except ImportError:
+        yy, xx = np.mgrid[0:H, 0:W]
+        rgbs = []
+        for i in range(n_distinct):
+            g = np.where(yy > 700 - 300 * np.exp(-((xx - 600 - 20 * i) / 300.0) ** 2), 40, 220)
+            g = np.clip(g + np.random.default_rng(i).normal(0, 3, g.shape), 0, 255)
+            rgbs.append(np.repeat(g.astype(np.uint8)[..., None], 3, 2))
+        jpegs = [cv2.imencode(".jpg", im[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+                 for im in rgbs]
+        kind = "plain arrays"
+    folder = work / "jpeg"
+    folder.mkdir()
+    for i in range(n_frames):
+        (folder / f"frame_{i:05d}.jpg").write_bytes(jpegs[i % n_distinct])
+
+    def video(path, n, preset):
+        with av.open(str(path), "w") as c:
+            s = c.add_stream("libx264", rate=25)
+            s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+            s.options = {"crf": "18", "preset": preset}
+            for i in range(n):
+                for p in s.encode(av.VideoFrame.from_ndarray(rgbs[i % n_distinct],
+                                                             format="rgb24")):
+                    c.mux(p)
+            for p in s.encode():
+                c.mux(p)
+        return path
+
+    mp4 = video(work / "video.mp4", n_frames, "medium")
+    long_mp4 = video(work / "long.mp4", long_frames, "veryfast") if long_frames else None
+    return folder, mp4, long_mp4, kind
+
+
+def decode_only(inp) -> tuple[float, int]:
+    from pilevision.video import iter_frames
+
+    t0 = time.perf_counter()
+    n = 0
+    for item in iter_frames(inp):
+        assert item.ok, item.error
+        n += 1
+    return n / (time.perf_counter() - t0), n
+
+
+def batch_rate(inp, out, frame_fn, calibration, **kw) -> tuple[float, object]:
+    from pilevision.batch import run_batch
+
+    s = run_batch(inp, out, frame_fn=frame_fn, calibration=calibration,
+                  calibrate_fn=False if calibration is None else None, recheck_every=0,
+                  progress=False, report=False, force=True, **kw)
+    assert s.n_processed > 0
+    return s.frames_per_s, s
+
+
+LONG_SCRIPT = textwrap.dedent("""
+    import json, sys
+    sys.path.insert(0, {bench_dir!r})
+    import bench_batch
+    from pilevision.batch import run_batch
+    samples = []
+    def rss_mb(key="VmRSS:"):
+        for line in open("/proc/self/status"):
+            if line.startswith(key):
+                return int(line.split()[1]) / 1024
+    fn = bench_batch.{fn_name}
+    count = [0]
+    def sampled(image, calibration, **kw):
+        count[0] += 1
+        if count[0] % 100 == 0:
+            samples.append((count[0], rss_mb()))
+        return fn(image, calibration, **kw)
+    cal = {cal_expr}
+    s = run_batch({video!r}, {out!r}, executor="serial", frame_fn=sampled,
+                  calibration=cal, calibrate_fn=False if cal is None else None,
+                  recheck_every=0, progress=False, report=False, force=True,
+                  options={options!r})
+    peak = rss_mb("VmHWM:")     # this process's peak (ru_maxrss would carry the parent's)
+    print(json.dumps({{"samples": samples, "peak_mb": peak, "n": s.n_processed,
+                      "fps": s.frames_per_s, "failed": s.n_failed}}))
+""")
+
+
+def pipeline_fn(image, calibration, **options):
+    from pilevision.pipeline import analyze_frame_row
+    return analyze_frame_row(image, calibration, **options)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=40, help="frames per throughput test")
+    ap.add_argument("--long-frames", type=int, default=1000, help="frames of the long video")
+    ap.add_argument("--distinct", type=int, default=8, help="distinct scenes rendered")
+    ap.add_argument("--frame-fn", choices=("auto", "dummy", "pipeline"), default="auto")
+    ap.add_argument("--quick", action="store_true", help="8 frames, 200-frame long video")
+    ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the media")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.frames, args.long_frames, args.distinct = 8, 200, 4
+    name = args.frame_fn
+    if name == "auto":
+        try:
+            import pilevision.pipeline  # noqa: F401
+            name = "pipeline"
+        except ImportError:
+            name = "dummy"
+    fn = pipeline_fn if name == "pipeline" else dummy_frame_fn
+    options = ({"material": "sand", "response": "srgb", "funnel_outlet_cm": 22.0}
+               if name == "pipeline" else {})
+    work = Path(args.keep or tempfile.mkdtemp(prefix="bench_batch_"))
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    folder, mp4, long_mp4, kind = make_media(work, args.frames, args.distinct,
+                                             args.long_frames)
+    print(f"media: {args.frames} frames {W}x{H} ({kind}), long video {args.long_frames} "
+          f"frames; made in {time.perf_counter() - t0:.0f} s in {work}")
+    calibration = None
+    if name == "pipeline":
+        from pilevision.calibrate import find_cell
+        from pilevision.video import iter_frames
+        first = next(iter_frames(folder)).image
+        calibration = find_cell(first, response="srgb")
+    print(f"per-frame function: {fn.__name__} ({name}); calibration found once per input\n")
+
+    print("1. one core: decode-only vs full per-frame function (serial executor)")
+    for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
+        dec, n = decode_only(inp)
+        noop, _ = batch_rate(inp, work / "o_noop", noop_frame_fn, None, executor="serial",
+                             options={})
+        full, s = batch_rate(inp, work / "o_full", fn, calibration, executor="serial",
+                             options=options)
+        print(f"   {label:12s} decode {dec:6.1f} fr/s ({1e3 / dec:5.1f} ms) | batch, no-op fn "
+              f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, "
+              f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
+
+    print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
+    for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
+        r1, _ = batch_rate(inp, work / "o_w1", fn, calibration, executor="processes",
+                           workers=1, options=options)
+        r2, _ = batch_rate(inp, work / "o_w2", fn, calibration, executor="processes",
+                           workers=2, options=options)
+        print(f"   {label:12s} workers=1 {r1:6.1f} fr/s | workers=2 {r2:6.1f} fr/s | "
+              f"speedup = {r2 / r1:.2f}x   (os.cpu_count={os.cpu_count()}, load "
+              f"{os.getloadavg()[0]:.1f})")
+
+    if long_mp4 is not None:
+        print(f"\n3. memory: serial run over the {args.long_frames}-frame 1080p H.264 video")
+        cal_expr = "None"
+        if calibration is not None:
+            cal_expr = (f"__import__('pilevision.calibrate', fromlist=['x']).Calibration"
+                        f".from_json({calibration.to_json()!r})")
+        script = LONG_SCRIPT.format(bench_dir=str(Path(__file__).parent),
+                                    fn_name=fn.__name__, cal_expr=cal_expr,
+                                    video=str(long_mp4), out=str(work / "o_long"),
+                                    options=options)
+        r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+        if r.returncode:
+            print(r.stderr[-2000:])
+            return 1
+        res = json.loads(r.stdout.strip().splitlines()[-1])
+        samp = res["samples"]
+        print("   RSS (MB) at frame: " + ", ".join(f"{n}: {m:.0f}" for n, m in samp))
+        if len(samp) >= 2:
+            print(f"   growth from frame {samp[0][0]} to {samp[-1][0]}: "
+                  f"{samp[-1][1] - samp[0][1]:+.1f} MB; peak RSS {res['peak_mb']:.0f} MB; "
+                  f"{res['fps']:.1f} fr/s, {res['failed']} failed")
+    if not args.keep:
+        import shutil
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
