@@ -197,8 +197,27 @@ def _solve(A, g, lam):
     return out if np.all(np.isfinite(out)) else None
 
 
+def _correlation_length(g: np.ndarray, maxlag: int) -> int:
+    """First lag (points) at which the autocorrelation of ``g`` falls below 0.1."""
+    g = g - g.mean()
+    v = float(g @ g)
+    if v <= 0:
+        return 1
+    for lag in range(1, maxlag):
+        if float(g[:-lag] @ g[lag:]) / v < 0.1:
+            return lag
+    return maxlag
+
+
 def _sandwich(prob, st, free):
-    """Robust sandwich covariance of the free parameters (None if singular)."""
+    """Robust sandwich covariance of the free parameters (None if singular).
+
+    The middle term is a Newey-West (Bartlett-weighted) sum over neighbouring points along
+    each flank, so residuals that are correlated along the contour (blur, JPEG blocks,
+    grain texture: edges traced on neighbouring image columns are not independent) do not
+    make the errors too small. The bandwidth is twice the residuals' correlation length;
+    for independent noise it is 1-2 points and the estimate is the ordinary sandwich.
+    """
     r, J = st["r"], st["J"][:, free]
     n, k = J.shape
     if n <= k:
@@ -207,7 +226,17 @@ def _sandwich(prob, st, free):
     _, r1, dpsi = _loss(prob.loss, z)
     A = J.T @ (dpsi[:, None] * J)
     psi = r1 * r
-    B = (J * psi[:, None]).T @ (J * psi[:, None]) * (n / (n - k))
+    act = st["active"]
+    order = np.lexsort((prob.x[act], prob.seg[act]))
+    seg = prob.seg[act][order]
+    g = (J * psi[:, None])[order]
+    bw = 2 * _correlation_length(psi[order], max(2, min(200, n // 8)))
+    B = g.T @ g
+    for lag in range(1, bw + 1):
+        same = seg[lag:] == seg[:-lag]
+        G = g[lag:][same].T @ g[:-lag][same]
+        B += (1.0 - lag / (bw + 1.0)) * (G + G.T)
+    B *= n / (n - k)
     try:
         if np.linalg.cond(A) > 1e13:
             return None

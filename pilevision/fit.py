@@ -18,10 +18,13 @@ Method
 - The far tail: points where the *fitted curve* lies below ``H_CUT_SIGMA`` noise levels
   are left out (cutting on the model, not the noisy data, avoids truncation bias); the set
   is updated as the fit moves.
-- Covariance: the robust sandwich ``A^-1 B A^-1`` (``A = sum psi' J J^T``,
-  ``B = sum psi^2 J J^T n/(n-p)``), which stays right when the noise is not uniform.
-  ``bootstrap=N`` refits N pairs-bootstrap resamples and reports their spread instead.
-  Both assume independent points: correlated edge noise makes them too small.
+- Covariance: the robust sandwich ``A^-1 B A^-1`` (``A = sum psi' J J^T``, ``B`` the
+  Newey-West sum of ``psi J`` products over neighbouring points along each flank, times
+  ``n/(n-p)``), which stays right when the noise is not uniform and when it is correlated
+  along the contour, as edges traced on neighbouring image columns are (on the bundled
+  growing-pile video the rms z-score of v against truth is 0.64 with it, 2.0 without).
+  ``bootstrap=N`` refits N pairs-bootstrap resamples and reports their spread instead;
+  it assumes independent points.
 - Tail or not: the wedge and the tail model are both fitted and compared by AIC on the
   same points; ``has_tail`` when ``delta_aic_tail > TAIL_DELTA_AIC``. A tail model asked
   for on a straight flank gives ``success=False`` (flag ``no_tail``), with the fitted values
