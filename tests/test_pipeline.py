@@ -70,3 +70,19 @@ def test_degenerate_data_is_a_failed_result():
     assert math.isnan(row["v_cm_s"]) and row["error"]
     res = analyze_image(np.zeros((0, 0), np.uint8))
     assert res.status == "failed"
+
+
+def test_reported_v_errors_are_honest_on_images():
+    """z = (v - v_true) / v_err over independent renders: errors neither too small (the
+    edge residuals are correlated along the contour) nor decoratively large."""
+    z = []
+    for seed in range(8):
+        v_true = 7.0 + 0.5 * seed
+        r = render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=v_true,
+                         h_m_cm=10 + 0.4 * seed),
+                   Camera(width=960, height=540, rotation_deg=seed - 3.5), seed=100 + seed)
+        f = analyze_image(r.image, material="sand", response="srgb").fit
+        assert f.success
+        z.append((f.v_cm_s - v_true) / f.v_err_cm_s)
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.2 < rms < 2.0, z
