@@ -27,7 +27,7 @@ Energy against drop height
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -282,6 +282,7 @@ class EnergyFit:
     levels_off: bool = False
     weighted: bool = False
     H_range_cm: tuple = (math.nan, math.nan)
+    rejected_index: tuple = ()                # outliers left out (positions in the input)
     flags: tuple = field(default_factory=tuple)
 
     def __bool__(self) -> bool:
@@ -350,7 +351,8 @@ def _aic(chi2: float, n: int, k: int) -> float:
 
 
 def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
-                    min_below: int = 2, n_grid: int = 400) -> EnergyFit:
+                    min_below: int = 2, n_grid: int = 400,
+                    clip: float | None = 5.0) -> EnergyFit:
     """Fit v^2/2 against H with a straight line and the two-segment (hinge) model.
 
     Parameters
@@ -368,6 +370,10 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         Fewest points on the plateau (H < H_star) to call it levelling off.
     n_grid : int
         Grid size of the H_star profile (refined by a bounded 1-D minimisation).
+    clip : float or None
+        Points whose weighted residual from the better model exceeds ``clip`` robust
+        standard deviations (1.4826 MAD) are left out and the fit repeated (at most 20 %
+        of the points; ``rejected_index`` lists them). None keeps every point.
 
     Returns
     -------
@@ -417,9 +423,33 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         sig[bad] = np.median(sig[~bad])
         flags.append("some_v_err_missing")
     w = 1.0 / sig ** 2
-    order = np.argsort(H)
-    H, y, w = H[order], y[order], w[order]
+    idx0 = np.flatnonzero(keep)          # positions in the caller's arrays
+    order = np.argsort(H, kind="stable")
+    H, y, w, idx0 = H[order], y[order], w[order], idx0[order]
+    use = np.ones(n, bool)
+    fit = None
+    for _ in range(4):   # fit, reject > clip robust sigmas from the better model, refit
+        fit = _fit_sorted(H[use], y[use], w[use], list(flags), weighted, alpha, min_below,
+                          n_grid)
+        if clip is None or not fit.success:
+            break
+        pred = fit.predict_hinge(H) if np.isfinite(fit.H_star_cm) else fit.predict_line(H)
+        r = (y - pred) * np.sqrt(w)
+        mad = 1.4826 * np.median(np.abs(r[use] - np.median(r[use])))
+        new = use & ~(np.abs(r) > clip * max(mad, 1e-12))
+        if new.sum() == use.sum() or new.sum() < max(0.8 * n, 3):
+            break
+        use = new
+    if not use.all():
+        fit = replace(fit, rejected_index=tuple(int(k) for k in np.sort(idx0[~use])),
+                      flags=fit.flags + ("outliers_rejected",),
+                      message=fit.message + f"; {int((~use).sum())} outlier(s) left out")
+    return fit
 
+
+def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit:
+    """The line and hinge fits on finite, H-sorted data with weights ``w``."""
+    n = int(H.size)
     # --- straight line
     X = np.column_stack([np.ones(n), H])
     beta, cov, chi2_l = _wls(X, y, w)

@@ -137,7 +137,8 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
         ``tables.V_VS_H_COLUMNS`` (from :func:`pilevision.growth.v_vs_H_table`).
     fit : EnergyFit, optional
         Drawn when successful: the straight line (dashed), the two-segment fit (solid)
-        and H* with its 68 % interval (shaded), the preferred model in the legend.
+        and H* with its 68 % interval (shaded); points the fit left out
+        (``fit.rejected_index``, positions in ``table``) as red squares.
     """
     if ax is None:
         ax = new_axes((7.0, 4.6))
@@ -149,8 +150,15 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
         _no_data(ax, "no ok frames with H and v")
     else:
         err = np.where(np.isfinite(ve), np.abs(v) * ve, 0.0)
-        ax.errorbar(H, y, yerr=err, fmt="o", ms=4, color="k", ecolor="0.5", elinewidth=0.8,
-                    capsize=2, label="frames (error bar: v·δv)", zorder=3)
+        out = np.zeros(H.size, bool)
+        if fit is not None:
+            rej = [i for i in getattr(fit, "rejected_index", ()) if 0 <= i < H.size]
+            out[rej] = True
+        ax.errorbar(H[~out], y[~out], yerr=err[~out], fmt="o", ms=4, color="k", ecolor="0.5",
+                    elinewidth=0.8, capsize=2, label="frames (error bar: v·δv)", zorder=3)
+        if out.any():
+            ax.plot(H[out], y[out], "s", ms=7, mfc="none", mec="tab:red", mew=1.2,
+                    label=f"left out as outliers ({int(out.sum())})", zorder=4)
     if fit is not None and fit.success and np.isfinite(H).any():
         Hs = np.linspace(np.nanmin(H), np.nanmax(H), 300)
         lsl, lse = fit.line_slope_cm_s2, fit.line_slope_err_cm_s2

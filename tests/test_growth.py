@@ -130,6 +130,23 @@ def test_false_levelling_off_rate_is_small():
     assert calls <= 6
 
 
+def test_an_outlier_frame_is_left_out():
+    """One frame with a wrong peak (H 4 cm too high on the rising part: v^2/2 off by 16
+    cm^2/s^2, ~8 sigma) is rejected and the slope stays within 4 sigma of the truth."""
+    df = make_frames(seed=4)
+    tab = v_vs_H_table(df)
+    assert 10 < tab.loc[8, "H_cm"] < 16
+    tab.loc[8, "H_cm"] += 4.0
+    fit = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"])
+    assert fit.rejected_index == (8,) and "outliers_rejected" in fit.flags
+    assert fit.n_points == len(tab) - 1 and fit.levels_off
+    assert abs(fit.slope_cm_s2 - G_EFF) < 4 * fit.slope_err_cm_s2
+    raw = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"], clip=None)
+    assert raw.rejected_index == () and raw.redchi_hinge > 2 * fit.redchi_hinge
+    clean = _fit(make_frames(seed=4))
+    assert clean.rejected_index == ()
+
+
 def test_too_few_points_is_a_failed_result_not_an_exception():
     fit = fit_energy_vs_H([1.0, 2.0], [3.0, 4.0], [0.1, 0.1])
     assert not fit.success and not fit and "at least 3" in fit.message
