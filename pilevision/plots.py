@@ -104,7 +104,7 @@ def plot_profiles(profiles_df: pd.DataFrame, stages, frames_df=None, *, ax=None,
         Measured points drawn per profile (decimated evenly).
     """
     if ax is None:
-        ax = new_axes((8.0, 3.9))
+        ax = new_axes((8.0, 3.7))
     keys = _keys(stages, profiles_df) if profiles_df is not None else []
     if not keys:
         return _no_data(ax, "no profiles (profiles.csv missing or no ok frames)")

@@ -200,14 +200,17 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, **kw) -> tuple[pd.DataFram
 
 # --------------------------------------------------------------------------- choosing
 
-def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5) -> list[tuple[str, int]]:
+def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
+                  exclude=()) -> list[tuple[str, int]]:
     """Up to ``n`` (source, frame) keys evenly spaced in time among the ok frames that
     have a profile, from the source with most such frames; earliest and latest included.
+    ``exclude``: (source, frame) keys not to draw (e.g. outliers of the energy fit).
     """
     if profiles_df is None or len(profiles_df) == 0 or n < 1:
         return []
     have = set(zip(profiles_df["source"].astype(str),
                    pd.to_numeric(profiles_df["frame"], errors="coerce").dropna().astype(int)))
+    have -= {(str(s), int(f)) for s, f in exclude}
     ok = frames_df.loc[growth.ok_mask(frames_df)]
     keys = [(str(s), int(f)) for s, f in zip(ok["source"], ok["frame"]) if
             (str(s), int(f)) in have]
@@ -232,6 +235,19 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5) -> list[tupl
         if fr[i] not in picks:
             picks.append(int(fr[i]))
     return [(best, f) for f in picks]
+
+
+def _rejected_keys(frames, table, fit) -> set:
+    """(source, frame) of the ok frames the energy fit left out as outliers."""
+    keys = set()
+    ok = frames.loc[growth.ok_mask(frames)]
+    t_ok = pd.to_numeric(ok["time_s"], errors="coerce").to_numpy(float)
+    f_ok = pd.to_numeric(ok["frame"], errors="coerce").to_numpy(float)
+    for i in fit.rejected_index:
+        f, t = float(table["frame"].iloc[i]), float(table["time_s"].iloc[i])
+        m = (f_ok == f) & ((t_ok == t) | (np.isnan(t_ok) & np.isnan(t)))
+        keys |= {(str(s), int(f)) for s in ok["source"].to_numpy()[m]}
+    return keys
 
 
 # --------------------------------------------------------------------------- figures
@@ -282,15 +298,20 @@ def _front_summary(frames: pd.DataFrame, window: int) -> dict:
     }
 
 
-def _build_summary(frames, fit, run, front, files) -> dict:
+def _build_summary(frames, table, fit, run, front, files) -> dict:
     counts = frames["status"].replace("", "unknown").value_counts()
     summary = dict(run)  # run options, inputs, calibration, version, counts, timings
-    if "version" in run:
-        summary["batch_version"] = run["version"]
+    batch_version = run.get("pilevision_version", run.get("version"))
+    if batch_version is not None:
+        summary["batch_version"] = batch_version
+    energy = fit.summary()
+    energy["rejected_frames"] = [
+        {"frame": int(table["frame"].iloc[i]),
+         "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
-        "energy_fit": fit.summary(),
+        "energy_fit": energy,
         "front_velocity": front,
         "frame_counts": {"total": int(len(frames)),
                          "by_status": {str(k): int(v) for k, v in counts.items()},
@@ -392,6 +413,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
          f"{_fmt(ef.get('redchi_line'), 3)} / {_fmt(ef.get('redchi_hinge'), 3)}"),
         ("frames in fit", ef.get("n_points")),
         ("flags", ", ".join(ef.get("flags") or []) or "none"),
+        ("frames left out as outliers",
+         ", ".join(str(r["frame"]) for r in ef.get("rejected_frames") or []) or "none"),
         ("median front velocity u (cm/s)", fv.get("median_u_cm_s")),
         ("max |u/v| (quasi-static if ≪ 1)", fv.get("max_abs_u_over_v")),
     ])
@@ -497,7 +520,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"])
     if not fit.success:
         log.warning("%s: v^2/2 against H not fitted: %s", out_dir, fit.message)
-    stage_keys = choose_stages(frames, profiles, stages)
+    stage_keys = choose_stages(frames, profiles, stages, exclude=_rejected_keys(frames, table,
+                                                                              fit))
     overlay_keys = choose_stages(frames, profiles, overlay)
     figures = _figures(frames, table, fit, profiles, stage_keys, overlay_keys)
 
@@ -507,7 +531,7 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
         atomic_write_bytes(fig_dir / FIGURE_NAMES[k], png)
         files.append(f"figures/{FIGURE_NAMES[k]}")
     atomic_write_bytes(out_dir / "v_vs_H.csv", _csv_bytes(table.loc[:, list(V_VS_H_COLUMNS)]))
-    summary = _build_summary(frames, fit, run, _front_summary(frames, window), files)
+    summary = _build_summary(frames, table, fit, run, _front_summary(frames, window), files)
     summary["figure_stages"] = [{"source": s, "frame": f} for s, f in stage_keys]
     atomic_write_text(out_dir / "summary.json",
                       json.dumps(summary, indent=2, allow_nan=False) + "\n")
