@@ -250,7 +250,7 @@ def plot_contours(profiles_df: pd.DataFrame, frames, frames_df=None, *, ax=None,
         For the times of the colour scale; else the frame index.
     """
     if ax is None:
-        ax = new_axes((8.0, 4.4))
+        ax = new_axes((8.0, 3.7))
     keys = _keys(frames, profiles_df) if profiles_df is not None else []
     if not keys:
         return _no_data(ax, "no profiles (profiles.csv missing or no ok frames)")
@@ -263,8 +263,10 @@ def plot_contours(profiles_df: pd.DataFrame, frames, frames_df=None, *, ax=None,
     for key, cc in zip(keys, c):
         x, h, _ = _select(profiles_df, key)
         m = np.isfinite(x) & np.isfinite(h)
-        ax.plot(x[m], h[m], "-", lw=1.2, color=cm(norm(cc)))
-    sm = ax.figure.colorbar(_mappable(norm, cm), ax=ax, shrink=0.85, pad=0.01)
+        x, h = _break_gaps(x[m], h[m])
+        ax.plot(x, h, "-", lw=1.2, color=cm(norm(cc)))
+    cax = ax.inset_axes([1.02, 0.0, 0.025, 1.0])    # exactly the axes' height
+    sm = ax.figure.colorbar(_mappable(norm, cm), cax=cax)
     sm.set_label("t (s)" if use_t else "frame")
     ax.set_xlabel("x from left wall (cm)")
     ax.set_ylabel("h above floor (cm)")
@@ -273,6 +275,16 @@ def plot_contours(profiles_df: pd.DataFrame, frames, frames_df=None, *, ax=None,
     ax.set_aspect("equal", adjustable="box")
     ax.grid(alpha=0.3)
     return ax
+
+
+def _break_gaps(x, h, factor: float = 3.0):
+    """Insert NaN where the spacing of x jumps (> ``factor`` x median): unmeasured
+    stretches (hidden by the grain stream, say) show as gaps, not as straight lines."""
+    if x.size < 3:
+        return x, h
+    dx = np.diff(x)
+    gaps = np.flatnonzero(dx > factor * np.median(dx))
+    return np.insert(x, gaps + 1, np.nan), np.insert(h, gaps + 1, np.nan)
 
 
 def _mappable(norm, cm):
