@@ -27,8 +27,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from . import tables
 from ._batch_io import (
     CsvAppender,
@@ -39,14 +37,24 @@ from ._batch_io import (
     write_csv_atomic,
     write_json_atomic,
 )
+from ._batch_tasks import (
+    PROFILE_POINTS,
+    complete_row,
+    decimate_profile,
+    one_line,
+    process_frame,
+    process_segment,
+    run_executor,
+)
 from ._version import __version__
 from .errors import PilevisionError
-from .video import FrameItem, Source, expand_inputs, iter_source
+from .video import FrameItem, Source, VideoSegment, expand_inputs, iter_source, split_video
 
 __all__ = [
     "BatchSummary",
     "run_batch",
     "process_frame",
+    "process_segment",
     "decimate_profile",
     "read_frames_table",
     "EXECUTORS",
@@ -56,8 +64,6 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 EXECUTORS = ("serial", "processes", "dask")
-#: profiles are decimated to about this many points per frame before they are written
-PROFILE_POINTS = 200
 _OUTPUTS = ("frames.csv", "profiles.csv", "run.json")
 _DONE_STATUSES = (tables.STATUS_OK, tables.STATUS_FAILED)
 
@@ -118,243 +124,6 @@ class BatchSummary:
         return self.n_failed == 0 and self.n_ok == self.n_frames
 
 
-# --------------------------------------------------------------------------- per frame
-def decimate_profile(profile, n: int = PROFILE_POINTS) -> np.ndarray | None:
-    """Profile points ``(x_cm, h_cm, h_fit_cm)`` as an ``(m, 3)`` float array, ``m <= n``.
-
-    ``profile`` is an ``(k, 3)`` array-like, or a mapping / DataFrame with the columns
-    ``x_cm``, ``h_cm``, ``h_fit_cm`` (the last one may be missing: NaN). Points are
-    subsampled evenly (first and last kept), not averaged, so NaN gaps stay gaps.
-    """
-    if profile is None:
-        return None
-    if hasattr(profile, "keys") and "x_cm" in profile.keys():
-        x = np.asarray(profile["x_cm"], float)
-        h = np.asarray(profile["h_cm"], float)
-        hf = (np.asarray(profile["h_fit_cm"], float) if "h_fit_cm" in profile.keys()
-              else np.full_like(x, np.nan))
-        arr = np.column_stack([x, h, hf])
-    else:
-        arr = np.asarray(profile, dtype=float)
-        if arr.ndim != 2 or arr.shape[1] != 3:
-            raise ValueError(f"profile: expected shape (n, 3) (x_cm, h_cm, h_fit_cm), "
-                             f"got {arr.shape}")
-    if len(arr) > n:
-        arr = arr[np.unique(np.linspace(0, len(arr) - 1, n).round().astype(int))]
-    return arr
-
-
-def _one_line(exc: BaseException) -> str:
-    text = f"{type(exc).__name__}: {exc}".replace("\r", " ").replace("\n", " ")
-    return text[:500]
-
-
-def _split_result(out) -> tuple[dict, object]:
-    """frame_fn's return value -> (row mapping, profile or None)."""
-    if out is None:
-        raise TypeError("frame_fn returned None; expected a row dict")
-    if hasattr(out, "to_row") and not isinstance(out, dict):     # a FrameResult
-        return dict(out.to_row()), getattr(out, "profile_points", None)
-    if not isinstance(out, dict):
-        raise TypeError(f"frame_fn returned {type(out).__name__}; expected a row dict")
-    if "row" in out and isinstance(out["row"], dict):
-        return dict(out["row"]), out.get("profile")
-    return {k: v for k, v in out.items() if k != "profile"}, out.get("profile")
-
-
-def _complete_row(source: str, frame: int, time_s: float, row: dict | None = None, *,
-                  error: str | None = None) -> dict:
-    """The full FRAME_COLUMNS row: missing keys None, batch keys from the batch layer."""
-    full = dict.fromkeys(tables.FRAME_COLUMNS)
-    if row:
-        for k, v in row.items():
-            if k in full:
-                full[k] = v
-    full["source"], full["frame"], full["time_s"] = source, int(frame), float(time_s)
-    if error is not None:
-        full["status"], full["error"] = tables.STATUS_FAILED, error
-    elif not full["status"]:
-        full["status"] = tables.STATUS_OK
-    if full["status"] == tables.STATUS_FAILED and not full["error"]:
-        full["error"] = "failed (no reason given)"
-    return full
-
-
-def _corners_of(cal) -> np.ndarray | None:
-    """Pixel corners (4, 2) of a calibration, for the moved-cell check; None if unknown."""
-    corners = getattr(cal, "corners_px", None)
-    if corners is not None:
-        return np.asarray(corners, float).reshape(-1, 2)
-    H = getattr(cal, "H_cm2px", None)
-    size = getattr(cal, "cell_size_cm", None)
-    if size is None and hasattr(cal, "cell_w_cm"):
-        size = (cal.cell_w_cm, cal.cell_h_cm)
-    if H is None or size is None:
-        return None
-    w, h = (float(s) for s in size)
-    pts = np.array([[0, h, 1], [w, h, 1], [w, 0, 1], [0, 0, 1]], float) @ np.asarray(H).T
-    return pts[:, :2] / pts[:, 2:]
-
-
-def _cell_shift_px(a, b) -> float:
-    ca, cb = _corners_of(a), _corners_of(b)
-    if ca is None or cb is None or ca.shape != cb.shape:
-        return math.nan
-    return float(np.max(np.hypot(*(ca - cb).T)))
-
-
-def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
-                  options: dict) -> dict:
-    """Run one frame: load, optionally recheck the cell, call ``frame_fn``, package.
-
-    This is the one task function every executor calls. ``task`` holds ``source``,
-    ``frame``, ``time_s``, ``calibration``, ``recheck`` (bool) and either ``image`` (grey
-    array) or ``path`` (image file, read here). Never raises for a bad frame: the returned
-    ``row`` has ``status="failed"`` and ``error``.
-
-    Returns
-    -------
-    dict
-        ``row`` (full FRAME_COLUMNS dict), ``profile`` ((m, 3) array or None),
-        ``shift_px`` (cell movement found by the recheck, NaN if none was made) and
-        ``elapsed_s`` (time in this function).
-    """
-    t0 = time.perf_counter()
-    src, idx, t = task["source"], task["frame"], task["time_s"]
-    out = {"row": None, "profile": None, "shift_px": math.nan, "elapsed_s": 0.0}
-    image = task.get("image")
-    try:
-        if image is None:
-            image = FrameItem(src, idx, t, path=task["path"]).load()
-    except Exception as exc:
-        out["row"] = _complete_row(src, idx, t, error=f"decode: {_one_line(exc)}")
-    else:
-        cal = task.get("calibration")
-        if task.get("recheck") and calibrate_fn is not None and cal is not None:
-            try:
-                out["shift_px"] = _cell_shift_px(calibrate_fn(image), cal)
-            except Exception as exc:  # a failed recheck is no evidence either way
-                log.debug("%s frame %d: cell recheck failed: %s", src, idx, exc)
-        try:
-            row, profile = _split_result(frame_fn(image, cal, **options))
-            out["profile"] = decimate_profile(profile)
-            out["row"] = _complete_row(src, idx, t, row)
-        except Exception as exc:
-            out["row"] = _complete_row(src, idx, t, error=_one_line(exc))
-            out["profile"] = None
-    out["elapsed_s"] = time.perf_counter() - t0
-    return out
-
-
-# --------------------------------------------------------------------------- workers
-_WORKER: dict = {}
-
-
-def _single_thread_opencv() -> None:
-    if not _WORKER.get("cv2_single"):
-        try:
-            import cv2
-            cv2.setNumThreads(1)
-        except ImportError:  # pragma: no cover
-            pass
-        _WORKER["cv2_single"] = True
-
-
-def _pool_init(frame_fn, calibrate_fn, options) -> None:
-    _single_thread_opencv()
-    _WORKER.update(frame_fn=frame_fn, calibrate_fn=calibrate_fn, options=options)
-
-
-def _pool_task(task: dict) -> dict:
-    return process_frame(task, _WORKER["frame_fn"], _WORKER["calibrate_fn"], _WORKER["options"])
-
-
-def _dask_task(task, frame_fn, calibrate_fn, options) -> dict:
-    _single_thread_opencv()
-    return process_frame(task, frame_fn, calibrate_fn, options)
-
-
-def _run_serial(tasks, handle, frame_fn, calibrate_fn, options, **_) -> int:
-    for task in tasks:
-        handle(process_frame(task, frame_fn, calibrate_fn, options))
-    return 1
-
-
-def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
-                   max_in_flight, **_) -> int:
-    import multiprocessing as mp
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-    if ctx.get_start_method() == "forkserver":
-        ctx.set_forkserver_preload(["numpy", "cv2", "pilevision.batch"])
-    pending: set = set()
-    try:
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
-                                 initargs=(frame_fn, calibrate_fn, options)) as pool:
-            try:
-                for task in tasks:
-                    pending.add(pool.submit(_pool_task, task))
-                    while len(pending) >= max_in_flight:
-                        done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                        for f in done:
-                            handle(f.result())
-                while pending:
-                    done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                    for f in done:
-                        handle(f.result())
-            except BaseException:
-                for f in pending:
-                    f.cancel()
-                raise
-    except BrokenProcessPool as exc:
-        raise PilevisionError(f"a worker process died ({exc}); the rows written so far are "
-                              "kept: run again with --resume") from None
-    return workers
-
-
-def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, scheduler,
-              max_in_flight, **_) -> int:
-    try:
-        from dask.distributed import Client, LocalCluster, as_completed
-    except ImportError:
-        raise PilevisionError("the dask executor needs dask[distributed]: "
-                              "pip install 'pilevision[dask]'") from None
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
-        client = Client(cluster)
-    try:
-        n_workers = len(client.scheduler_info().get("workers", {})) or workers
-        queue = as_completed()
-        in_flight = 0
-        for task in tasks:
-            queue.add(client.submit(_dask_task, task, frame_fn, calibrate_fn, options,
-                                    pure=False))
-            in_flight += 1
-            while in_flight >= max_in_flight:
-                f = next(queue)
-                handle(f.result())
-                f.release()
-                in_flight -= 1
-        for f in queue:
-            handle(f.result())
-            f.release()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-    return n_workers
-
-
-_EXECUTORS = {"serial": _run_serial, "processes": _run_processes, "dask": _run_dask}
-
-
 # --------------------------------------------------------------------------- run
 def _default_frame_fn():
     try:
@@ -410,7 +179,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
               fps: float | None = None, calibration=None,
               frame_fn: Callable | None = None, calibrate_fn: Callable | None | bool = None,
               recheck_every: int = 50, moved_tol_px: float = 2.0,
-              max_in_flight: int | None = None, report: bool = True) -> BatchSummary:
+              max_in_flight: int | None = None, split_videos: bool = True,
+              report: bool = True) -> BatchSummary:
     """Process every frame of the inputs and write the tables into ``out_dir``.
 
     Parameters
@@ -460,7 +230,13 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         Every this many frames of a source, the worker runs ``calibrate_fn`` again and a
         warning is logged when a corner moved more than ``moved_tol_px``; 0 disables.
     max_in_flight : int, optional
-        Frames submitted but not yet written (default ``2 * workers + 2``): bounds memory.
+        Tasks submitted but not yet written (default ``2 * workers + 2``): bounds memory.
+    split_videos : bool
+        Process executor: cut each video into segments (at keyframes where possible,
+        :func:`pilevision.video.split_video`) that the workers decode themselves, so
+        decoding runs in parallel too and no frames are shipped between processes. A
+        segment's rows arrive together (a kill loses the segments in flight). False:
+        decode in this process and ship the grey frames.
     report : bool
         Afterwards call ``pilevision.report.build_report(out_dir)`` if that module exists.
 
@@ -558,6 +334,11 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     moved: list[tuple[str, int, float]] = []
 
     def handle(res: dict) -> None:
+        if "results" in res:                 # a video segment decoded by the worker
+            stats["skipped"] += res["skipped"]
+            for r in res["results"]:
+                handle(r)
+            return
         row = res["row"]
         if res.get("profile") is not None and len(res["profile"]):
             if profiles_sink[0] is None:
@@ -578,69 +359,113 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         bar.update(1)
 
     def failed(item: FrameItem, error: str) -> None:
-        handle({"row": _complete_row(item.source, item.frame, item.time_s, error=error)})
+        handle({"row": complete_row(item.source, item.frame, item.time_s, error=error)})
 
     # image files are read where the frame runs (in parallel), except on Dask, whose
-    # workers may not see this machine's files: there the arrays are shipped
+    # workers may not see this machine's files: there the arrays are shipped. Videos are
+    # cut into segments that the process workers decode themselves (split_videos).
     lazy = executor != "dask"
+    split = split_videos and executor == "processes"
+
+    def timed(items):
+        while True:
+            t0 = time.perf_counter()
+            item = next(items, None)
+            stats["decode_s"] += time.perf_counter() - t0
+            if item is None:
+                return
+            yield item
+
+    def frame_tasks(src: Source, items, state: dict, until_calibrated: bool):
+        """Tasks of single frames; with ``until_calibrated``, stop after the frame where
+        the cell was found and return its index (None: never found)."""
+        for item in timed(items):
+            skip = (item.source, item.frame) in done
+            if skip and not (need_cal and state["cal"] is None):
+                stats["skipped"] += 1
+                continue
+            if item.error is not None:
+                if skip:
+                    stats["skipped"] += 1
+                else:
+                    failed(item, f"decode: {item.error}")
+                continue
+            image, found = item.image, False
+            if need_cal and state["cal"] is None:
+                # the same frames as a fresh run, so a resumed run calibrates identically
+                try:
+                    image = item.load()
+                    state["cal"] = calibrate_fn(image)
+                    calibrations[src.name] = state["cal"]
+                    found = True
+                    log.info("%s: cell found on frame %d", src.name, item.frame)
+                except Exception as exc:
+                    if skip:
+                        stats["skipped"] += 1
+                    else:
+                        failed(item, f"calibration: {one_line(exc)}")
+                    continue
+            if skip:
+                stats["skipped"] += 1
+            else:
+                state["since"] += 1
+                recheck = bool(recheck_every) and state["since"] >= recheck_every
+                if recheck:
+                    state["since"] = 0
+                yield {"source": item.source, "frame": item.frame, "time_s": item.time_s,
+                       "image": image, "path": item.path, "calibration": state["cal"],
+                       "recheck": recheck}
+            if found and until_calibrated:
+                return item.frame
+        return None
+
+    def segment_tasks(src: Source, state: dict, begin: int):
+        path = src.paths[0]
+        try:
+            segs = split_video(path, begin=begin, end=stop, n_parts=4 * workers)
+        except Exception as exc:            # unreadable here: the one-pass reader reports it
+            log.debug("%s: cannot split (%s)", path, exc)
+            segs = []
+        if not segs:
+            segs = [VideoSegment(path, begin, stop, None, None)]
+        mine = {f for s_, f in done if s_ == src.name}
+        for seg in segs:
+            hi = seg.end if seg.end is not None else 1 << 62
+            sel = range(max(seg.begin, start or 0), hi if stop is None else min(hi, stop))
+            skip = frozenset(f for f in mine if f in sel)
+            if seg.end is not None and all(
+                    f in skip for f in sel if (f - (start or 0)) % step == 0):
+                stats["skipped"] += len(skip)
+                continue
+            yield {"segment": seg, "source": src.name, "start": start, "stop": stop,
+                   "step": step, "fps": fps, "skip": skip, "calibration": state["cal"],
+                   "recheck": bool(recheck_every)}
 
     def tasks() -> Iterator[dict]:
         for src in sources:
-            cal = calibration
-            since_check = 0
-            it = iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy)
-            while True:
-                t0 = time.perf_counter()
-                item = next(it, None)
-                stats["decode_s"] += time.perf_counter() - t0
-                if item is None:
-                    break
-                skip = (item.source, item.frame) in done
-                if skip and not (need_cal and cal is None):
-                    stats["skipped"] += 1
-                    continue
-                if item.error is not None:
-                    if not skip:
-                        failed(item, f"decode: {item.error}")
-                    else:
-                        stats["skipped"] += 1
-                    continue
-                image = item.image
-                if need_cal and cal is None:
-                    # the same frames as a fresh run, so a resumed run calibrates identically
-                    try:
-                        image = item.load()
-                        cal = calibrate_fn(image)
-                        calibrations[src.name] = cal
-                        log.info("%s: cell found on frame %d", src.name, item.frame)
-                    except Exception as exc:
-                        if skip:
-                            stats["skipped"] += 1
-                        else:
-                            failed(item, f"calibration: {_one_line(exc)}")
-                        continue
-                    if skip:
-                        stats["skipped"] += 1
-                        continue
-                since_check += 1
-                recheck = bool(recheck_every) and since_check >= recheck_every
-                if recheck:
-                    since_check = 0
-                yield {"source": item.source, "frame": item.frame, "time_s": item.time_s,
-                       "image": image, "path": item.path, "calibration": cal,
-                       "recheck": recheck}
-            if calibration is None and src.name not in calibrations and need_cal:
+            state = {"cal": calibration, "since": 0}
+            items = iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy)
+            if not (split and src.kind == "video"):
+                yield from frame_tasks(src, items, state, False)
+            else:
+                begin = start or 0
+                if need_cal:
+                    found_at = yield from frame_tasks(src, items, state, True)
+                    begin = None if found_at is None else found_at + 1
+                items.close()
+                if begin is not None:
+                    yield from segment_tasks(src, state, begin)
+            if need_cal and state["cal"] is None:
                 log.warning("%s: the cell was not found on any frame", src.name)
 
-    run = _EXECUTORS[executor]
     try:
         from contextlib import nullcontext
 
         from tqdm.contrib.logging import logging_redirect_tqdm
         with logging_redirect_tqdm() if progress else nullcontext():
-            n_workers = run(tasks(), handle, frame_fn, calibrate_fn, options,
-                            workers=1 if executor == "serial" else workers,
-                            scheduler=scheduler, max_in_flight=max_in_flight)
+            n_workers = run_executor(executor, tasks(), handle, frame_fn, calibrate_fn,
+                                     options, workers=1 if executor == "serial" else workers,
+                                     scheduler=scheduler, max_in_flight=max_in_flight)
     finally:
         bar.close()
         frames_sink.close()

@@ -42,6 +42,9 @@ __all__ = [
     "iter_source",
     "iter_frames",
     "read_grey",
+    "VideoSegment",
+    "split_video",
+    "iter_segment",
 ]
 
 log = logging.getLogger(__name__)
@@ -278,17 +281,28 @@ def _luma(frame) -> np.ndarray:
     return frame.to_ndarray(format="gray")
 
 
-def _iter_video_pyav(path: str, start, stop, step, fps) -> Iterator[FrameItem]:
+def _stream_clock(stream):
+    """(time_base, rate, t0): what turns a pts into a frame index."""
+    rate = stream.average_rate or stream.guessed_rate
+    return stream.time_base, rate, stream.start_time
+
+
+def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
+                     hi=None, t0=None) -> Iterator[FrameItem]:
+    """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
+    the keyframe at ``seek_pts`` when given; ``t0``: pts of frame 0 (default: the stream's
+    start time, else the first frame's pts)."""
     import av
 
     container = av.open(path)
     try:
         stream = container.streams.video[0]
         stream.thread_type = "AUTO"
-        tb = stream.time_base
-        rate = stream.average_rate or stream.guessed_rate
-        t0 = stream.start_time
-        counter = 0
+        tb, rate, start_time = _stream_clock(stream)
+        if t0 is None:
+            t0 = start_time
+        counter = lo
+        end = hi if stop is None else (stop if hi is None else min(stop, hi))
 
         def index_of(pts) -> int:
             nonlocal t0
@@ -307,6 +321,9 @@ def _iter_video_pyav(path: str, start, stop, step, fps) -> Iterator[FrameItem]:
                 t = index / float(rate) if rate else float(index)
             return FrameItem(path, index, t, image=image, error=error)
 
+        if seek_pts is not None:
+            container.seek(seek_pts, stream=stream, backward=True, any_frame=False)
+        first = True
         done = False
         packets = container.demux(stream)
         while not done:
@@ -322,19 +339,110 @@ def _iter_video_pyav(path: str, start, stop, step, fps) -> Iterator[FrameItem]:
             except av.error.FFmpegError as exc:
                 index = index_of(packet.pts)
                 counter = index + 1
-                if _selected(index, start, stop, step):
+                if index >= lo and _selected(index, start, end, step):
                     yield item(index, packet.pts, error=f"{path}: frame {index}: {exc}")
                 continue
             for frame in frames:
                 index = index_of(frame.pts)
+                if first and seek_pts is not None and index > lo:
+                    raise _SeekMissed(index)
+                first = False
                 counter = index + 1
-                if stop is not None and index >= stop:
+                if end is not None and index >= end:
                     done = True
                     break
-                if _selected(index, start, stop, step):
+                if index >= lo and _selected(index, start, end, step):
                     yield item(index, frame.pts, image=_luma(frame))
     finally:
         container.close()
+
+
+class _SeekMissed(Exception):
+    """Seeking landed after the wanted frame (the caller decodes from the start instead)."""
+
+
+@dataclass(frozen=True)
+class VideoSegment:
+    """A run of frames ``begin <= frame < end`` of one video that a worker can decode on its
+    own: seek to the keyframe at ``seek_pts`` (None: from the start), decode, keep the
+    frames of the range. ``t0`` is the pts of frame 0, so indices match a full decode."""
+
+    path: str
+    begin: int
+    end: int
+    seek_pts: int | None
+    t0: int | None
+
+
+def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = None,
+                n_parts: int = 8, min_frames: int = 16) -> list[VideoSegment]:
+    """Cut ``begin <= frame < end`` of a video into about ``n_parts`` independently
+    decodable segments (at least ``min_frames`` each).
+
+    Reads the packets only (no decoding) to find the keyframes. A cut is moved onto a
+    keyframe when one lies within half a segment; otherwise the segment's decoder starts at
+    the keyframe before it and decodes its way to the cut. Returns ``[]`` when the video
+    has no usable timestamps (then decode it in one go).
+    """
+    import av
+
+    path = os.fspath(path)
+    with av.open(path) as c:
+        stream = c.streams.video[0]
+        tb, rate, t0 = _stream_clock(stream)
+        if not rate or tb is None:
+            return []
+        keys: list[tuple[int, int]] = []         # (frame index, pts) of keyframes
+        pts_all = []
+        for packet in c.demux(stream):
+            if packet.pts is None:
+                if packet.size:
+                    return []
+                continue
+            pts_all.append(packet.pts)
+            if packet.is_keyframe:
+                keys.append(packet.pts)
+    if not pts_all or not keys:
+        return []
+    if t0 is None:
+        t0 = min(pts_all)
+
+    def idx(pts):
+        return int(round(float((pts - t0) * tb * Fraction(rate))))
+
+    n = max(idx(p) for p in pts_all) + 1
+    end = n if end is None else min(end, n)
+    if end <= begin:
+        return []
+    key_idx = sorted({idx(p): p for p in keys}.items())
+    length = max(min_frames, -(-(end - begin) // max(1, n_parts)))
+    cuts = [begin]
+    for target in range(begin + length, end, length):
+        near = [k for k, _ in key_idx if abs(k - target) <= length // 2 and k > cuts[-1]]
+        cut = min(near, key=lambda k: abs(k - target)) if near else target
+        if cut - cuts[-1] >= min_frames and end - cut >= min_frames // 2:
+            cuts.append(cut)
+    cuts.append(end)
+    segments = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        before = [p for k, p in key_idx if k <= a]
+        seek = before[-1] if before and a > 0 else None
+        segments.append(VideoSegment(path, a, b, seek, t0))
+    return segments
+
+
+def iter_segment(seg: VideoSegment, *, start: int | None = None, stop: int | None = None,
+                 step: int = 1, fps: float | None = None) -> Iterator[FrameItem]:
+    """The frames of one :class:`VideoSegment` (selection as for :func:`iter_source`);
+    the same frames, indices and times as a full decode of the video."""
+    _check_selection(start, stop, step)
+    kw = dict(lo=seg.begin, hi=seg.end, t0=seg.t0)
+    try:
+        yield from _iter_video_pyav(seg.path, start, stop, step, fps, seek_pts=seg.seek_pts,
+                                    **kw)
+    except _SeekMissed:
+        log.info("%s: seek missed frame %d; decoding from the start", seg.path, seg.begin)
+        yield from _iter_video_pyav(seg.path, start, stop, step, fps, **kw)
 
 
 def _iter_video_opencv(path: str, start, stop, step, fps) -> Iterator[FrameItem]:

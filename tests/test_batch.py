@@ -289,3 +289,31 @@ def test_command_line(media, tmp_path, capsys):
     assert main(["batch", str(d / "imgs"), "--out", str(tmp_path / "n"), "--executor",
                  "serial", "--scheduler", "tcp://x:1", "--frame-fn", "test_batch:cli_fn",
                  "-q"]) == 2
+
+
+def mean_fn(image, calibration):
+    return {"h_m_cm": float(image.mean()), "a_cm": float(image[:, :8].mean()),
+            "px_per_cm": calibration.px_per_cm}
+
+
+def test_video_segments_decoded_in_workers_give_the_same_rows(tmp_path):
+    video = tmp_path / "long.mp4"
+    write_video(video, make_frames(60), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "18", "g": "7", "bf": "2"})
+    kw = {"frame_fn": mean_fn, "start": 2, "step": 3}
+    run(video, tmp_path / "serial", **kw)
+    ref = (tmp_path / "serial" / "frames.csv").read_text()
+    assert ref.count("\n") == 1 + len(range(2, 60, 3))
+    s = run(video, tmp_path / "seg", executor="processes", workers=2, **kw)
+    assert (tmp_path / "seg" / "frames.csv").read_text() == ref
+    assert s.n_processed == 20
+    run(video, tmp_path / "ship", executor="processes", workers=2, split_videos=False, **kw)
+    assert (tmp_path / "ship" / "frames.csv").read_text() == ref
+    # resume from a torn table with segments: skipped frames are not redone
+    lines = ref.splitlines(keepends=True)
+    out = tmp_path / "resumed"
+    out.mkdir()
+    (out / "frames.csv").write_text("".join(lines[:9]) + lines[9][:20])
+    s = run(video, out, executor="processes", workers=2, resume=True, **kw)
+    assert (s.n_skipped, s.n_processed) == (8, 12)
+    assert (out / "frames.csv").read_text() == ref

@@ -211,3 +211,33 @@ def test_streaming_decodes_lazily(tmp_path):
     first = next(it)
     assert first.frame == 0
     it.close()                  # a generator: nothing else was decoded or held
+
+
+@pytest.mark.parametrize("codec, pix_fmt, options, n_parts", [
+    ("libx264", "yuv420p", {"crf": "18", "g": "5", "bf": "2"}, 4),   # B-frames, GOP 5
+    ("libx264", "yuv420p", {"crf": "18"}, 3),       # one GOP: cuts need decoding from 0
+    ("mjpeg", "yuvj420p", {"qscale": "2"}, 5),      # intra only, with a corrupt frame
+])
+def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_fmt,
+                                                           options, n_parts):
+    from pilevision.video import iter_segment, split_video
+
+    frames = make_frames(40)
+    path = tmp_path / "v.mkv"
+    write_video(path, frames, codec=codec, pix_fmt=pix_fmt, options=options,
+                corrupt={17} if codec == "mjpeg" else ())
+    whole = list(iter_frames(path))
+    segs = split_video(path, n_parts=n_parts, min_frames=4)
+    assert len(segs) >= 2 and segs[0].begin == 0 and segs[-1].end == 40
+    assert all(a.end == b.begin for a, b in zip(segs[:-1], segs[1:]))
+    parts = [it for seg in segs for it in iter_segment(seg)]
+    assert [(i.frame, i.time_s, i.ok) for i in parts] == [(i.frame, i.time_s, i.ok)
+                                                         for i in whole]
+    for a, b in zip(parts, whole):
+        if b.ok:
+            np.testing.assert_array_equal(a.image, b.image)
+    # the selection applies across segments exactly as in one pass
+    sel = [it.frame for seg in split_video(path, begin=3, end=31, n_parts=n_parts,
+                                           min_frames=4)
+           for it in iter_segment(seg, start=3, stop=31, step=4)]
+    assert sel == list(range(3, 31, 4))
