@@ -15,7 +15,10 @@ imports (``--frame-fn auto``, the default), else a dummy doing comparable pixel 
 (blur, vertical gradient, per-column edge). Note that on a 2-core machine shared with
 other jobs the ``--workers 2`` figure is only as good as the cores that were free.
 
-Run: ``python benchmarks/bench_batch.py`` (``--frames 40 --long-frames 1000``);
+The process executor decodes videos in the workers, in keyframe segments (the test video
+has a keyframe a second, 25 frames), and reads image files in the workers.
+
+Run: ``python benchmarks/bench_batch.py`` (``--frames 60 --long-frames 1000``);
 ``--quick`` for a smoke run (8 frames, 200-frame long video).
 """
 
@@ -86,7 +89,8 @@ def make_media(work: Path, n_frames: int, n_distinct: int, long_frames: int):
         with av.open(str(path), "w") as c:
             s = c.add_stream("libx264", rate=25)
             s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-            s.options = {"crf": "18", "preset": preset}
+            # a keyframe a second, as cameras write (x264's default is one per 250 frames)
+            s.options = {"crf": "18", "preset": preset, "g": "25"}
             for i in range(n):
                 for p in s.encode(av.VideoFrame.from_ndarray(rgbs[i % n_distinct],
                                                              format="rgb24")):
@@ -156,7 +160,7 @@ def pipeline_fn(image, calibration, **options):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=40, help="frames per throughput test")
+    ap.add_argument("--frames", type=int, default=60, help="frames per throughput test")
     ap.add_argument("--long-frames", type=int, default=1000, help="frames of the long video")
     ap.add_argument("--distinct", type=int, default=8, help="distinct scenes rendered")
     ap.add_argument("--frame-fn", choices=("auto", "dummy", "pipeline"), default="auto")

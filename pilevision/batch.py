@@ -419,33 +419,36 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                 return item.frame
         return None
 
-    def segment_tasks(src: Source, state: dict, begin: int):
-        path = src.paths[0]
-        try:
-            segs = split_video(path, begin=begin, end=stop, n_parts=4 * workers)
-        except Exception as exc:            # unreadable here: the one-pass reader reports it
-            log.debug("%s: cannot split (%s)", path, exc)
-            segs = []
-        if not segs:
-            segs = [VideoSegment(path, begin, stop, None, None)]
+    def segment_tasks(src: Source, state: dict, segs: list, begin: int):
         mine = {f for s_, f in done if s_ == src.name}
         for seg in segs:
-            hi = seg.end if seg.end is not None else 1 << 62
-            sel = range(max(seg.begin, start or 0), hi if stop is None else min(hi, stop))
-            skip = frozenset(f for f in mine if f in sel)
-            if seg.end is not None and all(
-                    f in skip for f in sel if (f - (start or 0)) % step == 0):
+            if seg.end <= begin:
+                continue
+            if seg.begin < begin:        # same keyframe to seek to, later first frame
+                seg = VideoSegment(seg.path, begin, seg.end, seg.seek_pts, seg.t0)
+            sel = [f for f in range(max(seg.begin, start or 0), seg.end)
+                   if (f - (start or 0)) % step == 0]
+            skip = frozenset(f for f in sel if f in mine)
+            if len(skip) == len(sel):
                 stats["skipped"] += len(skip)
                 continue
             yield {"segment": seg, "source": src.name, "start": start, "stop": stop,
                    "step": step, "fps": fps, "skip": skip, "calibration": state["cal"],
                    "recheck": bool(recheck_every)}
 
+    def video_segments(src: Source) -> list:
+        try:
+            return split_video(src.paths[0], begin=start or 0, end=stop, n_parts=4 * workers)
+        except Exception as exc:            # unreadable here: the one-pass reader reports it
+            log.debug("%s: cannot split (%s)", src.name, exc)
+            return []
+
     def tasks() -> Iterator[dict]:
         for src in sources:
             state = {"cal": calibration, "since": 0}
             items = iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy)
-            if not (split and src.kind == "video"):
+            segs = video_segments(src) if split and src.kind == "video" else []
+            if len(segs) < 2:   # one keyframe (or images): decode here, ship the frames
                 yield from frame_tasks(src, items, state, False)
             else:
                 begin = start or 0
@@ -454,7 +457,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                     begin = None if found_at is None else found_at + 1
                 items.close()
                 if begin is not None:
-                    yield from segment_tasks(src, state, begin)
+                    yield from segment_tasks(src, state, segs, begin)
             if need_cal and state["cal"] is None:
                 log.warning("%s: the cell was not found on any frame", src.name)
 

@@ -379,10 +379,9 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     """Cut ``begin <= frame < end`` of a video into about ``n_parts`` independently
     decodable segments (at least ``min_frames`` each).
 
-    Reads the packets only (no decoding) to find the keyframes. A cut is moved onto a
-    keyframe when one lies within half a segment; otherwise the segment's decoder starts at
-    the keyframe before it and decodes its way to the cut. Returns ``[]`` when the video
-    has no usable timestamps (then decode it in one go).
+    Reads the packets only (no decoding) to find the keyframes; cuts are made at keyframes
+    only (so no frame is decoded twice), hence a video with one keyframe gives one segment.
+    Returns ``[]`` when the video has no usable timestamps (then decode it in one go).
     """
     import av
 
@@ -417,11 +416,9 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     key_idx = sorted({idx(p): p for p in keys}.items())
     length = max(min_frames, -(-(end - begin) // max(1, n_parts)))
     cuts = [begin]
-    for target in range(begin + length, end, length):
-        near = [k for k, _ in key_idx if abs(k - target) <= length // 2 and k > cuts[-1]]
-        cut = min(near, key=lambda k: abs(k - target)) if near else target
-        if cut - cuts[-1] >= min_frames and end - cut >= min_frames // 2:
-            cuts.append(cut)
+    for k, _ in key_idx:
+        if k - cuts[-1] >= length and end - k >= min_frames // 2:
+            cuts.append(k)
     cuts.append(end)
     segments = []
     for a, b in zip(cuts[:-1], cuts[1:]):

@@ -213,13 +213,14 @@ def test_streaming_decodes_lazily(tmp_path):
     it.close()                  # a generator: nothing else was decoded or held
 
 
-@pytest.mark.parametrize("codec, pix_fmt, options, n_parts", [
-    ("libx264", "yuv420p", {"crf": "18", "g": "5", "bf": "2"}, 4),   # B-frames, GOP 5
-    ("libx264", "yuv420p", {"crf": "18"}, 3),       # one GOP: cuts need decoding from 0
-    ("mjpeg", "yuvj420p", {"qscale": "2"}, 5),      # intra only, with a corrupt frame
+@pytest.mark.parametrize("codec, pix_fmt, options, n_parts, n_segs", [
+    ("libx264", "yuv420p", {"crf": "18", "g": "5", "bf": "2"}, 4, 4),   # B-frames, GOP 5
+    ("libx264", "yuv420p", {"crf": "18", "g": "7", "bf": "3"}, 3, 3),
+    ("libx264", "yuv420p", {"crf": "18"}, 3, 1),    # one keyframe: no cut
+    ("mjpeg", "yuvj420p", {"qscale": "2"}, 5, 5),   # intra only, with a corrupt frame
 ])
 def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_fmt,
-                                                           options, n_parts):
+                                                           options, n_parts, n_segs):
     from pilevision.video import iter_segment, split_video
 
     frames = make_frames(40)
@@ -228,7 +229,8 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
                 corrupt={17} if codec == "mjpeg" else ())
     whole = list(iter_frames(path))
     segs = split_video(path, n_parts=n_parts, min_frames=4)
-    assert len(segs) >= 2 and segs[0].begin == 0 and segs[-1].end == 40
+    assert len(segs) == n_segs and segs[0].begin == 0 and segs[-1].end == 40
+    assert all(s.seek_pts is not None for s in segs[1:])
     assert all(a.end == b.begin for a, b in zip(segs[:-1], segs[1:]))
     parts = [it for seg in segs for it in iter_segment(seg)]
     assert [(i.frame, i.time_s, i.ok) for i in parts] == [(i.frame, i.time_s, i.ok)
