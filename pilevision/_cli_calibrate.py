@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import atomic_write_text
 from .errors import PilevisionError
 
 log = logging.getLogger("pilevision")
@@ -69,10 +70,7 @@ def run(args) -> int:
                 raise PilevisionError(f"{p} exists: use --force to overwrite")
     image = read_image(args.image)
     cal = calibration_from_args(args, image, source=args.image)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    cal.to_json(tmp)
-    tmp.replace(out)
+    atomic_write_text(out, cal.to_json())
     if not args.quiet:
         print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
               f" {cal.px_per_cm_h:.3f} px/cm along h; corner uncertainty "

@@ -8,6 +8,7 @@ import math
 import sys
 from pathlib import Path
 
+from ._atomic import atomic_savefig, atomic_write_text
 from ._format import pm
 from .errors import PilevisionError
 
@@ -147,25 +148,11 @@ def run(args) -> int:
         if plot is not None and res.calibration is not None and res.profile is not None:
             from .overlay import plot_fit_overlay
             fig = plot_fit_overlay(read_image(src), res)
-            _atomic_savefig(fig, plot)
+            atomic_savefig(fig, plot, dpi=130)
             log.info("wrote %s", plot)
         pcsv = _per_image(args.profile_csv, src, several)
         if pcsv is not None and res.profile is not None:
-            _atomic_write_text(pcsv, res.profile.to_frame().to_csv(index=False,
+            atomic_write_text(pcsv, res.profile.to_frame().to_csv(index=False,
                                                                    float_format="%.6g"))
             log.info("wrote %s", pcsv)
     return 1 if n_failed else 0
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def _atomic_savefig(fig, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=130)
-    tmp.replace(path)

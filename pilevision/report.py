@@ -16,14 +16,13 @@ import io
 import json
 import logging
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from . import growth, plots
+from ._atomic import atomic_write_bytes, atomic_write_text
 from ._version import __version__
 from .errors import PilevisionError
 from .tables import FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
@@ -54,28 +53,7 @@ FIGURE_NAMES = {
 
 
 # --------------------------------------------------------------------------- writing
-
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
-def atomic_write_text(path, text: str) -> Path:
-    """Text (UTF-8) version of :func:`atomic_write_bytes`."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
+# atomic_write_bytes / atomic_write_text come from pilevision._atomic (re-exported here)
 
 def _csv_bytes(df: pd.DataFrame) -> bytes:
     return df.to_csv(index=False, lineterminator="\n").encode("utf-8")
