@@ -113,7 +113,7 @@ def read_frames(path) -> pd.DataFrame:
                               f"{int(np.flatnonzero(bad.to_numpy())[0]) + 2})")
     df["source"] = df["source"].fillna("").astype(str)
     df["status"] = df["status"].fillna("").astype(str)
-    df["error"] = df["error"].fillna("").astype(str)
+    df["error"] = df["error"].astype(object).where(df["error"].notna(), "").astype(str)
     return df
 
 
