@@ -522,6 +522,12 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         s_edge = (base - half + pos) if inward else (base + half - pos)
         # the crossing is between samples i and i+1 of dark->bright, both pixel centres
         good = np.isfinite(s_edge)
+        # keep away from where something covers the edge (the pile against the wall, the
+        # funnel): the edge is not clean next to it
+        m = 4 * f + 4
+        bad = (~good).astype(np.uint8)
+        if bad.any():
+            good &= np.convolve(bad, np.ones(2 * m + 1, np.uint8), mode="same") == 0
         if good.sum() < 20:
             _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
                           "step")

@@ -194,27 +194,29 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     if bl is None:
         raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
                                 "estimate the backlight")
-    bl = np.maximum(bl, 0.05 * top)
+    # under a large pile the fit extrapolates: keep it within what a lit cell can be
+    # (vignetting and gradients of a few tens of per cent), so the pile stays dark
+    bl = np.clip(bl, 0.4 * top, 1.5 * top)
     norm = small / bl
     thr = float(np.clip(_otsu(_sub(norm)[_sub(inner)]), 0.2, 0.8))
-    dark8 = ((norm < thr) & interior).astype(np.uint8)
+    dark8 = ((norm < thr) & inner).astype(np.uint8)
     # fill bright specks inside the pile (glints, gaps between grains)
     dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
-    dark &= interior
+    dark &= inner
     flags = []
 
     # per-column geometry of the cell: floor and top rows (working coordinates)
     col_u = u0 + (np.arange(cols) + 0.5) * step - 0.5
     rr = np.arange(rows)[:, None]
-    any_in = interior.any(axis=0)
-    floor_r = np.where(any_in, rows - 1 - np.argmax(interior[::-1], axis=0), -1)
-    top_r = np.where(any_in, np.argmax(interior, axis=0), rows)
+    any_in = inner.any(axis=0)
+    floor_r = np.where(any_in, rows - 1 - np.argmax(inner[::-1], axis=0), -1)
+    top_r = np.where(any_in, np.argmax(inner, axis=0), rows)
     # the pile is what is dark from the floor up to the lowest lit pixel of the column:
     # dark things not resting on the floor (stray or airborne grains) never count
     pile = dark
 
     # lowest bright pixel of each column -> coarse surface
-    lit = interior & ~pile
+    lit = inner & ~pile
     lowest = np.where(lit, rr, -1).max(axis=0)
     surf_r = lowest + 0.5  # boundary between the lowest lit pixel and the one below
     # refine within the working grid: 50 % crossing of the normalised image
@@ -230,15 +232,19 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     surf_r[c_ok] = lowest[c_ok] + np.clip(fr, 0, 1)
 
     # obstructed columns: the space above the surface is mostly dark (stream, funnel)
-    above = interior & (rr < lowest[None, :] - 1) & (rr > top_r[None, :] + 1)
+    # only the stretch just above the surface matters: the stream may wander across other
+    # columns higher up without hiding their surface
+    reach = max(3, int(round(1.0 * calibration.px_per_cm / step)))
+    above = inner & (rr < lowest[None, :] - 1) & (rr >= lowest[None, :] - 1 - reach) \
+        & (rr > top_r[None, :] + 1)
     n_above = above.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         mean_above = np.where(n_above > 0, (np.minimum(norm, 1.2) * above).sum(axis=0)
                               / np.maximum(n_above, 1), np.nan)
     dark_frac = np.where(n_above > 0, (dark & above).sum(axis=0) / np.maximum(n_above, 1),
                          0.0)
-    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.15)
-                           | (np.nan_to_num(mean_above, nan=1.0) < 0.75))
+    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.5)
+                           | (np.nan_to_num(mean_above, nan=1.0) < 0.6))
     # a surface at the very top of the cell with nothing lit above it is not measured
     obstructed |= any_in & (lowest <= top_r)
     if obstructed.any():
@@ -247,7 +253,11 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         obstructed = np.convolve(obstructed.astype(np.uint8), k, mode="same") > 0
         obstructed &= any_in
 
-    surface_v = np.where(any_in & ~obstructed & (lowest >= 0),
+    # columns crossed by a slanted wall: their lowest interior pixel is on the wall, not the
+    # floor; the "surface" found there is the wall, so they are not measured
+    _, h_bottom = calibration.px_to_cm(col_u, v0 + (floor_r + 0.5) * step - 0.5)
+    on_floor = np.abs(h_bottom) < 2.5 * step / calibration.px_per_cm_h
+    surface_v = np.where(any_in & ~obstructed & (lowest >= 0) & on_floor,
                          v0 + (surf_r + 0.5) * step - 0.5, np.nan)
     # resting pile = interior below the surface (interpolated across obstructed columns)
     good = np.isfinite(surface_v)
@@ -255,7 +265,12 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         sr_all = np.interp(np.arange(cols), np.flatnonzero(good), surf_r[good])
     else:
         sr_all = np.full(cols, float(rows))
-    rest = interior & (rr + 0.5 > sr_all[None, :]) & (pile | obstructed[None, :])
+    gi = np.flatnonzero(good)
+    between = np.zeros(cols, bool)
+    if gi.size:
+        # columns at the walls (crossed by a slanted wall) take the nearest measured height
+        between[:] = True
+    rest = interior & (rr + 0.5 > sr_all[None, :]) & between[None, :]
     pile_fraction = float(rest.sum() / max(interior.sum(), 1))
     floor_px = np.where(any_in, floor_r + 0.5, np.nan)
     height_w = floor_px - sr_all

@@ -1,0 +1,191 @@
+"""Surface profile and segmentation against synth truth, and bad input.
+
+Tolerances (issue 3): on 1920x1080 renders with the default camera, |h error| median
+<= 0.25 px and 95th percentile <= 0.7 px over the measured surface, asserted in cm with the
+true scale; noise-free PNG median <= 0.1 px; h_m within 1 mm with the stream present,
+x_p within 3 mm. Other resolutions, materials and cameras are held to the same numbers.
+"""
+
+import functools
+
+import cv2
+import numpy as np
+import pytest
+
+from pilevision.calibrate import find_cell, from_corners
+from pilevision.errors import CalibrationError, SegmentationError
+from pilevision.imageio import to_linear
+from pilevision.profile import FLAG_NO_PILE, FLAG_TAIL_CUT, Profile, extract_profile
+from pilevision.segment import segment_pile
+from pilevision.synth import Camera, Scene, render
+
+CASES = {
+    "1080p-default": (Scene(), Camera()),
+    "1080p-png-noise-free": (Scene(), Camera(fmt="png", photons=0, noise=0.0,
+                                             response="linear")),
+    "720p-sand-grey-rot-3": (Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0,
+                                   v_cm_s=10.0),
+                             Camera(width=1280, height=720, rotation_deg=-3.0,
+                                    keystone=(0.05, 0.03), colour=False, gradient=0.5)),
+    "720p-pmma-16bit-linear": (Scene(material="pmma", angle_deg=37.0, h_m_cm=10.0,
+                                     x_p_cm=6.0),
+                               Camera(width=1280, height=720, rotation_deg=2.5, fmt="png",
+                                      bit_depth=16, colour=False, response="linear",
+                                      gradient=0.4)),
+    "720p-glass-wedge-glare-nostream": (Scene(material="glass", angle_deg=30.0,
+                                              model="wedge", h_m_cm=12.0, stream=False,
+                                              glare=True),
+                                        Camera(width=1280, height=720, keystone=(-0.04, 0.02),
+                                               rotation_deg=0.5)),
+    "4k-sugar": (Scene(material="sugar", h_m_cm=13.0, x_p_cm=5.0),
+                 Camera(width=3840, height=2160, rotation_deg=-1.0)),
+}
+
+
+@functools.cache
+def _render(name):
+    scene, camera = CASES[name]
+    return render(scene, camera, seed=11)
+
+
+@functools.cache
+def _measured(name):
+    r = _render(name)
+    resp = r.truth.camera["response"]
+    cal = find_cell(r.image, response=resp)
+    return cal, extract_profile(r.image, cal, response=resp)
+
+
+def _h_error_px(r, prof):
+    t = r.truth
+    err_cm = prof.h_cm[prof.valid] - t.h_at(prof.x_cm[prof.valid])
+    return np.abs(err_cm), 1.0 / t.px_per_cm  # |error| in cm, and cm per px
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_profile_matches_truth(name):
+    r = _render(name)
+    cal, prof = _measured(name)
+    assert np.hypot(*(cal.corners_px - r.truth.corners_px).T)[:3].max() < 0.5
+    err, cm_per_px = _h_error_px(r, prof)
+    # most of the surface is measured (the stream and a few grains hide a little)
+    x_true = r.truth.profile_x_cm
+    assert prof.valid.sum() > 0.85 * prof.x_cm.size
+    assert prof.x_cm.min() < 0.2 and prof.x_cm.max() > x_true.max() - 0.2
+    med = 0.1 if "noise-free" in name else 0.25
+    assert np.median(err) <= med * cm_per_px, f"median {np.median(err) / cm_per_px:.3f} px"
+    assert np.percentile(err, 95) <= 0.7 * cm_per_px, \
+        f"p95 {np.percentile(err, 95) / cm_per_px:.3f} px"
+    assert abs(prof.h_m_cm - r.truth.h_m_cm) <= 0.1
+    assert abs(prof.x_peak_cm - r.truth.x_p_cm) <= 0.3
+    assert prof.away == 1
+    assert np.all(np.diff(prof.x_cm) >= 0)
+    assert np.all(np.isnan(prof.h_cm[~prof.valid])) and np.all(prof.quality[~prof.valid] == 0)
+
+
+def test_stream_columns_are_dropped_not_guessed():
+    r = _render("1080p-default")
+    _, prof = _measured("1080p-default")
+    t = r.truth
+    hidden = np.abs(prof.x_cm - t.x_p_cm) < 0.5 * t.scene["stream_width_cm"]
+    assert hidden.any() and not prof.valid[hidden].any()
+    assert any("stream" in f for f in prof.flags)
+
+
+def test_flanks_foot_and_frame():
+    r = _render("1080p-default")
+    _, prof = _measured("1080p-default")
+    xa, ha = prof.flank("away")
+    xt, ht = prof.flank("toward")
+    assert np.all(xa > prof.x_peak_cm) and np.all(np.diff(xa) > 0)
+    assert np.all(xt < prof.x_peak_cm) and np.all(np.diff(xt) < 0)
+    # the foot: where the true surface has fallen to about half a pixel
+    half_px = 0.5 / r.truth.px_per_cm
+    x = r.truth.profile_x_cm
+    x_true_foot = x[(x > r.truth.x_p_cm) & (r.truth.profile_h_cm <= half_px)][0]
+    assert abs(prof.foot_x_cm - x_true_foot) < 1.0
+    assert 0 < prof.noise_cm < 0.2 / r.truth.px_per_cm * 10
+    df = prof.to_frame()
+    assert list(df.columns) == ["x_cm", "h_cm", "quality", "valid"]
+    assert len(df) == prof.x_cm.size
+    assert isinstance(prof, Profile) and prof.calibration is not None
+
+
+def test_srgb_response_matters():
+    """Reading an sRGB JPEG as linear moves the edge; the response setting undoes it."""
+    r = _render("720p-sand-grey-rot-3")
+    cal, good = _measured("720p-sand-grey-rot-3")
+    wrong = extract_profile(r.image, cal, response="linear")
+    e_good, cpp = _h_error_px(r, good)
+    e_wrong, _ = _h_error_px(r, wrong)
+    assert np.median(e_wrong) > 2 * np.median(e_good)
+
+
+def test_segmentation_mask_matches_truth():
+    r = _render("720p-sand-grey-rot-3")
+    cal, _ = _measured("720p-sand-grey-rot-3")
+    seg = segment_pile(to_linear(r.image, "srgb"), cal)
+    full = seg.full_mask(r.image.shape)
+    # true pile mask at full resolution from the truth
+    vv, uu = np.mgrid[0:r.image.shape[0], 0:r.image.shape[1]]
+    x, h = cal.px_to_cm(uu.astype(float), vv.astype(float))
+    inside = (x > 0) & (x < 45) & (h > 0) & (h < 22)
+    truth = inside & (h < r.truth.h_at(np.clip(x, 0, 45)))
+    disagree = (full != truth) & inside
+    # working pixels are ~1.7 mm: away from the stream, mistakes lie within 2 working px
+    # of the true boundary (which includes the cell walls and the floor)
+    t8 = truth.astype(np.uint8)
+    dist = np.minimum(np.where(truth, cv2.distanceTransform(t8, cv2.DIST_L2, 3),
+                               cv2.distanceTransform(1 - t8, cv2.DIST_L2, 3)),
+                      cv2.distanceTransform(inside.astype(np.uint8), cv2.DIST_L2, 3))
+    far = disagree & (dist > 2 * seg.step_px) & (np.abs(x - r.truth.x_p_cm) > 0.6)
+    assert far.sum() == 0, f"{far.sum()} px misclassified far from the boundary"
+    assert disagree.sum() < 0.02 * inside.sum()
+    assert not full[inside & (h > r.truth.h_m_cm + 0.5)].any()  # no stream, grains, funnel
+    assert 0 < seg.pile_level < 0.2 * seg.backlight_level
+
+
+def test_pile_reaching_the_right_wall_is_flagged():
+    r = render(Scene(material="sand", model="wedge", angle_deg=20.0, h_m_cm=18.0,
+                     x_p_cm=4.0), Camera(width=960, height=540), seed=2)
+    cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
+    prof = extract_profile(r.image, cal, response="srgb")
+    assert FLAG_TAIL_CUT in prof.flags and np.isnan(prof.foot_x_cm)
+    assert abs(prof.h_m_cm - 18.0) < 0.2
+
+
+def _empty_cell_image():
+    r = _render("720p-glass-wedge-glare-nostream")
+    img = r.image.copy()
+    cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
+    u, v = cal.cm_to_px(np.array([30.0]), np.array([10.0]))
+    lit = img[int(v[0]), int(u[0])].copy()
+    vv, uu = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    x, h = cal.px_to_cm(uu.astype(float), vv.astype(float))
+    img[(x > -0.05) & (x < 45.05) & (h > -0.05) & (h < 22.05)] = lit
+    return img, cal
+
+
+def test_all_white_cell_gives_no_pile_flag():
+    img, cal = _empty_cell_image()
+    prof = extract_profile(img, cal, response="srgb")
+    assert FLAG_NO_PILE in prof.flags
+    assert np.isnan(prof.h_m_cm) and prof.valid.sum() == 0
+
+
+def test_all_black_frame_fails_clearly():
+    _, cal = _empty_cell_image()
+    img = np.zeros((720, 1280, 3), np.uint8)
+    with pytest.raises(SegmentationError, match="no backlight") as e:
+        extract_profile(img, cal, response="srgb", source="dark.jpg")
+    assert "dark.jpg" in str(e.value)
+
+
+def test_wrong_size_image_and_bad_arguments():
+    _, cal = _empty_cell_image()
+    with pytest.raises(CalibrationError, match="1280x720"):
+        extract_profile(np.zeros((360, 640), np.uint8), cal, source="small.png")
+    with pytest.raises(ValueError, match="response"):
+        extract_profile(np.zeros((720, 1280), np.uint8), cal, response="sRGBish")
+    with pytest.raises(ValueError, match="calibration"):
+        extract_profile(np.zeros((720, 1280), np.uint8), None)
