@@ -4,9 +4,13 @@ Public API (see ``docs/architecture.md``).
 """
 
 from ._version import __version__
+from .calibrate import Calibration, find_cell, from_corners, from_scale
 from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
 from .fit import FitResult, Param, fit_flank, fit_profile
+from .imageio import read_image, to_grey, to_linear
 from .materials import Material, get_material
+from .profile import Profile, extract_profile
+from .segment import Segmentation, segment_pile
 
 __all__ = [
     "__version__",
@@ -20,4 +24,15 @@ __all__ = [
     "Param",
     "Material",
     "get_material",
+    "read_image",
+    "to_grey",
+    "to_linear",
+    "Calibration",
+    "find_cell",
+    "from_corners",
+    "from_scale",
+    "Segmentation",
+    "segment_pile",
+    "Profile",
+    "extract_profile",
 ]
