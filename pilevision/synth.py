@@ -458,13 +458,18 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     backlight = 0.82 * (1 + camera.gradient * (0.5 * xn - 0.35 * hn)) \
         * (1 - 0.12 * (xn ** 2 + hn ** 2))
     frame_tex = frame_level * (1 + 0.05 * _smooth_noise(rng, (h_img, w_img), 3.0))
-    base = room * (1 - outer) + frame_tex * (outer - inner) + backlight * inner
+    dark = room * (1 - outer) + frame_tex * (outer - inner)
+    lit = backlight * inner
 
-    # --- the pile (transmittance, per channel)
-    xs = np.linspace(-1.0, W + 1.0, 40001)
+    # --- the pile: the band between the floor and the surface, as a fraction of the lit
+    # (inner) part of each pixel, so that a pile of zero height leaves the floor edge alone
+    xs = np.linspace(0.0, W, 40001)
     hs = pile_height(xs, scene)
-    g_pile = np.interp(x, xs, hs) - h  # > 0 inside the pile
-    pile_cov = _coverage(_signed_distance_px(g_pile)) * inner
+    g_pile = np.interp(np.clip(x, 0.0, W), xs, hs) - h  # > 0 inside the pile
+    band = np.clip(_coverage(_signed_distance_px(g_pile)) - (1 - _coverage(h * gh_inv)),
+                   0.0, None)
+    pile_cov = np.minimum(band, inner)
+    pile_frac = pile_cov / np.maximum(inner, 1e-6)
     tex = _smooth_noise(rng, (h_img, w_img), grain_px / 2)
     pile_t = np.exp(0.35 * tex)  # grain speckle
     # glints: a few bright grains well inside the pile
@@ -528,7 +533,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     tint = look["tint"] if camera.colour else (float(np.mean(look["tint"])),) * 3
     for c in range(3):
         t_c = tint[c] * pile_t
-        img = base * (1 - pile_cov * (1 - t_c))
+        img = dark + lit * (1 - pile_frac * (1 - t_c))
         img = img * (1 - occl * (1 - 0.5 * tint[c]))
         img = img * (1 - funnel) + 0.09 * funnel
         out[..., c] = img
