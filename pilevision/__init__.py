@@ -9,6 +9,7 @@ from .errors import CalibrationError, ImageReadError, PilevisionError, Segmentat
 from .fit import FitResult, Param, fit_flank, fit_profile
 from .imageio import read_image, to_grey, to_linear
 from .materials import Material, get_material
+from .pipeline import FrameResult, analyze_image
 from .profile import Profile, extract_profile
 from .segment import Segmentation, segment_pile
 
@@ -35,4 +36,15 @@ __all__ = [
     "segment_pile",
     "Profile",
     "extract_profile",
+    "analyze_image",
+    "FrameResult",
+    "run_batch",
 ]
+
+
+def __getattr__(name):
+    # the batch layer pulls in the executors; import it only when asked for
+    if name == "run_batch":
+        from .batch import run_batch
+        return run_batch
+    raise AttributeError(f"module 'pilevision' has no attribute {name!r}")
