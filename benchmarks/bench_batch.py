@@ -6,7 +6,8 @@ else plain arrays), all printed:
 1. decode-only throughput (frames decoded to grey, nothing else) against the full
    per-frame function through ``run_batch`` on one core (serial executor), for a JPEG
    folder and an H.264 video, and their ratio;
-2. ``--workers 2`` against ``--workers 1`` (process executor) and their ratio;
+2. ``--workers 2`` against ``--workers 1`` (process executor) and their ratio (each run
+   includes starting its worker processes, ~0.5 s);
 3. peak memory (RSS) of a serial run over a long video, sampled every 100 frames, to show
    it does not grow with the frame count.
 
@@ -18,7 +19,7 @@ other jobs the ``--workers 2`` figure is only as good as the cores that were fre
 The process executor decodes videos in the workers, in keyframe segments (the test video
 has a keyframe a second, 25 frames), and reads image files in the workers.
 
-Run: ``python benchmarks/bench_batch.py`` (``--frames 60 --long-frames 1000``);
+Run: ``python benchmarks/bench_batch.py`` (``--frames 100 --long-frames 1000``);
 ``--quick`` for a smoke run (8 frames, 200-frame long video).
 """
 
@@ -160,7 +161,7 @@ def pipeline_fn(image, calibration, **options):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=60, help="frames per throughput test")
+    ap.add_argument("--frames", type=int, default=100, help="frames per throughput test")
     ap.add_argument("--long-frames", type=int, default=1000, help="frames of the long video")
     ap.add_argument("--distinct", type=int, default=8, help="distinct scenes rendered")
     ap.add_argument("--frame-fn", choices=("auto", "dummy", "pipeline"), default="auto")
@@ -206,6 +207,9 @@ def main(argv=None) -> int:
               f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
+    # start the forkserver once, so that its one-off start-up is not charged to a run
+    batch_rate(folder, work / "o_warm", noop_frame_fn, None, executor="processes",
+               workers=2, stop=2, options={})
     for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
         r1, _ = batch_rate(inp, work / "o_w1", fn, calibration, executor="processes",
                            workers=1, options=options)

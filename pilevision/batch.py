@@ -432,9 +432,13 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
             if len(skip) == len(sel):
                 stats["skipped"] += len(skip)
                 continue
+            state["since"] += len(sel)          # recheck about every recheck_every frames
+            recheck = bool(recheck_every) and state["since"] >= recheck_every
+            if recheck:
+                state["since"] = 0
             yield {"segment": seg, "source": src.name, "start": start, "stop": stop,
                    "step": step, "fps": fps, "skip": skip, "calibration": state["cal"],
-                   "recheck": bool(recheck_every)}
+                   "recheck": recheck}
 
     def video_segments(src: Source) -> list:
         try:
