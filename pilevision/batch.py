@@ -249,7 +249,23 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     ValueError
         Invalid arguments (named).
     PilevisionError
-        Inputs that do not exist, a non-empty ``out_dir`` without ``force``/``resume``.
+        Inputs that do not exist, a non-empty ``out_dir`` without ``force``/``resume``,
+        a worker process that died (the rows so far are kept: resume).
+
+    Notes
+    -----
+    The process executor starts its workers with ``forkserver`` (``spawn`` where that is
+    missing): a script that calls ``run_batch`` must guard it with
+    ``if __name__ == "__main__":``, as for any such pool, and ``frame_fn`` must be
+    importable (not a lambda or a function defined under that guard).
+
+    Examples
+    --------
+    >>> from pilevision.batch import run_batch
+    >>> s = run_batch(["growing.mp4"], "run1", options={"material": "sand"},
+    ...               workers=2)                                    # doctest: +SKIP
+    >>> s.counts, s.frames_per_s                                    # doctest: +SKIP
+    ({'ok': 36}, 7.5)
     """
     t_start = time.perf_counter()
     if scheduler:
