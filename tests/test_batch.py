@@ -317,3 +317,21 @@ def test_video_segments_decoded_in_workers_give_the_same_rows(tmp_path):
     s = run(video, out, executor="processes", workers=2, resume=True, **kw)
     assert (s.n_skipped, s.n_processed) == (8, 12)
     assert (out / "frames.csv").read_text() == ref
+
+
+def test_command_line_calibration_file(media, tmp_path):
+    from pilevision.calibrate import from_corners
+    from pilevision.cli import main
+
+    d, _ = media
+    cal = from_corners([[1, 2], [60, 1], [62, 45], [0, 46]], (45, 22))
+    cal.to_json(tmp_path / "cal.json")
+    args = ["batch", str(d / "ok.mkv"), "--out", str(tmp_path / "o"), "--no-report", "-q",
+            "--executor", "serial", "--frame-fn", "test_batch:cli_fn", "--stop", "3"]
+    assert main([*args, "--calibration", str(tmp_path / "cal.json")]) == 0
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    assert df["px_per_cm"].eq(cal.px_per_cm).all() and len(df) == 3
+    assert main([*args, "--force", "--calibration", str(tmp_path / "cal.json"),
+                 "--corners", "0,0;63,0;63,47;0,47"]) == 2
+    (tmp_path / "bad.json").write_text("{")
+    assert main([*args, "--force", "--calibration", str(tmp_path / "bad.json")]) == 1
