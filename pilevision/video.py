@@ -288,16 +288,17 @@ def _stream_clock(stream):
 
 
 def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
-                     hi=None, t0=None) -> Iterator[FrameItem]:
+                     hi=None, t0=None, thread_type="AUTO") -> Iterator[FrameItem]:
     """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
     the keyframe at ``seek_pts`` when given; ``t0``: pts of frame 0 (default: the stream's
-    start time, else the first frame's pts)."""
+    start time, else the first frame's pts); ``thread_type``: FFmpeg's decoder threading
+    ("AUTO": frame and slice threads, "NONE": this thread only)."""
     import av
 
     container = av.open(path)
     try:
         stream = container.streams.video[0]
-        stream.thread_type = "AUTO"
+        stream.thread_type = thread_type
         tb, rate, start_time = _stream_clock(stream)
         if t0 is None:
             t0 = start_time
@@ -429,11 +430,17 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
 
 
 def iter_segment(seg: VideoSegment, *, start: int | None = None, stop: int | None = None,
-                 step: int = 1, fps: float | None = None) -> Iterator[FrameItem]:
+                 step: int = 1, fps: float | None = None,
+                 threads: bool = False) -> Iterator[FrameItem]:
     """The frames of one :class:`VideoSegment` (selection as for :func:`iter_source`);
-    the same frames, indices and times as a full decode of the video."""
+    the same frames, indices and times as a full decode of the video.
+
+    ``threads=False`` decodes in the calling thread only: segments are decoded by parallel
+    workers, one core each (2 workers, 2 cores, 1080p H.264 with the pipeline: 31 frames/s
+    this way, 25 with FFmpeg's threads on top).
+    """
     _check_selection(start, stop, step)
-    kw = dict(lo=seg.begin, hi=seg.end, t0=seg.t0)
+    kw = dict(lo=seg.begin, hi=seg.end, t0=seg.t0, thread_type="AUTO" if threads else "NONE")
     try:
         yield from _iter_video_pyav(seg.path, start, stop, step, fps, seek_pts=seg.seek_pts,
                                     **kw)
