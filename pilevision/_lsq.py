@@ -197,16 +197,36 @@ def _solve(A, g, lam):
     return out if np.all(np.isfinite(out)) else None
 
 
+def _fft_len(n: int) -> int:
+    return 1 << int(2 * n - 1).bit_length()
+
+
 def _correlation_length(g: np.ndarray, maxlag: int) -> int:
     """First lag (points) at which the autocorrelation of ``g`` falls below 0.1."""
     g = g - g.mean()
-    v = float(g @ g)
-    if v <= 0:
+    m = _fft_len(g.size)
+    acf = np.fft.irfft(np.abs(np.fft.rfft(g, n=m)) ** 2, n=m)[:maxlag]
+    if not acf[0] > 0:
         return 1
-    for lag in range(1, maxlag):
-        if float(g[:-lag] @ g[lag:]) / v < 0.1:
-            return lag
-    return maxlag
+    below = np.flatnonzero(acf[1:] / acf[0] < 0.1)
+    return int(below[0]) + 1 if below.size else maxlag
+
+
+def _hac_meat(g: np.ndarray, seg: np.ndarray, bw: int) -> np.ndarray:
+    """Newey-West ``C_0 + sum_l w_l (C_l + C_l^T)``, ``C_l = sum_i g_{i+l} g_i^T``, with
+    Bartlett weights ``w_l = 1 - l/(bw+1)``; rows ordered along each flank, never paired
+    across flanks (zero rows between them). All lags at once by FFT."""
+    pad = np.zeros((bw + 1, g.shape[1]))
+    parts = []
+    for k in np.unique(seg):
+        parts += [g[seg == k], pad]
+    G = np.vstack(parts[:-1])
+    m = _fft_len(G.shape[0])
+    F = np.fft.rfft(G, n=m, axis=0)
+    C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n=m, axis=0)[:bw + 1]
+    w = 1.0 - np.arange(1, bw + 1) / (bw + 1.0)
+    S = np.tensordot(w, C[1:], axes=1)
+    return C[0] + S + S.T
 
 
 def _sandwich(prob, st, free):
@@ -231,12 +251,7 @@ def _sandwich(prob, st, free):
     seg = prob.seg[act][order]
     g = (J * psi[:, None])[order]
     bw = 2 * _correlation_length(psi[order], max(2, min(200, n // 8)))
-    B = g.T @ g
-    for lag in range(1, bw + 1):
-        same = seg[lag:] == seg[:-lag]
-        G = g[lag:][same].T @ g[:-lag][same]
-        B += (1.0 - lag / (bw + 1.0)) * (G + G.T)
-    B *= n / (n - k)
+    B = _hac_meat(g, seg, bw) * (n / (n - k))
     try:
         if np.linalg.cond(A) > 1e13:
             return None
