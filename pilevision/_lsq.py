@@ -221,6 +221,12 @@ def _hac_meat(g: np.ndarray, seg: np.ndarray, bw: int) -> np.ndarray:
     for k in np.unique(seg):
         parts += [g[seg == k], pad]
     G = np.vstack(parts[:-1])
+    if bw <= 8:  # a few lags: direct products are cheaper than the FFT
+        B = G.T @ G
+        for lag in range(1, bw + 1):
+            C = G[lag:].T @ G[:-lag]
+            B += (1.0 - lag / (bw + 1.0)) * (C + C.T)
+        return B
     m = _fft_len(G.shape[0])
     F = np.fft.rfft(G, n=m, axis=0)
     C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n=m, axis=0)[:bw + 1]

@@ -268,3 +268,17 @@ def test_fit_profile_away_toward_both(away):
     assert rb.h_fit([9.75])[0] <= 15.0 + 0.3
     with pytest.raises(ValueError, match="flank"):
         fit_profile(prof, flank="left")
+
+
+@pytest.mark.parametrize("bw", [0, 3, 12, 40])
+def test_newey_west_meat_equals_the_direct_sum(bw):
+    from pilevision._lsq import _hac_meat
+    rng = np.random.default_rng(bw)
+    g = rng.normal(size=(300, 3))
+    seg = np.r_[np.zeros(120, int), np.ones(180, int)]
+    B = g.T @ g
+    for lag in range(1, bw + 1):
+        same = seg[lag:] == seg[:-lag]          # never pair points of different flanks
+        G = g[lag:][same].T @ g[:-lag][same]
+        B += (1 - lag / (bw + 1)) * (G + G.T)
+    np.testing.assert_allclose(_hac_meat(g, seg, bw), B, atol=1e-10)
