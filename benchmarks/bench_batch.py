@@ -195,16 +195,20 @@ def main(argv=None) -> int:
         calibration = find_cell(first, response="srgb")
     print(f"per-frame function: {fn.__name__} ({name}); calibration found once per input\n")
 
-    print("1. one core: decode-only vs full per-frame function (serial executor)")
+    print("1. decode-only vs full per-frame function, serial executor (one process; OpenCV"
+          " and FFmpeg may use their own threads)")
     for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
         dec, n = decode_only(inp)
         noop, _ = batch_rate(inp, work / "o_noop", noop_frame_fn, None, executor="serial",
                              options={})
         full, s = batch_rate(inp, work / "o_full", fn, calibration, executor="serial",
                              options=options)
+        fn_ms = 1e3 * json.loads((work / "o_full" / "run.json").read_text())[
+            "timings"]["frame_s_mean"]
         print(f"   {label:12s} decode {dec:6.1f} fr/s ({1e3 / dec:5.1f} ms) | batch, no-op fn "
-              f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, "
-              f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
+              f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, of which "
+              f"frame_fn {fn_ms:5.1f} ms; {s.n_failed} failed) | full/decode = "
+              f"{full / dec:.2f}")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
     # start the forkserver once, so that its one-off start-up is not charged to a run
