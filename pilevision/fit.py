@@ -47,6 +47,9 @@ __all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
 
 TAIL_DELTA_AIC = 10.0   # AIC(wedge) - AIC(tail) above which the tail is real
 MIN_POINTS = 10         # fewer used points than this: failed fit
+#: sub-pixel edge systematic (px) of the profile tracer, common to neighbouring points:
+#: measured on renders, the tracer's heights are biased by 0.02-0.05 px (tests/test_profile)
+EDGE_SYSTEMATIC_PX = 0.05
 _A_MIN_REL = 1e-7       # lower bound of a, relative to h_m
 _LOSSES = ("linear", "soft_l1", "huber", "cauchy")
 _Z95 = 1.959963984540054
@@ -138,6 +141,7 @@ class FitResult:
     stderr_covariance: dict = field(default_factory=dict)
     n_iterations: int = 0
     curves: tuple = ()      # ((direction, x_p_cm), ...) one per fitted flank
+    edge_systematic_cm: float = 0.0  # height systematic included in the errors (cm)
 
     def __bool__(self) -> bool:
         return bool(self.success)
@@ -171,7 +175,8 @@ class FitResult:
                   "gamma_per_s", "u_cm_s", "R_m_cm", "R_m_err_cm", "x_p_cm", "x_p_err_cm",
                   "h_m_cm", "noise_cm", "rms_residual_cm", "redchi", "aic", "bic",
                   "n_points", "n_used", "success", "message", "has_tail", "delta_aic_tail",
-                  "direction", "flank", "uncertainty", "n_iterations"):
+                  "direction", "flank", "uncertainty", "n_iterations",
+                  "edge_systematic_cm"):
             v = getattr(self, k)
             out[k] = v.item() if isinstance(v, np.generic) else v
         out["flags"] = list(self.flags)
@@ -320,7 +325,7 @@ def _failed(model, message, flags, *, n_points=0, h_m=_NAN, gamma=_NAN, u=_NAN,
 def fit_flank(x_cm, h_cm, *, h_m_cm, direction=+1, model="bcre", gamma_per_s=None,
               angle_deg=None, angle_guess_deg=None, u_cm_s=0.0, noise_cm=None,
               loss="soft_l1", bootstrap=0, seed=None, residual="orthogonal",
-              compare_tail=True) -> FitResult:
+              compare_tail=True, edge_systematic_cm=0.0) -> FitResult:
     """Fit one flank of a pile with a surface-shape model.
 
     Parameters
@@ -353,6 +358,12 @@ def fit_flank(x_cm, h_cm, *, h_m_cm, direction=+1, model="bcre", gamma_per_s=Non
         Slope-weighted (normal distance) or plain vertical residuals.
     compare_tail : bool
         Also fit the alternative (wedge vs tail) to fill ``has_tail``/``delta_aic_tail``.
+    edge_systematic_cm : float
+        A systematic error (cm) common to every point's height, as a sub-pixel edge tracer
+        has (``fit_profile`` sets it from the profile's calibration, see
+        ``EDGE_SYSTEMATIC_PX``). Its effect is found by refitting with every height (and
+        h_m, measured on the same edges) shifted by it, and added to the covariance as a
+        rank-one term (recorded in ``FitResult.edge_systematic_cm``).
 
     Returns
     -------
@@ -382,7 +393,8 @@ def fit_flank(x_cm, h_cm, *, h_m_cm, direction=+1, model="bcre", gamma_per_s=Non
     return _fit([(x, h, direction)], h_m_cm=h_m_cm, model=model, gamma_per_s=gamma_per_s,
                 angle_deg=angle_deg, angle_guess_deg=angle_guess_deg, u_cm_s=u_cm_s,
                 noise_cm=noise_cm, loss=loss, bootstrap=bootstrap, seed=seed,
-                residual=residual, compare_tail=compare_tail, flank="given")
+                residual=residual, compare_tail=compare_tail, flank="given",
+                edge_systematic_cm=edge_systematic_cm)
 
 
 def fit_profile(profile, *, flank="away", **kw) -> FitResult:
@@ -392,11 +404,16 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     keywords are those of :func:`fit_flank`. ``flank="both"`` fits the two flanks jointly:
     one ``t_r`` and one ``a`` shared, one offset per flank (``x_p_cm`` for the away flank,
     ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
+    The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
+    converted with the profile's calibration) unless ``edge_systematic_cm`` is given.
     """
     if flank not in ("away", "toward", "both"):
         raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
     kw.setdefault("h_m_cm", profile.h_m_cm)
     kw.setdefault("noise_cm", getattr(profile, "noise_cm", None))
+    cal = getattr(profile, "calibration", None)
+    if cal is not None:
+        kw.setdefault("edge_systematic_cm", EDGE_SYSTEMATIC_PX / float(cal.px_per_cm_h))
     kw.pop("direction", None)
     away = int(profile.away)
     which = ("away", "toward") if flank == "both" else (flank,)
@@ -410,7 +427,8 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
 
 def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
          angle_guess_deg=None, u_cm_s=0.0, noise_cm=None, loss="soft_l1", bootstrap=0,
-         seed=None, residual="orthogonal", compare_tail=True, flank="away"):
+         seed=None, residual="orthogonal", compare_tail=True, flank="away",
+         edge_systematic_cm=0.0):
     mdl = _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
                       bootstrap, flanks[0][2])
     if residual not in ("orthogonal", "vertical"):
@@ -464,7 +482,12 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
     if int(main["state"]["active"].size) < MIN_POINTS:
         return _failed(mdl, "fewer than MIN_POINTS points above the noise floor after the fit",
                        flags | {"few_points"}, **common)
+    if edge_systematic_cm and edge_systematic_cm > 0:
+        _add_edge_systematic(main, x, h, seg, dirs, h_m, mdl.has_tail, t_fixed, loss, orth,
+                             float(edge_systematic_cm))
     result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common)
+    if "C_stat" in main:
+        result = _replace(result, edge_systematic_cm=float(edge_systematic_cm))
     if compare_tail:
         result = _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start,
                                  est_noise, loss, orth)
@@ -472,6 +495,17 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
         result = _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed,
                             int(bootstrap), seed, loss, orth)
     return result
+
+
+def _add_edge_systematic(main, x, h, seg, dirs, h_m, tail, t_fixed, loss, orth, delta):
+    """Add the rank-one covariance of a height systematic ``delta`` common to all points."""
+    shifted = _fit_core(x, h + delta, seg, dirs, h_m + delta, tail, t_fixed, None,
+                        main["prob"].sigma, False, loss, orth, p0=main["p"].copy())
+    if shifted is None or not np.all(np.isfinite(shifted["p"])):
+        return
+    dp = np.where(main["free"], shifted["p"] - main["p"], 0.0)
+    main["C_stat"] = main["C"].copy()
+    main["C"] = main["C"] + np.outer(dp, dp)
 
 
 def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common):

@@ -41,6 +41,8 @@ from .segment import Segmentation, _segment_working, working_crop, working_step
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
 
 FLAG_NO_PILE = "no pile found: the cell looks empty"
+#: points whose surface lies closer than this to the floor line are not valid heights
+FLOOR_MARGIN_PX = 1.5
 FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
 FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
 FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
@@ -71,6 +73,10 @@ class Profile:
     calibration : Calibration
     u_px, v_px : ndarray (n,)
         Image position of each point (v NaN where invalid).
+    on_floor : ndarray of bool (n,) or None
+        Valid points within ``FLOOR_MARGIN_PX`` of the floor line: there the surface cannot
+        be told from the floor's own edge, so they say "no pile above the floor here" but
+        carry no usable height; :meth:`flank` leaves them out.
     """
 
     x_cm: np.ndarray
@@ -86,28 +92,36 @@ class Profile:
     calibration: Calibration
     u_px: np.ndarray | None = None
     v_px: np.ndarray | None = None
+    on_floor: np.ndarray | None = None
 
     @property
     def x_p_cm(self) -> float:
         """Alias of :attr:`x_peak_cm`."""
         return self.x_peak_cm
 
-    def flank(self, which: str = "away"):
-        """Valid points ``(x_cm, h_cm)`` of one flank, ordered from the peak outward."""
+    def flank(self, which: str = "away", *, floor: bool = False):
+        """Valid points ``(x_cm, h_cm)`` of one flank, ordered from the peak outward.
+
+        Points on the floor (``on_floor``) are left out unless ``floor=True``.
+        """
         if which not in ("away", "toward"):
             raise ValueError(f"which must be 'away' or 'toward', got {which!r}")
         if not math.isfinite(self.x_peak_cm):
             return np.empty(0), np.empty(0)
         d = self.away if which == "away" else -self.away
         sel = self.valid & (d * (self.x_cm - self.x_peak_cm) > 0)
+        if self.on_floor is not None and not floor:
+            sel &= ~self.on_floor
         x, h = self.x_cm[sel], self.h_cm[sel]
         order = np.argsort(d * (x - self.x_peak_cm))
         return x[order], h[order]
 
     def to_frame(self) -> pd.DataFrame:
-        """DataFrame with columns ``x_cm, h_cm, quality, valid``."""
+        """DataFrame with columns ``x_cm, h_cm, quality, valid, on_floor``."""
+        on_floor = (self.on_floor if self.on_floor is not None
+                    else np.zeros(self.x_cm.shape, bool))
         return pd.DataFrame({"x_cm": self.x_cm, "h_cm": self.h_cm, "quality": self.quality,
-                             "valid": self.valid})
+                             "valid": self.valid, "on_floor": on_floor})
 
 
 def _linearise(raw, response):
@@ -319,25 +333,52 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     b_s = kappa * b_model
     p = lin[:, -k:].mean(axis=1)
     p[obstructed] = np.nan  # the stream's values must not leak into its neighbours
-    p_s = _box_nanmean(p, max(1, int(level_columns)))
-    p_s = np.where(np.isfinite(p_s), p_s, np.nanmedian(p) if np.isfinite(p).any() else 0.0)
-    level = 0.5 * (b_s + p_s)
-    above = lin >= level[:, None]
-    # candidate edges: >= 3 bright rows, then >= 2 dark rows; take the lowest (nearest the
-    # pile), so that a grain hanging above the surface is passed over
+    ncol = max(1, int(level_columns))
     m = 2 * w + 1
-    cand = above[:, 2:m - 2] & above[:, 1:m - 3] & above[:, 0:m - 4] \
-        & ~above[:, 3:m - 1] & ~above[:, 4:m]
-    # index i of cand corresponds to the bright sample at band row i + 2
-    last = np.where(cand.any(axis=1), cand.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1),
-                    -1)
-    found = last >= 0
-    j = np.where(found, last + 2, w)
-    a0 = lin[ar, j]
-    a1 = lin[ar, j + 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        frac = np.where(a0 != a1, (a0 - level) / (a0 - a1), 0.5)
-    v_edge = base - w + j + np.clip(frac, 0, 1)
+
+    def edges(p_s):
+        level = 0.5 * (b_s + p_s)
+        above = lin >= level[:, None]
+        # candidate edges: >= 3 bright rows, then >= 2 dark rows; take the lowest (nearest
+        # the pile), so that a grain hanging above the surface is passed over
+        cand = above[:, 2:m - 2] & above[:, 1:m - 3] & above[:, 0:m - 4] \
+            & ~above[:, 3:m - 1] & ~above[:, 4:m]
+        # index i of cand corresponds to the bright sample at band row i + 2
+        last = np.where(cand.any(axis=1),
+                        cand.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1), -1)
+        found = last >= 0
+        j = np.where(found, last + 2, w)
+        a0 = lin[ar, j]
+        a1 = lin[ar, j + 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            frac = np.where(a0 != a1, (a0 - level) / (a0 - a1), 0.5)
+        return found, j, base - w + j + np.clip(frac, 0, 1)
+
+    def smooth(values, fill):
+        out = _box_nanmean(values, ncol)
+        return np.where(np.isfinite(out), out, fill)
+
+    p_s = smooth(p, np.nanmedian(p) if np.isfinite(p).any() else 0.0)
+    found, j, v_edge = edges(p_s)
+    # Near the floor the band's bottom rows reach the (brighter) frame below the floor. Where
+    # a thin layer of pile lies on the floor, its level is the pile's transmittance (measured
+    # where the band is inside the pile) times the local backlight, else the edge is placed
+    # too high; where the floor is bare the band's own (frame) level is right.
+    xc, _ = cal.px_to_cm(u.astype(float), v_c)
+    _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
+    near = base + w > v_floor - 2.5
+    thin = near & found & (v_floor - v_edge > FLOOR_MARGIN_PX)
+    if thin.any():
+        bare = near & ~thin
+        p_pile = np.where(near, np.nan, p)
+        tau = p_pile / np.maximum(b_s, 1e-6)
+        tau_s = _box_nanmean(tau, 101)
+        tau_fill = float(np.nanmedian(tau)) if np.isfinite(tau).any() else 0.0
+        tau_s = np.where(np.isfinite(tau_s), tau_s, tau_fill)
+        ps_pile = smooth(p_pile, tau_s * b_s)
+        ps_bare = smooth(np.where(bare, p, np.nan), ps_pile)
+        p_s = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
+        found, j, v_edge = edges(p_s)
     with np.errstate(divide="ignore", invalid="ignore"):
         quality = np.where(b_s > 0, (b_s - p_s) / b_s, 0.0)
     valid = found & ~obstructed & (quality >= min_contrast)
@@ -350,10 +391,14 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
     edge_px = 3.0 / cal.px_per_cm_x
     valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)
+    # within ~1.5 px of the floor the surface cannot be told from the floor's own edge:
+    # such points show where the pile meets the floor (the foot) but carry no height
+    on_floor = valid & (h < FLOOR_MARGIN_PX / cal.px_per_cm_h)
     h = np.where(valid, h, np.nan)
     quality = np.where(valid, quality, 0.0)
     order = np.argsort(x, kind="stable")
     x, h, quality, valid = x[order], h[order], quality[order], valid[order]
+    on_floor = on_floor[order]
     uo, vo = u[order].astype(float), np.where(valid, v_edge[order], np.nan)
     if valid.sum() < 10:
         flags.append("fewer than 10 surface points measured")
@@ -387,4 +432,4 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             flags.append(FLAG_TAIL_CUT if away > 0 else FLAG_TAIL_CUT_LEFT)
     return Profile(x_cm=x, h_cm=h, quality=quality, valid=valid, x_peak_cm=float(x_p),
                    h_m_cm=float(h_m), away=away, foot_x_cm=foot, noise_cm=noise,
-                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo)
+                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo, on_floor=on_floor)

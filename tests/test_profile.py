@@ -106,7 +106,12 @@ def test_flanks_foot_and_frame():
     assert abs(prof.foot_x_cm - x_true_foot) < 1.0
     assert 0 < prof.noise_cm < 0.2 / r.truth.px_per_cm * 10
     df = prof.to_frame()
-    assert list(df.columns) == ["x_cm", "h_cm", "quality", "valid"]
+    assert list(df.columns) == ["x_cm", "h_cm", "quality", "valid", "on_floor"]
+    # points flagged on the floor: where the true surface is within ~1.5 px of the floor
+    x_floor = df.loc[df["on_floor"], "x_cm"].to_numpy()
+    assert x_floor.size and np.all(r.truth.h_at(x_floor) * r.truth.px_per_cm < 2.0)
+    xa_all, _ = prof.flank("away", floor=True)
+    assert xa_all.size > xa.size and np.isin(x_floor, xa_all).all()
     assert len(df) == prof.x_cm.size
     assert isinstance(prof, Profile) and prof.calibration is not None
 
@@ -189,3 +194,23 @@ def test_wrong_size_image_and_bad_arguments():
         extract_profile(np.zeros((720, 1280), np.uint8), cal, response="sRGBish")
     with pytest.raises(ValueError, match="calibration"):
         extract_profile(np.zeros((720, 1280), np.uint8), None)
+
+
+def test_thin_layer_on_the_floor_is_not_biased():
+    """Where the tail is 1.5-8 px thick the band around the edge reaches the frame below
+    the floor; the pile level must not be taken from the frame (that lifted the edge by
+    0.15-0.2 px and v by 2-6 %)."""
+    for cam in (Camera(width=960, height=540),
+                Camera(photons=0, noise=0, response="linear", fmt="png", bit_depth=16,
+                       colour=False)):
+        r = render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10,
+                         h_m_cm=6), cam, seed=3)
+        cal = find_cell(r.image, response=cam.response)
+        prof = extract_profile(r.image, cal, response=cam.response)
+        t = r.truth
+        ok = prof.valid & (prof.x_cm > t.x_p_cm + 0.3)
+        h_true_px = t.h_at(prof.x_cm[ok]) * t.px_per_cm
+        err_px = (prof.h_cm[ok] - t.h_at(prof.x_cm[ok])) * t.px_per_cm
+        thin = (h_true_px > 1.5) & (h_true_px < 8)
+        assert thin.sum() >= 20
+        assert abs(err_px[thin].mean()) < 0.08, err_px[thin].mean()
