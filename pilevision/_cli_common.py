@@ -99,7 +99,9 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
                    help="exchange rate gamma in 1/s (overrides the material's)")
     g.add_argument("--angle", type=float, dest="angle_deg", metavar="DEG",
                    help="fix the repose angle in degrees (default: fitted)")
-    g.add_argument("--model", choices=MODELS, default="bcre", help="profile model")
+    g.add_argument("--model", choices=MODELS, default=None,
+                   help="surface-shape model (default: the material's, wedge for one "
+                        "without a curved tail, else bcre)")
     g.add_argument("--flank", choices=FLANKS, default="away",
                    help="which flank to fit (relative to the pour point)")
     g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",

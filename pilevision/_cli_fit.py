@@ -108,7 +108,7 @@ def _table(res) -> str:
         f"  v                 {pm(r['v_cm_s'], r['v_err_cm_s'], 2)} cm/s  {v_note}",
         f"  H                 {r['H_cm']:.2f} cm  {h_note}",
         f"  rms residual      {r['rms_residual_cm'] * 10:.3f} mm over {r['n_points']} points",
-        f"  curved tail       {tail_s}" + (f"  (delta AIC wedge - {res.model} = {dA:.1f})"
+        f"  curved tail       {tail_s}" + (f"  (AIC of wedge - AIC with tail = {dA:.1f})"
                                            if math.isfinite(dA) else ""),
         f"  scale             {r['px_per_cm']:.2f} px/cm",
     ]

@@ -18,6 +18,7 @@ import numpy as np
 
 from ._version import __version__
 from .errors import PilevisionError
+from .materials import get_material
 from .models import MODEL_NAMES
 from .tables import FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
@@ -120,7 +121,7 @@ class FrameResult:
 
 
 def _check_options(model, flank, gamma, angle_deg):
-    if model not in MODEL_NAMES:
+    if model is not None and model not in MODEL_NAMES:
         raise ValueError(f"model must be one of {MODEL_NAMES}, got {model!r}")
     if flank not in ("away", "toward", "both"):
         raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
@@ -131,7 +132,7 @@ def _check_options(model, flank, gamma, angle_deg):
 
 
 def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
-                  angle_deg=None, model="bcre", flank="away", funnel_outlet_cm=None,
+                  angle_deg=None, model=None, flank="away", funnel_outlet_cm=None,
                   response="linear", cell_size_cm=(45.0, 22.0), corners=None,
                   u_cm_s=0.0, source=None) -> FrameResult:
     """Calibrate, extract the surface profile and fit one image of a pile.
@@ -150,7 +151,9 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         gamma (1/s) for v = a gamma. Unknown gamma: v is NaN with a reason.
     angle_deg : float, optional
         Fix the angle of repose (the paper's procedure); fitted when None.
-    model : {"wedge", "alonso-herrmann", "bcre", "bcre-growth"}
+    model : {"wedge", "alonso-herrmann", "bcre", "bcre-growth"}, optional
+        Default: the material's natural model ("wedge" for a preset without a curved tail,
+        such as spherical glass beads; "bcre" otherwise), "bcre" without a material.
     flank : {"away", "toward", "both"}
         Which flank to fit: "away" runs away from the pour point (the longer one).
     funnel_outlet_cm : float, optional
@@ -173,6 +176,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     FrameResult
     """
     _check_options(model, flank, gamma, angle_deg)
+    if model is None:  # the material's natural model (unknown name: ValueError)
+        model = get_material(material).model if material is not None else "bcre"
     if isinstance(image_or_path, (str, Path)):
         name = source or str(image_or_path)
     else:
@@ -193,7 +198,6 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         return FrameResult(status=STATUS_FAILED, message=f"{stage}: {msg}", **partial, **kw)
 
     # --- material presets
-    from .materials import get_material
     angle_guess = None
     gamma_used = gamma
     if material is not None:

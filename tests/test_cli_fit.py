@@ -187,3 +187,24 @@ def test_unknown_gamma_gives_nan_v_but_tail(capsys):
     assert rec["v_cm_s"] is None and rec["gamma_per_s"] is None
     assert rec["a_cm"] == pytest.approx(0.5, rel=0.03)
     assert math.isfinite(rec["tail_length_cm"])
+
+
+def test_glass_sample_is_a_wedge_and_sand_has_a_tail(capsys):
+    glass, sand = SAMPLES / "glass.jpg", SAMPLES / "sand.jpg"
+    assert main(["fit", str(glass), "--material", "glass", "--response", "srgb",
+                 "--json"]) == 0
+    (g,) = _json_lines(capsys.readouterr().out)
+    assert g["model"] == "wedge" and g["has_tail"] is False      # the material's model
+    assert abs(g["angle_deg"] - 30.0) < 0.3
+    # asking for a tail on a straight flank: a failed result with the reason
+    assert main(["fit", str(glass), "--material", "glass", "--model", "bcre",
+                 "--response", "srgb"]) == 1
+    assert "no tail" in capsys.readouterr().err
+    t = Truth.from_json(sand.with_suffix(".json"))
+    assert main(["fit", str(sand), "--material", "sand", "--response", "srgb",
+                 "--json"]) == 0
+    (s,) = _json_lines(capsys.readouterr().out)
+    assert s["has_tail"] is True and s["gamma_per_s"] == 20.0
+    assert abs(s["v_cm_s"] - t.v_cm_s) < 0.03 * t.v_cm_s
+    assert abs(s["angle_deg"] - t.angle_deg) < 0.3
+    assert abs(s["h_m_cm"] - t.h_m_cm) < 0.1
