@@ -197,7 +197,9 @@ def _ic(prob, st, k):
 
 
 def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, loss, orth,
-              p0=None, fixed=None):
+              p0=None, fixed=None, quick=False):
+    """One robust fit. ``quick``: the auxiliary fits (the wedge-versus-tail AIC, the edge
+    systematic's shift) need the optimum to ~1e-7 and no covariance."""
     K = len(dirs)
     prob = _Problem(x, h, seg, dirs, h_m, tail, sigma, loss, orth, F_SCALE_SIGMA)
     if fixed is not None:
@@ -226,7 +228,8 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
     free = np.ones(K + 2, dtype=bool)
     free[K] = t_fixed is None
     free[K + 1] = tail
-    p, st, info = _lm(prob, np.asarray(p0, dtype=float), free, lo, hi)
+    tol = {"xtol": 1e-7, "ftol": 1e-9} if quick else {}
+    p, st, info = _lm(prob, np.asarray(p0, dtype=float), free, lo, hi, **tol)
     iters = info["iterations"]
     if est_noise:
         for _ in range(3):
@@ -237,13 +240,16 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             if not (s_new > 0) or abs(s_new / prob.sigma - 1.0) < 0.05:
                 break
             prob.set_sigma(s_new)
-            p, st, info = _lm(prob, p, free, lo, hi)
+            p, st, info = _lm(prob, p, free, lo, hi, **tol)
             iters += info["iterations"]
     at_lo = free & (p <= lo * (1 + 1e-9) + 1e-15)
     at_hi = free & (p >= hi * (1 - 1e-9))
     at_bound = at_lo | at_hi
     fcov = free & ~at_bound
-    cov = _sandwich(prob, st, fcov) if np.any(fcov) else np.zeros((0, 0))
+    if quick:  # no covariance wanted: leave it NaN
+        cov = None
+    else:
+        cov = _sandwich(prob, st, fcov) if np.any(fcov) else np.zeros((0, 0))
     C = np.zeros((K + 2, K + 2))
     C[np.ix_(free, free)] = np.nan
     if cov is not None:
@@ -500,7 +506,7 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
 def _add_edge_systematic(main, x, h, seg, dirs, h_m, tail, t_fixed, loss, orth, delta):
     """Add the rank-one covariance of a height systematic ``delta`` common to all points."""
     shifted = _fit_core(x, h + delta, seg, dirs, h_m + delta, tail, t_fixed, None,
-                        main["prob"].sigma, False, loss, orth, p0=main["p"].copy())
+                        main["prob"].sigma, False, loss, orth, p0=main["p"].copy(), quick=True)
     if shifted is None or not np.all(np.isfinite(shifted["p"])):
         return
     dp = np.where(main["free"], shifted["p"] - main["p"], 0.0)
@@ -597,7 +603,7 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
     idx = tail_fit["state"]["active"]
     start = None if mdl.has_tail else main["p"].copy()  # None: the wedge's own guess
     wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma, False,
-                          loss, orth, p0=start, fixed=idx)
+                          loss, orth, p0=start, fixed=idx, quick=True)
     delta = wedge_fit["aic"] - tail_fit["aic"]
     has_tail = bool(delta > TAIL_DELTA_AIC)
     changes = {"delta_aic_tail": float(delta), "has_tail": has_tail}
