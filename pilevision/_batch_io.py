@@ -18,8 +18,8 @@ import numpy as np
 
 from .errors import PilevisionError
 
-__all__ = ["fmt_cell", "CsvAppender", "read_csv_rows", "write_csv_atomic", "write_json_atomic",
-           "calibration_dict", "read_frames_table"]
+__all__ = ["fmt_cell", "CsvAppender", "read_csv_rows", "sort_csv_blocks", "write_csv_atomic",
+           "write_json_atomic", "calibration_dict", "read_frames_table"]
 
 
 def fmt_cell(value) -> str:
@@ -71,6 +71,53 @@ def read_csv_rows(path: Path, columns: tuple[str, ...]) -> list[list[str]]:
         raise PilevisionError(f"{path}: columns differ from this version's "
                               f"{path.name}; use --force to start again")
     return [r for r in rows[1:] if len(r) == len(columns)]
+
+
+def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None) -> None:
+    """Rewrite a working CSV sorted by ``key(source, frame)`` (None: file order), streaming,
+    in O(frames) memory.
+
+    The rows of one frame stand together (a frame's rows are appended in one write), so
+    the file is a sequence of blocks; only the blocks' keys and byte ranges are held, then
+    copied in order. A frame written twice keeps its last block; ``keep(source, frame)``
+    drops the blocks it rejects; a torn last line is dropped. The rewrite is atomic.
+    """
+    if not path.exists() or path.stat().st_size == 0:
+        return
+    blocks: dict = {}       # (source, frame) -> (start, end) of its last block
+    with open(path, "rb") as fh:
+        header = fh.readline()
+        if tuple(next(csv.reader([header.decode("utf-8")]), ())) != tuple(columns):
+            raise PilevisionError(f"{path}: columns differ from this version's "
+                                  f"{path.name}; use --force to start again")
+        cur, start, pos = None, fh.tell(), fh.tell()
+        for line in iter(fh.readline, b""):
+            if not line.endswith(b"\n"):
+                break                                   # torn last line
+            src, frame = next(csv.reader([line.decode("utf-8")]))[:2]
+            k = (src, int(frame))
+            if k != cur:
+                if cur is not None:
+                    blocks.pop(cur, None)  # re-insert: dict order = order of last blocks
+                    blocks[cur] = (start, pos)
+                cur, start = k, pos
+            pos += len(line)
+        if cur is not None:
+            blocks.pop(cur, None)
+            blocks[cur] = (start, pos)
+    keys = [k for k in blocks if keep is None or keep(*k)]   # file order of last blocks
+    if key is not None:
+        keys.sort(key=lambda k: key(k[0], k[1]))
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(path, "rb") as src_fh, open(tmp, "wb") as out:
+        out.write(header)
+        for k in keys:
+            a, b = blocks[k]
+            src_fh.seek(a)
+            out.write(src_fh.read(b - a))
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, path)
 
 
 def write_csv_atomic(path: Path, columns, rows) -> None:

@@ -34,6 +34,7 @@ from ._batch_io import (
     fmt_cell,
     read_csv_rows,
     read_frames_table,
+    sort_csv_blocks,
     write_csv_atomic,
     write_json_atomic,
 )
@@ -325,9 +326,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         done = {(r[0], int(r[1])) for r in kept}
         write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
         if profiles_path.exists():
-            prof = [r for r in read_csv_rows(profiles_path, tables.PROFILE_COLUMNS)
-                    if (r[0], int(r[1])) in done]
-            write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
+            sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS, None,
+                            keep=lambda src, frame: (src, frame) in done)
     else:
         for path in (frames_path, profiles_path):
             path.unlink(missing_ok=True)
@@ -507,9 +507,9 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         latest[(r[0], int(r[1]))] = r
     rows = sorted(latest.values(), key=key)
     write_csv_atomic(frames_path, tables.FRAME_COLUMNS, rows)
-    if profiles_path.exists():
-        prof = sorted(read_csv_rows(profiles_path, tables.PROFILE_COLUMNS), key=key)
-        write_csv_atomic(profiles_path, tables.PROFILE_COLUMNS, prof)
+    if profiles_path.exists():  # streamed: memory does not grow with the frame count
+        sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS,
+                        lambda src, frame: key((src, frame)))
     counts: dict[str, int] = {}
     for r in rows:
         counts[r[3]] = counts.get(r[3], 0) + 1

@@ -335,3 +335,24 @@ def test_command_line_calibration_file(media, tmp_path):
                  "--corners", "0,0;63,0;63,47;0,47"]) == 2
     (tmp_path / "bad.json").write_text("{")
     assert main([*args, "--force", "--calibration", str(tmp_path / "bad.json")]) == 1
+
+
+def test_profiles_sorted_by_blocks_streaming(tmp_path):
+    """The final profiles.csv: frames in order, a frame written twice keeps its last block,
+    a torn last line dropped, resume's filter honoured."""
+    from pilevision._batch_io import sort_csv_blocks
+    cols = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
+    p = tmp_path / "profiles.csv"
+    lines = [",".join(cols),
+             "a.mp4,2,0.1,1.0,1.0", "a.mp4,2,0.2,0.9,0.9",
+             "a.mp4,0,0.1,3.0,3.0",
+             "b.mp4,1,0.1,5.0,5.0",
+             "a.mp4,1,0.1,2.0,2.0",
+             "a.mp4,0,0.1,3.5,3.5", "a.mp4,0,0.2,3.4,3.4"]   # frame 0 again: the last wins
+    p.write_text("\n".join(lines) + "\na.mp4,3,0.1,9")         # torn last line
+    order = {"a.mp4": 0, "b.mp4": 1}
+    sort_csv_blocks(p, cols, lambda src, frame: (order[src], frame))
+    assert p.read_text().splitlines() == [lines[0], lines[6], lines[7], lines[5], lines[1],
+                                          lines[2], lines[4]]
+    sort_csv_blocks(p, cols, None, keep=lambda src, frame: frame != 1)
+    assert p.read_text().splitlines() == [lines[0], lines[6], lines[7], lines[1], lines[2]]
