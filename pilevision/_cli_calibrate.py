@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_write_text
-from .errors import PilevisionError
+from .errors import OutputExistsError, PilevisionError
 
 log = logging.getLogger("pilevision")
 
@@ -67,7 +67,7 @@ def run(args) -> int:
     if not args.force:
         for p in (out, plot):
             if p is not None and p.exists():
-                raise PilevisionError(f"{p} exists: use --force to overwrite")
+                raise OutputExistsError(f"{p} exists: use --force to overwrite")
     image = read_image(args.image)
     cal = calibration_from_args(args, image, source=args.image)
     atomic_write_text(out, cal.to_json())

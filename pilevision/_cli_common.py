@@ -86,13 +86,15 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
     c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
                    help="inner cell corners in px, TL;TR;BR;BL (default: found)")
     c.add_argument("--response", type=parse_response, default="linear",
-                   metavar="{linear,srgb,GAMMA}", help="camera tone curve to undo")
+                   metavar="{linear,srgb,GAMMA}",
+                   help="camera tone curve undone before edges are located (default: "
+                        "linear); use srgb for ordinary 8-bit JPEGs and videos from cameras")
 
 
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
     """Register the per-frame fit options and the calibration options on ``parser``
     (the calibration options of :func:`add_calibration_options` plus ``--calibration``)."""
-    g = parser.add_argument_group("fit options (as for pilevision fit)")
+    g = parser.add_argument_group("per-frame options (the same in fit and batch)")
     g.add_argument("--material", metavar="NAME",
                    help="material preset from the paper's Table 1 (angle, gamma ...)")
     g.add_argument("--gamma", type=_positive, metavar="PER_S",

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from ._atomic import atomic_savefig, atomic_write_text
 from ._format import pm
-from .errors import PilevisionError
+from .errors import OutputExistsError
 
 log = logging.getLogger("pilevision")
 
@@ -101,7 +101,8 @@ def _table(res) -> str:
     dA = getattr(res.fit, "delta_aic_tail", math.nan)
     lines = [
         f"{res.source}  [{res.model}, {res.material or 'no material preset'}, {fixed}]",
-        f"  peak h_m          {r['h_m_cm']:.3f} cm   at x = {r['x_peak_cm']:.2f} cm (measured)",
+        f"  peak h_m          {r['h_m_cm']:.3f} cm   at x = {r['x_peak_cm']:.2f} cm"
+        " (from the profile)",
         f"  angle of repose   {pm(r['angle_deg'], r['angle_err_deg'], 2, fixed=angle_fixed)} deg",
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
         f"  a = v/gamma       {r['a_cm']:.3f} cm",
@@ -133,7 +134,7 @@ def run(args) -> int:
     if not args.force:
         for p in outputs:
             if p.exists():
-                raise PilevisionError(f"{p} exists: use --force to overwrite")
+                raise OutputExistsError(f"{p} exists: use --force to overwrite")
     n_failed = 0
     for src in args.images:
         res = analyze_image(src, **options)

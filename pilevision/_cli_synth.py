@@ -6,7 +6,7 @@ import argparse
 import logging
 from pathlib import Path
 
-from .errors import PilevisionError
+from .errors import OutputExistsError, PilevisionError
 
 log = logging.getLogger("pilevision")
 
@@ -88,7 +88,7 @@ def run(args) -> int:
     if not args.force:
         for t in targets:
             if t.exists():
-                raise PilevisionError(f"{t} exists: use --force to overwrite")
+                raise OutputExistsError(f"{t} exists: use --force to overwrite")
     angle, gamma = args.angle, args.gamma
     try:
         from .materials import get_material

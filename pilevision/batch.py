@@ -48,7 +48,7 @@ from ._batch_tasks import (
     run_executor,
 )
 from ._version import __version__
-from .errors import PilevisionError
+from .errors import OutputExistsError, PilevisionError
 from .video import FrameItem, Source, VideoSegment, expand_inputs, iter_source, split_video
 
 __all__ = [
@@ -165,7 +165,7 @@ def _prepare_out_dir(out: Path, *, resume: bool, force: bool) -> None:
     if out.exists() and not out.is_dir():
         raise PilevisionError(f"{out}: exists and is not a folder")
     if out.exists() and any(out.iterdir()) and not (resume or force):
-        raise PilevisionError(f"{out}: output folder is not empty; use --force to overwrite "
+        raise OutputExistsError(f"{out}: output folder is not empty; use --force to overwrite "
                               "or --resume to continue")
     out.mkdir(parents=True, exist_ok=True)
     if force and not resume:
@@ -300,6 +300,9 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     if calibration is None and corners is not None:
         from .calibrate import from_corners
         calibration = from_corners(corners, tuple(options.get("cell_size_cm", (45.0, 22.0))))
+    if frame_fn is None:                     # the pipeline's options: refuse typos up front
+        from .pipeline import check_options
+        check_options(**options)
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     out = Path(out_dir)
     _prepare_out_dir(out, resume=resume, force=force)

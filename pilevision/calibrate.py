@@ -92,6 +92,9 @@ class Calibration:
         RMS distance of the edge points from the fitted edge lines (px); NaN if none.
     source : str or None
         The image the calibration was made from.
+    response : str or None
+        The camera tone curve undone when the edges were located (``find_cell``); None for
+        manual calibrations. A frame analysed with another response is flagged.
     """
 
     corners_px: np.ndarray
@@ -104,6 +107,7 @@ class Calibration:
     uncertainty_cm: float = math.nan
     residual_px: float = math.nan
     source: str | None = field(default=None)
+    response: str | None = None
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -215,6 +219,7 @@ class Calibration:
                 "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
                 "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
                 "residual_px": num(self.residual_px), "source": self.source,
+                "response": self.response,
                 "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
 
     @classmethod
@@ -569,7 +574,8 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         sig_c.append(math.sqrt(var))
     rms_all = float(np.sqrt(np.mean([stats_fit[k][1] ** 2 for k in stats_fit])))
     return dataclasses.replace(cal, uncertainty_cm=max(sig_c) / cal.px_per_cm,
-                               residual_px=rms_all, H_cm2px=cal.H_cm2px)
+                               residual_px=rms_all, H_cm2px=cal.H_cm2px,
+                               response=str(response))
 
 
 def _intersect(vline, hline, _unused=True):

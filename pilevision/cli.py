@@ -14,7 +14,7 @@ import logging
 import sys
 
 from ._version import __version__
-from .errors import PilevisionError
+from .errors import OutputExistsError, PilevisionError
 
 COMMANDS = ("fit", "calibrate", "batch", "report", "synth")
 
@@ -70,6 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     _setup_logging(args)
     try:
         return int(args.func(args) or 0)
+    except OutputExistsError as exc:  # a usage error: nothing was run
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 2
     except PilevisionError as exc:
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1

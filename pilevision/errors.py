@@ -20,3 +20,7 @@ class CalibrationError(PilevisionError):
 
 class SegmentationError(PilevisionError):
     """No pile can be separated from the backlit cell."""
+
+
+class OutputExistsError(PilevisionError):
+    """An output would be overwritten without ``--force`` (a usage error: exit code 2)."""

@@ -83,6 +83,8 @@ def _tail_inset(ax, rect, extent, x, h, fit, prof):
     ins.set_aspect("auto")
     ins.tick_params(labelsize=7)
     ins.set_title("foot of the flank (zoom)", fontsize=8)
+    ins.set_xlabel("x (cm)", fontsize=7, labelpad=1)
+    ins.set_ylabel("h (cm)", fontsize=7, labelpad=1)
     ax.indicate_inset_zoom(ins, edgecolor="#444")
 
 
@@ -161,10 +163,23 @@ def plot_fit_overlay(image, result, *, fig: Figure | None = None,
     if fitted:
         xf, hf_data = prof.flank(which)
         xf, hf_data = np.asarray(xf), np.asarray(hf_data)
-        res = hf_data - fit.h_fit(xf)
-        ax_res.plot(xf, res * 10, ".", ms=2, color="#1f77b4")
+        res = (hf_data - fit.h_fit(xf)) * 10
+        mad = 1.4826 * float(np.nanmedian(np.abs(res - np.nanmedian(res))))
+        lim = max(0.05, 8 * mad)
+        inside = np.abs(res) <= lim
+        ax_res.plot(xf[inside], res[inside], ".", ms=2, color="#1f77b4",
+                    label=f"robust scatter {mad:.3f} mm")
+        out = ~inside & np.isfinite(res)
+        label = f"{int(out.sum())} beyond ±{lim:.2f} mm (drawn at the edge)"
+        for sign, marker in ((1, "^"), (-1, "v")):  # so that no point is hidden
+            sel = out & (np.sign(res) == sign)
+            if sel.any():
+                ax_res.plot(xf[sel], np.full(sel.sum(), sign * lim * 0.95), marker, ms=4,
+                            color="#d62728", label=label)
+                label = None
         ax_res.axhline(0, color="k", lw=0.8)
-        ax_res.set_ylim(-max(0.5, 5 * np.nanstd(res) * 10), max(0.5, 5 * np.nanstd(res) * 10))
+        ax_res.set_ylim(-lim, lim)
+        ax_res.legend(fontsize=7, loc="upper right")
     ax_res.set_xlabel("x (cm)")
     ax_res.set_ylabel("h − fit (mm)")
     ax_res.set_title("residuals of the fitted flank", fontsize=9)

@@ -22,7 +22,7 @@ from .materials import get_material
 from .models import MODEL_NAMES
 from .tables import FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
-__all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "ROW_COLUMNS"]
+__all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "check_options", "ROW_COLUMNS"]
 
 #: the columns of :meth:`FrameResult.to_row` (the batch layer adds source, frame, time_s and
 #: the across-frame u_cm_s, u_over_v)
@@ -118,6 +118,15 @@ class FrameResult:
         if self.calibration is not None:
             d["calibration"] = self.calibration.to_dict()
         return d
+
+
+def check_options(*, material=None, model=None, flank="away", gamma=None, angle_deg=None,
+                  **_ignored) -> None:
+    """Raise ``ValueError`` naming the argument for options :func:`analyze_image` refuses
+    (the batch layer calls it before the first frame, so a typo stops the run at once)."""
+    _check_options(model, flank, gamma, angle_deg)
+    if material is not None:
+        get_material(material)
 
 
 def _check_options(model, flank, gamma, angle_deg):
@@ -237,6 +246,10 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                                              response=response)
         else:
             calibration.check_image(image.shape, source=name)
+            cal_resp = getattr(calibration, "response", None)
+            if cal_resp is not None and str(cal_resp) != str(response):
+                partial["flags"] = (f"calibration found with response={cal_resp}, frame "
+                                    f"analysed with response={response}",)
     except (PilevisionError, ValueError) as exc:
         return failed("calibrate", exc)
     timings["calibrate"] = time.perf_counter() - t0
@@ -257,7 +270,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     timings["profile"] = time.perf_counter() - t0
     partial["profile"] = profile
     partial["H_cm"] = outlet - float(profile.h_m_cm)
-    flags = list(getattr(profile, "flags", ()))
+    flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
 
     # --- fit
     t0 = time.perf_counter()

@@ -275,8 +275,9 @@ def test_command_line(media, tmp_path, capsys):
     info = json.loads((out / "run.json").read_text())
     assert info["options"]["model"] == "wedge" and info["calibration_given"]
     assert info["calibration"]["*"]["corners_px"][1] == [63.0, 0.0]
-    # a failed frame: exit 1; the non-empty folder is refused in one line; --force works
-    assert main(["batch", str(d / "imgs"), "--out", str(out), "--no-report", *common]) == 1
+    # a failed frame: exit 1; the non-empty folder is refused in one line (a usage error,
+    # exit 2); --force works
+    assert main(["batch", str(d / "imgs"), "--out", str(out), "--no-report", *common]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not empty" in err[0] and "--force" in err[0]
     assert main(["batch", str(d / "imgs"), "--out", str(out), "--no-report", "--force",

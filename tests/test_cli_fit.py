@@ -97,7 +97,7 @@ def test_corners_and_calibration_file_agree_with_auto(tmp_path, capsys, sugar_js
         assert abs(rec["v_cm_s"] - auto["v_cm_s"]) < 0.01 * auto["v_cm_s"]
         assert abs(rec["h_m_cm"] - auto["h_m_cm"]) < 0.02
         assert abs(rec["angle_deg"] - auto["angle_deg"]) < 0.05
-    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 1   # no overwrite
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 2   # no overwrite
     assert "exists" in capsys.readouterr().err
 
 
@@ -208,3 +208,22 @@ def test_glass_sample_is_a_wedge_and_sand_has_a_tail(capsys):
     assert abs(s["v_cm_s"] - t.v_cm_s) < 0.03 * t.v_cm_s
     assert abs(s["angle_deg"] - t.angle_deg) < 0.3
     assert abs(s["h_m_cm"] - t.h_m_cm) < 0.1
+
+
+def test_calibration_records_its_response(tmp_path, capsys):
+    cal = tmp_path / "cal.json"
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 0   # linear (default)
+    assert json.loads(cal.read_text())["response"] == "linear"
+    assert main(["fit", str(SUGAR), "--material", "sugar", "--response", "srgb", "--json",
+                 "--calibration", str(cal)]) == 0
+    (rec,) = _json_lines(capsys.readouterr().out)
+    assert any("response=linear" in f and "response=srgb" in f for f in rec["flags"])
+
+
+def test_batch_refuses_a_bad_option_before_any_frame(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["batch", str(SAMPLES / "growing_sand.mp4"), "--out", str(out),
+                 "--material", "sandd", "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sandd" in err[0]
+    assert not out.exists()

@@ -13,7 +13,7 @@ def test_synth_still_and_refuses_overwrite(tmp_path, capsys):
     assert img.shape == (180, 320, 3)
     truth = json.loads(out.with_suffix(".json").read_text())
     assert truth["scene"]["material"] == "sand" and truth["image_size"] == [320, 180]
-    assert main(["synth", *args]) == 1
+    assert main(["synth", *args]) == 2    # refusing to overwrite is a usage error
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "exists" in err[0] and str(out) in err[0]
     assert main(["synth", *args, "--force"]) == 0
