@@ -7,7 +7,7 @@ import importlib
 import logging
 import sys
 
-from ._cli_common import add_frame_options, frame_options_from_args
+from ._cli_common import _positive, add_frame_options, frame_options_from_args
 from .cli import add_common
 
 __all__ = ["add_parser", "run"]
@@ -39,16 +39,6 @@ def _pos_int(text: str) -> int:
     v = _nonneg_int(text)
     if v < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return v
-
-
-def _pos_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
     return v
 
 
@@ -87,7 +77,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--frame-fn", type=_function, metavar="MODULE:FUNCTION",
                    help="per-frame function (default pilevision.pipeline.analyze_frame_row)")
     s = p.add_argument_group("frames")
-    s.add_argument("--fps", type=_pos_float, metavar="F",
+    s.add_argument("--fps", type=_positive, metavar="F",
                    help="frames per second: time_s = frame / F (overrides the container's "
                         "timestamps; image folders without it: time_s = frame)")
     s.add_argument("--start", type=_nonneg_int, metavar="I", help="first frame index")

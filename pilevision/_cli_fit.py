@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ._atomic import atomic_savefig, atomic_write_text
 from ._format import pm
+from ._json import json_clean
 from .errors import OutputExistsError
 
 log = logging.getLogger("pilevision")
@@ -55,14 +56,6 @@ def _per_image(path: str | None, src: str, several: bool) -> Path | None:
     return p
 
 
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if hasattr(v, "item"):
-        return _clean(v.item())
-    return v
-
-
 def result_json(res) -> dict:
     """The ``--json`` object of one FrameResult (NaN as null)."""
     row = res.to_row()
@@ -83,7 +76,7 @@ def result_json(res) -> dict:
          "flags": list(res.flags)}
     from ._version import __version__
     d["pilevision_version"] = __version__
-    return {k: _clean(d.get(k)) for k in JSON_KEYS}
+    return {k: json_clean(d.get(k)) for k in JSON_KEYS}
 
 
 def _table(res) -> str:

@@ -46,7 +46,12 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
 
 
-def _setup_logging(args) -> None:
+def _setup_logging(args):
+    """Send the ``pilevision`` logger to stderr at the level -v/-q ask for.
+
+    Returns a function that restores the logger as it was, so that calling ``main()``
+    in-process (tests, notebooks) leaves no global logging state behind.
+    """
     level = logging.WARNING
     if getattr(args, "quiet", False):
         level = logging.ERROR
@@ -54,8 +59,18 @@ def _setup_logging(args) -> None:
         level = logging.DEBUG
     elif getattr(args, "verbose", 0) == 1:
         level = logging.INFO
-    logging.basicConfig(level=level, format="pilevision: %(levelname)s: %(message)s",
-                        force=True)
+    saved = (log.level, log.propagate, list(log.handlers))
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("pilevision: %(levelname)s: %(message)s"))
+    log.handlers = [handler]
+    log.setLevel(level)
+    log.propagate = False
+
+    def restore():
+        log.setLevel(saved[0])
+        log.propagate = saved[1]
+        log.handlers = saved[2]
+    return restore
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2
-    _setup_logging(args)
+    restore_logging = _setup_logging(args)
     try:
         return int(args.func(args) or 0)
     except OutputExistsError as exc:  # a usage error: nothing was run
@@ -85,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("pilevision: interrupted", file=sys.stderr)
         return 130
+    finally:
+        restore_logging()
 
 
 if __name__ == "__main__":  # pragma: no cover

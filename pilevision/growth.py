@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 from scipy import optimize, stats
 
+from ._json import json_clean
 from .tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
@@ -302,22 +303,10 @@ class EnergyFit:
         """JSON-ready dict (NaN -> None, tuples -> lists)."""
         out = {}
         for name in self.__dataclass_fields__:
-            out[name] = _jsonable(getattr(self, name))
+            out[name] = json_clean(getattr(self, name))
         out["units"] = {"slope": "cm/s^2", "intercept": "cm^2/s^2", "H_star": "cm"}
         out["law"] = "v^2/2 = c0 + g_eff * max(H - H_star, 0)"
         return out
-
-
-def _jsonable(x):
-    if isinstance(x, (tuple, list)):
-        return [_jsonable(y) for y in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    return x
 
 
 def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray):

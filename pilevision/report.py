@@ -23,6 +23,7 @@ import pandas as pd
 
 from . import growth, plots
 from ._atomic import atomic_write_bytes, atomic_write_text
+from ._json import json_clean
 from ._version import __version__
 from .errors import PilevisionError
 from .tables import FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
@@ -57,23 +58,6 @@ FIGURE_NAMES = {
 
 def _csv_bytes(df: pd.DataFrame) -> bytes:
     return df.to_csv(index=False, lineterminator="\n").encode("utf-8")
-
-
-def _json_clean(x):
-    """NaN/inf -> None, numpy scalars -> Python, tuples -> lists (strict JSON)."""
-    if isinstance(x, dict):
-        return {str(k): _json_clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_clean(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, (str, type(None))):
-        return x
-    return str(x)
 
 
 # --------------------------------------------------------------------------- reading
@@ -296,7 +280,7 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
                          "sources": sorted(set(frames["source"].astype(str)))},
         "files": files,
     })
-    return _json_clean(summary)
+    return json_clean(summary)
 
 
 # --------------------------------------------------------------------------- HTML
