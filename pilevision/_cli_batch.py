@@ -7,7 +7,7 @@ import importlib
 import logging
 import sys
 
-from ._cli_common import _positive, add_frame_options, frame_options_from_args
+from ._cli_common import _nonneg_int, _positive, add_frame_options, frame_options_from_args
 from .cli import add_common
 
 __all__ = ["add_parser", "run"]
@@ -23,16 +23,6 @@ examples:
 
 exit status: 0 all frames ok, 1 some frames failed (see the error column), 2 usage.
 """
-
-
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return v
 
 
 def _pos_int(text: str) -> int:

@@ -13,19 +13,10 @@ import logging
 import sys
 from pathlib import Path
 
+from ._cli_common import _nonneg_int
 from .cli import add_common
 
 log = logging.getLogger("pilevision")
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {n}")
-    return n
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -33,11 +24,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "report", help="rebuild figures, tables and report.html of a batch run",
         description=__doc__.split("\n\n")[0])
     p.add_argument("dir", metavar="DIR", type=Path, help="output folder of a batch run")
-    p.add_argument("--stages", type=_positive_int, default=5,
+    p.add_argument("--stages", type=_nonneg_int, default=5,
                    help="growth stages in the profile figure (default 5)")
-    p.add_argument("--overlay", type=_positive_int, default=10,
+    p.add_argument("--overlay", type=_nonneg_int, default=10,
                    help="frames in the contour overlay (default 10)")
-    p.add_argument("--u-window", type=_positive_int, default=5, dest="u_window",
+    p.add_argument("--u-window", type=_nonneg_int, default=5, dest="u_window",
                    help="frames in the local regression of the front velocity (default 5)")
     p.add_argument("--h-ref", type=float, default=None, dest="h_ref_cm", metavar="CM",
                    help="fixed reference height (cm) for the front position "

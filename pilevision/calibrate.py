@@ -26,6 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ._atomic import atomic_write_text
 from ._version import __version__
 from .errors import CalibrationError
 from .imageio import to_linear
@@ -241,7 +242,7 @@ class Calibration:
         """JSON text; also written to ``path`` when given."""
         text = json.dumps(self.to_dict(), indent=1)
         if path is not None:
-            Path(path).write_text(text)
+            atomic_write_text(path, text)
         return text
 
     @classmethod

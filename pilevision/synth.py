@@ -36,6 +36,7 @@ import cv2
 import numpy as np
 
 from . import response as _response
+from ._atomic import atomic_write_text
 from ._version import __version__
 from .models import MODEL_NAMES, h_of_s, shape_length
 
@@ -345,7 +346,7 @@ class Truth:
     def to_json(self, path=None) -> str:
         text = json.dumps(self.to_dict(), indent=1)
         if path is not None:
-            Path(path).write_text(text)
+            atomic_write_text(path, text)
         return text
 
     @classmethod
