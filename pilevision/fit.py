@@ -602,6 +602,8 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
             return result
     idx = tail_fit["state"]["active"]
     start = None if mdl.has_tail else main["p"].copy()  # None: the wedge's own guess
+    if start is None and len(dirs) == 1 and t_fixed is None:
+        start = _wedge_irls(x[idx], h[idx], dirs[0], h_m, prob.f, loss)
     wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma, False,
                           loss, orth, p0=start, fixed=idx, quick=True)
     delta = wedge_fit["aic"] - tail_fit["aic"]
@@ -614,6 +616,36 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
                               f"{delta:.1f} <= {TAIL_DELTA_AIC:g}); fit model='wedge' "
                               f"(values kept for diagnosis)")
     return _replace(result, **changes)
+
+
+def _wedge_irls(x, h, d, h_m, f, loss, n_iter=12):
+    """Near-optimal start ``[x_p, t_r, 0]`` for the robust wedge on one flank.
+
+    Above the floor the wedge ``h = h_m - t_r d (x - x_p)`` is linear in ``(beta, c)`` with
+    ``h - h_m = beta x + c``, and its slope weight is one constant, so iteratively
+    reweighted linear least squares (the loss's weights, the floor clip's points held at
+    h = 0) lands next to the optimum; LM then needs a step or two instead of ten.
+    """
+    from ._lsq import _loss
+
+    A = np.column_stack([x, np.ones_like(x)])
+    y = h - h_m
+    w = np.ones_like(x)
+    beta = c = math.nan
+    for _ in range(n_iter):
+        sw = np.sqrt(w)
+        sol, *_ = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)
+        beta, c = float(sol[0]), float(sol[1])
+        model = np.maximum(h_m + beta * x + c, 0.0)
+        r = (h - model) / math.sqrt(1.0 + beta * beta)
+        _, w_new, _ = _loss(loss, (r / f) ** 2)
+        w = np.where(model > 0, w_new, 0.0)   # clipped points carry no information
+        if not np.any(w > 0):
+            return None
+    t_r = -d * beta
+    if not (np.isfinite(t_r) and t_r > 0):
+        return None
+    return np.array([c / (t_r * d), t_r, 0.0])
 
 
 def _replace(result, **changes):

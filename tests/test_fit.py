@@ -282,3 +282,18 @@ def test_newey_west_meat_equals_the_direct_sum(bw):
         G = g[lag:][same].T @ g[:-lag][same]
         B += (1 - lag / (bw + 1)) * (G + G.T)
     np.testing.assert_allclose(_hac_meat(g, seg, bw), B, atol=1e-10)
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_wedge_start_from_irls_reaches_the_same_wedge_optimum(direction, monkeypatch):
+    """The wedge-versus-tail evidence must not depend on where the wedge fit started."""
+    import pilevision.fit as F
+    x = 4.0 + direction * np.linspace(0.05, 22.0, 1500)
+    h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
+    h = h + 0.01 * np.random.default_rng(3).normal(size=x.size)
+    kw = dict(h_m_cm=15.0, direction=direction, gamma_per_s=23.0, noise_cm=0.01)
+    fast = F.fit_flank(x, h, **kw)
+    monkeypatch.setattr(F, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
+    slow = F.fit_flank(x, h, **kw)
+    assert fast.has_tail and slow.has_tail
+    assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
