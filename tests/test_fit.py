@@ -297,3 +297,20 @@ def test_wedge_start_from_irls_reaches_the_same_wedge_optimum(direction, monkeyp
     slow = F.fit_flank(x, h, **kw)
     assert fast.has_tail and slow.has_tail
     assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
+
+
+def test_edge_systematic_term_matches_a_shifted_refit():
+    """The rank-one systematic added to v's error equals the change of v when every height
+    and h_m move by the systematic (to a few %)."""
+    x = np.linspace(4.05, 26.0, 1500)
+    h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5)
+    h = h + 0.005 * np.random.default_rng(5).normal(size=x.size)
+    kw = dict(gamma_per_s=23.0, noise_cm=0.005, compare_tail=False)
+    d = 0.003
+    base = fit_flank(x, h, h_m_cm=15.0, **kw)
+    with_sys = fit_flank(x, h, h_m_cm=15.0, edge_systematic_cm=d, **kw)
+    shifted = fit_flank(x, h + d, h_m_cm=15.0 + d, **kw)
+    dv = shifted.v_cm_s - base.v_cm_s
+    assert with_sys.v_cm_s == base.v_cm_s and with_sys.edge_systematic_cm == d
+    extra = math.sqrt(with_sys.v_err_cm_s ** 2 - base.v_err_cm_s ** 2)
+    assert extra == pytest.approx(abs(dv), rel=0.05)
