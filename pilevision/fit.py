@@ -649,14 +649,21 @@ def _wedge_irls(x, h, d, h_m, f, loss, n_iter=12):
     """
     from ._lsq import _loss
 
-    A = np.column_stack([x, np.ones_like(x)])
     y = h - h_m
     w = np.ones_like(x)
     beta = c = math.nan
     for _ in range(n_iter):
-        sw = np.sqrt(w)
-        sol, *_ = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)
-        beta, c = float(sol[0]), float(sol[1])
+        # weighted normal equations of y = beta x + c (2 x 2, solved in closed form)
+        sw, sx, sy = w.sum(), w @ x, w @ y
+        sxx, sxy = w @ (x * x), w @ (x * y)
+        det = sw * sxx - sx * sx
+        if not det > 0:
+            return None
+        b_new, c_new = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
+        done = abs(b_new - beta) <= 1e-10 * (1 + abs(b_new))
+        beta, c = float(b_new), float(c_new)
+        if done:
+            break
         model = np.maximum(h_m + beta * x + c, 0.0)
         r = (h - model) / math.sqrt(1.0 + beta * beta)
         _, w_new, _ = _loss(loss, (r / f) ** 2)
