@@ -320,8 +320,6 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
     lin = _linearise(np.take(flat, rr * cols + u[:, None], axis=0), response)  # (n, 2w+1)
     k = 4
-    n = u.size
-    ar = np.arange(n)
     # backlight level: the segmentation's smooth backlight model at the surface, scaled to
     # this band's top rows by one robust factor -- grains above the surface cannot bias it
     wr = np.clip(((v_c - seg.origin_px[1] + 0.5) / step - 0.5).round().astype(int), 0,
@@ -336,9 +334,10 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     ncol = max(1, int(level_columns))
     m = 2 * w + 1
 
-    def edges(p_s):
-        level = 0.5 * (b_s + p_s)
-        above = lin >= level[:, None]
+    def edges(p_s, rows=slice(None)):
+        """Sub-pixel 50 % crossing per column (``rows``: a subset of the columns)."""
+        band, level = lin[rows], 0.5 * (b_s[rows] + p_s[rows])
+        above = band >= level[:, None]
         # candidate edges: >= 3 bright rows, then >= 2 dark rows; take the lowest (nearest
         # the pile), so that a grain hanging above the surface is passed over
         cand = above[:, 2:m - 2] & above[:, 1:m - 3] & above[:, 0:m - 4] \
@@ -348,11 +347,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
                         cand.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1), -1)
         found = last >= 0
         j = np.where(found, last + 2, w)
-        a0 = lin[ar, j]
-        a1 = lin[ar, j + 1]
+        rr = np.arange(band.shape[0])
+        a0 = band[rr, j]
+        a1 = band[rr, j + 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             frac = np.where(a0 != a1, (a0 - level) / (a0 - a1), 0.5)
-        return found, j, base - w + j + np.clip(frac, 0, 1)
+        return found, j, base[rows] - w + j + np.clip(frac, 0, 1)
 
     def smooth(values, fill):
         out = _box_nanmean(values, ncol)
@@ -377,8 +377,11 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         tau_s = np.where(np.isfinite(tau_s), tau_s, tau_fill)
         ps_pile = smooth(p_pile, tau_s * b_s)
         ps_bare = smooth(np.where(bare, p, np.nan), ps_pile)
-        p_s = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
-        found, j, v_edge = edges(p_s)
+        p_new = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
+        redo = np.flatnonzero(np.abs(p_new - p_s) > 1e-9 * np.maximum(np.abs(p_s), 1e-9))
+        p_s = p_new
+        if redo.size:  # only the columns whose pile level changed
+            found[redo], j[redo], v_edge[redo] = edges(p_s, redo)
     with np.errstate(divide="ignore", invalid="ignore"):
         quality = np.where(b_s > 0, (b_s - p_s) / b_s, 0.0)
     valid = found & ~obstructed & (quality >= min_contrast)
