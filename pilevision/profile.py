@@ -356,9 +356,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
 
     def smooth(values, fill):
         out = _box_nanmean(values, ncol)
-        return np.where(np.isfinite(out), out, fill)
+        gaps = ~np.isfinite(out)
+        if not gaps.any():
+            return out
+        return np.where(gaps, fill() if callable(fill) else fill, out)
 
-    p_s = smooth(p, np.nanmedian(p) if np.isfinite(p).any() else 0.0)
+    p_s = smooth(p, lambda: np.nanmedian(p) if np.isfinite(p).any() else 0.0)
     found, j, v_edge = edges(p_s)
     # Near the floor the band's bottom rows reach the (brighter) frame below the floor. Where
     # a thin layer of pile lies on the floor, its level is the pile's transmittance (measured
@@ -371,10 +374,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     if thin.any():
         bare = near & ~thin
         p_pile = np.where(near, np.nan, p)
-        tau = p_pile / np.maximum(b_s, 1e-6)
-        tau_s = _box_nanmean(tau, 101)
-        tau_fill = float(np.nanmedian(tau)) if np.isfinite(tau).any() else 0.0
-        tau_s = np.where(np.isfinite(tau_s), tau_s, tau_fill)
+        tau = p_pile / np.maximum(b_s, 1e-6)   # the pile's transmittance: one number
+        tau_s = float(np.nanmedian(tau)) if np.isfinite(tau).any() else 0.0
         ps_pile = smooth(p_pile, tau_s * b_s)
         ps_bare = smooth(np.where(bare, p, np.nan), ps_pile)
         p_new = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
