@@ -201,10 +201,23 @@ def _trimmed_line(x, y):
 
 
 def _peak(x, h, valid, gap_cm, window_cm=1.5):
-    """Peak from the intersection of lines on both flanks; returns x_p, h_m, flags."""
+    """Peak from the intersection of lines on both flanks; returns x_p, h_m, flags.
+
+    Where the stream and the grains around it hide more than the window's share of one
+    flank next to the apex, the window is widened (twice, then three times) before the
+    peak falls back to the highest measured point.
+    """
     xv, hv = x[valid], h[valid]
     if xv.size < 3:
         return math.nan, math.nan, ()
+    for win in (window_cm, 2 * window_cm, 3 * window_cm):
+        found = _peak_in_window(xv, hv, gap_cm, win)
+        if not found[2]:
+            return found
+    return found
+
+
+def _peak_in_window(xv, hv, gap_cm, window_cm):
     i0 = int(np.argmax(hv))
     x0, top = float(xv[i0]), float(hv[i0])
     for _ in range(2):

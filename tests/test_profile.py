@@ -214,3 +214,18 @@ def test_thin_layer_on_the_floor_is_not_biased():
         thin = (h_true_px > 1.5) & (h_true_px < 8)
         assert thin.sum() >= 20
         assert abs(err_px[thin].mean()) < 0.08, err_px[thin].mean()
+
+
+def test_peak_found_when_the_stream_hides_a_wide_gap():
+    """At 640x360 the stream and its airborne grains hide ~1.3 cm around the apex; the
+    peak still comes from the two flanks (it came out 4 mm low before the window grew)."""
+    scene = Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0, v_cm_s=8.1,
+                  h_m_cm=15.81)
+    r = render(scene, Camera(width=640, height=360), seed=3)
+    cal = find_cell(r.image, response="srgb")
+    prof = extract_profile(r.image, cal, response="srgb")
+    gap = ~prof.valid & (np.abs(prof.x_cm - scene.x_p_cm) < 1.0)
+    assert gap.sum() * np.median(np.diff(prof.x_cm)) > 0.6        # a wide hidden stretch
+    assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.1
+    assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.3
+    assert not any("only one flank" in f for f in prof.flags)
