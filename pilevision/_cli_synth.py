@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 from pathlib import Path
 
 from .errors import OutputExistsError, PilevisionError
+from .materials import get_material
 
 log = logging.getLogger("pilevision")
 
 
 def add_parser(sub) -> None:
+    from ._cli_common import parse_cell_size, parse_response
     from .cli import add_common
 
     p = sub.add_parser(
@@ -37,7 +40,8 @@ def add_parser(sub) -> None:
     g.add_argument("--l-e", type=float, default=0.5, help="Alonso-Herrmann length (cm)")
     g.add_argument("--h-m", type=float, default=15.0, help="peak height (cm)")
     g.add_argument("--x-p", type=float, default=4.0, help="peak position (cm)")
-    g.add_argument("--cell-size", default="45x22", help="inner cell size WxH (cm)")
+    g.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0), metavar="WxH",
+                   help="inner cell size WxH (cm)")
     g.add_argument("--funnel-outlet-cm", type=float, default=None,
                    help="outlet height above the floor (cm); default the cell's top edge")
     g.add_argument("--no-stream", action="store_true", help="no falling stream")
@@ -49,7 +53,8 @@ def add_parser(sub) -> None:
     c.add_argument("--blur", type=float, default=1.0, help="optics blur sigma (px)")
     c.add_argument("--noise", type=float, default=0.004, help="read noise (fraction)")
     c.add_argument("--photons", type=float, default=3000.0, help="electrons at full scale")
-    c.add_argument("--response", default="srgb", help="linear, srgb or a gamma value")
+    c.add_argument("--response", type=parse_response, default="srgb",
+                   help="linear, srgb or a gamma value")
     c.add_argument("--quality", type=int, default=90, help="JPEG quality")
     c.add_argument("--grey", action="store_true", help="grey instead of colour")
     c.add_argument("--bit-depth", type=int, default=8, choices=[8, 16])
@@ -89,20 +94,14 @@ def run(args) -> int:
         for t in targets:
             if t.exists():
                 raise OutputExistsError(f"{t} exists: use --force to overwrite")
-    angle, gamma = args.angle, args.gamma
-    try:
-        from .materials import get_material
-        mat = get_material(args.material)
-        angle = mat.angle_deg if angle is None else angle
-        if gamma is None and mat.gamma_per_s == mat.gamma_per_s:  # not NaN
-            gamma = mat.gamma_per_s
-    except (ImportError, ValueError):
-        pass
-    angle = 45.0 if angle is None else angle
-    gamma = 20.0 if gamma is None else gamma
-    w_cm, h_cm = _pair(args.cell_size, "--cell-size")
+    w_cm, h_cm = args.cell_size
     w_px, h_px = _pair(args.size, "--size")
     try:
+        mat = get_material(args.material)    # the preset's angle and gamma are defaults
+        angle = mat.angle_deg if args.angle is None else args.angle
+        gamma = args.gamma
+        if gamma is None:
+            gamma = mat.gamma_per_s if math.isfinite(mat.gamma_per_s) else 20.0
         scene = synth.Scene(material=args.material.lower(), model=args.model, angle_deg=angle,
                             gamma_per_s=gamma, v_cm_s=args.v, u_cm_s=args.u, l_e_cm=args.l_e,
                             h_m_cm=args.h_m, x_p_cm=args.x_p, cell_w_cm=w_cm, cell_h_cm=h_cm,
@@ -112,7 +111,7 @@ def run(args) -> int:
         camera = synth.Camera(width=int(w_px), height=int(h_px), rotation_deg=args.rotation,
                               keystone=(args.keystone, 0.0), blur_px=args.blur,
                               noise=args.noise, photons=args.photons,
-                              response=_response(args.response), fmt=fmt,
+                              response=args.response, fmt=fmt,
                               jpeg_quality=args.quality, bit_depth=args.bit_depth,
                               colour=not args.grey)
         if args.video:
@@ -131,10 +130,3 @@ def run(args) -> int:
     except ValueError as exc:
         raise PilevisionError(str(exc)) from None
     return 0
-
-
-def _response(text):
-    try:
-        return float(text)
-    except ValueError:
-        return text

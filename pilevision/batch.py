@@ -127,21 +127,13 @@ class BatchSummary:
 
 # --------------------------------------------------------------------------- run
 def _default_frame_fn():
-    try:
-        from .pipeline import analyze_frame_row
-    except ImportError as exc:
-        raise PilevisionError(f"no per-frame function: pilevision.pipeline is not "
-                              f"available ({exc}); pass frame_fn=") from None
+    from .pipeline import analyze_frame_row
     return analyze_frame_row
 
 
 def _default_calibrate_fn(options: dict):
     """``find_cell`` with the run's cell size and camera response (picklable partial)."""
-    try:
-        from .calibrate import find_cell
-    except ImportError as exc:
-        raise PilevisionError(f"no cell finder: pilevision.calibrate is not available "
-                              f"({exc}); pass calibration= or calibrate_fn=") from None
+    from .calibrate import find_cell
     kw = {k: options[k] for k in ("cell_size_cm", "response") if options.get(k) is not None}
     return functools.partial(find_cell, **kw)
 
@@ -239,7 +231,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         segment's rows arrive together (a kill loses the segments in flight). False:
         decode in this process and ship the grey frames.
     report : bool
-        Afterwards call ``pilevision.report.build_report(out_dir)`` if that module exists.
+        Afterwards call ``pilevision.report.build_report(out_dir)``.
 
     Returns
     -------
@@ -548,17 +540,11 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
 
     built = False
     if report:
-        try:
-            from . import report as _report
-        except ModuleNotFoundError as exc:
-            if exc.name != "pilevision.report":
-                raise
-            log.info("pilevision.report is not available: no report built")
-        else:
-            t0 = time.perf_counter()
-            _report.build_report(out)
-            built = True
-            log.info("report built in %.1f s", time.perf_counter() - t0)
+        from . import report as _report
+        t0 = time.perf_counter()
+        _report.build_report(out)
+        built = True
+        log.info("report built in %.1f s", time.perf_counter() - t0)
     return BatchSummary(out_dir=out, counts=counts, n_processed=n, n_skipped=stats["skipped"],
                         wall_s=wall, frames_per_s=n / wall if wall > 0 else math.nan,
                         executor=executor, workers=n_workers, report_built=built,

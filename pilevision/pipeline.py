@@ -279,22 +279,12 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                       gamma_per_s=None if math.isnan(gamma_used) else gamma_used,
                       angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s)
     timings["fit"] = time.perf_counter() - t0
-    flags += [f for f in _flag_names(fit) if f not in flags]
+    flags += [f for f in fit.flags if f not in flags]
     partial["flags"] = tuple(flags)
     if not fit.success:
         return FrameResult(status=STATUS_FAILED, message=f"fit: {name}: {fit.message}",
                            fit=fit, **partial)
     return FrameResult(status=STATUS_OK, message="", fit=fit, **partial)
-
-
-def _flag_names(fit) -> list[str]:
-    flags = getattr(fit, "flags", ())
-    if isinstance(flags, (list, tuple)):
-        return [str(f) for f in flags]
-    names = getattr(flags, "names", None)
-    if names is not None:
-        return list(names() if callable(names) else names)
-    return [] if not flags else [str(flags)]
 
 
 def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,

@@ -49,6 +49,7 @@ MATERIAL_LOOKS = {
     "sugar": {"tint": (0.060, 0.058, 0.055), "grain_mm": 0.8},
     "sand": {"tint": (0.075, 0.050, 0.030), "grain_mm": 0.3},
     "glass": {"tint": (0.045, 0.060, 0.055), "grain_mm": 0.3},
+    "glass-spherical": {"tint": (0.045, 0.060, 0.055), "grain_mm": 0.3},
     "glass-nonspherical": {"tint": (0.045, 0.060, 0.055), "grain_mm": 1.25},
     "pmma": {"tint": (0.050, 0.050, 0.060), "grain_mm": 0.5},
 }
