@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._atomic import atomic_write_text
 from .errors import PilevisionError
 
 __all__ = ["fmt_cell", "CsvAppender", "read_csv_rows", "sort_csv_blocks", "write_csv_atomic",
@@ -132,9 +133,7 @@ def write_csv_atomic(path: Path, columns, rows) -> None:
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n", encoding="utf-8")
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(obj):
