@@ -12,7 +12,8 @@ import math
 
 import numpy as np
 
-from .models import h_derivatives
+from ._stats import median
+from .models import _h_derivatives_omega, h_derivatives
 
 F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
 H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
@@ -48,6 +49,7 @@ class _Problem:
         self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
         self.fixed = None   # a fixed set of points (no tail cut), for the AIC comparison
         self.clip = False   # wedge clipped at the floor (h = max(line, 0))
+        self._omega = None  # (active index array, omega there) of the last evaluation
         self.set_sigma(sigma, f_scale)
 
     def set_sigma(self, sigma, f_scale=F_SCALE_SIGMA):
@@ -85,8 +87,15 @@ class _Problem:
             active = self.active(p, s)
         sa = s[active]
         da = self.dpt[active]
-        h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K],
-                                               a=p[K + 1] if self.tail else 0.0)
+        a = p[K + 1] if self.tail else 0.0
+        if a > 0:
+            # omega at the previous evaluation's parameters, a warm start (same points)
+            w0 = self._omega[1] if (self._omega is not None and self._omega[0] is active) \
+                else None
+            h, dh_ds, dh_dt, dh_da, w = _h_derivatives_omega(sa, self.h_m, p[K], a, w0)
+            self._omega = (active, w)
+        else:
+            h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K], a=0.0)
         if self.clip:
             below = h < 0
             if np.any(below):
@@ -106,14 +115,26 @@ class _Problem:
 
     def weigh(self, st, wts=None):
         """(Re)apply slope weights (fresh from the state's slopes if ``wts`` is None)."""
-        if wts is None:
-            m = st["m"]
-            wts = 1.0 / np.sqrt(1.0 + m * m) if self.orth else np.ones(m.size)
-        r = wts * st["dh"]
-        rho, r1, dpsi = _loss(self.loss, (r / self.f) ** 2)
-        cost = 0.5 * self.f**2 * float(np.sum(rho))
-        return dict(st, r=r, J=st["J0"] * wts[:, None], wts=wts, rho1=r1, dpsi=dpsi,
-                    cost=cost, finite=math.isfinite(cost))
+        if not self.orth:  # vertical residuals: unit weights, nothing to rescale
+            r = st["dh"]
+            if wts is None:
+                wts = np.ones(r.size)
+            J = st["J0"]
+        else:
+            if wts is None:
+                m = st["m"]
+                wts = 1.0 / np.sqrt(1.0 + m * m)
+            r = wts * st["dh"]
+            J = st["J0"] * wts[:, None]
+        if self.loss == "linear":
+            one = np.ones(r.size) if self.orth else wts  # (vertical: wts are ones)
+            cost = 0.5 * float(r @ r)
+            r1 = dpsi = one
+        else:
+            rho, r1, dpsi = _loss(self.loss, (r / self.f) ** 2)
+            cost = 0.5 * self.f**2 * float(np.sum(rho))
+        return dict(st, r=r, J=J, wts=wts, rho1=r1, dpsi=dpsi, cost=cost,
+                    finite=math.isfinite(cost))
 
 
 def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
@@ -165,6 +186,11 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
                 small = np.all(dp <= xtol * (np.abs(p) + xtol)) or dcost <= ftol * cand["cost"]
                 converged = bool(small and same)
                 break
+            if np.all(np.abs(trial - p) <= xtol * (np.abs(p) + xtol)):
+                # a step this small that does not lower the cost: the optimum is within
+                # xtol and rounding decides the comparison
+                converged = True
+                break
             lam *= 4.0
         if not accepted or converged:
             converged = converged or (not accepted and np.linalg.norm(g) <= 1e-8 * (1 + st["cost"]))
@@ -176,25 +202,38 @@ def _solve(A, g, lam):
     """Solve (A + lam diag(A)) step = -g; Gaussian elimination in floats (k <= 4 here:
     numpy's per-call overhead would dominate), None when singular."""
     k = len(g)
-    M = [[float(A[i, j]) for j in range(k)] + [-float(g[i])] for i in range(k)]
+    M = A.tolist()
+    gl = g.tolist()
     for i in range(k):
-        M[i][i] += lam * (M[i][i] + 1e-300)
+        row = M[i]
+        row[i] += lam * (row[i] + 1e-300)
+        row.append(-gl[i])
     for c in range(k):
-        piv = max(range(c, k), key=lambda r: abs(M[r][c]))
-        if M[piv][c] == 0.0 or not math.isfinite(M[piv][c]):
+        piv, best = c, abs(M[c][c])
+        for r in range(c + 1, k):
+            v = abs(M[r][c])
+            if v > best:
+                piv, best = r, v
+        if best == 0.0 or not math.isfinite(best):
             return None
         M[c], M[piv] = M[piv], M[c]
+        rc = M[c]
         for r in range(c + 1, k):
-            f = M[r][c] / M[c][c]
+            rr = M[r]
+            f = rr[c] / rc[c]
             if f:
                 for j in range(c, k + 1):
-                    M[r][j] -= f * M[c][j]
+                    rr[j] -= f * rc[j]
     step = [0.0] * k
     for i in range(k - 1, -1, -1):
-        acc = M[i][k] - sum(M[i][j] * step[j] for j in range(i + 1, k))
-        step[i] = acc / M[i][i]
-    out = np.array(step)
-    return out if np.all(np.isfinite(out)) else None
+        row = M[i]
+        acc = row[k]
+        for j in range(i + 1, k):
+            acc -= row[j] * step[j]
+        step[i] = acc / row[i]
+    if not all(math.isfinite(v) for v in step):
+        return None
+    return np.array(step)
 
 
 def _fft_len(n: int) -> int:
@@ -204,6 +243,14 @@ def _fft_len(n: int) -> int:
 def _correlation_length(g: np.ndarray, maxlag: int) -> int:
     """First lag (points) at which the autocorrelation of ``g`` falls below 0.1."""
     g = g - g.mean()
+    c0 = float(g @ g)
+    if not c0 > 0:
+        return 1
+    for lag in range(1, min(maxlag, 16)):  # the usual case: a few lags, direct products
+        if float(g[lag:] @ g[:-lag]) < 0.1 * c0:
+            return lag
+    if maxlag <= 16:
+        return maxlag
     m = _fft_len(g.size)
     acf = np.fft.irfft(np.abs(np.fft.rfft(g, n=m)) ** 2, n=m)[:maxlag]
     if not acf[0] > 0:
@@ -216,11 +263,14 @@ def _hac_meat(g: np.ndarray, seg: np.ndarray, bw: int) -> np.ndarray:
     """Newey-West ``C_0 + sum_l w_l (C_l + C_l^T)``, ``C_l = sum_i g_{i+l} g_i^T``, with
     Bartlett weights ``w_l = 1 - l/(bw+1)``; rows ordered along each flank, never paired
     across flanks (zero rows between them). All lags at once by FFT."""
-    pad = np.zeros((bw + 1, g.shape[1]))
-    parts = []
-    for k in np.unique(seg):
-        parts += [g[seg == k], pad]
-    G = np.vstack(parts[:-1])
+    if seg[0] == seg[-1]:  # one flank (seg is sorted)
+        G = g
+    else:
+        pad = np.zeros((bw + 1, g.shape[1]))
+        parts = []
+        for k in np.unique(seg):
+            parts += [g[seg == k], pad]
+        G = np.vstack(parts[:-1])
     if bw <= 8:  # a few lags: direct products are cheaper than the FFT
         B = G.T @ G
         for lag in range(1, bw + 1):
@@ -253,13 +303,17 @@ def _sandwich(prob, st, free):
     A = J.T @ (dpsi[:, None] * J)
     psi = r1 * r
     act = st["active"]
-    order = np.lexsort((prob.x[act], prob.seg[act]))
-    seg = prob.seg[act][order]
-    g = (J * psi[:, None])[order]
-    bw = 2 * _correlation_length(psi[order], max(2, min(200, n // 8)))
+    xa, sa = prob.x[act], prob.seg[act]
+    if prob.K == 1 and np.all(np.diff(xa) >= 0):  # already in order along the flank
+        seg, g, psi_o = sa, J * psi[:, None], psi
+    else:
+        order = np.lexsort((xa, sa))
+        seg, g, psi_o = sa[order], (J * psi[:, None])[order], psi[order]
+    bw = 2 * _correlation_length(psi_o, max(2, min(200, n // 8)))
     B = _hac_meat(g, seg, bw) * (n / (n - k))
     try:
-        if np.linalg.cond(A) > 1e13:
+        ev = np.abs(np.linalg.eigvalsh(A))  # A is symmetric: condition from eigenvalues
+        if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):
             return None
         Ai = np.linalg.inv(A)
     except np.linalg.LinAlgError:
@@ -284,6 +338,6 @@ def _noise_from_data(x, h, seg):
     if not vals:
         return _NAN
     v = np.concatenate(vals)
-    return float(1.4826 * np.median(v)) if v.size else _NAN
+    return float(1.4826 * median(v)) if v.size else _NAN
 
 

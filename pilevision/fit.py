@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA, _lm, _noise_from_data, _Problem, _sandwich
+from ._stats import median
 from .models import get_model, guess_shape, h_of_s, h_of_x
 
 __all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
@@ -236,7 +237,7 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             n, k = st["active"].size, int(free.sum())
             if n <= k:
                 break
-            s_new = float(1.4826 * np.median(np.abs(st["r"])) * math.sqrt(n / (n - k)))
+            s_new = float(1.4826 * median(np.abs(st["r"])) * math.sqrt(n / (n - k)))
             if not (s_new > 0) or abs(s_new / prob.sigma - 1.0) < 0.05:
                 break
             prob.set_sigma(s_new)
@@ -291,12 +292,19 @@ def _derived(model, p, K, h_m, gamma, u):
     return out
 
 
-def _err(grad, C):
-    nz = np.flatnonzero(grad)
-    if nz.size == 0:
-        return 0.0
-    var = float(grad[nz] @ C[np.ix_(nz, nz)] @ grad[nz])
-    return math.sqrt(var) if var >= 0 else _NAN
+def _errs(der, C):
+    """Standard errors of the derived quantities ``{name: (value, gradient)}`` from the
+    covariance ``C`` of p (NaN where a gradient touches an unknown entry of C)."""
+    names = list(der)
+    G = np.array([der[k][1] for k in names])
+    unknown = np.isnan(C)
+    var = np.einsum("ij,jk,ik->i", G, np.where(unknown, 0.0, C), G)
+    nz = (G != 0).astype(float)
+    touched = np.einsum("ij,jk,ik->i", nz, unknown.astype(float), nz) > 0
+    out = {}
+    for k, v, t in zip(names, var.tolist(), touched.tolist()):
+        out[k] = _NAN if t or not v >= 0 else math.sqrt(v)
+    return out
 
 
 def _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
@@ -552,7 +560,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common):
                  np.flatnonzero(fit["at_bound"])]
         msgs.append(f"{', '.join(names)} at a bound: stderr NaN")
     der = _derived(mdl, p, K, h_m, gamma, u)
-    err = {k: _err(g, C) for k, (_, g) in der.items()}
+    err = _errs(der, C)
     if mdl.needs_gamma and not np.isfinite(gamma):
         flags.add("no_gamma")
         msgs.append("v not computed: gamma_per_s not given (a_cm, tail_length_cm are)")

@@ -31,10 +31,13 @@ from the data and fits ``x_p``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.special import wrightomega
+
+from ._stats import median
 
 __all__ = [
     "MODEL_NAMES", "ParamSpec", "Model", "MODELS", "get_model",
@@ -116,14 +119,49 @@ def h_derivatives(s, *, h_m: float, t_r: float, a: float):
         with np.errstate(divide="ignore", invalid="ignore"):
             dh_da = np.where(h > 0, np.log(h_m / np.where(h > 0, h, 1.0)), 0.0)
         return h, -t_r * one, -s, dh_da
-    lnq = np.log(h_m / a)
+    return _h_derivatives_omega(s, h_m, t_r, a)[:4]
+
+
+def _omega_refined(z, w0):
+    """Wright omega of real ``z`` from a nearby positive estimate ``w0`` (None if not near).
+
+    One or two steps of Fritsch's iteration (error after a step ~0.02 x the step's size to
+    the fourth power), accepted once a step changes ``w`` by less than 1e-4 relative, i.e.
+    to machine precision; a few times cheaper than :func:`scipy.special.wrightomega` when
+    the estimate is the previous evaluation's (the fit's iterations move it little).
+    """
+    w = w0
+    for _ in range(2):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            r = z - w - np.log(w)
+            w1 = 1.0 + w
+            q = 2.0 * w1 * (w1 + (2.0 / 3.0) * r)
+            dw = w * (r / w1) * ((q - r) / (q - 2.0 * r))
+            w = w + dw
+            change = float(np.max(np.abs(dw) / w)) if w.size else 0.0
+        if not np.isfinite(change) or change < 0:
+            return None
+        if change < 1e-4:
+            return w
+    return None
+
+
+def _h_derivatives_omega(s, h_m, t_r, a, w0=None):
+    """:func:`h_derivatives` for ``a > 0``, also returning omega (``h/a``) for a warm start.
+
+    ``w0``: omega at nearby parameters (same points), refined by Fritsch's iteration when it
+    is close enough; else scipy's ``wrightomega``.
+    """
+    lnq = math.log(h_m / a)
     z = lnq + (h_m - s * t_r) / a
-    w = np.real(wrightomega(z))
+    w = _omega_refined(z, w0) if w0 is not None and w0.shape == z.shape else None
+    if w is None:
+        w = wrightomega(z)
     h = a * w
     g = w / (w + 1.0)
     # ln(h_m/h) = ln(h_m/a) - ln(omega) and ln(omega) = z - omega: stable in the far tail
     dh_da = (lnq - (z - w)) * g
-    return h, -t_r * g, -s * g, dh_da
+    return h, -t_r * g, -s * g, dh_da, w
 
 
 def h_of_x(x_cm, *, x_p: float, h_m: float, t_r: float, a: float,
@@ -203,7 +241,7 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
         except np.linalg.LinAlgError:
             return nan3
         res = y - A @ coef
-        mad = np.median(np.abs(res - np.median(res))) * 1.4826
+        mad = median(np.abs(res - median(res))) * 1.4826
         if not (mad > 0):
             break
         wt = np.clip(1.0 - (res / (6.0 * mad)) ** 2, 0.0, None)

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import median_filter
 
+from ._stats import median, nanmedian
 from .calibrate import Calibration
 from .errors import SegmentationError
 from .imageio import _LUMA, _lut
@@ -192,7 +193,7 @@ def _trimmed_line(x, y):
             return math.nan, math.nan
         m, c = _line(x[keep], y[keep])
         r = np.abs(y - (m * x + c))
-        s = max(1.4826 * float(np.median(r[keep])), 1e-4)
+        s = max(1.4826 * median(r[keep]), 1e-4)
         new = r < 3 * s
         if np.array_equal(new, keep):
             break
@@ -340,7 +341,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     b_model = seg.backlight[wr, wcol].astype(np.float64)
     b_top = lin[:, :k].mean(axis=1)
     ratio = b_top[~obstructed] / np.maximum(b_model[~obstructed], 1e-6)
-    kappa = float(np.median(ratio)) if ratio.size else 1.0
+    kappa = median(ratio) if ratio.size else 1.0
     b_s = kappa * b_model
     p = lin[:, -k:].mean(axis=1)
     p[obstructed] = np.nan  # the stream's values must not leak into its neighbours
@@ -374,7 +375,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             return out
         return np.where(gaps, fill() if callable(fill) else fill, out)
 
-    p_s = smooth(p, lambda: np.nanmedian(p) if np.isfinite(p).any() else 0.0)
+    p_s = smooth(p, lambda: nanmedian(p) if np.isfinite(p).any() else 0.0)
     found, j, v_edge = edges(p_s)
     # Near the floor the band's bottom rows reach the (brighter) frame below the floor. Where
     # a thin layer of pile lies on the floor, its level is the pile's transmittance (measured
@@ -388,7 +389,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         bare = near & ~thin
         p_pile = np.where(near, np.nan, p)
         tau = p_pile / np.maximum(b_s, 1e-6)   # the pile's transmittance: one number
-        tau_s = float(np.nanmedian(tau)) if np.isfinite(tau).any() else 0.0
+        tau_s = nanmedian(tau) if np.isfinite(tau).any() else 0.0
         ps_pile = smooth(p_pile, tau_s * b_s)
         ps_bare = smooth(np.where(bare, p, np.nan), ps_pile)
         p_new = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
@@ -425,7 +426,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     noise = math.nan
     if hv.size > 10:
         d2 = hv[2:] - 2 * hv[1:-1] + hv[:-2]
-        noise = float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6))
+        noise = float(1.4826 * median(np.abs(d2 - median(d2))) / math.sqrt(6))
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)

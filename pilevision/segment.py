@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._stats import median
 from .calibrate import Calibration
 from .errors import SegmentationError
 
@@ -225,7 +226,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     a = norm[lowest[c_ok], c_ok]
     b = norm[np.minimum(lowest[c_ok] + 1, rows - 1), c_ok]
     pn = _sub(norm)[_sub(pile)]
-    p_norm = min(0.3, float(np.median(pn))) if pn.size else 0.1
+    p_norm = min(0.3, median(pn)) if pn.size else 0.1
     level = 0.5 * (1.0 + p_norm)
     with np.errstate(divide="ignore", invalid="ignore"):
         fr = np.where(a > b, (a - level) / (a - b), 0.5)
@@ -283,9 +284,9 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
                      "columns")
     pv = _sub(small, 5)[_sub(rest, 5)]
-    pile_level = float(np.median(pv)) if pv.size else math.nan
+    pile_level = median(pv) if pv.size else math.nan
     lit_px = _sub(small, 5)[_sub(inner, 5) & (_sub(norm, 5) > thr)]
-    backlight_level = float(np.median(lit_px)) if lit_px.size else math.nan
+    backlight_level = median(lit_px) if lit_px.size else math.nan
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
                         origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
