@@ -12,12 +12,13 @@ import math
 
 import numpy as np
 
-from ._stats import median
+from ._stats import median, solve_small
 from .models import _h_derivatives_omega, h_derivatives
 
 F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
 H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
 _NAN = float("nan")
+_LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
 
 # ----------------------------------------------------------------------------- losses
 def _loss(name: str, z: np.ndarray):
@@ -141,7 +142,7 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
     """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info)."""
     p = p0.copy()
     st = prob.state(p)
-    lam, it, converged = 1e-3, 0, False
+    lam, it, converged = _LAM0, 0, False
     for it in range(1, max_iter + 1):  # noqa: B007
         if st["active"].size < 2:
             break
@@ -169,6 +170,13 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
                 trial = p.copy()
                 trial[np.flatnonzero(free)[keep]] += sub
             trial = np.clip(trial, lo, hi)
+            dpf = (trial - p)[free]
+            pred = -float(g @ dpf) - 0.5 * float(dpf @ A @ dpf)  # the model's reduction
+            if 0.0 <= pred <= ftol * st["cost"]:
+                # the step cannot lower the cost by more than ftol: converged, without
+                # spending an evaluation on it
+                converged = accepted = True
+                break
             cand = prob.state(trial, st["active"], st["wts"])
             if cand["finite"] and cand["cost"] <= st["cost"]:
                 accepted = True
@@ -182,16 +190,17 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
                         and np.array_equal(new_active, st["active"]))
                 # fresh slope weights (and tail cut) at the new p
                 st = prob.weigh(cand) if same else prob.state(p, new_active)
-                lam = max(lam / 5.0, 1e-12)
+                lam = max(lam / _LAM_DOWN, 1e-12)
                 small = np.all(dp <= xtol * (np.abs(p) + xtol)) or dcost <= ftol * cand["cost"]
                 converged = bool(small and same)
                 break
-            if np.all(np.abs(trial - p) <= xtol * (np.abs(p) + xtol)):
-                # a step this small that does not lower the cost: the optimum is within
-                # xtol and rounding decides the comparison
+            if pred <= ftol * st["cost"] or np.all(np.abs(trial - p)
+                                                   <= xtol * (np.abs(p) + xtol)):
+                # a step this small (or this little predicted gain) that does not lower
+                # the cost: the optimum is reached and rounding decides the comparison
                 converged = True
                 break
-            lam *= 4.0
+            lam *= _LAM_UP
         if not accepted or converged:
             converged = converged or (not accepted and np.linalg.norm(g) <= 1e-8 * (1 + st["cost"]))
             break
@@ -199,41 +208,8 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
 
 
 def _solve(A, g, lam):
-    """Solve (A + lam diag(A)) step = -g; Gaussian elimination in floats (k <= 4 here:
-    numpy's per-call overhead would dominate), None when singular."""
-    k = len(g)
-    M = A.tolist()
-    gl = g.tolist()
-    for i in range(k):
-        row = M[i]
-        row[i] += lam * (row[i] + 1e-300)
-        row.append(-gl[i])
-    for c in range(k):
-        piv, best = c, abs(M[c][c])
-        for r in range(c + 1, k):
-            v = abs(M[r][c])
-            if v > best:
-                piv, best = r, v
-        if best == 0.0 or not math.isfinite(best):
-            return None
-        M[c], M[piv] = M[piv], M[c]
-        rc = M[c]
-        for r in range(c + 1, k):
-            rr = M[r]
-            f = rr[c] / rc[c]
-            if f:
-                for j in range(c, k + 1):
-                    rr[j] -= f * rc[j]
-    step = [0.0] * k
-    for i in range(k - 1, -1, -1):
-        row = M[i]
-        acc = row[k]
-        for j in range(i + 1, k):
-            acc -= row[j] * step[j]
-        step[i] = acc / row[i]
-    if not all(math.isfinite(v) for v in step):
-        return None
-    return np.array(step)
+    """Solve (A + lam diag(A)) step = -g (None when singular)."""
+    return solve_small(A, -g, lam)
 
 
 def _fft_len(n: int) -> int:

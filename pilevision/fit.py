@@ -221,7 +221,8 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             ts.append(g[1])
             as_.append(g[2])
         t0 = t_fixed if t_fixed is not None else ts[0]
-        a0 = max(float(np.nanmean(as_)) if np.any(np.isfinite(as_)) else 0.0, 1e-3 * h_m)
+        fin = [v for v in as_ if math.isfinite(v)]
+        a0 = max(sum(fin) / len(fin) if fin else 0.0, 1e-3 * h_m)
         p0 = np.array(xps + [t0, a0 if tail else 0.0], dtype=float)
         if not np.all(np.isfinite(p0)):
             return None

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import wrightomega
 
-from ._stats import median
+from ._stats import median, solve_small
 
 __all__ = [
     "MODEL_NAMES", "ParamSpec", "Model", "MODELS", "get_model",
@@ -236,9 +236,8 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
     wt = np.ones_like(y)
     for _ in range(2):
         Aw = A * wt[:, None]
-        try:
-            coef = np.linalg.solve(Aw.T @ Aw, Aw.T @ (y * wt))
-        except np.linalg.LinAlgError:
+        coef = solve_small(Aw.T @ Aw, Aw.T @ (y * wt))
+        if coef is None:
             return nan3
         res = y - A @ coef
         mad = median(np.abs(res - median(res))) * 1.4826

@@ -29,3 +29,19 @@ def test_nanmedian_and_nan_propagation(values):
 def test_empty_is_nan():
     assert np.isnan(median(np.empty(0)))
     assert np.isnan(nanmedian(np.empty(0)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(1, 4), st.integers(0, 10_000))
+def test_solve_small_equals_numpy(k, seed):
+    from pilevision._stats import solve_small
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(k, k)) + 3 * np.eye(k)
+    b = rng.normal(size=k)
+    np.testing.assert_allclose(solve_small(A, b), np.linalg.solve(A, b), rtol=1e-9, atol=1e-12)
+
+
+def test_solve_small_singular_is_none():
+    from pilevision._stats import solve_small
+    assert solve_small(np.zeros((3, 3)), np.ones(3)) is None
+    assert solve_small(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2)) is None
