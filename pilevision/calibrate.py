@@ -18,6 +18,7 @@ one usually is) are found by extrapolating the visible parts of the edges.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -39,8 +40,9 @@ _METHODS = ("auto", "corners", "scale")
 def _apply_h(H, x, y):
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
-    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-    return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+    (a, b, c), (d, e, f), (g, h, i) = H.tolist()  # Python floats: cheaper than H[i, j]
+    w = g * x + h * y + i
+    return (a * x + b * y + c) / w, (d * x + e * y + f) / w
 
 
 def _cell_points(w_cm, h_cm):
@@ -158,21 +160,21 @@ class Calibration:
         """Cell-plane ``(x_cm, h_cm)`` -> pixel ``(u, v)`` (arrays broadcast)."""
         return _apply_h(self.H_cm2px, x, h)
 
-    @property
+    @functools.cached_property
     def px_per_cm_x(self) -> float:
         """Mean length of the top and bottom edges in px, per cm of cell width."""
         c = self.corners_px
         return float((np.hypot(*(c[1] - c[0])) + np.hypot(*(c[2] - c[3])))
                      / 2 / self.cell_w_cm)
 
-    @property
+    @functools.cached_property
     def px_per_cm_h(self) -> float:
         """Mean length of the left and right edges in px, per cm of cell height."""
         c = self.corners_px
         return float((np.hypot(*(c[3] - c[0])) + np.hypot(*(c[2] - c[1])))
                      / 2 / self.cell_h_cm)
 
-    @property
+    @functools.cached_property
     def px_per_cm(self) -> float:
         """Mean of :attr:`px_per_cm_x` and :attr:`px_per_cm_h`."""
         return 0.5 * (self.px_per_cm_x + self.px_per_cm_h)

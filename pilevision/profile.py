@@ -145,14 +145,11 @@ def _box_nanmean(a, size):
     ok = np.isfinite(a)
     v = np.where(ok, a, 0.0)
     h = size // 2
-    cs = np.concatenate([[0.0], np.cumsum(v)])
-    cn = np.concatenate([[0], np.cumsum(ok)])
-    i = np.arange(a.size)
-    lo = np.clip(i - h, 0, a.size)
-    hi = np.clip(i + h + 1, 0, a.size)
-    n = cn[hi] - cn[lo]
+    k = np.ones(2 * h + 1)
+    total = np.convolve(v, k)[h:h + a.size]       # sums over the in-range neighbours
+    n = np.convolve(ok.astype(float), k)[h:h + a.size]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0, (cs[hi] - cs[lo]) / np.maximum(n, 1), np.nan)
+        return np.where(n > 0.5, total / np.maximum(n, 1.0), np.nan)
 
 
 def _working_image(crop, step, response):
@@ -176,29 +173,30 @@ def _working_image(crop, step, response):
 
 def _line(x, y):
     """Least-squares slope and intercept (closed form: polyfit's SVD is slow here)."""
-    xm, ym = x.mean(), y.mean()
+    n = x.size
+    xm, ym = float(x.sum()) / n, float(y.sum()) / n
     dx = x - xm
     sxx = float(dx @ dx)
     if sxx <= 0:
         return math.nan, math.nan
-    m = float(dx @ (y - ym)) / sxx
-    return m, float(ym - m * xm)
+    m = float(dx @ y) / sxx
+    return m, ym - m * xm
 
 
 def _trimmed_line(x, y):
-    keep = np.ones(x.size, bool)
-    m = c = math.nan
-    for _ in range(2):
-        if keep.sum() < 4:
-            return math.nan, math.nan
-        m, c = _line(x[keep], y[keep])
-        r = np.abs(y - (m * x + c))
-        s = max(1.4826 * median(r[keep]), 1e-4)
-        new = r < 3 * s
-        if np.array_equal(new, keep):
-            break
-        keep = new
-    return m, c
+    """Line through ``(x, y)`` refitted once without points beyond 3 robust sigmas."""
+    if x.size < 4:
+        return math.nan, math.nan
+    m, c = _line(x, y)
+    r = np.abs(y - (m * x + c))
+    s = max(1.4826 * float(np.partition(r, r.size // 2)[r.size // 2]), 1e-4)
+    keep = r < 3 * s
+    nk = int(np.count_nonzero(keep))
+    if nk == x.size:
+        return m, c
+    if nk < 4:
+        return math.nan, math.nan
+    return _line(x[keep], y[keep])
 
 
 def _peak(x, h, valid, gap_cm, window_cm=1.5):
@@ -329,10 +327,14 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     w = int(band_px) if band_px else max(9, step + 4)
     offs = np.arange(-w, w + 1)
     base = np.round(v_c).astype(int)
-    rr = np.clip(base[:, None] + offs[None, :], 0, rows - 1)
+    if rows >= 2 * w + 1:  # the band lies inside the image (moved in at its edges)
+        base = np.clip(base, w, rows - 1 - w)
+        idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+    else:
+        idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
     # np.take on the flat pixel array: several times faster than 2-D fancy indexing
     flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-    lin = _linearise(np.take(flat, rr * cols + u[:, None], axis=0), response)  # (n, 2w+1)
+    lin = _linearise(np.take(flat, idx, axis=0), response)  # (n, 2w+1)
     k = 4
     # backlight level: the segmentation's smooth backlight model at the surface, scaled to
     # this band's top rows by one robust factor -- grains above the surface cannot bias it

@@ -115,16 +115,33 @@ def working_step(calibration: Calibration) -> int:
 @functools.lru_cache(maxsize=32)
 def _poly_basis(n, deg):
     t = np.linspace(-1.0, 1.0, n)
-    b = np.stack([t ** k for k in range(deg + 1)], axis=1)
+    b = np.stack([t ** k for k in range(deg + 1)], axis=1).astype(np.float32)
     b.setflags(write=False)
     return b
+
+
+@functools.lru_cache(maxsize=32)
+def _block_basis(rows, cols, block, deg):
+    """Powers of the block centres' [-1, 1] coordinates on the full working grid, and
+    their outer products (rows of ``py_i py_j``, ``px_k px_l``) for the normal equations."""
+    ty = ((np.arange(rows // block) + 0.5) * block - 0.5) / max(rows - 1, 1) * 2 - 1
+    tx = ((np.arange(cols // block) + 0.5) * block - 0.5) / max(cols - 1, 1) * 2 - 1
+    py = np.stack([ty ** k for k in range(deg + 1)], axis=1)
+    px = np.stack([tx ** k for k in range(deg + 1)], axis=1)
+    pyy = (py[:, :, None] * py[:, None, :]).reshape(py.shape[0], -1)
+    pxx = (px[:, :, None] * px[:, None, :]).reshape(px.shape[0], -1)
+    for a in (py, px, pyy, pxx):
+        a.setflags(write=False)
+    return py, px, pyy, pxx
 
 
 def _fit_backlight(img, use, deg=3, block=5):
     """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model.
 
     The fit runs on ``block x block`` means of the used pixels (blocks at least 80 % used),
-    which is as good for a smooth illumination and many times faster.
+    which is as good for a smooth illumination and many times faster. The normal equations
+    of the tensor-product basis over the used blocks are assembled from the separable
+    factors (two small matrix products) rather than from the design matrix.
     """
     rows, cols = img.shape
     rb, cb = rows // block, cols // block
@@ -135,22 +152,22 @@ def _fit_backlight(img, use, deg=3, block=5):
     sv = cv2.resize((img * w)[:rb * block, :cb * block], (cb, rb),
                     interpolation=cv2.INTER_AREA)
     ok = sw > 0.8
-    ri, ci = np.nonzero(ok)
-    if ri.size < (deg + 1) ** 2 * 3:
+    n_used = int(np.count_nonzero(ok))
+    if n_used < (deg + 1) ** 2 * 3:
         return None
-    y = (sv[ok] / sw[ok]).astype(np.float64)
-    # block centres in the [-1, 1] coordinates of the full working grid
-    ty = ((ri + 0.5) * block - 0.5) / max(rows - 1, 1) * 2 - 1
-    tx = ((ci + 0.5) * block - 0.5) / max(cols - 1, 1) * 2 - 1
-    py = np.stack([ty ** k for k in range(deg + 1)], axis=1)
-    px = np.stack([tx ** k for k in range(deg + 1)], axis=1)
-    A = (py[:, :, None] * px[:, None, :]).reshape(ri.size, -1)
+    y = np.where(ok, sv / np.where(ok, sw, 1.0), 0.0).astype(np.float64)  # block means
+    py, px, pyy, pxx = _block_basis(rows, cols, block, deg)
+    d = deg + 1
+    # sum over used blocks (r, c) of (py_r (x) px_c)(py_r (x) px_c)^T, index (i, k) = i*d + k
+    M = pyy.T @ (ok.astype(np.float64) @ pxx)          # [(i, j), (k, l)]
+    AtA = M.reshape(d, d, d, d).transpose(0, 2, 1, 3).reshape(d * d, d * d)
+    Aty = (py.T @ y @ px).ravel()
     try:
-        coef = np.linalg.solve(A.T @ A + 1e-9 * np.eye(A.shape[1]), A.T @ y)
+        coef = np.linalg.solve(AtA + 1e-9 * np.eye(d * d), Aty)
     except np.linalg.LinAlgError:
         return None
-    C = coef.reshape(deg + 1, deg + 1)
-    return (_poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T).astype(np.float32)
+    C = coef.reshape(d, d).astype(np.float32)
+    return _poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T
 
 
 def _otsu(values, hi=1.5):
@@ -174,17 +191,53 @@ def _interior_mask(cal, origin, step, shape):
     return m.astype(bool)
 
 
+_GEOMETRY: dict = {}
+
+
+def _geometry(calibration, origin, step, shape):
+    """What the segmentation needs of the cell's shape on the working grid; the same for
+    every frame of a video, so it is kept (read-only) for the last few calibrations."""
+    key = (calibration.corners_px.tobytes(), calibration.H_cm2px.tobytes(),
+           tuple(origin), int(step), tuple(shape))
+    g = _GEOMETRY.get(key)
+    if g is not None:
+        return g
+    rows, cols = shape
+    u0, v0 = origin
+    interior = _interior_mask(calibration, origin, step, shape)
+    inner = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    any_in = inner.any(axis=0)
+    floor_r = np.where(any_in, rows - 1 - np.argmax(inner[::-1], axis=0), -1)
+    top_r = np.where(any_in, np.argmax(inner, axis=0), rows)
+    col_u = u0 + (np.arange(cols) + 0.5) * step - 0.5
+    # columns crossed by a slanted wall: their lowest interior pixel is on the wall, not the
+    # floor; the "surface" found there is the wall, so they are not measured
+    _, h_bottom = calibration.px_to_cm(col_u, v0 + (floor_r + 0.5) * step - 0.5)
+    on_floor = np.abs(h_bottom) < 2.5 * step / calibration.px_per_cm_h
+    g = {"interior": interior, "inner": inner, "any_in": any_in, "floor_r": floor_r,
+         "top_r": top_r, "col_u": col_u, "on_floor": on_floor,
+         "n_interior": int(interior.sum()), "inner_sub": _sub(inner),
+         "inner_sub5": _sub(inner, 5), "rr": np.arange(rows)[:, None]}
+    for v in g.values():
+        if isinstance(v, np.ndarray):
+            v.setflags(write=False)
+    if len(_GEOMETRY) >= 8:
+        _GEOMETRY.clear()
+    _GEOMETRY[key] = g
+    return g
+
+
 def _segment_working(small, calibration, origin, step, source=None) -> Segmentation:
     """Segmentation of a working-resolution linear grey crop (see module notes)."""
     rows, cols = small.shape
     u0, v0 = origin
     name = source or "the image"
-    interior = _interior_mask(calibration, origin, step, small.shape)
-    if interior.sum() < 50:
+    geo = _geometry(calibration, origin, step, small.shape)
+    interior, inner = geo["interior"], geo["inner"]
+    if geo["n_interior"] < 50:
         raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
                                 "image (fewer than 50 working pixels)")
-    inner = cv2.erode(interior.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    vals = _sub(small)[_sub(inner)]
+    vals = _sub(small)[geo["inner_sub"]]
     if vals.size < 20:
         vals = small[inner]
     top = float(np.partition(vals, int(0.95 * (vals.size - 1)))[int(0.95 * (vals.size - 1))])
@@ -199,7 +252,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     # (vignetting and gradients of a few tens of per cent), so the pile stays dark
     bl = np.clip(bl, 0.4 * top, 1.5 * top)
     norm = small / bl
-    thr = float(np.clip(_otsu(_sub(norm)[_sub(inner)]), 0.2, 0.8))
+    thr = float(np.clip(_otsu(_sub(norm)[geo["inner_sub"]]), 0.2, 0.8))
     dark8 = ((norm < thr) & inner).astype(np.uint8)
     # fill bright specks inside the pile (glints, gaps between grains)
     dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
@@ -207,11 +260,8 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     flags = []
 
     # per-column geometry of the cell: floor and top rows (working coordinates)
-    col_u = u0 + (np.arange(cols) + 0.5) * step - 0.5
-    rr = np.arange(rows)[:, None]
-    any_in = inner.any(axis=0)
-    floor_r = np.where(any_in, rows - 1 - np.argmax(inner[::-1], axis=0), -1)
-    top_r = np.where(any_in, np.argmax(inner, axis=0), rows)
+    col_u, rr, any_in = geo["col_u"], geo["rr"], geo["any_in"]
+    floor_r, top_r = geo["floor_r"], geo["top_r"]
     # the pile is what is dark from the floor up to the lowest lit pixel of the column:
     # dark things not resting on the floor (stray or airborne grains) never count
     pile = dark
@@ -254,10 +304,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         obstructed = np.convolve(obstructed.astype(np.uint8), k, mode="same") > 0
         obstructed &= any_in
 
-    # columns crossed by a slanted wall: their lowest interior pixel is on the wall, not the
-    # floor; the "surface" found there is the wall, so they are not measured
-    _, h_bottom = calibration.px_to_cm(col_u, v0 + (floor_r + 0.5) * step - 0.5)
-    on_floor = np.abs(h_bottom) < 2.5 * step / calibration.px_per_cm_h
+    on_floor = geo["on_floor"]
     surface_v = np.where(any_in & ~obstructed & (lowest >= 0) & on_floor,
                          v0 + (surf_r + 0.5) * step - 0.5, np.nan)
     # resting pile = interior below the surface (interpolated across obstructed columns)
@@ -272,7 +319,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         # columns at the walls (crossed by a slanted wall) take the nearest measured height
         between[:] = True
     rest = interior & (rr + 0.5 > sr_all[None, :]) & between[None, :]
-    pile_fraction = float(rest.sum() / max(interior.sum(), 1))
+    pile_fraction = float(rest.sum() / max(geo["n_interior"], 1))
     floor_px = np.where(any_in, floor_r + 0.5, np.nan)
     height_w = floor_px - sr_all
     tall = np.where(good, height_w, 0.0) >= 2.0
@@ -285,7 +332,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
                      "columns")
     pv = _sub(small, 5)[_sub(rest, 5)]
     pile_level = median(pv) if pv.size else math.nan
-    lit_px = _sub(small, 5)[_sub(inner, 5) & (_sub(norm, 5) > thr)]
+    lit_px = _sub(small, 5)[geo["inner_sub5"] & (_sub(norm, 5) > thr)]
     backlight_level = median(lit_px) if lit_px.size else math.nan
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
                         origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,

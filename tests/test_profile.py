@@ -229,3 +229,48 @@ def test_peak_found_when_the_stream_hides_a_wide_gap():
     assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.1
     assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.3
     assert not any("only one flank" in f for f in prof.flags)
+
+
+@pytest.mark.parametrize("n", [1, 3, 8, 9, 200])
+def test_box_nanmean_equals_its_direct_definition(n):
+    """The convolution smoother of the profile levels equals the plain windowed mean."""
+    from pilevision.profile import _box_nanmean
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=n)
+    a[rng.random(n) < 0.3] = np.nan
+    for size in (1, 4, 9):
+        h = size // 2
+        ref = np.full(n, np.nan)
+        for i in range(n):
+            w = a[max(0, i - h):i + h + 1]
+            w = w[np.isfinite(w)]
+            if w.size:
+                ref[i] = w.mean()
+        np.testing.assert_allclose(_box_nanmean(a, size), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_backlight_normal_equations_equal_the_design_matrix_fit():
+    """The separable assembly of the backlight fit gives the plain least-squares answer."""
+    from pilevision.segment import _block_basis, _fit_backlight
+    rng = np.random.default_rng(3)
+    rows, cols = 60, 110
+    yy, xx = np.mgrid[0:rows, 0:cols] / 50.0
+    img = (0.8 + 0.1 * xx - 0.05 * yy * yy + 0.02 * xx * yy).astype(np.float32)
+    img += rng.normal(0, 0.01, img.shape).astype(np.float32)
+    use = np.ones((rows, cols), bool)
+    use[35:, 20:70] = False                          # a pile hides part of the cell
+    got = _fit_backlight(img, use)
+    b = 5
+    rb, cb = rows // b, cols // b
+    w = use[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
+    v = (img * use)[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
+    ok = w > 0.8
+    ri, ci = np.nonzero(ok)
+    py, px, _, _ = _block_basis(rows, cols, b, 3)
+    A = (py[ri][:, :, None] * px[ci][:, None, :]).reshape(ri.size, -1)
+    coef = np.linalg.lstsq(A, v[ok] / w[ok], rcond=None)[0].reshape(4, 4)
+    ty, tx = np.linspace(-1, 1, rows), np.linspace(-1, 1, cols)
+    by, bx = (np.stack([t ** k for k in range(4)], 1) for t in (ty, tx))
+    ref = by @ coef @ bx.T
+    np.testing.assert_allclose(got, ref, rtol=2e-5)
+    assert np.abs(got - img).max() < 0.05             # and it is the backlight
