@@ -327,6 +327,12 @@ def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.
 
 # ----------------------------------------------------------------------------- automatic
 
+#: floor-edge points are taken this far (cm) from where the pile covers the floor (the
+#: first margin that leaves enough floor; on renders of BCRE tails the hidden corner's
+#: error falls from 0.43 px with none to 0.16 px at 2.5 cm and 0.10 px at 5 cm)
+TAIL_MARGINS_CM = (5.0, 2.5)
+
+
 def _fail(source, what):
     name = source or "the image"
     raise CalibrationError(f"no backlit cell found in {name}: {what}")
@@ -535,7 +541,20 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         m = 4 * f + 4
         bad = (~good).astype(np.uint8)
         if bad.any():
-            good &= np.convolve(bad, np.ones(2 * m + 1, np.uint8), mode="same") == 0
+            clean = np.convolve(bad, np.ones(2 * m + 1, np.uint8), mode="same") == 0
+            if name == "bottom":
+                # beyond the pile's visible foot its tail thins out over centimetres; a
+                # layer a fraction of a pixel thick still lifts the edge and tilts the
+                # floor line, so keep TAIL_MARGINS_CM away (the first that leaves a fifth
+                # of the floor)
+                for cm in TAIL_MARGINS_CM:
+                    mt = int(round(cm * span / max(cell_size_cm)))
+                    far = good & (np.convolve(bad, np.ones(2 * mt + 1, np.uint8),
+                                              mode="same") == 0)
+                    if far.sum() >= max(20, 0.2 * span):
+                        clean = far
+                        break
+            good &= clean
         if good.sum() < 20:
             _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
                           "step")

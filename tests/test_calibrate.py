@@ -151,3 +151,15 @@ def test_pile_covering_most_of_the_floor_still_calibrates():
                      model="wedge"), Camera(width=960, height=540), seed=5)
     cal = find_cell(r.image, response="srgb")
     assert np.hypot(*(cal.corners_px - r.truth.corners_px).T).max() < 0.5
+
+
+def test_thin_tail_on_the_floor_does_not_tilt_the_floor_line():
+    """A tall BCRE pile's tail thins over centimetres beyond its visible foot; floor-edge
+    points there sit a fraction of a pixel high. Without a margin they tilted the floor line
+    and put the hidden BL corner 0.32 px off (0.43 px at 1080p, v 1.7 % low on a smaller
+    pile measured with that calibration); with TAIL_MARGINS_CM it is 0.07 px."""
+    r = render(Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0, h_m_cm=15.0),
+               Camera(width=1280, height=720), seed=3)
+    cal = find_cell(r.image, response="srgb")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert err.max() < 0.15, f"corner errors {err} px"
