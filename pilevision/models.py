@@ -234,16 +234,24 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
         cols.append(np.log(h_m / h))
     A = np.stack(cols, axis=1)
     wt = np.ones_like(y)
+    inv_h = 1.0 / h
     for _ in range(2):
         Aw = A * wt[:, None]
         coef = solve_small(Aw.T @ Aw, Aw.T @ (y * wt))
         if coef is None:
             return nan3
         res = y - A @ coef
-        mad = median(np.abs(res - median(res))) * 1.4826
+        # the data's noise is in h: an x residual's scale is |ds/dh| = 1/t_r + (a/t_r)/h,
+        # large in the tail; weigh by its inverse (from this pass's shape) so that the
+        # tail's points do not dominate the next pass
+        inv_t = float(coef[1]) if t_r is None else 1.0 / t_r
+        a_t = max(float(coef[-1]), 0.0) if tail else 0.0
+        nw = 1.0 / np.maximum(inv_t + a_t * inv_h, 1e-12) if inv_t > 0 else np.ones_like(h)
+        z = res * nw
+        mad = median(np.abs(z - median(z))) * 1.4826
         if not (mad > 0):
             break
-        wt = np.clip(1.0 - (res / (6.0 * mad)) ** 2, 0.0, None)
+        wt = nw * np.clip(1.0 - (z / (6.0 * mad)) ** 2, 0.0, None)
     if not np.all(np.isfinite(coef)):
         return nan3
     x_p = float(direction * coef[0])
