@@ -95,13 +95,19 @@ class _Problem:
                 else None
             h, dh_ds, dh_dt, dh_da, w = _h_derivatives_omega(sa, self.h_m, p[K], a, w0)
             self._omega = (active, w)
+        elif not self.tail:
+            # the wedge: a is not a parameter, so dh/da is never used
+            t = float(p[K])
+            h = self.h_m - t * sa
+            dh_ds, dh_dt, dh_da = np.full(sa.size, -t), -sa, 0.0
         else:
             h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K], a=0.0)
         if self.clip:
             below = h < 0
             if np.any(below):
                 h = np.where(below, 0.0, h)
-                dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v) for v in (dh_ds, dh_dt, dh_da))
+                dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v) if np.ndim(v) else v
+                                       for v in (dh_ds, dh_dt, dh_da))
         m = da * dh_ds
         J = np.empty((active.size, K + 2))
         if K == 1:
