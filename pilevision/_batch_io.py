@@ -19,8 +19,8 @@ import numpy as np
 from ._atomic import atomic_write_text
 from .errors import PilevisionError
 
-__all__ = ["fmt_cell", "CsvAppender", "read_csv_rows", "sort_csv_blocks", "write_csv_atomic",
-           "write_json_atomic", "calibration_dict", "read_frames_table"]
+__all__ = ["fmt_cell", "fmt_float_rows", "CsvAppender", "read_csv_rows", "sort_csv_blocks",
+           "write_csv_atomic", "write_json_atomic", "calibration_dict", "read_frames_table"]
 
 
 def fmt_cell(value) -> str:
@@ -35,6 +35,13 @@ def fmt_cell(value) -> str:
         v = float(value)
         return "" if math.isnan(v) else repr(v)
     return str(value).replace("\r", " ").replace("\n", " ")
+
+
+def fmt_float_rows(a) -> list[list[str]]:
+    """Cells of a 2-D float array, as :func:`fmt_cell` writes floats (NaN empty,
+    round-trip ``repr``), without its per-cell type dispatch (profiles have ~600 cells a
+    frame)."""
+    return [["" if v != v else repr(v) for v in row] for row in np.asarray(a, float).tolist()]
 
 
 class CsvAppender:
@@ -95,7 +102,11 @@ def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None) -> Non
         for line in iter(fh.readline, b""):
             if not line.endswith(b"\n"):
                 break                                   # torn last line
-            src, frame = next(csv.reader([line.decode("utf-8")]))[:2]
+            if line.startswith(b'"'):                     # a quoted source name
+                src, frame = next(csv.reader([line.decode("utf-8")]))[:2]
+            else:
+                src_b, frame_b = line.split(b",", 2)[:2]
+                src, frame = src_b.decode("utf-8"), frame_b
             k = (src, int(frame))
             if k != cur:
                 if cur is not None:
@@ -106,9 +117,15 @@ def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None) -> Non
         if cur is not None:
             blocks.pop(cur, None)
             blocks[cur] = (start, pos)
+        end = pos
     keys = [k for k in blocks if keep is None or keep(*k)]   # file order of last blocks
     if key is not None:
         keys.sort(key=lambda k: key(k[0], k[1]))
+    # already in order, every block once, nothing dropped or torn: leave the file as it is
+    spans = [blocks[k] for k in keys]
+    if (spans and spans[0][0] == len(header) and spans[-1][1] == end == path.stat().st_size
+            and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))):
+        return
     tmp = path.with_name(f".{path.name}.tmp")
     with open(path, "rb") as src_fh, open(tmp, "wb") as out:
         out.write(header)

@@ -32,6 +32,7 @@ from ._batch_io import (
     CsvAppender,
     calibration_dict,
     fmt_cell,
+    fmt_float_rows,
     read_csv_rows,
     read_frames_table,
     sort_csv_blocks,
@@ -354,9 +355,9 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         if res.get("profile") is not None and len(res["profile"]):
             if profiles_sink[0] is None:
                 profiles_sink[0] = CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
-            profiles_sink[0].write(
-                [row["source"], row["frame"], fmt_cell(x), fmt_cell(h), fmt_cell(hf)]
-                for x, h, hf in res["profile"])
+            src, frame = row["source"], row["frame"]
+            profiles_sink[0].write([src, frame, *cells]
+                                   for cells in fmt_float_rows(res["profile"]))
         frames_sink.write([[fmt_cell(row[c]) for c in tables.FRAME_COLUMNS]])
         if row["status"] == tables.STATUS_FAILED:
             log.warning("%s frame %d failed: %s", row["source"], row["frame"], row["error"])

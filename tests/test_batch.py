@@ -357,3 +357,29 @@ def test_profiles_sorted_by_blocks_streaming(tmp_path):
                                           lines[2], lines[4]]
     sort_csv_blocks(p, cols, None, keep=lambda src, frame: frame != 1)
     assert p.read_text().splitlines() == [lines[0], lines[6], lines[7], lines[1], lines[2]]
+
+
+def test_sorted_profiles_are_left_alone_and_quoted_sources_parse(tmp_path):
+    """A file already in order is not rewritten (same inode, same bytes); a source name
+    with a comma (quoted by the csv writer) still keys its blocks."""
+    import csv
+    import os
+
+    from pilevision._batch_io import fmt_cell, fmt_float_rows, sort_csv_blocks
+    cols = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
+    p = tmp_path / "profiles.csv"
+    with open(p, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(cols)
+        for src, frame in (("a,b.mp4", 0), ("a,b.mp4", 1), ("c.mp4", 0)):
+            w.writerow([src, frame, "0.1", "1.0", ""])
+    before, ino = p.read_bytes(), os.stat(p).st_ino
+    order = {"a,b.mp4": 0, "c.mp4": 1}
+    sort_csv_blocks(p, cols, lambda src, frame: (order[src], frame))
+    assert p.read_bytes() == before and os.stat(p).st_ino == ino
+    sort_csv_blocks(p, cols, lambda src, frame: (-order[src], -frame))   # now it moves
+    rows = list(csv.reader(p.read_text().splitlines()))[1:]
+    assert [(r[0], r[1]) for r in rows] == [("c.mp4", "0"), ("a,b.mp4", "1"),
+                                             ("a,b.mp4", "0")]
+    a = np.array([[0.1, np.nan, 1 / 3], [2.0, -1e-300, 7.25]])
+    assert fmt_float_rows(a) == [[fmt_cell(v) for v in row] for row in a]
