@@ -207,8 +207,8 @@ def main(argv=None) -> int:
             "timings"]["frame_s_mean"]
         print(f"   {label:12s} decode {dec:6.1f} fr/s ({1e3 / dec:5.1f} ms) | batch, no-op fn "
               f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, of which "
-              f"frame_fn {fn_ms:5.1f} ms; {s.n_failed} failed) | full/decode = "
-              f"{full / dec:.2f}")
+              f"{'read + ' if label.startswith('JPEG') else ''}frame_fn {fn_ms:5.1f} ms; "
+              f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
     # start the forkserver once, so that its one-off start-up is not charged to a run
