@@ -7,6 +7,7 @@ and NaN as empty cells, booleans as ``True``/``False``.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -19,8 +20,9 @@ import numpy as np
 from ._atomic import atomic_write_text
 from .errors import PilevisionError
 
-__all__ = ["fmt_cell", "fmt_float_rows", "CsvAppender", "read_csv_rows", "sort_csv_blocks",
-           "write_csv_atomic", "write_json_atomic", "calibration_dict", "read_frames_table"]
+__all__ = ["fmt_cell", "fmt_float_rows", "profile_csv_text", "CsvAppender", "read_csv_rows",
+           "sort_csv_blocks", "write_csv_atomic", "write_json_atomic", "calibration_dict",
+           "read_frames_table"]
 
 
 def fmt_cell(value) -> str:
@@ -44,21 +46,49 @@ def fmt_float_rows(a) -> list[list[str]]:
     return [["" if v != v else repr(v) for v in row] for row in np.asarray(a, float).tolist()]
 
 
+def profile_csv_text(source: str, frame: int, profile) -> str:
+    """The profiles.csv lines of one frame (``profile``: ``(m, 3)`` floats), cells as
+    :func:`fmt_cell` writes them. The floats go through one ``repr`` of the nested list
+    (C speed; the same shortest round-trip strings as ``repr`` of each), then the list
+    punctuation becomes CSV: about half the time of formatting cell by cell."""
+    a = np.asarray(profile, dtype=float)
+    if a.ndim != 2 or not len(a):
+        return ""
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="").writerow([source, int(frame)])
+    prefix = buf.getvalue() + ","
+    body = repr(a.tolist())[2:-2].replace(", ", ",").replace("],[", "\n" + prefix)
+    return prefix + body.replace("nan", "") + "\n"
+
+
 class CsvAppender:
-    """Append rows to a CSV file, flushed after every write (header when the file is new)."""
+    """Append rows to a CSV file, flushed after every write (header when the file is new).
+
+    Written in binary, so that each write's byte range is known: ``write`` and
+    ``write_text`` return ``(start, end)`` (for ordering the blocks at the end without
+    reading the file again).
+    """
 
     def __init__(self, path: Path, columns: tuple[str, ...]):
         self.path, self.columns = path, columns
         new = not path.exists() or path.stat().st_size == 0
-        self._fh = open(path, "a", newline="", encoding="utf-8")
-        self._w = csv.writer(self._fh, lineterminator="\n")
+        self._fh = open(path, "ab")
+        self.pos = path.stat().st_size
         if new:
-            self._w.writerow(columns)
-            self._fh.flush()
+            self.write([columns])
 
-    def write(self, rows: Iterable) -> None:
-        self._w.writerows(rows)
+    def write(self, rows: Iterable) -> tuple[int, int]:
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerows(rows)
+        return self.write_text(buf.getvalue())
+
+    def write_text(self, text: str) -> tuple[int, int]:
+        data = text.encode("utf-8")
+        start = self.pos
+        self._fh.write(data)
         self._fh.flush()
+        self.pos += len(data)
+        return start, self.pos
 
     def close(self) -> None:
         self._fh.close()
@@ -81,61 +111,80 @@ def read_csv_rows(path: Path, columns: tuple[str, ...]) -> list[list[str]]:
     return [r for r in rows[1:] if len(r) == len(columns)]
 
 
-def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None) -> None:
+def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None,
+                    blocks: dict | None = None) -> dict:
     """Rewrite a working CSV sorted by ``key(source, frame)`` (None: file order), streaming,
-    in O(frames) memory.
+    in O(frames) memory; returns the blocks of the file as written, ``{(source, frame):
+    (start, end)}`` in file order.
 
     The rows of one frame stand together (a frame's rows are appended in one write), so
     the file is a sequence of blocks; only the blocks' keys and byte ranges are held, then
     copied in order. A frame written twice keeps its last block; ``keep(source, frame)``
-    drops the blocks it rejects; a torn last line is dropped. The rewrite is atomic.
+    drops the blocks it rejects; a torn last line is dropped. The rewrite is atomic, and
+    skipped when the file is already in order. ``blocks``: the byte ranges the writer
+    recorded, in writing order (then the file is not scanned).
     """
     if not path.exists() or path.stat().st_size == 0:
-        return
-    blocks: dict = {}       # (source, frame) -> (start, end) of its last block
+        return {}
     with open(path, "rb") as fh:
         header = fh.readline()
         if tuple(next(csv.reader([header.decode("utf-8")]), ())) != tuple(columns):
             raise PilevisionError(f"{path}: columns differ from this version's "
                                   f"{path.name}; use --force to start again")
-        cur, start, pos = None, fh.tell(), fh.tell()
-        for line in iter(fh.readline, b""):
-            if not line.endswith(b"\n"):
-                break                                   # torn last line
-            if line.startswith(b'"'):                     # a quoted source name
-                src, frame = next(csv.reader([line.decode("utf-8")]))[:2]
-            else:
-                src_b, frame_b = line.split(b",", 2)[:2]
-                src, frame = src_b.decode("utf-8"), frame_b
-            k = (src, int(frame))
-            if k != cur:
-                if cur is not None:
-                    blocks.pop(cur, None)  # re-insert: dict order = order of last blocks
-                    blocks[cur] = (start, pos)
-                cur, start = k, pos
-            pos += len(line)
-        if cur is not None:
-            blocks.pop(cur, None)
-            blocks[cur] = (start, pos)
-        end = pos
+        if blocks is None:
+            blocks, end = _scan_blocks(fh)
+        else:
+            end = max((b for _, b in blocks.values()), default=len(header))
     keys = [k for k in blocks if keep is None or keep(*k)]   # file order of last blocks
     if key is not None:
         keys.sort(key=lambda k: key(k[0], k[1]))
-    # already in order, every block once, nothing dropped or torn: leave the file as it is
     spans = [blocks[k] for k in keys]
-    if (spans and spans[0][0] == len(header) and spans[-1][1] == end == path.stat().st_size
-            and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))):
-        return
+    # already in order, every block once, nothing dropped or torn: leave the file as it is
+    if ((not spans or spans[0][0] == len(header)) and end == path.stat().st_size
+            and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
+            and (not spans or spans[-1][1] == end)):
+        return {k: blocks[k] for k in keys}
     tmp = path.with_name(f".{path.name}.tmp")
+    out_blocks = {}
     with open(path, "rb") as src_fh, open(tmp, "wb") as out:
         out.write(header)
+        pos = len(header)
         for k in keys:
             a, b = blocks[k]
             src_fh.seek(a)
             out.write(src_fh.read(b - a))
+            out_blocks[k] = (pos, pos + b - a)
+            pos += b - a
         out.flush()
         os.fsync(out.fileno())
     os.replace(tmp, path)
+    return out_blocks
+
+
+def _scan_blocks(fh) -> tuple[dict, int]:
+    """Blocks ``{(source, frame): (start, end)}`` (a frame's last block; dict order = order
+    of last blocks) of a CSV whose header was read, and the end of its last whole line."""
+    blocks: dict = {}
+    cur, start, pos = None, fh.tell(), fh.tell()
+    for line in iter(fh.readline, b""):
+        if not line.endswith(b"\n"):
+            break                                       # torn last line
+        if line.startswith(b'"'):                         # a quoted source name
+            src, frame = next(csv.reader([line.decode("utf-8")]))[:2]
+        else:
+            src_b, frame_b = line.split(b",", 2)[:2]
+            src, frame = src_b.decode("utf-8"), frame_b
+        k = (src, int(frame))
+        if k != cur:
+            if cur is not None:
+                blocks.pop(cur, None)  # re-insert: dict order = order of last blocks
+                blocks[cur] = (start, pos)
+            cur, start = k, pos
+        pos += len(line)
+    if cur is not None:
+        blocks.pop(cur, None)
+        blocks[cur] = (start, pos)
+    return blocks, pos
 
 
 def write_csv_atomic(path: Path, columns, rows) -> None:

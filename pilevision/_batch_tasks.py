@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from . import tables
+from ._batch_io import profile_csv_text
 from .errors import PilevisionError
 from .video import FrameItem, iter_segment
 
@@ -146,8 +147,10 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
                 log.debug("%s frame %d: cell recheck failed: %s", src, idx, exc)
         try:
             row, profile = _split_result(frame_fn(image, cal, **options))
-            out["profile"] = decimate_profile(profile)
+            prof = decimate_profile(profile)
             out["row"] = complete_row(src, idx, t, row)
+            if prof is not None and len(prof):   # formatted here, where frames run
+                out["profile_csv"] = profile_csv_text(src, idx, prof)
         except Exception as exc:
             out["row"] = complete_row(src, idx, t, error=one_line(exc))
             out["profile"] = None

@@ -32,7 +32,7 @@ from ._batch_io import (
     CsvAppender,
     calibration_dict,
     fmt_cell,
-    fmt_float_rows,
+    profile_csv_text,
     read_csv_rows,
     read_frames_table,
     sort_csv_blocks,
@@ -316,14 +316,15 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     # ---- working files, resume state
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
     done: set[tuple[str, int]] = set()
+    profile_blocks: dict = {}       # (source, frame) -> byte range in profiles.csv
     if resume:
         kept = [r for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS)
                 if r[3] in _DONE_STATUSES]
         done = {(r[0], int(r[1])) for r in kept}
         write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
         if profiles_path.exists():
-            sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS, None,
-                            keep=lambda src, frame: (src, frame) in done)
+            profile_blocks = sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS, None,
+                                             keep=lambda src, frame: (src, frame) in done)
     else:
         for path in (frames_path, profiles_path):
             path.unlink(missing_ok=True)
@@ -352,12 +353,15 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                 handle(r)
             return
         row = res["row"]
-        if res.get("profile") is not None and len(res["profile"]):
+        text = res.get("profile_csv")
+        if text is None and res.get("profile") is not None and len(res["profile"]):
+            text = profile_csv_text(row["source"], row["frame"], res["profile"])
+        if text:
             if profiles_sink[0] is None:
                 profiles_sink[0] = CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
-            src, frame = row["source"], row["frame"]
-            profiles_sink[0].write([src, frame, *cells]
-                                   for cells in fmt_float_rows(res["profile"]))
+            k = (str(row["source"]), int(row["frame"]))
+            profile_blocks.pop(k, None)          # a frame written again: its last block
+            profile_blocks[k] = profiles_sink[0].write_text(text)
         frames_sink.write([[fmt_cell(row[c]) for c in tables.FRAME_COLUMNS]])
         if row["status"] == tables.STATUS_FAILED:
             log.warning("%s frame %d failed: %s", row["source"], row["frame"], row["error"])
@@ -505,7 +509,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     write_csv_atomic(frames_path, tables.FRAME_COLUMNS, rows)
     if profiles_path.exists():  # streamed: memory does not grow with the frame count
         sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS,
-                        lambda src, frame: key((src, frame)))
+                        lambda src, frame: key((src, frame)),
+                        blocks=profile_blocks if profile_blocks else None)
     counts: dict[str, int] = {}
     for r in rows:
         counts[r[3]] = counts.get(r[3], 0) + 1

@@ -383,3 +383,24 @@ def test_sorted_profiles_are_left_alone_and_quoted_sources_parse(tmp_path):
                                              ("a,b.mp4", "0")]
     a = np.array([[0.1, np.nan, 1 / 3], [2.0, -1e-300, 7.25]])
     assert fmt_float_rows(a) == [[fmt_cell(v) for v in row] for row in a]
+
+
+@pytest.mark.parametrize("source", ["/data/run 1/f.jpg", "a,b.mp4", 'q"uote.mp4'])
+def test_profile_text_is_the_csv_writer_of_the_cells(source):
+    """The fast profile lines equal csv.writer over fmt_cell cells, and read back exactly."""
+    import csv
+    import io
+
+    from pilevision._batch_io import fmt_cell, profile_csv_text
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(50, 3)) * 10
+    a[::7, 2] = np.nan
+    a[3, 1], a[5, 0], a[6, 2] = -1e-300, 1 / 3, 2.0 ** 70
+    buf = io.StringIO()
+    csv.writer(buf, lineterminator="\n").writerows(
+        [source, 4, *(fmt_cell(v) for v in row)] for row in a)
+    text = profile_csv_text(source, 4, a)
+    assert text == buf.getvalue()
+    back = [[float(c) if c else np.nan for c in r[2:]] for r in csv.reader(text.splitlines())]
+    np.testing.assert_array_equal(np.array(back), a)
+    assert profile_csv_text(source, 4, np.empty((0, 3))) == ""
