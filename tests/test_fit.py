@@ -314,3 +314,19 @@ def test_edge_systematic_term_matches_a_shifted_refit():
     assert with_sys.v_cm_s == base.v_cm_s and with_sys.edge_systematic_cm == d
     extra = math.sqrt(with_sys.v_err_cm_s ** 2 - base.v_err_cm_s ** 2)
     assert extra == pytest.approx(abs(dv), rel=0.05)
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_wedge_polish_lands_on_the_general_lm_optimum(direction):
+    """The written-out two-parameter LM of the wedge's start has the general LM's fixed
+    point (held slope weights, clip at the floor), so the latter only confirms it."""
+    import pilevision.fit as F
+    x = 4.0 + direction * np.linspace(0.05, 22.0, 900)
+    h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
+    h = h + 0.01 * np.random.default_rng(5).normal(size=x.size)
+    seg = np.zeros(x.size, int)
+    idx = np.arange(x.size)
+    ref = F._fit_core(x, h, seg, [direction], 15.0, False, None, None, 0.01, False,
+                      "soft_l1", True, fixed=idx)          # full tolerance, its own guess
+    start = F._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
+    np.testing.assert_allclose(start[:2], ref["p"][:2], rtol=1e-7)
