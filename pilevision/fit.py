@@ -40,8 +40,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA, _lm, _noise_from_data, _Problem, _sandwich
-from ._stats import median
-from .models import get_model, guess_shape, h_of_s, h_of_x
+from ._stats import median, solve_small
+from .models import get_model, guess_shape, h_of_x
 
 __all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
            "TAIL_DELTA_AIC", "H_CUT_SIGMA", "F_SCALE_SIGMA", "MIN_POINTS"]
@@ -500,9 +500,8 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
                        flags | {"few_points"}, **common)
     if edge_systematic_cm and edge_systematic_cm > 0:
         _add_edge_systematic(main, float(edge_systematic_cm))
-    result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common)
-    if "C_stat" in main:
-        result = _replace(result, edge_systematic_cm=float(edge_systematic_cm))
+    result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common,
+                    edge_systematic_cm=float(edge_systematic_cm) if "C_stat" in main else 0.0)
     if compare_tail:
         result = _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start,
                                  est_noise, loss, orth)
@@ -524,17 +523,18 @@ def _add_edge_systematic(main, delta):
     act = st["active"]
     if act.size <= int(free.sum()):
         return
-    s = prob.s_all(p)[act]
     a = p[K + 1] if prob.tail else 0.0
-    eps = 1e-6 * prob.h_m
-    h0 = h_of_s(s, h_m=prob.h_m, t_r=p[K], a=a)
-    h1 = h_of_s(s, h_m=prob.h_m + eps, t_r=p[K], a=a)
-    dr = st["wts"] * (1.0 - (h1 - h0) / eps)     # d(residual)/d(delta)
+    if a > 0:
+        # dh/dh_m at fixed s from t_r s = h_m - h + a ln(h_m/h): (1 + a/h_m) h/(h + a)
+        h_model = prob.h[act] - st["dh"]
+        dh_dhm = (1.0 + a / prob.h_m) * h_model / (h_model + a)
+    else:
+        dh_dhm = 1.0
+    dr = st["wts"] * (1.0 - dh_dhm)               # d(residual)/d(delta)
     J = st["J"][:, free]
     w = np.maximum(st["dpsi"], 0.05 * st["rho1"])
-    try:
-        step = np.linalg.solve(J.T @ (w[:, None] * J), J.T @ (w * dr))
-    except np.linalg.LinAlgError:
+    step = solve_small(J.T @ (w[:, None] * J), J.T @ (w * dr))
+    if step is None:
         return
     dp = np.zeros_like(p)
     dp[free] = -step * delta
@@ -544,7 +544,7 @@ def _add_edge_systematic(main, delta):
     main["C"] = main["C"] + np.outer(dp, dp)
 
 
-def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common):
+def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systematic_cm=0.0):
     K = len(dirs)
     p, C, st, prob = fit["p"], fit["C"], fit["state"], fit["prob"]
     flags = set(flags)
@@ -612,7 +612,8 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common):
         flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
         stderr_covariance={k2: (p2.stderr if p2.free else 0.0) for k2, p2 in params.items()},
         n_iterations=fit["iterations"],
-        curves=tuple((int(d), float(p[i])) for i, d in enumerate(dirs)))
+        curves=tuple((int(d), float(p[i])) for i, d in enumerate(dirs)),
+        edge_systematic_cm=edge_systematic_cm)
 
 
 def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, est_noise,
