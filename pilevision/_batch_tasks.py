@@ -206,6 +206,8 @@ def process_segment(task: dict, frame_fn: Callable, calibrate_fn: Callable | Non
 
 # --------------------------------------------------------------------------- workers
 _WORKER: dict = {}
+#: single frames sent to a process worker together
+CHUNK_FRAMES = 4
 
 
 def _single_thread_opencv() -> None:
@@ -226,7 +228,30 @@ def _pool_init(frame_fn, calibrate_fn, options) -> None:
 def _run_task(task: dict, frame_fn, calibrate_fn, options) -> dict:
     if "segment" in task:
         return process_segment(task, frame_fn, calibrate_fn, options)
+    if "chunk" in task:
+        return {"results": [process_frame(t, frame_fn, calibrate_fn, options)
+                            for t in task["chunk"]], "skipped": 0}
     return process_frame(task, frame_fn, calibrate_fn, options)
+
+
+def _chunked(tasks, size: int):
+    """Consecutive image-file tasks grouped ``size`` at a time: fewer, larger tasks for a
+    process pool, whose per-task cost falls on the main process. Video segments and frames
+    decoded here (arrays, whose shipping costs the same either way) pass one by one."""
+    buf: list = []
+    for task in tasks:
+        if "segment" in task or task.get("image") is not None:
+            if buf:
+                yield {"chunk": buf}
+                buf = []
+            yield task
+            continue
+        buf.append(task)
+        if len(buf) >= size:
+            yield {"chunk": buf}
+            buf = []
+    if buf:
+        yield {"chunk": buf}
 
 
 def _pool_task(task: dict) -> dict:
@@ -259,7 +284,7 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
                                  initargs=(frame_fn, calibrate_fn, options)) as pool:
             try:
-                for task in tasks:
+                for task in _chunked(tasks, CHUNK_FRAMES):
                     pending.add(pool.submit(_pool_task, task))
                     while len(pending) >= max_in_flight:
                         done, pending = wait(pending, return_when=FIRST_COMPLETED)

@@ -404,3 +404,15 @@ def test_profile_text_is_the_csv_writer_of_the_cells(source):
     back = [[float(c) if c else np.nan for c in r[2:]] for r in csv.reader(text.splitlines())]
     np.testing.assert_array_equal(np.array(back), a)
     assert profile_csv_text(source, 4, np.empty((0, 3))) == ""
+
+
+def test_image_file_tasks_go_to_the_pool_in_chunks():
+    """Image files are grouped (in order, none lost); segments and shipped arrays are not."""
+    from pilevision._batch_tasks import _chunked
+    files = [{"path": f"f{i}.jpg", "image": None, "frame": i} for i in range(7)]
+    seg = {"segment": object()}
+    arr = {"image": np.zeros((2, 2)), "frame": 99}
+    out = list(_chunked(files[:5] + [seg, arr] + files[5:], 4))
+    assert [len(t["chunk"]) if "chunk" in t else t for t in out] == [4, 1, seg, arr, 2]
+    got = [t["frame"] for c in out if "chunk" in c for t in c["chunk"]]
+    assert got == list(range(7))
