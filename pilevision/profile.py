@@ -189,7 +189,7 @@ def _trimmed_line(x, y):
         return math.nan, math.nan
     m, c = _line(x, y)
     r = np.abs(y - (m * x + c))
-    s = max(1.4826 * float(np.partition(r, r.size // 2)[r.size // 2]), 1e-4)
+    s = max(1.4826 * median(r), 1e-4)
     keep = r < 3 * s
     nk = int(np.count_nonzero(keep))
     if nk == x.size:
