@@ -125,13 +125,14 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
     Returns
     -------
     dict
-        ``row`` (full FRAME_COLUMNS dict), ``profile`` ((m, 3) array or None),
+        ``row`` (full FRAME_COLUMNS dict), ``profile_csv`` (the frame's profiles.csv lines,
+        "" if none),
         ``shift_px`` (cell movement found by the recheck, NaN if none was made) and
         ``elapsed_s`` (time in this function).
     """
     t0 = time.perf_counter()
     src, idx, t = task["source"], task["frame"], task["time_s"]
-    out = {"row": None, "profile": None, "shift_px": math.nan, "elapsed_s": 0.0}
+    out = {"row": None, "profile_csv": "", "shift_px": math.nan, "elapsed_s": 0.0}
     image = task.get("image")
     try:
         if image is None:
@@ -153,7 +154,7 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
                 out["profile_csv"] = profile_csv_text(src, idx, prof)
         except Exception as exc:
             out["row"] = complete_row(src, idx, t, error=one_line(exc))
-            out["profile"] = None
+            out["profile_csv"] = ""
     out["elapsed_s"] = time.perf_counter() - t0
     return out
 

@@ -32,7 +32,6 @@ from ._batch_io import (
     CsvAppender,
     calibration_dict,
     fmt_cell,
-    profile_csv_text,
     read_csv_rows,
     read_frames_table,
     sort_csv_blocks,
@@ -354,8 +353,6 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
             return
         row = res["row"]
         text = res.get("profile_csv")
-        if text is None and res.get("profile") is not None and len(res["profile"]):
-            text = profile_csv_text(row["source"], row["frame"], res["profile"])
         if text:
             if profiles_sink[0] is None:
                 profiles_sink[0] = CsvAppender(profiles_path, tables.PROFILE_COLUMNS)

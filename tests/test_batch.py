@@ -153,7 +153,7 @@ def test_calibration_on_first_frame_where_found_and_moved_cell(media, tmp_path, 
 def test_flat_rows_and_decimated_profiles():
     rows = process_frame({"source": "s", "frame": 3, "time_s": 0.3, "calibration": None,
                           "image": make_frames(5)[2]}, flat_fn, None, {})
-    assert rows["row"]["n_points"] == 2 and rows["profile"] is None
+    assert rows["row"]["n_points"] == 2 and rows["profile_csv"] == ""
     assert rows["row"]["frame"] == 3 and rows["row"]["status"] == "ok"
     prof = np.column_stack([np.arange(1000.0)] * 3)
     dec = decimate_profile(prof)
