@@ -225,6 +225,8 @@ def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
         sub = sub.assign(_src=sub["source"].astype(str),
                          _t=_num(sub, "time_s")).sort_values(["_src", "_t"], kind="stable")
     out = pd.DataFrame({
+        "source": (sub["source"].astype(str).to_numpy() if "source" in sub.columns
+                   else np.full(len(sub), "", dtype=object)),
         "frame": sub["frame"].to_numpy() if "frame" in sub.columns else np.arange(len(sub)),
         "time_s": _num(sub, "time_s"),
         "H_cm": _num(sub, "H_cm"),

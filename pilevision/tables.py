@@ -14,8 +14,9 @@ FRAME_COLUMNS = (
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )
 
-#: ``v_vs_H.csv``: the table behind the paper's Fig. 3b.
-V_VS_H_COLUMNS = ("frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "half_v2_cm2_s2")
+#: ``v_vs_H.csv``: the table behind the paper's Fig. 3b (``source`` tells apart the frames of
+#: several inputs in one run).
+V_VS_H_COLUMNS = ("source", "frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "half_v2_cm2_s2")
 
 #: ``profiles.csv``: decimated surface profiles per frame (long format), for figures.
 PROFILE_COLUMNS = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")

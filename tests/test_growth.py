@@ -75,6 +75,20 @@ def test_v_vs_H_table_columns_and_ok_rows_only():
     assert len(tab) == len(df) - 3
     assert not tab["frame"].isin([5, 17, 30]).any()
     np.testing.assert_allclose(tab["half_v2_cm2_s2"], 0.5 * tab["v_cm_s"] ** 2)
+    assert (tab["source"] == "growth.mp4").all()
+
+
+def test_v_vs_H_table_tells_two_inputs_apart():
+    a, b = make_frames(seed=2), make_frames(seed=3)
+    b["source"] = "day2/cam.mkv"
+    tab = v_vs_H_table(pd.concat([b, a], ignore_index=True))
+    # frame numbers repeat across the inputs: source says which is which, rows by source
+    assert list(tab["source"].unique()) == ["day2/cam.mkv", "growth.mp4"]
+    for src, df in (("growth.mp4", a), ("day2/cam.mkv", b)):
+        sub = tab[tab["source"] == src]
+        ok = df[df["status"] == "ok"]
+        np.testing.assert_array_equal(sub["frame"], ok["frame"])
+        np.testing.assert_array_equal(sub["v_cm_s"], ok["v_cm_s"])
 
 
 def test_hinge_recovers_slope_and_H_star():
