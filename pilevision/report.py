@@ -235,7 +235,9 @@ def _figures(frames, table, fit, profiles, stages, overlay) -> dict[str, bytes]:
                        legend=False)
     for ax in axes[:-1]:
         ax.set_xlabel("")
-    axes[0].set_title("Growth against time (red ticks: failed frames)")
+    n_bad = int((frames["status"] != STATUS_OK).sum()) if "status" in frames.columns else 0
+    axes[0].set_title("Growth against time" + (f" (red ticks: the {n_bad} failed frames)"
+                                               if n_bad else ""))
     out["time_series"] = _png(axes[0])
     if overlay:
         out["contours"] = _png(plots.plot_contours(profiles, overlay, frames))
@@ -393,7 +395,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
         "profiles": "Fig. 3a: surface profiles at growth stages (circles: measured, lines: "
                     "fitted curves).",
         "time_series": "Peak height h_m, drop height H, rolling velocity v and front "
-                       "velocity u against time; red ticks: failed frames.",
+                       "velocity u against time"
+                       + ("; red ticks: failed frames." if len(failed) else "."),
         "contours": "Measured surface contours of several frames, coloured by time.",
     }
     figs = "".join(_img(figures[k], FIGURE_NAMES[k], caps[k])

@@ -23,7 +23,7 @@ C0, G_EFF, H_STAR, SIGMA_V, GAMMA = 30.0, 4.0, 8.0, 0.15, 20.0
 FAILED = (4, 11)
 
 
-def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
+def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True, failed_frames=FAILED):
     """Write a synthetic batch-run folder; returns the frames DataFrame written."""
     rng = np.random.default_rng(seed)
     t = 2.0 + 0.8 * np.arange(n)
@@ -34,7 +34,7 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
     t_r = np.tan(np.radians(39.0))
     rows = []
     for i in range(n):
-        failed = i in FAILED
+        failed = i in failed_frames
         r = {c: np.nan for c in FRAME_COLUMNS}
         r.update(source="growth.mp4", frame=i, time_s=t[i], status="ok", error="")
         if failed:
@@ -51,7 +51,7 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
         prof = []
         x = np.arange(0.0, 45.0, 0.25)
         for i in range(n):
-            if i in FAILED:
+            if i in failed_frames:
                 continue
             s = x - x_p[i]
             h_true = np.where(s >= 0, h_of_s(np.clip(s, 0, None), h_m=h_m[i], t_r=t_r,
@@ -68,7 +68,7 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True):
             "inputs": ["growth.mp4"],
             "calibration": {"px_per_cm": 40.0},
             "version": "0.1.0",
-            "counts": {"ok": n - len(FAILED), "failed": len(FAILED)},
+            "counts": {"ok": n - len(failed_frames), "failed": len(failed_frames)},
             "timings": {"total_s": 12.5},
         }))
     return frames
@@ -143,6 +143,15 @@ def test_html_is_self_contained(built):
     assert not re.search(r"url\(", text, re.I)
     assert "<table>" in page and "Failed frames" in page
     assert "SegmentationError: no pile found in frame" in page
+
+
+def test_failed_frames_are_mentioned_only_when_there_are_some(built, tmp_path):
+    page = (built[0] / "report.html").read_text()
+    assert "red ticks: failed frames" in page and "No failed frames" not in page
+    make_run(tmp_path, failed_frames=())
+    build_report(tmp_path)
+    page = (tmp_path / "report.html").read_text()
+    assert "red ticks" not in page and "No failed frames" in page
 
 
 def test_missing_profiles_and_run_json_are_tolerated(tmp_path):
