@@ -249,6 +249,62 @@ def test_executors_give_the_same_rows(media, tmp_path):
                 == (tmp_path / "serial" / "profiles.csv").read_text()), name
 
 
+def _free_port() -> int:
+    import socket
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_a_separate_dask_scheduler_and_workers_give_the_same_rows(media, tmp_path):
+    """--scheduler ADDRESS: a scheduler and two workers started as their own processes,
+    as on a cluster (they see none of this process's state; arrays are shipped to them)."""
+    import os
+
+    pytest.importorskip("distributed")
+    from dask.distributed import Client
+
+    d, _ = media
+    inputs = [d / "v.avi", d / "imgs"]
+    kw = {"options": {"fail_at": (2,)}}
+    run(inputs, tmp_path / "serial", **kw)
+    addr = f"tcp://127.0.0.1:{_free_port()}"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(
+        [os.path.dirname(os.path.abspath(__file__))] + env.get("PYTHONPATH", "").split(os.pathsep))
+    log = open(tmp_path / "cluster.log", "wb")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler",
+                               "--host", "127.0.0.1", "--port", addr.rsplit(":", 1)[1],
+                               "--no-dashboard"], env=env, stdout=log, stderr=log)]
+    try:
+        procs.append(subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", addr, "--nworkers", "2",
+             "--nthreads", "1", "--no-dashboard", "--local-directory", str(tmp_path / "w")],
+            env=env, stdout=log, stderr=log))
+        with Client(addr, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+        s = run(inputs, tmp_path / "remote", executor="dask", scheduler=addr, **kw)
+        with Client(addr, timeout=60) as client:   # the frames ran on that cluster
+            prefixes = client.run_on_scheduler(
+                lambda dask_scheduler: sorted(dask_scheduler.task_prefixes))
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        log.close()
+    assert s.workers == 2
+    for name in ("frames.csv", "profiles.csv"):
+        assert ((tmp_path / "remote" / name).read_text()
+                == (tmp_path / "serial" / name).read_text()), name
+    info = json.loads((tmp_path / "remote" / "run.json").read_text())
+    assert (info["executor"], info["scheduler"], info["workers"]) == ("dask", addr, 2)
+    assert "dask_task" in prefixes      # the key prefix of _batch_tasks._dask_task
+
+
 def cli_fn(image, calibration, **options):
     """For the command line: records what the options and calibration were."""
     return {"n_points": bar_length(image) // 4 - 1, "px_per_cm": calibration.px_per_cm,
