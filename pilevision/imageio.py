@@ -37,8 +37,8 @@ def read_image(path) -> np.ndarray:
     Returns
     -------
     ndarray
-        ``uint8`` ``(rows, cols, 3)`` RGB or ``(rows, cols)`` grey, or ``uint16``
-        ``(rows, cols)`` grey for 16-bit files. An alpha channel is dropped.
+        ``uint8`` ``(rows, cols, 3)`` RGB or ``(rows, cols)`` grey, or ``uint16`` (grey
+        or RGB) for 16-bit files. An alpha channel is dropped.
 
     Raises
     ------
@@ -59,8 +59,12 @@ def read_image(path) -> np.ndarray:
     try:
         with Image.open(p) as im:
             im.load()  # decodes everything: truncated files fail here
-            im = ImageOps.exif_transpose(im)
-            arr = _pil_to_array(im, name)
+            if _is_16_bit_colour(im, p):
+                # Pillow keeps only 8 bits of 16-bit colour: OpenCV reads all 16
+                arr = _orient(_read_16_bit_colour(p, name), im.getexif().get(0x0112, 1))
+            else:
+                im = ImageOps.exif_transpose(im)
+                arr = _pil_to_array(im, name)
     except ImageReadError:
         raise
     except UnidentifiedImageError:
@@ -76,6 +80,43 @@ def read_image(path) -> np.ndarray:
                              f"{arr.shape[0]} px (at least {MIN_IMAGE_SIDE_PX} px a side "
                              "needed)")
     return arr
+
+
+def _is_16_bit_colour(im, path: Path) -> bool:
+    """A PNG or TIFF with 16 bits per colour sample (which Pillow opens as 8-bit RGB)."""
+    if im.mode not in ("RGB", "RGBA"):
+        return False
+    if im.format == "PNG":
+        with open(path, "rb") as f:
+            head = f.read(26)       # signature, IHDR length and type, width, height, depth
+        return len(head) == 26 and head[12:16] == b"IHDR" and head[24] == 16
+    if im.format == "TIFF":
+        bits = getattr(im, "tag_v2", {}).get(258)   # BitsPerSample
+        bits = tuple(bits) if isinstance(bits, (tuple, list)) else (bits,)
+        return 16 in bits
+    return False
+
+
+def _read_16_bit_colour(path: Path, name: str) -> np.ndarray:
+    arr = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if arr is None or arr.dtype != np.uint16 or arr.ndim != 3 or arr.shape[2] not in (3, 4):
+        raise ImageReadError(f"cannot read {name}: its 16-bit colour data could not be "
+                             "decoded")
+    return np.ascontiguousarray(arr[..., 2::-1])   # BGR(A) -> RGB, alpha dropped
+
+
+#: EXIF orientation -> the array operation that displays the stored pixels upright
+_ORIENT = {
+    2: lambda a: a[:, ::-1], 3: lambda a: a[::-1, ::-1], 4: lambda a: a[::-1],
+    5: lambda a: a.swapaxes(0, 1), 6: lambda a: np.rot90(a, -1),
+    7: lambda a: a[::-1, ::-1].swapaxes(0, 1), 8: lambda a: np.rot90(a, 1),
+}
+
+
+def _orient(arr: np.ndarray, orientation) -> np.ndarray:
+    """Apply an EXIF orientation tag (1-8) as Pillow's ``exif_transpose`` does."""
+    op = _ORIENT.get(orientation)
+    return arr if op is None else np.ascontiguousarray(op(arr))
 
 
 def _pil_to_array(im, name) -> np.ndarray:

@@ -167,7 +167,7 @@ class Camera:
         "jpeg" or "png".
     jpeg_quality : int
     bit_depth : int
-        8 or 16 (16 only with grey PNG).
+        8 or 16 (16 only with PNG, grey or colour).
     colour : bool
         RGB (True) or grey (False).
     gradient : float
@@ -201,8 +201,8 @@ class Camera:
             raise ValueError(f"fmt must be 'jpeg' or 'png', got {self.fmt!r}")
         if self.bit_depth not in (8, 16):
             raise ValueError(f"bit_depth must be 8 or 16, got {self.bit_depth}")
-        if self.bit_depth == 16 and (self.fmt != "png" or self.colour):
-            raise ValueError("bit_depth=16 needs fmt='png' and colour=False")
+        if self.bit_depth == 16 and self.fmt != "png":
+            raise ValueError("bit_depth=16 needs fmt='png'")
         _response._check(self.response)
 
     @property

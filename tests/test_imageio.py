@@ -35,6 +35,35 @@ def test_grey_8_and_16_bit(tmp_path):
     np.testing.assert_array_equal(b, g16)
 
 
+@pytest.mark.parametrize("ext", [".png", ".tif"])
+def test_16_bit_colour_keeps_all_16_bits(tmp_path, ext):
+    """Pillow would open these as 8-bit RGB; the reader keeps every bit."""
+    a = np.random.default_rng(3).integers(0, 65536, (48, 64, 3), dtype=np.uint16)
+    p = tmp_path / f"c16{ext}"
+    cv2.imwrite(str(p), a[..., ::-1])
+    b = read_image(p)
+    assert b.dtype == np.uint16 and b.shape == a.shape
+    np.testing.assert_array_equal(b, a)
+    # with an alpha channel: dropped
+    cv2.imwrite(str(p), np.dstack([a[..., ::-1], np.full(a.shape[:2], 65535, np.uint16)]))
+    np.testing.assert_array_equal(read_image(p), a)
+
+
+@pytest.mark.parametrize("orientation", range(1, 9))
+def test_orientation_of_16_bit_colour_matches_pillows(orientation):
+    from PIL import ImageOps
+
+    from pilevision.imageio import _orient
+
+    a = _rgb(h=6, w=10, seed=orientation)
+    im = Image.fromarray(a)
+    exif = im.getexif()
+    exif[0x0112] = orientation
+    im.info["exif"] = exif.tobytes()
+    want = np.asarray(ImageOps.exif_transpose(im))
+    np.testing.assert_array_equal(_orient(a, orientation), want)
+
+
 def test_exif_orientation_is_respected(tmp_path):
     a = np.zeros((40, 80, 3), np.uint8)
     a[:10, :20] = 255  # bright block at the top-left of the stored pixels

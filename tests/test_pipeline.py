@@ -86,3 +86,21 @@ def test_reported_v_errors_are_honest_on_images():
         z.append((f.v_cm_s - v_true) / f.v_err_cm_s)
     rms = float(np.sqrt(np.mean(np.square(z))))
     assert 0.2 < rms < 2.0, z
+
+
+def test_16_bit_colour_file_is_measured_at_16_bits(tmp_path):
+    """A 16-bit linear colour PNG (scientific cameras): read with every bit, measured."""
+    from pilevision.imageio import read_image
+
+    r = render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=9.0, h_m_cm=12),
+               Camera(width=1280, height=720, fmt="png", bit_depth=16, colour=True,
+                      response="linear"), seed=5)
+    p = tmp_path / "pile16.png"
+    p.write_bytes(r.encoded)
+    img = read_image(p)
+    assert img.dtype == np.uint16 and img.ndim == 3
+    np.testing.assert_array_equal(img, r.image)
+    res = analyze_image(p, material="sand", response="linear")
+    assert res.ok, res.message
+    assert abs(res.fit.v_cm_s - 9.0) < max(4 * res.fit.v_err_cm_s, 0.01 * 9.0)
+    assert abs(res.fit.angle_deg - 39.0) < 0.3

@@ -150,6 +150,7 @@ def test_same_seed_same_bytes_different_seed_different_noise():
     (dict(colour=True), (180, 320, 3), np.uint8),
     (dict(colour=False), (180, 320), np.uint8),
     (dict(colour=False, fmt="png", bit_depth=16), (180, 320), np.uint16),
+    (dict(colour=True, fmt="png", bit_depth=16), (180, 320, 3), np.uint16),
 ])
 def test_formats(kw, shape, dtype):
     r = render(Scene(), Camera(width=320, height=180, **kw), seed=1)
