@@ -5,6 +5,12 @@
 For each render: the worst of the corners (px), the px/cm error (%), the profile's median
 and 95th-percentile |h error| (px, over the valid flank points), the h_m and x_p errors
 (mm), and the BCRE fit's v and angle errors against the truth.
+
+    python benchmarks/accuracy.py --blur
+
+adds the v error against the camera's blur on noise-free sugar renders, measured with the
+true calibration (so that only the edge tracer and the fit are left), mean and spread over
+seeds, with the median h error in bands of true height above the floor.
 """
 
 from __future__ import annotations
@@ -33,6 +39,30 @@ CASES = {
 }
 
 
+def blur_study(blurs=(0.3, 1.0, 2.0), seeds=range(4)) -> None:
+    from pilevision.calibrate import from_corners
+
+    print("\nv error against blur (noise-free 1080p sugar PNG, true calibration)")
+    bands = ((3, 10), (10, 50), (50, 200), (200, 1000))
+    print(f"{'blur px':>7s} {'v % mean':>8s} {'sd':>6s}   median h err (px) at true h "
+          + " ".join(f"{a}-{b}px" for a, b in bands))
+    for blur in blurs:
+        cam = Camera(fmt="png", photons=0, noise=0.0, response="linear", blur_px=blur)
+        dv, errs = [], []
+        for seed in seeds:
+            r = render(Scene(), cam, seed=seed)
+            t = r.truth
+            cal = from_corners(t.corners_px, image_size=t.image_size)
+            prof = extract_profile(r.image, cal, response=cam.response)
+            fit = fit_profile(prof, model="bcre", gamma_per_s=Scene().gamma_per_s)
+            dv.append((fit.v_cm_s / Scene().v_cm_s - 1) * 100)
+            x, h = prof.flank("away")
+            e, hp = (h - t.h_at(x)) * cal.px_per_cm_h, t.h_at(x) * cal.px_per_cm_h
+            errs.append([np.median(e[(hp >= a) & (hp < b)]) for a, b in bands])
+        print(f"{blur:7.1f} {np.mean(dv):+8.3f} {np.std(dv):6.3f}   "
+              + " ".join(f"{v:+.3f}" for v in np.mean(errs, axis=0)))
+
+
 def main() -> None:
     head = (f"{'render':28s} {'corner px':>9s} {'px/cm %':>8s} {'med px':>7s} {'p95 px':>7s} "
             f"{'h_m mm':>7s} {'x_p mm':>7s} {'v %':>6s} {'v z':>5s} {'angle deg':>9s}")
@@ -59,4 +89,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    import sys
+
     main()
+    if "--blur" in sys.argv[1:]:
+        blur_study()
