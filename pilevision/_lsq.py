@@ -222,59 +222,92 @@ def _fft_len(n: int) -> int:
     return 1 << int(2 * n - 1).bit_length()
 
 
-def _correlation_length(g: np.ndarray, maxlag: int) -> int:
-    """First lag (points) at which the autocorrelation of ``g`` falls below 0.1."""
-    g = g - g.mean()
-    c0 = float(g @ g)
+def _segments(seg: np.ndarray):
+    """(start, stop) of each run of equal values of a sorted ``seg``."""
+    cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
+    edges = np.r_[0, cut, seg.size]
+    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+
+
+def _residual_acf(psi: np.ndarray, runs, maxlag: int) -> np.ndarray:
+    """Autocorrelation of ``psi`` at lags 1..maxlag, pairs within one flank (``runs``) only,
+    normalised by the lag-0 sum."""
+    c0 = float(psi @ psi)
+    acc = np.zeros(maxlag)
     if not c0 > 0:
-        return 1
-    for lag in range(1, min(maxlag, 16)):  # the usual case: a few lags, direct products
-        if float(g[lag:] @ g[:-lag]) < 0.1 * c0:
-            return lag
-    if maxlag <= 16:
-        return maxlag
-    m = _fft_len(g.size)
-    acf = np.fft.irfft(np.abs(np.fft.rfft(g, n=m)) ** 2, n=m)[:maxlag]
-    if not acf[0] > 0:
-        return 1
-    below = np.flatnonzero(acf[1:] / acf[0] < 0.1)
-    return int(below[0]) + 1 if below.size else maxlag
+        return acc
+    for a, b in runs:
+        g = psi[a:b]
+        m = min(maxlag, g.size - 1)
+        if m < 1:
+            continue
+        if m <= 16:
+            acc[:m] += [float(g[lag:] @ g[:-lag]) for lag in range(1, m + 1)]
+        else:
+            f = np.fft.rfft(g, n=_fft_len(g.size))
+            acc[:m] += np.fft.irfft(f.real ** 2 + f.imag ** 2, n=_fft_len(g.size))[1:m + 1]
+    return acc / c0
 
 
-def _hac_meat(g: np.ndarray, seg: np.ndarray, bw: int) -> np.ndarray:
-    """Newey-West ``C_0 + sum_l w_l (C_l + C_l^T)``, ``C_l = sum_i g_{i+l} g_i^T``, with
-    Bartlett weights ``w_l = 1 - l/(bw+1)``; rows ordered along each flank, never paired
-    across flanks (zero rows between them). All lags at once by FFT."""
-    if seg[0] == seg[-1]:  # one flank (seg is sorted)
-        G = g
-    else:
-        pad = np.zeros((bw + 1, g.shape[1]))
-        parts = []
-        for k in np.unique(seg):
-            parts += [g[seg == k], pad]
-        G = np.vstack(parts[:-1])
-    if bw <= 8:  # a few lags: direct products are cheaper than the FFT
-        B = G.T @ G
-        for lag in range(1, bw + 1):
-            C = G[lag:].T @ G[:-lag]
-            B += (1.0 - lag / (bw + 1.0)) * (C + C.T)
+def _noise_correlation(rho_hat: np.ndarray, n: int, k: int):
+    """The noise's autocorrelation from the residuals' ``rho_hat`` (lags 1..).
+
+    A fit of k parameters removes k smooth components from its residuals; for noise of
+    integrated autocorrelation time ``tau = 1 + 2 sum rho`` this lowers their
+    autocorrelation at every lag by about ``delta = tau k / n`` (and their variance by the
+    factor ``1 - delta``): ``rho_hat ~ (rho - delta) / (1 - delta)``. Undone here, solved
+    together with ``tau``; the sum runs up to the first lag where the corrected
+    autocorrelation reaches zero. Returns ``(rho[1..L], delta)``.
+    """
+    delta = k / n
+    if rho_hat.size == 0:
+        return rho_hat, delta
+    csum = np.cumsum(rho_hat)
+    rho_L = 0
+    for _ in range(50):
+        thr = -delta / (1.0 - delta)
+        below = rho_hat <= thr
+        rho_L = int(np.argmax(below)) if below.any() else rho_hat.size
+        tau = 1.0 + 2.0 * ((1.0 - delta) * (float(csum[rho_L - 1]) if rho_L else 0.0)
+                           + delta * rho_L)
+        d_new = min(max(tau, 1.0) * k / n, 0.5)
+        if abs(d_new - delta) <= 1e-9:
+            delta = d_new
+            break
+        delta = d_new
+    return rho_hat[:rho_L] * (1.0 - delta) + delta, delta
+
+
+def _lagged_meat(J: np.ndarray, runs, rho: np.ndarray) -> np.ndarray:
+    """``sum_{l=1..L} rho_l sum_i (J_i J_{i+l}^T + J_{i+l} J_i^T)`` within each flank."""
+    L = rho.size
+    B = np.zeros((J.shape[1], J.shape[1]))
+    if L == 0:
         return B
-    m = _fft_len(G.shape[0])
-    F = np.fft.rfft(G, n=m, axis=0)
-    C = np.fft.irfft(F[:, :, None] * np.conj(F[:, None, :]), n=m, axis=0)[:bw + 1]
-    w = 1.0 - np.arange(1, bw + 1) / (bw + 1.0)
-    S = np.tensordot(w, C[1:], axes=1)
-    return C[0] + S + S.T
+    kern = np.r_[rho[::-1], 0.0, rho]
+    for a, b in runs:
+        Js = J[a:b]
+        if Js.shape[0] < 2:
+            continue
+        RJ = np.column_stack([np.convolve(Js[:, c], kern)[L:L + Js.shape[0]]
+                              for c in range(Js.shape[1])])
+        B += Js.T @ RJ
+    return 0.5 * (B + B.T)
 
 
 def _sandwich(prob, st, free):
     """Robust sandwich covariance of the free parameters (None if singular).
 
-    The middle term is a Newey-West (Bartlett-weighted) sum over neighbouring points along
-    each flank, so residuals that are correlated along the contour (blur, JPEG blocks,
-    grain texture: edges traced on neighbouring image columns are not independent) do not
-    make the errors too small. The bandwidth is twice the residuals' correlation length;
-    for independent noise it is 1-2 points and the estimate is the ordinary sandwich.
+    Residuals correlated along the contour (blur, JPEG blocks, grain texture: edges traced
+    on neighbouring image columns are not independent) carry less information than their
+    number says. The middle term is ``sum_i g_i g_i^T`` (``g_i = J_i psi_i``, per point,
+    robust to unequal noise) plus the lagged terms ``s^2 sum_l rho_l sum_i J_i J_{i+l}^T``
+    with the noise's autocorrelation ``rho`` estimated from the residuals and corrected for
+    what the fit removes from them (:func:`_noise_correlation`). Built from the Jacobian
+    rather than from products of residual scores, whose sum the fit sets to zero (which
+    makes a Newey-West estimate shrink as its bandwidth grows). For independent noise
+    ``rho`` is about zero and this is the ordinary sandwich with the ``n / (n - k)``
+    correction.
     """
     r, J = st["r"], st["J"][:, free]
     n, k = J.shape
@@ -286,13 +319,14 @@ def _sandwich(prob, st, free):
     psi = r1 * r
     act = st["active"]
     xa, sa = prob.x[act], prob.seg[act]
-    if prob.K == 1 and np.all(np.diff(xa) >= 0):  # already in order along the flank
-        seg, g, psi_o = sa, J * psi[:, None], psi
-    else:
+    if not (prob.K == 1 and np.all(np.diff(xa) >= 0)):   # order along each flank
         order = np.lexsort((xa, sa))
-        seg, g, psi_o = sa[order], (J * psi[:, None])[order], psi[order]
-    bw = 2 * _correlation_length(psi_o, max(2, min(200, n // 8)))
-    B = _hac_meat(g, seg, bw) * (n / (n - k))
+        sa, J, psi = sa[order], J[order], psi[order]
+    runs = _segments(sa)
+    rho, delta = _noise_correlation(_residual_acf(psi, runs, max(2, min(200, n // 8))), n, k)
+    g = J * psi[:, None]
+    s2 = float(psi @ psi) / n
+    B = (g.T @ g + s2 * _lagged_meat(J, runs, rho)) / (1.0 - delta)
     try:
         ev = np.abs(np.linalg.eigvalsh(A))  # A is symmetric: condition from eigenvalues
         if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pilevision.fit import FitFlag, FitResult, fit_flank, fit_profile
-from pilevision.models import MODEL_NAMES, h_of_x, s_of_h, slope_of_x
+from pilevision.models import MODEL_NAMES, h_of_s, h_of_x, s_of_h, slope_of_x
 
 
 def flank(rng, *, h_m, angle_deg, a, x_p=4.0, direction=1, sigma=0.01, n=2000,
@@ -270,18 +270,54 @@ def test_fit_profile_away_toward_both(away):
         fit_profile(prof, flank="left")
 
 
-@pytest.mark.parametrize("bw", [0, 3, 12, 40])
-def test_newey_west_meat_equals_the_direct_sum(bw):
-    from pilevision._lsq import _hac_meat
-    rng = np.random.default_rng(bw)
-    g = rng.normal(size=(300, 3))
+@pytest.mark.parametrize("L", [0, 3, 12, 40])
+def test_lagged_meat_and_residual_acf_equal_the_direct_sums(L):
+    from pilevision._lsq import _lagged_meat, _residual_acf, _segments
+    rng = np.random.default_rng(L)
+    J = rng.normal(size=(300, 3))
+    psi = rng.normal(size=300)
     seg = np.r_[np.zeros(120, int), np.ones(180, int)]
-    B = g.T @ g
-    for lag in range(1, bw + 1):
+    runs = _segments(seg)
+    assert runs == [(0, 120), (120, 300)]
+    rho = rng.uniform(0, 1, L)
+    B = np.zeros((3, 3))
+    acf = np.zeros(max(L, 1))
+    for lag in range(1, L + 1):
         same = seg[lag:] == seg[:-lag]          # never pair points of different flanks
-        G = g[lag:][same].T @ g[:-lag][same]
-        B += (1 - lag / (bw + 1)) * (G + G.T)
-    np.testing.assert_allclose(_hac_meat(g, seg, bw), B, atol=1e-10)
+        G = J[lag:][same].T @ J[:-lag][same]
+        B += rho[lag - 1] * (G + G.T)
+        acf[lag - 1] = (psi[lag:] * psi[:-lag])[same].sum() / (psi @ psi)
+    np.testing.assert_allclose(_lagged_meat(J, runs, rho), B, atol=1e-10)
+    if L:
+        np.testing.assert_allclose(_residual_acf(psi, runs, L), acf, atol=1e-12)
+
+
+def test_v_intervals_hold_with_noise_correlated_along_the_flank():
+    """Edge noise correlated over neighbouring columns (blur, grains, JPEG blocks): the
+    fit's residuals understate it, as the fit removes smooth components from them; the
+    covariance corrects for this. 100 cases each of noise smoothed over 3 points (its
+    autocorrelation falls to 0.1 at ~9 points; 15 effective points per cm) and over 10
+    (~30 points: only ~15 effective points in the whole tail). Measured on these seeds,
+    95 % coverage and rms of (v - truth)/v_err: 3 points 0.91 and 1.08 (the Newey-West
+    estimate this replaced: 0.86 and 1.33); 10 points 0.82 and 1.32 (0.65 and 2.05).
+    Binomial sd of a coverage at 100: 2.2 %."""
+    from scipy.ndimage import gaussian_filter1d
+    x = np.linspace(0.0, 20.0, 600)
+    h0 = h_of_s(x, h_m=15.0, t_r=1.0, a=0.5)
+    for smooth, min_cover, max_rms in ((3, 0.88, 1.2), (10, 0.75, 1.5)):
+        rng = np.random.default_rng(smooth)
+        z, cover = [], []
+        for _ in range(100):
+            w = gaussian_filter1d(rng.normal(size=800), smooth)[100:700]
+            r = fit_flank(x, h0 + 0.02 * w / w.std(), h_m_cm=15.0, gamma_per_s=23.0,
+                          edge_systematic_cm=0.0)
+            assert r.success, r.message
+            z.append((r.v_cm_s - 11.5) / r.v_err_cm_s)
+            lo, hi = r.params["v_cm_s"].ci95
+            cover.append(lo <= 11.5 <= hi)
+        rms = float(np.sqrt(np.mean(np.square(z))))
+        assert min_cover <= np.mean(cover) <= 0.99 and rms < max_rms, \
+            (smooth, np.mean(cover), rms)
 
 
 @pytest.mark.parametrize("direction", [1, -1])
