@@ -18,13 +18,13 @@ Method
 - The far tail: points where the *fitted curve* lies below ``H_CUT_SIGMA`` noise levels
   are left out (cutting on the model, not the noisy data, avoids truncation bias); the set
   is updated as the fit moves.
-- Covariance: the robust sandwich ``A^-1 B A^-1`` (``A = sum psi' J J^T``, ``B`` the
-  Newey-West sum of ``psi J`` products over neighbouring points along each flank, times
-  ``n/(n-p)``), which stays right when the noise is not uniform and when it is correlated
-  along the contour, as edges traced on neighbouring image columns are (on the bundled
-  growing-pile video the rms z-score of v against truth is 0.64 with it, 2.0 without).
-  ``bootstrap=N`` refits N pairs-bootstrap resamples and reports their spread instead;
-  it assumes independent points.
+- Covariance: the robust sandwich ``A^-1 B A^-1`` (``A = sum psi' J J^T``; ``B`` the sum
+  of ``psi^2 J J^T`` per point plus lagged ``J J^T`` products weighted by the noise's
+  autocorrelation along each flank, estimated from the residuals and corrected for what
+  the fit removes from them), which stays right when the noise is not uniform and when it
+  is correlated along the contour, as edges traced on neighbouring image columns are.
+  ``bootstrap=N`` refits N block-bootstrap resamples (blocks of neighbouring points, as
+  long as the residuals stay correlated) and reports their spread instead.
 - Tail or not: the wedge and the tail model are both fitted and compared by AIC on the
   same points; ``has_tail`` when ``delta_aic_tail > TAIL_DELTA_AIC``. A tail model asked
   for on a straight flank gives ``success=False`` (flag ``no_tail``), with the fitted values
@@ -70,6 +70,7 @@ class FitFlag(enum.IntFlag):
     DROPPED_POINTS = 256
     BOOTSTRAP = 512
     BOOTSTRAP_FAILURES = 1024
+    TOWARD_FLANK_DROPPED = 2048
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,8 @@ class FitResult:
 def _ic(prob, st, k):
     """AIC and BIC from the robust cost (equal to RSS/2 for inliers)."""
     n = st["active"].size
+    if n <= k:          # nothing left to compare: no evidence either way
+        return _NAN, _NAN
     rss = max(2.0 * st["cost"], 1e-300)
     base = n * math.log(rss / n)
     return base + 2 * k, base + k * math.log(n)
@@ -207,7 +210,9 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
         prob.fixed, prob.clip = fixed, not tail
     lo = np.full(K + 2, -np.inf)
     hi = np.full(K + 2, np.inf)
-    lo[K], hi[K] = math.tan(math.radians(1.0)), math.tan(math.radians(85.0))
+    # a free angle is kept within 1-85 deg; a fixed one is what the caller gave
+    lo[K], hi[K] = ((t_fixed, t_fixed) if t_fixed is not None else
+                    (math.tan(math.radians(1.0)), math.tan(math.radians(85.0))))
     a_min = _A_MIN_REL * h_m
     lo[K + 1], hi[K + 1] = (a_min, 20.0 * h_m) if tail else (0.0, 0.0)
     if p0 is None:
@@ -254,7 +259,9 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
         cov = _sandwich(prob, st, fcov) if np.any(fcov) else np.zeros((0, 0))
     C = np.zeros((K + 2, K + 2))
     C[np.ix_(free, free)] = np.nan
-    if cov is not None:
+    if cov is not None and not np.any(at_bound):
+        # (with a parameter pinned at a bound the others' errors would be conditional on
+        # it: they stay unknown)
         C[np.ix_(fcov, fcov)] = cov
     aic, bic = _ic(prob, st, int(free.sum()))
     return {"p": p, "C": C, "cov_ok": cov is not None, "state": st, "prob": prob,
@@ -365,10 +372,12 @@ def fit_flank(x_cm, h_cm, *, h_m_cm, direction=+1, model="bcre", gamma_per_s=Non
         Noise of a point normal to the surface (cm). None or NaN: estimated from the data.
     loss : {"soft_l1", "huber", "cauchy", "linear"}
     bootstrap : int
-        Number of pairs-bootstrap refits; > 0 replaces the covariance errors by the
-        bootstrap spread and percentile intervals (``stderr_covariance`` keeps the others).
+        Number of bootstrap refits (moving blocks of neighbouring points along the flank,
+        as long as the residuals stay correlated); > 0 replaces the covariance errors by
+        the bootstrap spread and percentile intervals, the edge systematic added in
+        quadrature (``stderr_covariance`` keeps the others).
     seed : int, optional
-        Seed of the bootstrap.
+        Seed of the bootstrap (None: 0, so that the same call gives the same errors).
     residual : {"orthogonal", "vertical"}
         Slope-weighted (normal distance) or plain vertical residuals.
     compare_tail : bool
@@ -438,6 +447,22 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
         xf, hf = profile.flank(w)
         flanks.append((np.asarray(xf, dtype=float).ravel(), np.asarray(hf, dtype=float).ravel(),
                        away if w == "away" else -away))
+    if flank == "both":
+        xt, ht, _ = flanks[1]
+        short = int(np.count_nonzero(np.isfinite(xt) & np.isfinite(ht))) < MIN_POINTS
+        res = None if short else _fit(flanks, flank=flank, **kw)
+        if res is None or (not res.success and "bad_input" in res.flags):
+            # a pile against a wall: too little of the toward flank to fit; the away
+            # flank alone, said so
+            alone = _fit(flanks[:1], flank="away", **kw)
+            if res is None or alone.success:
+                why = (f"fewer than {MIN_POINTS} points" if short
+                       else "no starting values on it")
+                msg = f"toward flank dropped ({why}): the away flank alone; {alone.message}"
+                return _replace(alone, flags=tuple(sorted(set(alone.flags)
+                                                          | {"toward_flank_dropped"})),
+                                message=msg)
+        return res
     return _fit(flanks, flank=flank, **kw)
 
 
@@ -559,7 +584,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         flags.add("at_bound")
         names = ["t_r" if i == K else "a" if i == K + 1 else "x_p" for i in
                  np.flatnonzero(fit["at_bound"])]
-        msgs.append(f"{', '.join(names)} at a bound: stderr NaN")
+        msgs.append(f"{', '.join(names)} at a bound: the errors are NaN")
     der = _derived(mdl, p, K, h_m, gamma, u)
     err = _errs(der, C)
     if mdl.needs_gamma and not np.isfinite(gamma):
@@ -638,6 +663,8 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
     wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma, False,
                           loss, orth, p0=start, fixed=idx, quick=True)
     delta = wedge_fit["aic"] - tail_fit["aic"]
+    if not math.isfinite(delta):     # one of the two kept no points: no verdict
+        return result
     has_tail = bool(delta > TAIL_DELTA_AIC)
     changes = {"delta_aic_tail": float(delta), "has_tail": has_tail}
     if mdl.has_tail and not has_tail:
@@ -752,17 +779,54 @@ def _replace(result, **changes):
     return replace(result, **changes)
 
 
+def _block_length(main) -> int:
+    """Moving-block length for the bootstrap: twice the number of lags over which the
+    main fit's residuals stay correlated (1 for independent noise)."""
+    from ._lsq import _loss, _noise_correlation, _residual_acf, _segments
+
+    prob, st, free = main["prob"], main["state"], main["free"]
+    act = st["active"]
+    n, k = act.size, int(free.sum())
+    if n <= k + 2:
+        return 1
+    _, r1, _ = _loss(prob.loss, (st["r"] / prob.f) ** 2)
+    psi = r1 * st["r"]
+    order = np.lexsort((prob.x[act], prob.seg[act]))
+    runs = _segments(prob.seg[act][order])
+    rho, _ = _noise_correlation(_residual_acf(psi[order], runs, max(2, min(200, n // 8))),
+                                n, k)
+    return max(1, 2 * int(rho.size))
+
+
+def _block_resample(rng, seg: np.ndarray, x: np.ndarray, b: int) -> np.ndarray:
+    """Indices of a moving-block resample along each flank (blocks of ``b`` neighbours)."""
+    out = []
+    for k in np.unique(seg):
+        idx = np.flatnonzero(seg == k)
+        idx = idx[np.argsort(x[idx], kind="stable")]
+        n = idx.size
+        bb = min(b, n)
+        starts = rng.integers(0, n - bb + 1, -(-n // bb))
+        out.append(idx[(starts[:, None] + np.arange(bb)[None, :]).ravel()[:n]])
+    return np.concatenate(out)
+
+
 def _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed, n_boot, seed,
                loss, orth):
-    """Pairs bootstrap: refit resamples from the best fit, report spread and percentiles."""
-    rng = np.random.default_rng(seed)
+    """Moving-block bootstrap along each flank: refit resamples from the best fit, report
+    their spread and percentiles, with the edge tracer's systematic (if any) added in
+    quadrature (resampling cannot see a shift common to all points). Blocks of neighbouring
+    points keep the residuals' correlation along the contour (:func:`_block_length`)."""
+    rng = np.random.default_rng(0 if seed is None else seed)
     K = len(dirs)
     prob = main["prob"]
     free, lo, hi = main["free"], main["lo"], main["hi"]
-    keys = list(_derived(mdl, main["p"], K, h_m, gamma, u))
+    der0 = _derived(mdl, main["p"], K, h_m, gamma, u)
+    keys = list(der0)
+    b = _block_length(main)
     samples, fails = [], 0
     for _ in range(n_boot):
-        i = rng.integers(0, x.size, x.size)
+        i = _block_resample(rng, seg, x, b) if b > 1 else rng.integers(0, x.size, x.size)
         bp = _Problem(x[i], h[i], seg[i], dirs, h_m, mdl.has_tail, prob.sigma, loss, orth,
                       F_SCALE_SIGMA)
         p, _, info = _lm(bp, main["p"], free, lo, hi)
@@ -777,9 +841,20 @@ def _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed, n_boo
     if len(samples) < 2:
         return _replace(result, flags=tuple(sorted(flags)))
     S = np.array(samples)
-    sd = dict(zip(keys, np.std(S, axis=0, ddof=1)))
-    lo95 = dict(zip(keys, np.percentile(S, 2.5, axis=0)))
-    hi95 = dict(zip(keys, np.percentile(S, 97.5, axis=0)))
+    C_sys = main["C"] - main["C_stat"] if "C_stat" in main else None
+    sd, lo95, hi95 = {}, {}, {}
+    for j, key in enumerate(keys):
+        val, grad = der0[key]
+        var_sys = 0.0
+        if C_sys is not None:
+            g = np.where(free, grad, 0.0)
+            var_sys = float(g @ np.nan_to_num(C_sys) @ g)
+        col = S[:, j]
+        sd[key] = math.sqrt(float(np.var(col, ddof=1)) + var_sys)
+        lo_b, hi_b = np.percentile(col, [2.5, 97.5])
+        w_sys = _Z95 * math.sqrt(var_sys)
+        lo95[key] = val - math.hypot(val - lo_b, w_sys)
+        hi95[key] = val + math.hypot(hi_b - val, w_sys)
     name_map = {"x_p_cm": "x_p_0", "x_p_toward_cm": "x_p_1"}
     params = {}
     for name, prm in result.params.items():

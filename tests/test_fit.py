@@ -158,6 +158,59 @@ def test_covariance_agrees_with_bootstrap():
     assert again.v_err_cm_s == r.v_err_cm_s
 
 
+def test_bootstrap_keeps_the_edge_systematic_and_is_reproducible():
+    """Resampling cannot see a shift common to all heights: the edge systematic is added
+    to the bootstrap spread, as to the covariance; no seed given: the same errors."""
+    rng = np.random.default_rng(8)
+    x, h = flank(rng, h_m=15.0, angle_deg=45.0, a=0.5, sigma=0.01, n=800)
+    kw = dict(h_m_cm=15.0, gamma_per_s=23.0, noise_cm=0.01, bootstrap=60)
+    plain = fit_flank(x, h, **kw)
+    sys_ = fit_flank(x, h, edge_systematic_cm=0.01, **kw)
+    # v's systematic alone, from the covariance with and without it
+    cov_sys = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, noise_cm=0.01,
+                        edge_systematic_cm=0.01)
+    cov_0 = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, noise_cm=0.01)
+    v_sys = math.sqrt(cov_sys.v_err_cm_s ** 2 - cov_0.v_err_cm_s ** 2)
+    assert v_sys > 2 * plain.v_err_cm_s           # the systematic dominates here
+    assert sys_.v_err_cm_s == pytest.approx(math.hypot(plain.v_err_cm_s, v_sys), rel=1e-6)
+    lo, hi = sys_.params["v_cm_s"].ci95
+    assert hi - lo > 2 * 1.9 * v_sys
+    assert fit_flank(x, h, **kw).v_err_cm_s == plain.v_err_cm_s
+
+
+def test_bootstrap_blocks_follow_the_residuals_correlation():
+    from scipy.ndimage import gaussian_filter1d
+
+    import pilevision.fit as F
+
+    rng = np.random.default_rng(9)
+    x = np.linspace(0.0, 20.0, 600)
+    h0 = h_of_s(x, h_m=15.0, t_r=1.0, a=0.5)
+    lengths = {}
+    for smooth in (0, 3):
+        w = rng.normal(size=800)
+        w = gaussian_filter1d(w, smooth) if smooth else w
+        h = h0 + 0.02 * w[100:700] / w[100:700].std()
+        seen = []
+
+        def spy(main, seen=seen, orig=F._block_length):
+            seen.append(orig(main))
+            return seen[-1]
+
+        orig = F._block_length
+        F._block_length = spy
+        try:
+            fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, bootstrap=5)
+        finally:
+            F._block_length = orig
+        lengths[smooth] = seen[0]
+    assert lengths[0] <= 10 and lengths[3] >= 12, lengths    # white noise: about pairs
+    idx = F._block_resample(np.random.default_rng(0), np.r_[np.zeros(50, int), np.ones(30, int)],
+                            np.arange(80.0), 8)
+    assert idx.size == 80 and np.all(idx[:50] < 50) and np.all(idx[50:] >= 50)
+    assert np.all(np.diff(idx[:8]) == 1)              # a block is a run of neighbours
+
+
 def test_unknown_gamma_gives_nan_v_with_reason():
     rng = np.random.default_rng(2)
     x, h = flank(rng, sigma=0.01, n=1000, **SUGAR)
@@ -268,6 +321,61 @@ def test_fit_profile_away_toward_both(away):
     assert rb.h_fit([9.75])[0] <= 15.0 + 0.3
     with pytest.raises(ValueError, match="flank"):
         fit_profile(prof, flank="left")
+
+
+@pytest.mark.parametrize("n_toward", [0, 2, 5, 12])
+def test_both_flanks_with_a_pile_against_the_wall_fits_the_away_flank(n_toward):
+    """A toward flank of a few points (the pile against a wall) cannot be fitted: the away
+    flank alone is, with a flag and a message saying so, not a failed frame."""
+    rng = np.random.default_rng(4)
+    xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=1200, **SUGAR)
+    xt = 10.0 - np.linspace(0.0, 0.3 * n_toward / 40, n_toward)
+    ht = h_of_x(xt, x_p=10.0, h_m=15.0, t_r=1.0, a=0.5, direction=-1) \
+        + 0.01 * rng.normal(size=n_toward)
+    sides = {"away": (xa, ha), "toward": (xt, ht)}
+    prof = SimpleNamespace(h_m_cm=15.0, x_peak_cm=10.0, away=1, noise_cm=0.01,
+                           flank=lambda which: sides[which])
+    alone = fit_profile(prof, gamma_per_s=23.0)
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    if n_toward == 12 and "toward_flank_dropped" not in rb.flags:
+        assert rb.success and "x_p_toward_cm" in rb.params     # enough to fit jointly
+        return
+    assert rb.success, rb.message
+    assert "toward_flank_dropped" in rb.flags and "toward flank dropped" in rb.message
+    assert FitFlag.TOWARD_FLANK_DROPPED in rb.flag_bits
+    assert "x_p_toward_cm" not in rb.params
+    assert rb.v_cm_s == pytest.approx(alone.v_cm_s, rel=1e-12)
+    assert abs(rb.v_cm_s - 11.5) < 5 * rb.v_err_cm_s
+
+
+@pytest.mark.parametrize("angle", [86.0, 89.0])
+def test_a_fixed_angle_is_kept_as_given(angle):
+    """A fixed angle outside the free fit's 1-85 deg range is used as given."""
+    rng = np.random.default_rng(5)
+    t_r = math.tan(math.radians(angle))
+    x, h = flank(rng, h_m=15.0, angle_deg=angle, a=0.5, sigma=0.01, n=800)
+    r = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, angle_deg=angle, noise_cm=0.01)
+    assert r.angle_deg == pytest.approx(angle, abs=1e-9) and r.t_r == pytest.approx(t_r)
+    assert r.success, r.message
+    assert abs(r.v_cm_s - 11.5) < 5 * r.v_err_cm_s
+
+
+def test_a_fixed_angle_far_too_low_is_a_failed_fit_not_an_exception():
+    rng = np.random.default_rng(6)
+    x, h = flank(rng, h_m=15.0, angle_deg=45.0, a=0.5, sigma=0.02, n=600)
+    for angle in (10.0, 2.0):
+        r = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, angle_deg=angle)
+        assert not r.success and "few_points" in r.flags, r.message
+
+
+def test_an_angle_pinned_at_its_bound_has_no_error_bars():
+    """A free angle stuck at 85 deg: the other errors would be conditional on it."""
+    rng = np.random.default_rng(7)
+    x, h = flank(rng, h_m=15.0, angle_deg=87.0, a=0.5, sigma=0.02, n=600)
+    r = fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, compare_tail=False)
+    assert "at_bound" in r.flags and r.angle_deg == pytest.approx(85.0)
+    assert math.isnan(r.angle_err_deg) and math.isnan(r.v_err_cm_s)
+    assert math.isnan(r.a_err_cm) and "errors are NaN" in r.message
 
 
 @pytest.mark.parametrize("L", [0, 3, 12, 40])
