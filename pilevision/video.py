@@ -123,8 +123,8 @@ class Source:
 
 def natural_key(text: str) -> tuple:
     """Sort key that orders embedded numbers by value (``frame2`` before ``frame10``)."""
-    parts = re.split(r"(\d+)", str(text))
-    folded = tuple((0, int(p), "") if p.isdigit() else (1, 0, p.lower()) for p in parts)
+    parts = re.split(r"([0-9]+)", str(text))
+    folded = tuple((0, int(p), "") if p.isdecimal() else (1, 0, p.lower()) for p in parts)
     return folded, str(text)          # case-insensitive first, the exact text breaks ties
 
 
@@ -170,7 +170,10 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
     A video file is one source; a folder is one image sequence (its files in natural order,
     sidecar files such as ``.json`` skipped); a glob pattern gives one image sequence of the
     image files it matches (plus one source per video it matches); image files given one by
-    one (a shell-expanded glob) are grouped per folder into one sequence.
+    one (a shell-expanded glob) are grouped per folder into one sequence. Sidecar and
+    hidden files are skipped wherever they come from. Names are normalised (``imgs/`` is
+    ``imgs``); an input given twice, or image files that a folder given too already holds,
+    count once (with a warning).
 
     Raises
     ------
@@ -188,10 +191,10 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
     loose: dict[str, list[str]] = {}          # parent folder -> image files given one by one
 
     def add_files(name: str, files: list[str]) -> None:
-        images = [f for f in files if not _is_video(f)]
+        images = [f for f in files if not _is_video(f) and _is_frame_name(f)]
         for f in files:
             if _is_video(f):
-                sources.append(Source(f, "video", (f,)))
+                sources.append(Source(os.path.normpath(f), "video", (f,)))
         if images:
             sources.append(Source(name, "images", tuple(sorted(images, key=natural_key))))
 
@@ -200,12 +203,14 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
             files = _folder_frames(item)
             if not files:
                 raise ImageReadError(f"{item}: folder has no frames")
-            sources.append(Source(item, "images", tuple(files)))
+            sources.append(Source(os.path.normpath(item), "images", tuple(files)))
         elif os.path.isfile(item):
             if _is_video(item):
-                sources.append(Source(item, "video", (item,)))
+                sources.append(Source(os.path.normpath(item), "video", (item,)))
+            elif not _is_frame_name(item):
+                log.warning("%s: skipped (a sidecar or hidden file, not a frame)", item)
             else:
-                parent = os.path.dirname(item) or "."
+                parent = os.path.normpath(os.path.dirname(item) or ".")
                 if parent not in loose:
                     loose[parent] = []
                     sources.append(Source(parent, "images", ()))   # placeholder, keeps order
@@ -214,15 +219,44 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
             matches = [m for m in glob.glob(item) if os.path.isfile(m)]
             if not matches:
                 raise ImageReadError(f"{item}: pattern matches no files")
-            add_files(item, sorted(matches, key=natural_key))
+            add_files(os.path.normpath(item), sorted(matches, key=natural_key))
         else:
             raise ImageReadError(f"{item}: no such file or folder")
-    out = []
+    out: list[Source] = []
     for s in sources:
         if s.kind == "images" and not s.paths:
             s = Source(s.name, "images", tuple(sorted(loose[s.name], key=natural_key)))
         out.append(s)
-    return out
+    return _merge_same_names(out)
+
+
+def _is_frame_name(path: str) -> bool:
+    name = os.path.basename(path)
+    return not name.startswith(".") and Path(name).suffix.lower() not in SIDECAR_EXTENSIONS
+
+
+def _merge_same_names(sources: list[Source]) -> list[Source]:
+    """One source per name: a video given twice counts once; image sequences of one name (a
+    folder and files inside it) become one, each file once, in natural order."""
+    by_name: dict[str, Source] = {}
+    for s in sources:
+        old = by_name.get(s.name)
+        if old is None:
+            by_name[s.name] = s
+            continue
+        if old.kind != s.kind:
+            raise ImageReadError(f"{s.name}: given as a video and as images")
+        if s.kind == "video":
+            log.warning("%s: given twice, read once", s.name)
+            continue
+        seen = {os.path.normpath(p) for p in old.paths}
+        extra = [p for p in s.paths if os.path.normpath(p) not in seen]
+        log.warning("%s: given more than once: its frames are read once%s", s.name,
+                    f" ({len(extra)} more files)" if extra else "")
+        if extra:
+            by_name[s.name] = Source(s.name, "images",
+                                     tuple(sorted(old.paths + tuple(extra), key=natural_key)))
+    return list(by_name.values())
 
 
 def _selected(index: int, start: int | None, stop: int | None, step: int) -> bool:

@@ -58,6 +58,8 @@ def test_natural_key_orders_numbers_by_value():
     names = ["frame10.png", "frame2.png", "frame1.png", "Frame3.png"]
     assert sorted(names, key=natural_key) == ["frame1.png", "frame2.png", "Frame3.png",
                                               "frame10.png"]
+    # digits that are not decimal (superscripts) are text, not numbers
+    assert sorted(["a1\u00b22.png", "a1.png"], key=natural_key) == ["a1.png", "a1\u00b22.png"]
 
 
 def test_ffv1_video_equals_arrays_and_image_folder(tmp_path):
@@ -196,6 +198,32 @@ def test_globs_several_inputs_and_loose_files(tmp_path):
         expand_inputs([str(tmp_path / "*.tif")])
     with pytest.raises(ValueError, match="inputs"):
         expand_inputs([])
+
+
+def test_sidecars_names_and_inputs_given_twice(tmp_path, monkeypatch):
+    frames = make_frames(4)
+    paths = write_folder(tmp_path / "imgs", frames)
+    for p in paths:                                  # synth writes truth beside each image
+        open(p[:-4] + ".json", "w").write("{}")
+    (tmp_path / "imgs" / ".thumb.png").write_bytes(b"x")
+    write_video(tmp_path / "v.mkv", frames)
+    monkeypatch.chdir(tmp_path)
+    # a glob and a shell-expanded list skip sidecars and hidden files, as a folder does
+    for inp in (["imgs/*"], sorted(str(p) for p in (tmp_path / "imgs").iterdir())):
+        srcs = expand_inputs(inp)
+        assert len(srcs) == 1 and list(srcs[0].paths) == [p.replace(str(tmp_path) + "/", "")
+                                                          if not inp[0].startswith("/") else p
+                                                          for p in paths], inp
+    # one spelling per input: 'imgs/' and './imgs' are 'imgs'
+    assert [s.name for s in expand_inputs(["imgs/"])] == ["imgs"]
+    assert [s.name for s in expand_inputs(["./imgs"])] == ["imgs"]
+    # given twice, or a folder and a file inside it: read once, the frames in order
+    srcs = expand_inputs(["imgs", "imgs/frame3.png", "v.mkv", "./v.mkv", "imgs/"])
+    assert [(s.name, s.kind, len(s.paths)) for s in srcs] == [("imgs", "images", 4),
+                                                              ("v.mkv", "video", 1)]
+    items = list(iter_frames(["imgs/frame3.png", "imgs"]))
+    assert [it.frame for it in items] == [0, 1, 2, 3]
+    np.testing.assert_array_equal(items[3].load(), frames[3])
 
 
 def test_unopenable_video_is_one_error_item(tmp_path):
