@@ -358,6 +358,24 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
 
         if seek_pts is not None:
             container.seek(seek_pts, stream=stream, backward=True, any_frame=False)
+        # A damaged packet's frame (and the frames that depend on it, which the decoder
+        # then drops) must still get a row: packet errors are held, by the packet's index,
+        # until the output shows which frames are missing. A gap in the output with no
+        # error since the last good frame is a variable frame rate, not damage: no rows.
+        errors: dict[int, str] = {}
+        damaged = False
+        covered = lo                    # every index below this has been accounted for
+
+        def missing(upto: int) -> Iterator[FrameItem]:
+            nearby = next(iter(errors.values()), None)
+            for j in range(covered, upto if end is None else min(upto, end)):
+                exc = errors.pop(j, None)
+                if _selected(j, start, end, step):
+                    why = exc if exc is not None else (
+                        f"not decoded (damaged data nearby: {nearby})" if nearby
+                        else "not decoded")
+                    yield item(j, None, error=f"{path}: frame {j}: {why}")
+
         first = True
         done = False
         packets = container.demux(stream)
@@ -368,14 +386,16 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 break
             except av.error.FFmpegError as exc:     # broken container: stop this source
                 yield item(counter, None, error=f"{path}: frame {counter}: demux: {exc}")
+                covered = max(covered, counter + 1)
                 break
             try:
                 frames = packet.decode()
             except av.error.FFmpegError as exc:
                 index = index_of(packet.pts)
                 counter = index + 1
-                if index >= lo and _selected(index, start, end, step):
-                    yield item(index, packet.pts, error=f"{path}: frame {index}: {exc}")
+                if index >= covered:
+                    errors[index] = str(exc)
+                    damaged = True
                 continue
             for frame in frames:
                 index = index_of(frame.pts)
@@ -386,8 +406,17 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if end is not None and index >= end:
                     done = True
                     break
-                if index >= lo and _selected(index, start, end, step):
+                if index < covered:
+                    continue
+                if index > covered and damaged:
+                    yield from missing(index)
+                errors.pop(index, None)
+                damaged = bool(errors)
+                covered = index + 1
+                if _selected(index, start, end, step):
                     yield item(index, frame.pts, image=_luma(frame))
+        if errors:          # damaged frames at the end that never came out
+            yield from missing(max(errors) + 1)
     finally:
         container.close()
 

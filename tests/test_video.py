@@ -4,6 +4,7 @@ read as images; folders, globs, frame selection, times, corrupt and non-image fr
 from __future__ import annotations
 
 import os
+from fractions import Fraction
 
 import av
 import cv2
@@ -271,3 +272,39 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
                                            min_frames=4)
            for it in iter_segment(seg, start=3, stop=31, step=4)]
     assert sel == list(range(3, 31, 4))
+
+
+def test_a_frame_the_decoder_drops_still_gets_a_row(tmp_path):
+    """MPEG-4 part 2: a zeroed packet makes the decoder drop that frame silently (its
+    error comes on another packet). Every frame gets a row, the lost one failed."""
+    frames = make_frames(12)
+    p = tmp_path / "m4.mp4"
+    write_video(p, frames, codec="mpeg4", pix_fmt="yuv420p", corrupt={5})
+    items = list(iter_frames(p))
+    assert [it.frame for it in items] == list(range(12))
+    bad = [it.frame for it in items if it.error is not None]
+    assert bad == [5] and "frame 5" in items[5].error
+    assert all(it.image is not None for it in items if it.error is None)
+    # with --step, only the selected frames, the lost one among them
+    assert [(it.frame, it.error is None) for it in iter_frames(p, step=5)] == \
+        [(0, True), (5, False), (10, True)]
+
+
+def test_a_timestamp_gap_without_damage_is_not_a_failed_frame(tmp_path):
+    """Variable frame rate: a frame slot with no picture and no decode error is no row."""
+    frames = make_frames(8)
+    p = tmp_path / "vfr.mkv"
+    with av.open(str(p), "w") as c:
+        s = c.add_stream("ffv1", rate=RATE)
+        s.width, s.height, s.pix_fmt = W, H, "gray"
+        s.time_base = Fraction(1, RATE)
+        for i, f in enumerate(frames):
+            vf = av.VideoFrame.from_ndarray(f, format="gray")
+            vf.pts, vf.time_base = (i if i < 4 else i + 2), Fraction(1, RATE)  # skip 4, 5
+            for pk in s.encode(vf):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+    items = list(iter_frames(p))
+    assert [it.frame for it in items] == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert all(it.error is None for it in items)
