@@ -460,10 +460,35 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
             log.debug("%s: cannot split (%s)", src.name, exc)
             return []
 
+    def counted(items, count: list):
+        for item in items:
+            count[0] += 1
+            yield item
+
+    def no_frames(src: Source) -> None:
+        """A source that gave no frame at all: one failed row says why."""
+        first = start or 0
+        if (src.name, first) in done:
+            stats["skipped"] += 1
+            return
+        n_all = _expected_frames(src, None, None, 1)
+        if stop is not None and stop <= first:
+            why = f"no frame selected: --stop {stop} is not after --start {first}"
+        elif n_all and first >= n_all:
+            why = f"no frame selected: --start {first} is past its last frame ({n_all} frames)"
+        elif first > 0:
+            why = (f"no frame at or after --start {first} (the file is shorter, or its "
+                   "frames cannot be decoded)")
+        else:
+            why = "no frame could be decoded (the file holds none, or is cut short)"
+        failed(FrameItem(src.name, first, math.nan), f"decode: {src.name}: {why}")
+
     def tasks() -> Iterator[dict]:
         for src in sources:
             state = {"cal": calibration, "since": 0}
-            items = iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy)
+            count = [0]
+            items = counted(iter_source(src, start=start, stop=stop, step=step, fps=fps,
+                                        lazy=lazy), count)
             segs = video_segments(src) if split and src.kind == "video" else []
             if len(segs) < 2:   # one keyframe (or images): decode here, ship the frames
                 yield from frame_tasks(src, items, state, False)
@@ -475,7 +500,9 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                 items.close()
                 if begin is not None:
                     yield from segment_tasks(src, state, segs, begin)
-            if need_cal and state["cal"] is None:
+            if not segs and count[0] == 0:
+                no_frames(src)
+            elif need_cal and state["cal"] is None:
                 log.warning("%s: the cell was not found on any frame", src.name)
 
     try:

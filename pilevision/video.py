@@ -549,7 +549,13 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
     if backend in ("auto", "pyav"):
         try:
             import av
-            av.open(path).close()       # probe: fall back only if PyAV cannot open it
+            with av.open(path) as probe:    # fall back only if PyAV cannot open it
+                has_video = bool(probe.streams.video)
+            if not has_video:
+                yield FrameItem(src.name, 0, 0.0,
+                                error=f"{path}: no video stream in the file (audio or data "
+                                      "only)")
+                return
         except ImportError:
             if backend == "pyav":
                 raise

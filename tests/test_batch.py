@@ -472,3 +472,36 @@ def test_image_file_tasks_go_to_the_pool_in_chunks():
     assert [len(t["chunk"]) if "chunk" in t else t for t in out] == [4, 1, seg, arr, 2]
     got = [t["frame"] for c in out if "chunk" in c for t in c["chunk"]]
     assert got == list(range(7))
+
+
+def test_a_source_with_no_frames_or_no_video_is_a_failed_row(media, tmp_path):
+    """An audio-only file, a video cut after its header, a --start past the end: one failed
+    row naming the file and why, and the other inputs go on."""
+    import av
+
+    d, frames = media
+    audio = tmp_path / "audio.mkv"
+    with av.open(str(audio), "w") as c:
+        s = c.add_stream("pcm_s16le", rate=8000)
+        f = av.AudioFrame.from_ndarray(np.zeros((1, 800), np.int16), format="s16",
+                                       layout="mono")
+        f.rate = 8000
+        for p in list(s.encode(f)) + list(s.encode()):
+            c.mux(p)
+    data = (d / "ok.mkv").read_bytes()
+    with av.open(str(d / "ok.mkv")) as c:
+        first_packet = next(c.demux(c.streams.video[0])).pos
+    header_only = tmp_path / "hdr.mkv"
+    header_only.write_bytes(data[:first_packet])
+    s = run([audio, header_only, d / "imgs"], tmp_path / "o")
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    bad = df[df.source.isin([str(audio), str(header_only)])]
+    assert len(bad) == 2 and (bad.status == "failed").all()
+    assert "no video stream" in bad.error.iloc[0] and str(audio) in bad.error.iloc[0]
+    assert "no frame could be decoded" in bad.error.iloc[1]
+    assert (df[df.source == str(d / "imgs")].status == "ok").sum() == N - 1   # frame7 bad
+    assert s.counts["failed"] == 3
+    # --start past the end: said so
+    run(d / "imgs", tmp_path / "o2", start=50)
+    df = read_frames_table(tmp_path / "o2" / "frames.csv")
+    assert len(df) == 1 and df.frame.iloc[0] == 50 and "past its last frame" in df.error.iloc[0]
