@@ -83,7 +83,7 @@ class CsvAppender:
         return self.write_text(buf.getvalue())
 
     def write_text(self, text: str) -> tuple[int, int]:
-        data = text.encode("utf-8")
+        data = text.encode("utf-8", "backslashreplace")   # (a path that is not UTF-8)
         start = self.pos
         self._fh.write(data)
         self._fh.flush()
@@ -189,7 +189,7 @@ def _scan_blocks(fh) -> tuple[dict, int]:
 
 def write_csv_atomic(path: Path, columns, rows) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+    with open(tmp, "w", newline="", encoding="utf-8", errors="backslashreplace") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(columns)
         w.writerows(rows)

@@ -97,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into head & co.
         sys.stderr.close()
         return 0
+    except OSError as exc:  # a folder that cannot be made, a disk full: the path says which
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("pilevision: interrupted", file=sys.stderr)
         return 130

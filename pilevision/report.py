@@ -57,7 +57,7 @@ FIGURE_NAMES = {
 # atomic_write_bytes / atomic_write_text come from pilevision._atomic (re-exported here)
 
 def _csv_bytes(df: pd.DataFrame) -> bytes:
-    return df.to_csv(index=False, lineterminator="\n").encode("utf-8")
+    return df.to_csv(index=False, lineterminator="\n").encode("utf-8", "backslashreplace")
 
 
 # --------------------------------------------------------------------------- reading

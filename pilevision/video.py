@@ -19,6 +19,7 @@ and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import logging
 import os
@@ -226,8 +227,19 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
     for s in sources:
         if s.kind == "images" and not s.paths:
             s = Source(s.name, "images", tuple(sorted(loose[s.name], key=natural_key)))
-        out.append(s)
+        out.append(Source(_label(s.name), s.kind, s.paths))
     return _merge_same_names(out)
+
+
+def _label(name: str) -> str:
+    """A source's name as it goes into the tables: a file name that is not valid UTF-8
+    (bytes from an old disk) gets U+FFFD where it cannot be shown, so that it can be
+    written; the file is still opened by its own name."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
 
 
 def _is_frame_name(path: str) -> bool:
@@ -565,12 +577,19 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
                 return
             log.info("%s: PyAV cannot open it (%s); trying OpenCV", path, exc)
         else:
-            yield from _iter_video_pyav(path, start, stop, step, fps)
+            yield from _named(_iter_video_pyav(path, start, stop, step, fps), src.name)
             return
     try:
-        yield from _iter_video_opencv(path, start, stop, step, fps)
+        yield from _named(_iter_video_opencv(path, start, stop, step, fps), src.name)
     except ImageReadError as exc:
         yield FrameItem(src.name, 0, 0.0, error=str(exc))
+
+
+def _named(items: Iterator[FrameItem], name: str) -> Iterator[FrameItem]:
+    """The decoders label frames with the path they opened; the rows carry the source's
+    (normalised) name."""
+    for it in items:
+        yield it if it.source == name else dataclasses.replace(it, source=name)
 
 
 def iter_source(src: Source, *, start: int | None = None, stop: int | None = None,

@@ -505,3 +505,28 @@ def test_a_source_with_no_frames_or_no_video_is_a_failed_row(media, tmp_path):
     run(d / "imgs", tmp_path / "o2", start=50)
     df = read_frames_table(tmp_path / "o2" / "frames.csv")
     assert len(df) == 1 and df.frame.iloc[0] == 50 and "past its last frame" in df.error.iloc[0]
+
+
+def test_odd_names_run_and_resume(media, tmp_path, monkeypatch, capsys):
+    """A video named with bytes that are not UTF-8, one spelled './v.mkv', an output path
+    under a file: rows named consistently, resume finds them, one-line errors."""
+    import os
+    import shutil
+
+    from pilevision.cli import main
+
+    d, _ = media
+    odd = os.fsdecode(b"caf\xe9.mkv")
+    shutil.copy(d / "ok.mkv", tmp_path / odd)
+    shutil.copy(d / "ok.mkv", tmp_path / "v.mkv")
+    monkeypatch.chdir(tmp_path)
+    s = run([odd, "./v.mkv"], "o")
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    assert list(df.source.unique()) == ["caf\ufffd.mkv", "v.mkv"] and s.n_failed == 0
+    again = run([odd, "v.mkv"], "o", resume=True)
+    assert again.n_processed == 0 and again.n_skipped == 2 * N
+    (tmp_path / "afile").write_text("x")
+    code = main(["batch", "v.mkv", "--out", "afile/sub", "--executor", "serial",
+                 "--frame-fn", "test_batch:cli_fn", "--corners", "0,0;63,0;63,47;0,47", "-q"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code != 0 and len(err) == 1 and "afile" in err[0], err
