@@ -19,6 +19,7 @@ already there; the final, sorted tables replace the working files atomically.
 from __future__ import annotations
 
 import functools
+import json
 import logging
 import math
 import os
@@ -30,6 +31,7 @@ from pathlib import Path
 from . import tables
 from ._batch_io import (
     CsvAppender,
+    _jsonable,
     calibration_dict,
     fmt_cell,
     read_csv_rows,
@@ -151,6 +153,37 @@ def _expected_frames(src: Source, start, stop, step) -> int | None:
         if n <= 0:
             return None
     return len(range(start or 0, min(n, stop) if stop is not None else n, step))
+
+
+def _check_resume(out: Path, fingerprint: dict) -> None:
+    """Refuse to resume a run with other options, frame selection or calibration than the
+    rows already written (they would mix silently); another per-frame function is only
+    warned about (a test's wrapper, a patched function)."""
+    try:
+        before = json.loads((out / "run.json").read_text()).get("run")
+    except (OSError, ValueError):
+        return                       # nothing recorded (a run from before this check)
+    if not isinstance(before, dict) or before == fingerprint:
+        return
+    if before.get("frame_fn") != fingerprint.get("frame_fn"):
+        log.warning("%s: resumed with another per-frame function (%s, was %s)", out,
+                    fingerprint.get("frame_fn"), before.get("frame_fn"))
+    diffs = []
+    for part in ("options", "selection", "calibration"):
+        a, b = before.get(part), fingerprint.get(part)
+        if a == b:
+            continue
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in sorted(set(a) | set(b)):
+                if a.get(k) != b.get(k):
+                    diffs.append(f"{part} {k}: {a.get(k)!r} then, {b.get(k)!r} now")
+        else:
+            diffs.append(f"{part}: {a!r} then, {b!r} now")
+    if not diffs:
+        return
+    raise OutputExistsError(f"{out}: cannot resume with other settings than the run it "
+                            f"continues ({'; '.join(diffs[:4])}); run with the same "
+                            "settings, or without --resume and with --force to start over")
 
 
 def _prepare_out_dir(out: Path, *, resume: bool, force: bool) -> None:
@@ -299,6 +332,18 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     out = Path(out_dir)
     _prepare_out_dir(out, resume=resume, force=force)
     frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()
+    # what makes the rows what they are: a resume must match the run it continues
+    fingerprint = json.loads(json.dumps({
+        "options": options,
+        "selection": {"start": start, "stop": stop, "step": step, "fps": fps},
+        "frame_fn": f"{getattr(frame_fn, '__module__', '?')}."
+                    f"{getattr(frame_fn, '__qualname__', repr(frame_fn))}",
+        "calibration": calibration_dict(calibration) if calibration is not None else None,
+    }, default=_jsonable))
+    if resume:
+        _check_resume(out, fingerprint)
+    write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
+                                         "pilevision_version": __version__})
     if calibrate_fn is False:
         calibrate_fn = None
         need_cal = False
@@ -542,6 +587,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     wall = time.perf_counter() - t_start
     n = stats["processed"]
     run_info = {
+        "status": "done",
+        "run": fingerprint,
         "pilevision_version": __version__,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "inputs": [str(p) for p in ([inputs] if isinstance(inputs, (str, os.PathLike))

@@ -530,3 +530,24 @@ def test_odd_names_run_and_resume(media, tmp_path, monkeypatch, capsys):
                  "--frame-fn", "test_batch:cli_fn", "--corners", "0,0;63,0;63,47;0,47", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code != 0 and len(err) == 1 and "afile" in err[0], err
+
+
+def test_resume_with_other_settings_is_refused(media, tmp_path):
+    """Rows of two settings must not mix: another --fps, option or selection on --resume
+    is a usage error naming what changed; the same settings resume."""
+    from pilevision.errors import OutputExistsError
+
+    d, _ = media
+    with pytest.raises(KeyboardInterrupt):
+        run(d / "imgs", tmp_path / "o", fps=5.0, frame_fn=interrupt_at_4)
+    with pytest.raises(OutputExistsError, match=r"fps: 5\.0 then, 25\.0 now") as e:
+        run(d / "imgs", tmp_path / "o", fps=25.0, resume=True)
+    assert "\n" not in str(e.value)
+    with pytest.raises(OutputExistsError, match=r"options scale: None then, 3\.0 now"):
+        run(d / "imgs", tmp_path / "o", fps=5.0, options={"scale": 3.0}, resume=True)
+    with pytest.raises(OutputExistsError, match="step"):
+        run(d / "imgs", tmp_path / "o", fps=5.0, step=2, resume=True)
+    s = run(d / "imgs", tmp_path / "o", fps=5.0, resume=True)
+    assert s.n_skipped == 4 and s.n_frames == N
+    df = read_frames_table(tmp_path / "o" / "frames.csv")
+    np.testing.assert_allclose(df["time_s"], np.arange(N) / 5.0)
