@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import time
 from collections.abc import Callable
 
@@ -221,9 +222,38 @@ def _single_thread_opencv() -> None:
         _WORKER["cv2_single"] = True
 
 
-def _pool_init(frame_fn, calibrate_fn, options) -> None:
+def _pool_init(frame_fn, calibrate_fn, options, main_pid=None) -> None:
     _single_thread_opencv()
     _WORKER.update(frame_fn=frame_fn, calibrate_fn=calibrate_fn, options=options)
+    if main_pid is not None:
+        _watch_main(main_pid)
+
+
+def _watch_main(pid: int, every_s: float = 1.0) -> None:
+    """End this worker soon after the batch's main process is gone (killed with SIGKILL,
+    it cannot tell its workers), instead of fitting the frames still queued for nobody."""
+    import threading
+
+    def gone() -> bool:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return True
+        except PermissionError:         # alive, another user's (cannot happen here)
+            return False
+        try:                            # Linux: a killed process not yet reaped (zombie)
+            with open(f"/proc/{pid}/stat", "rb") as fh:
+                return fh.read().rsplit(b")", 1)[-1].split()[0] in (b"Z", b"X")
+        except OSError:
+            return False
+
+    def watch():
+        while True:
+            time.sleep(every_s)
+            if gone():
+                os._exit(1)
+
+    threading.Thread(target=watch, name="pilevision-watch-main", daemon=True).start()
 
 
 def _run_task(task: dict, frame_fn, calibrate_fn, options) -> dict:
@@ -283,7 +313,8 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
     pending: set = set()
     try:
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
-                                 initargs=(frame_fn, calibrate_fn, options)) as pool:
+                                 initargs=(frame_fn, calibrate_fn, options,
+                                           os.getpid())) as pool:
             try:
                 for task in _chunked(tasks, CHUNK_FRAMES):
                     pending.add(pool.submit(_pool_task, task))

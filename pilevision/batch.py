@@ -68,6 +68,10 @@ log = logging.getLogger(__name__)
 
 EXECUTORS = ("serial", "processes", "dask")
 _OUTPUTS = ("frames.csv", "profiles.csv", "run.json")
+#: a video segment's rows arrive when the worker has done all of it: keep segments short
+#: (cut at the first keyframe after this many frames), so that a kill loses little, a
+#: worker holds few rows and the cell is rechecked on time
+SEGMENT_MAX_FRAMES = 100
 _DONE_STATUSES = (tables.STATUS_OK, tables.STATUS_FAILED)
 
 
@@ -500,7 +504,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
 
     def video_segments(src: Source) -> list:
         try:
-            return split_video(src.paths[0], begin=start or 0, end=stop, n_parts=4 * workers)
+            return split_video(src.paths[0], begin=start or 0, end=stop, n_parts=4 * workers,
+                               max_frames=SEGMENT_MAX_FRAMES)
         except Exception as exc:            # unreadable here: the one-pass reader reports it
             log.debug("%s: cannot split (%s)", src.name, exc)
             return []

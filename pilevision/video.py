@@ -451,9 +451,12 @@ class VideoSegment:
 
 
 def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = None,
-                n_parts: int = 8, min_frames: int = 16) -> list[VideoSegment]:
+                n_parts: int = 8, min_frames: int = 16,
+                max_frames: int | None = None) -> list[VideoSegment]:
     """Cut ``begin <= frame < end`` of a video into about ``n_parts`` independently
-    decodable segments (at least ``min_frames`` each).
+    decodable segments (at least ``min_frames`` each; with ``max_frames``, more parts when
+    needed so that none is much longer: a segment ends at the first keyframe after
+    ``max_frames``).
 
     Reads the packets only (no decoding) to find the keyframes; cuts are made at keyframes
     only (so no frame is decoded twice), hence a video with one keyframe gives one segment.
@@ -491,6 +494,8 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
         return []
     key_idx = sorted({idx(p): p for p in keys}.items())
     length = max(min_frames, -(-(end - begin) // max(1, n_parts)))
+    if max_frames is not None:
+        length = max(min_frames, min(length, int(max_frames)))
     cuts = [begin]
     for k, _ in key_idx:
         if k - cuts[-1] >= length and end - k >= min_frames // 2:

@@ -232,6 +232,59 @@ def test_hard_kill_of_the_process_then_resume(media, tmp_path):
         assert (tmp_path / "o" / name).read_text() == (tmp_path / "ref" / name).read_text()
 
 
+def killing_fn(image, calibration):
+    """Records this worker's pid; at frame 7 kills the batch's main process (SIGKILL)."""
+    import os
+    import signal
+    import time
+
+    n = bar_length(image) // 4 - 1
+    with open(os.path.join(os.environ["PV_TEST_PIDS"], str(os.getpid())), "w"):
+        pass
+    if n == 7:
+        os.kill(int(os.environ["PV_TEST_MAIN"]), signal.SIGKILL)
+    time.sleep(0.05)
+    return dummy_fn(image, calibration)
+
+
+def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
+    """SIGKILL of the batch leaves no worker fitting frames for nobody."""
+    import os
+    import time
+
+    d, _ = media
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    script = textwrap.dedent(f"""
+        import os, sys
+        sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
+        os.environ["PV_TEST_MAIN"] = str(os.getpid())
+        os.environ["PV_TEST_PIDS"] = {str(pids)!r}
+        from test_batch import killing_fn, find_cal
+        from pilevision.batch import run_batch
+        run_batch([{str(d / "imgs")!r}] * 1 + [{str(d / "ok.mkv")!r}], {str(tmp_path / "o")!r},
+                  executor="processes", workers=2, frame_fn=killing_fn, calibrate_fn=find_cal,
+                  progress=False, report=False)
+    """)
+    # (without the workers' watch on the main process this hangs: they hold its pipes)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    assert r.returncode == -9, r.stderr.decode()[-2000:]
+    workers = [int(p.name) for p in pids.iterdir()]
+    assert workers
+    deadline = time.time() + 10
+    alive = workers
+    while alive and time.time() < deadline:
+        time.sleep(0.2)
+        alive = []
+        for pid in workers:
+            try:
+                os.kill(pid, 0)
+                alive.append(pid)
+            except ProcessLookupError:
+                pass
+    assert not alive, f"workers still running after the main process was killed: {alive}"
+
+
 def test_executors_give_the_same_rows(media, tmp_path):
     d, _ = media
     inputs = [d / "v.avi", d / "imgs"]

@@ -274,6 +274,20 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
     assert sel == list(range(3, 31, 4))
 
 
+def test_long_videos_are_cut_into_short_segments(tmp_path):
+    """A segment's rows come back together: however long the video and few the parts
+    asked for, max_frames keeps each to about that many frames (cut at keyframes)."""
+    from pilevision.video import split_video
+
+    path = tmp_path / "v.mkv"
+    write_video(path, make_frames(60), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "18", "g": "5"})
+    assert len(split_video(path, n_parts=1, min_frames=4)) == 1
+    segs = split_video(path, n_parts=1, min_frames=4, max_frames=12)
+    lengths = [s.end - s.begin for s in segs]
+    assert sum(lengths) == 60 and max(lengths) <= 12 + 5 and len(segs) >= 4, lengths
+
+
 def test_a_frame_the_decoder_drops_still_gets_a_row(tmp_path):
     """MPEG-4 part 2: a zeroed packet makes the decoder drop that frame silently (its
     error comes on another packet). Every frame gets a row, the lost one failed."""
