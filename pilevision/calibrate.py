@@ -331,6 +331,8 @@ def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.
 #: first margin that leaves enough floor; on renders of BCRE tails the hidden corner's
 #: error falls from 0.43 px with none to 0.16 px at 2.5 cm and 0.10 px at 5 cm)
 TAIL_MARGINS_CM = (5.0, 2.5)
+#: the least of the floor edge (a fraction of its length) a floor line is fitted to
+MIN_FLOOR_FRACTION = 0.1
 
 
 def _fail(source, what):
@@ -536,6 +538,7 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         s_edge = (base - half + pos) if inward else (base + half - pos)
         # the crossing is between samples i and i+1 of dark->bright, both pixel centres
         good = np.isfinite(s_edge)
+        min_extent = 0.2 * span
         # keep away from where something covers the edge (the pile against the wall, the
         # funnel): the edge is not clean next to it
         m = 4 * f + 4
@@ -545,22 +548,33 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
             if name == "bottom":
                 # beyond the pile's visible foot its tail thins out over centimetres; a
                 # layer a fraction of a pixel thick still lifts the edge and tilts the
-                # floor line, so keep TAIL_MARGINS_CM away (the first that leaves a fifth
-                # of the floor)
+                # floor line, so keep TAIL_MARGINS_CM away: the first margin that leaves a
+                # fifth of the floor, else the first that leaves MIN_FLOOR_FRACTION of it
+                # (a shorter baseline, whose larger error the uncertainty shows, rather
+                # than the tail's points); else the floor is too covered to be found
+                fars = []
                 for cm in TAIL_MARGINS_CM:
                     mt = int(round(cm * span / max(cell_size_cm)))
-                    far = good & (np.convolve(bad, np.ones(2 * mt + 1, np.uint8),
-                                              mode="same") == 0)
-                    if far.sum() >= max(20, 0.2 * span):
-                        clean = far
-                        break
+                    fars.append(good & (np.convolve(bad, np.ones(2 * mt + 1, np.uint8),
+                                                    mode="same") == 0))
+                pick = next((c for c in fars if c.sum() >= max(20, 0.2 * span)), None)
+                if pick is None:
+                    pick = next((c for c in fars
+                                 if c.sum() >= max(20, MIN_FLOOR_FRACTION * span)), None)
+                    min_extent = MIN_FLOOR_FRACTION * span
+                if pick is None:
+                    _fail(source, f"the pile covers nearly all of the floor edge (less than "
+                                  f"{MIN_FLOOR_FRACTION:.0%} of it is clear of the pile's "
+                                  f"tail by {min(TAIL_MARGINS_CM):g} cm): calibrate on a "
+                                  "frame with a smaller pile, or give the corners")
+                clean = pick
             good &= clean
         if good.sum() < 20:
             _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
                           "step")
         tt, ss = t_full[good].astype(float), s_edge[good]
         a2, b2, keep, rms = _trimmed_line(tt, ss)
-        if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < 0.2 * span:
+        if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < min_extent:
             _fail(source, f"too little of the {name} inner edge is visible")
         lines[name] = (a2, b2)
         stats_fit[name] = (tt[keep], rms)

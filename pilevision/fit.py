@@ -430,7 +430,8 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     one ``t_r`` and one ``a`` shared, one offset per flank (``x_p_cm`` for the away flank,
     ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
     The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
-    converted with the profile's calibration) unless ``edge_systematic_cm`` is given.
+    converted with the profile's calibration), with the calibration's own
+    ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given.
     """
     if flank not in ("away", "toward", "both"):
         raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
@@ -438,7 +439,13 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     kw.setdefault("noise_cm", getattr(profile, "noise_cm", None))
     cal = getattr(profile, "calibration", None)
     if cal is not None:
-        kw.setdefault("edge_systematic_cm", EDGE_SYSTEMATIC_PX / float(cal.px_per_cm_h))
+        # the heights are measured from the calibration's floor line: its uncertainty is
+        # theirs too, common to all points (large when the pile hides most of the floor)
+        sys_cm = EDGE_SYSTEMATIC_PX / float(cal.px_per_cm_h)
+        cal_cm = float(getattr(cal, "uncertainty_cm", math.nan))
+        if math.isfinite(cal_cm) and cal_cm > 0:
+            sys_cm = math.hypot(sys_cm, cal_cm)
+        kw.setdefault("edge_systematic_cm", sys_cm)
     kw.pop("direction", None)
     away = int(profile.away)
     which = ("away", "toward") if flank == "both" else (flank,)

@@ -163,3 +163,24 @@ def test_thin_tail_on_the_floor_does_not_tilt_the_floor_line():
     cal = find_cell(r.image, response="srgb")
     err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
     assert err.max() < 0.15, f"corner errors {err} px"
+
+
+def test_pile_covering_most_of_the_floor():
+    """Peak mid-cell, the tail reaching the far wall: the little bare floor left is next
+    to the tail. Keeping the floor points away from it (a shorter baseline rather than the
+    tail's points) took the BR corner from 2.26 to 0.19 px (v from -7 % to +1 %), and the
+    calibration's uncertainty, larger on a short baseline, reaches v's error. A pile that
+    leaves less than MIN_FLOOR_FRACTION of the floor clear: refused, saying why."""
+    from pilevision.fit import fit_profile
+    from pilevision.profile import extract_profile
+
+    r = render(Scene(x_p_cm=26.0), Camera(width=1280, height=720), seed=0)
+    cal = find_cell(r.image, response="srgb")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert err.max() < 0.4, f"corner errors {err} px"
+    fit = fit_profile(extract_profile(r.image, cal, response="srgb"), flank="toward",
+                      gamma_per_s=23.0)
+    assert abs(fit.v_cm_s - 11.5) < max(3 * fit.v_err_cm_s, 0.02 * 11.5)
+    big = render(Scene(x_p_cm=22.5, h_m_cm=18.0), Camera(width=1280, height=720), seed=0)
+    with pytest.raises(CalibrationError, match="covers nearly all of the floor"):
+        find_cell(big.image, response="srgb")
