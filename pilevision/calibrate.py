@@ -333,6 +333,9 @@ def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.
 TAIL_MARGINS_CM = (5.0, 2.5)
 #: the least of the floor edge (a fraction of its length) a floor line is fitted to
 MIN_FLOOR_FRACTION = 0.1
+#: the found quadrilateral's aspect (in cm, from its px/cm along and across) may differ
+#: from the cell's by this factor at most
+ASPECT_TOLERANCE = 1.07
 
 
 def _fail(source, what):
@@ -592,10 +595,14 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         _fail(source, f"the edges do not form a cell ({exc})")
     aspect_img = cal.px_per_cm_x * cal.cell_w_cm / (cal.px_per_cm_h * cal.cell_h_cm)
     aspect_cell = cal.cell_w_cm / cal.cell_h_cm
-    if not 0.8 < aspect_img / aspect_cell < 1.25:
+    # square pixels: the cell's two scales agree within ~1 % even under strong keystone;
+    # the frame's outer edge (a translucent or overexposed frame) is off by ~10 %
+    if not 1 / ASPECT_TOLERANCE < aspect_img / aspect_cell < ASPECT_TOLERANCE:
         _fail(source, f"the bright quadrilateral has aspect {aspect_img:.2f}, but the cell is "
-                      f"{cal.cell_w_cm:g} x {cal.cell_h_cm:g} cm ({aspect_cell:.2f}); pass "
-                      "cell_size_cm or give the corners")
+                      f"{cal.cell_w_cm:g} x {cal.cell_h_cm:g} cm ({aspect_cell:.2f}): a pile "
+                      "hiding the floor edge, a frame nearly as bright as the backlight, or "
+                      "another cell size (pass cell_size_cm); "
+                      "calibrate on a frame with a smaller pile, or give the corners")
     # statistical uncertainty of each corner from the two lines through it
     sig_c = []
     pairs = {0: ("left", "top"), 1: ("right", "top"), 2: ("right", "bottom"),

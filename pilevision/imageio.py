@@ -17,7 +17,7 @@ import numpy as np
 from .errors import ImageReadError
 from .response import _check, decode, decode_lut
 
-__all__ = ["read_image", "to_grey", "to_linear", "MIN_IMAGE_SIDE_PX"]
+__all__ = ["read_image", "check_array", "to_grey", "to_linear", "MIN_IMAGE_SIDE_PX"]
 
 #: images with a side shorter than this cannot hold a measurable cell
 MIN_IMAGE_SIDE_PX = 32
@@ -80,6 +80,46 @@ def read_image(path) -> np.ndarray:
                              f"{arr.shape[0]} px (at least {MIN_IMAGE_SIDE_PX} px a side "
                              "needed)")
     return arr
+
+
+def check_array(image, name: str = "<array>") -> np.ndarray:
+    """An image array as the pipeline takes it, or a clear error.
+
+    ``(rows, cols, 1)`` becomes grey, grey with alpha ``(rows, cols, 2)`` its grey plane,
+    RGBA its RGB. Float images must hold finite values in [0, 1].
+
+    Raises
+    ------
+    ImageReadError
+        Wrong shape or type, non-finite values, a float image outside [0, 1].
+    """
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] in (1, 2):
+        a = a[..., 0]
+    elif a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    if a.ndim not in (2, 3) or a.size == 0 or (a.ndim == 3 and a.shape[2] != 3):
+        raise ImageReadError(f"{name}: expected a grey (rows, cols) or colour (rows, cols, 3) "
+                             f"image, got shape {a.shape}")
+    if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.integer)
+                                   or np.issubdtype(a.dtype, np.floating)):
+        raise ImageReadError(f"{name}: pixel values must be integers or floats, got {a.dtype}")
+    if np.issubdtype(a.dtype, np.floating):
+        bad = int(np.count_nonzero(~np.isfinite(a)))
+        if bad:
+            raise ImageReadError(f"{name}: {bad} pixels are NaN or infinite")
+        lo, hi = float(a.min()), float(a.max())
+        if lo < 0.0 or hi > 1.0:
+            raise ImageReadError(f"{name}: a float image must hold values in [0, 1], these "
+                                 f"span {lo:g} to {hi:g} (8-bit data: divide by 255 or pass "
+                                 "uint8)")
+    elif a.dtype not in (np.uint8, np.uint16):
+        lo, hi = int(a.min()), int(a.max())
+        if lo < 0 or hi > 65535:
+            raise ImageReadError(f"{name}: integer pixel values must be 0..65535, these span "
+                                 f"{lo} to {hi}")
+        a = a.astype(np.uint16 if hi > 255 else np.uint8)
+    return a
 
 
 def _is_16_bit_colour(im, path: Path) -> bool:

@@ -224,10 +224,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
             from .imageio import read_image
             image = read_image(image_or_path)
         else:
-            image = np.asarray(image_or_path)
-            if image.ndim not in (2, 3) or image.size == 0:
-                raise PilevisionError(f"{name}: expected a 2-D grey or (H, W, 3) colour "
-                                      f"image, got shape {image.shape}")
+            from .imageio import check_array
+            image = check_array(image_or_path, name)
     except PilevisionError as exc:
         return failed("read", exc)
     timings["decode"] = time.perf_counter() - t0
@@ -269,6 +267,9 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         return failed("profile", exc)
     timings["profile"] = time.perf_counter() - t0
     partial["profile"] = profile
+    if not (math.isfinite(float(profile.h_m_cm)) and np.any(profile.valid)):
+        why = "; ".join(profile.flags) or "no surface point measured"
+        return failed("profile", f"no pile surface measured ({why})")
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
 

@@ -38,7 +38,14 @@ from ._stats import median
 from .calibrate import Calibration
 from .errors import SegmentationError
 
-__all__ = ["Segmentation", "segment_pile", "working_step"]
+__all__ = ["Segmentation", "segment_pile", "working_step", "FLAG_SATURATED",
+           "SATURATED_FRACTION"]
+
+#: flag of a frame whose lit cell is clipped at the top code value
+FLAG_SATURATED = "backlight saturated"
+#: more of the lit cell than this at full scale: flagged
+SATURATED_FRACTION = 0.01
+_FULL_SCALE = 1.0 - 1e-6    # linear light of the top code value, less rounding
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,6 +251,7 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     if top < 0.02:
         raise SegmentationError(f"cannot segment {name}: the cell is dark (95th percentile "
                                 f"{top:.3f} of full scale): no backlight")
+    saturated = float(np.count_nonzero(vals >= _FULL_SCALE)) / vals.size
     bl = _fit_backlight(small, inner & (small > 0.5 * top))
     if bl is None:
         raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
@@ -258,6 +266,11 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
     dark &= inner
     flags = []
+    if saturated > SATURATED_FRACTION:
+        # clipped backlight: the half-level crossing of a blurred edge moves into the lit
+        # side (by about a pixel at twice the exposure) and nothing in the image says so
+        flags.append(f"{FLAG_SATURATED}: {100 * saturated:.0f} % of the cell at full scale "
+                     "(edges move; lower the exposure)")
 
     # per-column geometry of the cell: floor and top rows (working coordinates)
     col_u, rr, any_in = geo["col_u"], geo["rr"], geo["any_in"]

@@ -184,3 +184,28 @@ def test_pile_covering_most_of_the_floor():
     big = render(Scene(x_p_cm=22.5, h_m_cm=18.0), Camera(width=1280, height=720), seed=0)
     with pytest.raises(CalibrationError, match="covers nearly all of the floor"):
         find_cell(big.image, response="srgb")
+
+
+def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
+    """A translucent (or overexposed) frame: the dark-to-bright step at the cell's inner
+    edge is weak and the frame's outer edge was taken instead (px/cm 17 % high, no
+    error). Its aspect gives it away: refused, saying why."""
+    from pilevision.response import decode, encode
+
+    r = render(Scene(), Camera(width=1280, height=720), seed=0)
+    t = r.truth
+    rows, cols = r.image.shape[:2]
+    vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
+    Hi = np.linalg.inv(np.asarray(t.H_cm2px, float))
+    w = Hi[2, 0] * uu + Hi[2, 1] * vv + Hi[2, 2]
+    x = (Hi[0, 0] * uu + Hi[0, 1] * vv + Hi[0, 2]) / w
+    h = (Hi[1, 0] * uu + Hi[1, 1] * vv + Hi[1, 2]) / w
+    frame = ((x > -2.5) & (x < 47.5) & (h > -2.5) & (h < 24.5)
+             & ~((x >= 0) & (x <= 45) & (h >= 0) & (h <= 22)))
+    lin = decode(r.image / 255.0, "srgb")
+    lin[frame] = np.maximum(lin[frame], 0.45)
+    img = np.round(encode(lin, "srgb") * 255).astype(np.uint8)
+    with pytest.raises(CalibrationError, match="aspect"):
+        find_cell(img, response="srgb")
+    cal = find_cell(r.image, response="srgb")          # the same scene with a dark frame
+    assert np.hypot(*(cal.corners_px - t.corners_px).T).max() < 0.2

@@ -1,6 +1,7 @@
 """analyze_image: the pure per-frame function, on arrays, against synth truth."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -104,3 +105,49 @@ def test_16_bit_colour_file_is_measured_at_16_bits(tmp_path):
     assert res.ok, res.message
     assert abs(res.fit.v_cm_s - 9.0) < max(4 * res.fit.v_err_cm_s, 0.01 * 9.0)
     assert abs(res.fit.angle_deg - 39.0) < 0.3
+
+
+@pytest.fixture(scope="module")
+def small_sugar():
+    return render(Scene(), Camera(width=640, height=360), seed=0)
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda im: np.where((np.arange(im.shape[1]) == 300)[:, None], np.nan, im / 255.0),
+     "NaN"),
+    (lambda im: im.astype(np.float32), r"values in \[0, 1\].*divide by 255"),
+    (lambda im: np.zeros((4, 5, 3, 2)), "expected a grey"),
+    (lambda im: im > 100, "integers or floats"),
+])
+def test_unusable_arrays_are_a_failed_read_naming_the_problem(small_sugar, make, match):
+    res = analyze_image(make(small_sugar.image), response="srgb", source="cam7")
+    assert res.status == "failed" and res.message.startswith("read: cam7:"), res.message
+    assert re.search(match, res.message), res.message
+
+
+def test_single_channel_and_grey_alpha_arrays_are_grey(small_sugar):
+    grey = small_sugar.image.mean(axis=2).round().astype(np.uint8)
+    ref = analyze_image(grey, response="srgb", gamma=23.0)
+    for arr in (grey[..., None], np.dstack([grey, np.full_like(grey, 255)])):
+        res = analyze_image(arr, response="srgb", gamma=23.0)
+        assert res.ok and res.fit.v_cm_s == ref.fit.v_cm_s
+
+
+def test_no_pile_is_a_failed_profile_not_a_fit_error(small_sugar):
+    res = analyze_image(np.ascontiguousarray(small_sugar.image[::-1]), response="srgb")
+    assert res.status == "failed" and res.message.startswith("profile:"), res.message
+    assert "no pile" in res.message
+
+
+def test_saturated_backlight_is_flagged(small_sugar):
+    """Twice the exposure clips the backlight: the edges move by about a pixel and nothing
+    else tells; the frame is flagged (a normal exposure is not)."""
+    from pilevision.response import decode, encode
+    from pilevision.segment import FLAG_SATURATED
+
+    img = small_sugar.image
+    over = np.round(encode(np.clip(decode(img / 255.0, "srgb") * 2.0, 0, 1), "srgb") * 255)
+    res = analyze_image(over.astype(np.uint8), response="srgb", gamma=23.0)
+    assert any(f.startswith(FLAG_SATURATED) for f in res.flags), res.flags
+    normal = analyze_image(img, response="srgb", gamma=23.0)
+    assert not any(f.startswith(FLAG_SATURATED) for f in normal.flags)
