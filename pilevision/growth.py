@@ -232,6 +232,7 @@ def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
         "H_cm": _num(sub, "H_cm"),
         "v_cm_s": _num(sub, "v_cm_s"),
         "v_err_cm_s": _num(sub, "v_err_cm_s"),
+        "gamma_per_s": _num(sub, "gamma_per_s"),
     })
     out["half_v2_cm2_s2"] = 0.5 * out["v_cm_s"] ** 2
     return out.loc[:, list(V_VS_H_COLUMNS)].reset_index(drop=True)

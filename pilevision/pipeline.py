@@ -89,6 +89,7 @@ class FrameResult:
         row["status"] = self.status
         row["error"] = self.message if self.status != STATUS_OK else ""
         row["H_cm"] = self.H_cm
+        row["gamma_per_s"] = float(self.gamma_per_s)
         if self.calibration is not None:
             row["px_per_cm"] = float(self.calibration.px_per_cm)
         if self.profile is not None:

@@ -262,6 +262,16 @@ def _front_summary(frames: pd.DataFrame, window: int) -> dict:
     }
 
 
+def _gamma_note(table) -> str:
+    """`` (gamma = 20 /s)``: the gamma the v were computed with (v scales with it)."""
+    g = pd.to_numeric(table["gamma_per_s"], errors="coerce") if "gamma_per_s" in table \
+        else pd.Series(dtype=float)
+    vals = sorted({float(v) for v in g if np.isfinite(v)})
+    if not vals:
+        return ""
+    return " (gamma = " + ", ".join(f"{v:g}" for v in vals) + " /s; v scales with it)"
+
+
 def _build_summary(frames, table, fit, run, front, files) -> dict:
     counts = frames["status"].replace("", "unknown").value_counts()
     summary = dict(run)  # run options, inputs, calibration, version, counts, timings
@@ -272,9 +282,14 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
     energy["rejected_frames"] = [
         {"frame": int(table["frame"].iloc[i]),
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
+    g = pd.to_numeric(table["gamma_per_s"], errors="coerce") if "gamma_per_s" in table \
+        else pd.Series(dtype=float)
+    gammas = sorted({float(v) for v in g if np.isfinite(v)})
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
+        # v = a gamma: the v^2/2 slope scales with gamma^2
+        "gamma_per_s": gammas[0] if len(gammas) == 1 else (gammas or None),
         "energy_fit": energy,
         "front_velocity": front,
         "frame_counts": {"total": int(len(frames)),
@@ -389,7 +404,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
     failed_html = (_table_html(failed, max_rows=100) if len(failed)
                    else "<p>No failed frames.</p>")
     caps = {
-        "energy_vs_H": "Fig. 3b: v²/2 of each ok frame against the drop height H, error bars "
+        "energy_vs_H": f"Fig. 3b{_gamma_note(table)}: v²/2 of each ok frame against the drop "
+                       "height H, error bars "
                        "v·δv; dashed: straight line, solid: two-segment fit, shaded: 68 % "
                        "profile interval of H*.",
         "profiles": "Fig. 3a: surface profiles at growth stages (circles: measured, lines: "

@@ -6,17 +6,19 @@ failed frames carry NaN values, ``status`` and ``error``.
 
 #: ``frames.csv``: one row per frame (``FrameResult.to_row()`` plus source/frame/time;
 #: ``u_cm_s`` and ``u_over_v`` are filled across frames by ``pilevision.growth``).
-#: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset.
+#: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset;
+#: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it).
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error",
     "h_m_cm", "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg",
-    "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s",
+    "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )
 
 #: ``v_vs_H.csv``: the table behind the paper's Fig. 3b (``source`` tells apart the frames of
 #: several inputs in one run).
-V_VS_H_COLUMNS = ("source", "frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "half_v2_cm2_s2")
+V_VS_H_COLUMNS = ("source", "frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
+                  "half_v2_cm2_s2")
 
 #: ``profiles.csv``: decimated surface profiles per frame (long format), for figures.
 PROFILE_COLUMNS = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")

@@ -49,6 +49,11 @@ def test_energy_fit_against_the_law(experiment):
     assert abs(s["c0_cm2_s2"] - LAW.c0_cm2_s2) < 0.05 * LAW.c0_cm2_s2
     vh = pd.read_csv(out / "v_vs_H.csv")
     np.testing.assert_allclose(vh["half_v2_cm2_s2"], vh["v_cm_s"] ** 2 / 2)
+    # v = a gamma: every output that gives v gives the gamma (the sand preset's, 20 /s)
+    assert (vh["gamma_per_s"] == 20.0).all()
+    assert (pd.read_csv(out / "frames.csv")["gamma_per_s"] == 20.0).all()
+    assert json.loads((out / "summary.json").read_text())["gamma_per_s"] == 20.0
+    assert "gamma = 20 /s" in (out / "report.html").read_text()
 
 
 def test_report_rebuilds_from_frames_csv(experiment, tmp_path):
