@@ -40,7 +40,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     from .errors import PilevisionError
-    from .report import build_report
+    from .report import build_report, read_frames
 
     if args.u_window < 2:
         print("pilevision report: error: --u-window must be >= 2", file=sys.stderr)
@@ -48,8 +48,13 @@ def run(args) -> int:
     if args.h_ref_cm is not None and not args.h_ref_cm > 0:
         print("pilevision report: error: --h-ref must be > 0", file=sys.stderr)
         return 2
+    if args.dir.is_file():
+        raise PilevisionError(f"{args.dir}: a file; give the run's folder (the one holding "
+                              "frames.csv)")
     if not args.dir.is_dir():
         raise PilevisionError(f"{args.dir}: no such folder")
+    if read_frames(args.dir / "frames.csv").empty:
+        raise PilevisionError(f"{args.dir / 'frames.csv'}: no rows: nothing to report")
     summary = build_report(args.dir, stages=args.stages, overlay=args.overlay,
                            window=args.u_window, min_frames=min(3, args.u_window),
                            h_ref_cm=args.h_ref_cm)

@@ -228,6 +228,9 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
         if s.kind == "images" and not s.paths:
             s = Source(s.name, "images", tuple(sorted(loose[s.name], key=natural_key)))
         out.append(Source(_label(s.name), s.kind, s.paths))
+    if not out:
+        raise ImageReadError(f"{', '.join(inputs)}: no video or image among the inputs "
+                             "(sidecar and hidden files are skipped)")
     return _merge_same_names(out)
 
 

@@ -208,9 +208,13 @@ def test_cli_missing_frames_csv_is_one_line_naming_the_folder(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and str(tmp_path) in err and "frames.csv" in err
     assert main(["report", str(tmp_path / "nope")]) == 1
     assert "nope" in capsys.readouterr().err
+    (tmp_path / "frames.csv").write_text("x")
+    assert main(["report", str(tmp_path / "frames.csv")]) == 1
+    assert "give the run's folder" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("content", ["", "a,b\n1,2\n", "frame,time_s\n\"unclosed,1\n"])
+@pytest.mark.parametrize("content", ["", "a,b\n1,2\n", "frame,time_s\n\"unclosed,1\n",
+                                     ",".join(FRAME_COLUMNS) + "\n"])
 def test_cli_malformed_frames_csv(tmp_path, capsys, content):
     (tmp_path / "frames.csv").write_text(content)
     assert main(["report", str(tmp_path)]) == 1

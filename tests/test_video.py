@@ -215,6 +215,8 @@ def test_sidecars_names_and_inputs_given_twice(tmp_path, monkeypatch):
         assert len(srcs) == 1 and list(srcs[0].paths) == [p.replace(str(tmp_path) + "/", "")
                                                           if not inp[0].startswith("/") else p
                                                           for p in paths], inp
+    with pytest.raises(ImageReadError, match="no video or image among the inputs"):
+        expand_inputs(["imgs/frame0.json", "imgs/.thumb.png"])
     # one spelling per input: 'imgs/' and './imgs' are 'imgs'
     assert [s.name for s in expand_inputs(["imgs/"])] == ["imgs"]
     assert [s.name for s in expand_inputs(["./imgs"])] == ["imgs"]
