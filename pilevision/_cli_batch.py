@@ -63,7 +63,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--resume", action="store_true",
                    help="keep the frames already in DIR/frames.csv and do the rest")
     r.add_argument("--no-report", dest="report", action="store_false",
-                   help="only the tables: do not build figures and report.html")
+                   help="only frames.csv, profiles.csv and run.json: no v_vs_H.csv, "
+                        "summary.json, figures or report.html ('pilevision report DIR' "
+                        "makes them later)")
     r.add_argument("--frame-fn", type=_function, metavar="MODULE:FUNCTION",
                    help="per-frame function (default pilevision.pipeline.analyze_frame_row)")
     s = p.add_argument_group("frames")

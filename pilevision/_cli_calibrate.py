@@ -59,11 +59,13 @@ def draw_calibration(image, cal):
 
 
 def run(args) -> int:
-    from ._cli_common import calibration_from_args
+    from ._cli_common import IMAGE_SUFFIXES, calibration_from_args, check_suffix
     from .imageio import read_image
 
     out = Path(args.out)
     plot = Path(args.plot) if args.plot else None
+    if plot is not None:
+        check_suffix(plot, IMAGE_SUFFIXES)
     if not args.force:
         for p in (out, plot):
             if p is not None and p.exists():
@@ -73,8 +75,10 @@ def run(args) -> int:
     atomic_write_text(out, cal.to_json())
     if not args.quiet:
         print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
-              f" {cal.px_per_cm_h:.3f} px/cm along h; corner uncertainty "
-              f"{cal.uncertainty_cm * 10:.3f} mm; wrote {out}")
+              f" {cal.px_per_cm_h:.3f} px/cm along h; "
+              + (f"corner uncertainty {cal.uncertainty_cm * 10:.3f} mm; "
+                 if cal.uncertainty_cm == cal.uncertainty_cm else "")
+              + f"wrote {out}")
     if plot is not None:
         import cv2
         img = draw_calibration(image, cal)

@@ -27,6 +27,21 @@ MODELS = ("wedge", "alonso-herrmann", "bcre", "bcre-growth")
 FLANKS = ("away", "toward", "both")
 
 
+#: what ``--plot`` files may end with (matplotlib's writers; calibrate's drawing: OpenCV's)
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".tif", ".tiff", ".eps", ".webp")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+
+
+def check_suffix(path, allowed, option: str = "--plot") -> None:
+    """Refuse an output name whose format is unknown before any work is done."""
+    from pathlib import Path
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in allowed:
+        raise ValueError(f"{option} {path}: the file name must end with one of "
+                         f"{', '.join(allowed)} (it says which format to write)")
+
+
 def parse_cell_size(text: str) -> tuple[float, float]:
     """``"45x22"`` -> ``(45.0, 22.0)`` (width x height, cm)."""
     try:

@@ -86,7 +86,9 @@ def _table(res) -> str:
 
     gamma = res.gamma_per_s
     v_note = (f"(gamma = {gamma:g} /s assumed; v scales with it)" if math.isfinite(gamma)
-              else "(gamma unknown: give --gamma or --material)")
+              else "(gamma unknown: give --gamma" + (
+                  f"; the {res.material} preset has none)" if res.material else
+                  " or --material)"))
     h_note = ("(outlet assumed at the cell's top edge; set --funnel-outlet-cm)"
               if res.funnel_outlet_assumed else f"(outlet at {res.funnel_outlet_cm:g} cm)")
     tail = r["has_tail"]
@@ -112,17 +114,24 @@ def _table(res) -> str:
 
 
 def run(args) -> int:
-    from ._cli_common import frame_options_from_args
+    from ._cli_common import PLOT_SUFFIXES, check_suffix, frame_options_from_args
     from .imageio import read_image
     from .pipeline import analyze_image
 
     options = frame_options_from_args(args)
+    if args.plot:
+        check_suffix(args.plot, PLOT_SUFFIXES)
     several = len(args.images) > 1
     outputs = []
+    by_path: dict = {}
     for src in args.images:
         for opt in (args.plot, args.profile_csv):
             p = _per_image(opt, src, several)
             if p is not None:
+                if p in by_path:
+                    raise OutputExistsError(f"{by_path[p]} and {src} would both write {p}: "
+                                            "give images with different names")
+                by_path[p] = src
                 outputs.append(p)
     if not args.force:
         for p in outputs:

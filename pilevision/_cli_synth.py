@@ -84,6 +84,12 @@ def run(args) -> int:
     from . import synth
 
     out = Path(args.out)
+    suffix = out.suffix.lower()
+    allowed = (".mp4", ".mkv", ".avi", ".mov") if args.video else (".png", ".jpg", ".jpeg")
+    if suffix not in allowed:
+        raise ValueError(f"{out}: the file name must end with one of {', '.join(allowed)}")
+    if not args.video and args.bit_depth == 16 and suffix != ".png":
+        raise ValueError(f"{out}: --bit-depth 16 is written as PNG: name it .png")
     targets = [out]
     if args.video:
         stem = out.with_suffix("")
@@ -115,7 +121,11 @@ def run(args) -> int:
                               jpeg_quality=args.quality, bit_depth=args.bit_depth,
                               colour=not args.grey)
         if args.video:
-            c0, g_eff, h_star = (float(t) for t in args.law.split(","))
+            try:
+                c0, g_eff, h_star = (float(t) for t in args.law.split(","))
+            except ValueError:
+                raise ValueError(f"--law {args.law}: give three numbers c0,g_eff,H_star "
+                                 "(e.g. 32,4,6)") from None
             rows = synth.render_growth(out, scene, camera,
                                        synth.GrowthLaw(c0, g_eff, h_star),
                                        h_m_start_cm=args.h_m_start, h_m_end_cm=args.h_m_end,

@@ -122,15 +122,19 @@ class FrameResult:
 
 
 def check_options(*, material=None, model=None, flank="away", gamma=None, angle_deg=None,
-                  **_ignored) -> None:
+                  funnel_outlet_cm=None, **_ignored) -> None:
     """Raise ``ValueError`` naming the argument for options :func:`analyze_image` refuses
     (the batch layer calls it before the first frame, so a typo stops the run at once)."""
-    _check_options(model, flank, gamma, angle_deg)
+    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm)
     if material is not None:
         get_material(material)
 
 
-def _check_options(model, flank, gamma, angle_deg):
+def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None):
+    if funnel_outlet_cm is not None and not (math.isfinite(funnel_outlet_cm)
+                                             and funnel_outlet_cm > 0):
+        raise ValueError(f"funnel_outlet_cm must be a positive height above the floor (cm), "
+                         f"got {funnel_outlet_cm!r}")
     if model is not None and model not in MODEL_NAMES:
         raise ValueError(f"model must be one of {MODEL_NAMES}, got {model!r}")
     if flank not in ("away", "toward", "both"):
@@ -185,7 +189,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     -------
     FrameResult
     """
-    _check_options(model, flank, gamma, angle_deg)
+    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm)
     if model is None:  # the material's natural model (unknown name: ValueError)
         model = get_material(material).model if material is not None else "bcre"
     if isinstance(image_or_path, (str, Path)):

@@ -107,7 +107,10 @@ def plot_profiles(profiles_df: pd.DataFrame, stages, frames_df=None, *, ax=None,
         ax = new_axes((8.0, 3.7))
     keys = _keys(stages, profiles_df) if profiles_df is not None else []
     if not keys:
-        return _no_data(ax, "no profiles (profiles.csv missing or no ok frames)")
+        why = ("profiles.csv missing" if profiles_df is None else
+               "no frames chosen" if not len(stages) else
+               "none of the chosen frames in profiles.csv, or no ok frames")
+        return _no_data(ax, f"no profiles ({why})")
     info = _frame_info(frames_df)
     colours = colormaps[cmap](np.linspace(0.0, 0.85, max(len(keys), 2)))
     for key, col in zip(keys, colours):

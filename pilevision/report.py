@@ -511,6 +511,9 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     for k, png in figures.items():
         atomic_write_bytes(fig_dir / FIGURE_NAMES[k], png)
         files.append(f"figures/{FIGURE_NAMES[k]}")
+    for k, name in FIGURE_NAMES.items():     # a figure not made this time: no stale copy
+        if k not in figures:
+            (fig_dir / name).unlink(missing_ok=True)
     atomic_write_bytes(out_dir / "v_vs_H.csv", _csv_bytes(table.loc[:, list(V_VS_H_COLUMNS)]))
     summary = _build_summary(frames, table, fit, run, _front_summary(frames, window), files)
     summary["figure_stages"] = [{"source": s, "frame": f} for s, f in stage_keys]

@@ -181,6 +181,30 @@ def test_usage_errors_exit_2(capsys):
     assert "unobtainium" in capsys.readouterr().err
 
 
+def test_outputs_are_checked_before_any_work(tmp_path, capsys):
+    """An unknown plot format, or two images that would write the same file: refused up
+    front in one line naming the files (exit 2), nothing written."""
+    import shutil
+
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        shutil.copy(SUGAR, tmp_path / sub / "x.jpg")
+    two = [str(tmp_path / "a" / "x.jpg"), str(tmp_path / "b" / "x.jpg")]
+    assert main(["fit", *two, "--profile-csv", str(tmp_path / "p.csv"), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "would both write" in err[0] and "p_x.csv" in err[0]
+    assert main(["fit", str(SUGAR), "--plot", str(tmp_path / "f.svgx"), "-q"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "f.svgx" in err[0] and ".png" in err[0]
+    assert main(["calibrate", str(SUGAR), "--response", "srgb", "--out",
+                 str(tmp_path / "c.json"), "--plot", str(tmp_path / "check_noext")]) == 2
+    assert "check_noext" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.csv")) and not (tmp_path / "c.json").exists()
+    # a funnel outlet at or below the floor would give H <= 0 rows
+    assert main(["fit", str(SUGAR), "--funnel-outlet-cm", "-3", "-q"]) == 2
+    assert "funnel_outlet_cm" in capsys.readouterr().err
+
+
 def test_unknown_gamma_gives_nan_v_but_tail(capsys):
     assert main(["fit", str(SUGAR), "--response", "srgb", "--json"]) == 0
     (rec,) = _json_lines(capsys.readouterr().out)

@@ -34,3 +34,13 @@ def test_synth_bad_values_are_one_line_errors(tmp_path, capsys):
 def test_version(capsys):
     assert main(["--version"]) == 0
     assert "pilevision" in capsys.readouterr().out
+
+
+def test_synth_output_names_say_the_format(tmp_path, capsys):
+    for args, words, code in ((["s16.jpg", "--bit-depth", "16"], "name it .png", 2),
+                              (["x.gif"], ".png, .jpg", 2),
+                              (["v.mp4", "--video", "--law", "1,2"], "--law 1,2", 1)):
+        assert main(["synth", str(tmp_path / args[0]), *args[1:], "--size", "320x180"]) == code
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
+    assert not list(tmp_path.iterdir())

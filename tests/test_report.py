@@ -200,6 +200,9 @@ def test_cli_report_rebuilds(run_dir, capsys):
     out = capsys.readouterr().out
     assert "report.html" in out and "slope" in out
     assert len(json.loads((run_dir / "summary.json").read_text())["figure_stages"]) == 3
+    assert (run_dir / "figures" / "contours_overlay.png").exists()
+    assert main(["report", str(run_dir), "--stages", "0", "--overlay", "0", "-q"]) == 0
+    assert not (run_dir / "figures" / "contours_overlay.png").exists()   # no stale copy
 
 
 def test_cli_missing_frames_csv_is_one_line_naming_the_folder(tmp_path, capsys):
