@@ -131,6 +131,14 @@ def plot_profiles(profiles_df: pd.DataFrame, stages, frames_df=None, *, ax=None,
     return ax
 
 
+def _pm(value: float, err: float) -> str:
+    """``value ± err`` with two significant digits of the error, the value to match."""
+    if not (np.isfinite(err) and err > 0 and np.isfinite(value)):
+        return f"{value:.4g} ± {err:.2g}"
+    d = max(0, 1 - int(np.floor(np.log10(err))))
+    return f"{value:.{d}f} ± {err:.{d}f}"
+
+
 def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
     """v^2/2 against the drop height H with error bars and the fits (the paper's Fig. 3b).
 
@@ -166,12 +174,11 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
         Hs = np.linspace(np.nanmin(H), np.nanmax(H), 300)
         lsl, lse = fit.line_slope_cm_s2, fit.line_slope_err_cm_s2
         ax.plot(Hs, fit.predict_line(Hs), "--", color="tab:blue", lw=1.4,
-                label=f"line: slope {lsl:.3g} ± {lse:.2g} cm/s²")
+                label=f"line: slope {_pm(lsl, lse)} cm/s²")
         if np.isfinite(fit.H_star_cm):
             ax.plot(Hs, fit.predict_hinge(Hs), "-", color="tab:red", lw=1.8,
-                    label=(f"two-segment: slope {fit.g_eff_cm_s2:.3g} ± "
-                           f"{fit.g_eff_err_cm_s2:.2g} cm/s², "
-                           f"H* = {fit.H_star_cm:.3g} ± {fit.H_star_err_cm:.2g} cm"))
+                    label=(f"two-segment: slope {_pm(fit.g_eff_cm_s2, fit.g_eff_err_cm_s2)} "
+                           f"cm/s², H* = {_pm(fit.H_star_cm, fit.H_star_err_cm)} cm"))
             lo, hi = fit.H_star_ci68_cm
             ax.axvspan(lo, hi, color="tab:red", alpha=0.12, lw=0)
             ax.axvline(fit.H_star_cm, color="tab:red", lw=0.8, ls=":")
