@@ -295,6 +295,23 @@ def _lagged_meat(J: np.ndarray, runs, rho: np.ndarray) -> np.ndarray:
     return 0.5 * (B + B.T)
 
 
+def _along_flanks(prob, st, J, psi):
+    """``J`` and ``psi`` (rows of the active points) in order along each flank, and the
+    flanks' runs of rows."""
+    act = st["active"]
+    xa, sa = prob.x[act], prob.seg[act]
+    if not (prob.K == 1 and np.all(np.diff(xa) >= 0)):
+        order = np.lexsort((xa, sa))
+        sa, J, psi = sa[order], J[order], psi[order]
+    return J, psi, _segments(sa)
+
+
+def _residual_correlation(psi, runs, n: int, k: int):
+    """The noise's autocorrelation ``(rho[1..L], delta)`` from residual scores ordered
+    along the flanks (:func:`_noise_correlation`)."""
+    return _noise_correlation(_residual_acf(psi, runs, max(2, min(200, n // 8))), n, k)
+
+
 def _sandwich(prob, st, free):
     """Robust sandwich covariance of the free parameters (None if singular).
 
@@ -316,14 +333,8 @@ def _sandwich(prob, st, free):
     z = (r / prob.f) ** 2
     _, r1, dpsi = _loss(prob.loss, z)
     A = J.T @ (dpsi[:, None] * J)
-    psi = r1 * r
-    act = st["active"]
-    xa, sa = prob.x[act], prob.seg[act]
-    if not (prob.K == 1 and np.all(np.diff(xa) >= 0)):   # order along each flank
-        order = np.lexsort((xa, sa))
-        sa, J, psi = sa[order], J[order], psi[order]
-    runs = _segments(sa)
-    rho, delta = _noise_correlation(_residual_acf(psi, runs, max(2, min(200, n // 8))), n, k)
+    J, psi, runs = _along_flanks(prob, st, J, r1 * r)
+    rho, delta = _residual_correlation(psi, runs, n, k)
     g = J * psi[:, None]
     s2 = float(psi @ psi) / n
     B = (g.T @ g + s2 * _lagged_meat(J, runs, rho)) / (1.0 - delta)

@@ -789,19 +789,15 @@ def _replace(result, **changes):
 def _block_length(main) -> int:
     """Moving-block length for the bootstrap: twice the number of lags over which the
     main fit's residuals stay correlated (1 for independent noise)."""
-    from ._lsq import _loss, _noise_correlation, _residual_acf, _segments
+    from ._lsq import _along_flanks, _loss, _residual_correlation
 
     prob, st, free = main["prob"], main["state"], main["free"]
-    act = st["active"]
-    n, k = act.size, int(free.sum())
+    n, k = st["active"].size, int(free.sum())
     if n <= k + 2:
         return 1
     _, r1, _ = _loss(prob.loss, (st["r"] / prob.f) ** 2)
-    psi = r1 * st["r"]
-    order = np.lexsort((prob.x[act], prob.seg[act]))
-    runs = _segments(prob.seg[act][order])
-    rho, _ = _noise_correlation(_residual_acf(psi[order], runs, max(2, min(200, n // 8))),
-                                n, k)
+    _, psi, runs = _along_flanks(prob, st, st["J"], r1 * st["r"])
+    rho, _ = _residual_correlation(psi, runs, n, k)
     return max(1, 2 * int(rho.size))
 
 

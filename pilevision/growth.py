@@ -44,6 +44,7 @@ __all__ = [
     "front_velocity",
     "ok_mask",
     "v_vs_H_table",
+    "gammas_used",
 ]
 
 # chi-square increments of the profile-likelihood intervals (one parameter)
@@ -209,6 +210,11 @@ def add_growth_columns(frames_df: pd.DataFrame, **kw) -> pd.DataFrame:
     out["u_cm_s"] = u
     out["u_over_v"] = ratio
     return out
+
+
+def gammas_used(table: pd.DataFrame) -> list[float]:
+    """The distinct finite ``gamma_per_s`` of a frames or v-against-H table, sorted."""
+    return sorted({float(g) for g in _num(table, "gamma_per_s") if np.isfinite(g)})
 
 
 def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:

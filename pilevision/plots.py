@@ -188,9 +188,9 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
                 f"{fit.f_pvalue:.2g}, n = {fit.n_points}", transform=ax.transAxes,
                 va="top", fontsize=8, bbox=dict(fc="white", ec="0.7", alpha=0.9))
     ax.set_xlabel("H: funnel outlet above pile top (cm)")
-    g = pd.to_numeric(table["gamma_per_s"], errors="coerce") if "gamma_per_s" in table \
-        else pd.Series(dtype=float)
-    gammas = sorted({float(x) for x in g if np.isfinite(x)})
+    from .growth import gammas_used
+
+    gammas = gammas_used(table)
     gnote = (" at gamma = " + ", ".join(f"{x:g}" for x in gammas) + " /s") if gammas else ""
     ax.set_ylabel("v²/2 (cm²/s²)" + (f", v = a·gamma{gnote}" if gnote else ""))
     ax.set_title("(b) Rolling-layer kinetic energy against drop height")

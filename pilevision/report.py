@@ -264,9 +264,7 @@ def _front_summary(frames: pd.DataFrame, window: int) -> dict:
 
 def _gamma_note(table) -> str:
     """`` (gamma = 20 /s)``: the gamma the v were computed with (v scales with it)."""
-    g = pd.to_numeric(table["gamma_per_s"], errors="coerce") if "gamma_per_s" in table \
-        else pd.Series(dtype=float)
-    vals = sorted({float(v) for v in g if np.isfinite(v)})
+    vals = growth.gammas_used(table)
     if not vals:
         return ""
     return " (gamma = " + ", ".join(f"{v:g}" for v in vals) + " /s; v scales with it)"
@@ -282,9 +280,7 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
     energy["rejected_frames"] = [
         {"frame": int(table["frame"].iloc[i]),
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
-    g = pd.to_numeric(table["gamma_per_s"], errors="coerce") if "gamma_per_s" in table \
-        else pd.Series(dtype=float)
-    gammas = sorted({float(v) for v in g if np.isfinite(v)})
+    gammas = growth.gammas_used(table)
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
