@@ -156,9 +156,9 @@ def _is_video(path: str) -> bool:
 def _folder_frames(folder: str) -> list[str]:
     paths = []
     for entry in sorted(os.scandir(folder), key=lambda e: natural_key(e.name)):
-        if entry.name.startswith(".") or not entry.is_file():
+        if not entry.is_file():
             continue
-        if Path(entry.name).suffix.lower() in SIDECAR_EXTENSIONS:
+        if not _is_frame_name(entry.name):
             log.debug("%s: skipping %s (not a frame)", folder, entry.name)
             continue
         paths.append(entry.path)
