@@ -159,6 +159,24 @@ def _expected_frames(src: Source, start, stop, step) -> int | None:
     return len(range(start or 0, min(n, stop) if stop is not None else n, step))
 
 
+def _check_given_calibration(calibration, sources, options, start, stop, step) -> None:
+    """A calibration given for the run must fit each input: checked on its first frame
+    (the cell's edges where the corners put them), before anything is written."""
+    from .calibrate import Calibration
+
+    if not isinstance(calibration, Calibration):
+        return
+    for src in sources:
+        items = iter_source(src, start=start, stop=stop, step=step)
+        try:
+            first = next((it for it in items if it.error is None), None)
+        finally:
+            items.close()
+        if first is not None:
+            calibration.fits_image(first.load(), options.get("response", "linear"),
+                                   source=src.name)
+
+
 def _check_resume(out: Path, fingerprint: dict) -> None:
     """Refuse to resume a run with other options, frame selection or calibration than the
     rows already written (they would mix silently); another per-frame function is only
@@ -333,6 +351,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         from .pipeline import check_options
         check_options(**options)
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
+    if calibration is not None:
+        _check_given_calibration(calibration, sources, options, start, stop, step)
     out = Path(out_dir)
     _prepare_out_dir(out, resume=resume, force=force)
     frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()

@@ -211,6 +211,58 @@ class Calibration:
             raise CalibrationError(f"calibration does not fit {name}: the cell lies outside "
                                    f"the {w}x{h} px image")
 
+    def edge_contrast(self, image, response="linear") -> dict:
+        """Backlight inside over frame outside, across the left, right and top edges.
+
+        For each edge, the median of the linear grey just inside (0.3 cm in) over the median
+        just outside (0.3 cm out), sampled along its middle 80 %; NaN where the samples
+        leave the image or lie within 2 px of each other. The floor edge is left out (a
+        pile may cover it). On a calibration that fits the image, at least two are well
+        above 1 (the lit cell against its dark frame; a pile against a wall darkens that
+        wall's inside).
+        """
+        from .imageio import to_linear
+
+        img = np.asarray(image)
+        rows, cols = img.shape[:2]
+        t = np.linspace(0.1, 0.9, 41)
+        d = 0.3
+        W, Hc = self.cell_w_cm, self.cell_h_cm
+        edges = {"left": (np.zeros_like(t), t * Hc, d, 0.0),
+                 "right": (np.full_like(t, W), t * Hc, -d, 0.0),
+                 "top": (t * W, np.full_like(t, Hc), 0.0, -d)}
+        out = {}
+        if d * min(self.px_per_cm_x, self.px_per_cm_h) < 2.0:   # the samples would touch
+            return dict.fromkeys(edges, math.nan)
+        for name, (x, h, dx, dh) in edges.items():
+            vals = []
+            for sign in (1.0, -1.0):                    # inside, then outside
+                u, v = self.cm_to_px(x + sign * dx, h + sign * dh)
+                ui, vi = np.round(u).astype(int), np.round(v).astype(int)
+                if ui.min() < 0 or vi.min() < 0 or ui.max() >= cols or vi.max() >= rows:
+                    vals = None
+                    break
+                vals.append(float(np.median(to_linear(img[vi, ui][:, None], response))))
+            out[name] = (vals[0] / max(vals[1], 1e-6)) if vals else math.nan
+        return out
+
+    def fits_image(self, image, response="linear", source=None) -> None:
+        """Raise :class:`CalibrationError` when the cell's edges are not where this
+        calibration puts them in ``image`` (corners from another image size or another
+        camera position): at least two of the left, right and top edges must show the lit
+        cell against a darker frame (:meth:`edge_contrast` above 1.3); edges that cannot be
+        sampled give no verdict."""
+        self.check_image(np.shape(image), source)
+        ratios = self.edge_contrast(image, response)
+        known = {k: r for k, r in ratios.items() if math.isfinite(r)}
+        bad = [k for k, r in known.items() if r < 1.3]
+        if len(known) >= 2 and len(known) - len(bad) < 2:
+            shown = ", ".join(f"{k} {known[k]:.2f}" for k in known)
+            raise CalibrationError(
+                f"the calibration does not fit {source or 'the image'}: the cell's edges are "
+                f"not where its corners put them (inside/outside brightness {shown}; above "
+                "1.3 expected): corners from an image of another size, or the camera moved")
+
     # ---------------------------------------------------------------- JSON
     def to_dict(self) -> dict:
         """Plain-JSON representation (NaN written as null)."""

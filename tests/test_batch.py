@@ -604,3 +604,27 @@ def test_resume_with_other_settings_is_refused(media, tmp_path):
     assert s.n_skipped == 4 and s.n_frames == N
     df = read_frames_table(tmp_path / "o" / "frames.csv")
     np.testing.assert_allclose(df["time_s"], np.arange(N) / 5.0)
+
+
+def test_a_given_calibration_that_does_not_fit_the_frames_is_refused(tmp_path):
+    """Corners measured on a 640x360 image, given for 1280x720 frames (a calibration
+    without its image size): every row would be wrong. Checked on each input's first
+    frame before anything is written: the cell's edges must be where the corners say."""
+    from pilevision.calibrate import find_cell, from_corners
+    from pilevision.errors import CalibrationError
+    from pilevision.synth import Camera, Scene, render
+
+    big = render(Scene(), Camera(width=1280, height=720), seed=0)
+    small = render(Scene(), Camera(width=640, height=360), seed=0)
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "f0.jpg").write_bytes(big.encoded)
+    wrong = from_corners(small.truth.corners_px)            # no image size: not caught so
+    with pytest.raises(CalibrationError, match="edges are not where its corners put them"):
+        run(folder, tmp_path / "o", calibration=wrong, frame_fn=flat_fn,
+            options={"response": "srgb"})
+    assert not (tmp_path / "o").exists()
+    right = from_corners(find_cell(big.image, response="srgb").corners_px)
+    s = run(folder, tmp_path / "o2", calibration=right, frame_fn=flat_fn,
+            options={"response": "srgb"})
+    assert s.n_processed == 1
