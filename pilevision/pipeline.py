@@ -30,6 +30,8 @@ ROW_COLUMNS = tuple(c for c in FRAME_COLUMNS
                     if c not in ("source", "frame", "time_s", "u_cm_s", "u_over_v"))
 
 _NAN = math.nan
+#: a calibration whose corners are less certain than this (px) is flagged on each frame
+CALIBRATION_UNCERTAIN_PX = 0.25
 
 
 @dataclass(frozen=True)
@@ -277,6 +279,11 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         return failed("profile", f"no pile surface measured ({why})")
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
+    unc_px = float(getattr(calibration, "uncertainty_cm", math.nan)) * calibration.px_per_cm
+    if unc_px > CALIBRATION_UNCERTAIN_PX:
+        # (its effect on the heights is in the fit's errors; this says where they come from)
+        flags.append(f"calibration uncertain: corners to +-{unc_px:.2f} px (an edge of the "
+                     "cell largely hidden or crossed by the stream)")
 
     # --- fit
     t0 = time.perf_counter()

@@ -151,3 +151,17 @@ def test_saturated_backlight_is_flagged(small_sugar):
     assert any(f.startswith(FLAG_SATURATED) for f in res.flags), res.flags
     normal = analyze_image(img, response="srgb", gamma=23.0)
     assert not any(f.startswith(FLAG_SATURATED) for f in normal.flags)
+
+
+def test_an_uncertain_calibration_is_flagged_and_reaches_v_error():
+    """The stream right against the left wall: the left wall's edge is found on a few
+    noisy points and the bottom-left corner is ~2 px off (stated +-0.66 px). The frame is
+    flagged, and the corner uncertainty is in v's error (v stays within it)."""
+    r = render(Scene(x_p_cm=0.5), Camera(width=1280, height=720), seed=0)
+    res = analyze_image(r.image, response="srgb", gamma=23.0)
+    assert res.ok, res.message
+    assert any(f.startswith("calibration uncertain") for f in res.flags), res.flags
+    assert abs(res.fit.v_cm_s - 11.5) < 2 * res.fit.v_err_cm_s
+    ok = analyze_image(render(Scene(), Camera(width=1280, height=720), seed=0).image,
+                       response="srgb", gamma=23.0)
+    assert not any(f.startswith("calibration uncertain") for f in ok.flags)
