@@ -698,6 +698,14 @@ def render_growth(out_video, base: Scene | None = None, camera: Camera | None = 
     Writes ``out_video``, ``<stem>_truth.csv`` (one row per frame: frame, time_s, h_m_cm,
     H_cm, v_cm_s, a_cm, u_cm_s, half_v2_cm2_s2, ...) and ``<stem>_truth.json`` (the
     scene, camera, law and the truth of frame 0). Returns the per-frame truth rows.
+
+    Each frame is the base scene's model at that frame's h_m and v (the law's): with
+    ``model="bcre"`` the quasi-static shape, a = v / gamma, whatever the front velocity.
+    ``u_cm_s`` in the truth is the measured advance of those shapes (at ``h_ref_cm`` of
+    :func:`growth_states`), not an input of the shape: the frames are not steady-growth
+    (``bcre-growth``) shapes, so fitting them with that model and the measured u gives
+    v = a gamma + u, about u above the truth's v. Each video frame passes through JPEG (q
+    90) before H.264.
     """
     import av
     import pandas as pd
