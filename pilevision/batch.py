@@ -621,9 +621,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         "sources": [{"name": s.name, "kind": s.kind, "n_files": len(s.paths)}
                     for s in sources],
         "options": options,
-        "selection": {"start": start, "stop": stop, "step": step, "fps": fps},
-        "frame_fn": f"{getattr(frame_fn, '__module__', '?')}."
-                    f"{getattr(frame_fn, '__qualname__', repr(frame_fn))}",
+        "selection": fingerprint["selection"],
+        "frame_fn": fingerprint["frame_fn"],
         "executor": executor, "workers": n_workers, "scheduler": scheduler,
         "resume": bool(resume),
         "calibration_given": calibration is not None,
