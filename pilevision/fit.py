@@ -844,14 +844,13 @@ def _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed, n_boo
     if len(samples) < 2:
         return _replace(result, flags=tuple(sorted(flags)))
     S = np.array(samples)
-    C_sys = main["C"] - main["C_stat"] if "C_stat" in main else None
+    # the systematic's share of each error: the rank-one term the covariance carries
+    sys_err = (_errs(der0, np.nan_to_num(main["C"] - main["C_stat"])) if "C_stat" in main
+               else dict.fromkeys(keys, 0.0))
     sd, lo95, hi95 = {}, {}, {}
     for j, key in enumerate(keys):
-        val, grad = der0[key]
-        var_sys = 0.0
-        if C_sys is not None:
-            g = np.where(free, grad, 0.0)
-            var_sys = float(g @ np.nan_to_num(C_sys) @ g)
+        val = der0[key][0]
+        var_sys = sys_err[key] ** 2
         col = S[:, j]
         sd[key] = math.sqrt(float(np.var(col, ddof=1)) + var_sys)
         lo_b, hi_b = np.percentile(col, [2.5, 97.5])
