@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,7 @@ def run(args) -> int:
         print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
               f" {cal.px_per_cm_h:.3f} px/cm along h; "
               + (f"corner uncertainty {cal.uncertainty_cm * 10:.3f} mm; "
-                 if cal.uncertainty_cm == cal.uncertainty_cm else "")
+                 if math.isfinite(cal.uncertainty_cm) else "")
               + f"wrote {out}")
     if plot is not None:
         import cv2

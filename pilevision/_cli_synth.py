@@ -82,13 +82,12 @@ def _pair(text: str, what: str) -> tuple[float, float]:
 
 def run(args) -> int:
     from . import synth
+    from ._cli_common import check_suffix
 
     out = Path(args.out)
-    suffix = out.suffix.lower()
-    allowed = (".mp4", ".mkv", ".avi", ".mov") if args.video else (".png", ".jpg", ".jpeg")
-    if suffix not in allowed:
-        raise ValueError(f"{out}: the file name must end with one of {', '.join(allowed)}")
-    if not args.video and args.bit_depth == 16 and suffix != ".png":
+    check_suffix(out, (".mp4", ".mkv", ".avi", ".mov") if args.video
+                 else (".png", ".jpg", ".jpeg"), option="output")
+    if not args.video and args.bit_depth == 16 and out.suffix.lower() != ".png":
         raise ValueError(f"{out}: --bit-depth 16 is written as PNG: name it .png")
     targets = [out]
     if args.video:
