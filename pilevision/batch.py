@@ -51,7 +51,7 @@ from ._batch_tasks import (
 )
 from ._version import __version__
 from .errors import OutputExistsError, PilevisionError
-from .video import FrameItem, Source, VideoSegment, expand_inputs, iter_source, split_video
+from .video import FrameItem, Source, expand_inputs, iter_source, split_video
 
 __all__ = [
     "BatchSummary",
@@ -507,7 +507,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
             if seg.end <= begin:
                 continue
             if seg.begin < begin:        # same keyframe to seek to, later first frame
-                seg = VideoSegment(seg.path, begin, seg.end, seg.seek_pts, seg.t0)
+                seg = seg.starting_at(begin)
             sel = [f for f in range(max(seg.begin, start or 0), seg.end)
                    if (f - (start or 0)) % step == 0]
             skip = frozenset(f for f in sel if f in mine)

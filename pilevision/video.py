@@ -11,14 +11,19 @@ are read with OpenCV as grey (``IMREAD_GRAYSCALE | IMREAD_ANYDEPTH``: 8- or 16-b
 EXIF orientation respected, colour converted with the Rec. 601 luma weights, which is what
 the luma plane of a video is).
 
-Frame selection (``start``, ``stop``, ``step``) applies to each source's frame index with
-Python slice semantics. Times: a video frame's ``time_s`` is ``pts * time_base`` of the
-container; ``fps`` overrides it with ``frame / fps``; image sequences use ``frame / fps``
+A video frame's index is its position in presentation order (the frames' timestamps are
+read from the packets first, so a variable frame rate, as phones record, loses no frame and
+gives no duplicate index); phone videos stored rotated are turned upright as a player shows
+them. Frame selection (``start``, ``stop``, ``step``) applies to each source's frame index
+with Python slice semantics. Times: a video frame's ``time_s`` is its container timestamp
+from the first frame's (``(pts - pts_0) * time_base``: frame 0 is at 0 s, as with OpenCV's
+reader); ``fps`` overrides it with ``frame / fps``; image sequences use ``frame / fps``
 and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import glob
 import logging
@@ -26,7 +31,6 @@ import os
 import re
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +55,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg",
-                              ".mpeg", ".wmv", ".mjpeg", ".mj2", ".nut", ".y4m"})
+                              ".mpeg", ".wmv", ".mjpeg", ".mj2", ".nut", ".y4m", ".mts",
+                              ".m2ts", ".ts", ".m2t", ".3gp", ".3g2", ".mxf", ".flv",
+                              ".ogv", ".vob", ".dv", ".h264", ".h265", ".hevc", ".ivf"})
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp",
                               ".pgm", ".ppm", ".pnm", ".pbm", ".jp2", ".exr", ".hdr"})
 #: files in an image folder that are not frames (sidecars such as synth's truth .json);
@@ -309,25 +315,54 @@ def _iter_images(src: Source, start, stop, step, fps, lazy) -> Iterator[FrameIte
 
 _Y_PLANE_FORMATS = frozenset({"yuv420p", "yuv422p", "yuv444p", "yuv440p", "yuv411p",
                               "yuv410p", "nv12", "nv21"})
-_FULL_RANGE_FORMATS = frozenset({"gray", "yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p"})
+_FULL_RANGE_FORMATS = frozenset({"yuvj420p", "yuvj422p", "yuvj444p", "yuvj440p"})
+_GREY_BITS = {"gray": 8, "gray9le": 9, "gray9be": 9, "gray10le": 10, "gray10be": 10,
+              "gray12le": 12, "gray12be": 12, "gray14le": 14, "gray14be": 14,
+              "gray16le": 16, "gray16be": 16}
+_RANGE_MPEG = 1                          # AVCOL_RANGE_MPEG: limited ("tv") range
+
+
+def _grey_plane(frame, bits: int) -> np.ndarray:
+    """A grey video frame at full scale: 8-bit as it is, deeper data as uint16 spanning
+    0-65535 (10- and 12-bit values are scaled up, as a 16-bit image of them would be);
+    flagged limited range (16-235 at 8 bits) expanded to full range."""
+    raw = frame.to_ndarray()
+    limited = int(getattr(frame, "color_range", 0) or 0) == _RANGE_MPEG
+    if bits == 8 and not limited:
+        return raw
+    top = (1 << bits) - 1
+    v = raw.astype(np.float64)
+    if limited:
+        black, span = 16 << (bits - 8), 219 << (bits - 8)
+        v = (v - black) * (top / span)
+    if bits == 8:
+        return np.clip(np.rint(v), 0, 255).astype(np.uint8)
+    return np.clip(np.rint(v * (65535.0 / top)), 0, 65535).astype(np.uint16)
 
 
 def _luma(frame) -> np.ndarray:
-    """Grey array of a decoded PyAV frame.
+    """Grey array of a decoded PyAV frame, upright.
 
-    The Y plane is taken as it is when it is already full range (grey, MJPEG's yuvj*,
+    The Y plane is taken as it is when it is already full range (MJPEG's yuvj*,
     full-range flagged video); limited-range video (16-235) goes through swscale's
     conversion to full-range grey, which is what a still image of the same scene reads as.
+    Grey formats keep their depth (uint16 at full scale above 8 bits). The frame is turned
+    as the container's display matrix says (phones store portrait or upside-down frames
+    with a rotation that players apply), so that it looks as a player shows it.
     """
     name = frame.format.name
     if name in _FULL_RANGE_FORMATS or (name in _Y_PLANE_FORMATS
                                        and int(getattr(frame, "color_range", 0) or 0) == 2):
         plane = frame.planes[0]
         arr = np.frombuffer(plane, np.uint8).reshape(frame.height, plane.line_size)
-        return arr[:, :frame.width].copy()
-    if name.startswith("gray"):          # gray16le and friends: keep the depth
-        return frame.to_ndarray()
-    return frame.to_ndarray(format="gray")
+        grey = arr[:, :frame.width].copy()
+    elif name in _GREY_BITS:
+        grey = _grey_plane(frame, _GREY_BITS[name])
+    else:
+        grey = frame.to_ndarray(format="gray")
+    # PyAV's rotation: degrees counter-clockwise that undo the stored orientation
+    turns = int(round(float(getattr(frame, "rotation", 0) or 0) / 90.0)) % 4
+    return np.ascontiguousarray(np.rot90(grey, turns)) if turns else grey
 
 
 def _stream_clock(stream):
@@ -336,49 +371,96 @@ def _stream_clock(stream):
     return stream.time_base, rate, stream.start_time
 
 
-def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
-                     hi=None, t0=None, thread_type="AUTO") -> Iterator[FrameItem]:
-    """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
-    the keyframe at ``seek_pts`` when given; ``t0``: pts of frame 0 (default: the stream's
-    start time, else the first frame's pts); ``thread_type``: FFmpeg's decoder threading
-    ("AUTO": frame and slice threads, "NONE": this thread only)."""
+def _scan_packets(path: str):
+    """The video stream's frame timestamps, read from the packets only (no decoding):
+    ``(pts, keyframe_pts)``, ``pts`` sorted (presentation order: a frame's index is its
+    pts's position here, so a variable frame rate loses no frame). None when a packet
+    carries no pts (then frames are counted as they come out). A container broken part-way
+    gives the timestamps before the break."""
     import av
 
+    pts, keys = [], []
+    with av.open(path) as c:
+        stream = c.streams.video[0]
+        try:
+            for packet in c.demux(stream):
+                if not packet.size:
+                    continue
+                if packet.pts is None:
+                    return None
+                pts.append(int(packet.pts))
+                if packet.is_keyframe:
+                    keys.append(int(packet.pts))
+        except av.error.FFmpegError:
+            pass
+    return sorted(pts), sorted(set(keys))
+
+
+def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
+                     hi=None, pts=None, t0=None, thread_type="AUTO") -> Iterator[FrameItem]:
+    """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
+    the keyframe at ``seek_pts`` when given.
+
+    A frame's index is its position in presentation order, found from its pts among the
+    packets' (``pts``: those of frames ``lo..hi-1``; default: all, read first by
+    :func:`_scan_packets`); its time is ``(pts - t0) * time_base`` with ``t0`` the pts of
+    frame 0 (default: the first frame's). ``thread_type``: FFmpeg's decoder threading
+    ("AUTO": frame and slice threads, "NONE": this thread only).
+    """
+    import av
+
+    table = None
+    if pts is not None:
+        table = list(pts)
+    elif lo == 0 and seek_pts is None:
+        scan = _scan_packets(path)
+        table = scan[0] if scan else None
+    if t0 is None and table:
+        t0 = table[0]
     container = av.open(path)
     try:
         stream = container.streams.video[0]
         stream.thread_type = thread_type
-        tb, rate, start_time = _stream_clock(stream)
-        if t0 is None:
-            t0 = start_time
+        tb, rate, _ = _stream_clock(stream)
         counter = lo
+        n_table = len(table) if table is not None else 0
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
 
-        def index_of(pts) -> int:
-            nonlocal t0
-            if pts is None or not rate or tb is None:
+        def index_of(p) -> int:
+            if p is None or table is None:
                 return counter
-            if t0 is None:
-                t0 = pts
-            return int(round(float((pts - t0) * tb * Fraction(rate))))
+            i = bisect.bisect_left(table, p)
+            if i < n_table and table[i] == p:
+                # frames sharing one pts (a careless muxer): the next one not yet out
+                while i + 1 < n_table and table[i + 1] == p and lo + i < covered:
+                    i += 1
+                return lo + i
+            if i == 0:
+                return lo - 1             # before this run's first frame (after a seek)
+            if i == n_table:
+                return lo + n_table       # after its last
+            return counter                # not a packet's pts: the next in order
 
-        def item(index: int, pts, image=None, error=None) -> FrameItem:
+        def item(index: int, p, image=None, error=None) -> FrameItem:
             if fps:
                 t = index / fps
-            elif pts is not None and tb is not None:
-                t = float(pts * tb)
+            elif p is not None and tb is not None:
+                t = float((p - (t0 if t0 is not None else p)) * tb)
             else:
                 t = index / float(rate) if rate else float(index)
             return FrameItem(path, index, t, image=image, error=error)
+
+        def pts_of(index: int):
+            j = index - lo
+            return table[j] if table is not None and 0 <= j < n_table else None
 
         if seek_pts is not None:
             container.seek(seek_pts, stream=stream, backward=True, any_frame=False)
         # A damaged packet's frame (and the frames that depend on it, which the decoder
         # then drops) must still get a row: packet errors are held, by the packet's index,
-        # until the output shows which frames are missing. A gap in the output with no
-        # error since the last good frame is a variable frame rate, not damage: no rows.
+        # until the output shows which frames are missing. With the frames' timestamps
+        # known, any frame that never comes out is such a frame.
         errors: dict[int, str] = {}
-        damaged = False
         covered = lo                    # every index below this has been accounted for
 
         def missing(upto: int) -> Iterator[FrameItem]:
@@ -389,10 +471,10 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     why = exc if exc is not None else (
                         f"not decoded (damaged data nearby: {nearby})" if nearby
                         else "not decoded")
-                    yield item(j, None, error=f"{path}: frame {j}: {why}")
+                    yield item(j, pts_of(j), error=f"{path}: frame {j}: {why}")
 
         first = True
-        done = False
+        done = broken = False
         packets = container.demux(stream)
         while not done:
             try:
@@ -402,6 +484,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             except av.error.FFmpegError as exc:     # broken container: stop this source
                 yield item(counter, None, error=f"{path}: frame {counter}: demux: {exc}")
                 covered = max(covered, counter + 1)
+                broken = True
                 break
             try:
                 frames = packet.decode()
@@ -410,7 +493,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 counter = index + 1
                 if index >= covered:
                     errors[index] = str(exc)
-                    damaged = True
                 continue
             for frame in frames:
                 index = index_of(frame.pts)
@@ -423,15 +505,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     break
                 if index < covered:
                     continue
-                if index > covered and damaged:
+                if index > covered:
                     yield from missing(index)
                 errors.pop(index, None)
-                damaged = bool(errors)
                 covered = index + 1
                 if _selected(index, start, end, step):
                     yield item(index, frame.pts, image=_luma(frame))
-        if errors:          # damaged frames at the end that never came out
-            yield from missing(max(errors) + 1)
+        if not done and not broken:     # frames at the end that never came out
+            last = max(max(errors) + 1 if errors else covered, lo + n_table)
+            yield from missing(last)
     finally:
         container.close()
 
@@ -444,13 +526,21 @@ class _SeekMissed(Exception):
 class VideoSegment:
     """A run of frames ``begin <= frame < end`` of one video that a worker can decode on its
     own: seek to the keyframe at ``seek_pts`` (None: from the start), decode, keep the
-    frames of the range. ``t0`` is the pts of frame 0, so indices match a full decode."""
+    frames of the range. ``t0`` is the pts of frame 0 and ``pts`` those of the run's frames
+    (presentation order), so indices and times match a full decode."""
 
     path: str
     begin: int
     end: int
     seek_pts: int | None
     t0: int | None
+    pts: tuple[int, ...] = ()
+
+    def starting_at(self, begin: int) -> VideoSegment:
+        """The same segment (same keyframe to seek to) from a later first frame."""
+        begin = max(self.begin, min(int(begin), self.end))
+        return dataclasses.replace(self, begin=begin,
+                                   pts=self.pts[begin - self.begin:])
 
 
 def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = None,
@@ -465,37 +555,19 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     only (so no frame is decoded twice), hence a video with one keyframe gives one segment.
     Returns ``[]`` when the video has no usable timestamps (then decode it in one go).
     """
-    import av
-
     path = os.fspath(path)
-    with av.open(path) as c:
-        stream = c.streams.video[0]
-        tb, rate, t0 = _stream_clock(stream)
-        if not rate or tb is None:
-            return []
-        keys: list[tuple[int, int]] = []         # (frame index, pts) of keyframes
-        pts_all = []
-        for packet in c.demux(stream):
-            if packet.pts is None:
-                if packet.size:
-                    return []
-                continue
-            pts_all.append(packet.pts)
-            if packet.is_keyframe:
-                keys.append(packet.pts)
-    if not pts_all or not keys:
+    scan = _scan_packets(path)
+    if not scan or not scan[0] or not scan[1]:
         return []
-    if t0 is None:
-        t0 = min(pts_all)
-
-    def idx(pts):
-        return int(round(float((pts - t0) * tb * Fraction(rate))))
-
-    n = max(idx(p) for p in pts_all) + 1
+    table, keys = scan
+    position: dict[int, int] = {}
+    for i, p in enumerate(table):
+        position.setdefault(p, i)
+    n = len(table)
     end = n if end is None else min(end, n)
     if end <= begin:
         return []
-    key_idx = sorted({idx(p): p for p in keys}.items())
+    key_idx = sorted((position[p], p) for p in keys)
     length = max(min_frames, -(-(end - begin) // max(1, n_parts)))
     if max_frames is not None:
         length = max(min_frames, min(length, int(max_frames)))
@@ -508,7 +580,7 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     for a, b in zip(cuts[:-1], cuts[1:]):
         before = [p for k, p in key_idx if k <= a]
         seek = before[-1] if before and a > 0 else None
-        segments.append(VideoSegment(path, a, b, seek, t0))
+        segments.append(VideoSegment(path, a, b, seek, table[0], tuple(table[a:b])))
     return segments
 
 
@@ -523,7 +595,8 @@ def iter_segment(seg: VideoSegment, *, start: int | None = None, stop: int | Non
     this way, 25 with FFmpeg's threads on top).
     """
     _check_selection(start, stop, step)
-    kw = dict(lo=seg.begin, hi=seg.end, t0=seg.t0, thread_type="AUTO" if threads else "NONE")
+    kw = dict(lo=seg.begin, hi=seg.end, pts=seg.pts, t0=seg.t0,
+              thread_type="AUTO" if threads else "NONE")
     try:
         yield from _iter_video_pyav(seg.path, start, stop, step, fps, seek_pts=seg.seek_pts,
                                     **kw)

@@ -306,21 +306,167 @@ def test_a_frame_the_decoder_drops_still_gets_a_row(tmp_path):
         [(0, True), (5, False), (10, True)]
 
 
-def test_a_timestamp_gap_without_damage_is_not_a_failed_frame(tmp_path):
-    """Variable frame rate: a frame slot with no picture and no decode error is no row."""
-    frames = make_frames(8)
-    p = tmp_path / "vfr.mkv"
-    with av.open(str(p), "w") as c:
-        s = c.add_stream("ffv1", rate=RATE)
-        s.width, s.height, s.pix_fmt = W, H, "gray"
-        s.time_base = Fraction(1, RATE)
-        for i, f in enumerate(frames):
+def _write_timed(path, frames, pts, time_base, codec="ffv1", pix_fmt="gray", rate=RATE,
+                 options=None):
+    """Encode grey arrays at the given pts (a variable frame rate)."""
+    with av.open(str(path), "w") as c:
+        s = c.add_stream(codec, rate=rate, options=options or {})
+        s.width, s.height, s.pix_fmt = W, H, pix_fmt
+        s.time_base = s.codec_context.time_base = time_base
+        for f, t in zip(frames, pts):
             vf = av.VideoFrame.from_ndarray(f, format="gray")
-            vf.pts, vf.time_base = (i if i < 4 else i + 2), Fraction(1, RATE)  # skip 4, 5
+            vf.pts, vf.time_base = t, time_base
             for pk in s.encode(vf):
                 c.mux(pk)
         for pk in s.encode():
             c.mux(pk)
+
+
+@pytest.mark.parametrize("case", ["gap", "jitter", "burst"])
+def test_variable_frame_rate_keeps_every_frame_in_order(tmp_path, case):
+    """Phones record at a variable rate: every frame is read, its index its position in
+    presentation order (no two frames share one, none is dropped), its time its own."""
+    frames = make_frames(12)
+    tb = Fraction(1, 1000)
+    pts = {"gap": [100 * i if i < 4 else 100 * (i + 2) for i in range(12)],  # 2 slots empty
+           # 10 fps nominal: intervals 60-130 ms; frames 60 ms apart round to one slot
+           "jitter": [0, 100, 170, 230, 330, 460, 530, 640, 700, 800, 930, 1000],
+           # 10 fps, then 30 fps
+           "burst": [0, 100, 200, 300, 333, 367, 400, 433, 467, 500, 600, 700]}[case]
+    p = tmp_path / "vfr.mkv"
+    _write_timed(p, frames, pts, tb)
     items = list(iter_frames(p))
-    assert [it.frame for it in items] == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert [it.frame for it in items] == list(range(12))
     assert all(it.error is None for it in items)
+    for it in items:
+        np.testing.assert_array_equal(it.image, frames[it.frame])
+    np.testing.assert_allclose([it.time_s for it in items], np.array(pts) / 1000, atol=1e-9)
+    # a B-frame H.264 stream at these times, cut into segments: the same frames and times
+    from pilevision.video import iter_segment, split_video
+    q = tmp_path / "vfr.mp4"
+    _write_timed(q, frames, pts, tb, codec="libx264", pix_fmt="yuv420p",
+                 options={"crf": "18", "g": "3", "bf": "2"})
+    whole = list(iter_frames(q))
+    assert [it.frame for it in whole] == list(range(12))
+    np.testing.assert_allclose([it.time_s for it in whole], np.array(pts) / 1000, atol=1e-9)
+    for it in whole:      # each frame is its own: closest to its array, not a neighbour's
+        d = [np.abs(it.image.astype(float) - f).mean() for f in frames]
+        assert int(np.argmin(d)) == it.frame
+    segs = split_video(q, n_parts=3, min_frames=3)
+    assert len(segs) >= 2
+    parts = [it for seg in segs for it in iter_segment(seg)]
+    assert [(i.frame, i.time_s) for i in parts] == [(i.frame, i.time_s) for i in whole]
+
+
+def test_times_start_at_the_first_frame(tmp_path):
+    """A stream whose timestamps start at 5 s: frame 0 is at 0 s in both readers."""
+    frames = make_frames(6)
+    p = tmp_path / "late.mkv"
+    _write_timed(p, frames, [50 + i for i in range(6)], Fraction(1, RATE), codec="mjpeg",
+                 pix_fmt="yuvj420p", options={"qscale": "2"})
+    src = expand_inputs(p)[0]
+    from pilevision.video import iter_source
+    for backend in ("pyav", "opencv"):
+        items = list(iter_source(src, backend=backend))
+        assert [it.frame for it in items] == list(range(6)), backend
+        np.testing.assert_allclose([it.time_s for it in items], np.arange(6) / RATE,
+                                   atol=1e-6, err_msg=backend)
+
+
+def _set_display_matrix(path, a, b, c, d, tx, ty):
+    """Patch an MP4's track header matrix (16.16 fixed point), as phones write it."""
+    data = bytearray(path.read_bytes())
+    i = data.find(b"tkhd")
+    assert i > 0 and data[i + 4] == 0            # version 0 box
+    m = i + 4 + 40
+    data[m:m + 36] = np.array([a, b, 0, c, d, 0, tx, ty, 1 << 30], ">i4").tobytes()
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("turn", [1, 2, 3])
+def test_rotated_phone_video_is_read_upright(tmp_path, turn):
+    """The stored pixels are the upright frame turned by 90, 180 or 270 degrees, with the
+    matrix that tells a player to turn them back: the reader returns the upright frame."""
+    one = 1 << 16
+    upright = make_frames(3)
+    stored = [np.ascontiguousarray(np.rot90(f, turn)) for f in upright]
+    h, w = stored[0].shape
+    mat = {1: (0, one, -one, 0, h * one, 0), 2: (-one, 0, 0, -one, w * one, h * one),
+           3: (0, -one, one, 0, 0, w * one)}[turn]
+    p = tmp_path / "phone.mp4"
+    with av.open(str(p), "w") as c:
+        s = c.add_stream("libx264", rate=RATE, options={"crf": "10"})
+        s.width, s.height, s.pix_fmt = w, h, "yuv420p"
+        for f in stored:
+            for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+    _set_display_matrix(p, *mat)
+    items = list(iter_frames(p))
+    assert len(items) == 3
+    for it, f in zip(items, upright):
+        assert it.image.shape == f.shape
+        assert np.abs(it.image.astype(float) - f).mean() < 1.5
+
+
+def _write_planes(path, pix_fmt, planes, color_range=None):
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("ffv1", rate=RATE)
+        s.width, s.height, s.pix_fmt = W, H, pix_fmt
+        if color_range is not None:
+            s.codec_context.color_range = color_range
+        for a in planes:
+            fr = av.VideoFrame(W, H, pix_fmt)
+            p = fr.planes[0]
+            buf = np.zeros((H, p.line_size // a.dtype.itemsize), a.dtype)
+            buf[:, :W] = a
+            p.update(buf.tobytes())
+            if color_range is not None:
+                fr.color_range = color_range
+            for pk in s.encode(fr):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+
+
+@pytest.mark.parametrize("bits", [10, 12])
+def test_deep_grey_video_is_read_at_full_scale(tmp_path, bits):
+    """10- and 12-bit grey video (scientific cameras): uint16 spanning 0-65535, as a
+    16-bit image of the same values reads (else the frame looks black)."""
+    f = make_frames(1)[0].astype(np.uint16) << (bits - 8)
+    p = tmp_path / "deep.mkv"
+    _write_planes(p, f"gray{bits}le", [f, f])
+    items = list(iter_frames(p))
+    assert len(items) == 2 and items[0].image.dtype == np.uint16
+    expect = np.rint(f * (65535.0 / ((1 << bits) - 1)))
+    np.testing.assert_array_equal(items[0].image, expect)
+
+
+def test_limited_range_grey_video_is_expanded(tmp_path):
+    """Grey flagged limited range (16-235) maps to 0-255, like limited-range YUV."""
+    f = make_frames(1)[0]
+    y = np.clip(np.rint(16 + f * (219 / 255)), 0, 255).astype(np.uint8)
+    p = tmp_path / "tv.mkv"
+    _write_planes(p, "gray", [y], color_range=1)
+    (it,) = list(iter_frames(p))
+    assert np.abs(it.image.astype(int) - f).max() <= 1
+
+
+def test_camcorder_and_phone_extensions_are_videos(tmp_path):
+    frames = make_frames(3)
+    for name in ("clip.MTS", "clip.m2ts", "clip.ts", "clip.3gp"):
+        p = tmp_path / name
+        fmt = "3gp" if name.endswith("3gp") else "mpegts"
+        with av.open(str(p), "w", format=fmt) as c:
+            s = c.add_stream("mpeg4" if fmt == "3gp" else "mpeg2video", rate=RATE)
+            s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+            for f in frames:
+                for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
+                    c.mux(pk)
+            for pk in s.encode():
+                c.mux(pk)
+        (src,) = expand_inputs(p)
+        assert src.kind == "video", name
+        items = list(iter_frames(p))
+        assert [it.frame for it in items] == [0, 1, 2] and all(it.ok for it in items), name
