@@ -68,15 +68,17 @@ def parse_corners(text: str) -> tuple[tuple[float, float], ...]:
 
 
 def parse_response(text: str) -> str | float:
-    """``linear``, ``srgb`` or a number (a power-law gamma such as 2.2)."""
+    """``auto``, ``linear``, ``srgb``, ``bt709`` or a number (a power-law gamma such as
+    2.2)."""
     t = str(text).strip().lower()
-    if t in ("linear", "srgb"):
+    if t in ("auto", "linear", "srgb", "bt709"):
         return t
     try:
         g = float(t)
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"response must be linear, srgb or a gamma such as 2.2, got {text!r}") from None
+            f"response must be auto, linear, srgb, bt709 or a gamma such as 2.2, got "
+            f"{text!r}") from None
     if not g > 0:
         raise argparse.ArgumentTypeError(f"response gamma must be positive, got {text!r}")
     return g
@@ -110,10 +112,12 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
                    dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
     c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
                    help="inner cell corners in px, TL;TR;BR;BL (default: found)")
-    c.add_argument("--response", type=parse_response, default="linear",
-                   metavar="{linear,srgb,GAMMA}",
-                   help="camera tone curve undone before edges are located (default: "
-                        "linear); use srgb for ordinary 8-bit JPEGs and videos from cameras")
+    c.add_argument("--response", type=parse_response, default="auto",
+                   metavar="{auto,linear,srgb,bt709,GAMMA}",
+                   help="camera tone curve undone before edges are located; auto (the "
+                        "default): srgb for 8-bit images and videos (ordinary cameras and "
+                        "phones), linear for 16-bit ones (raw, scientific cameras); bt709 "
+                        "for video that follows Rec. 709")
 
 
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
@@ -203,5 +207,5 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     if image is not None:
         from .calibrate import find_cell
         return find_cell(image, cell_size_cm=size, source=source,
-                         response=getattr(args, "response", "linear"))
+                         response=getattr(args, "response", "auto"))
     return None

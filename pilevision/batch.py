@@ -173,7 +173,7 @@ def _check_given_calibration(calibration, sources, options, start, stop, step) -
         finally:
             items.close()
         if first is not None:
-            calibration.fits_image(first.load(), options.get("response", "linear"),
+            calibration.fits_image(first.load(), options.get("response", "auto"),
                                    source=src.name)
 
 

@@ -31,6 +31,7 @@ from ._atomic import atomic_write_text
 from ._version import __version__
 from .errors import CalibrationError
 from .imageio import to_linear
+from .response import resolve
 
 __all__ = ["Calibration", "find_cell", "from_corners", "from_scale"]
 
@@ -211,7 +212,7 @@ class Calibration:
             raise CalibrationError(f"calibration does not fit {name}: the cell lies outside "
                                    f"the {w}x{h} px image")
 
-    def edge_contrast(self, image, response="linear") -> dict:
+    def edge_contrast(self, image, response="auto") -> dict:
         """Backlight inside over frame outside, across the left, right and top edges.
 
         For each edge, the median of the linear grey just inside (0.3 cm in) over the median
@@ -246,7 +247,7 @@ class Calibration:
             out[name] = (vals[0] / max(vals[1], 1e-6)) if vals else math.nan
         return out
 
-    def fits_image(self, image, response="linear", source=None) -> None:
+    def fits_image(self, image, response="auto", source=None) -> None:
         """Raise :class:`CalibrationError` when the cell's edges are not where this
         calibration puts them in ``image`` (corners from another image size or another
         camera position): at least two of the left, right and top edges must show the lit
@@ -466,7 +467,7 @@ def _crossings(profiles, k=3):
     return pos, bright - dark
 
 
-def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear",
+def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
               size_order="longer") -> Calibration:
     """Find the backlit cell's four inner corners and calibrate px -> cm.
 
@@ -478,9 +479,10 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
         Inner size of the cell; see ``size_order``.
     source : str, optional
         File name, for messages and the calibration's record.
-    response : {"linear", "srgb"} or float
+    response : {"auto", "linear", "srgb", "bt709"} or float
         Camera tone curve, undone before edges are located (an sRGB curve moves a blurred
-        edge by about 0.8 blur-sigma).
+        edge by about 0.8 blur-sigma); "auto": sRGB for 8-bit images, linear for deeper
+        ones. The calibration records the curve used.
     size_order : {"longer", "given"}
         "longer": the longer of ``cell_size_cm`` is the longer side of the found
         quadrilateral; "given": ``cell_size_cm`` is (width, height).
@@ -500,6 +502,7 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="linear
     if image.ndim not in (2, 3) or image.shape[0] < 32 or image.shape[1] < 32:
         raise ValueError(f"image must be a (rows, cols[, 3]) array of at least 32x32 px, "
                          f"got shape {image.shape}")
+    response = resolve(response, image)
     lin = to_linear(image, response)
     rows, cols = lin.shape
     f = max(1, int(round(max(rows, cols) / 640)))

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import ImageReadError
-from .response import _check, decode, decode_lut
+from .response import decode, decode_lut, resolve
 
 __all__ = ["read_image", "check_array", "to_grey", "to_linear", "MIN_IMAGE_SIDE_PX"]
 
@@ -208,15 +208,16 @@ def _lut(response, bits):
 _LUT_CACHE: dict = {}
 
 
-def to_linear(image: np.ndarray, response="linear", *, grey: bool = True) -> np.ndarray:
+def to_linear(image: np.ndarray, response="auto", *, grey: bool = True) -> np.ndarray:
     """Camera values -> float32 linear light in [0, 1], grey by default.
 
     Parameters
     ----------
     image : ndarray
         ``uint8``, ``uint16`` (lookup table, fast) or float in [0, 1], grey or RGB.
-    response : {"linear", "srgb"} or float
-        The camera's tone curve, undone here (see :mod:`pilevision.response`).
+    response : {"auto", "linear", "srgb", "bt709"} or float
+        The camera's tone curve, undone here (see :mod:`pilevision.response`; "auto":
+        sRGB for 8-bit values, linear for deeper ones).
     grey : bool
         Combine colour channels (in linear light, Rec. 709 weights) into one.
 
@@ -224,8 +225,8 @@ def to_linear(image: np.ndarray, response="linear", *, grey: bool = True) -> np.
     -------
     ndarray of float32, ``(rows, cols)`` (or ``(rows, cols, 3)`` with ``grey=False``).
     """
-    _check(response)
     image = np.asarray(image)
+    response = resolve(response, image)
     if image.ndim not in (2, 3):
         raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {image.shape}")
     if image.ndim == 3:

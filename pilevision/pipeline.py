@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import response as _response
 from ._version import __version__
 from .errors import PilevisionError
 from .materials import get_material
@@ -149,7 +150,7 @@ def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None):
 
 def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                   angle_deg=None, model=None, flank="away", funnel_outlet_cm=None,
-                  response="linear", cell_size_cm=(45.0, 22.0), corners=None,
+                  response="auto", cell_size_cm=(45.0, 22.0), corners=None,
                   u_cm_s=0.0, source=None) -> FrameResult:
     """Calibrate, extract the surface profile and fit one image of a pile.
 
@@ -175,9 +176,11 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     funnel_outlet_cm : float, optional
         Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default the
         cell's top edge (``funnel_outlet_assumed`` says so).
-    response : {"linear", "srgb"} or float
-        The camera's tone curve, undone before edges are located. Most 8-bit JPEGs from
-        cameras are "srgb"; raw/linear 16-bit data is "linear".
+    response : {"auto", "linear", "srgb", "bt709"} or float
+        The camera's tone curve, undone before edges are located. Most 8-bit JPEGs and
+        videos from cameras and phones are "srgb" (video that follows Rec. 709: "bt709");
+        raw/linear 16-bit data is "linear". "auto" (default): "srgb" for 8-bit images,
+        "linear" for 16-bit and float ones; ``options["response"]`` says which was used.
     cell_size_cm : (float, float)
         Inner width and height of the cell (cm).
     corners : array (4, 2), optional
@@ -192,6 +195,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     FrameResult
     """
     _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm)
+    _response.check(response)
     if model is None:  # the material's natural model (unknown name: ValueError)
         model = get_material(material).model if material is not None else "bcre"
     if isinstance(image_or_path, (str, Path)):
@@ -236,6 +240,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     except PilevisionError as exc:
         return failed("read", exc)
     timings["decode"] = time.perf_counter() - t0
+    response = options["response"] = _response.resolve(response, image)
 
     # --- calibrate
     t0 = time.perf_counter()

@@ -36,7 +36,7 @@ from ._stats import median, nanmedian
 from .calibrate import Calibration
 from .errors import SegmentationError
 from .imageio import _LUMA, _lut
-from .response import _check, decode
+from .response import decode, resolve
 from .segment import Segmentation, _segment_working, working_crop, working_step
 
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
@@ -237,7 +237,7 @@ def _peak_in_window(xv, hv, gap_cm, window_cm):
     return x0, float(mL * x0 + cL), ()
 
 
-def extract_profile(image, calibration: Calibration, *, response="linear", source=None,
+def extract_profile(image, calibration: Calibration, *, response="auto", source=None,
                     band_px=None, level_columns=9, min_contrast=0.3,
                     segmentation_out: list | None = None) -> Profile:
     """Surface profile of the pile in one image.
@@ -249,9 +249,10 @@ def extract_profile(image, calibration: Calibration, *, response="linear", sourc
         camera values, not yet linearised.
     calibration : Calibration
         Must belong to images of this size.
-    response : {"linear", "srgb"} or float
-        The camera's tone curve, undone before the edge is located. Use "srgb" for
-        ordinary 8-bit JPEGs, "linear" for raw/scientific cameras.
+    response : {"auto", "linear", "srgb", "bt709"} or float
+        The camera's tone curve, undone before the edge is located: "srgb" for ordinary
+        8-bit JPEGs, "bt709" for video that follows Rec. 709, "linear" for raw/scientific
+        cameras; "auto" is "srgb" for 8-bit images and "linear" for 16-bit and float ones.
     source : str, optional
         Name for messages.
     band_px : int, optional
@@ -275,8 +276,8 @@ def extract_profile(image, calibration: Calibration, *, response="linear", sourc
     CalibrationError
         When the calibration does not fit the image.
     """
-    _check(response)
     img = np.asarray(image)
+    response = resolve(response, img)
     if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
         raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {img.shape}")
     if img.ndim == 3 and img.shape[2] == 4:

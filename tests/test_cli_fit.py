@@ -236,9 +236,13 @@ def test_glass_sample_is_a_wedge_and_sand_has_a_tail(capsys):
 
 def test_calibration_records_its_response(tmp_path, capsys):
     cal = tmp_path / "cal.json"
-    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 0   # linear (default)
+    # the default, auto, is srgb for an 8-bit JPEG; it records the curve it used
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q"]) == 0
+    assert json.loads(cal.read_text())["response"] == "srgb"
+    assert main(["calibrate", str(SUGAR), "--out", str(cal), "-q", "--force",
+                 "--response", "linear"]) == 0
     assert json.loads(cal.read_text())["response"] == "linear"
-    assert main(["fit", str(SUGAR), "--material", "sugar", "--response", "srgb", "--json",
+    assert main(["fit", str(SUGAR), "--material", "sugar", "--json",
                  "--calibration", str(cal)]) == 0
     (rec,) = _json_lines(capsys.readouterr().out)
     assert any("response=linear" in f and "response=srgb" in f for f in rec["flags"])

@@ -165,3 +165,45 @@ def test_an_uncertain_calibration_is_flagged_and_reaches_v_error():
     ok = analyze_image(render(Scene(), Camera(width=1280, height=720), seed=0).image,
                        response="srgb", gamma=23.0)
     assert not any(f.startswith("calibration uncertain") for f in ok.flags)
+
+
+def test_default_response_suits_8_bit_camera_images_and_16_bit_linear_data(sand):
+    """auto: an ordinary camera's 8-bit image is sRGB, 16-bit data linear. Read with the
+    wrong curve the sand pile's v is ~1 % low (several sigma); auto gets each right."""
+    auto = analyze_image(sand.image, material="sand")
+    srgb = analyze_image(sand.image, material="sand", response="srgb")
+    wrong = analyze_image(sand.image, material="sand", response="linear")
+    assert auto.options["response"] == "srgb" and auto.calibration.response == "srgb"
+    assert auto.fit.v_cm_s == srgb.fit.v_cm_s
+    assert abs(auto.fit.v_cm_s - 9.0) < 2 * auto.fit.v_err_cm_s
+    assert wrong.fit.v_cm_s < 9.0 - 2 * wrong.fit.v_err_cm_s      # what the default was
+    r16 = render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=9.0,
+                       h_m_cm=12),
+                 Camera(width=1280, height=720, fmt="png", bit_depth=16, colour=False,
+                        response="linear"), seed=22)
+    assert r16.image.dtype == np.uint16
+    a16 = analyze_image(r16.image, material="sand")
+    assert a16.options["response"] == "linear"
+    assert abs(a16.fit.v_cm_s - 9.0) < 2 * a16.fit.v_err_cm_s
+    with pytest.raises(ValueError, match="response"):
+        analyze_image(sand.image, response="srbg")
+
+
+def test_bt709_response_is_the_video_camera_curve():
+    """Video follows Rec. 709: undoing sRGB instead leaves a blurred edge a little high
+    (v +0.45 % at 2 px blur here, +0.11-0.19 % with bt709, over two seeds)."""
+    from pilevision.response import decode, encode
+    x = np.linspace(0, 1, 1001)
+    np.testing.assert_allclose(decode(encode(x, "bt709"), "bt709", np.float64), x,
+                               atol=1e-12)
+    lo, hi = encode(np.array([0.0180539, 0.0180541]), "bt709")     # the pieces meet
+    assert hi - lo < 1e-6 and lo == pytest.approx(0.0812, abs=1e-4)
+    scene = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=9.0, h_m_cm=12,
+                  stream=False)
+    r = render(scene, Camera(width=1280, height=720, fmt="png", response="bt709",
+                             blur_px=2.0, photons=0, noise=0.0), seed=3)
+    right = analyze_image(r.image, material="sand", response="bt709").fit
+    srgb = analyze_image(r.image, material="sand", response="srgb").fit
+    # bt709: the known +0.15 % of a 2 px blur (benchmarks/accuracy.py --blur); srgb: +0.45 %
+    assert abs(right.v_cm_s / 9.0 - 1) < 0.0025
+    assert srgb.v_cm_s - right.v_cm_s > 0.002 * 9.0
