@@ -384,6 +384,10 @@ def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.
 #: first margin that leaves enough floor; on renders of BCRE tails the hidden corner's
 #: error falls from 0.43 px with none to 0.16 px at 2.5 cm and 0.10 px at 5 cm)
 TAIL_MARGINS_CM = (5.0, 2.5)
+#: share of the tail-lift correction of the floor line (the corner's move) counted as its
+#: uncertainty: on renders with l_e = 1.5-2.6 cm the corrected corner is left 0-6 % of
+#: its move off (0.4-0.6 px of 10 px at l_e = 2.6 cm)
+LIFT_MODEL_ERROR = 0.06
 #: the least of the floor edge (a fraction of its length) a floor line is fitted to
 MIN_FLOOR_FRACTION = 0.1
 #: the found quadrilateral's aspect (in cm, from its px/cm along and across) may differ
@@ -440,6 +444,97 @@ def _trimmed_line(t, s, n_round=4):
     return a, b, keep, rms
 
 
+def _line_var(t, rms):
+    """Variance of a plain line's value at t0, from its points ``t`` and residual rms."""
+    stt = max(float(np.sum((t - t.mean()) ** 2)), 1e-9)
+    return lambda t0: rms ** 2 * (1 / t.size + (t0 - t.mean()) ** 2 / stt)
+
+
+def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
+    """(first, last) index of the longest run of True in ``mask`` (None if none), runs
+    separated by fewer than ``bridge`` False samples counting as one (under a pile the
+    floor edge is sometimes found, between the frame and the pile)."""
+    m = np.r_[False, np.asarray(mask, bool), False]
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    if d.size == 0:
+        return None
+    starts, stops = list(d[::2]), list(d[1::2])
+    runs = [[starts[0], stops[0]]]
+    for a, b in zip(starts[1:], stops[1:]):
+        if a - runs[-1][1] < bridge:
+            runs[-1][1] = b
+        else:
+            runs.append([a, b])
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    return int(a), int(b) - 1
+
+
+def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
+    """The floor line under a tail that thins out over it: ``s = a + b t - A e(t)``.
+
+    Beyond where the pile visibly covers the floor (``cover``: its first and last t) a
+    BCRE tail goes on thinning as ``exp(-d / l_e)`` with the distance d from the pile
+    (the far tail of the Wright omega form); sub-pixel thick, it still lifts the floor edge
+    and tilts a straight line fitted there (a long tail, l_e >~ 1 cm, moved the hidden
+    corner by pixels). The lift is fitted with one amplitude per side of the pile and one
+    decay length from ``lam_px`` (several: the best; one: that one, e.g. the tail length
+    the fit measured), with 3-sigma trimming; several are kept when they lower the BIC by
+    more than ``min_gain``, one whenever the floor points come within ``reach`` decay
+    lengths of the pile. Returns ``(a, b, keep, rms, var_at)`` (``var_at(t0)``: the
+    variance of the floor line at t0, the lift's covariance included) or None.
+    """
+    lam_px = np.atleast_1d(np.asarray(lam_px, float))
+    lo, hi = cover
+    sides = [d for d in ((t - hi), (lo - t)) if np.any(d > 0)]
+    if lam_px.size == 1:
+        sides = [d for d in sides if np.any((d > 0) & (d < reach * lam_px[0]))]
+    if not sides or t.size < 20:
+        return None
+    d_cols = [np.where(d > 0, d, np.inf) for d in sides]
+    a0, b0, keep0, rms0 = _trimmed_line(t, s)
+    n = int(keep0.sum())
+    rss0 = float(np.sum((s[keep0] - a0 - b0 * t[keep0]) ** 2))
+    best = None
+    for lam in lam_px:
+        X = np.column_stack([np.ones_like(t), t] + [-np.exp(-d / lam) for d in d_cols])
+        keep = keep0.copy()
+        for _ in range(4):
+            coef, *_ = np.linalg.lstsq(X[keep], s[keep], rcond=None)
+            r = s - X @ coef
+            sig = max(1.4826 * float(np.median(np.abs(r[keep]))), 0.05)
+            new = np.abs(r) < 3 * sig
+            if new.sum() < 20 or np.array_equal(new, keep):
+                break
+            keep = new
+        if np.any(coef[2:] < 0):             # a tail lifts the edge, never lowers it
+            continue
+        rss = float(np.sum(r[keep] ** 2))
+        # compare on the plain line's points, with its count (trimming differs a little)
+        rss_c = float(np.sum(r[keep0] ** 2))
+        if best is None or rss_c < best[0]:
+            best = (rss_c, coef, keep, rss, X)
+    if best is None:
+        return None
+    rss_c, coef, keep, rss, X = best
+    k_extra = len(d_cols) + 1                 # the amplitudes and the decay length
+    gain = n * math.log(max(rss0, 1e-300) / max(rss_c, 1e-300)) - k_extra * math.log(n)
+    if lam_px.size > 1 and not gain > min_gain:
+        return None
+    m = int(keep.sum())
+    rms = math.sqrt(rss / max(m - X.shape[1], 1))
+    try:
+        cov = rms ** 2 * np.linalg.inv(X[keep].T @ X[keep])
+    except np.linalg.LinAlgError:
+        return None
+
+    def var_at(t0):
+        x0 = np.zeros(X.shape[1])
+        x0[:2] = 1.0, t0
+        return float(x0 @ cov @ x0)
+
+    return float(coef[0]), float(coef[1]), keep, rms, var_at
+
+
 def _crossings(profiles, k=3):
     """Sub-pixel 50 % crossing in each row of ``profiles`` (outside dark -> inside bright).
 
@@ -468,7 +563,7 @@ def _crossings(profiles, k=3):
 
 
 def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
-              size_order="longer") -> Calibration:
+              size_order="longer", floor_decay_cm=None) -> Calibration:
     """Find the backlit cell's four inner corners and calibrate px -> cm.
 
     Parameters
@@ -486,6 +581,11 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     size_order : {"longer", "given"}
         "longer": the longer of ``cell_size_cm`` is the longer side of the found
         quadrilateral; "given": ``cell_size_cm`` is (width, height).
+    floor_decay_cm : float, optional
+        The pile's tail length l_e = a / t_r (cm), when known from a fit of this image: the
+        floor line is then fitted with the lift of a tail thinning as exp(-d / l_e) beyond
+        the pile's visible foot (:func:`pilevision.pipeline.calibrate_image` does this).
+        Without it the decay length is fitted to the floor edge itself, less precisely.
 
     Returns
     -------
@@ -502,6 +602,9 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     if image.ndim not in (2, 3) or image.shape[0] < 32 or image.shape[1] < 32:
         raise ValueError(f"image must be a (rows, cols[, 3]) array of at least 32x32 px, "
                          f"got shape {image.shape}")
+    if floor_decay_cm is not None and not (math.isfinite(floor_decay_cm)
+                                           and floor_decay_cm > 0):
+        raise ValueError(f"floor_decay_cm must be a positive length, got {floor_decay_cm!r}")
     response = resolve(response, image)
     lin = to_linear(image, response)
     rows, cols = lin.shape
@@ -569,6 +672,7 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     def to_full(p):
         return (p + 0.5) * f - 0.5
 
+    cover = None                 # t range where the pile covers the floor edge
     for name, (a, b) in coarse.items():
         vert = name in ("left", "right")
         # extent of the side along t from the other coarse lines
@@ -626,16 +730,34 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
                                   f"tail by {min(TAIL_MARGINS_CM):g} cm): calibrate on a "
                                   "frame with a smaller pile, or give the corners")
                 clean = pick
+                run = _longest_run(bad, bridge=int(round(2.0 * span / max(cell_size_cm))))
+                if run is not None:
+                    cover = (float(t_full[run[0]]), float(t_full[run[1]]))
             good &= clean
         if good.sum() < 20:
             _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
                           "step")
         tt, ss = t_full[good].astype(float), s_edge[good]
         a2, b2, keep, rms = _trimmed_line(tt, ss)
+        var_at = _line_var(tt[keep], rms)
+        if name == "bottom" and cover is not None:
+            lam_cm = (np.geomspace(0.2, 8.0, 33) if floor_decay_cm is None
+                      else float(floor_decay_cm))
+            lifted = _lifted_floor_line(tt, ss, cover, lam_cm * span / max(cell_size_cm))
+            if lifted is not None:
+                a_p, b_p = a2, b2
+                a2, b2, keep, rms, var_lift = lifted
+
+                def var_at(t0, a_p=a_p, b_p=b_p, a2=a2, b2=b2, var_lift=var_lift):
+                    # the lift's shape is a model: a share of the correction it makes is
+                    # uncertain (on renders the corner's remaining error is up to ~5 %
+                    # of its move)
+                    move = (a_p + b_p * t0) - (a2 + b2 * t0)
+                    return var_lift(t0) + (LIFT_MODEL_ERROR * move) ** 2
         if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < min_extent:
             _fail(source, f"too little of the {name} inner edge is visible")
         lines[name] = (a2, b2)
-        stats_fit[name] = (tt[keep], rms)
+        stats_fit[name] = (var_at, rms)
 
     tl = _intersect(lines["left"], lines["top"], True)
     tr = _intersect(lines["right"], lines["top"], True)
@@ -665,10 +787,8 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     for i, (l1, l2) in pairs.items():
         var = 0.0
         for ln in (l1, l2):
-            tt, rms = stats_fit[ln]
             t0 = corners[i][1] if ln in ("left", "right") else corners[i][0]
-            stt = np.sum((tt - tt.mean()) ** 2)
-            var += rms ** 2 * (1 / tt.size + (t0 - tt.mean()) ** 2 / max(stt, 1e-9))
+            var += stats_fit[ln][0](t0)
         sig_c.append(math.sqrt(var))
     rms_all = float(np.sqrt(np.mean([stats_fit[k][1] ** 2 for k in stats_fit])))
     return dataclasses.replace(cal, uncertainty_cm=max(sig_c) / cal.px_per_cm,
