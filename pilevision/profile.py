@@ -48,6 +48,8 @@ FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
 FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
 FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
 FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+FLAG_PEAK_GAP = ("peak hidden over {width:.1f} cm: x_p, h_m from the flanks' lines "
+                 "extrapolated across it")
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,7 +215,48 @@ def _peak(x, h, valid, gap_cm, window_cm=1.5):
         found = _peak_in_window(xv, hv, gap_cm, win)
         if not found[2]:
             return found
-    return found
+    across = _peak_across_gap(xv, hv, window_cm)
+    return across if across is not None else found
+
+
+def _peak_across_gap(xv, hv, window_cm):
+    """Peak hidden in a wide gap (a broad stream, a cloud of bouncing grains): the flanks'
+    lines fitted next to the gap's two ends (``window_cm`` of points on each, widened up
+    to three times for at least 6 points), intersected; the apex must lie in the gap.
+    None when that fails. (A window centred on the highest measured point reaches too
+    little of the far flank when the gap is wider than the window: h_m was the highest
+    point, 6-16 mm low at 640x360 with 200 airborne grains.)"""
+    o = np.argsort(xv, kind="stable")
+    xs, hs = xv[o], hv[o]
+    i0 = int(np.argmax(hs))
+    dx = np.diff(xs)
+    if dx.size == 0:
+        return None
+    step = float(np.median(dx))
+    # the gap next to the highest point, on the side where the other flank lies
+    gaps = [(float(dx[i0 - 1]), i0 - 1) if i0 > 0 else (0.0, -1),
+            (float(dx[i0]), i0) if i0 < dx.size else (0.0, -1)]
+    width, j = max(gaps)
+    if j < 0 or width < 5 * step:
+        return None
+    lo, hi = float(xs[j]), float(xs[j + 1])
+    lines = []
+    for side in (-1, 1):
+        for win in (window_cm, 2 * window_cm, 3 * window_cm):
+            sel = (xs <= lo) & (xs >= lo - win) if side < 0 else (xs >= hi) & (xs <= hi + win)
+            if sel.sum() >= 6:
+                break
+        if sel.sum() < 6:
+            return None
+        lines.append(_trimmed_line(xs[sel], hs[sel]))
+    (mL, cL), (mR, cR) = lines
+    if not (mL > 0.05 and mR < -0.05):
+        return None
+    xp = (cR - cL) / (mL - mR)
+    if not lo - step <= xp <= hi + step:
+        return None
+    flags = (FLAG_PEAK_GAP.format(width=width),) if width > window_cm else ()
+    return float(xp), float(mL * xp + cL), flags
 
 
 def _peak_in_window(xv, hv, gap_cm, window_cm):

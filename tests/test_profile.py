@@ -231,6 +231,22 @@ def test_peak_found_when_the_stream_hides_a_wide_gap():
     assert not any("only one flank" in f for f in prof.flags)
 
 
+@pytest.mark.parametrize("seed", [2, 9])
+def test_peak_found_across_a_gap_wider_than_the_window(seed):
+    """200 airborne grains at 640x360 hide 3-4 cm around the apex, more than the widest
+    window centred on the highest point reaches: h_m was that point, 10-16 mm low (4 of 12
+    seeds, flagged only 'one flank'). The flanks' lines next to the gap's ends, intersected,
+    put it within 0.2 mm, flagged as extrapolated."""
+    scene = Scene(airborne_grains=200)
+    r = render(scene, Camera(width=640, height=360), seed=seed)
+    cal = find_cell(r.image, response="srgb")
+    prof = extract_profile(r.image, cal, response="srgb")
+    assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.02
+    assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.1
+    assert any("peak hidden over" in f for f in prof.flags)
+    assert not any("only one flank" in f for f in prof.flags)
+
+
 @pytest.mark.parametrize("n", [1, 3, 8, 9, 200])
 def test_box_nanmean_equals_its_direct_definition(n):
     """The convolution smoother of the profile levels equals the plain windowed mean."""
