@@ -431,8 +431,38 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
     The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
     converted with the profile's calibration), with the calibration's own
-    ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given.
+    ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given. The
+    fitted angle's error also includes what the corners' uncertainty does to the angle
+    (a corner off tilts the cell's frame: :meth:`Calibration.slope_angle_error_deg`);
+    it dominates for a straight wedge, whose angle errors were 3x too small without it.
     """
+    res = _fit_profile(profile, flank=flank, **kw)
+    cal = getattr(profile, "calibration", None)
+    if cal is None or "angle_deg" not in res.params or not res.params["angle_deg"].free:
+        return res
+    t = math.tan(math.radians(res.angle_deg))
+    if not (math.isfinite(t) and t > 0 and math.isfinite(res.x_p_cm)
+            and hasattr(cal, "slope_angle_error_deg")):
+        return res
+    h = np.array([0.9, 0.4]) * res.h_m_cm       # the straight part of the flank
+    x = res.x_p_cm + res.direction * (res.h_m_cm - h) / t
+    sys_deg = cal.slope_angle_error_deg(x, h)
+    if not sys_deg > 0:
+        return res
+    prm = res.params["angle_deg"]
+    err = math.hypot(prm.stderr, sys_deg) if math.isfinite(prm.stderr) else prm.stderr
+    lo, hi = prm.ci95
+    w = _Z95 * sys_deg
+    ci = (prm.value - math.hypot(prm.value - lo, w), prm.value + math.hypot(hi - prm.value, w))
+    params = dict(res.params)
+    params["angle_deg"] = Param(prm.value, err, ci, prm.free, prm.at_bound, prm.unit)
+    cov = dict(res.stderr_covariance or {})
+    if "angle_deg" in cov and math.isfinite(cov["angle_deg"]):
+        cov["angle_deg"] = math.hypot(cov["angle_deg"], sys_deg)
+    return _replace(res, params=params, angle_err_deg=err, stderr_covariance=cov)
+
+
+def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     if flank not in ("away", "toward", "both"):
         raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
     kw.setdefault("h_m_cm", profile.h_m_cm)

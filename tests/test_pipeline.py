@@ -207,3 +207,25 @@ def test_bt709_response_is_the_video_camera_curve():
     # bt709: the known +0.15 % of a 2 px blur (benchmarks/accuracy.py --blur); srgb: +0.45 %
     assert abs(right.v_cm_s / 9.0 - 1) < 0.0025
     assert srgb.v_cm_s - right.v_cm_s > 0.002 * 9.0
+
+
+def test_wedge_angle_errors_include_the_calibration():
+    """A straight flank (spherical glass, wedge) pins its angle to ~0.0003 deg, but the
+    corners' own uncertainty tilts the cell's frame by ~0.001 deg: without it the angle's
+    z-scores had rms 3.1 over 12 renders (1.0 with the true corners). Now the fit adds it
+    (Calibration.slope_angle_error_deg)."""
+    scene = Scene(material="glass-spherical", model="wedge", angle_deg=30.0)
+    z, z_true = [], []
+    for seed in range(6):
+        r = render(scene, Camera(width=1280, height=720), seed=40 + seed)
+        f = analyze_image(r.image, material="glass-spherical", response="srgb").fit
+        assert f.success and f.model == "wedge"
+        z.append((f.angle_deg - 30.0) / f.angle_err_deg)
+        cal = r.truth.corners_px
+        ft = analyze_image(r.image, material="glass-spherical", response="srgb",
+                           corners=cal).fit
+        z_true.append((ft.angle_deg - 30.0) / ft.angle_err_deg)
+    rms = float(np.sqrt(np.mean(np.square(z))))
+    assert 0.2 < rms < 1.5, z
+    # given corners carry no uncertainty: the statistical error alone, which suits them
+    assert float(np.sqrt(np.mean(np.square(z_true)))) < 2.0, z_true
