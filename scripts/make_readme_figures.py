@@ -27,7 +27,8 @@ def main() -> None:
     img = cv2.imread(str(SAMPLES / "sugar.jpg"))
     cv2.imwrite(str(OUT / "sample_sugar.png"), cv2.resize(img, (960, 540),
                                                           interpolation=cv2.INTER_AREA))
-    res = analyze_image(SAMPLES / "sugar.jpg", material="sugar", response="srgb")
+    res = analyze_image(SAMPLES / "sugar.jpg", material="sugar", response="srgb",
+                         source="data/samples/sugar.jpg")
     fig = plot_fit_overlay(read_image(SAMPLES / "sugar.jpg"), res)
     fig.savefig(OUT / "fig2_sugar.png", dpi=90)
     with tempfile.TemporaryDirectory() as d:
