@@ -205,7 +205,7 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
         from .calibrate import from_corners
         return from_corners(corners, size, image_size, source=source)
     if image is not None:
-        from .pipeline import calibrate_image
-        return calibrate_image(image, cell_size_cm=size, source=source,
-                               response=getattr(args, "response", "auto"))
+        from .calibrate import find_cell
+        return find_cell(image, cell_size_cm=size, source=source,
+                         response=getattr(args, "response", "auto"))
     return None

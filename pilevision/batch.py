@@ -138,11 +138,10 @@ def _default_frame_fn():
 
 
 def _default_calibrate_fn(options: dict):
-    """``calibrate_image`` (the cell found, its floor line corrected for the pile's tail)
-    with the run's cell size and camera response (picklable partial)."""
-    from .pipeline import calibrate_image
+    """``find_cell`` with the run's cell size and camera response (picklable partial)."""
+    from .calibrate import find_cell
     kw = {k: options[k] for k in ("cell_size_cm", "response") if options.get(k) is not None}
-    return functools.partial(calibrate_image, **kw)
+    return functools.partial(find_cell, **kw)
 
 
 def _expected_frames(src: Source, start, stop, step) -> int | None:

@@ -408,8 +408,8 @@ def from_scale(px_per_cm, floor_v_px, left_wall_u_px, *, cell_size_cm=(45.0, 22.
 #: error falls from 0.43 px with none to 0.16 px at 2.5 cm and 0.10 px at 5 cm)
 TAIL_MARGINS_CM = (5.0, 2.5)
 #: share of the tail-lift correction of the floor line (the corner's move) counted as its
-#: uncertainty: on renders with l_e = 1.5-2.6 cm the corrected corner is left 0-6 % of
-#: its move off (0.4-0.6 px of 10 px at l_e = 2.6 cm)
+#: uncertainty, besides the decay length's: on renders with l_e = 1.5-3.7 cm the corrected
+#: corner is left 0.1-0.9 px off after moves of 3-14 px
 LIFT_MODEL_ERROR = 0.06
 #: the least of the floor edge (a fraction of its length) a floor line is fitted to
 MIN_FLOOR_FRACTION = 0.1
@@ -492,25 +492,24 @@ def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
     return int(a), int(b) - 1
 
 
-def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
+def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0):
     """The floor line under a tail that thins out over it: ``s = a + b t - A e(t)``.
 
     Beyond where the pile visibly covers the floor (``cover``: its first and last t) a
     BCRE tail goes on thinning as ``exp(-d / l_e)`` with the distance d from the pile
     (the far tail of the Wright omega form); sub-pixel thick, it still lifts the floor edge
     and tilts a straight line fitted there (a long tail, l_e >~ 1 cm, moved the hidden
-    corner by pixels). The lift is fitted with one amplitude per side of the pile and one
-    decay length from ``lam_px`` (several: the best; one: that one, e.g. the tail length
-    the fit measured), with 3-sigma trimming; several are kept when they lower the BIC by
-    more than ``min_gain``, one whenever the floor points come within ``reach`` decay
-    lengths of the pile. Returns ``(a, b, keep, rms, var_at)`` (``var_at(t0)``: the
-    variance of the floor line at t0, the lift's covariance included) or None.
+    corner by pixels). The lift is fitted with one amplitude per side of the pile and the
+    decay length among ``lam_px`` that fits best, with 3-sigma trimming; it is kept when
+    it lowers the BIC by more than ``min_gain``. (The decay length is fitted rather than
+    taken from the fit's l_e: the edge's lift is not quite proportional to the layer's
+    height, and with l_e the corner came out worse on 960x540 renders, 1-1.8 px against
+    0.2-0.9.) Returns ``(a, b, keep, rms, var_at)`` (``var_at(t0)``: the variance of the
+    floor line at t0, the lift's covariance and the decay length's uncertainty included)
+    or None.
     """
-    lam_px = np.atleast_1d(np.asarray(lam_px, float))
     lo, hi = cover
     sides = [d for d in ((t - hi), (lo - t)) if np.any(d > 0)]
-    if lam_px.size == 1:
-        sides = [d for d in sides if np.any((d > 0) & (d < reach * lam_px[0]))]
     if not sides or t.size < 20:
         return None
     d_cols = [np.where(d > 0, d, np.inf) for d in sides]
@@ -518,6 +517,7 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
     n = int(keep0.sum())
     rss0 = float(np.sum((s[keep0] - a0 - b0 * t[keep0]) ** 2))
     best = None
+    tried = []                                # (rss on the line's points, a, b) per lambda
     for lam in lam_px:
         X = np.column_stack([np.ones_like(t), t] + [-np.exp(-d / lam) for d in d_cols])
         keep = keep0.copy()
@@ -534,6 +534,7 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
         rss = float(np.sum(r[keep] ** 2))
         # compare on the plain line's points, with its count (trimming differs a little)
         rss_c = float(np.sum(r[keep0] ** 2))
+        tried.append((rss_c, float(coef[0]), float(coef[1])))
         if best is None or rss_c < best[0]:
             best = (rss_c, coef, keep, rss, X)
     if best is None:
@@ -541,7 +542,7 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
     rss_c, coef, keep, rss, X = best
     k_extra = len(d_cols) + 1                 # the amplitudes and the decay length
     gain = n * math.log(max(rss0, 1e-300) / max(rss_c, 1e-300)) - k_extra * math.log(n)
-    if lam_px.size > 1 and not gain > min_gain:
+    if not gain > min_gain:
         return None
     m = int(keep.sum())
     rms = math.sqrt(rss / max(m - X.shape[1], 1))
@@ -549,11 +550,21 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0, reach=10.0):
         cov = rms ** 2 * np.linalg.inv(X[keep].T @ X[keep])
     except np.linalg.LinAlgError:
         return None
+    # the decay length is itself uncertain, and the line's tilt trades against it: the
+    # floor lines of every lambda the data cannot tell from the best (its profile
+    # likelihood within one sigma, the residuals' correlation along the edge allowed for)
+    rb = (s - X @ coef)[keep0]
+    rho = float(np.corrcoef(rb[1:], rb[:-1])[0, 1]) if rb.size > 3 else 0.0
+    rho = min(max(rho, 0.0), 0.95) if math.isfinite(rho) else 0.0
+    sig2 = rss_c / max(n - X.shape[1] - 1, 1) * (1 + rho) / (1 - rho)
+    close = [(a_l, b_l) for r_l, a_l, b_l in tried if r_l <= rss_c + sig2]
 
     def var_at(t0):
         x0 = np.zeros(X.shape[1])
         x0[:2] = 1.0, t0
-        return float(x0 @ cov @ x0)
+        vals = [a_l + b_l * t0 for a_l, b_l in close]
+        spread = 0.5 * (max(vals) - min(vals)) if vals else 0.0
+        return float(x0 @ cov @ x0) + spread ** 2
 
     return float(coef[0]), float(coef[1]), keep, rms, var_at
 
@@ -586,7 +597,7 @@ def _crossings(profiles, k=3):
 
 
 def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
-              size_order="longer", floor_decay_cm=None) -> Calibration:
+              size_order="longer") -> Calibration:
     """Find the backlit cell's four inner corners and calibrate px -> cm.
 
     Parameters
@@ -604,11 +615,6 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     size_order : {"longer", "given"}
         "longer": the longer of ``cell_size_cm`` is the longer side of the found
         quadrilateral; "given": ``cell_size_cm`` is (width, height).
-    floor_decay_cm : float, optional
-        The pile's tail length l_e = a / t_r (cm), when known from a fit of this image: the
-        floor line is then fitted with the lift of a tail thinning as exp(-d / l_e) beyond
-        the pile's visible foot (:func:`pilevision.pipeline.calibrate_image` does this).
-        Without it the decay length is fitted to the floor edge itself, less precisely.
 
     Returns
     -------
@@ -625,9 +631,6 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     if image.ndim not in (2, 3) or image.shape[0] < 32 or image.shape[1] < 32:
         raise ValueError(f"image must be a (rows, cols[, 3]) array of at least 32x32 px, "
                          f"got shape {image.shape}")
-    if floor_decay_cm is not None and not (math.isfinite(floor_decay_cm)
-                                           and floor_decay_cm > 0):
-        raise ValueError(f"floor_decay_cm must be a positive length, got {floor_decay_cm!r}")
     response = resolve(response, image)
     lin = to_linear(image, response)
     rows, cols = lin.shape
@@ -764,9 +767,8 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
         a2, b2, keep, rms = _trimmed_line(tt, ss)
         var_at = _line_var(tt[keep], rms)
         if name == "bottom" and cover is not None:
-            lam_cm = (np.geomspace(0.2, 8.0, 33) if floor_decay_cm is None
-                      else float(floor_decay_cm))
-            lifted = _lifted_floor_line(tt, ss, cover, lam_cm * span / max(cell_size_cm))
+            lifted = _lifted_floor_line(tt, ss, cover,
+                                        np.geomspace(0.2, 8.0, 33) * span / max(cell_size_cm))
             if lifted is not None:
                 a_p, b_p = a2, b2
                 a2, b2, keep, rms, var_lift = lifted

@@ -124,51 +124,6 @@ class FrameResult:
         return d
 
 
-def calibrate_image(image, *, cell_size_cm=(45.0, 22.0), response="auto", source=None,
-                    refine: int = 2):
-    """Find the cell in ``image`` (:func:`pilevision.calibrate.find_cell`), with the floor
-    line corrected for the pile's tail.
-
-    Beyond the pile's visible foot a long tail (l_e = a / t_r >~ 1 cm) still covers the
-    floor with a sub-pixel layer that lifts the floor edge and tilts a straight floor line:
-    on renders with a = 1.5-2.6 cm the hidden corner moved 2.6-10 px and v came out 2-8 %
-    low (2 sigma, unflagged). Here the image's profile is fitted (BCRE, the away flank)
-    and the cell found again with the lift ``exp(-d / l_e)`` of that tail in the floor
-    line; up to ``refine`` times, until l_e changes by less than 1 %. When the fit fails,
-    the first calibration is returned (its floor line has the lift fitted to the floor
-    edge alone).
-
-    Raises
-    ------
-    CalibrationError
-        When no cell is found (as :func:`~pilevision.calibrate.find_cell`).
-    """
-    from .calibrate import find_cell
-    from .fit import fit_profile
-    from .profile import extract_profile
-
-    kw = dict(cell_size_cm=cell_size_cm, source=source, response=response)
-    cal = find_cell(image, **kw)
-    l_prev = math.nan
-    for _ in range(max(0, int(refine))):
-        try:
-            fit = fit_profile(extract_profile(image, cal, response=response, source=source),
-                              model="bcre")
-        except (PilevisionError, ValueError):
-            break
-        l_e = float(fit.tail_length_cm)
-        if not (fit.success and math.isfinite(l_e) and l_e > 0):
-            break
-        if math.isfinite(l_prev) and abs(l_e / l_prev - 1.0) < 0.01:
-            break
-        try:
-            cal = find_cell(image, floor_decay_cm=l_e, **kw)
-        except PilevisionError:
-            break
-        l_prev = l_e
-    return cal
-
-
 def check_options(*, material=None, model=None, flank="away", gamma=None, angle_deg=None,
                   funnel_outlet_cm=None, **_ignored) -> None:
     """Raise ``ValueError`` naming the argument for options :func:`analyze_image` refuses
@@ -297,8 +252,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                     np.asarray(corners, float), cell_size_cm,
                     image_size=(image.shape[1], image.shape[0]))
             else:
-                calibration = calibrate_image(image, cell_size_cm=cell_size_cm,
-                                              source=name, response=response)
+                calibration = _cal.find_cell(image, cell_size_cm=cell_size_cm, source=name,
+                                             response=response)
         else:
             calibration.check_image(image.shape, source=name)
             cal_resp = getattr(calibration, "response", None)

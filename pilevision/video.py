@@ -376,15 +376,21 @@ def _scan_packets(path: str):
     ``(pts, keyframe_pts)``, ``pts`` sorted (presentation order: a frame's index is its
     pts's position here, so a variable frame rate loses no frame). None when a packet
     carries no pts (then frames are counted as they come out). A container broken part-way
-    gives the timestamps before the break."""
+    gives the timestamps before the break. Packets an edit list hides (a clip trimmed
+    without re-encoding) are not frames. In AVI a codec that reorders frames (MPEG-4 part 2
+    with packed B-frames, H.264) has no real pts: None there too."""
     import av
 
     pts, keys = [], []
     with av.open(path) as c:
         stream = c.streams.video[0]
+        codec = getattr(stream.codec_context, "codec", None)
+        if c.format.name == "avi" and getattr(codec, "reorder", True) \
+                and not getattr(codec, "intra_only", False):
+            return None
         try:
             for packet in c.demux(stream):
-                if not packet.size:
+                if not packet.size or getattr(packet, "is_discard", False):
                     continue
                 if packet.pts is None:
                     return None
@@ -442,12 +448,18 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             return counter                # not a packet's pts: the next in order
 
         def item(index: int, p, image=None, error=None) -> FrameItem:
+            nonlocal t0
             if fps:
                 t = index / fps
+            elif table is not None and p is not None and tb is not None:
+                t = float((p - t0) * tb)
+            elif rate:                   # frames counted: a constant rate
+                t = index / float(rate)
             elif p is not None and tb is not None:
-                t = float((p - (t0 if t0 is not None else p)) * tb)
+                t0 = p if t0 is None else t0
+                t = float((p - t0) * tb)
             else:
-                t = index / float(rate) if rate else float(index)
+                t = float(index)
             return FrameItem(path, index, t, image=image, error=error)
 
         def pts_of(index: int):
@@ -458,9 +470,11 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             container.seek(seek_pts, stream=stream, backward=True, any_frame=False)
         # A damaged packet's frame (and the frames that depend on it, which the decoder
         # then drops) must still get a row: packet errors are held, by the packet's index,
-        # until the output shows which frames are missing. With the frames' timestamps
-        # known, any frame that never comes out is such a frame.
+        # until the output shows which frames are missing. A frame that does not come out
+        # with no error since the last good one is no picture (an N-VOP: "the same as
+        # before"), not damage: no row.
         errors: dict[int, str] = {}
+        damaged = False
         covered = lo                    # every index below this has been accounted for
 
         def missing(upto: int) -> Iterator[FrameItem]:
@@ -493,6 +507,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 counter = index + 1
                 if index >= covered:
                     errors[index] = str(exc)
+                    damaged = True
                 continue
             for frame in frames:
                 index = index_of(frame.pts)
@@ -505,15 +520,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     break
                 if index < covered:
                     continue
-                if index > covered:
+                if index > covered and damaged:
                     yield from missing(index)
                 errors.pop(index, None)
+                damaged = bool(errors)
                 covered = index + 1
                 if _selected(index, start, end, step):
                     yield item(index, frame.pts, image=_luma(frame))
-        if not done and not broken:     # frames at the end that never came out
-            last = max(max(errors) + 1 if errors else covered, lo + n_table)
-            yield from missing(last)
+        if errors and not broken:       # damaged frames at the end that never came out
+            yield from missing(max(max(errors) + 1, lo + n_table if damaged else 0))
     finally:
         container.close()
 

@@ -470,3 +470,56 @@ def test_camcorder_and_phone_extensions_are_videos(tmp_path):
         assert src.kind == "video", name
         items = list(iter_frames(p))
         assert [it.frame for it in items] == [0, 1, 2] and all(it.ok for it in items), name
+
+
+def test_a_clip_trimmed_without_reencoding_starts_at_its_first_shown_frame(tmp_path):
+    """A clip cut at a keyframe before its first shown frame (phone galleries, ffmpeg -ss
+    -c copy): the edit list hides the frames before it, which are no rows (they were
+    'not decoded' failures, with times shifted by them)."""
+    frames = make_frames(24)
+    src = tmp_path / "whole.mp4"
+    write_video(src, frames, codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "10", "g": "8", "bf": "2"})
+    cut = tmp_path / "trimmed.mp4"
+    with av.open(str(src)) as inp, av.open(str(cut), "w") as out:
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        packets = [p for p in inp.demux(ist) if p.size]
+        d = int(round(1 / (RATE * ist.time_base)))          # pts per frame
+        for p in packets:                                    # from keyframe 8, shown from 11
+            if p.dts < 5 * d or p.pts < 8 * d:
+                continue
+            p.pts -= 11 * d
+            p.dts -= 11 * d
+            p.stream = ost
+            out.mux(p)
+    items = list(iter_frames(cut))
+    assert [it.frame for it in items] == list(range(13)) and all(it.ok for it in items)
+    np.testing.assert_allclose([it.time_s for it in items], np.arange(13) / RATE, atol=1e-6)
+    for it in items:
+        d = [np.abs(it.image.astype(float) - f).mean() for f in frames]
+        assert int(np.argmin(d)) == it.frame + 11
+
+
+def test_avi_with_reordered_frames_is_counted(tmp_path):
+    """AVI has no real presentation timestamps: with a codec that reorders frames (MPEG-4
+    part 2 B-frames) the frames are counted as they come out, in order, none failed."""
+    frames = make_frames(20)
+    p = tmp_path / "b.avi"
+    with av.open(str(p), "w") as c:
+        s = c.add_stream("mpeg4", rate=RATE)
+        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
+        s.codec_context.max_b_frames = 1
+        s.codec_context.gop_size = 6
+        s.options = {"qscale": "2"}
+        for f in frames:
+            for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+    items = list(iter_frames(p))
+    assert [it.frame for it in items] == list(range(20)) and all(it.ok for it in items)
+    np.testing.assert_allclose([it.time_s for it in items], np.arange(20) / RATE, atol=1e-6)
+    for it in items:
+        d = [np.abs(it.image.astype(float) - f).mean() for f in frames]
+        assert int(np.argmin(d)) == it.frame
