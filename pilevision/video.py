@@ -568,9 +568,16 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
 
     Reads the packets only (no decoding) to find the keyframes; cuts are made at keyframes
     only (so no frame is decoded twice), hence a video with one keyframe gives one segment.
-    Returns ``[]`` when the video has no usable timestamps (then decode it in one go).
+    Returns ``[]`` when the video has no usable timestamps, or is an MPEG transport stream
+    (.ts, .mts, .m2ts: seeking in it lands after the keyframe asked for, so every segment
+    would decode from the start): then decode it in one go.
     """
+    import av
+
     path = os.fspath(path)
+    with av.open(path) as c:
+        if "mpegts" in c.format.name:
+            return []
     scan = _scan_packets(path)
     if not scan or not scan[0] or not scan[1]:
         return []

@@ -470,6 +470,9 @@ def test_camcorder_and_phone_extensions_are_videos(tmp_path):
         assert src.kind == "video", name
         items = list(iter_frames(p))
         assert [it.frame for it in items] == [0, 1, 2] and all(it.ok for it in items), name
+        if fmt == "mpegts":      # seeking misses in a transport stream: decoded in one go
+            from pilevision.video import split_video
+            assert split_video(p, n_parts=3, min_frames=1) == []
 
 
 def test_a_clip_trimmed_without_reencoding_starts_at_its_first_shown_frame(tmp_path):
