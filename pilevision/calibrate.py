@@ -166,23 +166,34 @@ class Calibration:
         that the corners' own uncertainty (``uncertainty_cm``, each coordinate of each
         corner independently) puts into it: a corner off tilts and stretches the cell's
         frame. 0 when the uncertainty is unknown or zero."""
-        sig_px = float(self.uncertainty_cm) * self.px_per_cm
-        if not (math.isfinite(sig_px) and sig_px > 0):
+        moved = self._corner_moved_inverses
+        if not moved:
             return 0.0
         x = np.asarray(x_cm, float)
         h = np.asarray(h_cm, float)
         u, v = self.cm_to_px(x, h)
         base = math.atan2(h[1] - h[0], x[1] - x[0])
         var = 0.0
+        for inv in moved:
+            xc, hc = _apply_h(inv, u, v)
+            d = math.atan2(hc[1] - hc[0], xc[1] - xc[0]) - base
+            var += math.remainder(d, 2 * math.pi) ** 2
+        return math.degrees(math.sqrt(var))
+
+    @functools.cached_property
+    def _corner_moved_inverses(self) -> tuple:
+        """px -> cm maps with one corner coordinate moved by its uncertainty (8 of them;
+        none when the uncertainty is unknown or zero), computed once per calibration."""
+        sig_px = float(self.uncertainty_cm) * self.px_per_cm
+        if not (math.isfinite(sig_px) and sig_px > 0):
+            return ()
+        out = []
         for k in range(4):
             for j in range(2):
                 c = np.array(self.corners_px, float)
                 c[k, j] += sig_px
-                xc, hc = _apply_h(np.linalg.inv(_homography(c, self.cell_w_cm,
-                                                             self.cell_h_cm)), u, v)
-                d = math.atan2(hc[1] - hc[0], xc[1] - xc[0]) - base
-                var += math.remainder(d, 2 * math.pi) ** 2
-        return math.degrees(math.sqrt(var))
+                out.append(np.linalg.inv(_homography(c, self.cell_w_cm, self.cell_h_cm)))
+        return tuple(out)
 
     @functools.cached_property
     def px_per_cm_x(self) -> float:
