@@ -29,11 +29,13 @@ def make_frames(n: int = N) -> list[np.ndarray]:
 
 
 def write_video(path, frames, codec="ffv1", pix_fmt="gray", rate=RATE, corrupt=(),
-                options=None) -> None:
-    """Encode grey arrays with PyAV; packets of the frames in ``corrupt`` are zeroed."""
-    with av.open(str(path), "w") as c:
+                options=None, fmt=None) -> None:
+    """Encode grey arrays with PyAV (``fmt``: the container, default from the name);
+    packets of the frames in ``corrupt`` are zeroed."""
+    with av.open(str(path), "w", format=fmt) as c:
         s = c.add_stream(codec, rate=rate, options=options or {})
-        s.width, s.height, s.pix_fmt = W, H, pix_fmt
+        s.height, s.width = frames[0].shape
+        s.pix_fmt = pix_fmt
         for i, f in enumerate(frames):
             for p in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
                 if i in corrupt:
@@ -394,14 +396,7 @@ def test_rotated_phone_video_is_read_upright(tmp_path, turn):
     mat = {1: (0, one, -one, 0, h * one, 0), 2: (-one, 0, 0, -one, w * one, h * one),
            3: (0, -one, one, 0, 0, w * one)}[turn]
     p = tmp_path / "phone.mp4"
-    with av.open(str(p), "w") as c:
-        s = c.add_stream("libx264", rate=RATE, options={"crf": "10"})
-        s.width, s.height, s.pix_fmt = w, h, "yuv420p"
-        for f in stored:
-            for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
-                c.mux(pk)
-        for pk in s.encode():
-            c.mux(pk)
+    write_video(p, stored, codec="libx264", pix_fmt="yuv420p", options={"crf": "10"})
     _set_display_matrix(p, *mat)
     items = list(iter_frames(p))
     assert len(items) == 3
@@ -458,14 +453,8 @@ def test_camcorder_and_phone_extensions_are_videos(tmp_path):
     for name in ("clip.MTS", "clip.m2ts", "clip.ts", "clip.3gp"):
         p = tmp_path / name
         fmt = "3gp" if name.endswith("3gp") else "mpegts"
-        with av.open(str(p), "w", format=fmt) as c:
-            s = c.add_stream("mpeg4" if fmt == "3gp" else "mpeg2video", rate=RATE)
-            s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-            for f in frames:
-                for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
-                    c.mux(pk)
-            for pk in s.encode():
-                c.mux(pk)
+        write_video(p, frames, codec="mpeg4" if fmt == "3gp" else "mpeg2video",
+                    pix_fmt="yuv420p", fmt=fmt)
         (src,) = expand_inputs(p)
         assert src.kind == "video", name
         items = list(iter_frames(p))
@@ -509,17 +498,8 @@ def test_avi_with_reordered_frames_is_counted(tmp_path):
     part 2 B-frames) the frames are counted as they come out, in order, none failed."""
     frames = make_frames(20)
     p = tmp_path / "b.avi"
-    with av.open(str(p), "w") as c:
-        s = c.add_stream("mpeg4", rate=RATE)
-        s.width, s.height, s.pix_fmt = W, H, "yuv420p"
-        s.codec_context.max_b_frames = 1
-        s.codec_context.gop_size = 6
-        s.options = {"qscale": "2"}
-        for f in frames:
-            for pk in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
-                c.mux(pk)
-        for pk in s.encode():
-            c.mux(pk)
+    write_video(p, frames, codec="mpeg4", pix_fmt="yuv420p",
+                options={"qscale": "2", "bf": "1", "g": "6"})
     items = list(iter_frames(p))
     assert [it.frame for it in items] == list(range(20)) and all(it.ok for it in items)
     np.testing.assert_allclose([it.time_s for it in items], np.arange(20) / RATE, atol=1e-6)
