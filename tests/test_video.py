@@ -493,13 +493,47 @@ def test_a_clip_trimmed_without_reencoding_starts_at_its_first_shown_frame(tmp_p
         assert int(np.argmin(d)) == it.frame + 11
 
 
-def test_avi_with_reordered_frames_is_counted(tmp_path):
+def _nvop(increment: int) -> bytes:
+    """An MPEG-4 part 2 'not coded' P-VOP (5-bit time increment at a resolution of 10)."""
+    bits = "01" + "0" + "1" + format(increment % 10, "05b") + "1" + "0"
+    bits += "0" + "1" * (-(len(bits) + 1) % 8)
+    return b"\x00\x00\x01\xb6" + int(bits, 2).to_bytes(len(bits) // 8, "big")
+
+
+@pytest.mark.parametrize("packed", [False, True])
+def test_avi_with_reordered_frames_is_counted(tmp_path, packed):
     """AVI has no real presentation timestamps: with a codec that reorders frames (MPEG-4
-    part 2 B-frames) the frames are counted as they come out, in order, none failed."""
+    part 2 B-frames) the frames are counted as they come out. DivX 'packed B-frames' (P
+    and B in one packet, then an N-VOP placeholder) gave pts 1, 3, 2, 5, 4 ...: 31 of 64
+    frames failed and every row was a frame late. Now all in order, none failed."""
     frames = make_frames(20)
     p = tmp_path / "b.avi"
     write_video(p, frames, codec="mpeg4", pix_fmt="yuv420p",
                 options={"qscale": "2", "bf": "1", "g": "6"})
+    if packed:
+        with av.open(str(p)) as c:
+            st = c.streams.video[0]
+            pk = [(bytes(q), q.is_keyframe, q.time_base) for q in c.demux(st) if q.size]
+        vop = [b[b.find(b"\x00\x00\x01\xb6") + 4] >> 6 for b, *_ in pk]   # 2 = B
+        out, i = [], 0
+        while i < len(pk):
+            if i + 1 < len(pk) and vop[i + 1] == 2:
+                out += [(pk[i][0] + pk[i + 1][0], pk[i][1]), (_nvop(len(out) + 1), False)]
+                i += 2
+            else:
+                out.append(pk[i][:2])
+                i += 1
+        j = out[0][0].find(b"\x00\x00\x01\xb6")      # the DivX user data says 'packed'
+        out[0] = (out[0][0][:j] + b"\x00\x00\x01\xb2DivX503b1393p" + out[0][0][j:], True)
+        q_path = tmp_path / "packed.avi"
+        with av.open(str(p)) as c, av.open(str(q_path), "w") as w:
+            ost = w.add_stream_from_template(c.streams.video[0])
+            for k, (b, key) in enumerate(out):
+                q = av.Packet(b)
+                q.pts = q.dts = k
+                q.time_base, q.stream, q.is_keyframe = pk[0][2], ost, key
+                w.mux(q)
+        p = q_path
     items = list(iter_frames(p))
     assert [it.frame for it in items] == list(range(20)) and all(it.ok for it in items)
     np.testing.assert_allclose([it.time_s for it in items], np.arange(20) / RATE, atol=1e-6)
