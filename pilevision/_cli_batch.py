@@ -19,7 +19,8 @@ examples:
   pilevision batch growing.mp4 --out run1 --material sand --funnel-outlet-cm 20
   pilevision batch frames/ --fps 25 --out run2 --workers 4
   pilevision batch 'day*/cam.mkv' --out run3 --scheduler tcp://10.0.0.5:8786
-  pilevision batch growing.mp4 --out run1 --resume      # after a kill
+  pilevision batch growing.mp4 --out run1 --material sand --funnel-outlet-cm 20 --resume
+                                        # after a kill: the same options, then --resume
 
 exit status: 0 all frames ok, 1 some frames failed (see the error column), 2 usage.
 """

@@ -65,8 +65,10 @@ def add_parser(sub) -> None:
     v.add_argument("--fps", type=float, default=5.0)
     v.add_argument("--h-m-start", type=float, default=5.0)
     v.add_argument("--h-m-end", type=float, default=15.0)
-    v.add_argument("--law", default="32,4,6",
-                   help="c0,g_eff,H_star of v^2/2 = c0 + g_eff max(H - H_star, 0)")
+    v.add_argument("--law", default="32,4,9",
+                   help="c0,g_eff,H_star of v^2/2 = c0 + g_eff max(H - H_star, 0) (default: "
+                        "it levels off at H* = 9 cm, inside the H the default growth spans, "
+                        "as the bundled sample)")
     v.add_argument("--frames-dir", default=None, help="also write the frames as JPEGs here")
     add_common(p)
     p.set_defaults(func=run)

@@ -2,8 +2,8 @@
 
 The fit works in the explicit form ``h(x)`` of :mod:`pilevision.models` with the peak
 height ``h_m`` taken from the data and the curve's offset ``x_p``, ``t_r = tan(theta_c)``
-(unless the angle is fixed) and the shape length ``a`` fitted (see ``docs/physics.md``:
-``h_m`` and ``x_p`` cannot both be fitted on one flank).
+(unless the angle is fixed) and the shape length ``a`` fitted (see the notes of
+:mod:`pilevision.models`: ``h_m`` and ``x_p`` cannot both be fitted on one flank).
 
 Method
 ------

@@ -1,6 +1,7 @@
 """Surface-shape models of the flank of a 2D granular pile.
 
-All four models share one explicit form (see ``docs/physics.md``)::
+All four models share one explicit form (the integrated surface equation of Jin, Xu &
+Makse, *Surface Shape of Two-Dimensional Granular Piles*)::
 
     x - x_p = (h_m - h)/t_r + (a/t_r) ln(h_m/h)
     h(x)    = a * omega( ln(h_m/a) + (h_m - (x - x_p) t_r)/a )

@@ -637,7 +637,7 @@ class GrowthLaw:
 
     c0_cm2_s2: float = 32.0
     g_eff_cm_s2: float = 4.0
-    H_star_cm: float = 6.0
+    H_star_cm: float = 9.0
 
     def v_cm_s(self, H_cm):
         H = np.asarray(H_cm, dtype=float)

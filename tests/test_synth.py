@@ -130,7 +130,7 @@ def test_truth_roundtrips_json(tmp_path):
 def test_truth_profile_matches_model():
     t = render(Scene(), Camera(width=320, height=180), seed=0).truth
     assert t.h_at(t.x_p_cm) == pytest.approx(t.h_m_cm, abs=1e-9)
-    # explicit form against the implicit x(h) of physics.md
+    # explicit form against the implicit x(h) of the surface equation
     h = t.h_at(np.array([8.0, 14.0, 20.0]))
     tr, a = np.tan(np.radians(45)), 11.5 / 23
     x = t.x_p_cm + (15 - h) / tr + a / tr * np.log(15 / h)
