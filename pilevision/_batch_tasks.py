@@ -344,12 +344,22 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
         raise PilevisionError("the dask executor needs dask[distributed]: "
                               "pip install 'pilevision[dask]'") from None
     cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
-        client = Client(cluster)
+    # dask's own INFO lines (nannies starting, the dashboard's address) would interleave
+    # with the progress bar: only its warnings, unless pilevision logs at DEBUG (-vv)
+    dlog = logging.getLogger("distributed")
+    dlog_level = dlog.level
+    if not logging.getLogger("pilevision").isEnabledFor(logging.DEBUG):
+        dlog.setLevel(logging.WARNING)
+    try:
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0")
+            client = Client(cluster)
+    except BaseException:
+        dlog.setLevel(dlog_level)
+        raise
     try:
         n_workers = len(client.scheduler_info().get("workers", {})) or workers
         queue = as_completed()
@@ -370,6 +380,7 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
         client.close()
         if cluster is not None:
             cluster.close()
+        dlog.setLevel(dlog_level)
     return n_workers
 
 

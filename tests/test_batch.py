@@ -8,6 +8,7 @@ so a row that ends up with another frame's values is caught.
 from __future__ import annotations
 
 import json
+import logging
 import subprocess
 import sys
 import textwrap
@@ -285,14 +286,18 @@ def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
     assert not alive, f"workers still running after the main process was killed: {alive}"
 
 
-def test_executors_give_the_same_rows(media, tmp_path):
+def test_executors_give_the_same_rows(media, tmp_path, caplog):
     d, _ = media
     inputs = [d / "v.avi", d / "imgs"]
     kw = {"options": {"fail_at": (2,)}}
     run(inputs, tmp_path / "serial", **kw)
     s2 = run(inputs, tmp_path / "p2", executor="processes", workers=2, **kw)
     s1 = run(inputs, tmp_path / "p1", executor="processes", workers=1, **kw)
-    sd = run(inputs, tmp_path / "dask", executor="dask", workers=2, **kw)
+    with caplog.at_level(logging.INFO):
+        sd = run(inputs, tmp_path / "dask", executor="dask", workers=2, **kw)
+    # dask's INFO lines (nannies, the dashboard) would interleave with the progress bar
+    assert not [r for r in caplog.records
+                if r.name.startswith("distributed") and r.levelno < logging.WARNING]
     assert (s2.workers, s1.workers, sd.workers) == (2, 1, 2)
     ref = (tmp_path / "serial" / "frames.csv").read_text()
     assert ref.count("\n") == 2 * N + 1
