@@ -41,8 +41,8 @@ def add_parser(sub) -> None:
                    help="the fit overlaid on the photo (with several images the image "
                         "name is appended to FILE)")
     p.add_argument("--profile-csv", metavar="FILE",
-                   help="the extracted surface (x_cm, h_cm, quality, valid); with several "
-                        "images the image name is appended")
+                   help="the extracted surface (x_cm, h_cm, quality, valid, on_floor); with "
+                        "several images the image name is appended")
     add_common(p)
     p.set_defaults(func=run)
 
