@@ -48,6 +48,8 @@ FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
 FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
 FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
 FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+FLAG_PEAK_STREAM = ("peak hidden by the stream on one side: x_p at the stream's middle, h_m "
+                    "from the visible flank's line there")
 FLAG_PEAK_GAP = ("peak hidden over {width:.1f} cm: x_p, h_m from the flanks' lines "
                  "extrapolated across it")
 
@@ -257,6 +259,44 @@ def _peak_across_gap(xv, hv, window_cm):
         return None
     flags = (FLAG_PEAK_GAP.format(width=width),) if width > window_cm else ()
     return float(xp), float(mL * xp + cL), flags
+
+
+def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
+                       max_width_cm=3.0):
+    """Apex under a stream that hides one flank (a wide stream next to the wall): the pile
+    peaks where the grains land, so x_p is the middle of the hidden run next to the
+    highest measured point and h_m the visible flank's line there. None when the run does
+    not qualify (none next to the point, wider than ``max_width_cm``, reaching a wall) or
+    the flank's line does not rise towards it. (Before, h_m was the highest measured point:
+    7-12 mm low with a 1.5 cm stream at x_p = 1.5 cm.)"""
+    if not (math.isfinite(x0) and hidden.any()):
+        return None
+    step = float(np.median(np.diff(x))) if x.size > 1 else math.nan
+    m = np.r_[False, hidden, False]
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    runs = [(x[a], x[b - 1]) for a, b in zip(d[::2], d[1::2])]
+    near = [(lo, hi) for lo, hi in runs
+            if min(abs(lo - x0), abs(hi - x0)) <= max(0.3, 5 * step)]
+    if not near:
+        return None
+    lo, hi = min(near, key=lambda r: min(abs(r[0] - x0), abs(r[1] - x0)))
+    if hi - lo > max_width_cm or lo < 0.2 or hi > cell_w_cm - 0.2:
+        return None
+    xc = 0.5 * (lo + hi)
+    side = 1.0 if x0 >= xc else -1.0               # the visible flank's side
+    for win in (window_cm, 2 * window_cm):
+        sel = valid & (side * (x - x0) >= 0) & (side * (x - x0) <= win)
+        if sel.sum() >= 6:
+            break
+    if sel.sum() < 6:
+        return None
+    m_, c_ = _trimmed_line(x[sel], h[sel])
+    if not side * m_ < -0.05:
+        return None
+    h_c = m_ * xc + c_
+    if not h_c >= top:
+        return None
+    return float(xc), float(h_c), (FLAG_PEAK_STREAM,)
 
 
 def _peak_in_window(xv, hv, gap_cm, window_cm):
@@ -476,8 +516,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)
+    if FLAG_ONE_FLANK in pflags:
+        under = _peak_under_stream(x, h, valid, obstructed[order], x_p, h_m, cal.cell_w_cm)
+        if under is not None:
+            x_p, h_m, pflags = under
     flags.extend(pflags)
-    if math.isfinite(x_p):
+    if math.isfinite(x_p) and FLAG_PEAK_STREAM not in pflags:
         near = (np.abs(x - x_p) < 0.3) & ~valid
         if near.sum() > 3:
             flags.append(FLAG_PEAK_HIDDEN)

@@ -290,3 +290,18 @@ def test_backlight_normal_equations_equal_the_design_matrix_fit():
     ref = by @ coef @ bx.T
     np.testing.assert_allclose(got, ref, rtol=2e-5)
     assert np.abs(got - img).max() < 0.05             # and it is the backlight
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_peak_under_a_wide_stream_at_the_wall(seed):
+    """A 1.5 cm stream at x_p = 1.5 cm hides the wall-side flank: h_m was the highest
+    measured point, 7-12 mm low (flagged 'one flank'). The pile peaks where the grains
+    land: x_p at the stream's middle, h_m the visible flank's line there, within 2 mm."""
+    scene = Scene(x_p_cm=1.5, stream_width_cm=1.5)
+    r = render(scene, Camera(width=1280, height=720), seed=seed)
+    cal = find_cell(r.image, response="srgb")
+    prof = extract_profile(r.image, cal, response="srgb")
+    assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.2
+    assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.3
+    assert any("stream's middle" in f for f in prof.flags)
+    assert not any("only one flank" in f or "intersection" in f for f in prof.flags)
