@@ -503,7 +503,7 @@ def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
     return int(a), int(b) - 1
 
 
-def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0):
+def _lifted_floor_line(t, s, cover, lam_px, min_gain=4.0):
     """The floor line under a tail that thins out over it: ``s = a + b t - A e(t)``.
 
     Beyond where the pile visibly covers the floor (``cover``: its first and last t) a
@@ -512,7 +512,10 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0):
     and tilts a straight line fitted there (a long tail, l_e >~ 1 cm, moved the hidden
     corner by pixels). The lift is fitted with one amplitude per side of the pile and the
     decay length among ``lam_px`` that fits best, with 3-sigma trimming; it is kept when
-    it lowers the BIC by more than ``min_gain``. (The decay length is fitted rather than
+    it lowers the BIC, counted with the effective number of independent points (the
+    residuals are correlated along the edge), by more than ``min_gain``, and its decay
+    length is not the longest allowed (a tilt, not a tail: on a normal 800x600 render
+    such a lift moved the corner 0.3 px and v +1.3 %). (The decay length is fitted rather than
     taken from the fit's l_e: the edge's lift is not quite proportional to the layer's
     height, and with l_e the corner came out worse on 960x540 renders, 1-1.8 px against
     0.2-0.9.) Returns ``(a, b, keep, rms, var_at)`` (``var_at(t0)``: the variance of the
@@ -548,11 +551,21 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0):
         tried.append((rss_c, float(coef[0]), float(coef[1])))
         if best is None or rss_c < best[0]:
             best = (rss_c, coef, keep, rss, X)
+            best_lam = lam
     if best is None:
         return None
     rss_c, coef, keep, rss, X = best
+    if best_lam >= lam_px[-1]:
+        return None               # the longest decay allowed: a tilt, not a tail telling
+    # residuals along the edge are correlated (texture, JPEG blocks): the evidence is that
+    # of the independent points they amount to
+    rb = (s - X @ coef)[keep0]
+    rho = float(np.corrcoef(rb[1:], rb[:-1])[0, 1]) if rb.size > 3 else 0.0
+    rho = min(max(rho, 0.0), 0.95) if math.isfinite(rho) else 0.0
+    n_eff = max(n * (1 - rho) / (1 + rho), 2.0)
     k_extra = len(d_cols) + 1                 # the amplitudes and the decay length
-    gain = n * math.log(max(rss0, 1e-300) / max(rss_c, 1e-300)) - k_extra * math.log(n)
+    gain = (n_eff * math.log(max(rss0, 1e-300) / max(rss_c, 1e-300))
+            - k_extra * math.log(n_eff))
     if not gain > min_gain:
         return None
     m = int(keep.sum())
@@ -564,9 +577,6 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=10.0):
     # the decay length is itself uncertain, and the line's tilt trades against it: the
     # floor lines of every lambda the data cannot tell from the best (its profile
     # likelihood within one sigma, the residuals' correlation along the edge allowed for)
-    rb = (s - X @ coef)[keep0]
-    rho = float(np.corrcoef(rb[1:], rb[:-1])[0, 1]) if rb.size > 3 else 0.0
-    rho = min(max(rho, 0.0), 0.95) if math.isfinite(rho) else 0.0
     sig2 = rss_c / max(n - X.shape[1] - 1, 1) * (1 + rho) / (1 - rho)
     close = [(a_l, b_l) for r_l, a_l, b_l in tried if r_l <= rss_c + sig2]
 

@@ -186,6 +186,17 @@ def test_a_long_tail_over_the_floor_is_corrected_for(seed):
     assert abs(res.fit.v_cm_s - 30.0) < 2 * res.fit.v_err_cm_s
 
 
+def test_a_short_tail_gets_no_lift():
+    """The lift model is kept only on evidence counted with the independent points the
+    correlated floor edge amounts to, and not at the longest decay allowed (a tilt): on a
+    normal sugar pile (l_e 0.5 cm, nothing left of it beyond the margin) at 800x600 it had
+    moved the hidden corner 0.33 px, v +1.3 %."""
+    r = render(Scene(), Camera(width=800, height=600), seed=2)
+    cal = find_cell(r.image, response="srgb")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert err.max() < 0.1, err
+
+
 def test_pile_covering_most_of_the_floor():
     """Peak mid-cell, the tail reaching the far wall: the little bare floor left is next
     to the tail. Keeping the floor points away from it (a shorter baseline rather than the
