@@ -231,6 +231,12 @@ def test_peak_found_when_the_stream_hides_a_wide_gap():
     assert not any("only one flank" in f for f in prof.flags)
 
 
+def _profile_of(scene, width, height, seed):
+    """The profile of a render, its cell found (sRGB camera)."""
+    r = render(scene, Camera(width=width, height=height), seed=seed)
+    return extract_profile(r.image, find_cell(r.image, response="srgb"), response="srgb")
+
+
 @pytest.mark.parametrize("seed", [2, 9])
 def test_peak_found_across_a_gap_wider_than_the_window(seed):
     """200 airborne grains at 640x360 hide 3-4 cm around the apex, more than the widest
@@ -238,9 +244,7 @@ def test_peak_found_across_a_gap_wider_than_the_window(seed):
     seeds, flagged only 'one flank'). The flanks' lines next to the gap's ends, intersected,
     put it within 0.2 mm, flagged as extrapolated."""
     scene = Scene(airborne_grains=200)
-    r = render(scene, Camera(width=640, height=360), seed=seed)
-    cal = find_cell(r.image, response="srgb")
-    prof = extract_profile(r.image, cal, response="srgb")
+    prof = _profile_of(scene, 640, 360, seed)
     assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.02
     assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.1
     assert any("peak hidden over" in f for f in prof.flags)
@@ -298,9 +302,7 @@ def test_peak_under_a_wide_stream_at_the_wall(seed):
     measured point, 7-12 mm low (flagged 'one flank'). The pile peaks where the grains
     land: x_p at the stream's middle, h_m the visible flank's line there, within 2 mm."""
     scene = Scene(x_p_cm=1.5, stream_width_cm=1.5)
-    r = render(scene, Camera(width=1280, height=720), seed=seed)
-    cal = find_cell(r.image, response="srgb")
-    prof = extract_profile(r.image, cal, response="srgb")
+    prof = _profile_of(scene, 1280, 720, seed)
     assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.2
     assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.3
     assert any("stream's middle" in f for f in prof.flags)
