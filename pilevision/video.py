@@ -366,9 +366,8 @@ def _luma(frame) -> np.ndarray:
 
 
 def _stream_clock(stream):
-    """(time_base, rate, t0): what turns a pts into a frame index."""
-    rate = stream.average_rate or stream.guessed_rate
-    return stream.time_base, rate, stream.start_time
+    """(time_base, rate): what turns a pts, or a counted frame's index, into a time."""
+    return stream.time_base, stream.average_rate or stream.guessed_rate
 
 
 def _scan_packets(path: str):
@@ -427,7 +426,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     try:
         stream = container.streams.video[0]
         stream.thread_type = thread_type
-        tb, rate, _ = _stream_clock(stream)
+        tb, rate = _stream_clock(stream)
         counter = lo
         n_table = len(table) if table is not None else 0
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
@@ -528,7 +527,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if _selected(index, start, end, step):
                     yield item(index, frame.pts, image=_luma(frame))
         if errors and not broken:       # damaged frames at the end that never came out
-            yield from missing(max(max(errors) + 1, lo + n_table if damaged else 0))
+            yield from missing(max(max(errors) + 1, lo + n_table))
     finally:
         container.close()
 
