@@ -70,3 +70,10 @@ def solve_small(A, b, damping=0.0):
     if not all(math.isfinite(v) for v in x):
         return None
     return np.array(x)
+
+
+def true_runs(mask) -> list[tuple[int, int]]:
+    """``(start, stop)`` (stop exclusive) of each run of True in a 1-D boolean ``mask``."""
+    m = np.r_[False, np.asarray(mask, bool), False]
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[::2].tolist(), d[1::2].tolist()))

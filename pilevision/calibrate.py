@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from ._atomic import atomic_write_text
+from ._stats import true_runs
 from ._version import __version__
 from .errors import CalibrationError
 from .imageio import to_linear
@@ -488,13 +489,11 @@ def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
     """(first, last) index of the longest run of True in ``mask`` (None if none), runs
     separated by fewer than ``bridge`` False samples counting as one (under a pile the
     floor edge is sometimes found, between the frame and the pile)."""
-    m = np.r_[False, np.asarray(mask, bool), False]
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    if d.size == 0:
+    found = true_runs(mask)
+    if not found:
         return None
-    starts, stops = list(d[::2]), list(d[1::2])
-    runs = [[starts[0], stops[0]]]
-    for a, b in zip(starts[1:], stops[1:]):
+    runs = [list(found[0])]
+    for a, b in found[1:]:
         if a - runs[-1][1] < bridge:
             runs[-1][1] = b
         else:

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import median_filter
 
-from ._stats import median, nanmedian
+from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
 from .imageio import _LUMA, _lut
@@ -272,9 +272,7 @@ def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
     if not (math.isfinite(x0) and hidden.any()):
         return None
     step = float(np.median(np.diff(x))) if x.size > 1 else math.nan
-    m = np.r_[False, hidden, False]
-    d = np.flatnonzero(np.diff(m.astype(np.int8)))
-    runs = [(x[a], x[b - 1]) for a, b in zip(d[::2], d[1::2])]
+    runs = [(x[a], x[b - 1]) for a, b in true_runs(hidden)]
     near = [(lo, hi) for lo, hi in runs
             if min(abs(lo - x0), abs(hi - x0)) <= max(0.3, 5 * step)]
     if not near:
