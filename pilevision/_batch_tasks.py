@@ -343,7 +343,7 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
     except ImportError:
         raise PilevisionError("the dask executor needs dask[distributed]: "
                               "pip install 'pilevision[dask]'") from None
-    cluster = None
+    cluster = client = None
     # dask's own INFO lines (nannies starting, the dashboard's address) would interleave
     # with the progress bar: only its warnings, unless pilevision logs at DEBUG (-vv)
     dlog = logging.getLogger("distributed")
@@ -357,10 +357,6 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                    dashboard_address=":0")
             client = Client(cluster)
-    except BaseException:
-        dlog.setLevel(dlog_level)
-        raise
-    try:
         n_workers = len(client.scheduler_info().get("workers", {})) or workers
         queue = as_completed()
         in_flight = 0
@@ -377,7 +373,8 @@ def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, schedu
             handle(f.result())
             f.release()
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
         dlog.setLevel(dlog_level)

@@ -70,18 +70,12 @@ def parse_corners(text: str) -> tuple[tuple[float, float], ...]:
 def parse_response(text: str) -> str | float:
     """``auto``, ``linear``, ``srgb``, ``bt709`` or a number (a power-law gamma such as
     2.2)."""
-    t = str(text).strip().lower()
-    if t in ("auto", "linear", "srgb", "bt709"):
-        return t
+    from .response import check
+
     try:
-        g = float(t)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"response must be auto, linear, srgb, bt709 or a gamma such as 2.2, got "
-            f"{text!r}") from None
-    if not g > 0:
-        raise argparse.ArgumentTypeError(f"response gamma must be positive, got {text!r}")
-    return g
+        return check(str(text).strip().lower())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _nonneg_int(text: str) -> int:

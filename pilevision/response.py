@@ -27,8 +27,8 @@ def _check(response):
         g = float(response)
     except (TypeError, ValueError):
         raise ValueError(
-            f"response must be 'linear', 'srgb', 'bt709' or a positive gamma value, got "
-            f"{response!r}") from None
+            f"response must be 'auto', 'linear', 'srgb', 'bt709' or a positive gamma value "
+            f"such as 2.2, got {response!r}") from None
     if not g > 0:
         raise ValueError(f"response gamma must be positive, got {response!r}")
     return g
