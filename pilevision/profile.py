@@ -48,6 +48,11 @@ FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
 FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
 FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
 FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+#: a column of the upper half of the pile whose contrast is below this share of the
+#: typical there is a cloud of grains on the surface, not the surface: at 640x360 with 200
+#: airborne grains such columns had 0.38-0.78 of it, the surface's own 0.83 and more
+CLOUD_CONTRAST = 0.8
+FLAG_CLOUD = "grains resting on the surface (lighter than the pile) not taken for it"
 FLAG_PEAK_STREAM = ("peak hidden by the stream on one side: x_p at the stream's middle, h_m "
                     "from the visible flank's line there")
 FLAG_PEAK_GAP = ("peak hidden over {width:.1f} cm: x_p, h_m from the flanks' lines "
@@ -493,6 +498,20 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
     edge_px = 3.0 / cal.px_per_cm_x
     valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)
+    # a cloud of bouncing grains resting on the upper flanks has no lit pixel between it
+    # and the pile, so it is traced as the surface; it lets light through between its
+    # grains, so it is lighter than the packed pile below a true surface. Where the pile is
+    # thick (the upper half: its transmittance is uniform there) such columns are dropped.
+    if valid.sum() > 20:
+        thick = valid & (h > 0.5 * float(np.max(h[valid])))
+        if thick.sum() > 10:
+            q_ref = median(quality[thick])
+            cloud = thick & (quality < CLOUD_CONTRAST * q_ref)
+            valid &= ~cloud
+            # a few columns by the stream are routine (like the isolated jumps above); a
+            # cloud over a stretch of the surface is worth saying
+            if cloud.sum() / cal.px_per_cm_x >= 0.3:
+                flags.append(f"{FLAG_CLOUD}: {int(cloud.sum())} columns dropped")
     # within ~1.5 px of the floor the surface cannot be told from the floor's own edge:
     # such points show where the pile meets the floor (the foot) but carry no height
     on_floor = valid & (h < FLOOR_MARGIN_PX / cal.px_per_cm_h)

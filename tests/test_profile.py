@@ -296,6 +296,21 @@ def test_backlight_normal_equations_equal_the_design_matrix_fit():
     assert np.abs(got - img).max() < 0.05             # and it is the backlight
 
 
+@pytest.mark.parametrize("seed", [4, 7])
+def test_a_cloud_of_grains_on_the_flank_is_not_the_surface(seed):
+    """200 airborne grains at 640x360: a cloud resting on the upper flank (no lit pixel
+    between it and the pile) was traced as the surface, 6-17 mm high, and taken for the
+    peak: h_m 13 mm low, x_p 2 cm off. It is lighter than the packed pile (contrast 0.4-0.8
+    of the surface's): dropped, h_m within 0.1 mm."""
+    scene = Scene(airborne_grains=200)
+    r = render(scene, Camera(width=640, height=360), seed=seed)
+    prof = extract_profile(r.image, find_cell(r.image, response="srgb"), response="srgb")
+    ok = prof.valid
+    assert np.max(prof.h_cm[ok] - r.truth.h_at(prof.x_cm[ok])) < 0.05     # grains: 0.6-1.7
+    assert abs(prof.h_m_cm - scene.h_m_cm) <= 0.01
+    assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.05
+
+
 @pytest.mark.parametrize("seed", [1, 3])
 def test_peak_under_a_wide_stream_at_the_wall(seed):
     """A 1.5 cm stream at x_p = 1.5 cm hides the wall-side flank: h_m was the highest
