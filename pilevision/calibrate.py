@@ -526,7 +526,7 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=4.0):
     if not sides or t.size < 20:
         return None
     d_cols = [np.where(d > 0, d, np.inf) for d in sides]
-    a0, b0, keep0, rms0 = _trimmed_line(t, s)
+    a0, b0, keep0, _ = _trimmed_line(t, s)
     n = int(keep0.sum())
     rss0 = float(np.sum((s[keep0] - a0 - b0 * t[keep0]) ** 2))
     best = None
@@ -549,11 +549,10 @@ def _lifted_floor_line(t, s, cover, lam_px, min_gain=4.0):
         rss_c = float(np.sum(r[keep0] ** 2))
         tried.append((rss_c, float(coef[0]), float(coef[1])))
         if best is None or rss_c < best[0]:
-            best = (rss_c, coef, keep, rss, X)
-            best_lam = lam
+            best = (rss_c, coef, keep, rss, X, lam)
     if best is None:
         return None
-    rss_c, coef, keep, rss, X = best
+    rss_c, coef, keep, rss, X, best_lam = best
     if best_lam >= lam_px[-1]:
         return None               # the longest decay allowed: a tilt, not a tail telling
     # residuals along the edge are correlated (texture, JPEG blocks): the evidence is that

@@ -226,6 +226,16 @@ def _peak(x, h, valid, gap_cm, window_cm=1.5):
     return across if across is not None else found
 
 
+def _widened(select, window_cm, times, n_min=6):
+    """``select(w)`` (a mask) for ``w`` = 1, 2 ... ``times`` windows, the first with at least
+    ``n_min`` points; None if none has."""
+    for k in range(1, times + 1):
+        sel = select(k * window_cm)
+        if sel.sum() >= n_min:
+            return sel
+    return None
+
+
 def _peak_across_gap(xv, hv, window_cm):
     """Peak hidden in a wide gap (a broad stream, a cloud of bouncing grains): the flanks'
     lines fitted next to the gap's two ends (``window_cm`` of points on each, widened up
@@ -249,11 +259,9 @@ def _peak_across_gap(xv, hv, window_cm):
     lo, hi = float(xs[j]), float(xs[j + 1])
     lines = []
     for side in (-1, 1):
-        for win in (window_cm, 2 * window_cm, 3 * window_cm):
-            sel = (xs <= lo) & (xs >= lo - win) if side < 0 else (xs >= hi) & (xs <= hi + win)
-            if sel.sum() >= 6:
-                break
-        if sel.sum() < 6:
+        sel = _widened(lambda w, side=side: (xs <= lo) & (xs >= lo - w) if side < 0
+                       else (xs >= hi) & (xs <= hi + w), window_cm, 3)
+        if sel is None:
             return None
         lines.append(_trimmed_line(xs[sel], hs[sel]))
     (mL, cL), (mR, cR) = lines
@@ -287,11 +295,9 @@ def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
         return None
     xc = 0.5 * (lo + hi)
     side = 1.0 if x0 >= xc else -1.0               # the visible flank's side
-    for win in (window_cm, 2 * window_cm):
-        sel = valid & (side * (x - x0) >= 0) & (side * (x - x0) <= win)
-        if sel.sum() >= 6:
-            break
-    if sel.sum() < 6:
+    sel = _widened(lambda w: valid & (side * (x - x0) >= 0) & (side * (x - x0) <= w),
+                   window_cm, 2)
+    if sel is None:
         return None
     m_, c_ = _trimmed_line(x[sel], h[sel])
     if not side * m_ < -0.05:
