@@ -12,31 +12,20 @@ import math
 
 import numpy as np
 
+from ._kernels import LOSS_CODES, assemble, loss_arrays, weigh
 from ._stats import median, solve_small
 from .models import _h_derivatives_omega, h_derivatives
 
 F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
 H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
 _NAN = float("nan")
+_NO_WEIGHTS = np.zeros(0)
 _LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
 
 # ----------------------------------------------------------------------------- losses
 def _loss(name: str, z: np.ndarray):
     """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' for z = (r/f)^2."""
-    if name == "linear":
-        one = np.ones_like(z)
-        return z, one, one
-    if name == "soft_l1":
-        t = 1.0 + z
-        st = np.sqrt(t)
-        return 2.0 * (st - 1.0), 1.0 / st, 1.0 / (t * st)
-    if name == "huber":
-        big = z > 1.0
-        sz = np.sqrt(np.where(big, z, 1.0))
-        return (np.where(big, 2.0 * sz - 1.0, z), np.where(big, 1.0 / sz, 1.0),
-                np.where(big, 0.0, 1.0))
-    t = 1.0 + z  # cauchy
-    return np.log1p(z), 1.0 / t, (1.0 - z) / (t * t)
+    return loss_arrays(LOSS_CODES[name], np.ascontiguousarray(z, dtype=float))
 
 
 # ----------------------------------------------------------------------------- core
@@ -48,6 +37,7 @@ class _Problem:
         self.K = len(dirs)
         self.dpt = np.asarray(dirs, dtype=float)[seg]
         self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
+        self.code = LOSS_CODES[loss]
         self.fixed = None   # a fixed set of points (no tail cut), for the AIC comparison
         self.clip = False   # wedge clipped at the floor (h = max(line, 0))
         self._omega = None  # (active index array, omega there) of the last evaluation
@@ -99,47 +89,23 @@ class _Problem:
             # the wedge: a is not a parameter, so dh/da is never used
             t = float(p[K])
             h = self.h_m - t * sa
-            dh_ds, dh_dt, dh_da = np.full(sa.size, -t), -sa, 0.0
+            dh_ds, dh_dt, dh_da = np.full(sa.size, -t), -sa, np.zeros(sa.size)
         else:
             h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K], a=0.0)
         if self.clip:
             below = h < 0
             if np.any(below):
-                h = np.where(below, 0.0, h)
-                dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v) if np.ndim(v) else v
-                                       for v in (dh_ds, dh_dt, dh_da))
-        m = da * dh_ds
-        J = np.empty((active.size, K + 2))
-        if K == 1:
-            J[:, 0] = m
-        else:
-            J[:, :K] = 0.0
-            J[np.arange(active.size), self.seg[active]] = m
-        J[:, K] = -dh_dt
-        J[:, K + 1] = -dh_da
-        st = {"J0": J, "dh": self.h[active] - h, "m": m, "active": active}
+                h, dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v)
+                                          for v in (h, dh_ds, dh_dt, dh_da))
+        J, dh, m = assemble(self.seg[active], da, self.h[active], h, dh_ds, dh_dt, dh_da, K)
+        st = {"J0": J, "dh": dh, "m": m, "active": active}
         return self.weigh(st, wts)
 
     def weigh(self, st, wts=None):
         """(Re)apply slope weights (fresh from the state's slopes if ``wts`` is None)."""
-        if not self.orth:  # vertical residuals: unit weights, nothing to rescale
-            r = st["dh"]
-            if wts is None:
-                wts = np.ones(r.size)
-            J = st["J0"]
-        else:
-            if wts is None:
-                m = st["m"]
-                wts = 1.0 / np.sqrt(1.0 + m * m)
-            r = wts * st["dh"]
-            J = st["J0"] * wts[:, None]
-        if self.loss == "linear":
-            one = np.ones(r.size) if self.orth else wts  # (vertical: wts are ones)
-            cost = 0.5 * float(r @ r)
-            r1 = dpsi = one
-        else:
-            rho, r1, dpsi = _loss(self.loss, (r / self.f) ** 2)
-            cost = 0.5 * self.f**2 * float(np.sum(rho))
+        r, J, wts, r1, dpsi, cost = weigh(st["dh"], st["J0"], st["m"],
+                                          _NO_WEIGHTS if wts is None else wts, wts is None,
+                                          self.orth, self.code, float(self.f))
         return dict(st, r=r, J=J, wts=wts, rho1=r1, dpsi=dpsi, cost=cost,
                     finite=math.isfinite(cost))
 

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._kernels import LOSS_CODES, wedge_line
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA, _lm, _noise_from_data, _Problem, _sandwich
 from ._stats import median, solve_small
 from .models import get_model, guess_shape, h_of_x
@@ -719,96 +720,17 @@ def _wedge_irls(x, h, d, h_m, f, loss, n_iter=3):
     Above the floor the wedge ``h = h_m - t_r d (x - x_p)`` is linear in ``(beta, c)`` with
     ``h - h_m = beta x + c``, and its slope weight is one constant, so a few passes of
     iteratively reweighted linear least squares (the loss's weights, the floor clip's
-    points held at h = 0) come near the optimum, and :func:`_wedge_polish` lands on it; the
-    general LM then confirms it in one evaluation instead of five.
+    points held at h = 0) come near the optimum, and a two-parameter Levenberg-Marquardt
+    lands on it (:func:`pilevision._kernels.wedge_line`); the general LM then confirms it
+    in one evaluation instead of five.
     """
-    from ._lsq import _loss
-
-    y = h - h_m
-    w = np.ones_like(x)
-    beta = c = math.nan
-    for _ in range(n_iter):
-        # weighted normal equations of y = beta x + c (2 x 2, solved in closed form)
-        sw, sx, sy = w.sum(), w @ x, w @ y
-        sxx, sxy = w @ (x * x), w @ (x * y)
-        det = sw * sxx - sx * sx
-        if not det > 0:
-            return None
-        b_new, c_new = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
-        done = abs(b_new - beta) <= 1e-10 * (1 + abs(b_new))
-        beta, c = float(b_new), float(c_new)
-        if done:
-            break
-        model = np.maximum(h_m + beta * x + c, 0.0)
-        r = (h - model) / math.sqrt(1.0 + beta * beta)
-        _, w_new, _ = _loss(loss, (r / f) ** 2)
-        w = np.where(model > 0, w_new, 0.0)   # clipped points carry no information
-        if not np.any(w > 0):
-            return None
-    polished = _wedge_polish(x, h, h_m, f, loss, beta, c)
-    if polished is not None:
-        beta, c = polished
+    ok, beta, c = wedge_line(np.ascontiguousarray(x, dtype=float),
+                             np.ascontiguousarray(h, dtype=float), float(h_m), float(f),
+                             LOSS_CODES[loss], n_iter)
     t_r = -d * beta
-    if not (np.isfinite(t_r) and t_r > 0):
+    if not (ok and np.isfinite(t_r) and t_r > 0):
         return None
     return np.array([c / (t_r * d), t_r, 0.0])
-
-
-def _wedge_polish(x, h, h_m, f, loss, beta, c, max_iter=40, tol=1e-10):
-    """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``, written out
-    for this one problem: the same cost, held per-point weights (the slope weight where the
-    line is above the floor, 1 where clipped), robust Hessian and fixed point as the
-    general LM, at a fraction of its per-iteration cost. Returns ``(beta, c)`` or None."""
-    from ._lsq import _loss
-
-    xx = x * x
-    f2 = f * f
-
-    def at(beta, c, wts):
-        model = h_m + beta * x + c
-        up = model > 0
-        r = wts * (h - np.maximum(model, 0.0))
-        rho, r1, dpsi = _loss(loss, (r / f) ** 2)
-        return 0.5 * f2 * float(np.sum(rho)), r, r1, dpsi, up
-
-    def weights(beta, c):
-        return np.where(h_m + beta * x + c > 0, 1.0 / math.sqrt(1.0 + beta * beta), 1.0)
-
-    wts = weights(beta, c)
-    cost, r, r1, dpsi, up = at(beta, c, wts)
-    lam = 1e-3
-    for _ in range(max_iter):
-        wg = np.where(up, r1 * r * wts, 0.0)
-        gb, gc = -float(wg @ x), -float(wg.sum())
-        hw = np.where(up, np.maximum(dpsi, 0.05 * r1) * wts * wts, 0.0)
-        a11, a12, a22 = float(hw @ xx), float(hw @ x), float(hw.sum())
-        moved = False
-        while lam < 1e12:
-            m11, m22 = a11 * (1 + lam), a22 * (1 + lam)
-            det = m11 * m22 - a12 * a12
-            if not det > 0:
-                lam *= 10.0
-                continue
-            db = (-gb * m22 + gc * a12) / det
-            dc = (-gc * m11 + gb * a12) / det
-            pred = -(gb * db + gc * dc) - 0.5 * (a11 * db * db + 2 * a12 * db * dc
-                                                  + a22 * dc * dc)
-            if pred <= 1e-13 * cost:
-                return beta, c                          # converged
-            c_new = at(beta + db, c + dc, wts)[0]
-            if math.isfinite(c_new) and c_new <= cost:
-                beta, c = beta + db, c + dc
-                wts = weights(beta, c)                  # fresh weights at the new point
-                cost, r, r1, dpsi, up = at(beta, c, wts)
-                lam = max(lam / 5.0, 1e-12)
-                moved = True
-                break
-            lam *= 4.0
-        if not moved:
-            return beta, c
-        if abs(db) <= tol * (1 + abs(beta)) and abs(dc) <= tol * (1 + abs(c)):
-            return beta, c
-    return beta, c
 
 
 def _replace(result, **changes):

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import wrightomega
 
+from ._kernels import omega_derivatives, omega_refine
 from ._stats import median, solve_small
 
 __all__ = [
@@ -123,46 +124,25 @@ def h_derivatives(s, *, h_m: float, t_r: float, a: float):
     return _h_derivatives_omega(s, h_m, t_r, a)[:4]
 
 
-def _omega_refined(z, w0):
-    """Wright omega of real ``z`` from a nearby positive estimate ``w0`` (None if not near).
-
-    One or two steps of Fritsch's iteration (error after a step ~0.02 x the step's size to
-    the fourth power), accepted once a step changes ``w`` by less than 1e-4 relative, i.e.
-    to machine precision; a few times cheaper than :func:`scipy.special.wrightomega` when
-    the estimate is the previous evaluation's (the fit's iterations move it little).
-    """
-    w = w0
-    for _ in range(2):
-        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
-            r = z - w - np.log(w)
-            w1 = 1.0 + w
-            q = 2.0 * w1 * (w1 + (2.0 / 3.0) * r)
-            dw = w * (r / w1) * ((q - r) / (q - 2.0 * r))
-            w = w + dw
-            change = float(np.max(np.abs(dw) / w)) if w.size else 0.0
-        if not np.isfinite(change) or change < 0:
-            return None
-        if change < 1e-4:
-            return w
-    return None
-
-
 def _h_derivatives_omega(s, h_m, t_r, a, w0=None):
     """:func:`h_derivatives` for ``a > 0``, also returning omega (``h/a``) for a warm start.
 
     ``w0``: omega at nearby parameters (same points), refined by Fritsch's iteration when it
-    is close enough; else scipy's ``wrightomega``.
+    is close enough (:func:`pilevision._kernels.omega_refine`, a few times cheaper, as the
+    fit's iterations move it little); else scipy's ``wrightomega``.
     """
+    s = np.asarray(s, dtype=float)
+    shape = s.shape
+    s = np.ascontiguousarray(s.ravel())
     lnq = math.log(h_m / a)
     z = lnq + (h_m - s * t_r) / a
-    w = _omega_refined(z, w0) if w0 is not None and w0.shape == z.shape else None
-    if w is None:
+    ok = False
+    if w0 is not None and w0.shape == z.shape:
+        ok, w = omega_refine(z, w0)
+    if not ok:
         w = wrightomega(z)
-    h = a * w
-    g = w / (w + 1.0)
-    # ln(h_m/h) = ln(h_m/a) - ln(omega) and ln(omega) = z - omega: stable in the far tail
-    dh_da = (lnq - (z - w)) * g
-    return h, -t_r * g, -s * g, dh_da, w
+    out = omega_derivatives(s, z, w, lnq, a, t_r)
+    return (*(v.reshape(shape) for v in out), w)
 
 
 def h_of_x(x_cm, *, x_p: float, h_m: float, t_r: float, a: float,

@@ -1,0 +1,252 @@
+"""Compiled inner loops of the flank fit (numba; private to :mod:`pilevision._lsq` and
+:mod:`pilevision.fit`).
+
+The fit's cost is per-call overhead, not arithmetic: a few hundred points per flank, and
+every numpy operation on them costs a microsecond or two whatever it computes. These
+loops do in one call what took a dozen numpy operations each; they are the only
+implementation of what they compute (the numpy callers hand them arrays and read back
+arrays). Compiled on first use and cached beside the module (``cache=True``), so a new
+install compiles once, in a few seconds, and later processes load the machine code.
+
+``error_model="numpy"``: a division by zero gives inf or NaN, as numpy's does, instead of
+raising. Set ``NUMBA_DISABLE_JIT=1`` to run them as plain Python (slow; for debugging).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+LOSS_CODES = {"linear": 0, "soft_l1": 1, "huber": 2, "cauchy": 3}
+
+_jit = njit(cache=True, error_model="numpy")
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _loss1(code, z):
+    """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' of one point, z = (r/f)^2."""
+    if code == 0:
+        return z, 1.0, 1.0
+    if code == 1:
+        t = 1.0 + z
+        st = math.sqrt(t)
+        return 2.0 * (st - 1.0), 1.0 / st, 1.0 / (t * st)
+    if code == 2:
+        if z > 1.0:
+            sz = math.sqrt(z)
+            return 2.0 * sz - 1.0, 1.0 / sz, 0.0
+        return z, 1.0, 1.0
+    t = 1.0 + z  # cauchy
+    return math.log1p(z), 1.0 / t, (1.0 - z) / (t * t)
+
+
+@_jit
+def loss_arrays(code, z):
+    """:func:`_loss1` over an array: (rho, rho', psi')."""
+    n = z.size
+    rho, r1, dpsi = np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        rho[i], r1[i], dpsi[i] = _loss1(code, z[i])
+    return rho, r1, dpsi
+
+
+# ----------------------------------------------------------------------------- the wedge
+@_jit
+def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope):
+    """Robust cost of the line ``h_m + beta x + c`` clipped at the floor; the residual of a
+    point above the floor carries the slope weight ``w_slope``, a clipped one weight 1."""
+    s = 0.0
+    for i in range(x.size):
+        m = h_m + beta * x[i] + c
+        r = (w_slope if m > 0 else 1.0) * (h[i] - max(m, 0.0))
+        s += _loss1(code, (r / f) ** 2)[0]
+    return 0.5 * f * f * s
+
+
+@_jit
+def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
+    """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``: the same
+    cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
+    Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`."""
+    w_slope = 1.0 / math.sqrt(1.0 + beta * beta)
+    cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope)
+    lam = 1e-3
+    for _ in range(max_iter):
+        gb = gc = a11 = a12 = a22 = 0.0
+        for i in range(x.size):
+            m = h_m + beta * x[i] + c
+            if m > 0:   # clipped points carry no gradient
+                r = w_slope * (h[i] - m)
+                _, r1, dpsi = _loss1(code, (r / f) ** 2)
+                wg = r1 * r * w_slope
+                gb -= wg * x[i]
+                gc -= wg
+                hw = max(dpsi, 0.05 * r1) * w_slope * w_slope
+                a11 += hw * x[i] * x[i]
+                a12 += hw * x[i]
+                a22 += hw
+        moved = False
+        db = dc = 0.0
+        while lam < 1e12:
+            m11, m22 = a11 * (1 + lam), a22 * (1 + lam)
+            det = m11 * m22 - a12 * a12
+            if not det > 0:
+                lam *= 10.0
+                continue
+            db = (-gb * m22 + gc * a12) / det
+            dc = (-gc * m11 + gb * a12) / det
+            pred = -(gb * db + gc * dc) - 0.5 * (a11 * db * db + 2 * a12 * db * dc
+                                                  + a22 * dc * dc)
+            if pred <= 1e-13 * cost:
+                return beta, c                          # converged
+            trial = _wedge_cost(x, h, h_m, f, code, beta + db, c + dc, w_slope)
+            if math.isfinite(trial) and trial <= cost:
+                beta, c = beta + db, c + dc
+                w_slope = 1.0 / math.sqrt(1.0 + beta * beta)   # fresh weights here
+                cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope)
+                lam = max(lam / 5.0, 1e-12)
+                moved = True
+                break
+            lam *= 4.0
+        if not moved:
+            return beta, c
+        if abs(db) <= tol * (1 + abs(beta)) and abs(dc) <= tol * (1 + abs(c)):
+            return beta, c
+    return beta, c
+
+
+@_jit
+def wedge_line(x, h, h_m, f, code, n_iter):
+    """The robust wedge ``h = max(h_m + beta x + c, 0)`` on one flank's points.
+
+    A few passes of iteratively reweighted linear least squares (the loss's weights,
+    clipped points weight 0) from the plain line, then :func:`_wedge_polish` to the
+    optimum. Returns ``(ok, beta, c)``.
+    """
+    n = x.size
+    w = np.ones(n)
+    beta = c = math.nan
+    for _ in range(n_iter):
+        # weighted normal equations of h - h_m = beta x + c (2 x 2, closed form)
+        sw = sx = sy = sxx = sxy = 0.0
+        for i in range(n):
+            y = h[i] - h_m
+            sw += w[i]
+            sx += w[i] * x[i]
+            sy += w[i] * y
+            sxx += w[i] * x[i] * x[i]
+            sxy += w[i] * x[i] * y
+        det = sw * sxx - sx * sx
+        if not det > 0:
+            return False, math.nan, math.nan
+        b_new, c_new = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
+        done = abs(b_new - beta) <= 1e-10 * (1 + abs(b_new))
+        beta, c = b_new, c_new
+        if done:
+            break
+        w_slope = 1.0 / math.sqrt(1.0 + beta * beta)
+        any_w = False
+        for i in range(n):
+            m = h_m + beta * x[i] + c
+            if m > 0:
+                r = (h[i] - m) * w_slope
+                w[i] = _loss1(code, (r / f) ** 2)[1]
+                any_w = any_w or w[i] > 0
+            else:
+                w[i] = 0.0
+        if not any_w:
+            return False, math.nan, math.nan
+    beta, c = _wedge_polish(x, h, h_m, f, code, beta, c, 40, 1e-10)
+    return True, beta, c
+
+
+# ----------------------------------------------------------------------------- the curve
+@_jit
+def omega_refine(z, w0):
+    """Wright omega of ``z`` from a nearby positive estimate ``w0``: one or two steps of
+    Fritsch's iteration (error after a step ~0.02 x the step's size to the fourth power),
+    accepted once a step changes every ``w`` by less than 1e-4 relative, i.e. to machine
+    precision. Returns ``(ok, w)``; not ok when the estimate is not near enough."""
+    w = w0.copy()
+    for _ in range(2):
+        change = -math.inf if z.size else 0.0   # the largest relative change
+        for i in range(z.size):
+            wi = w[i]
+            r = z[i] - wi - np.log(wi)
+            w1 = 1.0 + wi
+            q = 2.0 * w1 * (w1 + (2.0 / 3.0) * r)
+            dw = wi * (r / w1) * ((q - r) / (q - 2.0 * r))
+            w[i] = wi + dw
+            c = abs(dw) / w[i]
+            if math.isnan(c):
+                return False, w
+            change = max(change, c)
+        if not (math.isfinite(change) and change >= 0.0):
+            return False, w
+        if change < 1e-4:
+            return True, w
+    return False, w
+
+
+@_jit
+def omega_derivatives(s, z, w, lnq, a, t_r):
+    """The curve ``h = a w`` and its derivatives (see :func:`pilevision.models.h_derivatives`)
+    from omega ``w`` at ``z = ln(h_m/a) + (h_m - s t_r)/a``, ``lnq = ln(h_m/a)``."""
+    n = s.size
+    h, dh_ds, dh_dt, dh_da = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        g = w[i] / (w[i] + 1.0)
+        h[i] = a * w[i]
+        dh_ds[i] = -t_r * g
+        dh_dt[i] = -s[i] * g
+        # ln(h_m/h) = ln(h_m/a) - ln(omega) and ln(omega) = z - omega: stable in the tail
+        dh_da[i] = (lnq - (z[i] - w[i])) * g
+    return h, dh_ds, dh_dt, dh_da
+
+
+@_jit
+def assemble(seg_a, d_a, h_a, h, dh_ds, dh_dt, dh_da, K):
+    """Jacobian rows ``[dh/dx_p per flank .., dh/dt_r, dh/da]`` (signs of the residual
+    ``h_data - h``), the residuals and the slopes ``dh/dx`` of the active points."""
+    n = h.size
+    J = np.zeros((n, K + 2))
+    dh = np.empty(n)
+    m = np.empty(n)
+    for i in range(n):
+        m[i] = d_a[i] * dh_ds[i]
+        J[i, seg_a[i]] = m[i]
+        J[i, K] = -dh_dt[i]
+        J[i, K + 1] = -dh_da[i]
+        dh[i] = h_a[i] - h[i]
+    return J, dh, m
+
+
+@_jit
+def weigh(dh, J0, m, wts, fresh, orth, code, f):
+    """Slope-weighted residuals and Jacobian, the loss's weights and the cost.
+
+    ``fresh``: slope weights ``1/sqrt(1 + m^2)`` from the slopes ``m`` (else ``wts`` are
+    kept); vertical residuals (``orth`` False) take unit weights. Returns
+    ``(r, J, wts, rho', psi', cost)``.
+    """
+    n = dh.size
+    if fresh:
+        wts = np.ones(n)
+        if orth:
+            for i in range(n):
+                wts[i] = 1.0 / math.sqrt(1.0 + m[i] * m[i])
+    r = np.empty(n)
+    J = J0.copy() if orth else J0
+    r1, dpsi = np.empty(n), np.empty(n)
+    s = 0.0
+    for i in range(n):
+        wi = wts[i] if orth else 1.0
+        r[i] = wi * dh[i]
+        if orth:
+            for j in range(J.shape[1]):
+                J[i, j] *= wi
+        rho, r1[i], dpsi[i] = _loss1(code, (r[i] / f) ** 2)
+        s += rho
+    return r, J, wts, r1, dpsi, 0.5 * f * f * s
