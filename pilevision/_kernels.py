@@ -24,7 +24,7 @@ LOSS_CODES = {"linear": 0, "soft_l1": 1, "huber": 2, "cauchy": 3}
 _jit = njit(cache=True, error_model="numpy")
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@_jit
 def _loss1(code, z):
     """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' of one point, z = (r/f)^2."""
     if code == 0:
@@ -250,3 +250,140 @@ def weigh(dh, J0, m, wts, fresh, orth, code, f):
         rho, r1[i], dpsi[i] = _loss1(code, (r[i] / f) ** 2)
         s += rho
     return r, J, wts, r1, dpsi, 0.5 * f * f * s
+
+
+# ----------------------------------------------------------------------------- linear algebra
+@_jit
+def gauss_solve(A, b, damping):
+    """Solve ``(A + damping diag(A)) x = b`` (k <= 4 or so) by Gaussian elimination with
+    partial pivoting. Returns ``(ok, x)``; not ok when singular or not finite."""
+    k = b.size
+    M = np.empty((k, k + 1))
+    for i in range(k):
+        for j in range(k):
+            M[i, j] = A[i, j]
+        M[i, k] = b[i]
+        if damping != 0.0:
+            M[i, i] += damping * (M[i, i] + 1e-300)
+    for c in range(k):
+        piv, best = c, abs(M[c, c])
+        for r in range(c + 1, k):
+            v = abs(M[r, c])
+            if v > best:
+                piv, best = r, v
+        if best == 0.0 or not math.isfinite(best):
+            return False, np.zeros(k)
+        if piv != c:
+            for j in range(k + 1):
+                tmp = M[c, j]
+                M[c, j] = M[piv, j]
+                M[piv, j] = tmp
+        for r in range(c + 1, k):
+            f = M[r, c] / M[c, c]
+            if f != 0.0:
+                for j in range(c, k + 1):
+                    M[r, j] -= f * M[c, j]
+    x = np.zeros(k)
+    for i in range(k - 1, -1, -1):
+        acc = M[i, k]
+        for j in range(i + 1, k):
+            acc -= M[i, j] * x[j]
+        x[i] = acc / M[i, i]
+        if not math.isfinite(x[i]):
+            return False, x
+    return True, x
+
+
+# ----------------------------------------------------------------------------- the profile
+@_jit
+def band_edges(band, level, base, w):
+    """Sub-pixel crossing of ``level`` in each row of ``band`` (one image column per row,
+    top to bottom), :func:`pilevision.profile._profile_from`'s edge tracer.
+
+    The edge is the lowest place where >= 3 samples at or above the level are followed by
+    >= 2 below it (so a grain hanging above the surface is passed over), at the crossing
+    interpolated between its last bright and first dark sample. Returns ``(found, j, v)``:
+    whether an edge was found, its last bright sample and the edge's row
+    ``base - w + j + fraction`` (``j = w`` where none).
+    """
+    n, m = band.shape
+    found = np.zeros(n, np.bool_)
+    jj = np.full(n, w, np.int64)
+    v = np.empty(n)
+    for r in range(n):
+        lv = level[r]
+        j = w
+        for i in range(m - 5, -1, -1):
+            if (band[r, i] >= lv and band[r, i + 1] >= lv and band[r, i + 2] >= lv
+                    and not band[r, i + 3] >= lv and not band[r, i + 4] >= lv):
+                found[r] = True
+                j = i + 2
+                break
+        jj[r] = j
+        a0, a1 = band[r, j], band[r, j + 1]
+        frac = (a0 - lv) / (a0 - a1) if a0 != a1 else 0.5
+        v[r] = base[r] - w + j + min(max(frac, 0.0), 1.0)
+    return found, jj, v
+
+
+@_jit
+def box_nanmean(a, h):
+    """Mean over the ``2 h + 1`` neighbours of each value (those in range), ignoring NaN;
+    NaN where all are NaN."""
+    n = a.size
+    out = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        c = 0
+        for k in range(max(i - h, 0), min(i + h + 1, n)):
+            if math.isfinite(a[k]):
+                s += a[k]
+                c += 1
+        out[i] = s / c if c > 0 else math.nan
+    return out
+
+
+# ----------------------------------------------------------------------------- covariance
+@_jit
+def residual_acf(psi, starts, stops, maxlag):
+    """Autocorrelation of ``psi`` at lags 1..maxlag from pairs within one run
+    ``[starts[k], stops[k])`` (one flank), normalised by the lag-0 sum."""
+    acc = np.zeros(maxlag)
+    c0 = 0.0
+    for i in range(psi.size):
+        c0 += psi[i] * psi[i]
+    if not c0 > 0:
+        return acc
+    for k in range(starts.size):
+        a, b = starts[k], stops[k]
+        for lag in range(1, min(maxlag, b - a - 1) + 1):
+            s = 0.0
+            for i in range(a, b - lag):
+                s += psi[i + lag] * psi[i]
+            acc[lag - 1] += s
+    return acc / c0
+
+
+@_jit
+def lagged_meat(J, starts, stops, rho):
+    """``sum_{l=1..L} rho_l sum_i (J_i J_{i+l}^T + J_{i+l} J_i^T)`` over pairs within one
+    run (flank): ``J^T R J`` with ``R_ik = rho_|i-k|`` for ``1 <= |i - k| <= L``."""
+    P = J.shape[1]
+    L = rho.size
+    B = np.zeros((P, P))
+    if L == 0:
+        return B
+    for k in range(starts.size):
+        a, b = starts[k], stops[k]
+        for i in range(a, b):
+            # row i of R J, then its outer product with J_i
+            rj = np.zeros(P)
+            for q in range(max(a, i - L), min(b, i + L + 1)):
+                if q != i:
+                    r = rho[abs(q - i) - 1]
+                    for c in range(P):
+                        rj[c] += r * J[q, c]
+            for c in range(P):
+                for d in range(P):
+                    B[c, d] += J[i, c] * rj[d]
+    return 0.5 * (B + B.T)

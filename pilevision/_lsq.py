@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ._kernels import LOSS_CODES, assemble, loss_arrays, weigh
+from ._kernels import LOSS_CODES, assemble, lagged_meat, loss_arrays, residual_acf, weigh
 from ._stats import median, solve_small
 from .models import _h_derivatives_omega, h_derivatives
 
@@ -184,10 +184,6 @@ def _solve(A, g, lam):
     return solve_small(A, -g, lam)
 
 
-def _fft_len(n: int) -> int:
-    return 1 << int(2 * n - 1).bit_length()
-
-
 def _segments(seg: np.ndarray):
     """(start, stop) of each run of equal values of a sorted ``seg``."""
     cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
@@ -195,24 +191,15 @@ def _segments(seg: np.ndarray):
     return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
 
 
+def _run_arrays(runs):
+    r = np.array(runs, dtype=np.int64).reshape(-1, 2)
+    return np.ascontiguousarray(r[:, 0]), np.ascontiguousarray(r[:, 1])
+
+
 def _residual_acf(psi: np.ndarray, runs, maxlag: int) -> np.ndarray:
     """Autocorrelation of ``psi`` at lags 1..maxlag, pairs within one flank (``runs``) only,
     normalised by the lag-0 sum."""
-    c0 = float(psi @ psi)
-    acc = np.zeros(maxlag)
-    if not c0 > 0:
-        return acc
-    for a, b in runs:
-        g = psi[a:b]
-        m = min(maxlag, g.size - 1)
-        if m < 1:
-            continue
-        if m <= 16:
-            acc[:m] += [float(g[lag:] @ g[:-lag]) for lag in range(1, m + 1)]
-        else:
-            f = np.fft.rfft(g, n=_fft_len(g.size))
-            acc[:m] += np.fft.irfft(f.real ** 2 + f.imag ** 2, n=_fft_len(g.size))[1:m + 1]
-    return acc / c0
+    return residual_acf(np.ascontiguousarray(psi, dtype=float), *_run_arrays(runs), maxlag)
 
 
 def _noise_correlation(rho_hat: np.ndarray, n: int, k: int):
@@ -246,19 +233,8 @@ def _noise_correlation(rho_hat: np.ndarray, n: int, k: int):
 
 def _lagged_meat(J: np.ndarray, runs, rho: np.ndarray) -> np.ndarray:
     """``sum_{l=1..L} rho_l sum_i (J_i J_{i+l}^T + J_{i+l} J_i^T)`` within each flank."""
-    L = rho.size
-    B = np.zeros((J.shape[1], J.shape[1]))
-    if L == 0:
-        return B
-    kern = np.r_[rho[::-1], 0.0, rho]
-    for a, b in runs:
-        Js = J[a:b]
-        if Js.shape[0] < 2:
-            continue
-        RJ = np.column_stack([np.convolve(Js[:, c], kern)[L:L + Js.shape[0]]
-                              for c in range(Js.shape[1])])
-        B += Js.T @ RJ
-    return 0.5 * (B + B.T)
+    return lagged_meat(np.ascontiguousarray(J, dtype=float), *_run_arrays(runs),
+                       np.ascontiguousarray(rho, dtype=float))
 
 
 def _along_flanks(prob, st, J, psi):

@@ -11,6 +11,8 @@ import math
 
 import numpy as np
 
+from ._kernels import gauss_solve
+
 
 def median(a) -> float:
     """Median of the values of ``a`` (as :func:`numpy.median`; NaN if empty or any NaN)."""
@@ -36,40 +38,11 @@ def nanmedian(a) -> float:
 
 def solve_small(A, b, damping=0.0):
     """Solve ``(A + damping diag(A)) x = b`` for a small (k <= 4) system by Gaussian
-    elimination with partial pivoting in Python floats (numpy's per-call overhead dominates
-    at this size); None when singular or not finite."""
-    k = len(b)
-    M = [row + [v] for row, v in zip(np.asarray(A, float).tolist(),
-                                     np.asarray(b, float).tolist())]
-    if damping:
-        for i in range(k):
-            M[i][i] += damping * (M[i][i] + 1e-300)
-    for c in range(k):
-        piv, best = c, abs(M[c][c])
-        for r in range(c + 1, k):
-            v = abs(M[r][c])
-            if v > best:
-                piv, best = r, v
-        if best == 0.0 or not math.isfinite(best):
-            return None
-        M[c], M[piv] = M[piv], M[c]
-        rc = M[c]
-        for r in range(c + 1, k):
-            rr = M[r]
-            f = rr[c] / rc[c]
-            if f:
-                for j in range(c, k + 1):
-                    rr[j] -= f * rc[j]
-    x = [0.0] * k
-    for i in range(k - 1, -1, -1):
-        row = M[i]
-        acc = row[k]
-        for j in range(i + 1, k):
-            acc -= row[j] * x[j]
-        x[i] = acc / row[i]
-    if not all(math.isfinite(v) for v in x):
-        return None
-    return np.array(x)
+    elimination with partial pivoting (a compiled loop: numpy's per-call overhead
+    dominates at this size); None when singular or not finite."""
+    ok, x = gauss_solve(np.ascontiguousarray(A, dtype=float),
+                        np.ascontiguousarray(b, dtype=float).ravel(), float(damping))
+    return x if ok else None
 
 
 def true_runs(mask) -> list[tuple[int, int]]:

@@ -32,6 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import median_filter
 
+from ._kernels import band_edges, box_nanmean
 from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -151,14 +152,7 @@ def _linearise(raw, response):
 
 def _box_nanmean(a, size):
     """Running mean over ``size`` neighbours, ignoring NaN (NaN where all are NaN)."""
-    ok = np.isfinite(a)
-    v = np.where(ok, a, 0.0)
-    h = size // 2
-    k = np.ones(2 * h + 1)
-    total = np.convolve(v, k)[h:h + a.size]       # sums over the in-range neighbours
-    n = np.convolve(ok.astype(float), k)[h:h + a.size]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(n > 0.5, total / np.maximum(n, 1.0), np.nan)
+    return box_nanmean(np.ascontiguousarray(a, dtype=float), size // 2)
 
 
 def _working_image(crop, step, response):
@@ -443,25 +437,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     ncol = max(1, int(level_columns))
     m = 2 * w + 1
 
-    def edges(p_s, rows=slice(None)):
+    def edges(p_s, rows=None):
         """Sub-pixel 50 % crossing per column (``rows``: a subset of the columns)."""
-        band, level = lin[rows], 0.5 * (b_s[rows] + p_s[rows])
-        above = band >= level[:, None]
-        # candidate edges: >= 3 bright rows, then >= 2 dark rows; take the lowest (nearest
-        # the pile), so that a grain hanging above the surface is passed over
-        cand = above[:, 2:m - 2] & above[:, 1:m - 3] & above[:, 0:m - 4] \
-            & ~above[:, 3:m - 1] & ~above[:, 4:m]
-        # index i of cand corresponds to the bright sample at band row i + 2
-        last = np.where(cand.any(axis=1),
-                        cand.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1), -1)
-        found = last >= 0
-        j = np.where(found, last + 2, w)
-        rr = np.arange(band.shape[0])
-        a0 = band[rr, j]
-        a1 = band[rr, j + 1]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            frac = np.where(a0 != a1, (a0 - level) / (a0 - a1), 0.5)
-        return found, j, base[rows] - w + j + np.clip(frac, 0, 1)
+        level = 0.5 * (b_s + p_s)
+        if rows is None:
+            return band_edges(lin, level, base, w)
+        return band_edges(lin[rows], level[rows], base[rows], w)
 
     def smooth(values, fill):
         out = _box_nanmean(values, ncol)
