@@ -193,6 +193,12 @@ def main(argv=None) -> int:
         from pilevision.video import iter_frames
         first = next(iter_frames(folder)).image
         calibration = find_cell(first, response="srgb")
+        # a process's first frame loads the compiled kernels (once; a worker forked from
+        # the process executor's fork server has them already): not a per-frame cost
+        t1 = time.perf_counter()
+        fn(first, calibration, **options)
+        print(f"first frame of this process (loads the compiled kernels): "
+              f"{time.perf_counter() - t1:.2f} s, once")
     print(f"per-frame function: {fn.__name__} ({name}); calibration found once per input\n")
 
     print("1. decode-only vs full per-frame function, serial executor (one process; OpenCV"

@@ -309,7 +309,8 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
     if ctx.get_start_method() == "forkserver":
-        ctx.set_forkserver_preload(["numpy", "cv2", "pilevision._batch_tasks"])
+        ctx.set_forkserver_preload(["numpy", "cv2", "pilevision._batch_tasks",
+                                    "pilevision._preload"])
     pending: set = set()
     try:
         with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,

@@ -387,3 +387,56 @@ def lagged_meat(J, starts, stops, rho):
                 for d in range(P):
                     B[c, d] += J[i, c] * rj[d]
     return 0.5 * (B + B.T)
+
+
+# ----------------------------------------------------------------------------- segmentation
+@_jit
+def column_scan(inner, dark, norm, top_r, reach):
+    """Per column of the working grid: the lowest lit interior row (``inner & ~dark``; -1
+    if none), and over the ``reach`` rows just above it (inside the cell, below its top
+    row + 1, not touching the surface row above): the count of interior pixels, the sum of
+    their normalised brightness (capped at 1.2) and the count of dark ones."""
+    rows, cols = inner.shape
+    lowest = np.full(cols, -1, np.int64)
+    n_above = np.zeros(cols, np.int64)
+    sum_above = np.zeros(cols)
+    dark_above = np.zeros(cols, np.int64)
+    for c in range(cols):
+        low = -1
+        for r in range(rows - 1, -1, -1):
+            if inner[r, c] and not dark[r, c]:
+                low = r
+                break
+        lowest[c] = low
+        for r in range(max(low - 1 - reach, top_r[c] + 2, 0), low - 1):
+            if inner[r, c]:
+                n_above[c] += 1
+                sum_above[c] += min(norm[r, c], 1.2)
+                if dark[r, c]:
+                    dark_above[c] += 1
+    return lowest, n_above, sum_above, dark_above
+
+
+def warm() -> None:
+    """Load every kernel for the argument types the per-frame stages pass (from the cache;
+    compiled first on a new install), so that processes forked after this start at full
+    speed instead of each loading them at its first frame (about 0.4 s)."""
+    x = np.linspace(1.0, 2.0, 8)
+    i8 = np.zeros(8, np.int64)
+    J = np.ones((8, 3))
+    one = np.ones(1, np.int64)
+    loss_arrays(1, x)
+    wedge_line(x, x, 1.0, 0.1, 1, 3)
+    omega_refine(x, x)
+    omega_derivatives(x, x, x, 0.1, 0.1, 1.0)
+    assemble(i8, x, x, x, x, x, x, 1)
+    weigh(x, J, x, x, False, True, 1, 0.1)
+    gauss_solve(np.eye(2), np.ones(2), 0.0)
+    band_edges(np.ones((2, 9), np.float32), x[:2], i8[:2], 2)
+    box_nanmean(x, 1)
+    residual_acf(x, 0 * one, 8 * one, 2)
+    lagged_meat(J, 0 * one, 8 * one, x[:2])
+    inner, top = np.ones((4, 2), np.bool_), np.zeros(2, np.int64)
+    inner.setflags(write=False)     # the segmentation's cached geometry is read-only
+    top.setflags(write=False)
+    column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._kernels import column_scan
 from ._stats import median
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -279,9 +280,10 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     # dark things not resting on the floor (stray or airborne grains) never count
     pile = dark
 
-    # lowest bright pixel of each column -> coarse surface
-    lit = inner & ~pile
-    lowest = np.where(lit, rr, -1).max(axis=0)
+    # lowest bright pixel of each column -> coarse surface; and the stretch just above it
+    # (for the obstructed columns below)
+    reach = max(3, int(round(1.0 * calibration.px_per_cm / step)))
+    lowest, n_above, sum_above, dark_above = column_scan(inner, pile, norm, top_r, reach)
     surf_r = lowest + 0.5  # boundary between the lowest lit pixel and the one below
     # refine within the working grid: 50 % crossing of the normalised image
     ok = (lowest >= 0) & (lowest + 1 < rows)
@@ -298,15 +300,9 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     # obstructed columns: the space above the surface is mostly dark (stream, funnel)
     # only the stretch just above the surface matters: the stream may wander across other
     # columns higher up without hiding their surface
-    reach = max(3, int(round(1.0 * calibration.px_per_cm / step)))
-    above = inner & (rr < lowest[None, :] - 1) & (rr >= lowest[None, :] - 1 - reach) \
-        & (rr > top_r[None, :] + 1)
-    n_above = above.sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean_above = np.where(n_above > 0, (np.minimum(norm, 1.2) * above).sum(axis=0)
-                              / np.maximum(n_above, 1), np.nan)
-    dark_frac = np.where(n_above > 0, (dark & above).sum(axis=0) / np.maximum(n_above, 1),
-                         0.0)
+        mean_above = np.where(n_above > 0, sum_above / np.maximum(n_above, 1), np.nan)
+    dark_frac = np.where(n_above > 0, dark_above / np.maximum(n_above, 1), 0.0)
     obstructed = any_in & ((lowest < 0) | (dark_frac > 0.5)
                            | (np.nan_to_num(mean_above, nan=1.0) < 0.6))
     # a surface at the very top of the cell with nothing lit above it is not measured

@@ -229,3 +229,20 @@ def test_wedge_angle_errors_include_the_calibration():
     assert 0.2 < rms < 1.5, z
     # given corners carry no uncertainty: the statistical error alone, which suits them
     assert float(np.sqrt(np.mean(np.square(z_true)))) < 2.0, z_true
+
+
+def test_the_fork_servers_warm_up_loads_every_kernel_a_frame_calls(sand):
+    """Workers forked after :func:`pilevision._kernels.warm` (the process executor's fork
+    server runs it) must not load or compile anything at their first frame: the warm-up
+    passes the argument types the stages pass, so a frame adds no signature."""
+    from pilevision import _kernels as K
+
+    kernels = {n: f for n, f in vars(K).items() if hasattr(f, "signatures")}
+    if not kernels:
+        pytest.skip("NUMBA_DISABLE_JIT: nothing compiled")
+    K.warm()
+    before = {n: len(f.signatures) for n, f in kernels.items()}
+    for flank in ("away", "both"):
+        row = analyze_frame_row(sand.image, flank=flank, material="sand")
+        assert row["row"]["status"] == "ok"
+    assert {n: len(f.signatures) for n, f in kernels.items()} == before
