@@ -417,6 +417,70 @@ def column_scan(inner, dark, norm, top_r, reach):
     return lowest, n_above, sum_above, dark_above
 
 
+
+@_jit
+def _line(x, y, keep):
+    """Least-squares slope and intercept of the points where ``keep``; NaN if degenerate."""
+    n = 0
+    sx = sy = 0.0
+    for i in range(x.size):
+        if keep[i]:
+            n += 1
+            sx += x[i]
+            sy += y[i]
+    xm, ym = sx / n, sy / n
+    sxx = sxy = 0.0
+    for i in range(x.size):
+        if keep[i]:
+            dx = x[i] - xm
+            sxx += dx * dx
+            sxy += dx * y[i]
+    if not sxx > 0:
+        return math.nan, math.nan
+    m = sxy / sxx
+    return m, ym - m * xm
+
+
+@_jit
+def trimmed_line(x, y):
+    """Line through ``(x, y)`` refitted once without the points beyond 3 robust sigmas
+    (``1.4826 median |residual|``, at least 1e-4); NaN with fewer than 4 points kept."""
+    n = x.size
+    if n < 4:
+        return math.nan, math.nan
+    keep = np.ones(n, np.bool_)
+    m, c = _line(x, y, keep)
+    r = np.abs(y - (m * x + c))
+    s = max(1.4826 * np.median(r), 1e-4)
+    nk = 0
+    for i in range(n):
+        keep[i] = r[i] < 3 * s
+        nk += keep[i]
+    if nk == n:
+        return m, c
+    if nk < 4:
+        return math.nan, math.nan
+    return _line(x, y, keep)
+
+
+@_jit
+def running_median7(a):
+    """Median of each value's 7 neighbours, the ends extended by repeating the end values
+    (``scipy.ndimage.median_filter(a, 7, mode="nearest")``)."""
+    n = a.size
+    out = np.empty(n)
+    win = np.empty(7)
+    for i in range(n):
+        for k in range(7):          # insertion sort of the window (np.sort is slow at 7)
+            v = a[min(max(i + k - 3, 0), n - 1)]
+            q = k
+            while q > 0 and win[q - 1] > v:
+                win[q] = win[q - 1]
+                q -= 1
+            win[q] = v
+        out[i] = win[3]
+    return out
+
 def warm() -> None:
     """Load every kernel for the argument types the per-frame stages pass (from the cache;
     compiled first on a new install), so that processes forked after this start at full
@@ -440,3 +504,5 @@ def warm() -> None:
     inner.setflags(write=False)     # the segmentation's cached geometry is read-only
     top.setflags(write=False)
     column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)
+    trimmed_line(x, x)
+    running_median7(x)

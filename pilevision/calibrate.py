@@ -47,6 +47,13 @@ def _apply_h(H, x, y):
     return (a * x + b * y + c) / w, (d * x + e * y + f) / w
 
 
+def _map_point(H, x, y):
+    """One point through the homography ``H`` given as nested lists (Python floats)."""
+    (a, b, c), (d, e, f), (g, h, i) = H
+    w = g * x + h * y + i
+    return (a * x + b * y + c) / w, (d * x + e * y + f) / w
+
+
 def _cell_points(w_cm, h_cm):
     return np.array([[0.0, h_cm], [w_cm, h_cm], [w_cm, 0.0], [0.0, 0.0]])
 
@@ -170,20 +177,18 @@ class Calibration:
         moved = self._corner_moved_inverses
         if not moved:
             return 0.0
-        x = np.asarray(x_cm, float)
-        h = np.asarray(h_cm, float)
-        u, v = self.cm_to_px(x, h)
-        base = math.atan2(h[1] - h[0], x[1] - x[0])
+        (x0, x1), (h0, h1) = np.asarray(x_cm, float).tolist(), np.asarray(h_cm, float).tolist()
+        pts = [_map_point(self.H_cm2px.tolist(), x, h) for x, h in ((x0, h0), (x1, h1))]
+        base = math.atan2(h1 - h0, x1 - x0)
         var = 0.0
-        for inv in moved:
-            xc, hc = _apply_h(inv, u, v)
-            d = math.atan2(hc[1] - hc[0], xc[1] - xc[0]) - base
-            var += math.remainder(d, 2 * math.pi) ** 2
+        for inv in moved:      # two points: Python floats, not 2-element arrays
+            (xa, ha), (xb, hb) = (_map_point(inv, u, v) for u, v in pts)
+            var += math.remainder(math.atan2(hb - ha, xb - xa) - base, 2 * math.pi) ** 2
         return math.degrees(math.sqrt(var))
 
     @functools.cached_property
     def _corner_moved_inverses(self) -> tuple:
-        """px -> cm maps with one corner coordinate moved by its uncertainty (8 of them;
+        """px -> cm maps (nested lists) with one corner coordinate moved by its uncertainty (8;
         none when the uncertainty is unknown or zero), computed once per calibration."""
         sig_px = float(self.uncertainty_cm) * self.px_per_cm
         if not (math.isfinite(sig_px) and sig_px > 0):
@@ -193,7 +198,8 @@ class Calibration:
             for j in range(2):
                 c = np.array(self.corners_px, float)
                 c[k, j] += sig_px
-                out.append(np.linalg.inv(_homography(c, self.cell_w_cm, self.cell_h_cm)))
+                out.append(np.linalg.inv(_homography(c, self.cell_w_cm,
+                                                     self.cell_h_cm)).tolist())
         return tuple(out)
 
     @functools.cached_property

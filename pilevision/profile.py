@@ -30,9 +30,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import pandas as pd
-from scipy.ndimage import median_filter
 
-from ._kernels import band_edges, box_nanmean
+from ._kernels import band_edges, box_nanmean, running_median7, trimmed_line
 from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -174,32 +173,10 @@ def _working_image(crop, step, response):
     return _linearise(small, response)
 
 
-def _line(x, y):
-    """Least-squares slope and intercept (closed form: polyfit's SVD is slow here)."""
-    n = x.size
-    xm, ym = float(x.sum()) / n, float(y.sum()) / n
-    dx = x - xm
-    sxx = float(dx @ dx)
-    if sxx <= 0:
-        return math.nan, math.nan
-    m = float(dx @ y) / sxx
-    return m, ym - m * xm
-
-
 def _trimmed_line(x, y):
     """Line through ``(x, y)`` refitted once without points beyond 3 robust sigmas."""
-    if x.size < 4:
-        return math.nan, math.nan
-    m, c = _line(x, y)
-    r = np.abs(y - (m * x + c))
-    s = max(1.4826 * median(r), 1e-4)
-    keep = r < 3 * s
-    nk = int(np.count_nonzero(keep))
-    if nk == x.size:
-        return m, c
-    if nk < 4:
-        return math.nan, math.nan
-    return _line(x[keep], y[keep])
+    return trimmed_line(np.ascontiguousarray(x, dtype=float),
+                        np.ascontiguousarray(y, dtype=float))
 
 
 def _peak(x, h, valid, gap_cm, window_cm=1.5):
@@ -480,7 +457,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # isolated jumps (a grain touching the surface): far from the running median
     if valid.sum() > 7:
         vi = np.flatnonzero(valid)
-        med = median_filter(v_edge[vi], size=7, mode="nearest")
+        med = running_median7(v_edge[vi])
         valid[vi[np.abs(v_edge[vi] - med) > 2.0]] = False
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
     edge_px = 3.0 / cal.px_per_cm_x

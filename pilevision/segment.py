@@ -300,11 +300,10 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     # obstructed columns: the space above the surface is mostly dark (stream, funnel)
     # only the stretch just above the surface matters: the stream may wander across other
     # columns higher up without hiding their surface
-    with np.errstate(invalid="ignore", divide="ignore"):
-        mean_above = np.where(n_above > 0, sum_above / np.maximum(n_above, 1), np.nan)
-    dark_frac = np.where(n_above > 0, dark_above / np.maximum(n_above, 1), 0.0)
-    obstructed = any_in & ((lowest < 0) | (dark_frac > 0.5)
-                           | (np.nan_to_num(mean_above, nan=1.0) < 0.6))
+    # (a column with nothing above its surface is not dim: sum 0 < 0.6 * count 0 is False)
+    n_div = np.maximum(n_above, 1)
+    obstructed = any_in & ((lowest < 0) | (dark_above > 0.5 * n_div)
+                           | (sum_above < 0.6 * n_above))
     # a surface at the very top of the cell with nothing lit above it is not measured
     obstructed |= any_in & (lowest <= top_r)
     if obstructed.any():
