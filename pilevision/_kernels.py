@@ -294,6 +294,83 @@ def gauss_solve(A, b, damping):
     return True, x
 
 
+
+# ----------------------------------------------------------------------------- the LM
+@_jit
+def normal_equations(J, r, rho1, dpsi, free):
+    """Gradient ``J_f^T (rho' r)`` and robust Gauss-Newton Hessian
+    ``J_f^T diag(max(psi', 0.05 rho')) J_f`` over the free columns ``J_f`` (psi' floored to
+    stay positive definite)."""
+    idx = np.flatnonzero(free)
+    k = idx.size
+    g = np.zeros(k)
+    A = np.zeros((k, k))
+    for i in range(J.shape[0]):
+        wr = r[i] * rho1[i]
+        floor = 0.05 * rho1[i]
+        hw = floor if dpsi[i] < floor else dpsi[i]
+        for a in range(k):
+            ja = J[i, idx[a]]
+            g[a] += ja * wr
+            for b in range(a, k):
+                A[a, b] += ja * hw * J[i, idx[b]]
+    for a in range(k):
+        for b in range(a):
+            A[a, b] = A[b, a]
+    return g, A
+
+
+@_jit
+def lm_trial(A, g, lam, p, free, lo, hi):
+    """One damped step of the projected LM from ``p``: solve ``(A + lam diag A) dp = -g``
+    over the free parameters; a parameter at its bound that the step pushes outwards is
+    held there and the rest solved again; the trial is clipped to the bounds.
+
+    Returns ``(ok, trial, pred)``, ``pred`` the quadratic model's predicted reduction of
+    the cost; not ok when the system is singular (raise the damping).
+    """
+    idx = np.flatnonzero(free)
+    k = idx.size
+    ok, step = gauss_solve(A, -g, lam)
+    if not ok:
+        return False, p.copy(), 0.0
+    trial = p.copy()
+    for a in range(k):
+        trial[idx[a]] += step[a]
+    keep = np.ones(k, np.bool_)
+    n_keep = k
+    for a in range(k):
+        q = idx[a]
+        if (trial[q] <= lo[q] and p[q] <= lo[q]) or (trial[q] >= hi[q] and p[q] >= hi[q]):
+            keep[a] = False
+            n_keep -= 1
+    if n_keep < k:
+        kept = np.flatnonzero(keep)
+        As = np.empty((n_keep, n_keep))
+        gs = np.empty(n_keep)
+        for a in range(n_keep):
+            gs[a] = -g[kept[a]]
+            for b in range(n_keep):
+                As[a, b] = A[kept[a], kept[b]]
+        ok, sub = gauss_solve(As, gs, lam)
+        if not ok:
+            return False, p.copy(), 0.0
+        trial = p.copy()
+        for a in range(n_keep):
+            trial[idx[kept[a]]] += sub[a]
+    for q in range(p.size):
+        trial[q] = min(max(trial[q], lo[q]), hi[q])
+    dpf = np.empty(k)
+    for a in range(k):
+        dpf[a] = trial[idx[a]] - p[idx[a]]
+    pred = 0.0
+    for a in range(k):
+        quad = 0.0
+        for b in range(k):
+            quad += A[a, b] * dpf[b]
+        pred -= g[a] * dpf[a] + 0.5 * dpf[a] * quad
+    return True, trial, pred
+
 # ----------------------------------------------------------------------------- the profile
 @_jit
 def band_edges(band, level, base, w):
@@ -363,6 +440,31 @@ def residual_acf(psi, starts, stops, maxlag):
             acc[lag - 1] += s
     return acc / c0
 
+
+
+@_jit
+def noise_correlation(rho_hat, n, k):
+    """:func:`pilevision._lsq._noise_correlation` (see there): ``(rho[1..L], delta)``."""
+    delta = k / n
+    if rho_hat.size == 0:
+        return rho_hat.copy(), delta
+    csum = np.cumsum(rho_hat)
+    rho_L = 0
+    for _ in range(50):
+        thr = -delta / (1.0 - delta)
+        rho_L = rho_hat.size
+        for i in range(rho_hat.size):
+            if rho_hat[i] <= thr:
+                rho_L = i
+                break
+        tau = 1.0 + 2.0 * ((1.0 - delta) * (csum[rho_L - 1] if rho_L else 0.0)
+                           + delta * rho_L)
+        d_new = min(max(tau, 1.0) * k / n, 0.5)
+        if abs(d_new - delta) <= 1e-9:
+            delta = d_new
+            break
+        delta = d_new
+    return rho_hat[:rho_L] * (1.0 - delta) + delta, delta
 
 @_jit
 def lagged_meat(J, starts, stops, rho):
@@ -506,3 +608,7 @@ def warm() -> None:
     column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)
     trimmed_line(x, x)
     running_median7(x)
+    free = np.ones(3, np.bool_)
+    g, A = normal_equations(J, x, x, x, free)
+    lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
+    noise_correlation(x, 100, 3)

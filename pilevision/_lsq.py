@@ -12,8 +12,18 @@ import math
 
 import numpy as np
 
-from ._kernels import LOSS_CODES, assemble, lagged_meat, loss_arrays, residual_acf, weigh
-from ._stats import median, solve_small
+from ._kernels import (
+    LOSS_CODES,
+    assemble,
+    lagged_meat,
+    lm_trial,
+    loss_arrays,
+    noise_correlation,
+    normal_equations,
+    residual_acf,
+    weigh,
+)
+from ._stats import median
 from .models import _h_derivatives_omega, h_derivatives
 
 F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
@@ -120,30 +130,13 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
             break
         # exact gradient; Gauss-Newton Hessian with the robust second-order term
         # (psi' = rho' + 2 z rho'', floored to stay positive definite)
-        Jf = st["J"][:, free]
-        g = Jf.T @ (st["r"] * st["rho1"])
-        hw = np.maximum(st["dpsi"], 0.05 * st["rho1"])
-        A = Jf.T @ (Jf * hw[:, None])
+        g, A = normal_equations(st["J"], st["r"], st["rho1"], st["dpsi"], free)
         accepted = False
         while lam < 1e12:
-            step = _solve(A, g, lam)
-            if step is None:
+            ok, trial, pred = lm_trial(A, g, lam, p, free, lo, hi)
+            if not ok:
                 lam *= 10.0
                 continue
-            trial = p.copy()
-            trial[free] += step
-            pinned = ((trial <= lo) & (p <= lo)) | ((trial >= hi) & (p >= hi))
-            if np.any(pinned & free):  # a parameter at its bound pushing outwards: hold it
-                keep = ~pinned[free]
-                sub = _solve(A[np.ix_(keep, keep)], g[keep], lam)
-                if sub is None:
-                    lam *= 10.0
-                    continue
-                trial = p.copy()
-                trial[np.flatnonzero(free)[keep]] += sub
-            trial = np.clip(trial, lo, hi)
-            dpf = (trial - p)[free]
-            pred = -float(g @ dpf) - 0.5 * float(dpf @ A @ dpf)  # the model's reduction
             if 0.0 <= pred <= ftol * st["cost"]:
                 # the step cannot lower the cost by more than ftol: converged, without
                 # spending an evaluation on it
@@ -179,15 +172,10 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
     return p, st, {"iterations": it, "converged": converged}
 
 
-def _solve(A, g, lam):
-    """Solve (A + lam diag(A)) step = -g (None when singular)."""
-    return solve_small(A, -g, lam)
-
-
 def _segments(seg: np.ndarray):
     """(start, stop) of each run of equal values of a sorted ``seg``."""
     cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
-    edges = np.r_[0, cut, seg.size]
+    edges = np.concatenate(([0], cut, [seg.size]))
     return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
 
 
@@ -210,25 +198,10 @@ def _noise_correlation(rho_hat: np.ndarray, n: int, k: int):
     autocorrelation at every lag by about ``delta = tau k / n`` (and their variance by the
     factor ``1 - delta``): ``rho_hat ~ (rho - delta) / (1 - delta)``. Undone here, solved
     together with ``tau``; the sum runs up to the first lag where the corrected
-    autocorrelation reaches zero. Returns ``(rho[1..L], delta)``.
+    autocorrelation reaches zero. Returns ``(rho[1..L], delta)``
+    (:func:`pilevision._kernels.noise_correlation`).
     """
-    delta = k / n
-    if rho_hat.size == 0:
-        return rho_hat, delta
-    csum = np.cumsum(rho_hat)
-    rho_L = 0
-    for _ in range(50):
-        thr = -delta / (1.0 - delta)
-        below = rho_hat <= thr
-        rho_L = int(np.argmax(below)) if below.any() else rho_hat.size
-        tau = 1.0 + 2.0 * ((1.0 - delta) * (float(csum[rho_L - 1]) if rho_L else 0.0)
-                           + delta * rho_L)
-        d_new = min(max(tau, 1.0) * k / n, 0.5)
-        if abs(d_new - delta) <= 1e-9:
-            delta = d_new
-            break
-        delta = d_new
-    return rho_hat[:rho_L] * (1.0 - delta) + delta, delta
+    return noise_correlation(np.ascontiguousarray(rho_hat, dtype=float), int(n), int(k))
 
 
 def _lagged_meat(J: np.ndarray, runs, rho: np.ndarray) -> np.ndarray:
