@@ -255,7 +255,7 @@ def weigh(dh, J0, m, wts, fresh, orth, code, f):
 # ----------------------------------------------------------------------------- linear algebra
 @_jit
 def gauss_solve(A, b, damping):
-    """Solve ``(A + damping diag(A)) x = b`` (k <= 4 or so) by Gaussian elimination with
+    """Solve ``(A + damping diag(A)) x = b`` (k <= 16 or so) by Gaussian elimination with
     partial pivoting. Returns ``(ok, x)``; not ok when singular or not finite."""
     k = b.size
     M = np.empty((k, k + 1))
@@ -544,6 +544,52 @@ def _line(x, y, keep):
 
 
 @_jit
+def _select(a, k):
+    """The k-th smallest value of ``a`` (reordered in place): Hoare's quickselect with a
+    median-of-three pivot. (numba's np.median and np.sort take seconds to compile.)"""
+    lo, hi = 0, a.size - 1
+    while hi > lo:
+        mid = (lo + hi) // 2
+        if a[mid] < a[lo]:
+            a[mid], a[lo] = a[lo], a[mid]
+        if a[hi] < a[lo]:
+            a[hi], a[lo] = a[lo], a[hi]
+        if a[hi] < a[mid]:
+            a[hi], a[mid] = a[mid], a[hi]
+        pivot = a[mid]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@_jit
+def _median(v):
+    """Median of the finite values ``v`` (a copy is reordered; NaN if empty)."""
+    n = v.size
+    if n == 0:
+        return math.nan
+    a = v.copy()
+    upper = _select(a, n // 2)
+    if n % 2:
+        return upper
+    return 0.5 * (upper + _select(a[:n // 2], n // 2 - 1))
+
+
+@_jit
 def trimmed_line(x, y):
     """Line through ``(x, y)`` refitted once without the points beyond 3 robust sigmas
     (``1.4826 median |residual|``, at least 1e-4); NaN with fewer than 4 points kept."""
@@ -553,7 +599,7 @@ def trimmed_line(x, y):
     keep = np.ones(n, np.bool_)
     m, c = _line(x, y, keep)
     r = np.abs(y - (m * x + c))
-    s = max(1.4826 * np.median(r), 1e-4)
+    s = max(1.4826 * _median(r), 1e-4)
     nk = 0
     for i in range(n):
         keep[i] = r[i] < 3 * s

@@ -37,9 +37,9 @@ def nanmedian(a) -> float:
 
 
 def solve_small(A, b, damping=0.0):
-    """Solve ``(A + damping diag(A)) x = b`` for a small (k <= 4) system by Gaussian
-    elimination with partial pivoting (a compiled loop: numpy's per-call overhead
-    dominates at this size); None when singular or not finite."""
+    """Solve ``(A + damping diag(A)) x = b`` for a small (k <= 16 or so) system by
+    Gaussian elimination with partial pivoting (a compiled loop: numpy's and LAPACK's
+    per-call overhead dominates at this size); None when singular or not finite."""
     ok, x = gauss_solve(np.ascontiguousarray(A, dtype=float),
                         np.ascontiguousarray(b, dtype=float).ravel(), float(damping))
     return x if ok else None

@@ -330,5 +330,5 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
                 d = int(getattr(fit, "direction", res.profile.away))
                 side = d * (x - fit.x_p_cm) >= 0
                 hf[side] = np.asarray(fit.h_fit(x[side]), float)
-            prof = np.c_[x, h, hf]
+            prof = np.column_stack((x, h, hf))
     return {"row": res.to_row(), "profile": prof}

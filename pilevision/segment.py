@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from ._kernels import column_scan
-from ._stats import median
+from ._stats import median, solve_small
 from .calibrate import Calibration
 from .errors import SegmentationError
 
@@ -170,9 +170,8 @@ def _fit_backlight(img, use, deg=3, block=5):
     M = pyy.T @ (ok.astype(np.float64) @ pxx)          # [(i, j), (k, l)]
     AtA = M.reshape(d, d, d, d).transpose(0, 2, 1, 3).reshape(d * d, d * d)
     Aty = (py.T @ y @ px).ravel()
-    try:
-        coef = np.linalg.solve(AtA + 1e-9 * np.eye(d * d), Aty)
-    except np.linalg.LinAlgError:
+    coef = solve_small(AtA + 1e-9 * np.eye(d * d), Aty)   # 16 x 16: LAPACK's overhead
+    if coef is None:
         return None
     C = coef.reshape(d, d).astype(np.float32)
     return _poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T
