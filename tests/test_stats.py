@@ -45,3 +45,14 @@ def test_solve_small_singular_is_none():
     from pilevision._stats import solve_small
     assert solve_small(np.zeros((3, 3)), np.ones(3)) is None
     assert solve_small(np.array([[1.0, 2.0], [2.0, 4.0]]), np.ones(2)) is None
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(finite, st.sampled_from([0.0, 1.0, -2.5])), min_size=1,
+                max_size=80))
+def test_compiled_quickselect_median_equals_numpy(values):
+    """The kernels' median (the peak's trimmed lines use it), ties included."""
+    from pilevision._kernels import _median
+    a = np.array(values)
+    assert _median(a) == np.median(a)
+    np.testing.assert_array_equal(a, np.array(values))      # the input is left alone
