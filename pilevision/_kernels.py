@@ -404,6 +404,23 @@ def band_edges(band, level, base, w):
 
 
 @_jit
+def band_end_means(band, k):
+    """Means of the first and of the last ``k`` samples of each row of a float32 ``band``,
+    summed in float32 in order (as numpy's ``mean(axis=1)`` does for so few)."""
+    n, m = band.shape
+    top, bottom = np.empty(n, np.float32), np.empty(n, np.float32)
+    kk = np.float32(k)
+    for r in range(n):
+        a = np.float32(0.0)
+        b = np.float32(0.0)
+        for i in range(k):
+            a += band[r, i]
+            b += band[r, m - k + i]
+        top[r], bottom[r] = a / kk, b / kk
+    return top, bottom
+
+
+@_jit
 def box_nanmean(a, h):
     """Mean over the ``2 h + 1`` neighbours of each value (those in range), ignoring NaN;
     NaN where all are NaN."""
@@ -645,6 +662,7 @@ def warm() -> None:
     weigh(x, J, x, x, False, True, 1, 0.1)
     gauss_solve(np.eye(2), np.ones(2), 0.0)
     band_edges(np.ones((2, 9), np.float32), x[:2], i8[:2], 2)
+    band_end_means(np.ones((2, 9), np.float32), 4)
     box_nanmean(x, 1)
     residual_acf(x, 0 * one, 8 * one, 2)
     lagged_meat(J, 0 * one, 8 * one, x[:2])

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from ._kernels import band_edges, box_nanmean, running_median7, trimmed_line
+from ._kernels import band_edges, band_end_means, box_nanmean, running_median7, trimmed_line
 from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -405,11 +405,10 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     wr = np.clip(((v_c - seg.origin_px[1] + 0.5) / step - 0.5).round().astype(int), 0,
                  seg.backlight.shape[0] - 1)
     b_model = seg.backlight[wr, wcol].astype(np.float64)
-    b_top = lin[:, :k].mean(axis=1)
+    b_top, p = band_end_means(lin, k)    # the band's top rows; its bottom (pile) rows
     ratio = b_top[~obstructed] / np.maximum(b_model[~obstructed], 1e-6)
     kappa = median(ratio) if ratio.size else 1.0
     b_s = kappa * b_model
-    p = lin[:, -k:].mean(axis=1)
     p[obstructed] = np.nan  # the stream's values must not leak into its neighbours
     ncol = max(1, int(level_columns))
     m = 2 * w + 1
