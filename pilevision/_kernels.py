@@ -295,6 +295,46 @@ def gauss_solve(A, b, damping):
 
 
 
+
+@_jit
+def shape_irls(A, y, inv_h, inv_t_fixed, tail):
+    """The two weighted passes of :func:`pilevision.models.guess_shape` (see there): linear
+    least squares of ``y`` on the columns of ``A``, then Tukey's biweight on the x
+    residuals scaled by ``1/(1/t_r + (a/t_r)/h)``, ``1/t_r`` from the pass (``coef[1]``) or
+    ``inv_t_fixed`` when not NaN. Returns ``(ok, coef)``; not ok when singular."""
+    n, p = A.shape
+    wt = np.ones(n)
+    coef = np.zeros(p)
+    z = np.empty(n)
+    nw = np.empty(n)
+    for _ in range(2):
+        AtA = np.zeros((p, p))
+        Aty = np.zeros(p)
+        for i in range(n):
+            w2 = wt[i] * wt[i]
+            for a in range(p):
+                Aty[a] += A[i, a] * w2 * y[i]
+                for b in range(p):
+                    AtA[a, b] += A[i, a] * A[i, b] * w2
+        ok, coef = gauss_solve(AtA, Aty, 0.0)
+        if not ok:
+            return False, coef
+        inv_t = coef[1] if math.isnan(inv_t_fixed) else inv_t_fixed
+        a_t = max(coef[p - 1], 0.0) if tail else 0.0
+        for i in range(n):
+            res = y[i]
+            for a in range(p):
+                res -= A[i, a] * coef[a]
+            nw[i] = 1.0 / max(inv_t + a_t * inv_h[i], 1e-12) if inv_t > 0 else 1.0
+            z[i] = res * nw[i]
+        scale = 1.4826 * mad(z)
+        if not scale > 0:
+            break
+        for i in range(n):
+            u = z[i] / (6.0 * scale)
+            wt[i] = nw[i] * max(1.0 - u * u, 0.0)
+    return True, coef
+
 # ----------------------------------------------------------------------------- the LM
 @_jit
 def normal_equations(J, r, rho1, dpsi, free):
@@ -607,6 +647,13 @@ def _median(v):
 
 
 @_jit
+def mad(v):
+    """Median absolute deviation from the median of the finite values ``v`` (unscaled)."""
+    m = _median(v)
+    return _median(np.abs(v - m))
+
+
+@_jit
 def trimmed_line(x, y):
     """Line through ``(x, y)`` refitted once without the points beyond 3 robust sigmas
     (``1.4826 median |residual|``, at least 1e-4); NaN with fewer than 4 points kept."""
@@ -671,6 +718,8 @@ def warm() -> None:
     top.setflags(write=False)
     column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)
     trimmed_line(x, x)
+    mad(x)
+    shape_irls(np.ones((8, 2)) + J[:, :2] * x[:, None], x, x, math.nan, True)
     running_median7(x)
     free = np.ones(3, np.bool_)
     g, A = normal_equations(J, x, x, x, free)

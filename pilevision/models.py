@@ -38,8 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import wrightomega
 
-from ._kernels import omega_derivatives, omega_refine
-from ._stats import median, solve_small
+from ._kernels import omega_derivatives, omega_refine, shape_irls
 
 __all__ = [
     "MODEL_NAMES", "ParamSpec", "Model", "MODELS", "get_model",
@@ -214,25 +213,9 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
     if tail:
         cols.append(np.log(h_m / h))
     A = np.stack(cols, axis=1)
-    wt = np.ones_like(y)
-    inv_h = 1.0 / h
-    for _ in range(2):
-        Aw = A * wt[:, None]
-        coef = solve_small(Aw.T @ Aw, Aw.T @ (y * wt))
-        if coef is None:
-            return nan3
-        res = y - A @ coef
-        # the data's noise is in h: an x residual's scale is |ds/dh| = 1/t_r + (a/t_r)/h,
-        # large in the tail; weigh by its inverse (from this pass's shape) so that the
-        # tail's points do not dominate the next pass
-        inv_t = float(coef[1]) if t_r is None else 1.0 / t_r
-        a_t = max(float(coef[-1]), 0.0) if tail else 0.0
-        nw = 1.0 / np.maximum(inv_t + a_t * inv_h, 1e-12) if inv_t > 0 else np.ones_like(h)
-        z = res * nw
-        mad = median(np.abs(z - median(z))) * 1.4826
-        if not (mad > 0):
-            break
-        wt = nw * np.clip(1.0 - (z / (6.0 * mad)) ** 2, 0.0, None)
+    ok, coef = shape_irls(A, y, 1.0 / h, math.nan if t_r is None else 1.0 / t_r, tail)
+    if not ok:
+        return nan3
     if not np.all(np.isfinite(coef)):
         return nan3
     x_p = float(direction * coef[0])

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from ._kernels import band_edges, band_end_means, box_nanmean, running_median7, trimmed_line
+from ._kernels import band_edges, band_end_means, box_nanmean, mad, running_median7, trimmed_line
 from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -492,7 +492,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     noise = math.nan
     if hv.size > 10:
         d2 = hv[2:] - 2 * hv[1:-1] + hv[:-2]
-        noise = float(1.4826 * median(np.abs(d2 - median(d2))) / math.sqrt(6))
+        noise = float(1.4826 * mad(d2) / math.sqrt(6))
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)
