@@ -54,13 +54,16 @@ def loss_arrays(code, z):
 
 # ----------------------------------------------------------------------------- the wedge
 @_jit
-def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope):
-    """Robust cost of the line ``h_m + beta x + c`` clipped at the floor; the residual of a
-    point above the floor carries the slope weight ``w_slope``, a clipped one weight 1."""
+def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
+    """Robust cost of the line ``h_m + beta x + c`` clipped at the floor, with the weights
+    held from the line ``(beta_w, c_w)``: the residual of a point above that line's floor
+    crossing carries the slope weight ``w_slope``, of one below it weight 1 (the general
+    LM holds its weights through a trial step the same way)."""
     s = 0.0
     for i in range(x.size):
         m = h_m + beta * x[i] + c
-        r = (w_slope if m > 0 else 1.0) * (h[i] - max(m, 0.0))
+        wi = w_slope if h_m + beta_w * x[i] + c_w > 0 else 1.0
+        r = wi * (h[i] - max(m, 0.0))
         s += _loss1(code, (r / f) ** 2)[0]
     return 0.5 * f * f * s
 
@@ -71,7 +74,7 @@ def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
     cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
     Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`."""
     w_slope = 1.0 / math.sqrt(1.0 + beta * beta)
-    cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope)
+    cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta, c)
     lam = 1e-3
     for _ in range(max_iter):
         gb = gc = a11 = a12 = a22 = 0.0
@@ -101,11 +104,11 @@ def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
                                                   + a22 * dc * dc)
             if pred <= 1e-13 * cost:
                 return beta, c                          # converged
-            trial = _wedge_cost(x, h, h_m, f, code, beta + db, c + dc, w_slope)
+            trial = _wedge_cost(x, h, h_m, f, code, beta + db, c + dc, w_slope, beta, c)
             if math.isfinite(trial) and trial <= cost:
                 beta, c = beta + db, c + dc
                 w_slope = 1.0 / math.sqrt(1.0 + beta * beta)   # fresh weights here
-                cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope)
+                cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta, c)
                 lam = max(lam / 5.0, 1e-12)
                 moved = True
                 break

@@ -474,3 +474,24 @@ def test_wedge_polish_lands_on_the_general_lm_optimum(direction):
                       "soft_l1", True, fixed=idx)          # full tolerance, its own guess
     start = F._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
     np.testing.assert_allclose(start[:2], ref["p"][:2], rtol=1e-7)
+
+
+def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_floor():
+    """Few, noisy points whose wedge crosses the floor, with the Cauchy loss: the start's
+    polish must hold each point's weight through a trial step as the general LM does (a
+    point that crosses the floor between the line and the trial keeps its weight). With
+    the weights taken from the trial line it stopped elsewhere on 1 in 10 such flanks (up
+    to 47 % off) and the general LM needed 15 iterations to get back."""
+    import pilevision.fit as F
+    rng = np.random.default_rng(1)
+    off = []
+    for _ in range(60):
+        t, a, n = rng.uniform(0.3, 1.0), rng.uniform(0.2, 2.0), int(rng.integers(30, 120))
+        x = 5 + np.sort(rng.uniform(0.0, 25.0, n))
+        h = np.maximum(h_of_x(x, x_p=5.0, h_m=10.0, t_r=t, a=a), 0) + rng.normal(0, 0.03, n)
+        start = F._wedge_irls(x, h, 1, 10.0, 0.075, "cauchy")
+        fit = F._fit_core(x, h, np.zeros(n, int), [1], 10.0, False, None, None, 0.03, False,
+                          "cauchy", True, p0=start, fixed=np.arange(n))
+        off.append(float(np.max(np.abs(fit["p"][:2] / start[:2] - 1))))
+    # (one of the 60 moves by 1.2e-4, as it did before the polish was compiled)
+    assert max(off) < 1e-3 and sum(o > 1e-6 for o in off) <= 1
