@@ -304,13 +304,15 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
     """The two weighted passes of :func:`pilevision.models.guess_shape` (see there): linear
     least squares of ``y`` on the columns of ``A``, then Tukey's biweight on the x
     residuals scaled by ``1/(1/t_r + (a/t_r)/h)``, ``1/t_r`` from the pass (``coef[1]``) or
-    ``inv_t_fixed`` when not NaN. Returns ``(ok, coef)``; not ok when singular."""
+    ``inv_t_fixed`` when not NaN. Returns ``(ok, coef)``: not ok when the first pass is
+    singular; when the reweighted pass is (the biweight dropped too many points), the first
+    pass's coefficients."""
     n, p = A.shape
     wt = np.ones(n)
     coef = np.zeros(p)
     z = np.empty(n)
     nw = np.empty(n)
-    for _ in range(2):
+    for it in range(2):
         AtA = np.zeros((p, p))
         Aty = np.zeros(p)
         for i in range(n):
@@ -319,9 +321,12 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
                 Aty[a] += A[i, a] * w2 * y[i]
                 for b in range(p):
                     AtA[a, b] += A[i, a] * A[i, b] * w2
-        ok, coef = gauss_solve(AtA, Aty, 0.0)
+        ok, new = gauss_solve(AtA, Aty, 0.0)
         if not ok:
-            return False, coef
+            # the biweight left too few points to determine the shape: the previous pass's
+            # solution stands (none on the first, unweighted pass)
+            return it > 0, coef
+        coef = new
         inv_t = coef[1] if math.isnan(inv_t_fixed) else inv_t_fixed
         a_t = max(coef[p - 1], 0.0) if tail else 0.0
         for i in range(n):
@@ -449,7 +454,8 @@ def band_edges(band, level, base, w):
 @_jit
 def band_end_means(band, k):
     """Means of the first and of the last ``k`` samples of each row of a float32 ``band``,
-    summed in float32 in order (as numpy's ``mean(axis=1)`` does for so few)."""
+    summed in float32 in order (as numpy's ``mean(axis=1)`` does for fewer than 8; the
+    profile takes 4)."""
     n, m = band.shape
     top, bottom = np.empty(n, np.float32), np.empty(n, np.float32)
     kk = np.float32(k)
@@ -638,7 +644,8 @@ def _select(a, k):
 
 @_jit
 def _median(v):
-    """Median of the finite values ``v`` (a copy is reordered; NaN if empty)."""
+    """Median of ``v`` (a copy is reordered; NaN if empty). ``v`` must hold no NaN (the
+    result would be arbitrary): the callers pass finite values."""
     n = v.size
     if n == 0:
         return math.nan

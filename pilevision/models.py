@@ -202,7 +202,7 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
     if x.size > 800:  # a starting value needs no more points
         x, h = x[:: x.size // 400], h[:: x.size // 400]
     nan3 = (np.nan, np.nan, np.nan)
-    if x.size < 3 or not (h_m > 0):
+    if x.size < 3 or not (h_m > 0) or (t_r is not None and not t_r > 0):
         return nan3
     y = direction * x
     cols = [np.ones_like(h)]

@@ -100,3 +100,16 @@ def test_model_specs_and_shape_length():
     assert ah.value_from(t_r=2.0, a=ah.a_from(t_r=2.0, value=0.7))[0] == pytest.approx(0.7)
     J = get_model("bcre").jacobian([5.0, 8.0], x_p=4.0, h_m=15.0, t_r=1.0, a=0.5)
     assert J.shape == (2, 3) and np.all(J[:, 0] > 0)  # moving the curve right raises h
+
+
+def test_guess_shape_keeps_the_plain_fit_when_the_biweight_leaves_too_few_points():
+    """Eight scattered points of a straight flank: the biweight pass is singular (fewer
+    non-zero weights than parameters); the start is then the unweighted least-squares
+    line, not NaN (or the garbage an exactly-zero pivot's neighbour gave before)."""
+    x = np.array([3, 4.6, 6.2, 6.6, 8.5, 7.6, 10.8, 11.5])
+    h = np.array([9.3, 8.2, 7.1, 6.8, 6.5, 6.1, 3.9, 3.4])
+    x_p, t_r, a = guess_shape(x, h, h_m=10.0, tail=False)
+    A = np.c_[np.ones_like(h), 10.0 - h]            # x = x_p + (h_m - h) / t_r
+    (c0, inv_t), *_ = np.linalg.lstsq(A, x, rcond=None)
+    assert (x_p, t_r, a) == pytest.approx((c0, 1 / inv_t, 0.0), rel=1e-9)
+    assert all(math.isnan(v) for v in guess_shape(x, h, h_m=10.0, t_r=0.0))
