@@ -226,9 +226,13 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             xps.append(g[0])
             ts.append(g[1])
             as_.append(g[2])
+        # the shape from the first flank (flank="both": the away flank, the long one): a
+        # short flank against a wall gives wild guesses (t_r 15 and a 196 cm from 13
+        # points), and their mean started the joint fit in a false minimum (63 deg)
         t0 = t_fixed if t_fixed is not None else ts[0]
         fin = [v for v in as_ if math.isfinite(v)]
-        a0 = max(sum(fin) / len(fin) if fin else 0.0, 1e-3 * h_m)
+        a_first = as_[0] if math.isfinite(as_[0]) else (sum(fin) / len(fin) if fin else 0.0)
+        a0 = max(a_first, 1e-3 * h_m)
         p0 = np.array(xps + [t0, a0 if tail else 0.0], dtype=float)
         if not np.all(np.isfinite(p0)):
             return None

@@ -495,3 +495,19 @@ def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_
         off.append(float(np.max(np.abs(fit["p"][:2] / start[:2] - 1))))
     # (one of the 60 moves by 1.2e-4, as it did before the polish was compiled)
     assert max(off) < 1e-3 and sum(o > 1e-6 for o in off) <= 1
+
+
+def test_both_flanks_of_a_pile_near_the_wall_start_from_the_away_flanks_shape():
+    """A pile peaking 2 cm from the wall (640x360): the toward flank is 13 points between
+    the wall and the stream, whose shape guess is wild (t_r 15, a 196 cm). The joint fit's
+    starting a was the mean of the flanks' guesses and it stopped in a false minimum
+    (63 deg, v 179 cm/s, "no tail"), moving to 54-61 deg with h_m changed by one ulp."""
+    from pilevision.calibrate import from_corners
+    from pilevision.profile import extract_profile
+    from pilevision.synth import Camera, Scene, render
+    r = render(Scene(x_p_cm=2.0), Camera(width=640, height=360), seed=5)
+    prof = extract_profile(r.image, from_corners(r.truth.corners_px,
+                                                 image_size=r.image.shape[1::-1]))
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert rb.success, rb.message
+    assert abs(rb.angle_deg - 45.0) < 0.1 and abs(rb.v_cm_s / 11.5 - 1) < 0.02
