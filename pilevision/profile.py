@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import pandas as pd
 
 from ._kernels import band_edges, band_end_means, box_nanmean, mad, running_median7, trimmed_line
 from ._stats import median, nanmedian, true_runs
@@ -38,6 +38,9 @@ from .errors import SegmentationError
 from .imageio import _LUMA, _lut
 from .response import decode, resolve
 from .segment import Segmentation, _segment_working, working_crop, working_step
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
 
@@ -128,6 +131,8 @@ class Profile:
 
     def to_frame(self) -> pd.DataFrame:
         """DataFrame with columns ``x_cm, h_cm, quality, valid, on_floor``."""
+        import pandas as pd  # here: the per-frame stages do without it (30 MB a process)
+
         on_floor = (self.on_floor if self.on_floor is not None
                     else np.zeros(self.x_cm.shape, bool))
         return pd.DataFrame({"x_cm": self.x_cm, "h_cm": self.h_cm, "quality": self.quality,
