@@ -159,10 +159,13 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
                 small = np.all(dp <= xtol * (np.abs(p) + xtol)) or dcost <= ftol * cand["cost"]
                 converged = bool(small and same)
                 break
-            if pred <= ftol * st["cost"] or np.all(np.abs(trial - p)
-                                                   <= xtol * (np.abs(p) + xtol)):
+            if 0.0 <= pred <= ftol * st["cost"] or np.all(np.abs(trial - p)
+                                                          <= xtol * (np.abs(p) + xtol)):
                 # a step this small (or this little predicted gain) that does not lower
-                # the cost: the optimum is reached and rounding decides the comparison
+                # the cost: the optimum is reached and rounding decides the comparison.
+                # (A negative prediction is no such sign: a step clipped at a bound need
+                # not descend; more damping shortens it. Taken for convergence, it stopped
+                # small-tail fits at their start: v 0.15 for 2 cm/s, "no tail".)
                 converged = True
                 break
             lam *= _LAM_UP

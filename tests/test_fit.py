@@ -511,3 +511,20 @@ def test_both_flanks_of_a_pile_near_the_wall_start_from_the_away_flanks_shape():
     rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
     assert rb.success, rb.message
     assert abs(rb.angle_deg - 45.0) < 0.1 and abs(rb.v_cm_s / 11.5 - 1) < 0.02
+
+
+@pytest.mark.parametrize("angle, v", [(45.0, 2.0), (33.0, 5.0), (52.0, 1.5)])
+def test_a_start_away_from_the_angle_does_not_stop_the_fit_at_the_start(angle, v):
+    """Sand's preset angle (39 deg) is only the start. From a start several degrees off,
+    the first damped step of a small tail clips the tail length at its bound, and such a
+    step's quadratic model can predict an increase; that negative prediction was taken for
+    convergence, so the fit stopped where it started (one iteration, rms residual 4 mm,
+    'no tail'): 32 of 48 sand and sugar renders at 33-52 deg and v 1.5-20 cm/s failed."""
+    from pilevision.pipeline import analyze_image
+    from pilevision.synth import Camera, Scene, render
+    sc = Scene(material="sand", angle_deg=angle, v_cm_s=v)
+    r = render(sc, Camera(width=640, height=360), seed=1)
+    f = analyze_image(r.image, material="sand", response="srgb", gamma=sc.gamma_per_s).fit
+    assert f.success, f.message
+    assert abs(f.angle_deg - angle) < 0.3
+    assert abs(f.v_cm_s / v - 1) < 0.05 and abs(f.v_cm_s - v) < 3 * f.v_err_cm_s
