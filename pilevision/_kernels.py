@@ -1,12 +1,14 @@
-"""Compiled inner loops of the flank fit (numba; private to :mod:`pilevision._lsq` and
-:mod:`pilevision.fit`).
+"""Compiled inner loops of the per-frame stages (numba; private to :mod:`pilevision._lsq`,
+:mod:`pilevision.fit`, :mod:`pilevision.models`, :mod:`pilevision.profile`,
+:mod:`pilevision.segment` and :mod:`pilevision._stats`).
 
-The fit's cost is per-call overhead, not arithmetic: a few hundred points per flank, and
-every numpy operation on them costs a microsecond or two whatever it computes. These
+Their cost was per-call overhead, not arithmetic: a few hundred to a few thousand values
+per call, and every numpy operation on them costs microseconds whatever it computes. These
 loops do in one call what took a dozen numpy operations each; they are the only
-implementation of what they compute (the numpy callers hand them arrays and read back
-arrays). Compiled on first use and cached beside the module (``cache=True``), so a new
-install compiles once, in a few seconds, and later processes load the machine code.
+implementation of what they compute (the numpy callers hand them contiguous arrays and
+read back arrays). Compiled on first use and cached beside the module (``cache=True``), so
+a new install compiles once (about 13 s here) and later processes load the machine code;
+:func:`warm` loads them all (the process executor's fork server calls it).
 
 ``error_model="numpy"``: a division by zero gives inf or NaN, as numpy's does, instead of
 raising. Set ``NUMBA_DISABLE_JIT=1`` to run them as plain Python (slow; for debugging).
@@ -586,6 +588,7 @@ def column_scan(inner, dark, norm, top_r, reach):
 
 
 
+# ----------------------------------------------------------------------------- the peak
 @_jit
 def _line(x, y, keep):
     """Least-squares slope and intercept of the points where ``keep``; NaN if degenerate."""
