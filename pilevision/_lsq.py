@@ -248,8 +248,7 @@ def _sandwich(prob, st, free):
     n, k = J.shape
     if n <= k:
         return None
-    z = (r / prob.f) ** 2
-    _, r1, dpsi = _loss(prob.loss, z)
+    r1, dpsi = st["rho1"], st["dpsi"]     # the loss's weights at r (from weigh)
     A = J.T @ (dpsi[:, None] * J)
     J, psi, runs = _along_flanks(prob, st, J, r1 * r)
     rho, delta = _residual_correlation(psi, runs, n, k)

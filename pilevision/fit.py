@@ -745,14 +745,13 @@ def _replace(result, **changes):
 def _block_length(main) -> int:
     """Moving-block length for the bootstrap: twice the number of lags over which the
     main fit's residuals stay correlated (1 for independent noise)."""
-    from ._lsq import _along_flanks, _loss, _residual_correlation
+    from ._lsq import _along_flanks, _residual_correlation
 
     prob, st, free = main["prob"], main["state"], main["free"]
     n, k = st["active"].size, int(free.sum())
     if n <= k + 2:
         return 1
-    _, r1, _ = _loss(prob.loss, (st["r"] / prob.f) ** 2)
-    _, psi, runs = _along_flanks(prob, st, st["J"], r1 * st["r"])
+    _, psi, runs = _along_flanks(prob, st, st["J"], st["rho1"] * st["r"])
     rho, _ = _residual_correlation(psi, runs, n, k)
     return max(1, 2 * int(rho.size))
 
