@@ -42,9 +42,14 @@ def _loss(name: str, z: np.ndarray):
 class _Problem:
     """Data and settings of one fit; parameters p = [x_p_0 .. x_p_{K-1}, t_r, a]."""
 
-    def __init__(self, x, h, seg, dirs, h_m, tail, sigma, loss, orthogonal, f_scale):
+    def __init__(self, x, h, seg, dirs, h_m, tail, sigma, loss, orthogonal, f_scale,
+                 straight=()):
         self.x, self.h, self.seg = x, h, seg
         self.K = len(dirs)
+        # flanks fitted straight at the shared t_r (a flank that ends at a wall, where
+        # the rolling grains stop, has no tail): a per-point mask of the others, or None
+        self.straight = tuple(straight)
+        self.tailed = (~np.isin(seg, self.straight)) if (tail and self.straight) else None
         self.dpt = np.asarray(dirs, dtype=float)[seg]
         self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
         self.code = LOSS_CODES[loss]
@@ -74,7 +79,10 @@ class _Problem:
         a = p[K + 1] if self.tail else 0.0
         s_cut = (self.h_m - self.h_cut) / p[K]
         if a > 0:
-            s_cut += a / p[K] * math.log(self.h_m / self.h_cut)
+            s_tail = s_cut + a / p[K] * math.log(self.h_m / self.h_cut)
+            if self.tailed is not None:
+                return np.flatnonzero(s <= np.where(self.tailed, s_tail, s_cut))
+            s_cut = s_tail
         return np.flatnonzero(s <= s_cut)
 
     def state(self, p, active=None, wts=None):
@@ -95,6 +103,11 @@ class _Problem:
                 else None
             h, dh_ds, dh_dt, dh_da, w = _h_derivatives_omega(sa, self.h_m, p[K], a, w0)
             self._omega = (active, w)
+            if self.tailed is not None:
+                line = ~self.tailed[active]
+                t = float(p[K])
+                h[line], dh_ds[line], dh_dt[line], dh_da[line] = \
+                    self.h_m - t * sa[line], -t, -sa[line], 0.0
         elif not self.tail:
             # the wedge: a is not a parameter, so dh/da is never used
             t = float(p[K])

@@ -52,6 +52,9 @@ MIN_POINTS = 10         # fewer used points than this: failed fit
 #: sub-pixel edge systematic (px) of the profile tracer, common to neighbouring points:
 #: measured on renders, the tracer's heights are biased by 0.02-0.05 px (tests/test_profile)
 EDGE_SYSTEMATIC_PX = 0.05
+#: ``flank="both"``: a toward flank whose last point above the floor is this close to the
+#: wall ends at the wall and is fitted straight (a tail, a few times a, would need room)
+WALL_GAP_CM = 1.0
 _A_MIN_REL = 1e-7       # lower bound of a, relative to h_m
 _LOSSES = ("linear", "soft_l1", "huber", "cauchy")
 _Z95 = 1.959963984540054
@@ -72,6 +75,7 @@ class FitFlag(enum.IntFlag):
     BOOTSTRAP = 512
     BOOTSTRAP_FAILURES = 1024
     TOWARD_FLANK_DROPPED = 2048
+    TOWARD_FLANK_STRAIGHT = 4096
 
 
 @dataclass(frozen=True)
@@ -143,7 +147,7 @@ class FitResult:
     uncertainty: str = "covariance"
     stderr_covariance: dict = field(default_factory=dict)
     n_iterations: int = 0
-    curves: tuple = ()      # ((direction, x_p_cm), ...) one per fitted flank
+    curves: tuple = ()      # ((direction, x_p_cm, tailed), ...) one per fitted flank
     edge_systematic_cm: float = 0.0  # height systematic included in the errors (cm)
 
     def __bool__(self) -> bool:
@@ -166,8 +170,9 @@ class FitResult:
         if not self.curves or not np.isfinite(self.t_r):
             return np.full(x.shape, np.nan)
         a = self.a_cm if np.isfinite(self.a_cm) else 0.0
-        hs = [h_of_x(x, x_p=xp, h_m=self.h_m_cm, t_r=self.t_r, a=a, direction=d)
-              for d, xp in self.curves]
+        hs = [h_of_x(x, x_p=xp, h_m=self.h_m_cm, t_r=self.t_r, a=a if tailed else 0.0,
+                     direction=d)
+              for d, xp, tailed in self.curves]
         return np.minimum.reduce(hs) if len(hs) > 1 else hs[0]
 
     def summary(self) -> dict:
@@ -202,11 +207,12 @@ def _ic(prob, st, k):
 
 
 def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, loss, orth,
-              p0=None, fixed=None, quick=False):
+              p0=None, fixed=None, quick=False, straight=()):
     """One robust fit. ``quick``: the auxiliary fits (the wedge-versus-tail AIC, the edge
-    systematic's shift) need the optimum to ~1e-7 and no covariance."""
+    systematic's shift) need the optimum to ~1e-7 and no covariance. ``straight``: flanks
+    (indices) fitted straight at the shared t_r (see :func:`_ends_at_wall`)."""
     K = len(dirs)
-    prob = _Problem(x, h, seg, dirs, h_m, tail, sigma, loss, orth, F_SCALE_SIGMA)
+    prob = _Problem(x, h, seg, dirs, h_m, tail, sigma, loss, orth, F_SCALE_SIGMA, straight)
     if fixed is not None:
         prob.fixed, prob.clip = fixed, not tail
     lo = np.full(K + 2, -np.inf)
@@ -222,7 +228,7 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             m = seg == k
             g = guess_shape(x[m], h[m], h_m=h_m, direction=d,
                             t_r=t_fixed if t_fixed is not None else t_start,
-                            tail=tail, h_min=3.0 * sigma)
+                            tail=tail and k not in straight, h_min=3.0 * sigma)
             xps.append(g[0])
             ts.append(g[1])
             as_.append(g[2])
@@ -434,6 +440,8 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     keywords are those of :func:`fit_flank`. ``flank="both"`` fits the two flanks jointly:
     one ``t_r`` and one ``a`` shared, one offset per flank (``x_p_cm`` for the away flank,
     ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
+    A toward flank that ends at the cell's wall (:func:`_ends_at_wall`) has no tail: it is
+    fitted straight at the shared ``t_r`` (flag ``toward_flank_straight``).
     The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
     converted with the profile's calibration), with the calibration's own
     ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given. The
@@ -492,7 +500,10 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     if flank == "both":
         xt, ht, _ = flanks[1]
         short = int(np.count_nonzero(np.isfinite(xt) & np.isfinite(ht))) < MIN_POINTS
-        res = None if short else _fit(flanks, flank=flank, **kw)
+        straight = (1,) if _ends_at_wall(profile, flanks[1][0]) else ()
+        res = None if short else _fit(flanks, flank=flank, straight=straight, **kw)
+        if res is not None and straight:
+            res = _replace(res, flags=tuple(sorted(set(res.flags) | {"toward_flank_straight"})))
         if res is None or (not res.success and "bad_input" in res.flags):
             # a pile against a wall: too little of the toward flank to fit; the away
             # flank alone, said so
@@ -508,10 +519,29 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     return _fit(flanks, flank=flank, **kw)
 
 
+def _ends_at_wall(profile, x_toward) -> bool:
+    """Whether the toward flank runs into the cell's wall (its last point above the floor
+    lies within ``WALL_GAP_CM`` of the wall) rather than reaching the floor well before it.
+
+    Grains rolling down such a flank are stopped by the wall and fill the space against
+    it: that flank forms no tail and stands straight at the angle of repose (the paper's
+    pile, poured near the left wall; ``pilevision.synth`` draws it so). Fitted with the
+    away flank's tail it biased the shared tail length: v 8-22 % high on 8 of 33 random
+    renders. A profile without a calibration (no wall known) says False.
+    """
+    cal = getattr(profile, "calibration", None)
+    x = np.asarray(x_toward, dtype=float)
+    x = x[np.isfinite(x)]
+    if cal is None or not x.size:
+        return False
+    wall = 0.0 if profile.away > 0 else float(cal.cell_w_cm)
+    return bool(np.min(np.abs(x - wall)) <= WALL_GAP_CM)
+
+
 def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
          angle_guess_deg=None, u_cm_s=0.0, noise_cm=None, loss="soft_l1", bootstrap=0,
          seed=None, residual="orthogonal", compare_tail=True, flank="away",
-         edge_systematic_cm=0.0):
+         edge_systematic_cm=0.0, straight=()):
     mdl = _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
                       bootstrap, flanks[0][2])
     if residual not in ("orthogonal", "vertical"):
@@ -558,7 +588,7 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
     t_start = math.tan(math.radians(angle_guess_deg)) if angle_guess_deg is not None else None
     orth = residual == "orthogonal"
     main = _fit_core(x, h, seg, dirs, h_m, mdl.has_tail, t_fixed, t_start, sigma, est_noise,
-                     loss, orth)
+                     loss, orth, straight=straight)
     if main is None:
         return _failed(mdl, "no starting values: the points do not look like a flank",
                        flags | {"bad_input"}, **common)
@@ -595,6 +625,8 @@ def _add_edge_systematic(main, delta):
         # dh/dh_m at fixed s from t_r s = h_m - h + a ln(h_m/h): (1 + a/h_m) h/(h + a)
         h_model = prob.h[act] - st["dh"]
         dh_dhm = (1.0 + a / prob.h_m) * h_model / (h_model + a)
+        if prob.tailed is not None:     # a straight flank moves with h_m one to one
+            dh_dhm = np.where(prob.tailed[act], dh_dhm, 1.0)
     else:
         dh_dhm = 1.0
     dr = st["wts"] * (1.0 - dh_dhm)               # d(residual)/d(delta)
@@ -679,7 +711,8 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
         stderr_covariance={k2: (p2.stderr if p2.free else 0.0) for k2, p2 in params.items()},
         n_iterations=fit["iterations"],
-        curves=tuple((int(d), float(p[i])) for i, d in enumerate(dirs)),
+        curves=tuple((int(d), float(p[i]), i not in fit["prob"].straight)
+                     for i, d in enumerate(dirs)),
         edge_systematic_cm=edge_systematic_cm)
 
 
@@ -695,7 +728,7 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
         tail_fit = main
     else:
         tail_fit = _fit_core(x, h, seg, dirs, h_m, True, t_fixed, t_start, prob.sigma, False,
-                             loss, orth)
+                             loss, orth, straight=prob.straight)
         if tail_fit is None:
             return result
     idx = tail_fit["state"]["active"]
@@ -786,7 +819,7 @@ def _bootstrap(result, mdl, main, x, h, seg, dirs, h_m, gamma, u, t_fixed, n_boo
     for _ in range(n_boot):
         i = _block_resample(rng, seg, x, b) if b > 1 else rng.integers(0, x.size, x.size)
         bp = _Problem(x[i], h[i], seg[i], dirs, h_m, mdl.has_tail, prob.sigma, loss, orth,
-                      F_SCALE_SIGMA)
+                      F_SCALE_SIGMA, prob.straight)
         p, _, info = _lm(bp, main["p"], free, lo, hi)
         if not info["converged"]:
             fails += 1

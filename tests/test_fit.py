@@ -513,6 +513,58 @@ def test_both_flanks_of_a_pile_near_the_wall_start_from_the_away_flanks_shape():
     assert abs(rb.angle_deg - 45.0) < 0.1 and abs(rb.v_cm_s / 11.5 - 1) < 0.02
 
 
+@pytest.mark.parametrize("scene, seed", [
+    (dict(material="sugar", v_cm_s=6.5, angle_deg=39.3, h_m_cm=6.7, x_p_cm=8.0), 1),
+    (dict(material="sugar", v_cm_s=3.0, h_m_cm=8.0, x_p_cm=5.0), 2)])
+def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, seed):
+    """The toward flank of a pile against the wall has no tail (the wall stops the rolling
+    grains; the renderer draws it straight). Joined to the away flank's tail it was
+    misfitted (rms residual 841 um against 34 um, v errors 20x the away flank's alone).
+    Fitted straight at the shared angle, it sharpens the angle and so v."""
+    from pilevision.pipeline import analyze_image
+    from pilevision.synth import Camera, Scene, render
+    sc = Scene(**scene)
+    r = render(sc, Camera(width=640, height=360), seed=seed)
+    away, both = (analyze_image(r.image, material=sc.material, response="srgb",
+                                gamma=sc.gamma_per_s, flank=f).fit for f in ("away", "both"))
+    assert both.success, both.message
+    assert both.rms_residual_cm < 1.2 * away.rms_residual_cm
+    assert abs(both.v_cm_s / sc.v_cm_s - 1) < 0.03 and abs(both.angle_deg - sc.angle_deg) < 0.1
+    assert both.v_err_cm_s <= away.v_err_cm_s
+    assert "toward_flank_straight" in both.flags and FitFlag.TOWARD_FLANK_STRAIGHT in \
+        both.flag_bits and "toward_flank_straight" not in away.flags
+    # the drawn curve: straight on the toward side, the tail on the away side
+    xt = both.params["x_p_toward_cm"].value - 2.0
+    assert both.h_fit([xt])[0] == pytest.approx(both.h_m_cm - 2.0 * both.t_r, rel=1e-12)
+    xa = both.x_p_cm + 2.0
+    assert both.h_fit([xa])[0] == pytest.approx(float(h_of_x(
+        xa, x_p=both.x_p_cm, h_m=both.h_m_cm, t_r=both.t_r, a=both.a_cm)), rel=1e-12)
+
+
+def test_a_toward_flank_reaching_the_floor_before_the_wall_keeps_the_tail():
+    """Only a flank that ends at the wall is fitted straight: one whose foot lies on the
+    floor well inside the cell shares the tail, and without a calibration (no wall known)
+    the flanks share it too."""
+    import pilevision.fit as F
+    from pilevision.calibrate import from_corners
+    from pilevision.profile import extract_profile
+    from pilevision.synth import Camera, Scene, render
+    r = render(Scene(x_p_cm=14.0, h_m_cm=8.0), Camera(width=640, height=360), seed=3)
+    prof = extract_profile(r.image, from_corners(r.truth.corners_px,
+                                                 image_size=r.image.shape[1::-1]))
+    xt, _ = prof.flank("toward")
+    assert xt.size > 50 and xt.min() > 4.0         # its foot is 6 cm from the wall
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert rb.success and "x_p_toward_cm" in rb.params
+    assert "toward_flank_straight" not in rb.flags and all(c[2] for c in rb.curves)
+    stand_in = SimpleNamespace(**{k: getattr(prof, k) for k in (
+        "h_m_cm", "x_peak_cm", "away", "noise_cm")}, flank=prof.flank)
+    near_wall = np.array([0.5, 1.0, 2.0])
+    assert not F._ends_at_wall(stand_in, near_wall)          # no calibration: no wall
+    assert F._ends_at_wall(prof, near_wall)
+    assert not F._ends_at_wall(prof, near_wall + 0.6)
+
+
 @pytest.mark.parametrize("angle, v", [(45.0, 2.0), (33.0, 5.0), (52.0, 1.5)])
 def test_a_start_away_from_the_angle_does_not_stop_the_fit_at_the_start(angle, v):
     """Sand's preset angle (39 deg) is only the start. From a start several degrees off,
