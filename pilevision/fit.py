@@ -441,7 +441,8 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     one ``t_r`` and one ``a`` shared, one offset per flank (``x_p_cm`` for the away flank,
     ``x_p_toward_cm`` in ``params``); ``direction`` is then the away flank's.
     A toward flank that ends at the cell's wall (:func:`_ends_at_wall`) has no tail: it is
-    fitted straight at the shared ``t_r`` (flag ``toward_flank_straight``).
+    fitted straight at the shared ``t_r``; a free one straight or with the shared tail, as
+    its data say (:func:`_straighter_toward`); flag ``toward_flank_straight``.
     The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
     converted with the profile's calibration), with the calibration's own
     ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given. The
@@ -500,9 +501,10 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     if flank == "both":
         xt, ht, _ = flanks[1]
         short = int(np.count_nonzero(np.isfinite(xt) & np.isfinite(ht))) < MIN_POINTS
-        straight = (1,) if _ends_at_wall(profile, flanks[1][0]) else ()
+        straight = (1,) if _ends_at_wall(profile, flanks[1][0]) else "choose"
         res = None if short else _fit(flanks, flank=flank, straight=straight, **kw)
-        if res is not None and straight:
+        if res is not None and len(res.curves) > 1 and res.curves[0][2] \
+                and not res.curves[1][2]:
             res = _replace(res, flags=tuple(sorted(set(res.flags) | {"toward_flank_straight"})))
         if res is None or (not res.success and "bad_input" in res.flags):
             # a pile against a wall: too little of the toward flank to fit; the away
@@ -527,7 +529,8 @@ def _ends_at_wall(profile, x_toward) -> bool:
     it: that flank forms no tail and stands straight at the angle of repose (the paper's
     pile, poured near the left wall; ``pilevision.synth`` draws it so). Fitted with the
     away flank's tail it biased the shared tail length: v 8-22 % high on 8 of 33 random
-    renders. A profile without a calibration (no wall known) says False.
+    renders. A profile without a calibration (no wall known) says False; a flank not at
+    the wall gets its shape from its data (:func:`_straighter_toward`).
     """
     cal = getattr(profile, "calibration", None)
     x = np.asarray(x_toward, dtype=float)
@@ -538,10 +541,35 @@ def _ends_at_wall(profile, x_toward) -> bool:
     return bool(np.min(np.abs(x - wall)) <= WALL_GAP_CM)
 
 
+def _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, loss, orth):
+    """``flank="both"`` with a toward flank whose foot is free (not at a wall): the data
+    decide whether it shares the tail or stands straight to a sharp foot (the renderer
+    draws it so). The two fits have the same parameters; their robust costs are compared
+    on the same points (those measured above the noise floor) at the same noise level."""
+    prob = main["prob"]
+    alt = _fit_core(x, h, seg, dirs, h_m, True, t_fixed, t_start, prob.sigma, False, loss,
+                    orth, straight=(1,))
+    if alt is None or not alt["converged"]:
+        return main
+    idx = np.flatnonzero(h > prob.h_cut)
+
+    def cost(fit):
+        q = fit["prob"]
+        q.fixed = idx
+        try:
+            return q.state(fit["p"])["cost"]
+        finally:
+            q.fixed = None
+
+    return alt if cost(alt) < cost(main) else main
+
+
 def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
          angle_guess_deg=None, u_cm_s=0.0, noise_cm=None, loss="soft_l1", bootstrap=0,
          seed=None, residual="orthogonal", compare_tail=True, flank="away",
          edge_systematic_cm=0.0, straight=()):
+    # straight: flank indices fitted straight, or "choose" (the toward flank's shape by
+    # the data: _straighter_toward)
     mdl = _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
                       bootstrap, flanks[0][2])
     if residual not in ("orthogonal", "vertical"):
@@ -587,8 +615,11 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
     t_fixed = math.tan(math.radians(angle_deg)) if angle_deg is not None else None
     t_start = math.tan(math.radians(angle_guess_deg)) if angle_guess_deg is not None else None
     orth = residual == "orthogonal"
+    choose = straight == "choose" and mdl.has_tail
     main = _fit_core(x, h, seg, dirs, h_m, mdl.has_tail, t_fixed, t_start, sigma, est_noise,
-                     loss, orth, straight=straight)
+                     loss, orth, straight=() if straight == "choose" else straight)
+    if choose and main is not None:
+        main = _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, loss, orth)
     if main is None:
         return _failed(mdl, "no starting values: the points do not look like a flank",
                        flags | {"bad_input"}, **common)
@@ -711,7 +742,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
         stderr_covariance={k2: (p2.stderr if p2.free else 0.0) for k2, p2 in params.items()},
         n_iterations=fit["iterations"],
-        curves=tuple((int(d), float(p[i]), i not in fit["prob"].straight)
+        curves=tuple((int(d), float(p[i]), mdl.has_tail and i not in fit["prob"].straight)
                      for i, d in enumerate(dirs)),
         edge_systematic_cm=edge_systematic_cm)
 

@@ -513,10 +513,11 @@ def test_both_flanks_of_a_pile_near_the_wall_start_from_the_away_flanks_shape():
     assert abs(rb.angle_deg - 45.0) < 0.1 and abs(rb.v_cm_s / 11.5 - 1) < 0.02
 
 
-@pytest.mark.parametrize("scene, seed", [
-    (dict(material="sugar", v_cm_s=6.5, angle_deg=39.3, h_m_cm=6.7, x_p_cm=8.0), 1),
-    (dict(material="sugar", v_cm_s=3.0, h_m_cm=8.0, x_p_cm=5.0), 2)])
-def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, seed):
+@pytest.mark.parametrize("scene, seed, mirrored", [
+    (dict(material="sugar", v_cm_s=6.5, angle_deg=39.3, h_m_cm=6.7, x_p_cm=8.0), 1, False),
+    (dict(material="sugar", v_cm_s=3.0, h_m_cm=8.0, x_p_cm=5.0), 2, False),
+    (dict(material="sugar", v_cm_s=3.0, h_m_cm=8.0, x_p_cm=5.0), 2, True)])
+def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, seed, mirrored):
     """The toward flank of a pile against the wall has no tail (the wall stops the rolling
     grains; the renderer draws it straight). Joined to the away flank's tail it was
     misfitted (rms residual 841 um against 34 um, v errors 20x the away flank's alone).
@@ -525,8 +526,10 @@ def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, se
     from pilevision.synth import Camera, Scene, render
     sc = Scene(**scene)
     r = render(sc, Camera(width=640, height=360), seed=seed)
-    away, both = (analyze_image(r.image, material=sc.material, response="srgb",
+    image = np.ascontiguousarray(r.image[:, ::-1]) if mirrored else r.image  # right wall
+    away, both = (analyze_image(image, material=sc.material, response="srgb",
                                 gamma=sc.gamma_per_s, flank=f).fit for f in ("away", "both"))
+    assert away.direction == (-1 if mirrored else 1)
     assert both.success, both.message
     assert both.rms_residual_cm < 1.2 * away.rms_residual_cm
     assert abs(both.v_cm_s / sc.v_cm_s - 1) < 0.03 and abs(both.angle_deg - sc.angle_deg) < 0.1
@@ -534,17 +537,43 @@ def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, se
     assert "toward_flank_straight" in both.flags and FitFlag.TOWARD_FLANK_STRAIGHT in \
         both.flag_bits and "toward_flank_straight" not in away.flags
     # the drawn curve: straight on the toward side, the tail on the away side
-    xt = both.params["x_p_toward_cm"].value - 2.0
+    d = both.direction
+    xt = both.params["x_p_toward_cm"].value - 2.0 * d
     assert both.h_fit([xt])[0] == pytest.approx(both.h_m_cm - 2.0 * both.t_r, rel=1e-12)
-    xa = both.x_p_cm + 2.0
+    xa = both.x_p_cm + 2.0 * d
     assert both.h_fit([xa])[0] == pytest.approx(float(h_of_x(
-        xa, x_p=both.x_p_cm, h_m=both.h_m_cm, t_r=both.t_r, a=both.a_cm)), rel=1e-12)
+        xa, x_p=both.x_p_cm, h_m=both.h_m_cm, t_r=both.t_r, a=both.a_cm, direction=d)),
+        rel=1e-12)
 
 
-def test_a_toward_flank_reaching_the_floor_before_the_wall_keeps_the_tail():
-    """Only a flank that ends at the wall is fitted straight: one whose foot lies on the
-    floor well inside the cell shares the tail, and without a calibration (no wall known)
-    the flanks share it too."""
+@pytest.mark.parametrize("toward_a", [0.5, 0.0])
+def test_a_free_toward_flanks_shape_is_decided_by_its_data(toward_a):
+    """A toward flank whose foot is free (no wall near it) shares the away flank's tail
+    when it has one, and stands straight to a sharp foot when it is straight (as the
+    renderer draws it); fitted with the tail regardless, a straight one was misfitted (rms
+    400-1500 um against 36, v 8-26 % high)."""
+    import pilevision.fit as F
+    rng = np.random.default_rng(8)
+    xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=1200, **SUGAR)
+    xt, ht = flank(rng, h_m=15.0, angle_deg=45.0, a=toward_a, x_p=10.0, direction=-1,
+                   sigma=0.01, n=600)
+    keep = ht > 0.02
+    sides = {"away": (xa, ha), "toward": (xt[keep], ht[keep])}
+    prof = SimpleNamespace(h_m_cm=15.0, x_peak_cm=10.0, away=1, noise_cm=0.01,
+                           flank=lambda which: sides[which])
+    assert not F._ends_at_wall(prof, xt)                   # no calibration: no wall known
+    alone = fit_profile(prof, gamma_per_s=23.0)
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert rb.success, rb.message
+    assert rb.rms_residual_cm < 1.2 * alone.rms_residual_cm
+    assert abs(rb.v_cm_s - 11.5) < 3 * rb.v_err_cm_s and rb.v_err_cm_s <= alone.v_err_cm_s
+    assert ("toward_flank_straight" in rb.flags) == (toward_a == 0.0)
+    assert [c[2] for c in rb.curves] == [True, toward_a > 0]
+
+
+def test_a_toward_flank_that_reaches_the_floor_inside_the_cell_is_not_at_the_wall():
+    """The renderer's toward flank reaching the floor 6 cm before the wall: not a walled
+    flank, and its shape (straight, by the renderer) found from the data."""
     import pilevision.fit as F
     from pilevision.calibrate import from_corners
     from pilevision.profile import extract_profile
@@ -554,15 +583,15 @@ def test_a_toward_flank_reaching_the_floor_before_the_wall_keeps_the_tail():
                                                  image_size=r.image.shape[1::-1]))
     xt, _ = prof.flank("toward")
     assert xt.size > 50 and xt.min() > 4.0         # its foot is 6 cm from the wall
+    assert not F._ends_at_wall(prof, xt)
+    assert F._ends_at_wall(prof, np.array([0.5, 1.0, 2.0]))
+    assert not F._ends_at_wall(prof, np.array([1.1, 2.0]))
+    alone = fit_profile(prof, gamma_per_s=23.0)
     rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
-    assert rb.success and "x_p_toward_cm" in rb.params
-    assert "toward_flank_straight" not in rb.flags and all(c[2] for c in rb.curves)
-    stand_in = SimpleNamespace(**{k: getattr(prof, k) for k in (
-        "h_m_cm", "x_peak_cm", "away", "noise_cm")}, flank=prof.flank)
-    near_wall = np.array([0.5, 1.0, 2.0])
-    assert not F._ends_at_wall(stand_in, near_wall)          # no calibration: no wall
-    assert F._ends_at_wall(prof, near_wall)
-    assert not F._ends_at_wall(prof, near_wall + 0.6)
+    assert rb.success, rb.message
+    assert rb.rms_residual_cm < 1.2 * alone.rms_residual_cm
+    assert abs(rb.v_cm_s / 11.5 - 1) < 0.03 and abs(rb.angle_deg - 45.0) < 0.1
+    assert "toward_flank_straight" in rb.flags
 
 
 @pytest.mark.parametrize("angle, v", [(45.0, 2.0), (33.0, 5.0), (52.0, 1.5)])
