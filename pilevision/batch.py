@@ -525,7 +525,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     def video_segments(src: Source) -> list:
         try:
             return split_video(src.paths[0], begin=start or 0, end=stop, n_parts=4 * workers,
-                               max_frames=SEGMENT_MAX_FRAMES)
+                               max_frames=SEGMENT_MAX_FRAMES, taper=True)
         except Exception as exc:            # unreadable here: the one-pass reader reports it
             log.debug("%s: cannot split (%s)", src.name, exc)
             return []

@@ -559,11 +559,15 @@ class VideoSegment:
 
 def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = None,
                 n_parts: int = 8, min_frames: int = 16,
-                max_frames: int | None = None) -> list[VideoSegment]:
+                max_frames: int | None = None, taper: bool = False) -> list[VideoSegment]:
     """Cut ``begin <= frame < end`` of a video into about ``n_parts`` independently
     decodable segments (at least ``min_frames`` each; with ``max_frames``, more parts when
     needed so that none is much longer: a segment ends at the first keyframe after
-    ``max_frames``).
+    ``max_frames``). ``taper``: segments shrink towards the end (each at most
+    ``2 / n_parts`` of the frames still to cut, at least ``min_frames``), so that parallel
+    workers taking them in turn finish together instead of one decoding the last long
+    segment alone (500 frames, 2 workers: 7 segments of 75 frames left one worker 75
+    frames of work after the other had finished).
 
     Reads the packets only (no decoding) to find the keyframes; cuts are made at keyframes
     only (so no frame is decoded twice), hence a video with one keyframe gives one segment.
@@ -594,7 +598,10 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
         length = max(min_frames, min(length, int(max_frames)))
     cuts = [begin]
     for k, _ in key_idx:
-        if k - cuts[-1] >= length and end - k >= min_frames // 2:
+        want = length
+        if taper:
+            want = max(min_frames, min(length, -(-2 * (end - cuts[-1]) // max(1, n_parts))))
+        if k - cuts[-1] >= want and end - k >= min_frames // 2:
             cuts.append(k)
     cuts.append(end)
     segments = []

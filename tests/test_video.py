@@ -292,6 +292,35 @@ def test_long_videos_are_cut_into_short_segments(tmp_path):
     assert sum(lengths) == 60 and max(lengths) <= 12 + 5 and len(segs) >= 4, lengths
 
 
+def test_tapered_segments_let_parallel_workers_finish_together(tmp_path):
+    """Equal segments taken in turn by 2 workers leave one of them decoding the last
+    segment alone (7 segments: 4 for one, 3 for the other); tapered segments shrink
+    towards the end, so that both finish together, and decode the same frames as one
+    pass."""
+    import heapq
+
+    from pilevision.video import iter_segment, split_video
+
+    path = tmp_path / "v.mkv"
+    write_video(path, make_frames(70), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "18", "g": "5"})
+
+    def makespan(segs, workers=2):
+        done = [0] * workers
+        for seg in segs:           # each segment to the first worker free
+            heapq.heapreplace(done, done[0] + seg.end - seg.begin)
+        return max(done)
+
+    even = split_video(path, n_parts=8, min_frames=4, max_frames=10)
+    tapered = split_video(path, n_parts=8, min_frames=4, max_frames=10, taper=True)
+    lengths = [s.end - s.begin for s in tapered]
+    assert sum(lengths) == 70 and lengths[-1] <= 5 and lengths[0] >= lengths[-1]
+    assert makespan(even) == 40                      # 7 segments of 10: 4 to one worker
+    assert makespan(tapered) == 35                   # the ideal: half of the 70 frames
+    parts = [(i.frame, i.time_s) for seg in tapered for i in iter_segment(seg)]
+    assert parts == [(i.frame, i.time_s) for i in iter_frames(path)]
+
+
 def test_a_frame_the_decoder_drops_still_gets_a_row(tmp_path):
     """MPEG-4 part 2: a zeroed packet makes the decoder drop that frame silently (its
     error comes on another packet). Every frame gets a row, the lost one failed."""
