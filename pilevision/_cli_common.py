@@ -131,6 +131,9 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
                    help="which flank to fit (relative to the pour point)")
     g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",
                    help="height of the funnel outlet above the cell floor (cm), for H")
+    g.add_argument("--bootstrap", type=_nonneg_int, default=0, metavar="N",
+                   help="uncertainties from N moving-block bootstrap refits (default 0: "
+                        "the robust sandwich covariance); about 1 ms a refit")
     add_calibration_options(parser)
     parser.add_argument("--calibration", metavar="FILE.json",
                         help="a saved calibration (pilevision calibrate) for every image")
@@ -169,6 +172,9 @@ def frame_options_from_args(args: argparse.Namespace) -> dict:
         "cell_size_cm": tuple(args.cell_size_cm),
         "corners": [list(p) for p in corners] if corners else None,
         "calibration": calibration,
+        # only when asked for: a run's recorded options (which --resume compares) stay
+        # those of earlier versions otherwise
+        **({"bootstrap": args.bootstrap} if getattr(args, "bootstrap", 0) else {}),
     }
 
 

@@ -19,7 +19,7 @@ log = logging.getLogger("pilevision")
 JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", "h_m_cm",
              "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg", "angle_fixed",
              "tail_length_cm", "tail_length_err_cm", "a_cm", "a_err_cm", "v_cm_s",
-             "v_err_cm_s", "H_cm", "funnel_outlet_cm", "funnel_outlet_assumed",
+             "v_err_cm_s", "uncertainty", "H_cm", "funnel_outlet_cm", "funnel_outlet_assumed",
              "rms_residual_cm", "n_points", "has_tail", "delta_aic_tail", "px_per_cm",
              "calibration_method", "flags", "pilevision_version")
 
@@ -72,6 +72,7 @@ def result_json(res) -> dict:
          "angle_fixed": res.options.get("angle_deg") is not None,
          "a_err_cm": getattr(fit, "a_err_cm", math.nan) if fit is not None else math.nan,
          "delta_aic_tail": getattr(fit, "delta_aic_tail", math.nan) if fit else math.nan,
+         "uncertainty": getattr(fit, "uncertainty", None) if fit is not None else None,
          "calibration_method": res.calibration.method if res.calibration else None,
          "flags": list(res.flags)}
     from ._version import __version__
@@ -102,6 +103,8 @@ def _table(res) -> str:
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
         f"  a = v/gamma       {r['a_cm']:.3f} cm",
         f"  v                 {pm(r['v_cm_s'], r['v_err_cm_s'], 2)} cm/s  {v_note}",
+        *([f"  uncertainties     moving-block bootstrap, {res.options['bootstrap']} refits"]
+          if getattr(res.fit, "uncertainty", "") == "bootstrap" else []),
         f"  H                 {r['H_cm']:.2f} cm  {h_note}",
         f"  rms residual      {r['rms_residual_cm'] * 10:.3f} mm over {r['n_points']} points",
         f"  curved tail       {tail_s}" + (f"  (AIC of wedge - AIC with tail = {dA:.1f})"

@@ -126,17 +126,23 @@ def plot_fit_overlay(image, result, *, fig: Figure | None = None,
                 label="columns dropped (hidden/flagged)")
     fitted = fit is not None and fit.success
     which = getattr(fit, "flank", "away") if fit is not None else "away"
+    # the fitted flanks: (name, direction, peak offset) each
+    sides = ([(w, int(d), float(xp)) for w, (d, xp, *_) in zip(("away", "toward"),
+                                                                fit.curves)]
+             if fitted and which == "both" and len(fit.curves) == 2 else
+             [(which, int(getattr(fit, "direction", getattr(prof, "away", 1))),
+               fit.x_p_cm if fit is not None else math.nan)])
     which = "away" if which not in ("away", "toward") else which
     if fitted:
-        xf, hf_data = prof.flank(which)
-        d = int(getattr(fit, "direction", getattr(prof, "away", 1)))
-        s_end = float(np.nanmax(d * (np.asarray(xf) - fit.x_p_cm))) if len(xf) else 10.0
-        xx = fit.x_p_cm + d * np.linspace(0, s_end + 2.0, 600)
-        ax.plot(xx, fit.h_fit(xx), "-", color="#e8194b", lw=1.1, alpha=0.9, zorder=5,
-                label=f"{fit.model} fit")
         t_r = math.tan(math.radians(fit.angle_deg))
-        ax.plot(xx, fit.h_m_cm - d * (xx - fit.x_p_cm) * t_r, "--", color="#ffd400", lw=1.2,
-                label=f"straight slope at {fit.angle_deg:.1f}°")
+        for k, (w, d, xp) in enumerate(sides):
+            xf, _ = prof.flank(w)
+            s_end = float(np.nanmax(d * (np.asarray(xf) - xp))) if len(xf) else 10.0
+            xx = xp + d * np.linspace(0, s_end + (2.0 if w == "away" else 0.0), 600)
+            ax.plot(xx, fit.h_fit(xx), "-", color="#e8194b", lw=1.1, alpha=0.9, zorder=5,
+                    label=None if k else f"{fit.model} fit")
+            ax.plot(xx, fit.h_m_cm - d * (xx - xp) * t_r, "--", color="#ffd400", lw=1.2,
+                    label=None if k else f"straight slope at {fit.angle_deg:.1f}°")
     ax.plot([prof.x_peak_cm], [prof.h_m_cm], "^", color="#e8194b", ms=8, mec="k",
             label=f"peak h_m = {prof.h_m_cm:.2f} cm")
     ax.set_xlim(extent[0], extent[1])
@@ -159,10 +165,11 @@ def plot_fit_overlay(image, result, *, fig: Figure | None = None,
         title = f"{result.source}: {result.message or 'not fitted'}"
     ax.set_title(title, fontsize=9.5)
 
-    # residuals of the fitted flank
+    # residuals of the fitted flank(s)
     if fitted:
-        xf, hf_data = prof.flank(which)
-        xf, hf_data = np.asarray(xf), np.asarray(hf_data)
+        pts = [prof.flank(w) for w, _, _ in sides]
+        xf = np.concatenate([np.asarray(p[0], float) for p in pts])
+        hf_data = np.concatenate([np.asarray(p[1], float) for p in pts])
         res = (hf_data - fit.h_fit(xf)) * 10
         mad = 1.4826 * float(np.nanmedian(np.abs(res - np.nanmedian(res))))
         lim = max(0.05, 8 * mad)
@@ -182,7 +189,8 @@ def plot_fit_overlay(image, result, *, fig: Figure | None = None,
         ax_res.legend(fontsize=7, loc="upper right")
     ax_res.set_xlabel("x (cm)")
     ax_res.set_ylabel("h − fit (mm)")
-    ax_res.set_title("residuals of the fitted flank", fontsize=9)
+    ax_res.set_title("residuals of the fitted flank" + ("s" if len(sides) > 1 else ""),
+                     fontsize=9)
 
     # cot(alpha) against 1/h: straight for a BCRE tail
     xf, hf_data = prof.flank(which)

@@ -125,15 +125,19 @@ class FrameResult:
 
 
 def check_options(*, material=None, model=None, flank="away", gamma=None, angle_deg=None,
-                  funnel_outlet_cm=None, **_ignored) -> None:
+                  funnel_outlet_cm=None, bootstrap=0, **_ignored) -> None:
     """Raise ``ValueError`` naming the argument for options :func:`analyze_image` refuses
     (the batch layer calls it before the first frame, so a typo stops the run at once)."""
-    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm)
+    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm, bootstrap)
     if material is not None:
         get_material(material)
 
 
-def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None):
+def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None, bootstrap=0):
+    if isinstance(bootstrap, bool) or not isinstance(bootstrap, (int, np.integer)) \
+            or bootstrap < 0:
+        raise ValueError(f"bootstrap must be a whole number of resamples >= 0, got "
+                         f"{bootstrap!r}")
     if funnel_outlet_cm is not None and not (math.isfinite(funnel_outlet_cm)
                                              and funnel_outlet_cm > 0):
         raise ValueError(f"funnel_outlet_cm must be a positive height above the floor (cm), "
@@ -151,7 +155,7 @@ def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None):
 def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                   angle_deg=None, model=None, flank="away", funnel_outlet_cm=None,
                   response="auto", cell_size_cm=(45.0, 22.0), corners=None,
-                  u_cm_s=0.0, source=None) -> FrameResult:
+                  u_cm_s=0.0, bootstrap=0, source=None) -> FrameResult:
     """Calibrate, extract the surface profile and fit one image of a pile.
 
     Parameters
@@ -187,6 +191,9 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         Inner corners in px (TL, TR, BR, BL) instead of automatic detection.
     u_cm_s : float
         Front velocity for the "bcre-growth" model (the batch layer measures it).
+    bootstrap : int
+        Moving-block bootstrap refits for the uncertainties (0, default: the robust
+        sandwich covariance); the same resamples every run (seed 0).
     source : str, optional
         Name for messages (default: the path, or "<array>").
 
@@ -194,7 +201,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     -------
     FrameResult
     """
-    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm)
+    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm, bootstrap)
     _response.check(response)
     if model is None:  # the material's natural model (unknown name: ValueError)
         model = get_material(material).model if material is not None else "bcre"
@@ -206,7 +213,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                "flank": flank, "funnel_outlet_cm": funnel_outlet_cm,
                "response": response, "cell_size_cm": list(cell_size_cm),
                "corners": None if corners is None else np.asarray(corners).tolist(),
-               "u_cm_s": u_cm_s}
+               "u_cm_s": u_cm_s, "bootstrap": int(bootstrap)}
     timings: dict[str, float] = {}
     partial = dict(source=name, model=model, material=material, options=options,
                    timings_s=timings)
@@ -296,7 +303,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     from .fit import fit_profile
     fit = fit_profile(profile, flank=flank, model=model,
                       gamma_per_s=None if math.isnan(gamma_used) else gamma_used,
-                      angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s)
+                      angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s,
+                      bootstrap=int(bootstrap))
     timings["fit"] = time.perf_counter() - t0
     flags += [f for f in fit.flags if f not in flags]
     partial["flags"] = tuple(flags)
@@ -326,9 +334,11 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
             hf = np.full_like(h, np.nan)
             fit = res.fit
             if fit is not None and fit.success:
-                # the fitted curve only on the fitted flank's side of the peak
+                # the fitted curve only on the fitted flank's side of the peak (both
+                # sides for flank="both")
                 d = int(getattr(fit, "direction", res.profile.away))
-                side = d * (x - fit.x_p_cm) >= 0
+                side = (np.ones(x.shape, bool) if fit.flank == "both"
+                        else d * (x - fit.x_p_cm) >= 0)
                 hf[side] = np.asarray(fit.h_fit(x[side]), float)
             prof = np.column_stack((x, h, hf))
     return {"row": res.to_row(), "profile": prof}

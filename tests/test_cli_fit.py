@@ -255,3 +255,48 @@ def test_batch_refuses_a_bad_option_before_any_frame(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "sandd" in err[0]
     assert not out.exists()
+
+
+def test_bootstrap_uncertainties_from_the_command_line(capsys, sugar_json, sugar_truth):
+    """--bootstrap N: the errors come from N moving-block refits, agree with the sandwich
+    covariance's (the same residual correlation is in both), cover the truth, and are the
+    same on every run (seed fixed)."""
+    _, (cov,), _, _ = sugar_json
+    args = ["fit", str(SUGAR), "--material", "sugar", "--response", "srgb", "--json",
+            "--bootstrap", "150", "-q"]
+    assert main(args) == 0
+    (rec,) = _json_lines(capsys.readouterr().out)
+    assert rec["uncertainty"] == "bootstrap" and cov["uncertainty"] == "covariance"
+    assert "bootstrap" in rec["flags"] and "bootstrap_failures" not in rec["flags"]
+    assert rec["v_cm_s"] == cov["v_cm_s"]                 # the same best fit
+    assert 0.6 < rec["v_err_cm_s"] / cov["v_err_cm_s"] < 1.6
+    assert 0.6 < rec["angle_err_deg"] / cov["angle_err_deg"] < 1.6
+    assert abs(rec["v_cm_s"] - sugar_truth.v_cm_s) < 3 * rec["v_err_cm_s"]
+    assert main(args) == 0
+    assert _json_lines(capsys.readouterr().out)[0]["v_err_cm_s"] == rec["v_err_cm_s"]
+    assert main(["fit", str(SUGAR), "--material", "sugar", "--bootstrap", "40"]) == 0
+    assert "moving-block bootstrap, 40 refits" in capsys.readouterr().out
+    assert main(["fit", str(SUGAR), "--bootstrap", "-3"]) == 2
+    assert "--bootstrap" in capsys.readouterr().err
+    from pilevision.pipeline import analyze_image
+    with pytest.raises(ValueError, match="bootstrap"):
+        analyze_image(str(SUGAR), bootstrap=2.5)
+
+
+def test_batch_takes_the_bootstrap_option_as_fit_does(tmp_path):
+    """The per-frame options are fit's: --bootstrap in a batch gives each frame bootstrap
+    errors (the same best fit), and the run records it."""
+    from pilevision.batch import read_frames_table
+    video = str(SAMPLES / "growing_sand.mp4")
+    common = ["--material", "sand", "--executor", "serial", "--stop", "2", "--no-report",
+              "-q"]
+    assert main(["batch", video, "--out", str(tmp_path / "c"), *common]) == 0
+    assert main(["batch", video, "--out", str(tmp_path / "b"), "--bootstrap", "60",
+                 *common]) == 0
+    c, b = (read_frames_table(tmp_path / k / "frames.csv") for k in "cb")
+    assert (b["status"] == "ok").all() and list(b["v_cm_s"]) == list(c["v_cm_s"])
+    ratio = b["v_err_cm_s"] / c["v_err_cm_s"]
+    assert ((ratio > 0.5) & (ratio < 2.0)).all() and not (ratio == 1).any()
+    run = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert run["options"]["bootstrap"] == 60
+    assert "bootstrap" not in json.loads((tmp_path / "c" / "run.json").read_text())["options"]
