@@ -252,8 +252,12 @@ class EnergyFit:
 
     ``slope_cm_s2`` / ``intercept_cm2_s2`` are those of the preferred model (``model``):
     the hinge's rising segment (extrapolated to H = 0) when ``levels_off``, else the line.
-    Errors are 1-sigma, scaled by sqrt(reduced chi-square) (the per-frame v errors set the
-    weights, the scatter sets the scale). NaN where not computable, with a flag.
+    Errors are 1-sigma: from the per-frame v errors, scaled up by sqrt(reduced chi-square)
+    when the scatter exceeds them, never down (frames' errors are correlated in time: a run
+    of frames off together moves the slope without adding scatter, so a reduced
+    chi-square below 1 does not mean the errors are too large; scaled down, the slope's
+    error was 1.4x too small over 25 rendered runs). Unweighted fits (no v errors) take
+    the scale from the scatter. NaN where not computable, with a flag.
     """
 
     success: bool
@@ -445,6 +449,12 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
     return fit
 
 
+def _error_scale(redchi: float, weighted: bool) -> float:
+    """Variance scale of the fit's errors: the reduced chi-square when it exceeds 1 (or when
+    there are no per-frame errors), else 1 (see :class:`EnergyFit`)."""
+    return redchi if not weighted else max(redchi, 1.0)
+
+
 def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit:
     """The line and hinge fits on finite, H-sorted data with weights ``w``."""
     n = int(H.size)
@@ -453,7 +463,7 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
     beta, cov, chi2_l = _wls(X, y, w)
     dof_l = n - 2
     redchi_l = chi2_l / dof_l if dof_l > 0 else math.nan
-    scale_l = redchi_l if dof_l > 0 else math.nan
+    scale_l = _error_scale(redchi_l, weighted) if dof_l > 0 else math.nan
     err_l = np.sqrt(np.diag(cov) * scale_l)
     line = dict(line_intercept_cm2_s2=float(beta[0]), line_slope_cm_s2=float(beta[1]),
                 line_intercept_err_cm2_s2=float(err_l[0]),
@@ -489,14 +499,15 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
     redchi_h = chi2_h / dof_h
     # 3-parameter covariance from the Jacobian at the optimum (includes H_star's spread)
     J = np.column_stack([np.ones(n), z, -g * (H > best_hs)]) * np.sqrt(w)[:, None]
-    cov_h = np.linalg.pinv(J.T @ J) * redchi_h
+    scale = _error_scale(redchi_h, weighted)
+    cov_h = np.linalg.pinv(J.T @ J) * scale
     err_h = np.sqrt(np.clip(np.diag(cov_h), 0, None))
     if np.linalg.cond(J.T @ J) > 1e12:
         flags.append("hinge_covariance_singular")
         err_h = np.array([err_h[0], err_h[1], math.nan])
-    # profile-likelihood intervals of H_star (chi2 scaled by the reduced chi-square): the
+    # profile-likelihood intervals of H_star (chi2 scaled as the errors are): the
     # contiguous region around the optimum, its ends located by root finding on the profile
-    scale = max(redchi_h, 1e-300)
+    scale = max(scale, 1e-300)
 
     def _chi2_at(hs_):
         return float(_hinge_chi2(np.array([hs_]), H, y, w)[0])

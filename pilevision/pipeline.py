@@ -190,7 +190,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     corners : array (4, 2), optional
         Inner corners in px (TL, TR, BR, BL) instead of automatic detection.
     u_cm_s : float
-        Front velocity for the "bcre-growth" model (the batch layer measures it).
+        Front velocity for the "bcre-growth" model: v = gamma a + u. (The batch layer fits
+        with u = 0, measures u across frames and then adds it to v.)
     bootstrap : int
         Moving-block bootstrap refits for the uncertainties (0, default: the robust
         sandwich covariance); the same resamples every run (seed 0).

@@ -135,11 +135,29 @@ def _read_run(path: Path) -> dict:
     return run
 
 
-def _fill_u_columns(path: Path, frames: pd.DataFrame, **kw) -> tuple[pd.DataFrame, bool]:
-    """Fill u_cm_s/u_over_v; rewrite ``path`` atomically when they change."""
+def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = False,
+                    **kw) -> tuple[pd.DataFrame, bool]:
+    """Fill u_cm_s/u_over_v; rewrite ``path`` atomically when they change.
+
+    ``growth_model`` (a run with ``--model bcre-growth``): the frames were fitted with
+    u = 0, so their v is gamma a; the steady-growth v is gamma a + u, with the u measured
+    here (frames without a measured u keep gamma a). v_err stays the fit's (u's own error,
+    from the regression over the window, is left out).
+    """
     new = growth.add_growth_columns(frames, **kw)
+    cols = ("u_cm_s", "u_over_v")
+    if growth_model:
+        a, g = (pd.to_numeric(new[c], errors="coerce").to_numpy(float)
+                for c in ("a_cm", "gamma_per_s"))
+        u = new["u_cm_s"].to_numpy(float)
+        v = pd.to_numeric(new["v_cm_s"], errors="coerce").to_numpy(float)
+        v = np.where(np.isfinite(a * g + u), a * g + u, v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new["u_over_v"] = np.where(np.isfinite(v) & (v != 0), u / v, np.nan)
+        new["v_cm_s"] = v
+        cols = ("u_cm_s", "u_over_v", "v_cm_s")
     changed = False
-    for c in ("u_cm_s", "u_over_v"):
+    for c in cols:
         old = pd.to_numeric(frames[c], errors="coerce").to_numpy(float)
         nv = new[c].to_numpy(float)
         same = np.array_equal(np.isnan(old), np.isnan(nv)) and np.allclose(
@@ -147,7 +165,7 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, **kw) -> tuple[pd.DataFram
         changed |= not same
     if changed:
         raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-        for c in ("u_cm_s", "u_over_v"):
+        for c in cols:
             vals = ["" if not np.isfinite(x) else repr(float(x)) for x in new[c]]
             if c in raw.columns:
                 raw[c] = vals
@@ -485,13 +503,16 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
         raise PilevisionError(f"{out_dir}: not a folder")
     frames_path = out_dir / "frames.csv"
     frames = read_frames(frames_path)
+    run = _read_run(out_dir / "run.json")
+    opts = run.get("options") if isinstance(run.get("options"), dict) else {}
+    growth_model = opts.get("model") == "bcre-growth"
     frames, rewrote = _fill_u_columns(frames_path, frames, window=window,
                                       min_frames=min_frames, h_ref_cm=h_ref_cm,
-                                      direction=direction)
+                                      direction=direction, growth_model=growth_model)
     if rewrote:
-        log.info("%s: u_cm_s and u_over_v filled", frames_path)
+        log.info("%s: u_cm_s and u_over_v filled%s", frames_path,
+                 "; v = gamma a + u (bcre-growth)" if growth_model else "")
     profiles = _read_profiles(out_dir / "profiles.csv")
-    run = _read_run(out_dir / "run.json")
 
     table = growth.v_vs_H_table(frames)
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"])

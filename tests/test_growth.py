@@ -125,6 +125,31 @@ def test_reported_errors_match_scatter_over_seeds():
     assert cover >= 0.85
 
 
+def test_errors_do_not_shrink_when_the_frames_deviate_together():
+    """A run of frames off together (errors correlated in time: the stream, the peak's
+    position) moves the slope without adding scatter, and the per-frame errors are
+    conservative: half the deviation they state, with correlation 0.85 from frame to frame.
+    Scaled down by the small reduced chi-square, the slope's and H_star's errors were 3x too
+    small (rms z 3.4, 2-sigma coverage 45 %); from the stated errors they cover."""
+    def streaky(seed, rho=0.85, sd=0.5 * SIGMA_V):
+        df = make_frames(seed=seed, sigma_v=0.0)
+        rng = np.random.default_rng(1000 + seed)
+        e = np.zeros(len(df))
+        e[0] = rng.normal(0, sd)
+        for i in range(1, len(df)):
+            e[i] = rho * e[i - 1] + rng.normal(0, sd * np.sqrt(1 - rho ** 2))
+        df["v_cm_s"] = df["v_cm_s"] + e
+        df.loc[df["v_cm_s"].notna(), "v_err_cm_s"] = SIGMA_V    # twice the deviation's sd
+        return df
+
+    fits = [_fit(streaky(s)) for s in range(60)]
+    assert all(f.success and f.levels_off and f.redchi_hinge < 1 for f in fits)
+    for val, err, truth in (("slope_cm_s2", "slope_err_cm_s2", G_EFF),
+                            ("H_star_cm", "H_star_err_cm", H_STAR)):
+        z = np.array([(getattr(f, val) - truth) / getattr(f, err) for f in fits])
+        assert np.sqrt(np.mean(z ** 2)) < 1.3 and np.mean(np.abs(z) < 2) >= 0.88
+
+
 def test_pure_line_shows_no_levelling_off():
     for seed in range(5):
         fit = _fit(make_frames(seed=seed, hinge=False))

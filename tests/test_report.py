@@ -43,6 +43,7 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True, failed_frame
             r.update(h_m_cm=h_m[i], x_peak_cm=x_p[i], x_p_fit_cm=x_p[i], angle_deg=39.0,
                      angle_err_deg=0.2, tail_length_cm=1.0, tail_length_err_cm=0.1,
                      a_cm=v[i] / GAMMA, v_cm_s=v[i], v_err_cm_s=SIGMA_V, H_cm=H[i],
+                     gamma_per_s=GAMMA,
                      rms_residual_cm=0.02, n_points=400, has_tail=True, px_per_cm=40.0)
         rows.append(r)
     frames = pd.DataFrame(rows, columns=list(FRAME_COLUMNS))
@@ -236,3 +237,30 @@ def test_cli_usage_errors_exit_2(built, capsys):
 def test_profiles_csv_columns_are_the_shared_set(built):
     run_dir = built[0]
     assert tuple(pd.read_csv(run_dir / "profiles.csv").columns) == PROFILE_COLUMNS
+
+
+def test_a_bcre_growth_run_adds_the_measured_u_to_v(tmp_path):
+    """--model bcre-growth: the frames are fitted with u = 0 (v = gamma a); the steady-
+    growth v is gamma a + u, with the u measured across frames. It was left at gamma a
+    (22-25 % low on renders with u/v up to 0.29), u beside it unused."""
+    make_run(tmp_path)
+    run = json.loads((tmp_path / "run.json").read_text())
+    run["options"]["model"] = "bcre-growth"
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    before = pd.read_csv(tmp_path / "frames.csv")
+    build_report(tmp_path, stages=0, overlay=0)
+    after = pd.read_csv(tmp_path / "frames.csv")
+    ok = after["status"] == "ok"
+    u = after["u_cm_s"][ok]
+    assert 0.9 < u.median() < 1.3
+    np.testing.assert_allclose(after["v_cm_s"][ok], GAMMA * before["a_cm"][ok] + u,
+                               rtol=1e-12)
+    np.testing.assert_allclose(after["v_cm_s"][ok], before["v_cm_s"][ok] + u, rtol=1e-12)
+    np.testing.assert_allclose(after["u_over_v"][ok], u / after["v_cm_s"][ok], rtol=1e-12)
+    assert after["v_cm_s"][~ok].isna().all()
+    pd.testing.assert_series_equal(after["v_err_cm_s"], before["v_err_cm_s"])
+    tab = pd.read_csv(tmp_path / "v_vs_H.csv")
+    np.testing.assert_allclose(tab["v_cm_s"], after["v_cm_s"][ok], rtol=1e-12)
+    first = (tmp_path / "frames.csv").read_bytes()       # rebuilt: u is not added twice
+    build_report(tmp_path, stages=0, overlay=0)
+    assert (tmp_path / "frames.csv").read_bytes() == first
