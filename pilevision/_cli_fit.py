@@ -86,7 +86,10 @@ def _table(res) -> str:
     fixed = "angle fixed" if angle_fixed else "angle fitted"
 
     gamma = res.gamma_per_s
-    v_note = (f"(gamma = {gamma:g} /s assumed; v scales with it)" if math.isfinite(gamma)
+    bcre = res.model != "alonso-herrmann"
+    v_note = ("(alonso-herrmann has no rolling velocity: fit --model bcre for v)" if not bcre
+              else "(a wedge has no tail, hence no v)" if res.model == "wedge"
+              else f"(gamma = {gamma:g} /s assumed; v scales with it)" if math.isfinite(gamma)
               else "(gamma unknown: give --gamma" + (
                   f"; the {res.material} preset has none)" if res.material else
                   " or --material)"))
@@ -101,7 +104,8 @@ def _table(res) -> str:
         " (from the profile)",
         f"  angle of repose   {pm(r['angle_deg'], r['angle_err_deg'], 2, fixed=angle_fixed)} deg",
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
-        f"  a = v/gamma       {r['a_cm']:.3f} cm",
+        (f"  a = v/gamma       {r['a_cm']:.3f} cm" if bcre else
+         f"  a = l_e tan(th)   {r['a_cm']:.3f} cm"),
         f"  v                 {pm(r['v_cm_s'], r['v_err_cm_s'], 2)} cm/s  {v_note}",
         *([f"  uncertainties     moving-block bootstrap, {res.options['bootstrap']} refits"]
           if getattr(res.fit, "uncertainty", "") == "bootstrap" else []),

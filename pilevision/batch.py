@@ -350,6 +350,10 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     if frame_fn is None:                     # the pipeline's options: refuse typos up front
         from .pipeline import check_options
         check_options(**options)
+        if options.get("funnel_outlet_cm") is None:
+            log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
+                        "edge (%g cm above the floor): give --funnel-outlet-cm",
+                        float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, start, stop, step)

@@ -690,6 +690,17 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         names = ["t_r" if i == K else "a" if i == K + 1 else "x_p" for i in
                  np.flatnonzero(fit["at_bound"])]
         msgs.append(f"{', '.join(names)} at a bound: the errors are NaN")
+    # a free angle at its bound (1 or 85 deg), or a tail length at its upper bound (20 h_m),
+    # is no optimum but where the search stopped: a failed fit (it was reported as a
+    # success: 85 deg and v 2911 cm/s on a badly calibrated frame, rms residual 12 mm)
+    stuck = []
+    if fit["free"][K] and fit["at_bound"][K]:
+        stuck.append(f"the angle at its bound ({math.degrees(math.atan(p[K])):.0f} deg)")
+    if mdl.has_tail and fit["at_bound"][K + 1] and p[K + 1] >= 0.5 * fit["hi"][K + 1]:
+        stuck.append(f"the tail length at its bound ({p[K + 1]:.3g} cm)")
+    if stuck:
+        msgs.insert(0, f"no optimum: {' and '.join(stuck)}; the points are not a flank at "
+                       "an angle of repose (check the calibration, the flank and --angle)")
     der = _derived(mdl, p, K, h_m, gamma, u)
     err = _errs(der, C)
     if mdl.needs_gamma and not np.isfinite(gamma):
@@ -738,7 +749,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         rms_residual_cm=float(np.sqrt(np.mean(r**2))),
         redchi=float(np.sum(r**2) / prob.sigma**2 / max(n_used - k, 1)),
         aic=fit["aic"], bic=fit["bic"], n_points=common["n_points"], n_used=n_used,
-        success=fit["converged"], message="; ".join(msgs) if msgs else "ok",
+        success=fit["converged"] and not stuck, message="; ".join(msgs) if msgs else "ok",
         flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
         stderr_covariance={k2: (p2.stderr if p2.free else 0.0) for k2, p2 in params.items()},
         n_iterations=fit["iterations"],

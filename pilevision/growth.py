@@ -561,6 +561,13 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
                     slope_err_cm_s2=line["line_slope_err_cm_s2"],
                     intercept_cm2_s2=line["line_intercept_cm2_s2"],
                     intercept_err_cm2_s2=line["line_intercept_err_cm2_s2"])
-        msg = (f"no significant levelling off: straight line preferred (delta AIC "
-               f"{d_aic:.1f}, F-test p = {f_p:.2g})")
+        if f_p < alpha and d_aic > 2:   # the evidence is there, the frames below are not
+            flags.append("few_points_below_H_star")
+            msg = (f"levelling off not established: {n_below} frame(s) below the best H* = "
+                   f"{best_hs:.3g} cm (need {min_below}), though delta AIC {d_aic:.1f} and "
+                   f"F-test p = {f_p:.2g} favour it; straight line kept (its slope is "
+                   f"biased if the data do level off: extend the run to lower H)")
+        else:
+            msg = (f"no significant levelling off: straight line preferred (delta AIC "
+                   f"{d_aic:.1f}, F-test p = {f_p:.2g})")
     return EnergyFit(message=msg, flags=tuple(flags), **pref, **line, **hinge, **common)

@@ -176,7 +176,8 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         Default: the material's natural model ("wedge" for a preset without a curved tail,
         such as spherical glass beads; "bcre" otherwise), "bcre" without a material.
     flank : {"away", "toward", "both"}
-        Which flank to fit: "away" runs away from the pour point (the longer one).
+        Which flank to fit: "away" runs towards the farther wall (away from the pour
+        point, which is near the other wall), "toward" towards the nearer one.
     funnel_outlet_cm : float, optional
         Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default the
         cell's top edge (``funnel_outlet_assumed`` says so).

@@ -18,8 +18,10 @@ invalid (``h_cm`` NaN), never guessed.
 
 The peak (x_p, h_m) is the intersection of straight lines fitted to the two flanks within
 1.5 cm of the apex, which is robust to the stream landing on the peak; the *away* flank is
-the longer one (running away from the pour point), its *foot* the first point where the
-surface meets the floor within the noise.
+the one towards the farther wall (running away from the pour point near the other: the
+right flank when the peak is left of the cell's middle), its *foot* the first point where
+the surface meets the floor within the noise. A peak right of the middle makes the left
+flank the away one.
 """
 
 from __future__ import annotations

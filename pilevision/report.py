@@ -299,6 +299,9 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
         {"frame": int(table["frame"].iloc[i]),
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
     gammas = growth.gammas_used(table)
+    opts = run.get("options") if isinstance(run.get("options"), dict) else {}
+    if "funnel_outlet_cm" in opts:      # (the pipeline's options: H = outlet - h_m)
+        summary["funnel_outlet_assumed"] = opts["funnel_outlet_cm"] is None
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
@@ -384,6 +387,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
     fv = summary.get("front_velocity", {})
     fc = summary.get("frame_counts", {})
     verdict = ("<span class='ok'>v²/2 levels off below H*</span>" if ef.get("levels_off")
+               else "<span class='warn'>levelling off not established (too few frames "
+                    "below H*)</span>" if "few_points_below_H_star" in (ef.get("flags") or [])
                else "<span class='warn'>no significant levelling off</span>")
     if not ef.get("success"):
         verdict = f"<span class='warn'>fit failed: {html.escape(str(ef.get('message')))}</span>"
@@ -409,6 +414,10 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
         ("frames left out as outliers",
          ", ".join(str(r["frame"]) for r in ef.get("rejected_frames") or []) or "none"),
         ("median front velocity u (cm/s)", fv.get("median_u_cm_s")),
+        *([("funnel outlet (for H = outlet − h_m)",
+            "assumed at the cell's top edge: give --funnel-outlet-cm"
+            if summary["funnel_outlet_assumed"] else "given")]
+          if "funnel_outlet_assumed" in summary else []),
         ("max |u/v| (quasi-static if ≪ 1)", fv.get("max_abs_u_over_v")),
     ])
     counts = _kv_html([("total frames", fc.get("total"))]

@@ -300,3 +300,41 @@ def test_batch_takes_the_bootstrap_option_as_fit_does(tmp_path):
     run = json.loads((tmp_path / "b" / "run.json").read_text())
     assert run["options"]["bootstrap"] == 60
     assert "bootstrap" not in json.loads((tmp_path / "c" / "run.json").read_text())["options"]
+
+
+def test_batch_says_when_the_funnel_outlet_is_assumed(tmp_path, capsys):
+    """H = outlet - h_m: without --funnel-outlet-cm the outlet is the cell's top edge,
+    which fit says and batch said nowhere (a 30 cm cell with the outlet at 35 cm: H* 11.0
+    instead of 16.0)."""
+    video = str(SAMPLES / "growing_sand.mp4")
+    common = ["--material", "sand", "--executor", "serial", "--stop", "3"]   # not -q
+    assert main(["batch", video, "--out", str(tmp_path / "a"), *common]) == 0
+    err = capsys.readouterr().err
+    assert "assumed at the cell's top edge (22 cm above the floor)" in err
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["funnel_outlet_assumed"]
+    assert "give --funnel-outlet-cm" in (tmp_path / "a" / "report.html").read_text()
+    assert main(["batch", video, "--out", str(tmp_path / "b"), "--funnel-outlet-cm", "30",
+                 *common]) == 0
+    assert "assumed" not in capsys.readouterr().err
+    s = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert s["funnel_outlet_assumed"] is False
+    h = [pd_read(tmp_path / k) for k in "ab"]
+    assert all(abs((hb - ha) - 8.0) < 1e-9 for ha, hb in zip(*h))      # H from 30, not 22
+
+
+def pd_read(folder):
+    import pandas as pd
+    return list(pd.read_csv(folder / "frames.csv")["H_cm"])
+
+
+def test_the_table_names_a_and_v_as_the_model_defines_them(capsys):
+    """Alonso-Herrmann's a is l_e tan(theta) and it has no v; the table said "a = v/gamma"
+    and "v n/a (gamma = 23 /s assumed)"."""
+    assert main(["fit", str(SUGAR), "--material", "sugar", "--model", "alonso-herrmann"]) == 0
+    out = capsys.readouterr().out
+    assert "a = l_e tan(th)" in out and "a = v/gamma" not in out
+    assert "alonso-herrmann has no rolling velocity" in out and "assumed" not in \
+        out.split("\n")[5]
+    assert main(["fit", str(SUGAR), "--material", "sugar"]) == 0
+    out = capsys.readouterr().out
+    assert "a = v/gamma" in out and "(gamma = 23 /s assumed; v scales with it)" in out

@@ -376,6 +376,9 @@ def test_an_angle_pinned_at_its_bound_has_no_error_bars():
     assert "at_bound" in r.flags and r.angle_deg == pytest.approx(85.0)
     assert math.isnan(r.angle_err_deg) and math.isnan(r.v_err_cm_s)
     assert math.isnan(r.a_err_cm) and "errors are NaN" in r.message
+    # where the search stopped is no result: a failed fit that says why (a badly
+    # calibrated frame gave 85 deg and v 2911 cm/s as a success)
+    assert not r.success and r.message.startswith("no optimum: the angle at its bound (85")
 
 
 @pytest.mark.parametrize("L", [0, 3, 12, 40])

@@ -284,3 +284,15 @@ def test_front_position_formula_and_arguments():
         front_velocity(df, window=1)
     with pytest.raises(ValueError, match="h_ref_cm"):
         front_velocity(df, h_ref_cm=-1.0)
+
+
+def test_one_frame_below_H_star_says_why_the_line_is_kept():
+    """The evidence favours a levelling off but only one frame lies below the best H*:
+    the line is kept, and the message says that rather than "no significant levelling
+    off" next to a p-value of 5e-5."""
+    fit = _fit(make_frames(seed=0, funnel_h=26.2, failed=(), sigma_v=0.05))
+    assert fit.model == "line" and not fit.levels_off and fit.n_below_H_star == 1
+    assert fit.f_pvalue < 1e-3 and fit.delta_aic > 10
+    assert "few_points_below_H_star" in fit.flags
+    assert fit.message.startswith("levelling off not established: 1 frame(s) below")
+    assert "no significant" not in fit.message
