@@ -34,7 +34,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         subprocess.run([sys.executable, "-m", "pilevision", "batch",
                         str(SAMPLES / "growing_sand.mp4"), "--out", f"{d}/run",
-                        "--material", "sand", "--response", "srgb", "-q"], check=False)
+                        "--material", "sand", "--response", "srgb", "--funnel-outlet-cm",
+                        "22", "-q"], check=False)
         for name in ("fig3b_energy_vs_H.png", "fig3a_profiles.png"):
             shutil.copy(Path(d) / "run" / "figures" / name, OUT / name)
     print(f"wrote the README figures to {OUT}")
