@@ -104,8 +104,9 @@ def _table(res) -> str:
         " (from the profile)",
         f"  angle of repose   {pm(r['angle_deg'], r['angle_err_deg'], 2, fixed=angle_fixed)} deg",
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
-        (f"  a = v/gamma       {r['a_cm']:.3f} cm" if bcre else
-         f"  a = l_e tan(th)   {r['a_cm']:.3f} cm"),
+        (f"  a = l_e tan(th)   {r['a_cm']:.3f} cm" if not bcre else
+         f"  a = (v-u)/gamma   {r['a_cm']:.3f} cm" if res.model == "bcre-growth" else
+         f"  a = v/gamma       {r['a_cm']:.3f} cm"),
         f"  v                 {pm(r['v_cm_s'], r['v_err_cm_s'], 2)} cm/s  {v_note}",
         *([f"  uncertainties     moving-block bootstrap, {res.options['bootstrap']} refits"]
           if getattr(res.fit, "uncertainty", "") == "bootstrap" else []),

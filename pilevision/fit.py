@@ -340,8 +340,9 @@ def _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm
         raise ValueError(f"noise_cm must be positive or None, got {noise_cm!r}")
     if loss not in _LOSSES:
         raise ValueError(f"loss must be one of {_LOSSES}, got {loss!r}")
-    if int(bootstrap) != bootstrap or bootstrap < 0:
-        raise ValueError(f"bootstrap must be a non-negative integer, got {bootstrap!r}")
+    if int(bootstrap) != bootstrap or bootstrap < 0 or bootstrap == 1:
+        raise ValueError(f"bootstrap must be 0 (none) or a number of resamples >= 2, got "
+                         f"{bootstrap!r}")
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1 or -1, got {direction!r}")
     return m
@@ -533,12 +534,16 @@ def _ends_at_wall(profile, x_toward) -> bool:
     the wall gets its shape from its data (:func:`_straighter_toward`).
     """
     cal = getattr(profile, "calibration", None)
-    x = np.asarray(x_toward, dtype=float)
+    x = np.asarray(x_toward, dtype=float)       # ordered from the peak outward
     x = x[np.isfinite(x)]
     if cal is None or not x.size:
         return False
+    # the flank's end: where its points first leave a gap of more than WALL_GAP_CM (a few
+    # stray grains by the wall beyond its foot are not the flank)
+    gap = np.flatnonzero(np.abs(np.diff(x)) > WALL_GAP_CM)
+    end = x[gap[0]] if gap.size else x[-1]
     wall = 0.0 if profile.away > 0 else float(cal.cell_w_cm)
-    return bool(np.min(np.abs(x - wall)) <= WALL_GAP_CM)
+    return bool(abs(end - wall) <= WALL_GAP_CM)
 
 
 def _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, loss, orth):
@@ -697,7 +702,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
     if fit["free"][K] and fit["at_bound"][K]:
         stuck.append(f"the angle at its bound ({math.degrees(math.atan(p[K])):.0f} deg)")
     if mdl.has_tail and fit["at_bound"][K + 1] and p[K + 1] >= 0.5 * fit["hi"][K + 1]:
-        stuck.append(f"the tail length at its bound ({p[K + 1]:.3g} cm)")
+        stuck.append(f"the tail's a at its bound ({p[K + 1]:.3g} cm)")
     if stuck:
         msgs.insert(0, f"no optimum: {' and '.join(stuck)}; the points are not a flank at "
                        "an angle of repose (check the calibration, the flank and --angle)")

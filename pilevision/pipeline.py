@@ -135,8 +135,8 @@ def check_options(*, material=None, model=None, flank="away", gamma=None, angle_
 
 def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None, bootstrap=0):
     if isinstance(bootstrap, bool) or not isinstance(bootstrap, (int, np.integer)) \
-            or bootstrap < 0:
-        raise ValueError(f"bootstrap must be a whole number of resamples >= 0, got "
+            or bootstrap < 0 or bootstrap == 1:
+        raise ValueError(f"bootstrap must be 0 (none) or a number of resamples >= 2, got "
                          f"{bootstrap!r}")
     if funnel_outlet_cm is not None and not (math.isfinite(funnel_outlet_cm)
                                              and funnel_outlet_cm > 0):

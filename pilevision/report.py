@@ -2,8 +2,9 @@
 ``v_vs_H.csv``, ``summary.json``, ``figures/*.png`` and one self-contained ``report.html``.
 
 :func:`build_report` needs only the output folder of a run (no video): it fills the
-across-frame columns ``u_cm_s`` / ``u_over_v`` of ``frames.csv`` (rewriting it atomically
-when they change; every other cell is kept byte for byte), fits v^2/2 against H and draws
+across-frame columns ``u_cm_s`` / ``u_over_v`` of ``frames.csv`` (and, for a run with the
+``bcre-growth`` model, ``v_cm_s`` = gamma a + u), rewriting it atomically when they change
+(every other cell is kept byte for byte), fits v^2/2 against H and draws
 the figures. Every file is written atomically (temporary file in the folder, then
 ``os.replace``), so a reader never sees half a file.
 """
@@ -151,7 +152,8 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = Fa
                 for c in ("a_cm", "gamma_per_s"))
         u = new["u_cm_s"].to_numpy(float)
         v = pd.to_numeric(new["v_cm_s"], errors="coerce").to_numpy(float)
-        v = np.where(np.isfinite(a * g + u), a * g + u, v)
+        v = np.where(np.isfinite(a * g), a * g, v)          # the fit's v (u = 0) again,
+        v = np.where(np.isfinite(u), v + u, v)              # so a rebuild adds u once
         with np.errstate(divide="ignore", invalid="ignore"):
             new["u_over_v"] = np.where(np.isfinite(v) & (v != 0), u / v, np.nan)
         new["v_cm_s"] = v
@@ -300,8 +302,9 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
     gammas = growth.gammas_used(table)
     opts = run.get("options") if isinstance(run.get("options"), dict) else {}
-    if "funnel_outlet_cm" in opts:      # (the pipeline's options: H = outlet - h_m)
-        summary["funnel_outlet_assumed"] = opts["funnel_outlet_cm"] is None
+    if "funnel_outlet_cm" in opts or run.get("frame_fn") == "pilevision.pipeline." \
+            "analyze_frame_row":        # (the pipeline's options: H = outlet - h_m)
+        summary["funnel_outlet_assumed"] = opts.get("funnel_outlet_cm") is None
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
@@ -497,7 +500,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     dict
         The summary written to ``summary.json``.
 
-    Writes ``frames.csv`` (only when u_cm_s/u_over_v change), ``v_vs_H.csv``,
+    Writes ``frames.csv`` (only when u_cm_s/u_over_v, or a bcre-growth run's v_cm_s,
+    change), ``v_vs_H.csv``,
     ``summary.json``, ``figures/*.png`` and ``report.html``, each atomically.
 
     Raises

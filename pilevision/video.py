@@ -563,10 +563,10 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     """Cut ``begin <= frame < end`` of a video into about ``n_parts`` independently
     decodable segments (at least ``min_frames`` each; with ``max_frames``, more parts when
     needed so that none is much longer: a segment ends at the first keyframe after
-    ``max_frames``). ``taper``: segments shrink towards the end (each at most
-    ``2 / n_parts`` of the frames still to cut, at least ``min_frames``), so that parallel
-    workers taking them in turn finish together instead of one decoding the last long
-    segment alone (500 frames, 2 workers: 7 segments of 75 frames left one worker 75
+    ``max_frames``). ``taper``: segments shrink towards the end (each ends at the first
+    keyframe after ``2 / n_parts`` of the frames still to cut, or ``min_frames``), so that
+    parallel workers taking them in turn finish together instead of one decoding the last
+    long segment alone (500 frames, 2 workers: 7 segments of 72 frames left one worker 72
     frames of work after the other had finished).
 
     Reads the packets only (no decoding) to find the keyframes; cuts are made at keyframes

@@ -278,6 +278,8 @@ def test_bootstrap_uncertainties_from_the_command_line(capsys, sugar_json, sugar
     assert "moving-block bootstrap, 40 refits" in capsys.readouterr().out
     assert main(["fit", str(SUGAR), "--bootstrap", "-3"]) == 2
     assert "--bootstrap" in capsys.readouterr().err
+    assert main(["fit", str(SUGAR), "--bootstrap", "1"]) == 2   # no spread from one refit
+    assert "resamples >= 2" in capsys.readouterr().err
     from pilevision.pipeline import analyze_image
     with pytest.raises(ValueError, match="bootstrap"):
         analyze_image(str(SUGAR), bootstrap=2.5)

@@ -587,8 +587,10 @@ def test_a_toward_flank_that_reaches_the_floor_inside_the_cell_is_not_at_the_wal
     xt, _ = prof.flank("toward")
     assert xt.size > 50 and xt.min() > 4.0         # its foot is 6 cm from the wall
     assert not F._ends_at_wall(prof, xt)
-    assert F._ends_at_wall(prof, np.array([0.5, 1.0, 2.0]))
-    assert not F._ends_at_wall(prof, np.array([1.1, 2.0]))
+    assert F._ends_at_wall(prof, np.array([2.0, 1.0, 0.5]))      # (from the peak outward)
+    assert not F._ends_at_wall(prof, np.array([2.0, 1.1]))
+    # a few stray grains by the wall beyond a foot 6 cm away are not the flank's end
+    assert not F._ends_at_wall(prof, np.array([6.2, 6.1, 6.0, 0.7, 0.6, 0.5]))
     alone = fit_profile(prof, gamma_per_s=23.0)
     rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
     assert rb.success, rb.message

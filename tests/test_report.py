@@ -264,3 +264,19 @@ def test_a_bcre_growth_run_adds_the_measured_u_to_v(tmp_path):
     first = (tmp_path / "frames.csv").read_bytes()       # rebuilt: u is not added twice
     build_report(tmp_path, stages=0, overlay=0)
     assert (tmp_path / "frames.csv").read_bytes() == first
+
+
+def test_a_growth_rebuild_without_u_goes_back_to_the_fits_v(tmp_path):
+    """A rebuild whose u cannot be measured (a window longer than the run) leaves v the
+    fit's (gamma a), not the gamma a + u of an earlier build."""
+    make_run(tmp_path)
+    run = json.loads((tmp_path / "run.json").read_text())
+    run["options"]["model"] = "bcre-growth"
+    (tmp_path / "run.json").write_text(json.dumps(run))
+    before = pd.read_csv(tmp_path / "frames.csv")
+    build_report(tmp_path, stages=0, overlay=0)
+    build_report(tmp_path, stages=0, overlay=0, window=30, min_frames=30)
+    after = pd.read_csv(tmp_path / "frames.csv")
+    ok = after["status"] == "ok"
+    assert after["u_cm_s"].isna().all()
+    np.testing.assert_allclose(after["v_cm_s"][ok], GAMMA * before["a_cm"][ok], rtol=1e-12)
