@@ -239,15 +239,20 @@ def test_profiles_csv_columns_are_the_shared_set(built):
     assert tuple(pd.read_csv(run_dir / "profiles.csv").columns) == PROFILE_COLUMNS
 
 
+def _growth_run(folder):
+    """A run folder made with --model bcre-growth; returns its frames.csv as written."""
+    make_run(folder)
+    run = json.loads((folder / "run.json").read_text())
+    run["options"]["model"] = "bcre-growth"
+    (folder / "run.json").write_text(json.dumps(run))
+    return pd.read_csv(folder / "frames.csv")
+
+
 def test_a_bcre_growth_run_adds_the_measured_u_to_v(tmp_path):
     """--model bcre-growth: the frames are fitted with u = 0 (v = gamma a); the steady-
     growth v is gamma a + u, with the u measured across frames. It was left at gamma a
     (22-25 % low on renders with u/v up to 0.29), u beside it unused."""
-    make_run(tmp_path)
-    run = json.loads((tmp_path / "run.json").read_text())
-    run["options"]["model"] = "bcre-growth"
-    (tmp_path / "run.json").write_text(json.dumps(run))
-    before = pd.read_csv(tmp_path / "frames.csv")
+    before = _growth_run(tmp_path)
     build_report(tmp_path, stages=0, overlay=0)
     after = pd.read_csv(tmp_path / "frames.csv")
     ok = after["status"] == "ok"
@@ -269,11 +274,7 @@ def test_a_bcre_growth_run_adds_the_measured_u_to_v(tmp_path):
 def test_a_growth_rebuild_without_u_goes_back_to_the_fits_v(tmp_path):
     """A rebuild whose u cannot be measured (a window longer than the run) leaves v the
     fit's (gamma a), not the gamma a + u of an earlier build."""
-    make_run(tmp_path)
-    run = json.loads((tmp_path / "run.json").read_text())
-    run["options"]["model"] = "bcre-growth"
-    (tmp_path / "run.json").write_text(json.dumps(run))
-    before = pd.read_csv(tmp_path / "frames.csv")
+    before = _growth_run(tmp_path)
     build_report(tmp_path, stages=0, overlay=0)
     build_report(tmp_path, stages=0, overlay=0, window=30, min_frames=30)
     after = pd.read_csv(tmp_path / "frames.csv")
