@@ -197,14 +197,23 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
     return pd.Series(u, index=frames_df.index, name="u_cm_s")
 
 
-def add_growth_columns(frames_df: pd.DataFrame, **kw) -> pd.DataFrame:
+def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,
+                       **kw) -> pd.DataFrame:
     """Copy of ``frames_df`` with ``u_cm_s`` and ``u_over_v`` filled.
 
-    Keyword arguments go to :func:`front_velocity`.
+    ``growth_model`` (frames fitted with the bcre-growth model and u = 0, as the batch
+    does): ``v_cm_s`` becomes the steady-growth v = gamma a + u, from ``a_cm`` and
+    ``gamma_per_s`` (so that refilling adds u once); frames without a measured u keep
+    gamma a. Other keyword arguments go to :func:`front_velocity`.
     """
     out = frames_df.copy()
     u = front_velocity(out, **kw).to_numpy()
     v = _num(out, "v_cm_s")
+    if growth_model:
+        ga = _num(out, "a_cm") * _num(out, "gamma_per_s")
+        v = np.where(np.isfinite(ga), ga, v)
+        v = np.where(np.isfinite(u), v + u, v)
+        out["v_cm_s"] = v
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(np.isfinite(v) & (v != 0), u / v, np.nan)
     out["u_cm_s"] = u

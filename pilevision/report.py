@@ -136,28 +136,22 @@ def _read_run(path: Path) -> dict:
     return run
 
 
+def _run_options(run: dict) -> dict:
+    """The per-frame options a run recorded (``{}`` when run.json has none)."""
+    opts = run.get("options")
+    return opts if isinstance(opts, dict) else {}
+
+
 def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = False,
                     **kw) -> tuple[pd.DataFrame, bool]:
     """Fill u_cm_s/u_over_v; rewrite ``path`` atomically when they change.
 
-    ``growth_model`` (a run with ``--model bcre-growth``): the frames were fitted with
-    u = 0, so their v is gamma a; the steady-growth v is gamma a + u, with the u measured
-    here (frames without a measured u keep gamma a). v_err stays the fit's (u's own error,
+    ``growth_model`` (a run with ``--model bcre-growth``): v_cm_s too, as gamma a + u
+    (:func:`pilevision.growth.add_growth_columns`). v_err stays the fit's (u's own error,
     from the regression over the window, is left out).
     """
-    new = growth.add_growth_columns(frames, **kw)
-    cols = ("u_cm_s", "u_over_v")
-    if growth_model:
-        a, g = (pd.to_numeric(new[c], errors="coerce").to_numpy(float)
-                for c in ("a_cm", "gamma_per_s"))
-        u = new["u_cm_s"].to_numpy(float)
-        v = pd.to_numeric(new["v_cm_s"], errors="coerce").to_numpy(float)
-        v = np.where(np.isfinite(a * g), a * g, v)          # the fit's v (u = 0) again,
-        v = np.where(np.isfinite(u), v + u, v)              # so a rebuild adds u once
-        with np.errstate(divide="ignore", invalid="ignore"):
-            new["u_over_v"] = np.where(np.isfinite(v) & (v != 0), u / v, np.nan)
-        new["v_cm_s"] = v
-        cols = ("u_cm_s", "u_over_v", "v_cm_s")
+    new = growth.add_growth_columns(frames, growth_model=growth_model, **kw)
+    cols = ("u_cm_s", "u_over_v", "v_cm_s") if growth_model else ("u_cm_s", "u_over_v")
     changed = False
     for c in cols:
         old = pd.to_numeric(frames[c], errors="coerce").to_numpy(float)
@@ -301,7 +295,7 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
         {"frame": int(table["frame"].iloc[i]),
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
     gammas = growth.gammas_used(table)
-    opts = run.get("options") if isinstance(run.get("options"), dict) else {}
+    opts = _run_options(run)
     if "funnel_outlet_cm" in opts or run.get("frame_fn") == "pilevision.pipeline." \
             "analyze_frame_row":        # (the pipeline's options: H = outlet - h_m)
         summary["funnel_outlet_assumed"] = opts.get("funnel_outlet_cm") is None
@@ -517,8 +511,7 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     frames_path = out_dir / "frames.csv"
     frames = read_frames(frames_path)
     run = _read_run(out_dir / "run.json")
-    opts = run.get("options") if isinstance(run.get("options"), dict) else {}
-    growth_model = opts.get("model") == "bcre-growth"
+    growth_model = _run_options(run).get("model") == "bcre-growth"
     frames, rewrote = _fill_u_columns(frames_path, frames, window=window,
                                       min_frames=min_frames, h_ref_cm=h_ref_cm,
                                       direction=direction, growth_model=growth_model)
