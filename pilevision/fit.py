@@ -76,6 +76,7 @@ class FitFlag(enum.IntFlag):
     BOOTSTRAP_FAILURES = 1024
     TOWARD_FLANK_DROPPED = 2048
     TOWARD_FLANK_STRAIGHT = 4096
+    TOWARD_SHAPE_UNDECIDED = 8192
 
 
 @dataclass(frozen=True)
@@ -546,27 +547,33 @@ def _ends_at_wall(profile, x_toward) -> bool:
     return bool(abs(end - wall) <= WALL_GAP_CM)
 
 
-def _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, loss, orth):
+def _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, est_noise, loss, orth):
     """``flank="both"`` with a toward flank whose foot is free (not at a wall): the data
     decide whether it shares the tail or stands straight to a sharp foot (the renderer
     draws it so). The two fits have the same parameters; their robust costs are compared
-    on the same points (those measured above the noise floor) at the same noise level."""
-    prob = main["prob"]
-    alt = _fit_core(x, h, seg, dirs, h_m, True, t_fixed, t_start, prob.sigma, False, loss,
-                    orth, straight=(1,))
+    on the same points (those measured above the noise floor) at the same noise level
+    (the lower of the two fits' when the noise is estimated: a misfit inflates it).
+    Returns ``(fit, decided)``: ``decided`` False when the straight fit did not converge
+    (the shared tail is kept, flagged ``toward_shape_undecided``)."""
+    alt = _fit_core(x, h, seg, dirs, h_m, True, t_fixed, t_start, main["prob"].sigma,
+                    est_noise, loss, orth, straight=(1,))
     if alt is None or not alt["converged"]:
-        return main
-    idx = np.flatnonzero(h > prob.h_cut)
+        return main, False
+    sigma = min(main["prob"].sigma, alt["prob"].sigma)
+    idx = np.flatnonzero(h > H_CUT_SIGMA * sigma)
 
     def cost(fit):
         q = fit["prob"]
+        s0 = q.sigma
         q.fixed = idx
+        q.set_sigma(sigma)
         try:
             return q.state(fit["p"])["cost"]
         finally:
             q.fixed = None
+            q.set_sigma(s0)
 
-    return alt if cost(alt) < cost(main) else main
+    return (alt if cost(alt) < cost(main) else main), True
 
 
 def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
@@ -624,7 +631,10 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
     main = _fit_core(x, h, seg, dirs, h_m, mdl.has_tail, t_fixed, t_start, sigma, est_noise,
                      loss, orth, straight=() if straight == "choose" else straight)
     if choose and main is not None:
-        main = _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, loss, orth)
+        main, decided = _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start,
+                                           est_noise, loss, orth)
+        if not decided:
+            flags.add("toward_shape_undecided")
     if main is None:
         return _failed(mdl, "no starting values: the points do not look like a flank",
                        flags | {"bad_input"}, **common)

@@ -574,6 +574,34 @@ def test_a_free_toward_flanks_shape_is_decided_by_its_data(toward_a):
     assert [c[2] for c in rb.curves] == [True, toward_a > 0]
 
 
+def test_a_straight_free_toward_flank_with_the_noise_estimated(monkeypatch):
+    """Noise estimated from the data (noise_cm None): the shared-tail misfit inflates it
+    10x (0.099 for 0.01 cm), and the straight fit kept that level; it estimates its own
+    now. If the straight fit cannot be made, the shared tail stays, flagged."""
+    import pilevision.fit as F
+    rng = np.random.default_rng(8)
+    xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=1200, **SUGAR)
+    xt, ht = flank(rng, h_m=15.0, angle_deg=45.0, a=0.0, x_p=10.0, direction=-1,
+                   sigma=0.01, n=600)
+    keep = ht > 0.02
+    sides = {"away": (xa, ha), "toward": (xt[keep], ht[keep])}
+    prof = SimpleNamespace(h_m_cm=15.0, x_peak_cm=10.0, away=1, noise_cm=None,
+                           flank=lambda which: sides[which])
+    rb = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert "toward_flank_straight" in rb.flags and "noise_estimated" in rb.flags
+    assert abs(rb.noise_cm / 0.01 - 1) < 0.2
+    assert abs(rb.v_cm_s - 11.5) < 3 * rb.v_err_cm_s
+    core = F._fit_core
+
+    def no_straight(*a, **k):
+        return None if k.get("straight") == (1,) else core(*a, **k)
+
+    monkeypatch.setattr(F, "_fit_core", no_straight)
+    ru = fit_profile(prof, flank="both", gamma_per_s=23.0)
+    assert "toward_shape_undecided" in ru.flags and "toward_flank_straight" not in ru.flags
+    assert FitFlag.TOWARD_SHAPE_UNDECIDED in ru.flag_bits
+
+
 def test_a_toward_flank_that_reaches_the_floor_inside_the_cell_is_not_at_the_wall():
     """The renderer's toward flank reaching the floor 6 cm before the wall: not a walled
     flank, and its shape (straight, by the renderer) found from the data."""
