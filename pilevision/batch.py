@@ -193,6 +193,10 @@ def _check_resume(out: Path, fingerprint: dict) -> None:
     diffs = []
     for part in ("options", "selection", "calibration"):
         a, b = before.get(part), fingerprint.get(part)
+        if part == "options" and isinstance(a, dict) and isinstance(b, dict):
+            # no bootstrap recorded (a command-line run) is the same as bootstrap 0
+            a, b = ({k: v for k, v in d.items() if not (k == "bootstrap" and v == 0)}
+                    for d in (a, b))
         if a == b:
             continue
         if isinstance(a, dict) and isinstance(b, dict):
@@ -347,13 +351,10 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     if calibration is None and corners is not None:
         from .calibrate import from_corners
         calibration = from_corners(corners, tuple(options.get("cell_size_cm", (45.0, 22.0))))
+    outlet_assumed = frame_fn is None and options.get("funnel_outlet_cm") is None
     if frame_fn is None:                     # the pipeline's options: refuse typos up front
         from .pipeline import check_options
         check_options(**options)
-        if options.get("funnel_outlet_cm") is None:
-            log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
-                        "edge (%g cm above the floor): give --funnel-outlet-cm",
-                        float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, start, stop, step)
@@ -370,6 +371,10 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     }, default=_jsonable))
     if resume:
         _check_resume(out, fingerprint)
+    if outlet_assumed:                       # (said once the run is sure to start)
+        log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
+                    "edge (%g cm above the floor): give --funnel-outlet-cm",
+                    float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
     write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
                                          "pilevision_version": __version__})
     if calibrate_fn is False:

@@ -340,3 +340,22 @@ def test_the_table_names_a_and_v_as_the_model_defines_them(capsys):
     assert main(["fit", str(SUGAR), "--material", "sugar"]) == 0
     out = capsys.readouterr().out
     assert "a = v/gamma" in out and "(gamma = 23 /s assumed; v scales with it)" in out
+
+
+def test_a_run_that_recorded_bootstrap_0_resumes_from_the_command_line(tmp_path):
+    """No --bootstrap is bootstrap 0: a run made through the API with bootstrap=0 resumes
+    with the command line's options ("0 then, None now" refused it)."""
+    from pilevision.batch import run_batch
+    video = str(SAMPLES / "growing_sand.mp4")
+    out = tmp_path / "r"
+    options = {"material": "sand", "gamma": None, "angle_deg": None, "model": None,
+               "flank": "away", "funnel_outlet_cm": 22.0, "response": "auto",
+               "cell_size_cm": (45.0, 22.0), "bootstrap": 0}
+    run_batch(video, out, options=options, executor="serial", stop=2, progress=False,
+              report=False)
+    assert main(["batch", video, "--out", str(out), "--resume", "--material", "sand",
+                 "--funnel-outlet-cm", "22", "--executor", "serial", "--stop", "2",
+                 "--no-report", "-q"]) == 0
+    assert main(["batch", video, "--out", str(out), "--resume", "--material", "sand",
+                 "--funnel-outlet-cm", "22", "--bootstrap", "20", "--executor", "serial",
+                 "--stop", "2", "--no-report", "-q"]) == 2      # another bootstrap: refused
