@@ -138,7 +138,9 @@ def plot_fit_overlay(image, result, *, fig: Figure | None = None,
         for k, (w, d, xp) in enumerate(sides):
             xf, _ = prof.flank(w)
             s_end = float(np.nanmax(d * (np.asarray(xf) - xp))) if len(xf) else 10.0
-            xx = xp + d * np.linspace(0, s_end + (2.0 if w == "away" else 0.0), 600)
+            # 2 cm past the data, except the toward flank of a both-flank fit (its wall)
+            beyond = 0.0 if (len(sides) > 1 and w == "toward") else 2.0
+            xx = xp + d * np.linspace(0, s_end + beyond, 600)
             ax.plot(xx, fit.h_fit(xx), "-", color="#e8194b", lw=1.1, alpha=0.9, zorder=5,
                     label=None if k else f"{fit.model} fit")
             ax.plot(xx, fit.h_m_cm - d * (xx - xp) * t_r, "--", color="#ffd400", lw=1.2,
