@@ -86,8 +86,8 @@ def _table(res) -> str:
     fixed = "angle fixed" if angle_fixed else "angle fitted"
 
     gamma = res.gamma_per_s
-    bcre = res.model != "alonso-herrmann"
-    v_note = ("(alonso-herrmann has no rolling velocity: fit --model bcre for v)" if not bcre
+    ah = res.model == "alonso-herrmann"      # a = l_e tan(theta), no v
+    v_note = ("(alonso-herrmann has no rolling velocity: fit --model bcre for v)" if ah
               else "(a wedge has no tail, hence no v)" if res.model == "wedge"
               else f"(gamma = {gamma:g} /s assumed; v scales with it)" if math.isfinite(gamma)
               else "(gamma unknown: give --gamma" + (
@@ -104,7 +104,7 @@ def _table(res) -> str:
         " (from the profile)",
         f"  angle of repose   {pm(r['angle_deg'], r['angle_err_deg'], 2, fixed=angle_fixed)} deg",
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
-        (f"  a = l_e tan(th)   {r['a_cm']:.3f} cm" if not bcre else
+        (f"  a = l_e tan(th)   {r['a_cm']:.3f} cm" if ah else
          f"  a = (v-u)/gamma   {r['a_cm']:.3f} cm" if res.model == "bcre-growth" else
          f"  a = v/gamma       {r['a_cm']:.3f} cm"),
         f"  v                 {pm(r['v_cm_s'], r['v_err_cm_s'], 2)} cm/s  {v_note}",
