@@ -706,6 +706,55 @@ def running_median7(a):
         out[i] = win[3]
     return out
 
+@_jit
+def fixed6_rows(a, prefix):
+    """CSV lines of the rows of ``a`` (2-D float, every finite value a multiple of 1e-6
+    below 1e9 in magnitude): ``prefix`` (bytes as uint8) then the cells with six decimals,
+    NaN empty, comma-separated, one line each; returns the bytes (uint8)."""
+    m, n = a.shape
+    npre = prefix.size
+    out = np.empty(m * (npre + n * 19 + 1), np.uint8)
+    pos = 0
+    digits = np.empty(20, np.uint8)
+    for i in range(m):
+        for q in range(npre):
+            out[pos] = prefix[q]
+            pos += 1
+        for j in range(n):
+            if j:
+                out[pos] = 44                      # ','
+                pos += 1
+            v = a[i, j]
+            if v != v:
+                continue
+            k = np.int64(np.rint(v * 1e6))
+            if k < 0:
+                out[pos] = 45                      # '-'
+                pos += 1
+                k = -k
+            frac = k % 1000000
+            whole = k // 1000000
+            nd = 0
+            while True:
+                digits[nd] = 48 + whole % 10
+                nd += 1
+                whole //= 10
+                if whole == 0:
+                    break
+            for q in range(nd - 1, -1, -1):
+                out[pos] = digits[q]
+                pos += 1
+            out[pos] = 46                          # '.'
+            pos += 1
+            for q in range(5, -1, -1):
+                out[pos + q] = 48 + frac % 10
+                frac //= 10
+            pos += 6
+        out[pos] = 10                              # newline
+        pos += 1
+    return out[:pos]
+
+
 def warm() -> None:
     """Load every kernel for the argument types the per-frame stages pass (from the cache;
     compiled first on a new install), so that processes forked after this start at full
@@ -738,3 +787,4 @@ def warm() -> None:
     g, A = normal_equations(J, x, x, x, free)
     lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
     noise_correlation(x, 100, 3)
+    fixed6_rows(np.zeros((2, 3)), np.zeros(3, np.uint8))

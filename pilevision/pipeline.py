@@ -321,7 +321,10 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
     """The batch layer's per-frame function: ``{"row": dict, "profile": ndarray | None}``.
 
     ``row`` has :data:`ROW_COLUMNS`; ``profile`` is ``(n, 3)`` of x_cm, h_cm and the fitted
-    h at x (decimated to about ``n_profile_points``), for the report's figures.
+    h at x (decimated to about ``n_profile_points``), for the report's figures, rounded to
+    1e-6 cm (10 nm, where a 1080p pixel is about 0.4 mm): profiles.csv then holds six
+    decimals that read back exactly, written in a few hundredths of a millisecond instead
+    of the ~0.8 ms of 17-digit text.
     """
     res = analyze_image(image, calibration=calibration, **options)
     prof = None
@@ -342,5 +345,5 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
                 side = (np.ones(x.shape, bool) if fit.flank == "both"
                         else d * (x - fit.x_p_cm) >= 0)
                 hf[side] = np.asarray(fit.h_fit(x[side]), float)
-            prof = np.column_stack((x, h, hf))
+            prof = np.round(np.column_stack((x, h, hf)), 6)
     return {"row": res.to_row(), "profile": prof}

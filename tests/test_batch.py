@@ -520,6 +520,28 @@ def test_profile_text_is_the_csv_writer_of_the_cells(source):
     assert profile_csv_text(source, 4, np.empty((0, 3))) == ""
 
 
+def test_profile_on_the_micro_grid_is_written_with_six_decimals_exactly():
+    """Profiles rounded to 1e-6 cm (the pipeline's) take the compiled six-decimal path: the
+    same cells csv.reader gives back, to the bit, whatever the sign and size."""
+    import csv
+
+    from pilevision._batch_io import on_grid, profile_csv_text
+    rng = np.random.default_rng(3)
+    a = np.round(rng.uniform(-1, 1, (400, 3)) * 10.0 ** rng.uniform(-7, 8.9, (400, 3)), 6)
+    a[::9, 1] = np.nan
+    a[0] = [0.0, -0.0, 999999999.999999]
+    a[1] = [-0.000001, 0.000001, -123.4]
+    assert on_grid(a) and not on_grid(a + 1e-7) and not on_grid(np.array([[2e9, 0, 0]]))
+    text = profile_csv_text('q"u,x.mp4', 7, a)
+    rows = list(csv.reader(text.splitlines()))
+    assert all(r[:2] == ['q"u,x.mp4', "7"] for r in rows) and len(rows) == len(a)
+    assert rows[0][2:] == ["0.000000", "0.000000", "999999999.999999"]
+    assert rows[1][2:] == ["-0.000001", "0.000001", "-123.400000"]
+    assert rows[9][3] == ""
+    back = np.array([[float(c) if c else np.nan for c in r[2:]] for r in rows])
+    np.testing.assert_array_equal(back, a)
+
+
 def test_image_file_tasks_go_to_the_pool_in_chunks():
     """Image files are grouped (in order, none lost); segments and shipped arrays are not."""
     from pilevision._batch_tasks import _chunked

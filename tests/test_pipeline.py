@@ -53,6 +53,8 @@ def test_frame_row_carries_decimated_profile(sand):
     assert fitted.sum() > 0.5 * len(prof)
     err = prof[fitted, 2] - sand.truth.h_at(prof[fitted, 0])
     assert np.median(np.abs(err)) < 0.02  # the fitted curve lies on the true surface
+    from pilevision._batch_io import on_grid
+    assert on_grid(prof)          # profiles.csv writes it with six decimals, exactly
 
 
 @pytest.mark.parametrize("kw, match", [
