@@ -423,6 +423,40 @@ def lm_trial(A, g, lam, p, free, lo, hi):
 
 # ----------------------------------------------------------------------------- the profile
 @_jit
+def band_gather(img, base, u, w, lut):
+    """The search band of a grey 8- or 16-bit image through the linearising table ``lut``
+    (float32): row ``r`` is column ``u[r]``, image rows ``base[r] - w`` to ``base[r] + w``
+    (all inside the image), as ``lut[img[rows, u]]``; what ``np.take`` and ``cv2.LUT`` give
+    in :func:`pilevision.profile._profile_from`, in one pass."""
+    n = base.size
+    m = 2 * w + 1
+    out = np.empty((n, m), np.float32)
+    for r in range(n):
+        c = u[r]
+        r0 = base[r] - w
+        for t in range(m):
+            out[r, t] = lut[img[r0 + t, c]]
+    return out
+
+
+@_jit
+def apply_homography(H, x, y):
+    """``(x, y)`` (1-D float arrays of one size) through the 3x3 homography ``H``, the same
+    operations in the same order as :func:`pilevision.calibrate._apply_h`."""
+    a, b, c = H[0, 0], H[0, 1], H[0, 2]
+    d, e, f = H[1, 0], H[1, 1], H[1, 2]
+    g, h, i = H[2, 0], H[2, 1], H[2, 2]
+    n = x.size
+    X = np.empty(n)
+    Y = np.empty(n)
+    for k in range(n):
+        wk = g * x[k] + h * y[k] + i
+        X[k] = (a * x[k] + b * y[k] + c) / wk
+        Y[k] = (d * x[k] + e * y[k] + f) / wk
+    return X, Y
+
+
+@_jit
 def band_edges(band, level, base, w):
     """Sub-pixel crossing of ``level`` in each row of ``band`` (one image column per row,
     top to bottom), :func:`pilevision.profile._profile_from`'s edge tracer.
@@ -771,6 +805,10 @@ def warm() -> None:
     weigh(x, J, x, x, False, True, 1, 0.1)
     gauss_solve(np.eye(2), np.ones(2), 0.0)
     band_edges(np.ones((2, 9), np.float32), x[:2], i8[:2], 2)
+    lut8, lut16 = np.zeros(256, np.float32), np.zeros(65536, np.float32)
+    band_gather(np.zeros((8, 3), np.uint8), i8[:2] + 3, i8[:2], 2, lut8)
+    band_gather(np.zeros((8, 3), np.uint16), i8[:2] + 3, i8[:2], 2, lut16)
+    apply_homography(np.eye(3), x, x)
     band_end_means(np.ones((2, 9), np.float32), 4)
     box_nanmean(x, 1)
     residual_acf(x, 0 * one, 8 * one, 2)

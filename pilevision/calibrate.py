@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from ._atomic import atomic_write_text
+from ._kernels import apply_homography
 from ._stats import true_runs
 from ._version import __version__
 from .errors import CalibrationError
@@ -42,6 +43,9 @@ _METHODS = ("auto", "corners", "scale")
 def _apply_h(H, x, y):
     x = np.asarray(x, dtype=float)
     y = np.asarray(y, dtype=float)
+    if x.ndim == 1 and x.shape == y.shape and x.size >= 64:
+        # a profile's columns: one compiled pass, the same operations (same floats)
+        return apply_homography(H, np.ascontiguousarray(x), np.ascontiguousarray(y))
     (a, b, c), (d, e, f), (g, h, i) = H.tolist()  # Python floats: cheaper than H[i, j]
     w = g * x + h * y + i
     return (a * x + b * y + c) / w, (d * x + e * y + f) / w

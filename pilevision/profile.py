@@ -33,7 +33,15 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from ._kernels import band_edges, band_end_means, box_nanmean, mad, running_median7, trimmed_line
+from ._kernels import (
+    band_edges,
+    band_end_means,
+    band_gather,
+    box_nanmean,
+    mad,
+    running_median7,
+    trimmed_line,
+)
 from ._stats import median, nanmedian, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -398,14 +406,20 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     w = int(band_px) if band_px else max(9, step + 4)
     offs = np.arange(-w, w + 1)
     base = np.round(v_c).astype(int)
-    if rows >= 2 * w + 1:  # the band lies inside the image (moved in at its edges)
+    inside = rows >= 2 * w + 1   # the band lies inside the image (moved in at its edges)
+    if inside:
         base = np.clip(base, w, rows - 1 - w)
-        idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
+        # grey camera values: gathered and linearised in one compiled pass
+        lin = band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
     else:
-        idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
-    # np.take on the flat pixel array: several times faster than 2-D fancy indexing
-    flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-    lin = _linearise(np.take(flat, idx, axis=0), response)  # (n, 2w+1)
+        if inside:
+            idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+        else:
+            idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
+        # np.take on the flat pixel array: several times faster than 2-D fancy indexing
+        flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
+        lin = _linearise(np.take(flat, idx, axis=0), response)  # (n, 2w+1)
     k = 4
     # backlight level: the segmentation's smooth backlight model at the surface, scaled to
     # this band's top rows by one robust factor -- grains above the surface cannot bias it

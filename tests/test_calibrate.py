@@ -241,3 +241,21 @@ def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
         find_cell(img, response="srgb")
     cal = find_cell(r.image, response="srgb")          # the same scene with a dark frame
     assert np.hypot(*(cal.corners_px - t.corners_px).T).max() < 0.2
+
+
+def test_compiled_homography_gives_the_same_floats_as_numpy():
+    """Long 1-D arrays go through the compiled pass; it must give numpy's floats, bit for
+    bit (the profile's x and h are compared across executors to the last digit)."""
+    from pilevision.calibrate import _apply_h
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        H = rng.normal(size=(3, 3))
+        H[2] = [rng.normal() * 1e-3, rng.normal() * 1e-3, 1.0 + 0.1 * rng.normal()]
+        x, y = rng.uniform(0, 2000, 500), rng.uniform(0, 1100, 500)
+        (a, b, c), (d, e, f), (g, h, i) = H.tolist()
+        w = g * x + h * y + i
+        X, Y = _apply_h(H, x, y)
+        np.testing.assert_array_equal(X, (a * x + b * y + c) / w)
+        np.testing.assert_array_equal(Y, (d * x + e * y + f) / w)
+        X2, Y2 = _apply_h(H, x[:, None], y[:, None])      # 2-D: the numpy path
+        np.testing.assert_array_equal(X2[:, 0], X)

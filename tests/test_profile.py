@@ -322,3 +322,24 @@ def test_peak_under_a_wide_stream_at_the_wall(seed):
     assert abs(prof.x_peak_cm - scene.x_p_cm) <= 0.3
     assert any("stream's middle" in f for f in prof.flags)
     assert not any("only one flank" in f or "intersection" in f for f in prof.flags)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+@pytest.mark.parametrize("response", ["srgb", "linear", 2.2])
+def test_band_gather_equals_take_then_linearise(dtype, response):
+    """The compiled band of a grey frame is exactly np.take of the band's pixels through
+    the linearising table (the path colour and float images still take)."""
+    from pilevision._kernels import band_gather
+    from pilevision.imageio import _lut
+    from pilevision.profile import _linearise
+    rng = np.random.default_rng(5)
+    bits = 8 * np.dtype(dtype).itemsize
+    img = rng.integers(0, 2 ** bits, (120, 300)).astype(dtype)
+    w = 9
+    u = np.arange(3, 290)
+    base = rng.integers(w, 120 - w, u.size)
+    idx = ((base - w) * 300 + u)[:, None] + (np.arange(2 * w + 1) * 300)[None, :]
+    want = _linearise(np.take(img.reshape(-1), idx, axis=0), response)
+    got = band_gather(img, base, u, w, _lut(response, bits))
+    assert got.dtype == np.float32
+    np.testing.assert_array_equal(got, want)
