@@ -64,10 +64,13 @@ def local_cot_alpha(x_cm, h_cm, window_cm: float = 0.6):
 
 
 def _tail_inset(ax, rect, extent, x, h, fit, prof):
-    """Magnify the foot of the fitted flank, where the tail departs from the wedge."""
+    """Magnify the foot of the fitted flank, where the tail departs from the wedge (none
+    for a flank that meets a wall before the floor)."""
     d = int(getattr(fit, "direction", getattr(prof, "away", 1)))
     t_r = math.tan(math.radians(fit.angle_deg))
     x_wedge_foot = fit.x_p_cm + d * fit.h_m_cm / t_r
+    if not 0.0 < x_wedge_foot < float(prof.calibration.cell_w_cm):
+        return      # the flank ends at a wall, above the floor: it has no foot to show
     x0, x1 = sorted((x_wedge_foot - d * 3.5, x_wedge_foot + d * 3.0))
     ins = ax.inset_axes([0.40, 0.30, 0.33, 0.42])
     ins.imshow(rect, extent=extent, cmap="gray" if rect.ndim == 2 else None, origin="upper",

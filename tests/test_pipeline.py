@@ -238,13 +238,38 @@ def test_the_fork_servers_warm_up_loads_every_kernel_a_frame_calls(sand):
     server runs it) must not load or compile anything at their first frame: the warm-up
     passes the argument types the stages pass, so a frame adds no signature."""
     from pilevision import _kernels as K
+    from pilevision._batch_io import profile_csv_text
 
     kernels = {n: f for n, f in vars(K).items() if hasattr(f, "signatures")}
     if not kernels:
         pytest.skip("NUMBA_DISABLE_JIT: nothing compiled")
     K.warm()
     before = {n: len(f.signatures) for n, f in kernels.items()}
-    for flank in ("away", "both"):
-        row = analyze_frame_row(sand.image, flank=flank, material="sand")
+    grey = np.ascontiguousarray(sand.image.mean(axis=2).round().astype(np.uint8))
+    for image, flank in ((sand.image, "away"), (sand.image, "both"), (grey, "away")):
+        row = analyze_frame_row(image, flank=flank, material="sand")
         assert row["row"]["status"] == "ok"
+        profile_csv_text("x.mp4", 0, row["profile"])       # the batch layer's kernel
     assert {n: len(f.signatures) for n, f in kernels.items()} == before
+
+
+def test_a_flank_ending_at_the_wall_gets_no_foot_inset():
+    """The toward flank of a pile poured 4 cm from the wall meets the wall 11 cm up: it has
+    no foot in the cell (its wedge foot is 11 cm beyond the wall, where the inset zoomed
+    before, on nothing); the away flank's foot is magnified."""
+    import matplotlib
+    matplotlib.use("Agg")
+    from pilevision.overlay import plot_fit_overlay
+    r = render(Scene(material="sugar", h_m_cm=15.0, x_p_cm=4.0),
+               Camera(width=960, height=540), seed=3)
+    for flank, n_insets in (("toward", 0), ("away", 1)):
+        res = analyze_image(r.image, material="sugar", response="srgb", flank=flank,
+                            model="wedge")
+        assert res.ok, res.message
+        fig = plot_fit_overlay(r.image, res)
+        insets = [a for ax in fig.axes for a in ax.child_axes
+                  if a.get_title() == "foot of the flank (zoom)"]
+        assert len(insets) == n_insets, flank
+        if insets:
+            x0, x1 = insets[0].get_xlim()
+            assert x0 < r.truth.x_p_cm + 15.0 < x1      # the away flank's wedge foot
