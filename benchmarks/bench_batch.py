@@ -197,6 +197,8 @@ def main(argv=None) -> int:
         # the process executor's fork server has them already): not a per-frame cost
         t1 = time.perf_counter()
         fn(first, calibration, **options)
+        from pilevision._kernels import warm
+        warm()      # and the batch layer's (profiles.csv text)
         print(f"first frame of this process (loads the compiled kernels): "
               f"{time.perf_counter() - t1:.2f} s, once")
     print(f"per-frame function: {fn.__name__} ({name}); calibration found once per input\n")

@@ -808,6 +808,9 @@ def warm() -> None:
     lut8, lut16 = np.zeros(256, np.float32), np.zeros(65536, np.float32)
     band_gather(np.zeros((8, 3), np.uint8), i8[:2] + 3, i8[:2], 2, lut8)
     band_gather(np.zeros((8, 3), np.uint16), i8[:2] + 3, i8[:2], 2, lut16)
+    H = np.eye(3)
+    H.setflags(write=False)         # a Calibration's matrices are read-only
+    apply_homography(H, x, x)
     apply_homography(np.eye(3), x, x)
     band_end_means(np.ones((2, 9), np.float32), 4)
     box_nanmean(x, 1)
@@ -825,4 +828,4 @@ def warm() -> None:
     g, A = normal_equations(J, x, x, x, free)
     lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
     noise_correlation(x, 100, 3)
-    fixed6_rows(np.zeros((2, 3)), np.zeros(3, np.uint8))
+    fixed6_rows(np.zeros((2, 3)), np.frombuffer(b"x,0,", np.uint8))   # read-only, as given
