@@ -77,6 +77,7 @@ class FitFlag(enum.IntFlag):
     TOWARD_FLANK_DROPPED = 2048
     TOWARD_FLANK_STRAIGHT = 4096
     TOWARD_SHAPE_UNDECIDED = 8192
+    TOWARD_FLANK_AT_WALL = 16384
 
 
 @dataclass(frozen=True)
@@ -445,6 +446,8 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     A toward flank that ends at the cell's wall (:func:`_ends_at_wall`) has no tail: it is
     fitted straight at the shared ``t_r``; a free one straight or with the shared tail, as
     its data say (:func:`_straighter_toward`); flag ``toward_flank_straight``.
+    ``flank="toward"`` alone on such a flank is flagged ``toward_flank_at_wall``, and a
+    model with a tail fails there (a tail fitted on it was noise: v 61 cm/s for none).
     The uncertainties include the edge tracer's systematic (``EDGE_SYSTEMATIC_PX`` pixels,
     converted with the profile's calibration), with the calibration's own
     ``uncertainty_cm`` added in quadrature, unless ``edge_systematic_cm`` is given. The
@@ -520,7 +523,18 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
                                                           | {"toward_flank_dropped"})),
                                 message=msg)
         return res
-    return _fit(flanks, flank=flank, **kw)
+    res = _fit(flanks, flank=flank, **kw)
+    if flank == "toward" and _ends_at_wall(profile, flanks[0][0]):
+        changes = {"flags": tuple(sorted(set(res.flags) | {"toward_flank_at_wall"}))}
+        if get_model(res.model).has_tail and (res.success or "no_tail" in res.flags):
+            changes["success"] = False
+            changes["message"] = (
+                "the toward flank runs into the wall before the floor: the wall stops the "
+                "rolling grains, so that flank has no tail and no v to measure (a tail "
+                "fitted on it is noise); fit the away flank, or model='wedge' for its "
+                "angle (values kept for diagnosis)")
+        res = _replace(res, **changes)
+    return res
 
 
 def _ends_at_wall(profile, x_toward) -> bool:

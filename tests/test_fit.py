@@ -642,3 +642,28 @@ def test_a_start_away_from_the_angle_does_not_stop_the_fit_at_the_start(angle, v
     assert f.success, f.message
     assert abs(f.angle_deg - angle) < 0.3
     assert abs(f.v_cm_s / v - 1) < 0.05 and abs(f.v_cm_s - v) < 3 * f.v_err_cm_s
+
+
+def test_a_toward_flank_at_the_wall_fitted_alone_gives_no_v():
+    """flank='toward' on a pile poured 3 cm from the wall: that flank meets the wall 9 cm
+    up and has no tail. A tail fitted on it was noise: on this render the frame was ok at
+    51.4 deg (truth 45) with v = 60.8 cm/s, unflagged. Now it fails saying why; the wedge
+    still gives that flank's angle; the away flank is untouched."""
+    from pilevision.pipeline import analyze_image
+    from pilevision.synth import Camera, Scene, render
+    r = render(Scene(material="sugar", h_m_cm=12.0, x_p_cm=3.0),
+               Camera(width=960, height=540), seed=2)
+
+    def run(**kw):
+        return analyze_image(r.image, material="sugar", response="srgb", **kw)
+
+    res = run(flank="toward")
+    assert not res.ok and "runs into the wall" in res.message
+    assert "toward_flank_at_wall" in res.fit.flags
+    assert FitFlag.TOWARD_FLANK_AT_WALL in res.fit.flag_bits
+    wedge = run(flank="toward", model="wedge")
+    assert wedge.ok, wedge.message
+    assert abs(wedge.fit.angle_deg - 45.0) < 0.3 and "toward_flank_at_wall" in wedge.fit.flags
+    away = run(flank="away")
+    assert away.ok and "toward_flank_at_wall" not in away.fit.flags
+    assert abs(away.fit.v_cm_s / 11.5 - 1) < 0.05
