@@ -52,11 +52,11 @@ PROFILE_GRID = 1e-6
 
 
 def on_grid(a) -> bool:
-    """Whether every finite value of ``a`` is a multiple of :data:`PROFILE_GRID` (as
-    ``np.round(v, 6)`` makes it) below 1e9 in magnitude: its six-decimal text then reads
-    back as exactly that float (both are the double nearest to k / 10**6)."""
-    fin = a[np.isfinite(a)]
-    return bool(np.all(np.abs(fin) < 1e9) and np.array_equal(np.round(fin, 6), fin))
+    """Whether every value of ``a`` but NaN is a multiple of :data:`PROFILE_GRID` (as
+    ``np.round(v, 6)`` makes it) below 1e9 in magnitude (so no infinity): its six-decimal
+    text then reads back as exactly that float (both are the double nearest to k / 10**6)."""
+    num = a[~np.isnan(a)]
+    return bool(np.all(np.abs(num) < 1e9) and np.array_equal(np.round(num, 6), num))
 
 
 def profile_csv_text(source: str, frame: int, profile) -> str:

@@ -532,6 +532,8 @@ def test_profile_on_the_micro_grid_is_written_with_six_decimals_exactly():
     a[0] = [0.0, -0.0, 999999999.999999]
     a[1] = [-0.000001, 0.000001, -123.4]
     assert on_grid(a) and not on_grid(a + 1e-7) and not on_grid(np.array([[2e9, 0, 0]]))
+    assert not on_grid(np.array([[np.inf, 0.5, 0.0]]))      # (repr writes it: "inf")
+    assert profile_csv_text("s", 0, np.array([[np.inf, -np.inf, 0.5]])) == "s,0,inf,-inf,0.5\n"
     text = profile_csv_text('q"u,x.mp4', 7, a)
     rows = list(csv.reader(text.splitlines()))
     assert all(r[:2] == ['q"u,x.mp4', "7"] for r in rows) and len(rows) == len(a)
