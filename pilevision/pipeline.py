@@ -21,7 +21,7 @@ from ._version import __version__
 from .errors import PilevisionError
 from .materials import get_material
 from .models import MODEL_NAMES
-from .tables import FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
+from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
 __all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "check_options", "ROW_COLUMNS"]
 
@@ -91,6 +91,7 @@ class FrameResult:
         row = {c: _NAN for c in ROW_COLUMNS}
         row["status"] = self.status
         row["error"] = self.message if self.status != STATUS_OK else ""
+        row["flags"] = FLAG_SEPARATOR.join(self.flags)
         row["H_cm"] = self.H_cm
         row["gamma_per_s"] = float(self.gamma_per_s)
         if self.calibration is not None:

@@ -17,6 +17,7 @@ import io
 import json
 import logging
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,7 @@ from ._atomic import atomic_write_bytes, atomic_write_text
 from ._json import json_clean
 from ._version import __version__
 from .errors import PilevisionError
-from .tables import FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
+from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
     "FIGURE_NAMES",
@@ -91,15 +92,32 @@ def read_frames(path) -> pd.DataFrame:
     if extra_missing:
         log.warning("%s: column(s) %s missing, taken as empty", path, ", ".join(extra_missing))
         for c in extra_missing:
-            df[c] = "" if c in ("source", "error") else np.nan
+            df[c] = "" if c in ("source", "error", "flags") else np.nan
     bad = pd.to_numeric(df["frame"], errors="coerce").isna() & df["frame"].notna()
     if bad.any():
         raise PilevisionError(f"{path}: column frame is not numeric (row "
                               f"{int(np.flatnonzero(bad.to_numpy())[0]) + 2})")
     df["source"] = df["source"].fillna("").astype(str)
     df["status"] = df["status"].fillna("").astype(str)
-    df["error"] = df["error"].astype(object).where(df["error"].notna(), "").astype(str)
+    for c in ("error", "flags"):
+        df[c] = df[c].astype(object).where(df[c].notna(), "").astype(str)
     return df
+
+
+def flag_kind(flag: str) -> str:
+    """What a flag says, without its numbers: the text before its first colon, digits
+    written as N ("stream or funnel hides 12 of 900 columns" -> "stream or funnel hides N
+    of N columns"), so that frames with the same warning count together."""
+    return re.sub(r"\d+(?:\.\d+)?", "N", flag.split(":", 1)[0]).strip()
+
+
+def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
+    """Frames carrying each kind of flag (:func:`flag_kind`), most frequent first."""
+    counts: dict[str, int] = {}
+    for text in frames["flags"]:
+        for kind in {flag_kind(f) for f in str(text).split(FLAG_SEPARATOR) if f.strip()}:
+            counts[kind] = counts.get(kind, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def _read_profiles(path: Path):
@@ -308,6 +326,7 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
         "front_velocity": front,
         "frame_counts": {"total": int(len(frames)),
                          "by_status": {str(k): int(v) for k, v in counts.items()},
+                         "by_flag": flag_counts(frames),
                          "sources": sorted(set(frames["source"].astype(str)))},
         "files": files,
     })
@@ -418,7 +437,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
         ("max |u/v| (quasi-static if ≪ 1)", fv.get("max_abs_u_over_v")),
     ])
     counts = _kv_html([("total frames", fc.get("total"))]
-                      + [(f"status {k}", v) for k, v in (fc.get("by_status") or {}).items()])
+                      + [(f"status {k}", v) for k, v in (fc.get("by_status") or {}).items()]
+                      + [(f"flagged: {k}", v) for k, v in (fc.get("by_flag") or {}).items()])
     failed = frames.loc[frames["status"] != STATUS_OK, ["source", "frame", "time_s", "status",
                                                         "error"]]
     failed_html = (_table_html(failed, max_rows=100) if len(failed)

@@ -7,13 +7,17 @@ failed frames carry NaN values, ``status`` and ``error``.
 #: ``frames.csv``: one row per frame (``FrameResult.to_row()`` plus source/frame/time;
 #: ``u_cm_s`` and ``u_over_v`` are filled across frames by ``pilevision.growth``).
 #: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset;
-#: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it).
+#: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it); ``flags`` the
+#: frame's warnings from every stage, joined by "; " (empty when none).
 FRAME_COLUMNS = (
-    "source", "frame", "time_s", "status", "error",
+    "source", "frame", "time_s", "status", "error", "flags",
     "h_m_cm", "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg",
     "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )
+
+#: joins a frame's flags in its ``flags`` column
+FLAG_SEPARATOR = "; "
 
 #: ``v_vs_H.csv``: the table behind the paper's Fig. 3b (``source`` tells apart the frames of
 #: several inputs in one run).

@@ -657,3 +657,31 @@ def test_a_given_calibration_that_does_not_fit_the_frames_is_refused(tmp_path):
     s = run(folder, tmp_path / "o2", calibration=right, frame_fn=flat_fn,
             options={"response": "srgb"})
     assert s.n_processed == 1
+
+
+def test_frame_flags_reach_frames_csv_and_are_counted_in_the_summary(tmp_path):
+    """A batch user sees each frame's warnings: a pile whose away flank reaches the wall
+    has its 'tail cut off' flag in frames.csv's flags column (before, flags reached only
+    the single-image JSON), and summary.json counts the frames per kind of flag."""
+    import cv2
+
+    from pilevision.synth import Camera, Scene, render
+    r = render(Scene(material="sand", model="wedge", angle_deg=20.0, h_m_cm=18.0,
+                     x_p_cm=4.0), Camera(width=960, height=540), seed=2)
+    d = tmp_path / "imgs"
+    d.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(d / f"f{i}.png"), cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR))
+    from pilevision.calibrate import from_corners
+    cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
+    s = run_batch(d, tmp_path / "out", executor="serial", progress=False, calibration=cal,
+                  options={"material": "sand", "model": "wedge", "response": "srgb"})
+    assert s.n_processed == 3
+    df = read_frames_table(tmp_path / "out" / "frames.csv")
+    assert tuple(df.columns) == tables.FRAME_COLUMNS
+    assert df["flags"].str.contains("pile reaches the right wall: tail cut off").all()
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    by_flag = summary["frame_counts"]["by_flag"]
+    assert by_flag["pile reaches the right wall"] == 3
+    assert "flagged: pile reaches the right wall" in \
+        (tmp_path / "out" / "report.html").read_text()
