@@ -294,6 +294,13 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         return failed("profile", f"no pile surface measured ({why})")
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
+    w_given, h_given = (float(v) for v in cell_size_cm)
+    if w_given != h_given and (calibration.cell_w_cm, calibration.cell_h_cm) == (h_given,
+                                                                                w_given):
+        # "longer" sizing put the given width on the image's vertical sides
+        flags.append(f"cell taller than wide in the image: taken as {h_given:g} cm wide x "
+                     f"{w_given:g} cm tall; a camera on its side gives this (turn the image "
+                     f"upright), a tall cell too (say so: --cell-size {h_given:g} {w_given:g})")
     unc_px = float(getattr(calibration, "uncertainty_cm", math.nan)) * calibration.px_per_cm
     if unc_px > CALIBRATION_UNCERTAIN_PX:
         # (its effect on the heights is in the fit's errors; this says where they come from)

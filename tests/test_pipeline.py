@@ -273,3 +273,23 @@ def test_a_flank_ending_at_the_wall_gets_no_foot_inset():
         if insets:
             x0, x1 = insets[0].get_xlim()
             assert x0 < r.truth.x_p_cm + 15.0 < x1      # the away flank's wedge foot
+
+
+def test_a_cell_standing_on_its_side_is_flagged():
+    """A camera on its side (image not turned upright): the 45 x 22 cm cell is taller than
+    wide in the image, and was silently taken as a 22 x 45 cm cell with the pile on a side
+    wall (ok, 64.6 deg for 39, v 183 cm/s, on this render). Said on the frame now; a tall
+    cell given as such (--cell-size 22 45) is not flagged."""
+    sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
+               h_m_cm=14)
+    r = render(sc, Camera(width=1280, height=720, rotation_deg=90, fill=0.5), seed=2)
+    res = analyze_image(r.image, material="sand", response="srgb", gamma=20)
+    assert (res.calibration.cell_w_cm, res.calibration.cell_h_cm) == (22.0, 45.0)
+    assert any("cell taller than wide" in f for f in res.flags)
+    assert "cell taller than wide" in res.to_row()["flags"]
+    told = analyze_image(r.image, material="sand", response="srgb", gamma=20,
+                         cell_size_cm=(22.0, 45.0))
+    assert not any("cell taller than wide" in f for f in told.flags)
+    upright = render(sc, Camera(width=640, height=360), seed=2)
+    res = analyze_image(upright.image, material="sand", response="srgb", gamma=20)
+    assert res.ok and not any("taller" in f for f in res.flags)
