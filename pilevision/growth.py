@@ -321,14 +321,40 @@ class EnergyFit:
         H = np.asarray(H_cm, dtype=float)
         return self.c0_cm2_s2 + self.g_eff_cm_s2 * np.maximum(H - self.H_star_cm, 0.0)
 
+    @property
+    def H_star_upper_cm(self) -> float:
+        """Without a levelling off: the height below which one may still hide (the 95 %
+        profile interval of H* reaching down to the lowest H, its upper end), else NaN."""
+        lo, hi = self.H_star_ci95_cm
+        if self.levels_off or not (math.isfinite(lo) and math.isfinite(hi)):
+            return math.nan
+        return float(hi) if lo <= self.H_range_cm[0] else math.nan
+
     def summary(self) -> dict:
-        """JSON-ready dict (NaN -> None, tuples -> lists)."""
+        """JSON-ready dict (NaN -> None, tuples -> lists).
+
+        Without a levelling off (``levels_off`` False) the two-segment values (H*, c0,
+        g_eff and their errors) measure nothing: they are None here and kept under
+        ``hinge_not_preferred`` for diagnosis; ``H_star_upper_cm`` says below which height
+        a levelling off may still hide. (Stated as measured, H* read 8.05 +- 0.13 cm with
+        a 95 % interval excluding the truth of 3 cm, on a run that never levels off.)
+        """
         out = {}
         for name in self.__dataclass_fields__:
             out[name] = json_clean(getattr(self, name))
+        if self.success and not self.levels_off:
+            out["hinge_not_preferred"] = {k: out[k] for k in _HINGE_ONLY}
+            for k in _HINGE_ONLY:
+                out[k] = None
+        out["H_star_upper_cm"] = json_clean(self.H_star_upper_cm)
         out["units"] = {"slope": "cm/s^2", "intercept": "cm^2/s^2", "H_star": "cm"}
         out["law"] = "v^2/2 = c0 + g_eff * max(H - H_star, 0)"
         return out
+
+
+#: the two-segment values that mean something only when v^2/2 levels off
+_HINGE_ONLY = ("g_eff_cm_s2", "g_eff_err_cm_s2", "c0_cm2_s2", "c0_err_cm2_s2", "H_star_cm",
+               "H_star_err_cm", "H_star_ci68_cm", "H_star_ci95_cm", "n_below_H_star")
 
 
 def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray):
@@ -576,6 +602,11 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
                    f"{best_hs:.3g} cm (need {min_below}), though delta AIC {d_aic:.1f} and "
                    f"F-test p = {f_p:.2g} favour it; straight line kept (its slope is "
                    f"biased if the data do level off: extend the run to lower H)")
+        elif d_aic > 2:     # AIC favours it, the (strict) F-test does not
+            flags.append("levelling_off_weak")
+            msg = (f"levelling off not significant: F-test p = {f_p:.2g} (needs < {alpha:g}), "
+                   f"though delta AIC {d_aic:.1f} favours it; straight line kept (its slope "
+                   f"is biased low if the data do level off: extend the run to lower H)")
         else:
             msg = (f"no significant levelling off: straight line preferred (delta AIC "
                    f"{d_aic:.1f}, F-test p = {f_p:.2g})")

@@ -175,13 +175,18 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
         lsl, lse = fit.line_slope_cm_s2, fit.line_slope_err_cm_s2
         ax.plot(Hs, fit.predict_line(Hs), "--", color="tab:blue", lw=1.4,
                 label=f"line: slope {_pm(lsl, lse)} cm/s²")
-        if np.isfinite(fit.H_star_cm):
+        if np.isfinite(fit.H_star_cm) and fit.levels_off:
             ax.plot(Hs, fit.predict_hinge(Hs), "-", color="tab:red", lw=1.8,
                     label=(f"two-segment: slope {_pm(fit.g_eff_cm_s2, fit.g_eff_err_cm_s2)} "
                            f"cm/s², H* = {_pm(fit.H_star_cm, fit.H_star_err_cm)} cm"))
             lo, hi = fit.H_star_ci68_cm
             ax.axvspan(lo, hi, color="tab:red", alpha=0.12, lw=0)
             ax.axvline(fit.H_star_cm, color="tab:red", lw=0.8, ls=":")
+        elif np.isfinite(fit.H_star_upper_cm):
+            # no levelling off: only where one could still hide (no H* to state)
+            ax.axvspan(float(np.nanmin(H)), fit.H_star_upper_cm, color="0.5", alpha=0.12,
+                       lw=0, label=f"a levelling off may hide below "
+                                   f"H = {fit.H_star_upper_cm:.3g} cm (95 %)")
         verdict = ("levels off below H* (two-segment preferred)" if fit.levels_off
                    else "no significant levelling off (line preferred)")
         ax.text(0.02, 0.97, f"{verdict}\nΔAIC = {fit.delta_aic:.1f}, F-test p = "

@@ -402,9 +402,12 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
     ef = summary.get("energy_fit", {})
     fv = summary.get("front_velocity", {})
     fc = summary.get("frame_counts", {})
+    flags = ef.get("flags") or []
     verdict = ("<span class='ok'>v²/2 levels off below H*</span>" if ef.get("levels_off")
                else "<span class='warn'>levelling off not established (too few frames "
-                    "below H*)</span>" if "few_points_below_H_star" in (ef.get("flags") or [])
+                    "below H*)</span>" if "few_points_below_H_star" in flags
+               else "<span class='warn'>levelling off favoured by AIC but not significant "
+                    "(the line's slope may be biased)</span>" if "levelling_off_weak" in flags
                else "<span class='warn'>no significant levelling off</span>")
     if not ef.get("success"):
         verdict = f"<span class='warn'>fit failed: {html.escape(str(ef.get('message')))}</span>"
@@ -414,10 +417,14 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
          f"{_fmt(ef.get('slope_cm_s2'))} ± {_fmt(ef.get('slope_err_cm_s2'), 2)}"),
         ("intercept at H = 0 (cm²/s²)",
          f"{_fmt(ef.get('intercept_cm2_s2'))} ± {_fmt(ef.get('intercept_err_cm2_s2'), 2)}"),
-        ("plateau c0 (cm²/s²)", f"{_fmt(ef.get('c0_cm2_s2'))} ± "
-                                f"{_fmt(ef.get('c0_err_cm2_s2'), 2)}"),
-        ("H* (cm)", f"{_fmt(ef.get('H_star_cm'))} ± {_fmt(ef.get('H_star_err_cm'), 2)}; "
-                    f"95 % interval {_fmt(ef.get('H_star_ci95_cm'))}"),
+        *([("plateau c0 (cm²/s²)", f"{_fmt(ef.get('c0_cm2_s2'))} ± "
+                                   f"{_fmt(ef.get('c0_err_cm2_s2'), 2)}"),
+           ("H* (cm)", f"{_fmt(ef.get('H_star_cm'))} ± {_fmt(ef.get('H_star_err_cm'), 2)}; "
+                       f"95 % interval {_fmt(ef.get('H_star_ci95_cm'))}")]
+          if ef.get("levels_off") or not ef.get("success") else
+          [("H* (cm)", "not established (no levelling off in these frames)"
+            + (f"; one may still hide below H = {_fmt(ef['H_star_upper_cm'])} cm (95 %)"
+               if ef.get("H_star_upper_cm") is not None else ""))]),
         ("line: slope (cm/s²), intercept (cm²/s²)",
          f"{_fmt(ef.get('line_slope_cm_s2'))} ± {_fmt(ef.get('line_slope_err_cm_s2'), 2)}, "
          f"{_fmt(ef.get('line_intercept_cm2_s2'))}"),

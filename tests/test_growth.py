@@ -220,6 +220,60 @@ def test_summary_is_json_ready():
     assert '"H_star_cm"' in text and s["levels_off"] is True
 
 
+def test_without_a_levelling_off_no_H_star_is_stated():
+    """A run that never levels off (a straight line in v^2/2 against H): the hinge's best
+    H* sits at the lowest H with a tight error and a 95 % interval that says nothing about
+    the truth. It was written to summary.json, report.html and Fig. 3b as measured
+    (H* 8.05 +- 0.13 cm, 95 % [8.00, 8.31], for a truth of 3 cm below the data); now only
+    the height below which a levelling off may still hide is."""
+    import json
+
+    import matplotlib
+    matplotlib.use("Agg")
+
+    from pilevision.plots import plot_energy_vs_H
+    from pilevision.report import render_html
+    H = np.linspace(17.0, 6.5, 36)
+    v = np.sqrt(2 * (10 + 2 * H))
+    ve = 0.005 * v
+    fit = fit_energy_vs_H(H, v + np.random.default_rng(0).normal(0, 1, 36) * ve, ve)
+    assert fit.success and not fit.levels_off and fit.model == "line"
+    s = json.loads(json.dumps(fit.summary(), allow_nan=False))
+    for k in ("H_star_cm", "H_star_err_cm", "H_star_ci95_cm", "c0_cm2_s2", "g_eff_cm_s2"):
+        assert s[k] is None, k
+        assert k in s["hinge_not_preferred"]
+    assert 6.5 <= s["H_star_upper_cm"] < 8.0
+    assert abs(s["slope_cm_s2"] - 2.0) < 3 * s["slope_err_cm_s2"]
+    page = render_html({"energy_fit": s}, {}, pd.DataFrame(columns=list(V_VS_H_COLUMNS)),
+                       pd.DataFrame(columns=list(FRAME_COLUMNS)), "t")
+    assert "not established" in page and "may still hide below" in page
+    assert "plateau c0" not in page
+    table = pd.DataFrame({"H_cm": H, "v_cm_s": v, "v_err_cm_s": ve, "gamma_per_s": 20.0})
+    ax = plot_energy_vs_H(table, fit)
+    labels = " ".join(ax.get_legend_handles_labels()[1])
+    assert "H* =" not in labels and "may hide below" in labels
+    # a run that does level off keeps its H*
+    lev = _fit(make_frames()).summary()
+    assert lev["levels_off"] and lev["H_star_cm"] is not None and lev["H_star_upper_cm"] is None
+
+
+def test_a_levelling_off_favoured_by_aic_but_not_significant_is_said_so():
+    """Truth 32 + 4 max(H - 9, 0) with 5 % v errors: on this seed delta AIC is 4.9 but the
+    F-test p 0.012 misses alpha = 0.01, so the line is kept, its slope 4 sigma low. The
+    message read "straight line preferred" and nothing was flagged; now it says the
+    levelling off is favoured but not significant and that the slope may be biased."""
+    H = np.linspace(17, 6.5, 36)
+    vt = np.sqrt(2 * (32 + 4 * np.clip(H - 9, 0, None)))
+    ve = 0.05 * vt
+    fit = fit_energy_vs_H(H, vt + np.random.default_rng(3).normal(size=36) * ve, ve)
+    assert fit.model == "line" and not fit.levels_off
+    assert fit.delta_aic > 2 and fit.f_pvalue >= 0.01
+    assert "levelling_off_weak" in fit.flags
+    assert "not significant" in fit.message and "biased" in fit.message
+    clean = fit_energy_vs_H(H, np.sqrt(2 * (10 + 2 * H)), None)   # a line: no such flag
+    assert "levelling_off_weak" not in clean.flags
+
+
 # ------------------------------------------------------------------ front velocity
 
 @pytest.mark.parametrize("away", [1, -1])
