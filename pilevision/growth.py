@@ -76,9 +76,10 @@ def _groups(frames_df: pd.DataFrame) -> list[np.ndarray]:
 
 def _directions(frames_df: pd.DataFrame, direction) -> np.ndarray:
     if direction == "auto":
-        if "away" in frames_df.columns:
-            d = np.sign(_num(frames_df, "away"))
-            return np.where(np.isfinite(d) & (d != 0), d, 1.0)
+        for col in ("direction", "away"):   # the fitted flank's side (frames.csv has it)
+            if col in frames_df.columns:
+                d = np.sign(_num(frames_df, col))
+                return np.where(np.isfinite(d) & (d != 0), d, 1.0)
         return np.ones(len(frames_df))
     if direction not in (1, -1):
         raise ValueError(f"direction must be +1, -1 or 'auto', got {direction!r}")
@@ -113,8 +114,9 @@ def front_position(frames_df: pd.DataFrame, h_ref_cm, *, direction="auto") -> np
     h_ref_cm : float or array of shape (n_rows,)
         Reference height(s) in cm, > 0.
     direction : {+1, -1, "auto"}
-        Side of the away flank (+1: towards increasing x). ``"auto"`` uses an ``away``
-        column when the table has one, else +1 (pour point at the left wall).
+        Side of the fitted flank (+1: towards increasing x). ``"auto"`` uses the
+        ``direction`` column (frames.csv's; or an ``away`` column) when the table has one,
+        else +1 (pour point at the left wall).
 
     Returns
     -------

@@ -105,6 +105,7 @@ class FrameResult:
                       "a_cm", "v_cm_s", "v_err_cm_s", "rms_residual_cm"):
                 row[c] = float(getattr(f, c))
             row["x_p_fit_cm"] = float(f.x_p_cm)
+            row["direction"] = int(f.direction)
             row["n_points"] = int(f.n_points)
             row["has_tail"] = bool(f.has_tail) if f.success else _NAN
         return row

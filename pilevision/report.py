@@ -278,13 +278,16 @@ def _figures(frames, table, fit, profiles, stages, overlay) -> dict[str, bytes]:
 
 # --------------------------------------------------------------------------- summary
 
-def _front_summary(frames: pd.DataFrame, window: int) -> dict:
+def _front_summary(frames: pd.DataFrame, window: int, h_ref_cm=None) -> dict:
     u = pd.to_numeric(frames["u_cm_s"], errors="coerce").to_numpy(float)
     r = pd.to_numeric(frames["u_over_v"], errors="coerce").to_numpy(float)
     fu, fr = u[np.isfinite(u)], r[np.isfinite(r)]
     max_r = float(np.max(np.abs(fr))) if fr.size else math.nan
     return {
         "window_frames": int(window),
+        "h_ref_cm": h_ref_cm,
+        "h_ref": ("given" if h_ref_cm is not None
+                  else "half the lowest peak height of each window"),
         "n_frames_with_u": int(fu.size),
         "median_u_cm_s": float(np.median(fu)) if fu.size else math.nan,
         "median_u_over_v": float(np.median(fr)) if fr.size else math.nan,
@@ -565,7 +568,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
         if k not in figures:
             (fig_dir / name).unlink(missing_ok=True)
     atomic_write_bytes(out_dir / "v_vs_H.csv", _csv_bytes(table.loc[:, list(V_VS_H_COLUMNS)]))
-    summary = _build_summary(frames, table, fit, run, _front_summary(frames, window), files)
+    front = _front_summary(frames, window, h_ref_cm)
+    summary = _build_summary(frames, table, fit, run, front, files)
     summary["figure_stages"] = [{"source": s, "frame": f} for s, f in stage_keys]
     atomic_write_text(out_dir / "summary.json",
                       json.dumps(summary, indent=2, allow_nan=False) + "\n")

@@ -6,12 +6,14 @@ failed frames carry NaN values, ``status`` and ``error``.
 
 #: ``frames.csv``: one row per frame (``FrameResult.to_row()`` plus source/frame/time;
 #: ``u_cm_s`` and ``u_over_v`` are filled across frames by ``pilevision.growth``).
-#: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset;
+#: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset,
+#: ``direction`` the side its flank runs to (+1: towards larger x; the away flank's for a
+#: both-flank fit), which the front velocity follows;
 #: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it); ``flags`` the
 #: frame's warnings from every stage, joined by "; " (empty when none).
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error", "flags",
-    "h_m_cm", "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg",
+    "h_m_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg", "angle_err_deg",
     "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )

@@ -284,13 +284,15 @@ def test_u_of_a_translating_flank(away):
     df = make_frames(u_cm_s=u_true, dh_dt=0.0, sigma_x=0.05, away=away, seed=2)
     df["h_m_cm"] = np.where(df["status"] == "ok", 12.0, np.nan)
     df["a_cm"] = np.where(df["status"] == "ok", 0.5, np.nan)
-    df["away"] = away
+    df["direction"] = away            # frames.csv's column: the fitted flank's side
     u = front_velocity(df)
     ok = df["status"] == "ok"
     assert u[~ok].isna().all()
     assert np.isfinite(u[ok]).all()
     assert np.abs(u[ok] - u_true).max() < 0.1
     assert abs(np.median(u[ok]) - u_true) < 0.03
+    if away < 0:    # without the column the flank is taken to run to +x: u came out wrong
+        assert np.abs(front_velocity(df.drop(columns="direction"))[ok] - u_true).max() > 0.1
 
 
 def test_u_of_a_growing_pile_at_fixed_peak():

@@ -293,3 +293,15 @@ def test_a_cell_standing_on_its_side_is_flagged():
     upright = render(sc, Camera(width=640, height=360), seed=2)
     res = analyze_image(upright.image, material="sand", response="srgb", gamma=20)
     assert res.ok and not any("taller" in f for f in res.flags)
+
+
+def test_the_row_says_which_side_the_fitted_flank_runs_to(sand):
+    """frames.csv's direction column: the front velocity follows the fitted flank, which
+    runs to -x for a pile poured at the right wall (taken as +x before: u off by up to
+    2-3 % per frame, and v = gamma a + u with it under bcre-growth)."""
+    right = np.ascontiguousarray(sand.image[:, ::-1])
+    for image, d in ((sand.image, 1), (right, -1)):
+        row = analyze_image(image, material="sand", response="srgb").to_row()
+        assert row["status"] == "ok" and row["direction"] == d
+    row = analyze_image(sand.image, material="sand", response="srgb", flank="toward").to_row()
+    assert row["direction"] == -1

@@ -121,6 +121,8 @@ def test_build_report_writes_every_file_with_the_right_columns(built):
     assert summary["frame_counts"]["by_status"] == {"ok": 22, "failed": 2}
     assert summary["options"]["gamma"] == GAMMA and summary["timings"]["total_s"] == 12.5
     assert summary["inputs"] == ["growth.mp4"] and "pilevision_version" in summary
+    fv = summary["front_velocity"]     # where u was taken is on record
+    assert fv["h_ref_cm"] is None and fv["h_ref"].startswith("half the lowest peak")
 
 
 def test_second_build_leaves_frames_csv_alone(run_dir):
