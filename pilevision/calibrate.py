@@ -106,6 +106,11 @@ class Calibration:
         edge-line fits); NaN when unknown (manual calibrations).
     residual_px : float
         RMS distance of the edge points from the fitted edge lines (px); NaN if none.
+    bow_px : float
+        The largest significant bow of the cell's edges (px: how far a parabola through
+        an edge's points departs from its chord in the middle; 0 when none is
+        significant, NaN when not measured). The cell's edges are straight: a bow is the
+        lens's distortion, which the homography does not model (see :data:`BOW_FLAG_PX`).
     source : str or None
         The image the calibration was made from.
     response : str or None
@@ -122,6 +127,7 @@ class Calibration:
     version: str = __version__
     uncertainty_cm: float = math.nan
     residual_px: float = math.nan
+    bow_px: float = math.nan
     source: str | None = field(default=None)
     response: str | None = None
 
@@ -163,6 +169,7 @@ class Calibration:
                                                     int(self.image_size[1])))
         object.__setattr__(self, "uncertainty_cm", float(self.uncertainty_cm))
         object.__setattr__(self, "residual_px", float(self.residual_px))
+        object.__setattr__(self, "bow_px", float(self.bow_px))
 
     # ---------------------------------------------------------------- mapping
     def px_to_cm(self, u, v):
@@ -319,7 +326,8 @@ class Calibration:
                 "image_size": None if self.image_size is None else list(self.image_size),
                 "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
                 "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
-                "residual_px": num(self.residual_px), "source": self.source,
+                "residual_px": num(self.residual_px), "bow_px": num(self.bow_px),
+                "source": self.source,
                 "response": self.response,
                 "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
 
@@ -331,7 +339,7 @@ class Calibration:
         if missing:
             raise ValueError(f"calibration data lacks {sorted(missing)}")
         kw = {k: v for k, v in d.items() if k in names}
-        for k in ("uncertainty_cm", "residual_px"):
+        for k in ("uncertainty_cm", "residual_px", "bow_px"):
             if kw.get(k) is None:
                 kw[k] = math.nan
         if kw.get("image_size") is not None:
@@ -493,6 +501,33 @@ def _line_var(t, rms):
     """Variance of a plain line's value at t0, from its points ``t`` and residual rms."""
     stt = max(float(np.sum((t - t.mean()) ** 2)), 1e-9)
     return lambda t0: rms ** 2 * (1 / t.size + (t0 - t.mean()) ** 2 / stt)
+
+
+#: an edge bow (px) above this is flagged on every frame: at 1280x720 a radial distortion
+#: of 0.5 % of the half-diagonal at the image's corners bows the edges by about 1 px and
+#: puts v 2 % off (z about 5), with nothing else in the image to show it
+BOW_FLAG_PX = 0.3
+#: a bow counts when it exceeds this many of its standard errors (the edge points' errors
+#: are correlated along the edge, which the plain least-squares error does not see)
+BOW_SIGNIFICANCE = 6.0
+
+
+def _bow(t, s):
+    """``(sagitta, stderr)`` in px of a parabola through an edge's points ``s(t)``: how far
+    its middle lies from the chord between its ends (NaN for fewer than 30 points)."""
+    if t.size < 30:
+        return math.nan, math.nan
+    half = 0.5 * float(t.max() - t.min())
+    if not half > 0:
+        return math.nan, math.nan
+    z = (t - 0.5 * float(t.max() + t.min())) / half
+    X = np.column_stack([np.ones_like(z), z, z * z])
+    beta, *_ = np.linalg.lstsq(X, s, rcond=None)
+    r = s - X @ beta
+    var = float(r @ r) / max(t.size - 3, 1)
+    cov = var * np.linalg.pinv(X.T @ X)
+    # the chord joins z = -1 and z = 1; the middle departs from it by -c2
+    return float(-beta[2]), float(math.sqrt(max(cov[2, 2], 0.0)))
 
 
 def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
@@ -723,6 +758,7 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     half = 2 * f + 6
     lines = {}
     stats_fit = {}
+    bows: dict = {}              # edge -> (sagitta, stderr) px
 
     def to_full(p):
         return (p + 0.5) * f - 0.5
@@ -810,6 +846,9 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
                     return var_lift(t0) + (LIFT_MODEL_ERROR * move) ** 2
         if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < min_extent:
             _fail(source, f"too little of the {name} inner edge is visible")
+        if not (name == "bottom" and cover is not None):
+            # (a floor edge lifted by a thin tail is not straight either: left out)
+            bows[name] = _bow(tt[keep], ss[keep])
         lines[name] = (a2, b2)
         stats_fit[name] = (var_at, rms)
 
@@ -845,8 +884,11 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
             var += stats_fit[ln][0](t0)
         sig_c.append(math.sqrt(var))
     rms_all = float(np.sqrt(np.mean([stats_fit[k][1] ** 2 for k in stats_fit])))
+    sig_bows = [abs(b) for b, e in bows.values()
+                if math.isfinite(b) and abs(b) > BOW_SIGNIFICANCE * e]
+    bow = max(sig_bows, default=0.0 if bows else math.nan)
     return dataclasses.replace(cal, uncertainty_cm=max(sig_c) / cal.px_per_cm,
-                               residual_px=rms_all, H_cm2px=cal.H_cm2px,
+                               residual_px=rms_all, bow_px=bow, H_cm2px=cal.H_cm2px,
                                response=str(response))
 
 

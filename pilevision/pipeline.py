@@ -302,6 +302,11 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         flags.append(f"cell taller than wide in the image: taken as {h_given:g} cm wide x "
                      f"{w_given:g} cm tall; a camera on its side gives this (turn the image "
                      f"upright), a tall cell too (say so: --cell-size {h_given:g} {w_given:g})")
+    bow = float(getattr(calibration, "bow_px", math.nan))
+    if bow > _cal.BOW_FLAG_PX:
+        flags.append(f"cell edges bow by {bow:.2f} px: lens distortion? (the cell-plane "
+                     "mapping assumes straight edges: v is off by a few % per px of bow; "
+                     "undistort the images first)")
     unc_px = float(getattr(calibration, "uncertainty_cm", math.nan)) * calibration.px_per_cm
     if unc_px > CALIBRATION_UNCERTAIN_PX:
         # (its effect on the heights is in the fit's errors; this says where they come from)

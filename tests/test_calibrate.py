@@ -259,3 +259,51 @@ def test_compiled_homography_gives_the_same_floats_as_numpy():
         np.testing.assert_array_equal(Y, (d * x + e * y + f) / w)
         X2, Y2 = _apply_h(H, x[:, None], y[:, None])      # 2-D: the numpy path
         np.testing.assert_array_equal(X2[:, 0], X)
+
+
+def _distorted(k1, scene, camera, seed):
+    """A render seen through a lens with radial distortion: the linear image resampled at
+    (1 + k1 rho^2) times each pixel's offset from the centre (rho: over the half-diagonal),
+    before the optics' blur and the noise."""
+    import cv2
+
+    from pilevision import synth
+
+    def warp(lin):
+        h, w = lin.shape[:2]
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+        R = math.hypot(cx, cy)
+        v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+        xd, yd = (u - cx) / R, (v - cy) / R
+        g = 1 + k1 * (xd ** 2 + yd ** 2)
+        return cv2.remap(lin, (xd * g * R + cx).astype(np.float32),
+                         (yd * g * R + cy).astype(np.float32), cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+
+    orig = synth._linear_scene
+    synth._linear_scene = lambda s, c, rng: warp(orig(s, c, rng)).astype(np.float32)
+    try:
+        return render(scene, camera, seed=seed)
+    finally:
+        synth._linear_scene = orig
+
+
+@pytest.mark.parametrize("k1", [0.005, -0.005])
+def test_lens_distortion_bows_the_edges_and_is_flagged(k1):
+    """Radial distortion of 0.5 % of the half-diagonal at the image's corners (an ordinary
+    lens) puts v 2 % off, 4-6 of its errors, with nothing else to show it: the cell's
+    straight edges bow (0.5-0.7 px here), which the calibration now measures and every
+    frame is flagged with. An undistorted render shows no bow."""
+    from pilevision.pipeline import analyze_image
+    sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
+               h_m_cm=14)
+    cam = Camera(width=960, height=540)
+    bent = analyze_image(_distorted(k1, sc, cam, 1).image, material="sand", response="srgb")
+    straight = analyze_image(render(sc, cam, seed=1).image, material="sand",
+                             response="srgb")
+    assert 0.35 < bent.calibration.bow_px < 0.9
+    assert any(f.startswith("cell edges bow by") for f in bent.flags)
+    assert straight.calibration.bow_px < 0.1
+    assert not any("bow" in f for f in straight.flags)
+    back = type(bent.calibration).from_json(bent.calibration.to_json())
+    assert back.bow_px == bent.calibration.bow_px
