@@ -93,7 +93,9 @@ def complete_row(source: str, frame: int, time_s: float, row: dict | None = None
 
 def _corners_of(cal) -> np.ndarray | None:
     """Pixel corners (4, 2) of a calibration, for the moved-cell check; None if unknown."""
-    corners = getattr(cal, "corners_px", None)
+    corners = getattr(cal, "corners_image_px", None)      # where the image shows them
+    if corners is None:
+        corners = getattr(cal, "corners_px", None)
     if corners is not None:
         return np.asarray(corners, float).reshape(-1, 2)
     H = getattr(cal, "H_cm2px", None)

@@ -58,6 +58,39 @@ def _map_point(H, x, y):
     return (a * x + b * y + c) / w, (d * x + e * y + f) / w
 
 
+def _lens_frame(image_size):
+    w, h = image_size
+    cx, cy = 0.5 * (w - 1), 0.5 * (h - 1)
+    return cx, cy, math.hypot(cx, cy)
+
+
+def _undistort(k1, image_size, u, v):
+    """Image px -> undistorted px (see :class:`Calibration`'s ``k1``)."""
+    cx, cy, R = _lens_frame(image_size)
+    du = (np.asarray(u, dtype=float) - cx) / R
+    dv = (np.asarray(v, dtype=float) - cy) / R
+    g = 1.0 + k1 * (du * du + dv * dv)
+    return cx + du * g * R, cy + dv * g * R
+
+
+def _distort(k1, image_size, u, v):
+    """Undistorted px -> image px: :func:`_undistort` inverted by fixed-point iteration
+    (converges to 1e-12 px in a few steps for the distortions of real lenses)."""
+    cx, cy, R = _lens_frame(image_size)
+    pu = (np.asarray(u, dtype=float) - cx) / R
+    pv = (np.asarray(v, dtype=float) - cy) / R
+    du, dv = pu, pv
+    for _ in range(30):
+        g = 1.0 + k1 * (du * du + dv * dv)
+        nu, nv = pu / g, pv / g
+        done = np.max(np.abs(nu - du), initial=0.0) < 1e-15 and \
+            np.max(np.abs(nv - dv), initial=0.0) < 1e-15
+        du, dv = nu, nv
+        if done:
+            break
+    return cx + du * R, cy + dv * R
+
+
 def _cell_points(w_cm, h_cm):
     return np.array([[0.0, h_cm], [w_cm, h_cm], [w_cm, 0.0], [0.0, 0.0]])
 
@@ -109,8 +142,17 @@ class Calibration:
     bow_px : float
         The largest significant bow of the cell's edges (px: how far a parabola through
         an edge's points departs from its chord in the middle; 0 when none is
-        significant, NaN when not measured). The cell's edges are straight: a bow is the
-        lens's distortion, which the homography does not model (see :data:`BOW_FLAG_PX`).
+        significant, NaN when not measured), as found: the cell's edges are straight, a
+        bow is the lens's distortion (see :data:`BOW_FLAG_PX` and ``k1``).
+    k1 : float
+        Radial lens distortion (0: none): an image point at ``p`` lies at
+        ``c + (p - c) (1 + k1 rho^2)`` on the undistorted (pinhole) image, ``c`` the image's
+        centre, ``rho = |p - c| / R`` with ``R`` its half-diagonal; ``corners_px`` and
+        ``H_cm2px`` are in undistorted pixels then (needs ``image_size``). :func:`find_cell`
+        estimates it from the edges' bow when that exceeds :data:`BOW_CORRECT_PX`.
+    bow_after_px : float
+        The edges' largest significant bow left after the distortion's correction (NaN
+        when nothing was corrected).
     source : str or None
         The image the calibration was made from.
     response : str or None
@@ -128,6 +170,8 @@ class Calibration:
     uncertainty_cm: float = math.nan
     residual_px: float = math.nan
     bow_px: float = math.nan
+    k1: float = 0.0
+    bow_after_px: float = math.nan
     source: str | None = field(default=None)
     response: str | None = None
 
@@ -170,15 +214,36 @@ class Calibration:
         object.__setattr__(self, "uncertainty_cm", float(self.uncertainty_cm))
         object.__setattr__(self, "residual_px", float(self.residual_px))
         object.__setattr__(self, "bow_px", float(self.bow_px))
+        object.__setattr__(self, "bow_after_px", float(self.bow_after_px))
+        k1 = float(self.k1)
+        if not math.isfinite(k1) or (k1 != 0.0 and self.image_size is None):
+            raise ValueError(f"k1 must be finite, and needs image_size when not 0, got {k1!r}")
+        object.__setattr__(self, "k1", k1)
 
     # ---------------------------------------------------------------- mapping
     def px_to_cm(self, u, v):
         """Pixel ``(u, v)`` -> cell-plane ``(x_cm, h_cm)`` (arrays broadcast)."""
+        if self.k1:
+            u, v = _undistort(self.k1, self.image_size, u, v)
         return _apply_h(self._H_px2cm, u, v)
 
     def cm_to_px(self, x, h):
         """Cell-plane ``(x_cm, h_cm)`` -> pixel ``(u, v)`` (arrays broadcast)."""
-        return _apply_h(self.H_cm2px, x, h)
+        u, v = _apply_h(self.H_cm2px, x, h)
+        if self.k1:
+            u, v = _distort(self.k1, self.image_size, u, v)
+        return u, v
+
+    @functools.cached_property
+    def corners_image_px(self) -> np.ndarray:
+        """The inner corners where the image shows them (``corners_px`` through the lens's
+        distortion; the same array without one)."""
+        if not self.k1:
+            return self.corners_px
+        u, v = _distort(self.k1, self.image_size, self.corners_px[:, 0], self.corners_px[:, 1])
+        c = np.column_stack([u, v])
+        c.setflags(write=False)
+        return c
 
     def slope_angle_error_deg(self, x_cm, h_cm) -> float:
         """Standard error (deg) of the angle of the segment between two cell-plane points
@@ -327,6 +392,7 @@ class Calibration:
                 "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
                 "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
                 "residual_px": num(self.residual_px), "bow_px": num(self.bow_px),
+                "k1": self.k1, "bow_after_px": num(self.bow_after_px),
                 "source": self.source,
                 "response": self.response,
                 "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
@@ -339,7 +405,7 @@ class Calibration:
         if missing:
             raise ValueError(f"calibration data lacks {sorted(missing)}")
         kw = {k: v for k, v in d.items() if k in names}
-        for k in ("uncertainty_cm", "residual_px", "bow_px"):
+        for k in ("uncertainty_cm", "residual_px", "bow_px", "bow_after_px"):
             if kw.get(k) is None:
                 kw[k] = math.nan
         if kw.get("image_size") is not None:
@@ -503,10 +569,13 @@ def _line_var(t, rms):
     return lambda t0: rms ** 2 * (1 / t.size + (t0 - t.mean()) ** 2 / stt)
 
 
-#: an edge bow (px) above this is flagged on every frame: at 1280x720 a radial distortion
-#: of 0.5 % of the half-diagonal at the image's corners bows the edges by about 1 px and
-#: puts v 2 % off (z about 5), with nothing else in the image to show it
+#: an edge bow (px) left above this (not straightened, or not by the lens model) is flagged
+#: on every frame: at 1280x720 a radial distortion of 0.5 % of the half-diagonal at the
+#: image's corners bows the edges by 0.7 px and puts v 2 % off (z about 5) uncorrected
 BOW_FLAG_PX = 0.3
+#: edges bowing more than this (px) are straightened: the lens's radial distortion is
+#: estimated from them (``Calibration.k1``); undistorted renders stay below 0.15 px
+BOW_CORRECT_PX = 0.15
 #: a bow counts when it exceeds this many of its standard errors (the edge points' errors
 #: are correlated along the edge, which the plain least-squares error does not see)
 BOW_SIGNIFICANCE = 6.0
@@ -528,6 +597,46 @@ def _bow(t, s):
     cov = var * np.linalg.pinv(X.T @ X)
     # the chord joins z = -1 and z = 1; the middle departs from it by -c2
     return float(-beta[2]), float(math.sqrt(max(cov[2, 2], 0.0)))
+
+
+def _max_bow(bows) -> float:
+    """The largest significant bow (px) of ``bows`` (edge -> (sagitta, stderr)); 0 when
+    none is significant, NaN when none was measured."""
+    sig = [abs(b) for b, e in bows.values() if math.isfinite(b) and abs(b) > BOW_SIGNIFICANCE * e]
+    return max(sig, default=0.0 if bows else math.nan)
+
+
+def _undistorted_edge(k1, image_size, t, s, vert):
+    """An edge's points ``s(t)`` (image px; ``vert``: t is v, s is u) on the undistorted
+    image, as ``(t, s)`` again."""
+    u, v = (s, t) if vert else (t, s)
+    uu, vv = _undistort(k1, image_size, u, v)
+    return (vv, uu) if vert else (uu, vv)
+
+
+def _estimate_k1(edge_pts, kept, names, image_size) -> float:
+    """The radial distortion ``k1`` that makes the edges' points most nearly straight: the
+    sum of their squared distances from a line per edge, minimised (the plumb-line
+    method; the cell's inner edges are the plumb lines). 0 when that fails."""
+    pts = {n: (edge_pts[n][0][kept[n]], edge_pts[n][1][kept[n]]) for n in names}
+
+    def cost(k1):
+        total = 0.0
+        for n, (t, s) in pts.items():
+            t2, s2 = _undistorted_edge(k1, image_size, t, s, n in ("left", "right"))
+            A = np.column_stack([np.ones_like(t2), t2])
+            beta, *_ = np.linalg.lstsq(A, s2, rcond=None)
+            r = s2 - A @ beta
+            total += float(r @ r)
+        return total
+
+    from scipy import optimize
+
+    res = optimize.minimize_scalar(cost, bounds=(-0.2, 0.2), method="bounded",
+                                   options={"xatol": 1e-7})
+    if not (res.success and math.isfinite(res.x)) or abs(res.x) > 0.19:
+        return 0.0
+    return float(res.x)
 
 
 def _longest_run(mask, bridge: int = 0) -> tuple[int, int] | None:
@@ -759,6 +868,35 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     lines = {}
     stats_fit = {}
     bows: dict = {}              # edge -> (sagitta, stderr) px
+    kept: dict = {}              # edge -> the line's points (mask)
+    edge_pts: dict = {}          # edge -> (t, s, span, min_extent), image px
+
+    def fit_edge(name, tt, ss, cover, span, min_extent):
+        """The edge's line ``s = a + b t`` (for the floor under a thin tail with its
+        lift) into ``lines``, ``stats_fit``, ``bows`` and ``kept``."""
+        a2, b2, keep, rms = _trimmed_line(tt, ss)
+        var_at = _line_var(tt[keep], rms)
+        if name == "bottom" and cover is not None:
+            lifted = _lifted_floor_line(tt, ss, cover,
+                                        np.geomspace(0.2, 8.0, 33) * span / max(cell_size_cm))
+            if lifted is not None:
+                a_p, b_p = a2, b2
+                a2, b2, keep, rms, var_lift = lifted
+
+                def var_at(t0, a_p=a_p, b_p=b_p, a2=a2, b2=b2, var_lift=var_lift):
+                    # the lift's shape is a model: a share of the correction it makes is
+                    # uncertain (on renders the corner's remaining error is up to ~5 %
+                    # of its move)
+                    move = (a_p + b_p * t0) - (a2 + b2 * t0)
+                    return var_lift(t0) + (LIFT_MODEL_ERROR * move) ** 2
+        if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < min_extent:
+            _fail(source, f"too little of the {name} inner edge is visible")
+        if not (name == "bottom" and cover is not None):
+            # (a floor edge lifted by a thin tail is not straight either: left out)
+            bows[name] = _bow(tt[keep], ss[keep])
+        lines[name] = (a2, b2)
+        stats_fit[name] = (var_at, rms)
+        kept[name] = keep
 
     def to_full(p):
         return (p + 0.5) * f - 0.5
@@ -829,28 +967,30 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
             _fail(source, f"the {name} inner edge of the cell shows no clean dark-to-bright "
                           "step")
         tt, ss = t_full[good].astype(float), s_edge[good]
-        a2, b2, keep, rms = _trimmed_line(tt, ss)
-        var_at = _line_var(tt[keep], rms)
-        if name == "bottom" and cover is not None:
-            lifted = _lifted_floor_line(tt, ss, cover,
-                                        np.geomspace(0.2, 8.0, 33) * span / max(cell_size_cm))
-            if lifted is not None:
-                a_p, b_p = a2, b2
-                a2, b2, keep, rms, var_lift = lifted
+        edge_pts[name] = (tt, ss, span, min_extent)
+        fit_edge(name, tt, ss, cover, span, min_extent)
 
-                def var_at(t0, a_p=a_p, b_p=b_p, a2=a2, b2=b2, var_lift=var_lift):
-                    # the lift's shape is a model: a share of the correction it makes is
-                    # uncertain (on renders the corner's remaining error is up to ~5 %
-                    # of its move)
-                    move = (a_p + b_p * t0) - (a2 + b2 * t0)
-                    return var_lift(t0) + (LIFT_MODEL_ERROR * move) ** 2
-        if keep.sum() < 20 or (tt[keep].max() - tt[keep].min()) < min_extent:
-            _fail(source, f"too little of the {name} inner edge is visible")
-        if not (name == "bottom" and cover is not None):
-            # (a floor edge lifted by a thin tail is not straight either: left out)
-            bows[name] = _bow(tt[keep], ss[keep])
-        lines[name] = (a2, b2)
-        stats_fit[name] = (var_at, rms)
+    # the lens: straight edges that bow (radial distortion) are straightened, and the lines
+    # refitted on the undistorted points
+    k1, bow_found, bow_after = 0.0, _max_bow(bows), math.nan
+    if bow_found > BOW_CORRECT_PX:
+        k1 = _estimate_k1(edge_pts, kept, tuple(bows), (cols, rows))
+        if k1:
+            first = (dict(lines), dict(stats_fit), dict(bows), dict(kept))
+            for name, (tt, ss, span_e, min_ext) in edge_pts.items():
+                vert = name in ("left", "right")
+                t2, s2 = _undistorted_edge(k1, (cols, rows), tt, ss, vert)
+                cov2 = None
+                if name == "bottom" and cover is not None:
+                    a_b, b_b = first[0]["bottom"]
+                    ct = np.array(cover, dtype=float)
+                    cov2 = tuple(_undistorted_edge(k1, (cols, rows), ct, a_b + b_b * ct,
+                                                   False)[0].tolist())
+                fit_edge(name, t2, s2, cov2, span_e, min_ext)
+            bow_after = _max_bow(bows)
+            if not bow_after < 0.5 * bow_found:    # not the lens: keep the straight lines
+                lines, stats_fit, bows, kept = (dict(d) for d in first)
+                k1, bow_after = 0.0, math.nan
 
     tl = _intersect(lines["left"], lines["top"], True)
     tr = _intersect(lines["right"], lines["top"], True)
@@ -884,11 +1024,9 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
             var += stats_fit[ln][0](t0)
         sig_c.append(math.sqrt(var))
     rms_all = float(np.sqrt(np.mean([stats_fit[k][1] ** 2 for k in stats_fit])))
-    sig_bows = [abs(b) for b, e in bows.values()
-                if math.isfinite(b) and abs(b) > BOW_SIGNIFICANCE * e]
-    bow = max(sig_bows, default=0.0 if bows else math.nan)
     return dataclasses.replace(cal, uncertainty_cm=max(sig_c) / cal.px_per_cm,
-                               residual_px=rms_all, bow_px=bow, H_cm2px=cal.H_cm2px,
+                               residual_px=rms_all, bow_px=bow_found, k1=k1,
+                               bow_after_px=bow_after, H_cm2px=cal.H_cm2px,
                                response=str(response))
 
 

@@ -36,7 +36,14 @@ def rectify(image, calibration, px_per_cm: float = 20.0, margin_cm: float = 0.5)
     img = np.asarray(image)
     if img.dtype == np.uint16:
         img = (img / 257).astype(np.uint8)
-    out = cv2.warpPerspective(img, M, (nx, nh), flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
+    if getattr(calibration, "k1", 0.0):
+        # through the lens's distortion: each destination pixel's image position
+        jj, ii = np.meshgrid(np.arange(nx, dtype=float), np.arange(nh, dtype=float))
+        u, v = calibration.cm_to_px(x0 + jj / px_per_cm, h1 - ii / px_per_cm)
+        out = cv2.remap(img, u.astype(np.float32), v.astype(np.float32), cv2.INTER_LINEAR)
+    else:
+        out = cv2.warpPerspective(img, M, (nx, nh),
+                                  flags=cv2.INTER_AREA | cv2.WARP_INVERSE_MAP)
     return out, (x0, x1, h0, h1)
 
 

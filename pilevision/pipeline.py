@@ -303,6 +303,11 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
                      f"{w_given:g} cm tall; a camera on its side gives this (turn the image "
                      f"upright), a tall cell too (say so: --cell-size {h_given:g} {w_given:g})")
     bow = float(getattr(calibration, "bow_px", math.nan))
+    k1 = float(getattr(calibration, "k1", 0.0))
+    if k1:
+        flags.append(f"lens distortion corrected: the cell's edges bowed by {bow:.2f} px "
+                     f"(radial k1 = {k1:+.4f})")
+        bow = float(getattr(calibration, "bow_after_px", math.nan))
     if bow > _cal.BOW_FLAG_PX:
         flags.append(f"cell edges bow by {bow:.2f} px: lens distortion? (the cell-plane "
                      "mapping assumes straight edges: v is off by a few % per px of bow; "

@@ -191,7 +191,7 @@ def _sub(mask, step=3):
 
 def _interior_mask(cal, origin, step, shape):
     u0, v0 = origin
-    c = cal.corners_px
+    c = getattr(cal, "corners_image_px", cal.corners_px)   # where the image shows them
     pts = np.c_[(c[:, 0] - u0 + 0.5) / step - 0.5, (c[:, 1] - v0 + 0.5) / step - 0.5]
     m = np.zeros(shape, np.uint8)
     cv2.fillPoly(m, [np.round(pts * 16).astype(np.int32)], 1, cv2.LINE_8, 4)

@@ -289,21 +289,49 @@ def _distorted(k1, scene, camera, seed):
 
 
 @pytest.mark.parametrize("k1", [0.005, -0.005])
-def test_lens_distortion_bows_the_edges_and_is_flagged(k1):
+def test_lens_distortion_is_measured_from_the_edges_and_corrected(k1):
     """Radial distortion of 0.5 % of the half-diagonal at the image's corners (an ordinary
-    lens) puts v 2 % off, 4-6 of its errors, with nothing else to show it: the cell's
-    straight edges bow (0.5-0.7 px here), which the calibration now measures and every
-    frame is flagged with. An undistorted render shows no bow."""
+    lens) bows the cell's straight edges (0.5 px here) and put v 2 % off, 4-6 of its
+    errors, unflagged. The calibration now finds k1 from the bow (the edges are plumb
+    lines) and maps through it: corners and v as without the lens, said on the frame. An
+    undistorted render gets k1 = 0 and no such flag."""
     from pilevision.pipeline import analyze_image
     sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
                h_m_cm=14)
     cam = Camera(width=960, height=540)
-    bent = analyze_image(_distorted(k1, sc, cam, 1).image, material="sand", response="srgb")
-    straight = analyze_image(render(sc, cam, seed=1).image, material="sand",
-                             response="srgb")
-    assert 0.35 < bent.calibration.bow_px < 0.9
-    assert any(f.startswith("cell edges bow by") for f in bent.flags)
-    assert straight.calibration.bow_px < 0.1
-    assert not any("bow" in f for f in straight.flags)
-    back = type(bent.calibration).from_json(bent.calibration.to_json())
-    assert back.bow_px == bent.calibration.bow_px
+    r = _distorted(k1, sc, cam, 1)
+    bent = analyze_image(r.image, material="sand", response="srgb")
+    cal = bent.calibration
+    assert 0.35 < cal.bow_px < 0.9 and cal.bow_after_px < 0.1
+    assert cal.k1 == pytest.approx(k1, rel=0.15)
+    assert np.abs(cal.corners_px - r.truth.corners_px).max() < 0.3
+    assert abs(bent.fit.v_cm_s / 10.0 - 1) < 0.008 and abs(bent.fit.angle_deg - 39) < 0.02
+    assert any(f.startswith("lens distortion corrected") for f in bent.flags)
+    assert not any(f.startswith("cell edges bow") for f in bent.flags)
+    straight = analyze_image(render(sc, cam, seed=1).image, material="sand", response="srgb")
+    assert straight.calibration.k1 == 0.0 and straight.calibration.bow_px < 0.1
+    assert not any("bow" in f or "lens" in f for f in straight.flags)
+    back = type(cal).from_json(cal.to_json())
+    assert (back.k1, back.bow_px, back.bow_after_px) == (cal.k1, cal.bow_px, cal.bow_after_px)
+    # the two mappings invert each other through the lens
+    x, h = np.linspace(0, 45, 50), np.linspace(0, 22, 50)
+    u, v = cal.cm_to_px(x, h)
+    x2, h2 = cal.px_to_cm(u, v)
+    np.testing.assert_allclose(np.r_[x2, h2], np.r_[x, h], atol=1e-9)
+    assert np.abs(np.array(cal.cm_to_px(0.0, 22.0)) - cal.corners_image_px[0]).max() < 1e-9
+
+
+def test_a_bow_left_uncorrected_is_flagged():
+    """A calibration whose edges bow by more than BOW_FLAG_PX with nothing corrected (a
+    JSON from elsewhere, a bow the lens model did not take away) is flagged per frame."""
+    import dataclasses
+
+    from pilevision.calibrate import BOW_FLAG_PX
+    from pilevision.pipeline import analyze_image
+    r = _render("640x360-glass-glare")
+    cal = find_cell(r.image, response="srgb")
+    bowed = dataclasses.replace(cal, bow_px=BOW_FLAG_PX + 0.2, H_cm2px=cal.H_cm2px)
+    res = analyze_image(r.image, calibration=bowed, material="glass", response="srgb")
+    assert any(f.startswith("cell edges bow by 0.50 px") for f in res.flags)
+    res = analyze_image(r.image, calibration=cal, material="glass", response="srgb")
+    assert not any("bow" in f for f in res.flags)
