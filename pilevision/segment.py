@@ -205,6 +205,7 @@ def _geometry(calibration, origin, step, shape):
     """What the segmentation needs of the cell's shape on the working grid; the same for
     every frame of a video, so it is kept (read-only) for the last few calibrations."""
     key = (calibration.corners_px.tobytes(), calibration.H_cm2px.tobytes(),
+           float(getattr(calibration, "k1", 0.0)),
            tuple(origin), int(step), tuple(shape))
     g = _GEOMETRY.get(key)
     if g is not None:
