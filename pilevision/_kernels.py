@@ -594,6 +594,78 @@ def lagged_meat(J, starts, stops, rho):
 
 
 # ----------------------------------------------------------------------------- segmentation
+@njit(cache=True, error_model="numpy", fastmath=True)   # (sums in any order: a statistic)
+def line_sums(norm, lit, axis):
+    """Sums of ``norm`` over the ``lit`` pixels of each row (``axis=1``) or column
+    (``axis=0``), and their counts, branch-free. (It calls nothing: fastmath would carry
+    into a callee compiled from here, and the NaN and zero-pivot checks of
+    :func:`gauss_solve` must stay.)"""
+    rows, cols = norm.shape
+    n_lines = rows if axis == 1 else cols
+    s = np.zeros(n_lines, np.float32)
+    n = np.zeros(n_lines, np.int64)
+    for r in range(rows):
+        if axis == 1:
+            acc = np.float32(0.0)
+            cnt = 0
+            for c in range(cols):
+                acc += norm[r, c] * lit[r, c]
+                cnt += lit[r, c]
+            s[r] = acc
+            n[r] = cnt
+        else:
+            for c in range(cols):
+                s[c] += norm[r, c] * lit[r, c]
+                n[c] += lit[r, c]
+    return s, n
+
+
+@_jit
+def line_profile_rms(s, n, min_px):
+    """The relative rms, about a least-squares quadratic in the line index (scaled to
+    [-1, 1]), of the means ``s / n`` of the lines with ``n >= min_px``
+    (:func:`line_sums`); 0 with fewer than 8 such lines."""
+    n_lines = s.size
+    idx = np.empty(n_lines, np.int64)
+    m = 0
+    for k in range(n_lines):
+        if n[k] >= min_px:
+            idx[m] = k
+            m += 1
+    if m < 8:
+        return 0.0
+    lo, hi = idx[0], idx[m - 1]
+    mid, half = 0.5 * (lo + hi), max(0.5 * (hi - lo), 0.5)
+    # normal equations of y = b0 + b1 t + b2 t^2
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    y = np.empty(m)
+    t = np.empty(m)
+    for q in range(m):
+        k = idx[q]
+        y[q] = s[k] / n[k]
+        t[q] = (k - mid) / half
+        p1, p2 = t[q], t[q] * t[q]
+        A[0, 0] += 1.0
+        A[0, 1] += p1
+        A[0, 2] += p2
+        A[1, 2] += p1 * p2
+        A[2, 2] += p2 * p2
+        b[0] += y[q]
+        b[1] += p1 * y[q]
+        b[2] += p2 * y[q]
+    A[1, 1] = A[0, 2]
+    A[1, 0], A[2, 0], A[2, 1] = A[0, 1], A[0, 2], A[1, 2]
+    ok, beta = gauss_solve(A, b, 0.0)
+    if not ok:
+        return 0.0
+    ss = 0.0
+    for q in range(m):
+        e = y[q] - (beta[0] + beta[1] * t[q] + beta[2] * t[q] * t[q])
+        ss += e * e
+    return math.sqrt(ss / m) / max(_median(y), 1e-6)
+
+
 @_jit
 def column_scan(inner, dark, norm, top_r, reach):
     """Per column of the working grid: the lowest lit interior row (``inner & ~dark``; -1
@@ -820,6 +892,8 @@ def warm() -> None:
     inner.setflags(write=False)     # the segmentation's cached geometry is read-only
     top.setflags(write=False)
     column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)
+    sums = line_sums(np.ones((4, 2), np.float32), np.ones((4, 2), np.bool_), 1)
+    line_profile_rms(*sums, 20)
     trimmed_line(x, x)
     mad(x)
     shape_irls(np.ones((8, 2)) + J[:, :2] * x[:, None], x, x, math.nan, True)

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._kernels import column_scan
+from ._kernels import column_scan, line_profile_rms, line_sums
 from ._stats import median, solve_small
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -46,6 +46,13 @@ __all__ = ["Segmentation", "segment_pile", "working_step", "FLAG_SATURATED",
 FLAG_SATURATED = "backlight saturated"
 #: more of the lit cell than this at full scale: flagged
 SATURATED_FRACTION = 0.01
+FLAG_BANDS = "backlight banded across rows"
+#: flagged above this rms (relative) of the lit cell's row means about a smooth trend:
+#: bands of 5-10 % (a PWM-dimmed LED panel filmed with a rolling shutter) put v 2-5 % low,
+#: which the smooth backlight model cannot follow
+BANDS_RMS = 0.01
+#: ... and above this many times the rms of its column means
+BANDS_OVER_COLUMNS = 1.5
 _FULL_SCALE = 1.0 - 1e-6    # linear light of the top code value, less rounding
 
 
@@ -177,6 +184,27 @@ def _fit_backlight(img, use, deg=3, block=5):
     return _poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T
 
 
+def _profile_rms(norm, lit, axis, min_px=20):
+    """Relative rms, about a quadratic trend, of the means of ``norm`` (the image over its
+    smooth backlight model) over the ``lit`` pixels of each row (``axis=1``) or column
+    (``axis=0``) with at least ``min_px`` of them (0 with fewer than 8 such lines;
+    :func:`pilevision._kernels.line_profile_rms`)."""
+    s, n = line_sums(np.ascontiguousarray(norm, dtype=np.float32),
+                     np.ascontiguousarray(lit, dtype=bool), int(axis))
+    return line_profile_rms(s, n, int(min_px))
+
+
+def _row_bands(norm, lit):
+    """How banded the lit cell is along its rows: the rms of its row means about a smooth
+    trend (:func:`_profile_rms`); above :data:`BANDS_RMS` only when it also exceeds
+    ``BANDS_OVER_COLUMNS`` times that of its column means (what a smooth model leaves of
+    a strong vignetting, and the noise, shows in both), else 0."""
+    rows = _profile_rms(norm, lit, 1)
+    if not rows > BANDS_RMS:      # (the common case: the columns need no look)
+        return rows
+    return rows if rows > BANDS_OVER_COLUMNS * _profile_rms(norm, lit, 0) else 0.0
+
+
 def _otsu(values, hi=1.5):
     """Otsu threshold of ``values`` (1-D, in [0, hi])."""
     u8 = np.clip(values * (255.0 / hi), 0, 255).astype(np.uint8).reshape(-1, 1)
@@ -267,6 +295,11 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
     dark &= inner
     flags = []
+    bands = _row_bands(norm, inner & (norm > thr))
+    if bands > BANDS_RMS:
+        flags.append(f"{FLAG_BANDS}: {100 * bands:.1f} % rms from row to row (LED flicker "
+                     "with a rolling shutter? the edges move with it: v may be a few % off; "
+                     "light the cell with DC or expose for whole PWM periods)")
     if saturated > SATURATED_FRACTION:
         # clipped backlight: the half-level crossing of a blurred edge moves into the lit
         # side (by about a pixel at twice the exposure) and nothing in the image says so

@@ -343,3 +343,42 @@ def test_band_gather_equals_take_then_linearise(dtype, response):
     got = band_gather(img, base, u, w, _lut(response, bits))
     assert got.dtype == np.float32
     np.testing.assert_array_equal(got, want)
+
+
+def _banded(amplitude, period_px, scene, camera, seed):
+    """A render under a backlight banded along its rows (a PWM-dimmed LED panel filmed with
+    a rolling shutter): linear light times 1 + A sin(2 pi row / period), before the blur
+    and the noise."""
+    from pilevision import synth
+
+    def bands(lin):
+        t = np.arange(lin.shape[0], dtype=np.float32)
+        return lin * (1 + amplitude * np.sin(2 * np.pi * t / period_px))[:, None, None]
+
+    orig = synth._linear_scene
+    synth._linear_scene = lambda s, c, rng: bands(orig(s, c, rng)).astype(np.float32)
+    try:
+        return render(scene, camera, seed=seed)
+    finally:
+        synth._linear_scene = orig
+
+
+@pytest.mark.parametrize("amplitude, period", [(0.05, 20), (0.2, 300)])
+def test_a_backlight_banded_along_its_rows_is_flagged(amplitude, period):
+    """Bands of 5 % every 20 px, or 20 % every 300 px, move the edges with them (v 2-9 %
+    low on the audit's renders) and nothing said so. The row means of the lit cell over
+    the smooth backlight model now show them (and not a strong smooth vignetting, which
+    the column means show as much)."""
+    from pilevision.pipeline import analyze_image
+    from pilevision.segment import FLAG_BANDS
+    sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
+               h_m_cm=14)
+    cam = Camera(width=960, height=540)
+    res = analyze_image(_banded(amplitude, period, sc, cam, 1).image, material="sand",
+                        response="srgb")
+    assert any(f.startswith(FLAG_BANDS) for f in res.flags)
+    for camera in (cam, Camera(width=960, height=540, gradient=0.6, vignetting=0.6,
+                               photons=300.0)):
+        clean = analyze_image(render(sc, camera, seed=1).image, material="sand",
+                              response="srgb")
+        assert not any(f.startswith(FLAG_BANDS) for f in clean.flags)
