@@ -385,7 +385,7 @@ def _empty(cal, flags):
 def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
                   level_columns, min_contrast) -> Profile:
     flags = list(seg.flags)
-    if FLAG_NO_PILE in flags:
+    if any(f.startswith(FLAG_NO_PILE) for f in flags):
         return _empty(cal, flags)
     rows, cols = img.shape[:2]
     step = seg.step_px

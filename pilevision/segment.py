@@ -365,7 +365,13 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     height_w = floor_px - sr_all
     tall = np.where(good, height_w, 0.0) >= 2.0
     if pile_fraction < 0.002 or tall.sum() < 3:
-        flags.append("no pile found: the cell looks empty")
+        flag = "no pile found: the cell looks empty"
+        cols_in = np.flatnonzero(any_in)
+        below_top = np.minimum(top_r[cols_in] + 1, rows - 1)   # just under the cell's top
+        if cols_in.size and float(dark[below_top, cols_in].mean()) > 0.3:
+            flag += (" (but dark along its top edge: is the image upside down? turn it "
+                     "upright)")
+        flags.append(flag)
         rest = np.zeros_like(rest)
         pile_fraction = 0.0
     if obstructed.any():

@@ -382,3 +382,14 @@ def test_a_backlight_banded_along_its_rows_is_flagged(amplitude, period):
         clean = analyze_image(render(sc, camera, seed=1).image, material="sand",
                               response="srgb")
         assert not any(f.startswith(FLAG_BANDS) for f in clean.flags)
+
+
+@pytest.mark.parametrize("rotation", [180.0, 178.0])
+def test_an_upside_down_image_says_so(rotation):
+    """An image upside down (not turned upright) showed the pile hanging from the top,
+    and the frame failed with "the cell looks empty" alone, which misleads."""
+    from pilevision.pipeline import analyze_image
+    r = render(Scene(material="sand", angle_deg=39, x_p_cm=6, h_m_cm=14),
+               Camera(width=960, height=540, rotation_deg=rotation), seed=1)
+    res = analyze_image(r.image, material="sand", response="srgb")
+    assert not res.ok and "upside down" in res.message
