@@ -313,7 +313,8 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
         summary["batch_version"] = batch_version
     energy = fit.summary()
     energy["rejected_frames"] = [
-        {"frame": int(table["frame"].iloc[i]),
+        {"source": str(table["source"].iloc[i]) if "source" in table.columns else "",
+         "frame": int(table["frame"].iloc[i]),
          "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
     gammas = growth.gammas_used(table)
     opts = _run_options(run)

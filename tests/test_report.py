@@ -283,3 +283,15 @@ def test_a_growth_rebuild_without_u_goes_back_to_the_fits_v(tmp_path):
     ok = after["status"] == "ok"
     assert after["u_cm_s"].isna().all()
     np.testing.assert_allclose(after["v_cm_s"][ok], GAMMA * before["a_cm"][ok], rtol=1e-12)
+
+
+def test_an_outlier_frame_is_named_with_its_source(tmp_path):
+    """A frame left out of the v^2/2 fit as an outlier is listed with its source (two
+    inputs can share frame numbers)."""
+    make_run(tmp_path)
+    df = pd.read_csv(tmp_path / "frames.csv")
+    df.loc[df["frame"] == 7, "v_cm_s"] *= 1.3
+    df.to_csv(tmp_path / "frames.csv", index=False)
+    s = build_report(tmp_path, stages=0, overlay=0)
+    assert s["energy_fit"]["rejected_frames"][0]["frame"] == 7
+    assert s["energy_fit"]["rejected_frames"][0]["source"] == "growth.mp4"
