@@ -43,15 +43,25 @@ def draw_calibration(image, cal):
     img = np.ascontiguousarray(img.copy())
     lw = max(1, int(round(img.shape[1] / 800)))
     W, C = cal.cell_w_cm, cal.cell_h_cm
+    t = np.linspace(0.0, 1.0, 33)       # lines as polylines: a lens's distortion bends them
+
+    def line(x, h, colour, width, closed=False):
+        u, v = cal.cm_to_px(x, h)
+        cv2.polylines(img, [np.round(np.c_[u, v] * 16).astype(np.int32)], closed, colour,
+                      width, cv2.LINE_AA, 4)
+
     for x in np.arange(5.0, W, 5.0):
-        u, v = cal.cm_to_px(np.array([x, x]), np.array([0.0, C]))
-        cv2.line(img, (int(u[0]), int(v[0])), (int(u[1]), int(v[1])), (0, 160, 255), 1)
+        line(np.full_like(t, x), t * C, (0, 160, 255), 1)
     for h in np.arange(5.0, C, 5.0):
-        u, v = cal.cm_to_px(np.array([0.0, W]), np.array([h, h]))
-        cv2.line(img, (int(u[0]), int(v[0])), (int(u[1]), int(v[1])), (0, 160, 255), 1)
-    c = np.asarray(cal.corners_px)
-    cv2.polylines(img, [np.round(c * 16).astype(np.int32)], True, (255, 40, 40), lw,
-                  cv2.LINE_AA, 4)
+        line(t * W, np.full_like(t, h), (0, 160, 255), 1)
+    o = np.asarray(cal.outline_image_px) if getattr(cal, "k1", 0.0) else None
+    if o is not None:
+        cv2.polylines(img, [np.round(o * 16).astype(np.int32)], True, (255, 40, 40), lw,
+                      cv2.LINE_AA, 4)
+    c = np.asarray(getattr(cal, "corners_image_px", cal.corners_px))
+    if o is None:
+        cv2.polylines(img, [np.round(c * 16).astype(np.int32)], True, (255, 40, 40), lw,
+                      cv2.LINE_AA, 4)
     for (u, v), name in zip(c, ("TL", "TR", "BR", "BL")):
         cv2.circle(img, (int(round(u)), int(round(v))), 6 * lw, (255, 220, 0), lw)
         cv2.putText(img, name, (int(u) + 8 * lw, int(v) - 8 * lw), cv2.FONT_HERSHEY_SIMPLEX,

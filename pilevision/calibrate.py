@@ -235,6 +235,22 @@ class Calibration:
         return u, v
 
     @functools.cached_property
+    def outline_image_px(self) -> np.ndarray:
+        """The cell's inner outline where the image shows it, ``(4 n, 2)`` px, TL -> TR ->
+        BR -> BL: the four corners without a lens distortion, else 64 points along each
+        edge (its edges bow then)."""
+        if not self.k1:
+            return self.corners_px
+        W, C = self.cell_w_cm, self.cell_h_cm
+        t = np.linspace(0.0, 1.0, 64, endpoint=False)
+        x = np.concatenate([t * W, np.full_like(t, W), (1 - t) * W, np.zeros_like(t)])
+        h = np.concatenate([np.full_like(t, C), (1 - t) * C, np.zeros_like(t), t * C])
+        u, v = self.cm_to_px(x, h)
+        out = np.column_stack([u, v])
+        out.setflags(write=False)
+        return out
+
+    @functools.cached_property
     def corners_image_px(self) -> np.ndarray:
         """The inner corners where the image shows them (``corners_px`` through the lens's
         distortion; the same array without one)."""
@@ -298,11 +314,13 @@ class Calibration:
         return 0.5 * (self.px_per_cm_x + self.px_per_cm_h)
 
     def bbox_px(self, margin_px: int = 0, image_shape=None) -> tuple[int, int, int, int]:
-        """Integer bounding box ``(u0, v0, u1, v1)`` (end exclusive) of the corners.
+        """Integer bounding box ``(u0, v0, u1, v1)`` (end exclusive) of the cell's inner
+        outline in the image (:attr:`outline_image_px`: the corners without a lens
+        distortion).
 
         Clipped to ``image_shape`` (rows, cols) when given, else to :attr:`image_size`.
         """
-        c = self.corners_px
+        c = self.outline_image_px
         u0 = int(math.floor(c[:, 0].min())) - margin_px
         v0 = int(math.floor(c[:, 1].min())) - margin_px
         u1 = int(math.ceil(c[:, 0].max())) + 1 + margin_px
@@ -408,6 +426,8 @@ class Calibration:
         for k in ("uncertainty_cm", "residual_px", "bow_px", "bow_after_px"):
             if kw.get(k) is None:
                 kw[k] = math.nan
+        if kw.get("k1") is None:
+            kw["k1"] = 0.0
         if kw.get("image_size") is not None:
             kw["image_size"] = tuple(kw["image_size"])
         return cls(**kw)
@@ -576,6 +596,9 @@ BOW_FLAG_PX = 0.3
 #: edges bowing more than this (px) are straightened: the lens's radial distortion is
 #: estimated from them (``Calibration.k1``); undistorted renders stay below 0.15 px
 BOW_CORRECT_PX = 0.15
+#: the range of k1 the correction was checked on (renders at 960x540-1920x1080: v within
+#: 0.5 %, corners within 0.4 px); frames calibrated outside it are flagged
+K1_TESTED = (-0.05, 0.10)
 #: a bow counts when it exceeds this many of its standard errors (the edge points' errors
 #: are correlated along the edge, which the plain least-squares error does not see)
 BOW_SIGNIFICANCE = 6.0
@@ -602,8 +625,9 @@ def _bow(t, s):
 def _max_bow(bows) -> float:
     """The largest significant bow (px) of ``bows`` (edge -> (sagitta, stderr)); 0 when
     none is significant, NaN when none was measured."""
-    sig = [abs(b) for b, e in bows.values() if math.isfinite(b) and abs(b) > BOW_SIGNIFICANCE * e]
-    return max(sig, default=0.0 if bows else math.nan)
+    measured = [(b, e) for b, e in bows.values() if math.isfinite(b)]
+    sig = [abs(b) for b, e in measured if abs(b) > BOW_SIGNIFICANCE * e]
+    return max(sig, default=0.0 if measured else math.nan)
 
 
 def _undistorted_edge(k1, image_size, t, s, vert):

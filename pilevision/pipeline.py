@@ -296,8 +296,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
     w_given, h_given = (float(v) for v in cell_size_cm)
-    if w_given != h_given and (calibration.cell_w_cm, calibration.cell_h_cm) == (h_given,
-                                                                                w_given):
+    if w_given > h_given and calibration.cell_h_cm > calibration.cell_w_cm:
         # "longer" sizing put the given width on the image's vertical sides
         flags.append(f"cell taller than wide in the image: taken as {h_given:g} cm wide x "
                      f"{w_given:g} cm tall; a camera on its side gives this (turn the image "
@@ -307,6 +306,11 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     if k1:
         flags.append(f"lens distortion corrected: the cell's edges bowed by {bow:.2f} px "
                      f"(radial k1 = {k1:+.4f})")
+        lo, hi = _cal.K1_TESTED
+        if not lo <= k1 <= hi:
+            flags.append(f"strong lens distortion (k1 = {k1:+.3f}): corrected, but checked "
+                         f"only for k1 from {lo:+g} to {hi:+g} (v 1.6 % off at -0.08): "
+                         "undistort the images first")
         bow = float(getattr(calibration, "bow_after_px", math.nan))
     if bow > _cal.BOW_FLAG_PX:
         flags.append(f"cell edges bow by {bow:.2f} px: lens distortion? (the cell-plane "

@@ -426,7 +426,7 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
            ("H* (cm)", f"{_fmt(ef.get('H_star_cm'))} ± {_fmt(ef.get('H_star_err_cm'), 2)}; "
                        f"95 % interval {_fmt(ef.get('H_star_ci95_cm'))}")]
           if ef.get("levels_off") or not ef.get("success") else
-          [("H* (cm)", "not established (no levelling off in these frames)"
+          [("H* (cm)", "not established (see the verdict above)"
             + (f"; one may still hide below H = {_fmt(ef['H_star_upper_cm'])} cm (95 %)"
                if ef.get("H_star_upper_cm") is not None else ""))]),
         ("line: slope (cm/s²), intercept (cm²/s²)",

@@ -219,7 +219,7 @@ def _sub(mask, step=3):
 
 def _interior_mask(cal, origin, step, shape):
     u0, v0 = origin
-    c = getattr(cal, "corners_image_px", cal.corners_px)   # where the image shows them
+    c = getattr(cal, "outline_image_px", cal.corners_px)   # where the image shows it
     pts = np.c_[(c[:, 0] - u0 + 0.5) / step - 0.5, (c[:, 1] - v0 + 0.5) / step - 0.5]
     m = np.zeros(shape, np.uint8)
     cv2.fillPoly(m, [np.round(pts * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
@@ -233,7 +233,7 @@ def _geometry(calibration, origin, step, shape):
     """What the segmentation needs of the cell's shape on the working grid; the same for
     every frame of a video, so it is kept (read-only) for the last few calibrations."""
     key = (calibration.corners_px.tobytes(), calibration.H_cm2px.tobytes(),
-           float(getattr(calibration, "k1", 0.0)),
+           float(getattr(calibration, "k1", 0.0)), calibration.image_size,
            tuple(origin), int(step), tuple(shape))
     g = _GEOMETRY.get(key)
     if g is not None:

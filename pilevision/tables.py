@@ -10,7 +10,7 @@ failed frames carry NaN values, ``status`` and ``error``.
 #: ``direction`` the side its flank runs to (+1: towards larger x; the away flank's for a
 #: both-flank fit), which the front velocity follows;
 #: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it); ``flags`` the
-#: frame's warnings from every stage, joined by "; " (empty when none).
+#: frame's warnings from every stage, joined by " | " (empty when none).
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error", "flags",
     "h_m_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg", "angle_err_deg",
@@ -18,8 +18,8 @@ FRAME_COLUMNS = (
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )
 
-#: joins a frame's flags in its ``flags`` column
-FLAG_SEPARATOR = "; "
+#: joins a frame's flags in its ``flags`` column (no flag contains it)
+FLAG_SEPARATOR = " | "
 
 #: ``v_vs_H.csv``: the table behind the paper's Fig. 3b (``source`` tells apart the frames of
 #: several inputs in one run).

@@ -307,6 +307,8 @@ def test_lens_distortion_is_measured_from_the_edges_and_corrected(k1):
     assert np.abs(cal.corners_px - r.truth.corners_px).max() < 0.3
     assert abs(bent.fit.v_cm_s / 10.0 - 1) < 0.008 and abs(bent.fit.angle_deg - 39) < 0.02
     assert any(f.startswith("lens distortion corrected") for f in bent.flags)
+    from pilevision.tables import FLAG_SEPARATOR
+    assert not any(FLAG_SEPARATOR in f for f in bent.flags)
     assert not any(f.startswith("cell edges bow") for f in bent.flags)
     straight = analyze_image(render(sc, cam, seed=1).image, material="sand", response="srgb")
     assert straight.calibration.k1 == 0.0 and straight.calibration.bow_px < 0.1
@@ -321,6 +323,29 @@ def test_lens_distortion_is_measured_from_the_edges_and_corrected(k1):
     assert np.abs(np.array(cal.cm_to_px(0.0, 22.0)) - cal.corners_image_px[0]).max() < 1e-9
 
 
+@pytest.mark.parametrize("k1", [0.06, -0.045])
+def test_a_strong_lens_distortion_is_corrected_with_the_curved_outline(k1):
+    """Under a strong distortion the cell's edges bow by several px: the segmentation's
+    interior and the working crop follow the curved outline (a straight polygon through
+    the corners cut off the bowed floor: v +3.5 % at k1 = 0.06; the crop from the
+    undistorted corners missed the image's corners at -0.05, which also raised a false
+    banded-backlight flag)."""
+    from pilevision.pipeline import analyze_image
+    from pilevision.tables import FLAG_SEPARATOR
+    sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
+               h_m_cm=14)
+    r = _distorted(k1, sc, Camera(width=960, height=540), 1)
+    res = analyze_image(r.image, material="sand", response="srgb")
+    cal = res.calibration
+    assert cal.k1 == pytest.approx(k1, rel=0.03)
+    assert abs(res.fit.v_cm_s / 10.0 - 1) < 0.008
+    assert not any("banded" in f or "strong lens" in f for f in res.flags)
+    assert not any(FLAG_SEPARATOR in f for f in res.flags)
+    u0, v0, u1, v1 = cal.bbox_px()
+    o = cal.outline_image_px
+    assert u0 <= o[:, 0].min() and o[:, 0].max() < u1 and v0 <= o[:, 1].min()
+
+
 def test_a_bow_left_uncorrected_is_flagged():
     """A calibration whose edges bow by more than BOW_FLAG_PX with nothing corrected (a
     JSON from elsewhere, a bow the lens model did not take away) is flagged per frame."""
@@ -333,5 +358,7 @@ def test_a_bow_left_uncorrected_is_flagged():
     bowed = dataclasses.replace(cal, bow_px=BOW_FLAG_PX + 0.2, H_cm2px=cal.H_cm2px)
     res = analyze_image(r.image, calibration=bowed, material="glass", response="srgb")
     assert any(f.startswith("cell edges bow by 0.50 px") for f in res.flags)
+    from pilevision.tables import FLAG_SEPARATOR
+    assert not any(FLAG_SEPARATOR in f for f in res.flags)
     res = analyze_image(r.image, calibration=cal, material="glass", response="srgb")
     assert not any("bow" in f for f in res.flags)

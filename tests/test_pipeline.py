@@ -287,12 +287,16 @@ def test_a_cell_standing_on_its_side_is_flagged():
     assert (res.calibration.cell_w_cm, res.calibration.cell_h_cm) == (22.0, 45.0)
     assert any("cell taller than wide" in f for f in res.flags)
     assert "cell taller than wide" in res.to_row()["flags"]
+    from pilevision.tables import FLAG_SEPARATOR
+    assert not any(FLAG_SEPARATOR in f for f in res.flags)
     told = analyze_image(r.image, material="sand", response="srgb", gamma=20,
                          cell_size_cm=(22.0, 45.0))
     assert not any("cell taller than wide" in f for f in told.flags)
     upright = render(sc, Camera(width=640, height=360), seed=2)
-    res = analyze_image(upright.image, material="sand", response="srgb", gamma=20)
-    assert res.ok and not any("taller" in f for f in res.flags)
+    for size in ((45.0, 22.0), (22.0, 45.0)):      # "longer": either order, upright
+        res = analyze_image(upright.image, material="sand", response="srgb", gamma=20,
+                            cell_size_cm=size)
+        assert res.ok and not any("taller" in f for f in res.flags), size
 
 
 def test_the_row_says_which_side_the_fitted_flank_runs_to(sand):

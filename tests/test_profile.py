@@ -377,6 +377,8 @@ def test_a_backlight_banded_along_its_rows_is_flagged(amplitude, period):
     res = analyze_image(_banded(amplitude, period, sc, cam, 1).image, material="sand",
                         response="srgb")
     assert any(f.startswith(FLAG_BANDS) for f in res.flags)
+    from pilevision.tables import FLAG_SEPARATOR
+    assert not any(FLAG_SEPARATOR in f for f in res.flags)
     for camera in (cam, Camera(width=960, height=540, gradient=0.6, vignetting=0.6,
                                photons=300.0)):
         clean = analyze_image(render(sc, camera, seed=1).image, material="sand",
