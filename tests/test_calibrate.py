@@ -261,13 +261,24 @@ def test_compiled_homography_gives_the_same_floats_as_numpy():
         np.testing.assert_array_equal(X2[:, 0], X)
 
 
+def render_through(lin_fn, scene, camera, seed):
+    """``render`` with ``lin_fn`` applied to the linear-light scene before the optics' blur
+    and the noise (what a lens or the light does that the renderer does not model)."""
+    from pilevision import synth
+
+    orig = synth._linear_scene
+    synth._linear_scene = lambda s, c, rng: lin_fn(orig(s, c, rng)).astype(np.float32)
+    try:
+        return render(scene, camera, seed=seed)
+    finally:
+        synth._linear_scene = orig
+
+
 def _distorted(k1, scene, camera, seed):
     """A render seen through a lens with radial distortion: the linear image resampled at
     (1 + k1 rho^2) times each pixel's offset from the centre (rho: over the half-diagonal),
     before the optics' blur and the noise."""
     import cv2
-
-    from pilevision import synth
 
     def warp(lin):
         h, w = lin.shape[:2]
@@ -280,12 +291,7 @@ def _distorted(k1, scene, camera, seed):
                          (yd * g * R + cy).astype(np.float32), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
 
-    orig = synth._linear_scene
-    synth._linear_scene = lambda s, c, rng: warp(orig(s, c, rng)).astype(np.float32)
-    try:
-        return render(scene, camera, seed=seed)
-    finally:
-        synth._linear_scene = orig
+    return render_through(warp, scene, camera, seed)
 
 
 @pytest.mark.parametrize("k1", [0.005, -0.005])

@@ -349,18 +349,13 @@ def _banded(amplitude, period_px, scene, camera, seed):
     """A render under a backlight banded along its rows (a PWM-dimmed LED panel filmed with
     a rolling shutter): linear light times 1 + A sin(2 pi row / period), before the blur
     and the noise."""
-    from pilevision import synth
+    from test_calibrate import render_through
 
     def bands(lin):
         t = np.arange(lin.shape[0], dtype=np.float32)
         return lin * (1 + amplitude * np.sin(2 * np.pi * t / period_px))[:, None, None]
 
-    orig = synth._linear_scene
-    synth._linear_scene = lambda s, c, rng: bands(orig(s, c, rng)).astype(np.float32)
-    try:
-        return render(scene, camera, seed=seed)
-    finally:
-        synth._linear_scene = orig
+    return render_through(bands, scene, camera, seed)
 
 
 @pytest.mark.parametrize("amplitude, period", [(0.05, 20), (0.2, 300)])
