@@ -61,7 +61,7 @@ def on_grid(a) -> bool:
 
 def profile_csv_text(source: str, frame: int, profile) -> str:
     """The profiles.csv lines of one frame (``profile``: ``(m, 3)`` floats); read back, the
-    cells give exactly these floats (NaN empty).
+    cells give exactly these floats (NaN empty; on the grid path -0.0 comes back as 0.0).
 
     A profile on the 1e-6 grid (:func:`on_grid`; the pipeline's are) is written with six
     decimals by a compiled loop, about 0.03 ms for 200 points. Any other is written as
