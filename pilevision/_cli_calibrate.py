@@ -54,14 +54,10 @@ def draw_calibration(image, cal):
         line(np.full_like(t, x), t * C, (0, 160, 255), 1)
     for h in np.arange(5.0, C, 5.0):
         line(t * W, np.full_like(t, h), (0, 160, 255), 1)
-    o = np.asarray(cal.outline_image_px) if getattr(cal, "k1", 0.0) else None
-    if o is not None:
-        cv2.polylines(img, [np.round(o * 16).astype(np.int32)], True, (255, 40, 40), lw,
-                      cv2.LINE_AA, 4)
-    c = np.asarray(getattr(cal, "corners_image_px", cal.corners_px))
-    if o is None:
-        cv2.polylines(img, [np.round(c * 16).astype(np.int32)], True, (255, 40, 40), lw,
-                      cv2.LINE_AA, 4)
+    o = np.asarray(cal.outline_image_px)   # the four corners, or the bowed edges' points
+    cv2.polylines(img, [np.round(o * 16).astype(np.int32)], True, (255, 40, 40), lw,
+                  cv2.LINE_AA, 4)
+    c = np.asarray(cal.corners_image_px)
     for (u, v), name in zip(c, ("TL", "TR", "BR", "BL")):
         cv2.circle(img, (int(round(u)), int(round(v))), 6 * lw, (255, 220, 0), lw)
         cv2.putText(img, name, (int(u) + 8 * lw, int(v) - 8 * lw), cv2.FONT_HERSHEY_SIMPLEX,
