@@ -22,6 +22,9 @@ Energy against drop height
 
     by weighted least squares (sigma of v^2/2 = v * v_err), profiling the chi-square over
     ``H_star``, and states the evidence for the levelling off (delta AIC, F-test).
+    Errors correlated from frame to frame (frames in time order) are measured from the
+    residuals' autocorrelation and widen every error, interval and test statistic by the
+    variance factor ``serial_tau`` (1 for independent errors).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import pandas as pd
 from scipy import optimize, stats
 
 from ._json import json_clean
+from ._lsq import _residual_acf
 from .tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
@@ -269,6 +273,22 @@ class EnergyFit:
     chi-square below 1 does not mean the errors are too large; scaled down, the slope's
     error was 1.4x too small over 25 rendered runs). Unweighted fits (no v errors) take
     the scale from the scatter. NaN where not computable, with a flag.
+
+    Errors correlated from frame to frame carry less information than their number says.
+    They are taken as AR(1): ``serial_rho1`` is the lag-1 autocorrelation of the weighted
+    residuals in time order (pairs within one source only) plus ``k / n`` (what a fit of
+    k parameters takes from it), clipped to [0, 0.95], and ``serial_tau`` =
+    ``(1 + rho) / (1 - rho)`` the variance factor it implies. Every error and the H*
+    intervals are widened by it (the variance times ``serial_tau``), the F statistic is
+    divided by it and the AIC taken as the quasi-AIC (the log-likelihood over
+    ``serial_tau``). With AR(1) errors of rho = 0.3-0.8 over 20-100 frames the slope's
+    errors cover 62-78 % / 93-98 % (1 / 2 sigma; taken as independent, 28-37 % / 54-63 %
+    at rho = 0.8) and a levelling off is found in 0.3 % of straight-line runs at most
+    (3-6 % taken as independent). With independent errors ``serial_tau`` has a median of
+    1.01-1.08 (95th percentile 1.4-2.5 from 100 to 20 frames) and the coverage is
+    69-78 % / 97-98 %. (A sum over more lags, corrected for the fit as in the per-frame
+    sandwich, ran away on 40 frames: tau 10 for independent errors.) ``serial_rho1`` is
+    NaN where not estimated.
     """
 
     success: bool
@@ -308,6 +328,8 @@ class EnergyFit:
     weighted: bool = False
     H_range_cm: tuple = (math.nan, math.nan)
     rejected_index: tuple = ()                # outliers left out (positions in the input)
+    serial_tau: float = 1.0                   # variance factor of frame-to-frame correlation
+    serial_rho1: float = math.nan             # corrected lag-1 autocorrelation of residuals
     flags: tuple = field(default_factory=tuple)
 
     def __bool__(self) -> bool:
@@ -385,13 +407,39 @@ def _hinge_chi2(Hs: np.ndarray, H: np.ndarray, y: np.ndarray, w: np.ndarray) -> 
     return (R * R * w[None, :]).sum(1)
 
 
-def _aic(chi2: float, n: int, k: int) -> float:
-    return n * math.log(max(chi2, 1e-300) / n) + 2 * k
+def _aic(chi2: float, n: int, k: int, c: float = 1.0) -> float:
+    """AIC of a least-squares fit of ``k`` parameters; with ``c`` > 1 the quasi-AIC
+    (the log-likelihood over the variance inflation ``c``)."""
+    return n * math.log(max(chi2, 1e-300) / n) / c + 2 * k
+
+
+def _runs_of(labels: np.ndarray) -> list[tuple[int, int]]:
+    """(start, stop) of each stretch of equal consecutive ``labels``."""
+    if labels.size == 0:
+        return []
+    cut = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    edges = np.concatenate(([0], cut, [labels.size]))
+    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+
+
+def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int) -> tuple[float, float]:
+    """``(tau, rho_1)``: the variance factor ``(1 + rho) / (1 - rho)`` of AR(1) errors,
+    with ``rho`` the lag-1 autocorrelation of the residual scores ``psi`` (in time order;
+    pairs within runs of equal ``labels``) plus ``k / n``, what a fit of ``k`` parameters
+    takes from it (see :class:`EnergyFit`), clipped to [0, 0.95]."""
+    n = int(psi.size)
+    if n <= k + 2:
+        return 1.0, math.nan
+    r1 = float(_residual_acf(np.ascontiguousarray(psi, dtype=float),
+                             _runs_of(labels), 1)[0])
+    rho = min(max(r1 + k / n, 0.0), 0.95)
+    return (1.0 + rho) / (1.0 - rho), rho
 
 
 def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
                     min_below: int = 2, n_grid: int = 400,
-                    clip: float | None = 5.0) -> EnergyFit:
+                    clip: float | None = 5.0, serial: bool = True,
+                    groups=None) -> EnergyFit:
     """Fit v^2/2 against H with a straight line and the two-segment (hinge) model.
 
     Parameters
@@ -413,6 +461,13 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         Points whose weighted residual from the better model exceeds ``clip`` robust
         standard deviations (1.4826 MAD) are left out and the fit repeated (at most 20 %
         of the points; ``rejected_index`` lists them). None keeps every point.
+    serial : bool
+        The points are in time order: measure the residuals' correlation from one to the
+        next and widen the errors by it (``serial_tau``, see :class:`EnergyFit`). False
+        takes the errors as independent.
+    groups : array_like of shape (n,), optional
+        A label per point (the frame's source): residuals of different labels are not
+        paired. Points of one label should be consecutive.
 
     Returns
     -------
@@ -443,8 +498,13 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
                              f"{ve.size}")
     if not 0 < alpha < 1:
         raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    labels = (np.zeros(H.size, dtype=np.int64) if groups is None
+              else pd.factorize(np.asarray(groups, dtype=object).ravel())[0])
+    if labels.shape != H.shape:
+        raise ValueError(f"groups must have the length of H_cm ({H.size}), got "
+                         f"{labels.size}")
     keep = np.isfinite(H) & np.isfinite(v)
-    H, v, ve = H[keep], v[keep], ve[keep]
+    H, v, ve, labels = H[keep], v[keep], ve[keep], labels[keep]
     n = int(H.size)
     flags = []
     if n < 3 or np.ptp(H) <= 0:
@@ -464,7 +524,7 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
     w = 1.0 / sig ** 2
     idx0 = np.flatnonzero(keep)          # positions in the caller's arrays
     order = np.argsort(H, kind="stable")
-    H, y, w, idx0 = H[order], y[order], w[order], idx0[order]
+    H, y, w, idx0, labels = H[order], y[order], w[order], idx0[order], labels[order]
     use = np.ones(n, bool)
     fit = None
     for _ in range(4):   # fit, reject > clip robust sigmas from the better model, refit
@@ -479,6 +539,21 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         if new.sum() == use.sum() or new.sum() < max(0.8 * n, 3):
             break
         use = new
+    if serial and fit.success:
+        # the noise's correlation, from the residuals (in time order) of the hinge where
+        # fitted (it nests the line; a levelling off the line leaves out would read as
+        # correlation), counted as 3 parameters only when its H* is above the lowest H
+        # (else it is the line); a factor above 1 refits with the errors widened by it
+        t_order = np.flatnonzero(use)[np.argsort(idx0[use], kind="stable")]
+        hinge = math.isfinite(fit.H_star_cm)
+        pred = fit.predict_hinge(H) if hinge else fit.predict_line(H)
+        psi = ((y - pred) * np.sqrt(w))[t_order]
+        k = 3 if hinge and fit.n_below_H_star > 0 else 2
+        tau, rho1 = _serial_factor(psi, labels[t_order], k)
+        if tau > 1.0:
+            fit = _fit_sorted(H[use], y[use], w[use], list(flags), weighted, alpha,
+                              min_below, n_grid, tau=tau)
+        fit = replace(fit, serial_tau=tau, serial_rho1=rho1)
     if not use.all():
         fit = replace(fit, rejected_index=tuple(int(k) for k in np.sort(idx0[~use])),
                       flags=fit.flags + ("outliers_rejected",),
@@ -492,20 +567,23 @@ def _error_scale(redchi: float, weighted: bool) -> float:
     return redchi if not weighted else max(redchi, 1.0)
 
 
-def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit:
-    """The line and hinge fits on finite, H-sorted data with weights ``w``."""
+def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid,
+                tau: float = 1.0) -> EnergyFit:
+    """The line and hinge fits on finite, H-sorted data with weights ``w``; ``tau``: the
+    variance factor of the errors' correlation from frame to frame (see
+    :class:`EnergyFit`)."""
     n = int(H.size)
     # --- straight line
     X = np.column_stack([np.ones(n), H])
     beta, cov, chi2_l = _wls(X, y, w)
     dof_l = n - 2
     redchi_l = chi2_l / dof_l if dof_l > 0 else math.nan
-    scale_l = _error_scale(redchi_l, weighted) if dof_l > 0 else math.nan
+    scale_l = _error_scale(redchi_l, weighted) * tau if dof_l > 0 else math.nan
     err_l = np.sqrt(np.diag(cov) * scale_l)
     line = dict(line_intercept_cm2_s2=float(beta[0]), line_slope_cm_s2=float(beta[1]),
                 line_intercept_err_cm2_s2=float(err_l[0]),
                 line_slope_err_cm_s2=float(err_l[1]),
-                chi2_line=chi2_l, redchi_line=redchi_l, aic_line=_aic(chi2_l, n, 2))
+                chi2_line=chi2_l, redchi_line=redchi_l, aic_line=_aic(chi2_l, n, 2, tau))
     common = dict(success=True, n_points=n, weighted=weighted,
                   H_range_cm=(float(H[0]), float(H[-1])))
     if n < 6 or np.unique(H).size < 4:
@@ -536,7 +614,7 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
     redchi_h = chi2_h / dof_h
     # 3-parameter covariance from the Jacobian at the optimum (includes H_star's spread)
     J = np.column_stack([np.ones(n), z, -g * (H > best_hs)]) * np.sqrt(w)[:, None]
-    scale = _error_scale(redchi_h, weighted)
+    scale = _error_scale(redchi_h, weighted) * tau
     cov_h = np.linalg.pinv(J.T @ J) * scale
     err_h = np.sqrt(np.clip(np.diag(cov_h), 0, None))
     if np.linalg.cond(J.T @ J) > 1e12:
@@ -573,9 +651,10 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid) -> EnergyFit
     hs_err = float(err_h[2])
     n_below = int(np.sum(H < best_hs))
     # --- evidence
-    aic_h = _aic(chi2_h, n, 3)
+    aic_h = _aic(chi2_h, n, 3, tau)
     d_aic = line["aic_line"] - aic_h
-    f_stat = max(chi2_l - chi2_h, 0.0) / (chi2_h / dof_h) if chi2_h > 0 else math.inf
+    f_stat = (max(chi2_l - chi2_h, 0.0) / (chi2_h / dof_h) / tau if chi2_h > 0
+              else math.inf)
     f_p = float(stats.f.sf(f_stat, 1, dof_h)) if math.isfinite(f_stat) else 0.0
     levels = bool(f_p < alpha and d_aic > 2 and n_below >= min_below)
     if best_hs <= lo:

@@ -436,6 +436,9 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
         ("F-test p (nominal)", ef.get("f_pvalue")),
         ("reduced χ² line / two-segment",
          f"{_fmt(ef.get('redchi_line'), 3)} / {_fmt(ef.get('redchi_hinge'), 3)}"),
+        ("frame-to-frame correlation of the residuals",
+         f"lag 1: {_fmt(ef.get('serial_rho1'), 2)}; errors widened ×"
+         f"{_fmt(math.sqrt(ef['serial_tau']) if ef.get('serial_tau') else None, 3)}"),
         ("frames in fit", ef.get("n_points")),
         ("flags", ", ".join(ef.get("flags") or []) or "none"),
         ("frames left out as outliers",
@@ -552,7 +555,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     profiles = _read_profiles(out_dir / "profiles.csv")
 
     table = growth.v_vs_H_table(frames)
-    fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"])
+    fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
+                                 groups=table["source"])
     if not fit.success:
         log.warning("%s: v^2/2 against H not fitted: %s", out_dir, fit.message)
     stage_keys = choose_stages(frames, profiles, stages, exclude=_rejected_keys(frames, table,

@@ -150,6 +150,73 @@ def test_errors_do_not_shrink_when_the_frames_deviate_together():
         assert np.sqrt(np.mean(z ** 2)) < 1.3 and np.mean(np.abs(z) < 2) >= 0.88
 
 
+def _ar1_table(seed, rho=0.8, hinge=True):
+    """v_vs_H table of make_frames with AR(1) v errors (correlation rho from one frame to
+    the next), stated as their marginal sd."""
+    df = make_frames(seed=seed, sigma_v=0.0, hinge=hinge)
+    rng = np.random.default_rng(2000 + seed)
+    e = np.zeros(len(df))
+    e[0] = rng.normal(0, SIGMA_V)
+    for i in range(1, len(df)):
+        e[i] = rho * e[i - 1] + rng.normal(0, SIGMA_V * np.sqrt(1 - rho ** 2))
+    df["v_cm_s"] = df["v_cm_s"] + e
+    df.loc[df["v_cm_s"].notna(), "v_err_cm_s"] = SIGMA_V
+    return v_vs_H_table(df)
+
+
+def test_errors_cover_when_frames_are_correlated_in_time():
+    """Errors correlated from frame to frame (AR(1), rho = 0.8), stated at their true sd:
+    taken as independent, the slope's errors covered the truth in 36 % / 63 % of 100 runs
+    (1 / 2 sigma) and H*'s 95 % interval in 60 %; widened by the residuals' lag-1
+    correlation they cover 63 % / 90 % and 93 %. (Binomial sd at 100: 5 %.)"""
+    fits = [fit_energy_vs_H(t["H_cm"], t["v_cm_s"], t["v_err_cm_s"])
+            for t in map(_ar1_table, range(100))]
+    assert all(f.success and f.levels_off for f in fits)
+    z = np.abs([(f.slope_cm_s2 - G_EFF) / f.slope_err_cm_s2 for f in fits])
+    assert np.mean(z < 1) >= 0.55 and np.mean(z < 2) >= 0.85
+    assert np.mean([f.H_star_ci95_cm[0] < H_STAR < f.H_star_ci95_cm[1] for f in fits]) >= 0.85
+    taus = np.array([f.serial_tau for f in fits])
+    assert np.median(taus) > 3 and np.all(taus >= 1)
+    assert 0.5 < np.median([f.serial_rho1 for f in fits]) < 0.95
+
+
+def test_correlated_errors_do_not_make_a_levelling_off():
+    """On straight-line runs with AR(1) errors (rho = 0.8) a levelling off was found in
+    3 of 150 taken as independent (nominal alpha 1 %); with the F statistic and the AIC
+    widened for the correlation, in none."""
+    calls = [fit_energy_vs_H(t["H_cm"], t["v_cm_s"], t["v_err_cm_s"]).levels_off
+             for t in (_ar1_table(s, hinge=False) for s in range(150))]
+    assert sum(calls) <= 1
+
+
+def test_serial_factor_stays_near_one_for_independent_errors():
+    """Independent errors: tau about 1 (median < 1.15 over 40 runs, none above 3), so the
+    errors are not widened for nothing; serial=False leaves them as they were."""
+    fits = [_fit(make_frames(seed=s)) for s in range(40)]
+    taus = np.array([f.serial_tau for f in fits])
+    assert np.median(taus) < 1.15 and taus.max() < 3
+    tab = v_vs_H_table(make_frames(seed=3))
+    plain = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"], serial=False)
+    assert plain.serial_tau == 1.0 and np.isnan(plain.serial_rho1)
+    wide = fit_energy_vs_H(tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"])
+    assert wide.slope_cm_s2 == pytest.approx(plain.slope_cm_s2, rel=1e-12)
+    assert wide.slope_err_cm_s2 == pytest.approx(plain.slope_err_cm_s2
+                                                 * np.sqrt(wide.serial_tau), rel=1e-9)
+
+
+def test_serial_correlation_pairs_frames_of_one_source_only():
+    """Residuals of two sources are not paired across the boundary: two identical rising
+    ramps read together as one would pair the first ramp's top with the second's bottom."""
+    from pilevision.growth import _serial_factor
+    ramp = np.linspace(-1.0, 1.0, 12)
+    psi = np.concatenate([ramp, ramp])
+    together = _serial_factor(psi, np.zeros(24, int), 2)
+    apart = _serial_factor(psi, np.repeat([0, 1], 12), 2)
+    assert apart[1] > together[1] + 0.05 and apart[0] > together[0]
+    with pytest.raises(ValueError, match="groups"):
+        fit_energy_vs_H([1, 2, 3], [1, 2, 3], groups=["a", "b"])
+
+
 def test_pure_line_shows_no_levelling_off():
     for seed in range(5):
         fit = _fit(make_frames(seed=seed, hinge=False))
@@ -345,10 +412,11 @@ def test_front_position_formula_and_arguments():
 def test_one_frame_below_H_star_says_why_the_line_is_kept():
     """The evidence favours a levelling off but only one frame lies below the best H*:
     the line is kept, and the message says that rather than "no significant levelling
-    off" next to a p-value of 5e-5."""
+    off" next to a p-value of 5e-5 (1e-3 with the errors widened for the residuals'
+    frame-to-frame correlation, tau 1.7 here)."""
     fit = _fit(make_frames(seed=0, funnel_h=26.2, failed=(), sigma_v=0.05))
     assert fit.model == "line" and not fit.levels_off and fit.n_below_H_star == 1
-    assert fit.f_pvalue < 1e-3 and fit.delta_aic > 10
+    assert fit.f_pvalue < 0.01 and fit.delta_aic > 2       # the evidence: both tests pass
     assert "few_points_below_H_star" in fit.flags
     assert fit.message.startswith("levelling off not established: 1 frame(s) below")
     assert "no significant" not in fit.message

@@ -295,3 +295,25 @@ def test_an_outlier_frame_is_named_with_its_source(tmp_path):
     s = build_report(tmp_path, stages=0, overlay=0)
     assert s["energy_fit"]["rejected_frames"][0]["frame"] == 7
     assert s["energy_fit"]["rejected_frames"][0]["source"] == "growth.mp4"
+
+
+def test_energy_fit_pairs_residuals_within_each_source(tmp_path):
+    """Two inputs in one run: the v^2/2 fit's frame-to-frame correlation pairs frames of
+    one source only (the table is by source, then time), and the report states it."""
+    from pilevision.growth import fit_energy_vs_H, v_vs_H_table
+    make_run(tmp_path)
+    df = pd.read_csv(tmp_path / "frames.csv")
+    # the second input: the same growth, its v errors reversed in time (another run)
+    other = df.assign(source="day2.mp4", v_cm_s=df["v_cm_s"].to_numpy()[::-1].copy())
+    other["H_cm"] = df["H_cm"].to_numpy()[::-1]
+    pd.concat([df, other], ignore_index=True).to_csv(tmp_path / "frames.csv", index=False)
+    s = build_report(tmp_path, stages=0, overlay=0)
+    ef = s["energy_fit"]
+    tab = v_vs_H_table(pd.read_csv(tmp_path / "frames.csv"))
+    args = tab["H_cm"], tab["v_cm_s"], tab["v_err_cm_s"]
+    by_source = fit_energy_vs_H(*args, groups=tab["source"])
+    as_one = fit_energy_vs_H(*args)
+    assert ef["serial_rho1"] == pytest.approx(by_source.serial_rho1, abs=1e-12)
+    assert ef["serial_rho1"] != pytest.approx(as_one.serial_rho1, abs=1e-6)
+    assert ef["serial_tau"] >= 1.0
+    assert "frame-to-frame correlation" in (tmp_path / "report.html").read_text()
