@@ -421,6 +421,218 @@ def lm_trial(A, g, lam, p, free, lo, hi):
         pred -= g[a] * dpf[a] + 0.5 * dpf[a] * quad
     return True, trial, pred
 
+
+@_jit
+def omega1(z):
+    """Wright omega of a real ``z`` (the ``w > 0`` with ``w + ln w = z``) from a series or
+    asymptotic start (Lawrence, Corless & Jeffrey 2012, the real regions) and Fritsch's
+    iteration to machine precision; ``exp(z)`` itself below z = -700 (it underflows there
+    and ``w`` equals it to the last bit)."""
+    if not math.isfinite(z):
+        return z if z > 0 else (0.0 if z < 0 else math.nan)
+    if z < -700.0:
+        return math.exp(z)
+    if z < -2.0:
+        e = math.exp(z)
+        w = e * (1.0 - e * (1.0 - 1.5 * e))
+    elif z <= 1.0:
+        d = z - 1.0
+        w = 1.0 + d * (0.5 + d * (1.0 / 16.0 + d * (-1.0 / 192.0 + d * (
+            -1.0 / 3072.0 + d * (13.0 / 61440.0)))))
+    else:
+        lz = math.log(z)
+        w = z - lz + lz / z + lz * (lz - 2.0) / (2.0 * z * z)
+    for _ in range(6):
+        r = z - w - math.log(w)
+        w1 = 1.0 + w
+        q = 2.0 * w1 * (w1 + (2.0 / 3.0) * r)
+        dw = w * (r / w1) * ((q - r) / (q - 2.0 * r))
+        w += dw
+        if abs(dw) <= 1e-16 * w:
+            break
+    return w
+
+
+@_jit
+def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
+    """:meth:`pilevision._lsq._Problem.active` without a fixed set."""
+    n = x.size
+    out = np.empty(n, np.int64)
+    if h_cut >= h_m:
+        return out[:0]
+    a = p[K + 1] if tail else 0.0
+    s_cut = (h_m - h_cut) / p[K]
+    s_tail = s_cut
+    if a > 0:
+        s_tail = s_cut + a / p[K] * math.log(h_m / h_cut)
+        if not has_tailed:
+            s_cut = s_tail
+    k = 0
+    for i in range(n):
+        s = dpt[i] * (x[i] - p[seg[i]])
+        lim = s_tail if (a > 0 and has_tailed and tailed[i]) else s_cut
+        if s <= lim:
+            out[k] = i
+            k += 1
+    return out[:k]
+
+
+@_jit
+def _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, clip, p, act,
+              w_prev, warm):
+    """The curve and its Jacobian on the points ``act`` at ``p``
+    (:meth:`pilevision._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
+    ``w`` omega there (warm-started from ``w_prev`` when ``warm``)."""
+    n = act.size
+    t = p[K]
+    a = p[K + 1] if tail else 0.0
+    sa = np.empty(n)
+    seg_a = np.empty(n, np.int64)
+    d_a = np.empty(n)
+    h_a = np.empty(n)
+    for j in range(n):
+        i = act[j]
+        seg_a[j] = seg[i]
+        d_a[j] = dpt[i]
+        h_a[j] = h_obs[i]
+        sa[j] = dpt[i] * (x[i] - p[seg[i]])
+    has_w = False
+    w = np.empty(0)
+    if a > 0:
+        lnq = math.log(h_m / a)
+        z = np.empty(n)
+        for j in range(n):
+            z[j] = lnq + (h_m - sa[j] * t) / a
+        ok = False
+        if warm and w_prev.size == n:
+            ok, w = omega_refine(z, w_prev)
+        if not ok:
+            w = np.empty(n)
+            for j in range(n):
+                w[j] = omega1(z[j])
+        has_w = True
+        h, dh_ds, dh_dt, dh_da = omega_derivatives(sa, z, w, lnq, a, t)
+        if has_tailed:
+            for j in range(n):
+                if not tailed[act[j]]:
+                    h[j] = h_m - t * sa[j]
+                    dh_ds[j] = -t
+                    dh_dt[j] = -sa[j]
+                    dh_da[j] = 0.0
+    else:
+        h, dh_ds, dh_dt, dh_da = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        for j in range(n):
+            h[j] = h_m - t * sa[j]
+            dh_ds[j] = -t
+            dh_dt[j] = -sa[j]
+            dh_da[j] = math.log(h_m / h[j]) if (tail and h[j] > 0) else 0.0
+    if clip:
+        for j in range(n):
+            if h[j] < 0:
+                h[j] = 0.0
+                dh_ds[j] = 0.0
+                dh_dt[j] = 0.0
+                dh_da[j] = 0.0
+    J0, dh, m = assemble(seg_a, d_a, h_a, h, dh_ds, dh_dt, dh_da, K)
+    return J0, dh, m, w, has_w
+
+
+@_jit
+def lm_solve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, fixed, has_fixed,
+             clip, h_cut, orth, code, f, p0, free, lo, hi, max_iter, xtol, ftol,
+             w_init, warm_init, lam0, lam_down, lam_up):
+    """:func:`pilevision._lsq._lm` in one call (see there for the iteration): the projected,
+    iteratively reweighted Levenberg-Marquardt of the flank fit.
+
+    Returns ``(p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, iterations, converged,
+    w, w_current)``: the state at ``p`` and omega of the last evaluation (``w_current``:
+    on the final ``act``)."""
+    p = p0.copy()
+    no_w = np.empty(0)
+    act = fixed if has_fixed else _lm_active(x, seg, dpt, K, h_m, tail, tailed,
+                                              has_tailed, h_cut, p)
+    J0, dh, m, w, has_w = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed,
+                                    clip, p, act, w_init, warm_init)
+    w_cache = w if has_w else w_init
+    w_ok = has_w or warm_init          # w_cache belongs to act
+    r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, no_w, True, orth, code, f)
+    lam = lam0
+    it = 0
+    converged = False
+    for it in range(1, max_iter + 1):
+        if act.size < 2:
+            break
+        g, A = normal_equations(J, r, rho1, dpsi, free)
+        accepted = False
+        while lam < 1e12:
+            ok, trial, pred = lm_trial(A, g, lam, p, free, lo, hi)
+            if not ok:
+                lam *= 10.0
+                continue
+            if 0.0 <= pred <= ftol * cost:
+                converged = True
+                accepted = True
+                break
+            cJ0, cdh, cm, cw, chas = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed,
+                                               has_tailed, clip, trial, act, w_cache, w_ok)
+            if chas:
+                w_cache = cw
+                w_ok = True
+            cr, cJ, cwts, crho1, cdpsi, ccost = weigh(cdh, cJ0, cm, wts, False, orth, code, f)
+            if math.isfinite(ccost) and ccost <= cost:
+                accepted = True
+                small = True
+                for q in range(p.size):
+                    if abs(trial[q] - p[q]) > xtol * (abs(trial[q]) + xtol):
+                        small = False
+                dcost = cost - ccost
+                p = trial
+                if has_fixed or it >= 12:
+                    same = True
+                    new_act = act
+                else:
+                    new_act = _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed,
+                                         h_cut, p)
+                    same = new_act.size == act.size
+                    if same:
+                        for j in range(act.size):
+                            if new_act[j] != act[j]:
+                                same = False
+                                break
+                if same:
+                    J0, dh, m = cJ0, cdh, cm
+                    r, J, wts, rho1, dpsi, cost = weigh(cdh, cJ0, cm, no_w, True, orth,
+                                                        code, f)
+                else:
+                    act = new_act
+                    J0, dh, m, w, has_w = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail,
+                                                    tailed, has_tailed, clip, p, act,
+                                                    no_w, False)
+                    if has_w:
+                        w_cache = w
+                    w_ok = has_w
+                    r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, no_w, True, orth, code,
+                                                        f)
+                lam = max(lam / lam_down, 1e-12)
+                converged = (small or dcost <= ftol * ccost) and same
+                break
+            tiny = True
+            for q in range(p.size):
+                if abs(trial[q] - p[q]) > xtol * (abs(p[q]) + xtol):
+                    tiny = False
+            if 0.0 <= pred <= ftol * cost or tiny:
+                converged = True
+                break
+            lam *= lam_up
+        if not accepted or converged:
+            if not converged and not accepted:
+                gn = 0.0
+                for q in range(g.size):
+                    gn += g[q] * g[q]
+                converged = math.sqrt(gn) <= 1e-8 * (1.0 + cost)
+            break
+    return (p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, it, converged, w_cache, w_ok)
+
 # ----------------------------------------------------------------------------- the profile
 @_jit
 def band_gather(img, base, u, w, lut):
@@ -916,4 +1128,8 @@ def warm() -> None:
     g, A = normal_equations(J, x, x, x, free)
     lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
     noise_correlation(x, 100, 3)
+    p0 = np.array([0.0, 1.0, 0.5])
+    lm_solve(x, 2.0 - x, i8, x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_), False,
+             np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,
+             p0 - 1.0, p0 + 1.0, 2, 1e-10, 1e-13, np.zeros(0), False, 1e-3, 5.0, 4.0)
     fixed6_rows(np.zeros((2, 3)), np.frombuffer(b"x,0,", np.uint8))   # read-only, as given

@@ -16,6 +16,7 @@ from ._kernels import (
     LOSS_CODES,
     assemble,
     lagged_meat,
+    lm_solve,
     lm_trial,
     loss_arrays,
     noise_correlation,
@@ -30,6 +31,8 @@ F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
 H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
 _NAN = float("nan")
 _NO_WEIGHTS = np.zeros(0)
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_MASK = np.zeros(0, dtype=bool)
 _LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
 
 # ----------------------------------------------------------------------------- losses
@@ -134,7 +137,41 @@ class _Problem:
 
 
 def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
-    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info)."""
+    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info).
+
+    The iteration of :func:`_lm_py`, compiled whole (:func:`pilevision._kernels.lm_solve`):
+    the same steps, states and warm starts of omega, a few times faster (the Python loop
+    spent most of its time calling the small kernels). Omega where not warm-started comes
+    from :func:`pilevision._kernels.omega1` (scipy's ``wrightomega`` in :func:`_lm_py`;
+    they agree to a few ulp), so the fits agree to about 1e-12, not bit for bit.
+    """
+    fixed = prob.fixed
+    warm = fixed is not None and prob._omega is not None and prob._omega[0] is fixed
+    f64 = np.ascontiguousarray
+    (p, act, J0, dh, m, r, J, wts, r1, dpsi, cost, it, converged, w, w_ok) = lm_solve(
+        f64(prob.x, dtype=float), f64(prob.h, dtype=float), f64(prob.seg, dtype=np.int64),
+        f64(prob.dpt, dtype=float), int(prob.K), float(prob.h_m), bool(prob.tail),
+        _NO_MASK if prob.tailed is None else f64(prob.tailed, dtype=bool),
+        prob.tailed is not None,
+        _NO_INDEX if fixed is None else f64(fixed, dtype=np.int64), fixed is not None,
+        bool(prob.clip), float(prob.h_cut), bool(prob.orth), int(prob.code), float(prob.f),
+        f64(p0, dtype=float), f64(free, dtype=bool), f64(lo, dtype=float),
+        f64(hi, dtype=float), int(max_iter), float(xtol), float(ftol),
+        prob._omega[1] if warm else _NO_WEIGHTS, warm, _LAM0, _LAM_DOWN, _LAM_UP)
+    if fixed is not None:
+        act = fixed                      # the same array, as the loop keeps it
+    if w_ok and w.size == act.size and w.size:
+        prob._omega = (act, w)
+    elif prob.tail:
+        prob._omega = None
+    st = {"J0": J0, "dh": dh, "m": m, "active": act, "r": r, "J": J, "wts": wts,
+          "rho1": r1, "dpsi": dpsi, "cost": cost, "finite": math.isfinite(cost)}
+    return p, st, {"iterations": int(it), "converged": bool(converged)}
+
+
+def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
+    """The Levenberg-Marquardt of :func:`_lm` as a Python loop over the small kernels
+    (kept as its reference: the tests compare the two)."""
     p = p0.copy()
     st = prob.state(p)
     lam, it, converged = _LAM0, 0, False

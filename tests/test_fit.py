@@ -667,3 +667,66 @@ def test_a_toward_flank_at_the_wall_fitted_alone_gives_no_v():
     away = run(flank="away")
     assert away.ok and "toward_flank_at_wall" not in away.fit.flags
     assert abs(away.fit.v_cm_s / 11.5 - 1) < 0.05
+
+
+def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
+    """The compiled Levenberg-Marquardt (``_lm``) against its Python reference (``_lm_py``)
+    on every problem the fits hand it: each model and direction, noise given and
+    estimated, flank "both" (two offsets, a straight toward flank), the wedge-versus-tail
+    comparison's fixed points with the wedge clipped at the floor, vertical residuals, the
+    linear loss and bootstrap refits. The same iterations and convergence, parameters and
+    state to 1e-9 (omega's start differs in the last bits: scipy's there)."""
+    import copy
+
+    import pilevision.fit as F
+    from pilevision._lsq import _lm, _lm_py
+    calls = []
+
+    def recording(prob, p0, free, lo, hi, **kw):
+        calls.append((copy.deepcopy(prob), p0.copy(), free.copy(), lo.copy(), hi.copy(), kw))
+        return _lm(prob, p0, free, lo, hi, **kw)
+
+    monkeypatch.setattr(F, "_lm", recording)
+    for i in range(16):
+        _, x, h, kw, _, _ = _case(i)
+        fit_flank(x, h, **kw)
+        if i < 4:
+            fit_flank(x, h, **kw, residual="vertical", loss="linear")
+    rng = np.random.default_rng(12)
+    fit_profile(_profile(rng), flank="both", gamma_per_s=23.0)
+    fit_profile(_profile(rng), flank="both", gamma_per_s=23.0, bootstrap=4, seed=1)
+    xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=600, **SUGAR)
+    xt, ht = flank(rng, x_p=9.5, direction=-1, sigma=0.01, n=300, h_end=6.0, a=0.0,
+                   h_m=15.0, angle_deg=45.0)
+    sides = {"away": (xa, ha), "toward": (xt, ht)}
+    fit_profile(SimpleNamespace(h_m_cm=15.0, x_peak_cm=9.8, away=1, noise_cm=0.01,
+                                flank=lambda w: sides[w]), flank="both", gamma_per_s=23.0)
+    kinds = {(c[0].K, c[0].tail, c[0].fixed is not None, c[0].clip, c[0].tailed is not None,
+              c[0].orth) for c in calls}
+    assert {(2, True, False, False, True, True), (1, False, True, True, False, True),
+            (1, True, False, False, False, False)} <= kinds, kinds
+    for prob, p0, free, lo, hi, kw in calls:
+        pa, sa, ia = _lm(copy.deepcopy(prob), p0, free, lo, hi, **kw)
+        pb, sb, ib = _lm_py(copy.deepcopy(prob), p0, free, lo, hi, **kw)
+        assert ia == ib
+        np.testing.assert_allclose(pa, pb, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(sa["active"], sb["active"])
+        for k in ("r", "J", "wts", "rho1", "dpsi", "dh", "m"):
+            np.testing.assert_allclose(sa[k], sb[k], rtol=1e-7, atol=1e-12, err_msg=k)
+        assert sa["cost"] == pytest.approx(sb["cost"], rel=1e-9)
+
+
+def test_omega_matches_scipys_wright_omega():
+    """The compiled Wright omega (the fit's curve h = a omega) against scipy's: within the
+    problem's own conditioning (|z| + 1 ulp of z) from z = -800 to 1e12."""
+    from scipy.special import wrightomega
+
+    from pilevision._kernels import omega1
+    z = np.concatenate([np.linspace(-800, -650, 50), np.linspace(-50, 50, 4001),
+                        np.geomspace(50, 1e12, 400), [-2.0, 1.0, np.nextafter(-2, -3),
+                                                      np.nextafter(1, 2)]])
+    w = np.array([omega1(v) for v in z])
+    ref = np.real(wrightomega(z))
+    tol = 4e-16 * (np.abs(z) + 1.0)
+    assert np.all((w == ref) | (np.abs(w - ref) <= tol * ref)), np.max(np.abs(w - ref) / ref)
+    assert omega1(np.inf) == np.inf and omega1(-np.inf) == 0.0 and np.isnan(omega1(np.nan))
