@@ -633,6 +633,97 @@ def lm_solve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, fixed, has_fi
             break
     return (p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, it, converged, w_cache, w_ok)
 
+@_jit
+def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
+    """:func:`pilevision._lsq._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
+    covariance of the free parameters with the residuals' correlation along each flank
+    (``xa``, ``sa``: the active points' x and flank index)."""
+    idx = np.flatnonzero(free)
+    k = idx.size
+    n = r.size
+    C = np.zeros((k, k))
+    if n <= k:
+        return False, C
+    J = np.empty((n, k))
+    for i in range(n):
+        for a in range(k):
+            J[i, a] = J_all[i, idx[a]]
+    A = np.zeros((k, k))
+    for i in range(n):
+        for a in range(k):
+            ja = J[i, a] * dpsi[i]
+            for b in range(k):
+                A[a, b] += ja * J[i, b]
+    psi = np.empty(n)
+    for i in range(n):
+        psi[i] = rho1[i] * r[i]
+    ordered = K == 1
+    if ordered:
+        for i in range(1, n):
+            if xa[i] < xa[i - 1]:
+                ordered = False
+                break
+    if not ordered:       # along each flank: by flank, then x (stable, as np.lexsort)
+        o1 = np.argsort(xa, kind="mergesort")
+        o2 = np.argsort(sa[o1], kind="mergesort")
+        order = o1[o2]
+        Js = np.empty((n, k))
+        ps = np.empty(n)
+        ss = np.empty(n, np.int64)
+        for i in range(n):
+            Js[i] = J[order[i]]
+            ps[i] = psi[order[i]]
+            ss[i] = sa[order[i]]
+        J, psi, s_sorted = Js, ps, ss
+    else:
+        s_sorted = sa
+    n_runs = 1
+    for i in range(1, n):
+        if s_sorted[i] != s_sorted[i - 1]:
+            n_runs += 1
+    starts = np.empty(n_runs, np.int64)
+    stops = np.empty(n_runs, np.int64)
+    starts[0] = 0
+    q = 0
+    for i in range(1, n):
+        if s_sorted[i] != s_sorted[i - 1]:
+            stops[q] = i
+            q += 1
+            starts[q] = i
+    stops[n_runs - 1] = n
+    maxlag = max(2, min(200, n // 8))
+    rho, delta = noise_correlation(residual_acf(psi, starts, stops, maxlag), n, k)
+    B = np.zeros((k, k))
+    s2 = 0.0
+    for i in range(n):
+        s2 += psi[i] * psi[i]
+        for a in range(k):
+            ga = J[i, a] * psi[i]
+            for b in range(k):
+                B[a, b] += ga * J[i, b] * psi[i]
+    s2 /= n
+    L = lagged_meat(J, starts, stops, rho)
+    for a in range(k):
+        for b in range(k):
+            B[a, b] = (B[a, b] + s2 * L[a, b]) / (1.0 - delta)
+    for a in range(k):
+        for b in range(k):
+            if not math.isfinite(A[a, b]):
+                return False, C
+    ev = np.abs(np.linalg.eigvalsh(A))
+    if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):
+        return False, C
+    Ai = np.linalg.inv(A)
+    C = Ai @ B @ Ai
+    for a in range(k):
+        if not C[a, a] >= 0:
+            return False, C
+        for b in range(k):
+            if not math.isfinite(C[a, b]):
+                return False, C
+    return True, C
+
+
 # ----------------------------------------------------------------------------- the profile
 @_jit
 def band_gather(img, base, u, w, lut):
@@ -1128,6 +1219,7 @@ def warm() -> None:
     g, A = normal_equations(J, x, x, x, free)
     lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
     noise_correlation(x, 100, 3)
+    sandwich_cov(J, x, x, x, free, x, i8, 1)
     p0 = np.array([0.0, 1.0, 0.5])
     lm_solve(x, 2.0 - x, i8, x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_), False,
              np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,

@@ -22,6 +22,7 @@ from ._kernels import (
     noise_correlation,
     normal_equations,
     residual_acf,
+    sandwich_cov,
     weigh,
 )
 from ._stats import median
@@ -281,6 +282,19 @@ def _residual_correlation(psi, runs, n: int, k: int):
 
 
 def _sandwich(prob, st, free):
+    """Robust sandwich covariance of the free parameters (None if singular): that of
+    :func:`_sandwich_py` in one compiled call (:func:`pilevision._kernels.sandwich_cov`;
+    the same sums in another order, to about 1e-13)."""
+    act = st["active"]
+    f64 = np.ascontiguousarray
+    ok, C = sandwich_cov(f64(st["J"], dtype=float), f64(st["r"], dtype=float),
+                         f64(st["rho1"], dtype=float), f64(st["dpsi"], dtype=float),
+                         f64(free, dtype=bool), f64(prob.x[act], dtype=float),
+                         f64(prob.seg[act], dtype=np.int64), int(prob.K))
+    return C if ok else None
+
+
+def _sandwich_py(prob, st, free):
     """Robust sandwich covariance of the free parameters (None if singular).
 
     Residuals correlated along the contour (blur, JPEG blocks, grain texture: edges traced

@@ -675,11 +675,12 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
     estimated, flank "both" (two offsets, a straight toward flank), the wedge-versus-tail
     comparison's fixed points with the wedge clipped at the floor, vertical residuals, the
     linear loss and bootstrap refits. The same iterations and convergence, parameters and
-    state to 1e-9 (omega's start differs in the last bits: scipy's there)."""
+    state to 1e-9 (omega's start differs in the last bits: scipy's there); and the
+    compiled sandwich covariance at each optimum as its Python reference's."""
     import copy
 
     import pilevision.fit as F
-    from pilevision._lsq import _lm, _lm_py
+    from pilevision._lsq import _lm, _lm_py, _sandwich, _sandwich_py
     calls = []
 
     def recording(prob, p0, free, lo, hi, **kw):
@@ -705,6 +706,7 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
               c[0].orth) for c in calls}
     assert {(2, True, False, False, True, True), (1, False, True, True, False, True),
             (1, True, False, False, False, False)} <= kinds, kinds
+    n_cov = 0
     for prob, p0, free, lo, hi, kw in calls:
         pa, sa, ia = _lm(copy.deepcopy(prob), p0, free, lo, hi, **kw)
         pb, sb, ib = _lm_py(copy.deepcopy(prob), p0, free, lo, hi, **kw)
@@ -714,6 +716,15 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
         for k in ("r", "J", "wts", "rho1", "dpsi", "dh", "m"):
             np.testing.assert_allclose(sa[k], sb[k], rtol=1e-7, atol=1e-12, err_msg=k)
         assert sa["cost"] == pytest.approx(sb["cost"], rel=1e-9)
+        for fr in (free, free & (np.arange(free.size) != prob.K + 1)):
+            if not fr.any():
+                continue
+            ca, cb = _sandwich(prob, sa, fr), _sandwich_py(prob, sa, fr)
+            assert (ca is None) == (cb is None)
+            if ca is not None:
+                np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-30)
+                n_cov += 1
+    assert n_cov > 40
 
 
 def test_omega_matches_scipys_wright_omega():
