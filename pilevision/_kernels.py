@@ -724,6 +724,96 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
     return True, C
 
 
+@_jit
+def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
+    """The segmentation's smooth backlight (:func:`pilevision.segment._fit_backlight`) in
+    one pass: a tensor-product polynomial (``py``/``px``: its basis at the block centres,
+    ``prow``/``pcol`` on the full grid) fitted by least squares to the means of the pixels
+    of ``inner`` brighter than ``lit_above`` over ``block x block`` blocks at least 80 %
+    such pixels. Returns ``(status, model, img / model)``, the model clipped to
+    ``[lo, hi]``; status 1: too few blocks, 2: singular."""
+    rows, cols = img.shape
+    rb, cb = py.shape[0], px.shape[0]
+    d = py.shape[1]
+    sw = np.zeros((rb, cb))
+    sv = np.zeros((rb, cb))
+    for br in range(rb):
+        for r in range(br * block, (br + 1) * block):
+            ir, mr = img[r], inner[r]
+            for bc in range(cb):
+                nw = 0.0
+                nv = 0.0
+                for c in range(bc * block, (bc + 1) * block):
+                    if mr[c] and ir[c] > lit_above:
+                        nw += 1.0
+                        nv += ir[c]
+                sw[br, bc] += nw
+                sv[br, bc] += nv
+    need = 0.8 * block * block
+    n_used = 0
+    dd = d * d
+    AtA = np.zeros((dd, dd))
+    Aty = np.zeros(dd)
+    Mc = np.zeros((d, d))
+    yc = np.zeros(d)
+    for br in range(rb):
+        # the row's sums over its used blocks, then its share of the normal equations:
+        # (py_r py_r^T) (x) sum_c (px_c px_c^T), and py_r (x) sum_c y px_c
+        Mc[:] = 0.0
+        yc[:] = 0.0
+        for bc in range(cb):
+            if sw[br, bc] > need:
+                n_used += 1
+                y = sv[br, bc] / sw[br, bc]
+                for k in range(d):
+                    pk = px[bc, k]
+                    yc[k] += y * pk
+                    for l in range(d):
+                        Mc[k, l] += pk * px[bc, l]
+        for i in range(d):
+            pi = py[br, i]
+            for k in range(d):
+                Aty[i * d + k] += pi * yc[k]
+            for j in range(d):
+                pij = pi * py[br, j]
+                for k in range(d):
+                    for l in range(d):
+                        AtA[i * d + k, j * d + l] += pij * Mc[k, l]
+    out = np.empty((rows, cols), np.float32)
+    norm = np.empty((rows, cols), np.float32)
+    if n_used < dd * 3:
+        return 1, out, norm
+    for a in range(dd):
+        AtA[a, a] += 1e-9
+    ok, coef = gauss_solve(AtA, Aty, 0.0)
+    if not ok:
+        return 2, out, norm
+    tmp = np.zeros((rows, d))
+    for r in range(rows):
+        for k in range(d):
+            acc = 0.0
+            for i in range(d):
+                acc += prow[r, i] * coef[i * d + k]
+            tmp[r, k] = acc
+    pc = np.empty((d, cols))          # the column basis, transposed: contiguous rows
+    for c in range(cols):
+        for k in range(d):
+            pc[k, c] = pcol[c, k]
+    row = np.empty(cols)
+    for r in range(rows):
+        row[:] = 0.0
+        for k in range(d):
+            t = tmp[r, k]
+            pk = pc[k]
+            for c in range(cols):
+                row[c] += t * pk[c]
+        for c in range(cols):
+            v = np.float32(min(max(row[c], lo), hi))
+            out[r, c] = v
+            norm[r, c] = img[r, c] / v
+    return 0, out, norm
+
+
 # ----------------------------------------------------------------------------- the profile
 @_jit
 def band_gather(img, base, u, w, lut):
@@ -1220,6 +1310,13 @@ def warm() -> None:
     lm_trial(A + np.eye(3), g, 1e-3, x[:3], free, x[:3] - 1.0, x[:3] + 1.0)
     noise_correlation(x, 100, 3)
     sandwich_cov(J, x, x, x, free, x, i8, 1)
+    bx = np.ones((2, 4))
+    bx.setflags(write=False)        # the bases are cached read-only
+    bf = np.ones((10, 4), np.float32)
+    bf.setflags(write=False)
+    inner10 = np.ones((10, 10), np.bool_)
+    inner10.setflags(write=False)   # the segmentation's cached interior
+    backlight_model(np.ones((10, 10), np.float32), inner10, 0.5, 0.0, 2.0, 5, bx, bx, bf, bf)
     p0 = np.array([0.0, 1.0, 0.5])
     lm_solve(x, 2.0 - x, i8, x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_), False,
              np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,

@@ -34,8 +34,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._kernels import column_scan, line_profile_rms, line_sums
-from ._stats import median, solve_small
+from ._kernels import backlight_model, column_scan, line_profile_rms, line_sums
+from ._stats import median
 from .calibrate import Calibration
 from .errors import SegmentationError
 
@@ -150,38 +150,30 @@ def _block_basis(rows, cols, block, deg):
     return py, px, pyy, pxx
 
 
-def _fit_backlight(img, use, deg=3, block=5):
+def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.inf,
+                   hi=math.inf, with_norm=False):
     """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model.
 
-    The fit runs on ``block x block`` means of the used pixels (blocks at least 80 % used),
-    which is as good for a smooth illumination and many times faster. The normal equations
-    of the tensor-product basis over the used blocks are assembled from the separable
-    factors (two small matrix products) rather than from the design matrix.
+    The fit runs on ``block x block`` means of the used pixels (blocks at least 80 %
+    used), which is as good for a smooth illumination and many times faster; the normal
+    equations, their solution and the model are one compiled pass
+    (:func:`pilevision._kernels.backlight_model`). Pixels of ``use`` no brighter than
+    ``lit_above`` are left out too; the model is clipped to ``[lo, hi]``. None when too few
+    blocks are used or the system is singular; with ``with_norm``, ``(model, img /
+    model)``.
     """
     rows, cols = img.shape
     rb, cb = rows // block, cols // block
     if rb < deg + 1 or cb < deg + 1:
         block, rb, cb = 1, rows, cols
-    w = use.astype(np.float32)
-    sw = cv2.resize(w[:rb * block, :cb * block], (cb, rb), interpolation=cv2.INTER_AREA)
-    sv = cv2.resize((img * w)[:rb * block, :cb * block], (cb, rb),
-                    interpolation=cv2.INTER_AREA)
-    ok = sw > 0.8
-    n_used = int(np.count_nonzero(ok))
-    if n_used < (deg + 1) ** 2 * 3:
+    py, px, _, _ = _block_basis(rows, cols, block, deg)
+    status, bl, norm = backlight_model(
+        np.ascontiguousarray(img, dtype=np.float32), np.ascontiguousarray(use, dtype=bool),
+        float(lit_above), float(lo), float(hi), int(block), py, px,
+        _poly_basis(rows, deg), _poly_basis(cols, deg))
+    if status:
         return None
-    y = np.where(ok, sv / np.where(ok, sw, 1.0), 0.0).astype(np.float64)  # block means
-    py, px, pyy, pxx = _block_basis(rows, cols, block, deg)
-    d = deg + 1
-    # sum over used blocks (r, c) of (py_r (x) px_c)(py_r (x) px_c)^T, index (i, k) = i*d + k
-    M = pyy.T @ (ok.astype(np.float64) @ pxx)          # [(i, j), (k, l)]
-    AtA = M.reshape(d, d, d, d).transpose(0, 2, 1, 3).reshape(d * d, d * d)
-    Aty = (py.T @ y @ px).ravel()
-    coef = solve_small(AtA + 1e-9 * np.eye(d * d), Aty)   # 16 x 16: LAPACK's overhead
-    if coef is None:
-        return None
-    C = coef.reshape(d, d).astype(np.float32)
-    return _poly_basis(rows, deg) @ C @ _poly_basis(cols, deg).T
+    return (bl, norm) if with_norm else bl
 
 
 def _profile_rms(norm, lit, axis, min_px=20):
@@ -281,14 +273,14 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         raise SegmentationError(f"cannot segment {name}: the cell is dark (95th percentile "
                                 f"{top:.3f} of full scale): no backlight")
     saturated = float(np.count_nonzero(vals >= _FULL_SCALE)) / vals.size
-    bl = _fit_backlight(small, inner & (small > 0.5 * top))
-    if bl is None:
-        raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
-                                "estimate the backlight")
     # under a large pile the fit extrapolates: keep it within what a lit cell can be
     # (vignetting and gradients of a few tens of per cent), so the pile stays dark
-    bl = np.clip(bl, 0.4 * top, 1.5 * top)
-    norm = small / bl
+    fitted = _fit_backlight(small, inner, lit_above=0.5 * top, lo=0.4 * top, hi=1.5 * top,
+                            with_norm=True)
+    if fitted is None:
+        raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
+                                "estimate the backlight")
+    bl, norm = fitted
     thr = float(np.clip(_otsu(_sub(norm)[geo["inner_sub"]]), 0.2, 0.8))
     dark8 = ((norm < thr) & inner).astype(np.uint8)
     # fill bright specks inside the pile (glints, gaps between grains)
