@@ -737,18 +737,22 @@ def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
     d = py.shape[1]
     sw = np.zeros((rb, cb))
     sv = np.zeros((rb, cb))
+    n_c = cb * block
+    cw = np.empty(n_c)
+    cv = np.empty(n_c)
     for br in range(rb):
-        for r in range(br * block, (br + 1) * block):
+        cw[:] = 0.0
+        cv[:] = 0.0
+        for r in range(br * block, (br + 1) * block):   # contiguous along the row
             ir, mr = img[r], inner[r]
-            for bc in range(cb):
-                nw = 0.0
-                nv = 0.0
-                for c in range(bc * block, (bc + 1) * block):
-                    if mr[c] and ir[c] > lit_above:
-                        nw += 1.0
-                        nv += ir[c]
-                sw[br, bc] += nw
-                sv[br, bc] += nv
+            for c in range(n_c):
+                use = 1.0 if (mr[c] and ir[c] > lit_above) else 0.0
+                cw[c] += use
+                cv[c] += use * ir[c]
+        for bc in range(cb):
+            for c in range(bc * block, (bc + 1) * block):
+                sw[br, bc] += cw[c]
+                sv[br, bc] += cv[c]
     need = 0.8 * block * block
     n_used = 0
     dd = d * d
@@ -807,11 +811,54 @@ def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
             pk = pc[k]
             for c in range(cols):
                 row[c] += t * pk[c]
+        o, nr, ir = out[r], norm[r], img[r]
         for c in range(cols):
-            v = np.float32(min(max(row[c], lo), hi))
-            out[r, c] = v
-            norm[r, c] = img[r, c] / v
+            o[c] = min(max(row[c], lo), hi)
+        for c in range(cols):
+            nr[c] = ir[c] / o[c]
     return 0, out, norm
+
+
+@_jit
+def otsu_threshold(norm, inner, every, hi, t_lo, t_hi):
+    """Otsu's threshold of ``norm`` over every ``every``-th row and column of ``inner``,
+    as OpenCV computes it on the values scaled by 255 / ``hi`` and truncated to 8 bits
+    (the middle of the chosen bin, back on ``norm``'s scale), clipped to
+    ``[t_lo, t_hi]``. (The image-wide steps around it stay with OpenCV: a compiled
+    3 x 3 closing was 5x slower than its SIMD one.)"""
+    rows, cols = norm.shape
+    hist = np.zeros(256)
+    n = 0
+    scale = np.float32(255.0 / hi)
+    for r in range(0, rows, every):
+        for c in range(0, cols, every):
+            if inner[r, c]:
+                v = norm[r, c] * scale
+                v = min(max(v, np.float32(0.0)), np.float32(255.0))
+                hist[int(v)] += 1.0
+                n += 1
+    t = 0.0
+    if n:
+        mu = 0.0
+        for i in range(256):
+            mu += i * hist[i]
+        mu /= n
+        q1 = mu1 = max_sigma = 0.0
+        eps = 1.1920928955078125e-07           # FLT_EPSILON, as OpenCV
+        for i in range(256):
+            p_i = hist[i] / n
+            mu1 *= q1
+            q1 += p_i
+            q2 = 1.0 - q1
+            if min(q1, q2) < eps or max(q1, q2) > 1.0 - eps:
+                continue
+            mu1 = (mu1 + i * p_i) / q1
+            mu2 = (mu - q1 * mu1) / q2
+            sigma = q1 * q2 * (mu1 - mu2) * (mu1 - mu2)
+            if sigma > max_sigma:
+                max_sigma = sigma
+                t = float(i)
+    return min(max((t + 0.5) * hi / 255.0, t_lo), t_hi)
 
 
 # ----------------------------------------------------------------------------- the profile
@@ -1317,6 +1364,7 @@ def warm() -> None:
     inner10 = np.ones((10, 10), np.bool_)
     inner10.setflags(write=False)   # the segmentation's cached interior
     backlight_model(np.ones((10, 10), np.float32), inner10, 0.5, 0.0, 2.0, 5, bx, bx, bf, bf)
+    otsu_threshold(np.ones((10, 10), np.float32), inner10, 3, 1.5, 0.2, 0.8)
     p0 = np.array([0.0, 1.0, 0.5])
     lm_solve(x, 2.0 - x, i8, x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_), False,
              np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,

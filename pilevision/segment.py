@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._kernels import backlight_model, column_scan, line_profile_rms, line_sums
+from ._kernels import backlight_model, column_scan, line_profile_rms, line_sums, otsu_threshold
 from ._stats import median
 from .calibrate import Calibration
 from .errors import SegmentationError
@@ -197,13 +197,6 @@ def _row_bands(norm, lit):
     return rows if rows > BANDS_OVER_COLUMNS * _profile_rms(norm, lit, 0) else 0.0
 
 
-def _otsu(values, hi=1.5):
-    """Otsu threshold of ``values`` (1-D, in [0, hi])."""
-    u8 = np.clip(values * (255.0 / hi), 0, 255).astype(np.uint8).reshape(-1, 1)
-    t, _ = cv2.threshold(u8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    return (float(t) + 0.5) * hi / 255.0
-
-
 def _sub(mask, step=3):
     """A strided subsample of a mask, to take medians cheaply."""
     return mask[::step, ::step]
@@ -219,6 +212,8 @@ def _interior_mask(cal, origin, step, shape):
 
 
 _GEOMETRY: dict = {}
+#: the top of the normalised scale that Otsu's 8-bit histogram spans
+_OTSU_HI = 1.5
 
 
 def _geometry(calibration, origin, step, shape):
@@ -281,7 +276,8 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         raise SegmentationError(f"cannot segment {name}: too few lit pixels in the cell to "
                                 "estimate the backlight")
     bl, norm = fitted
-    thr = float(np.clip(_otsu(_sub(norm)[geo["inner_sub"]]), 0.2, 0.8))
+    # Otsu's threshold of the cell's interior (every 3rd pixel, as _sub)
+    thr = float(otsu_threshold(norm, inner, 3, _OTSU_HI, 0.2, 0.8))
     dark8 = ((norm < thr) & inner).astype(np.uint8)
     # fill bright specks inside the pile (glints, gaps between grains)
     dark = cv2.morphologyEx(dark8, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)

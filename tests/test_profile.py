@@ -296,6 +296,31 @@ def test_backlight_normal_equations_equal_the_design_matrix_fit():
     assert np.abs(got - img).max() < 0.05             # and it is the backlight
 
 
+def test_otsu_threshold_equals_opencvs():
+    """The segmentation's compiled threshold is cv2's Otsu threshold of the interior's
+    every third pixel on an 8-bit scale up to 1.5 (150 random cases, bimodal and uniform,
+    the interior full or with holes)."""
+    import cv2
+
+    from pilevision._kernels import otsu_threshold
+    rng = np.random.default_rng(0)
+    for k in range(150):
+        rows, cols = (int(v) for v in rng.integers(12, 160, 2))
+        if k % 3:
+            norm = rng.uniform(0, 1.7, (rows, cols))
+        else:
+            pile = rng.random((rows, cols)) < 0.4
+            norm = np.where(pile, rng.normal(0.1, 0.05, pile.shape),
+                            rng.normal(1.0, 0.08, pile.shape))
+        norm = norm.astype(np.float32)
+        inner = np.ones((rows, cols), bool) if k % 5 == 0 else rng.random((rows, cols)) < 0.9
+        sub = np.clip(norm[::3, ::3][inner[::3, ::3]] * (255.0 / 1.5), 0, 255)
+        t, _ = cv2.threshold(sub.astype(np.uint8).reshape(-1, 1), 0, 255,
+                             cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        thr = float(np.clip((t + 0.5) * 1.5 / 255.0, 0.2, 0.8))
+        assert otsu_threshold(norm, inner, 3, 1.5, 0.2, 0.8) == thr, k
+
+
 @pytest.mark.parametrize("seed", [4, 7])
 def test_a_cloud_of_grains_on_the_flank_is_not_the_surface(seed):
     """200 airborne grains at 640x360: a cloud resting on the upper flank (no lit pixel
