@@ -998,19 +998,31 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     # refitted on the undistorted points
     k1, bow_found, bow_after = 0.0, _max_bow(bows), math.nan
     if bow_found > BOW_CORRECT_PX:
-        k1 = _estimate_k1(edge_pts, kept, tuple(bows), (cols, rows))
+        bowed = tuple(bows)
+        k1 = _estimate_k1(edge_pts, kept, bowed, (cols, rows))
         if k1:
             first = (dict(lines), dict(stats_fit), dict(bows), dict(kept))
-            for name, (tt, ss, span_e, min_ext) in edge_pts.items():
-                vert = name in ("left", "right")
-                t2, s2 = _undistorted_edge(k1, (cols, rows), tt, ss, vert)
-                cov2 = None
-                if name == "bottom" and cover is not None:
-                    a_b, b_b = first[0]["bottom"]
-                    ct = np.array(cover, dtype=float)
-                    cov2 = tuple(_undistorted_edge(k1, (cols, rows), ct, a_b + b_b * ct,
-                                                   False)[0].tolist())
-                fit_edge(name, t2, s2, cov2, span_e, min_ext)
+
+            def straighten(k1):
+                for name, (tt, ss, span_e, min_ext) in edge_pts.items():
+                    vert = name in ("left", "right")
+                    t2, s2 = _undistorted_edge(k1, (cols, rows), tt, ss, vert)
+                    cov2 = None
+                    if name == "bottom" and cover is not None:
+                        a_b, b_b = first[0]["bottom"]
+                        ct = np.array(cover, dtype=float)
+                        cov2 = tuple(_undistorted_edge(k1, (cols, rows), ct,
+                                                       a_b + b_b * ct, False)[0].tolist())
+                    fit_edge(name, t2, s2, cov2, span_e, min_ext)
+
+            straighten(k1)
+            # the first estimate saw only the points a straight line through the bowed
+            # edge kept (its 3-sigma trimming drops the bow's ends: k1 2-3 % low at a bow
+            # of 3 px); once straightened, the trimming keeps them: estimated again
+            k1_again = _estimate_k1(edge_pts, kept, bowed, (cols, rows))
+            if k1_again:
+                k1 = k1_again
+                straighten(k1)
             bow_after = _max_bow(bows)
             if not bow_after < 0.5 * bow_found:    # not the lens: keep the straight lines
                 lines, stats_fit, bows, kept = (dict(d) for d in first)

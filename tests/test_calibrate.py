@@ -352,6 +352,22 @@ def test_a_strong_lens_distortion_is_corrected_with_the_curved_outline(k1):
     assert u0 <= o[:, 0].min() and o[:, 0].max() < u1 and v0 <= o[:, 1].min()
 
 
+@pytest.mark.parametrize("seed, k1", [(3, -0.03), (2, -0.03), (3, 0.03)])
+def test_k1_is_estimated_from_the_whole_of_each_bowed_edge(seed, k1):
+    """The plumb-line estimate of k1 sees each edge's points as a straight line through
+    the bowed edge kept them (its 3-sigma trimming drops the bow's ends): k1 came out
+    1.9-3.0 % small at a bow of 3 px (v up to 0.9 % low). Estimated again once the edges
+    are straightened, it is within 1 %."""
+    rng = np.random.default_rng(seed)
+    sc = Scene(material="sand", angle_deg=39, gamma_per_s=20,
+               v_cm_s=float(rng.uniform(6, 14)), x_p_cm=float(rng.uniform(4, 8)),
+               h_m_cm=float(rng.uniform(9, 15)))
+    cal = find_cell(_distorted(k1, sc, Camera(width=960, height=540), seed).image,
+                    response="srgb")
+    assert cal.bow_px > 2.5
+    assert abs(cal.k1 / k1 - 1) < 0.01
+
+
 def test_a_bow_left_uncorrected_is_flagged():
     """A calibration whose edges bow by more than BOW_FLAG_PX with nothing corrected (a
     JSON from elsewhere, a bow the lens model did not take away) is flagged per frame."""
