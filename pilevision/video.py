@@ -365,6 +365,10 @@ def _luma(frame) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(grey, turns)) if turns else grey
 
 
+#: FFmpeg's AVFMT_NOTIMESTAMPS: the format stores no timestamps (raw streams)
+_AVFMT_NOTIMESTAMPS = 0x80
+
+
 def _stream_clock(stream):
     """(time_base, rate): what turns a pts, or a counted frame's index, into a time."""
     return stream.time_base, stream.average_rate or stream.guessed_rate
@@ -422,11 +426,29 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         table = scan[0] if scan else None
     if t0 is None and table:
         t0 = table[0]
+    import av.logging
+
     container = av.open(path)
+    level = av.logging.get_level()
+    if level is None or level < av.logging.ERROR:      # (None: FFmpeg's log is off)
+        av.logging.set_level(av.logging.ERROR)          # to hear of concealed damage
     try:
         stream = container.streams.video[0]
         stream.thread_type = thread_type
         tb, rate = _stream_clock(stream)
+        if container.format.flags & _AVFMT_NOTIMESTAMPS and not fps:
+            # a raw stream (.h264, .hevc, .mjpeg from a Raspberry Pi or an IP camera): the
+            # demuxer invents its timestamps at 25 frames/s; the frames are counted at the
+            # rate the codec's own headers give (a 4 frames/s clip was timed 6.25x fast)
+            table_times = False
+            rate = stream.codec_context.framerate
+            if not rate:
+                rate = stream.average_rate or 25
+                if lo == 0:
+                    log.warning("%s: a raw video stream with no frame rate in it: times "
+                                "assume %s frames/s; give --fps", path, rate)
+        else:
+            table_times = True
         counter = lo
         n_table = len(table) if table is not None else 0
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
@@ -450,11 +472,11 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             nonlocal t0
             if fps:
                 t = index / fps
-            elif table is not None and p is not None and tb is not None:
+            elif table_times and table is not None and p is not None and tb is not None:
                 t = float((p - t0) * tb)
             elif rate:                   # frames counted: a constant rate
                 t = index / float(rate)
-            elif p is not None and tb is not None:
+            elif table_times and p is not None and tb is not None:
                 t0 = p if t0 is None else t0
                 t = float((p - t0) * tb)
             else:
@@ -475,6 +497,31 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         errors: dict[int, str] = {}
         damaged = False
         covered = lo                    # every index below this has been accounted for
+        # Damage the decoder conceals: it outputs the frame (and the frames predicted from
+        # it) with status ok, patched from neighbours (v 6-28 % off on such frames). A
+        # frame it marks corrupt, or whose packet it cannot decode, taints the frames after
+        # it up to the next keyframe (``chain``): failed rows. An error it logs is in one
+        # of the frames still inside it (the packets sent and not yet out: its threads'
+        # and reordering's delay): those are held; a frame among them marked corrupt
+        # explains the log (the ones before it are clean), else all of them fail and the
+        # chain runs to the next keyframe.
+        chain: str | None = None
+        held: list = []
+        hold_left = 0
+        log_msg = ""
+        n_sent = n_out = 0
+
+        def damaged_item(index, p, why):
+            return item(index, p, error=f"{path}: frame {index}: damaged: {why}")
+
+        def release(clean: bool) -> Iterator[FrameItem]:
+            for index, p, image in held:
+                if image is None:
+                    continue                       # not selected
+                yield (item(index, p, image=image) if clean else damaged_item(
+                    index, p, f"the decoder reported damaged data ({log_msg}) in this "
+                              "frame or one near it"))
+            held.clear()
 
         def missing(upto: int) -> Iterator[FrameItem]:
             nearby = next(iter(errors.values()), None)
@@ -491,7 +538,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         packets = container.demux(stream)
         while not done:
             try:
-                packet = next(packets)
+                with av.logging.Capture(local=False):   # the demuxer's (its errors raise)
+                    packet = next(packets)
             except StopIteration:
                 break
             except av.error.FFmpegError as exc:     # broken container: stop this source
@@ -499,16 +547,27 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 covered = max(covered, counter + 1)
                 broken = True
                 break
+            n_sent += 1
             try:
-                frames = packet.decode()
+                with av.logging.Capture(local=False) as logs:
+                    frames = packet.decode()
             except av.error.FFmpegError as exc:
                 index = index_of(packet.pts)
                 counter = index + 1
                 if index >= covered:
                     errors[index] = str(exc)
                     damaged = True
+                    chain = (f"predicted from a frame that could not be decoded (frame "
+                             f"{index} or just before it), with no keyframe between")
+                yield from release(True)            # what the decoder logged was this
+                hold_left = 0
                 continue
+            logged = next((m for lv, _n, m in logs if lv <= av.logging.ERROR), None)
+            if logged is not None:
+                log_msg = logged.strip()
+                hold_left = max(hold_left, n_sent - n_out, 1)
             for frame in frames:
+                n_out += 1
                 index = index_of(frame.pts)
                 if first and seek_pts is not None and index > lo:
                     raise _SeekMissed(index)
@@ -520,16 +579,45 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if index < covered:
                     continue
                 if index > covered and damaged:
+                    yield from release(False)
+                    hold_left = 0
                     yield from missing(index)
                 errors.pop(index, None)
                 damaged = bool(errors)
                 covered = index + 1
-                if _selected(index, start, end, step):
+                selected = _selected(index, start, end, step)
+                if frame.is_corrupt:
+                    yield from release(True)       # the log was about this frame
+                    hold_left = 0
+                    chain = (f"predicted from frame {index}, which the decoder reports "
+                             "damaged, with no keyframe between")
+                    if selected:
+                        yield damaged_item(index, frame.pts,
+                                           "the decoder reports damaged data in it "
+                                           "(concealed)")
+                    continue
+                if chain is not None and not frame.key_frame:
+                    if selected:
+                        yield damaged_item(index, frame.pts, chain)
+                    continue
+                chain = None
+                if hold_left > 0:
+                    held.append((index, frame.pts, _luma(frame) if selected else None))
+                    hold_left -= 1
+                    if hold_left == 0:             # no frame marked: the damage is here
+                        yield from release(False)
+                        chain = (f"after frames the decoder reported damaged data in "
+                                 f"({log_msg}), with no keyframe between")
+                    continue
+                if selected:
                     yield item(index, frame.pts, image=_luma(frame))
+        yield from release(False)           # a logged error not yet placed: held frames
         if errors and not broken:       # damaged frames at the end that never came out
             yield from missing(max(max(errors) + 1, lo + n_table))
     finally:
         container.close()
+        if level is None or level < av.logging.ERROR:
+            av.logging.set_level(level)
 
 
 class _SeekMissed(Exception):

@@ -142,6 +142,68 @@ def test_selection_and_fps(tmp_path):
         list(iter_frames(tmp_path / "imgs", fps=-1))
 
 
+def _textured(n, h=144, w=256):
+    """Frames with grain-like texture (packets large enough to damage in the middle)."""
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 256, (h + 2 * n, w), dtype=np.uint8)
+    yy, xx = np.mgrid[0:h, 0:w]
+    return [np.clip(0.5 * base[2 * i:2 * i + h] + 60 * np.sin(xx / 9 + i / 3) + 60, 0,
+                    255).astype(np.uint8) for i in range(n)]
+
+
+def _damaged_copy(src, dst, packets):
+    """``src`` re-muxed with 2 % of the bytes of the given packets (past their first 64,
+    and a third in) overwritten at random: an SD card's bit errors, packets lost from an
+    IP camera."""
+    rng = np.random.default_rng(0)
+    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        for k, pk in enumerate([q for q in inp.demux(ist) if q.size]):
+            b = bytearray(bytes(pk))
+            if k in packets:
+                lo, m = 64 + (len(b) - 64) // 3, max(16, len(b) // 50)
+                b[lo:lo + m] = rng.integers(0, 256, m, dtype=np.uint8).tobytes()
+            q = av.Packet(bytes(b))
+            q.pts, q.dts, q.time_base, q.is_keyframe, q.stream = (pk.pts, pk.dts,
+                                                                  pk.time_base,
+                                                                  pk.is_keyframe, ost)
+            out.mux(q)
+
+
+@pytest.mark.parametrize("codec, pix_fmt, options, ext, bad, after", [
+    ("libx264", "yuv420p", {"g": "8", "bf": "0", "crf": "18"}, "mp4", 3, range(4, 8)),
+    ("mjpeg", "yuvj420p", {"qscale": "2"}, "avi", 3, ())])
+def test_damage_the_decoder_conceals_fails_the_frames_it_reaches(tmp_path, codec, pix_fmt,
+                                                                 options, ext, bad, after):
+    """A decoder conceals damaged data and outputs the frame, patched from its neighbours
+    (on rendered piles v came out 6-28 % off, status ok): the frame it marks corrupt or
+    logs an error for gets a failed row saying so, and so do the frames predicted from it
+    up to the next keyframe (H.264, keyframes every 8 frames); the others are read as from
+    the undamaged file, whole or in segments."""
+    from pilevision.video import iter_segment, split_video
+    frames = _textured(16)
+    write_video(tmp_path / f"src.{ext}", frames, codec=codec, pix_fmt=pix_fmt,
+                options=options)
+    _damaged_copy(tmp_path / f"src.{ext}", tmp_path / f"bad.{ext}", {bad})
+    clean = list(iter_frames(tmp_path / f"src.{ext}"))
+    assert all(it.ok for it in clean)
+    items = list(iter_frames(tmp_path / f"bad.{ext}"))
+    assert [it.frame for it in items] == list(range(16))
+    failed = {it.frame for it in items if not it.ok}
+    assert failed == {bad, *after}
+    assert "damaged" in items[bad].error and f"frame {bad}" in items[bad].error
+    for k in after:
+        assert f"frame {bad}" in items[k].error, items[k].error
+    for a, b in zip(items, clean):
+        if a.ok:
+            np.testing.assert_array_equal(a.image, b.image)
+    segs = split_video(tmp_path / f"bad.{ext}", n_parts=3)
+    if len(segs) > 1:
+        parts = [it for s in segs for it in iter_segment(s)]
+        assert {it.frame for it in parts if not it.ok} == failed
+
+
 def test_corrupt_frame_in_video_is_an_error_item_and_reading_goes_on(tmp_path):
     frames = make_frames()
     write_video(tmp_path / "v.avi", frames, codec="mjpeg", pix_fmt="yuvj420p",
@@ -323,18 +385,22 @@ def test_tapered_segments_let_parallel_workers_finish_together(tmp_path):
 
 def test_a_frame_the_decoder_drops_still_gets_a_row(tmp_path):
     """MPEG-4 part 2: a zeroed packet makes the decoder drop that frame silently (its
-    error comes on another packet). Every frame gets a row, the lost one failed."""
+    error comes on another packet). Every frame gets a row, the lost one failed; so are
+    the frames predicted from it up to the next keyframe (none here): decoded against
+    the frame before the lost one they are 6-8 DN off the undamaged file's on average
+    (they were ok rows before)."""
     frames = make_frames(12)
     p = tmp_path / "m4.mp4"
     write_video(p, frames, codec="mpeg4", pix_fmt="yuv420p", corrupt={5})
     items = list(iter_frames(p))
     assert [it.frame for it in items] == list(range(12))
     bad = [it.frame for it in items if it.error is not None]
-    assert bad == [5] and "frame 5" in items[5].error
+    assert bad == list(range(5, 12)) and "frame 5" in items[5].error
+    assert all("could not be decoded" in items[k].error for k in range(6, 12))
     assert all(it.image is not None for it in items if it.error is None)
     # with --step, only the selected frames, the lost one among them
     assert [(it.frame, it.error is None) for it in iter_frames(p, step=5)] == \
-        [(0, True), (5, False), (10, True)]
+        [(0, True), (5, False), (10, False)]
 
 
 def _write_timed(path, frames, pts, time_base, codec="ffv1", pix_fmt="gray", rate=RATE,
@@ -569,3 +635,27 @@ def test_avi_with_reordered_frames_is_counted(tmp_path, packed):
     for it in items:
         d = [np.abs(it.image.astype(float) - f).mean() for f in frames]
         assert int(np.argmin(d)) == it.frame
+
+
+def test_a_raw_stream_is_timed_at_its_codecs_rate(tmp_path, caplog):
+    """A raw .h264 or .hevc file (Raspberry Pi and IP cameras write them) stores no
+    timestamps; FFmpeg's demuxer invents them at 25 frames/s, so a 4 frames/s clip was
+    timed 6.25x fast (u 20.9 cm/s for 3.2). The codec's own rate times it; a raw MJPEG
+    stream, which has none, is timed at 25 frames/s with a warning to give --fps."""
+    import logging
+
+    frames = make_frames(8)
+    write_video(tmp_path / "pi.h264", frames, codec="libx264", pix_fmt="yuv420p", rate=4,
+                fmt="h264")
+    items = list(iter_frames(tmp_path / "pi.h264"))
+    assert [it.frame for it in items] == list(range(8)) and all(it.ok for it in items)
+    assert [it.time_s for it in items] == pytest.approx([i / 4 for i in range(8)])
+    assert [it.time_s for it in iter_frames(tmp_path / "pi.h264", fps=10)] == \
+        pytest.approx([i / 10 for i in range(8)])
+    write_video(tmp_path / "cam.mjpeg", frames, codec="mjpeg", pix_fmt="yuvj420p", rate=4,
+                fmt="mjpeg", options={"qscale": "2"})
+    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+        items = list(iter_frames(tmp_path / "cam.mjpeg"))
+    assert [it.time_s for it in items] == pytest.approx([i / 25 for i in range(8)])
+    assert any("cam.mjpeg" in r.getMessage() and "--fps" in r.getMessage()
+               for r in caplog.records)
