@@ -582,6 +582,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     yield from release(False)
                     hold_left = 0
                     yield from missing(index)
+                elif index > covered and n_out == 1 and seek_pts is None:
+                    # a recording that starts after a keyframe (an IP camera's capture, a
+                    # cut without re-encoding or edit list): the frames before the first
+                    # one the decoder can start from never come out
+                    for j in range(covered, index):
+                        if _selected(j, start, end, step):
+                            yield item(j, pts_of(j), error=(
+                                f"{path}: frame {j}: not decodable: the stream starts "
+                                "without the keyframe it is predicted from"))
                 errors.pop(index, None)
                 damaged = bool(errors)
                 covered = index + 1

@@ -659,3 +659,29 @@ def test_a_raw_stream_is_timed_at_its_codecs_rate(tmp_path, caplog):
     assert [it.time_s for it in items] == pytest.approx([i / 25 for i in range(8)])
     assert any("cam.mjpeg" in r.getMessage() and "--fps" in r.getMessage()
                for r in caplog.records)
+
+
+def test_a_recording_that_starts_after_a_keyframe_gives_rows_to_its_first_frames(tmp_path):
+    """A capture that starts mid-GOP (an IP camera's stream, a cut without re-encoding
+    or edit list): its first frames are predicted from a keyframe it does not hold and
+    never come out. They get failed rows saying so (they had none: the first row was
+    frame 5 at 0.5 s); the frames from the first keyframe on are read as they are."""
+    frames = _textured(12)
+    write_video(tmp_path / "full.mp4", frames, codec="libx264", pix_fmt="yuv420p",
+                options={"g": "8", "bf": "0", "crf": "18"})
+    with av.open(str(tmp_path / "full.mp4")) as inp, \
+            av.open(str(tmp_path / "cut.mp4"), "w") as out:
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        for k, pk in enumerate([q for q in inp.demux(ist) if q.size]):
+            if k >= 3:                      # from a P-frame on: no keyframe until frame 8
+                pk.stream = ost
+                out.mux(pk)
+    items = list(iter_frames(tmp_path / "cut.mp4"))
+    assert [it.frame for it in items] == list(range(9))
+    assert [it.ok for it in items] == [False] * 5 + [True] * 4
+    assert all("keyframe" in it.error for it in items[:5])
+    assert [it.time_s for it in items] == pytest.approx([i / RATE for i in range(9)])
+    whole = list(iter_frames(tmp_path / "full.mp4"))
+    for a, b in zip(items[5:], whole[8:]):
+        np.testing.assert_array_equal(a.image, b.image)
