@@ -19,6 +19,7 @@ already there; the final, sorted tables replace the working files atomically.
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import logging
 import math
@@ -177,7 +178,51 @@ def _check_given_calibration(calibration, sources, options, start, stop, step) -
                                    source=src.name)
 
 
-def _check_resume(out: Path, fingerprint: dict) -> None:
+def _names_sha1(paths) -> str:
+    return hashlib.sha1("\n".join(os.path.basename(p) for p in paths).encode()).hexdigest()
+
+
+def _input_identity(src: Source) -> dict:
+    """What tells an input from another of the same name, for ``--resume``: a video's
+    size and the hash of its first MiB; an image sequence's count of files and the hash
+    of their names in order (files appended since keep the earlier ones' frame numbers)."""
+    if src.kind == "video":
+        path = src.paths[0]
+        try:
+            with open(path, "rb") as fh:
+                head = hashlib.sha1(fh.read(1 << 20)).hexdigest()
+            size = os.path.getsize(path)
+        except OSError:
+            return {"kind": "video"}
+        return {"kind": "video", "bytes": size, "head_sha1": head}
+    return {"kind": "images", "files": len(src.paths), "names_sha1": _names_sha1(src.paths)}
+
+
+def _changed_inputs(before, now, sources) -> list[str]:
+    """The inputs a resumed run reads that are not those of the rows written (a video
+    replaced by another take of the same name; image files renamed or inserted)."""
+    if not (isinstance(before, dict) and isinstance(now, dict)):
+        return []                # a run from before inputs were recorded
+    paths = {s.name: s.paths for s in sources}
+    out = []
+    for name in sorted(before.keys() & now.keys()):
+        a, b = before[name], now[name]
+        if not (isinstance(a, dict) and isinstance(b, dict)) or a.get("kind") != b.get("kind"):
+            continue
+        if a["kind"] == "video":
+            if "bytes" in a and "bytes" in b and a != b:
+                out.append(f"input {name}: not the file of the rows written (its size or "
+                           "contents differ)")
+        else:
+            n = int(a.get("files", 0))
+            if b.get("files", 0) < n or _names_sha1(paths.get(name, ())[:n]) != \
+                    a.get("names_sha1"):
+                out.append(f"input {name}: its first {n} files are not those of the rows "
+                           "written (renamed, removed or inserted)")
+    return out
+
+
+def _check_resume(out: Path, fingerprint: dict, sources=()) -> None:
     """Refuse to resume a run with other options, frame selection or calibration than the
     rows already written (they would mix silently); another per-frame function is only
     warned about (a test's wrapper, a patched function)."""
@@ -190,7 +235,7 @@ def _check_resume(out: Path, fingerprint: dict) -> None:
     if before.get("frame_fn") != fingerprint.get("frame_fn"):
         log.warning("%s: resumed with another per-frame function (%s, was %s)", out,
                     fingerprint.get("frame_fn"), before.get("frame_fn"))
-    diffs = []
+    diffs = _changed_inputs(before.get("inputs"), fingerprint.get("inputs"), sources)
     for part in ("options", "selection", "calibration"):
         a, b = before.get(part), fingerprint.get(part)
         if part == "options" and isinstance(a, dict) and isinstance(b, dict):
@@ -368,9 +413,10 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         "frame_fn": f"{getattr(frame_fn, '__module__', '?')}."
                     f"{getattr(frame_fn, '__qualname__', repr(frame_fn))}",
         "calibration": calibration_dict(calibration) if calibration is not None else None,
+        "inputs": {src.name: _input_identity(src) for src in sources},
     }, default=_jsonable))
     if resume:
-        _check_resume(out, fingerprint)
+        _check_resume(out, fingerprint, sources)
     if outlet_assumed:                       # (said once the run is sure to start)
         log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
                     "edge (%g cm above the floor): give --funnel-outlet-cm",

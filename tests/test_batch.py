@@ -685,3 +685,38 @@ def test_frame_flags_reach_frames_csv_and_are_counted_in_the_summary(tmp_path):
     assert by_flag["pile reaches the right wall"] == 3
     assert "flagged: pile reaches the right wall" in \
         (tmp_path / "out" / "report.html").read_text()
+
+
+def test_resume_refuses_another_take_under_the_same_name(media, tmp_path):
+    """A video replaced by another take of the same name (or a folder whose files were
+    renamed or inserted) between a killed run and its --resume: the rows of both went
+    into one table and one fit (h_m jumped from 8.3 to 13.6 cm at the frame where the
+    run resumed). Refused, naming the input; files appended to a folder resume."""
+    import shutil
+
+    from pilevision.errors import OutputExistsError
+
+    d, frames = media
+    vid = tmp_path / "take.mkv"
+    shutil.copy(d / "ok.mkv", vid)
+    with pytest.raises(KeyboardInterrupt):
+        run(vid, tmp_path / "o", frame_fn=interrupt_at_4)
+    write_video(vid, [255 - f for f in frames])             # another take, same name
+    with pytest.raises(OutputExistsError, match="take.mkv: not the file"):
+        run(vid, tmp_path / "o", resume=True)
+    shutil.copy(d / "ok.mkv", vid)                           # the first take again
+    assert run(vid, tmp_path / "o", resume=True).n_skipped == 4
+
+    imgs = tmp_path / "imgs"
+    write_folder(imgs, frames[:6])
+    with pytest.raises(KeyboardInterrupt):
+        run(imgs, tmp_path / "f", frame_fn=interrupt_at_4)
+    write_folder(imgs, frames[6:8], pattern="frame9{}.png")  # appended after frame5
+    s = run(imgs, tmp_path / "f", resume=True)
+    assert s.n_skipped == 4 and s.n_frames == 8
+    (imgs / "frame0.png").rename(imgs / "frame00.png")      # sorts the same, new name
+    with pytest.raises(KeyboardInterrupt):
+        run(imgs, tmp_path / "g", frame_fn=interrupt_at_4)
+    write_folder(imgs, frames[:1], pattern="frame1a{}.png")  # inserted among the done ones
+    with pytest.raises(OutputExistsError, match="imgs: its first 8 files"):
+        run(imgs, tmp_path / "g", resume=True)
