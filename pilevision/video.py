@@ -340,6 +340,31 @@ def _grey_plane(frame, bits: int) -> np.ndarray:
     return np.clip(np.rint(v * (65535.0 / top)), 0, 65535).astype(np.uint16)
 
 
+#: the HDR transfers of phone video (H.273 codes): SMPTE ST 2084 (PQ, HDR10) and ARIB
+#: STD-B67 (HLG, as iPhones record)
+_TRC_PQ, _TRC_HLG = 16, 18
+_HDR_TRC = (_TRC_PQ, _TRC_HLG)
+#: PQ's display light taken as full scale (1000 cd/m2, where phones' HDR peaks)
+_PQ_FULL_SCALE = 0.1
+
+
+def _hdr_linear(frame, trc: int) -> np.ndarray:
+    """Linear light (uint16 at full scale) of an HDR frame's luma: HLG's inverse OETF
+    (scene light) or PQ's EOTF (display light, 1000 cd/m2 as full scale, brighter clipped
+    there). No ``--response`` curve undoes these: read as sRGB, v came out 2 % low (z -2.5
+    on every frame). The 16-bit linear result is what ``response="auto"`` takes as
+    linear."""
+    e = frame.to_ndarray(format="gray16le").astype(np.float64) / 65535.0
+    if trc == _TRC_HLG:
+        a, b, c = 0.17883277, 0.28466892, 0.55991073
+        lin = np.where(e <= 0.5, e * e / 3.0, (np.exp((e - c) / a) + b) / 12.0)
+    else:
+        m1, m2, c1, c2, c3 = 0.1593017578125, 78.84375, 0.8359375, 18.8515625, 18.6875
+        p = np.power(np.clip(e, 0.0, 1.0), 1.0 / m2)
+        lin = np.power(np.maximum(p - c1, 0.0) / (c2 - c3 * p), 1.0 / m1) / _PQ_FULL_SCALE
+    return np.clip(np.rint(lin * 65535.0), 0, 65535).astype(np.uint16)
+
+
 def _luma(frame) -> np.ndarray:
     """Grey array of a decoded PyAV frame, upright.
 
@@ -351,8 +376,11 @@ def _luma(frame) -> np.ndarray:
     with a rotation that players apply), so that it looks as a player shows it.
     """
     name = frame.format.name
-    if name in _FULL_RANGE_FORMATS or (name in _Y_PLANE_FORMATS
-                                       and int(getattr(frame, "color_range", 0) or 0) == 2):
+    trc = int(getattr(frame, "color_trc", 0) or 0)
+    if trc in _HDR_TRC:
+        grey = _hdr_linear(frame, trc)
+    elif name in _FULL_RANGE_FORMATS or (name in _Y_PLANE_FORMATS
+                                         and int(getattr(frame, "color_range", 0) or 0) == 2):
         plane = frame.planes[0]
         arr = np.frombuffer(plane, np.uint8).reshape(frame.height, plane.line_size)
         grey = arr[:, :frame.width].copy()

@@ -685,3 +685,55 @@ def test_a_recording_that_starts_after_a_keyframe_gives_rows_to_its_first_frames
     whole = list(iter_frames(tmp_path / "full.mp4"))
     for a, b in zip(items[5:], whole[8:]):
         np.testing.assert_array_equal(a.image, b.image)
+
+
+def _write_hdr(path, signals, trc):
+    """10-bit HEVC, limited range, BT.2020, with the transfer ``trc`` flagged (as phones
+    record HDR); ``signals``: the transfer's code values in [0, 1]."""
+    with av.open(str(path), "w") as c:
+        s = c.add_stream("libx265", rate=RATE,
+                         options={"crf": "12", "x265-params": "log-level=error"})
+        s.height, s.width = signals[0].shape
+        s.pix_fmt = "yuv420p10le"
+        cc = s.codec_context
+        cc.color_range, cc.color_trc, cc.color_primaries, cc.colorspace = 1, trc, 9, 9
+        for e in signals:
+            fr = av.VideoFrame(e.shape[1], e.shape[0], "yuv420p10le")
+            y = np.rint(64 + 876 * e).astype(np.uint16)
+            for k, p in enumerate(fr.planes):
+                a = y if k == 0 else np.full((p.height, p.width), 512, np.uint16)
+                buf = np.zeros((p.height, p.line_size // 2), np.uint16)
+                buf[:, :a.shape[1]] = a
+                p.update(buf.tobytes())
+            fr.color_range, fr.color_trc, fr.color_primaries, fr.colorspace = 1, trc, 9, 9
+            for pk in s.encode(fr):
+                c.mux(pk)
+        for pk in s.encode():
+            c.mux(pk)
+
+
+@pytest.mark.parametrize("trc", [18, 16])
+def test_hdr_video_is_read_as_linear_light(tmp_path, trc):
+    """HDR phone video (HLG as iPhones record, PQ/HDR10) has a tone curve no --response
+    undoes: read as sRGB, v came out 2 % low with z -2.5 on every frame. Its luma is read
+    through the inverse curve to linear light (uint16, which response "auto" takes as
+    linear): within 2 % of the light that was encoded (HEVC at crf 12)."""
+    if "libx265" not in av.codecs_available:
+        pytest.skip("no HEVC encoder in this FFmpeg")
+    yy, xx = np.mgrid[0:64, 0:128]
+    lin = 0.02 + 0.5 * (xx / 127.0) * (0.6 + 0.4 * np.cos(yy / 20.0))   # linear light
+    if trc == 18:                                   # HLG's OETF
+        a, b, c = 0.17883277, 0.28466892, 0.55991073
+        sig = np.where(lin <= 1 / 12, np.sqrt(3 * lin),
+                       a * np.log(np.maximum(12 * lin - b, 1e-9)) + c)
+    else:                                           # PQ's inverse EOTF, 1000 cd/m2 = 0.1
+        m1, m2, c1, c2, c3 = 0.1593017578125, 78.84375, 0.8359375, 18.8515625, 18.6875
+        ym = (0.1 * lin) ** m1
+        sig = ((c1 + c2 * ym) / (1 + c3 * ym)) ** m2
+    _write_hdr(tmp_path / "hdr.mp4", [sig] * 3, trc)
+    items = list(iter_frames(tmp_path / "hdr.mp4"))
+    assert len(items) == 3 and all(it.ok for it in items)
+    got = items[1].image
+    assert got.dtype == np.uint16
+    rel = np.abs(got / 65535.0 - lin) / lin
+    assert np.median(rel) < 0.02 and np.percentile(rel, 95) < 0.05
