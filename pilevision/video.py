@@ -393,6 +393,24 @@ def _luma(frame) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(grey, turns)) if turns else grey
 
 
+def _slow_motion(container, stream, path, say: bool) -> float:
+    """Playback time to capture time: an Android slow-motion video is stored at its
+    playback rate (30 frames/s) with the rate it was captured at in the container's
+    ``com.android.capture.fps`` (240): its times were 8x real time (u 8x too low)."""
+    tags = {**dict(container.metadata or {}), **dict(stream.metadata or {})}
+    try:
+        capture = float(tags.get("com.android.capture.fps", "nan"))
+    except ValueError:
+        return 1.0
+    playback = float(stream.average_rate or stream.guessed_rate or 0)
+    if not (capture > 0 and playback > 0 and capture > 1.2 * playback):
+        return 1.0
+    if say:
+        log.warning("%s: slow-motion video (captured at %g frames/s, played at %g): times "
+                    "are capture times", path, capture, playback)
+    return playback / capture
+
+
 #: FFmpeg's AVFMT_NOTIMESTAMPS: the format stores no timestamps (raw streams)
 _AVFMT_NOTIMESTAMPS = 0x80
 
@@ -409,19 +427,26 @@ def _scan_packets(path: str):
     carries no pts (then frames are counted as they come out). A container broken part-way
     gives the timestamps before the break. Packets an edit list hides (a clip trimmed
     without re-encoding) are not frames. In AVI a codec that reorders frames (MPEG-4 part 2
-    with packed B-frames, H.264) has no real pts: None there too."""
+    with packed B-frames, H.264) has no real pts: None there too. Returns
+    ``(pts, keyframe_pts, expected)``, ``expected`` the frames the header lists when the
+    file holds fewer (cut short), else ``len(pts)``."""
     import av
 
     pts, keys = [], []
+    discarded = 0
     with av.open(path) as c:
         stream = c.streams.video[0]
         codec = getattr(stream.codec_context, "codec", None)
         if c.format.name == "avi" and getattr(codec, "reorder", True) \
                 and not getattr(codec, "intra_only", False):
             return None
+        declared = int(stream.frames or 0)
         try:
             for packet in c.demux(stream):
-                if not packet.size or getattr(packet, "is_discard", False):
+                if not packet.size:
+                    continue
+                if getattr(packet, "is_discard", False):
+                    discarded += 1
                     continue
                 if packet.pts is None:
                     return None
@@ -430,11 +455,16 @@ def _scan_packets(path: str):
                     keys.append(int(packet.pts))
         except av.error.FFmpegError:
             pass
-    return sorted(pts), sorted(set(keys))
+    # fewer packets than the header lists: the file is cut short (a recording not closed,
+    # a copy not finished); the frames it lost are counted so that they get rows
+    expected = max(declared - discarded, len(pts)) if declared > len(pts) + discarded \
+        else len(pts)
+    return sorted(pts), sorted(set(keys)), expected
 
 
 def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
-                     hi=None, pts=None, t0=None, thread_type="AUTO") -> Iterator[FrameItem]:
+                     hi=None, pts=None, t0=None, thread_type="AUTO",
+                     expected=None) -> Iterator[FrameItem]:
     """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
     the keyframe at ``seek_pts`` when given.
 
@@ -452,6 +482,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     elif lo == 0 and seek_pts is None:
         scan = _scan_packets(path)
         table = scan[0] if scan else None
+        if scan and expected is None:
+            expected = scan[2]
     if t0 is None and table:
         t0 = table[0]
     import av.logging
@@ -460,6 +492,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     level = av.logging.get_level()
     if level is None or level < av.logging.ERROR:      # (None: FFmpeg's log is off)
         av.logging.set_level(av.logging.ERROR)          # to hear of concealed damage
+    skip_repeated = av.logging.get_skip_repeated()
+    av.logging.set_skip_repeated(False)     # (the same error on another frame is news)
     try:
         stream = container.streams.video[0]
         stream.thread_type = thread_type
@@ -477,6 +511,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                                 "assume %s frames/s; give --fps", path, rate)
         else:
             table_times = True
+        slow = 1.0 if fps else _slow_motion(container, stream, path, lo == 0)
         counter = lo
         n_table = len(table) if table is not None else 0
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
@@ -509,7 +544,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 t = float((p - t0) * tb)
             else:
                 t = float(index)
-            return FrameItem(path, index, t, image=image, error=error)
+            return FrameItem(path, index, t * slow, image=image, error=error)
 
         def pts_of(index: int):
             j = index - lo
@@ -651,10 +686,20 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         yield from release(False)           # a logged error not yet placed: held frames
         if errors and not broken:       # damaged frames at the end that never came out
             yield from missing(max(max(errors) + 1, lo + n_table))
+        if expected is not None and expected > lo + n_table and not done:
+            # a file cut short: the frames its header lists beyond its data
+            last = expected if stop is None else min(expected, stop)
+            for j in range(covered, last):
+                if _selected(j, start, stop, step):
+                    yield item(j, pts_of(j), error=(
+                        f"{path}: frame {j}: missing: the file ends after "
+                        f"{lo + n_table} of the {expected} frames its header lists (cut "
+                        "short: a recording not closed, a copy not finished)"))
     finally:
         container.close()
         if level is None or level < av.logging.ERROR:
             av.logging.set_level(level)
+        av.logging.set_skip_repeated(skip_repeated)
 
 
 class _SeekMissed(Exception):
@@ -674,6 +719,9 @@ class VideoSegment:
     seek_pts: int | None
     t0: int | None
     pts: tuple[int, ...] = ()
+    #: the last segment of a file cut short: the frames its header lists (rows for the
+    #: lost ones after the segment's own)
+    expected: int | None = None
 
     def starting_at(self, begin: int) -> VideoSegment:
         """The same segment (same keyframe to seek to) from a later first frame."""
@@ -709,7 +757,7 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     scan = _scan_packets(path)
     if not scan or not scan[0] or not scan[1]:
         return []
-    table, keys = scan
+    table, keys, expected = scan
     position: dict[int, int] = {}
     for i, p in enumerate(table):
         position.setdefault(p, i)
@@ -733,7 +781,8 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     for a, b in zip(cuts[:-1], cuts[1:]):
         before = [p for k, p in key_idx if k <= a]
         seek = before[-1] if before and a > 0 else None
-        segments.append(VideoSegment(path, a, b, seek, table[0], tuple(table[a:b])))
+        segments.append(VideoSegment(path, a, b, seek, table[0], tuple(table[a:b]),
+                                     expected if b == n and expected > n else None))
     return segments
 
 
@@ -749,7 +798,7 @@ def iter_segment(seg: VideoSegment, *, start: int | None = None, stop: int | Non
     """
     _check_selection(start, stop, step)
     kw = dict(lo=seg.begin, hi=seg.end, pts=seg.pts, t0=seg.t0,
-              thread_type="AUTO" if threads else "NONE")
+              thread_type="AUTO" if threads else "NONE", expected=seg.expected)
     try:
         yield from _iter_video_pyav(seg.path, start, stop, step, fps, seek_pts=seg.seek_pts,
                                     **kw)

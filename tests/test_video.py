@@ -29,10 +29,10 @@ def make_frames(n: int = N) -> list[np.ndarray]:
 
 
 def write_video(path, frames, codec="ffv1", pix_fmt="gray", rate=RATE, corrupt=(),
-                options=None, fmt=None) -> None:
+                options=None, fmt=None, container_options=None) -> None:
     """Encode grey arrays with PyAV (``fmt``: the container, default from the name);
     packets of the frames in ``corrupt`` are zeroed."""
-    with av.open(str(path), "w", format=fmt) as c:
+    with av.open(str(path), "w", format=fmt, options=container_options or {}) as c:
         s = c.add_stream(codec, rate=rate, options=options or {})
         s.height, s.width = frames[0].shape
         s.pix_fmt = pix_fmt
@@ -737,3 +737,60 @@ def test_hdr_video_is_read_as_linear_light(tmp_path, trc):
     assert got.dtype == np.uint16
     rel = np.abs(got / 65535.0 - lin) / lin
     assert np.median(rel) < 0.02 and np.percentile(rel, 95) < 0.05
+
+
+@pytest.mark.parametrize("name, options", [
+    ("cut.avi", {"codec": "mjpeg", "pix_fmt": "yuvj420p", "options": {"qscale": "2"}}),
+    ("cut.mp4", {"codec": "libx264", "pix_fmt": "yuv420p",
+                 "options": {"g": "4", "bf": "0"},
+                 "container_options": {"movflags": "faststart"}})])
+def test_a_file_cut_short_gives_rows_to_the_frames_its_header_lists(tmp_path, name,
+                                                                    options):
+    """A recording not closed or a copy not finished: the header (AVI's, an MP4's index
+    at the front) lists more frames than the data holds. Those frames had no rows (the
+    run ended ok after the last frame read); they get failed rows saying the file is cut
+    short, in one pass and in segments alike."""
+    from pilevision.video import iter_segment, split_video
+    frames = _textured(16)
+    write_video(tmp_path / name, frames, **options)
+    data = (tmp_path / name).read_bytes()
+    (tmp_path / name).write_bytes(data[:int(0.55 * len(data))])
+    items = list(iter_frames(tmp_path / name))
+    assert [it.frame for it in items] == list(range(16))
+    n_ok = sum(it.ok for it in items)
+    assert 4 <= n_ok <= 10 and all(it.ok for it in items[:n_ok])
+    assert all("cut short" in it.error for it in items[n_ok + 1:])
+    assert [it.time_s for it in items[:n_ok]] == pytest.approx([i / RATE for i in range(n_ok)])
+    segs = split_video(tmp_path / name, n_parts=3)
+    if len(segs) > 1:
+        parts = [it for s in segs for it in iter_segment(s)]
+        assert [(it.frame, it.ok) for it in parts] == [(it.frame, it.ok) for it in items]
+
+
+def test_android_slow_motion_is_timed_at_its_capture_rate(tmp_path, caplog):
+    """Android stores a slow-motion video at its playback rate (30 frames/s) and the rate
+    it was captured at in ``com.android.capture.fps`` (240): its times were playback
+    times, 8x real time (u 8x too low). They are capture times now, said once; --fps
+    still overrides."""
+    import logging
+
+    frames = make_frames(6)
+    write_video(tmp_path / "slowmo.mp4", frames, codec="libx264", pix_fmt="yuv420p", rate=30)
+    with av.open(str(tmp_path / "slowmo.mp4")) as inp, \
+            av.open(str(tmp_path / "tagged.mp4"), "w",
+                    options={"movflags": "use_metadata_tags"}) as out:
+        out.metadata["com.android.capture.fps"] = "240.000000"
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        for pk in inp.demux(ist):
+            if pk.size:
+                pk.stream = ost
+                out.mux(pk)
+    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+        items = list(iter_frames(tmp_path / "tagged.mp4"))
+    assert [it.time_s for it in items] == pytest.approx([i / 240 for i in range(6)])
+    assert any("slow-motion" in r.getMessage() for r in caplog.records)
+    assert [it.time_s for it in iter_frames(tmp_path / "slowmo.mp4")] == \
+        pytest.approx([i / 30 for i in range(6)])
+    assert [it.time_s for it in iter_frames(tmp_path / "tagged.mp4", fps=100)] == \
+        pytest.approx([i / 100 for i in range(6)])
