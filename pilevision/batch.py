@@ -151,8 +151,9 @@ def _expected_frames(src: Source, start, stop, step) -> int | None:
     else:
         try:
             import av
+            from .video import video_stream
             with av.open(src.paths[0]) as c:
-                n = int(c.streams.video[0].frames or 0)
+                n = int(video_stream(c).frames or 0)
         except Exception:
             return None
         if n <= 0:

@@ -393,6 +393,31 @@ def _luma(frame) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(grey, turns)) if turns else grey
 
 
+_DISPOSITION_ATTACHED_PIC = 1024
+
+
+def _stream_seconds(stream) -> float:
+    if stream.duration is not None and stream.time_base is not None:
+        return float(stream.duration * stream.time_base)
+    tag = dict(stream.metadata or {}).get("DURATION")      # Matroska's
+    try:
+        h, m, sec = str(tag).split(":")
+        return 3600 * float(h) + 60 * float(m) + float(sec)
+    except (TypeError, ValueError):
+        return 0.0
+
+
+def video_stream(container):
+    """The video stream to read: not a cover picture, the longest, then the largest (a
+    file with a small proxy or thumbnail track first had that one read: 480x270 instead
+    of 960x540, or the one frame of a cover image instead of the video)."""
+    streams = [s for s in container.streams.video
+               if not int(s.disposition) & _DISPOSITION_ATTACHED_PIC] or \
+        list(container.streams.video)
+    return max(streams, key=lambda s: (round(_stream_seconds(s), 1),
+                                       int(s.width or 0) * int(s.height or 0), -s.index))
+
+
 def _slow_motion(container, stream, path, say: bool) -> float:
     """Playback time to capture time: an Android slow-motion video is stored at its
     playback rate (30 frames/s) with the rate it was captured at in the container's
@@ -435,7 +460,7 @@ def _scan_packets(path: str):
     pts, keys = [], []
     discarded = 0
     with av.open(path) as c:
-        stream = c.streams.video[0]
+        stream = video_stream(c)
         codec = getattr(stream.codec_context, "codec", None)
         if c.format.name == "avi" and getattr(codec, "reorder", True) \
                 and not getattr(codec, "intra_only", False):
@@ -495,7 +520,11 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     skip_repeated = av.logging.get_skip_repeated()
     av.logging.set_skip_repeated(False)     # (the same error on another frame is news)
     try:
-        stream = container.streams.video[0]
+        stream = video_stream(container)
+        if len(container.streams.video) > 1 and stream.index != \
+                container.streams.video[0].index and lo == 0:
+            log.info("%s: %d video streams: stream #%d (%dx%d) is read", path,
+                     len(container.streams.video), stream.index, stream.width, stream.height)
         stream.thread_type = thread_type
         tb, rate = _stream_clock(stream)
         if container.format.flags & _AVFMT_NOTIMESTAMPS and not fps:

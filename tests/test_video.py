@@ -794,3 +794,32 @@ def test_android_slow_motion_is_timed_at_its_capture_rate(tmp_path, caplog):
         pytest.approx([i / 30 for i in range(6)])
     assert [it.time_s for it in iter_frames(tmp_path / "tagged.mp4", fps=100)] == \
         pytest.approx([i / 100 for i in range(6)])
+
+
+def test_the_main_video_track_is_read_not_a_proxy_or_cover(tmp_path):
+    """A file whose first video stream is a small proxy track, or a one-frame cover image
+    (Matroska), had that one read (480x270 instead of 960x540; one frame instead of the
+    video). The longest, then largest, stream that is not an attached picture is read."""
+    frames = make_frames(6)
+    big = [cv2.resize(f, (2 * W, 2 * H)) for f in frames]
+    for name, first in (("proxy.mp4", "proxy"), ("cover.mkv", "cover")):
+        with av.open(str(tmp_path / name), "w") as c:
+            a = c.add_stream("libx264" if first == "proxy" else "mjpeg", rate=RATE)
+            a.height, a.width = H, W
+            a.pix_fmt = "yuv420p" if first == "proxy" else "yuvj420p"
+            b = c.add_stream("libx264", rate=RATE)
+            b.height, b.width = 2 * H, 2 * W
+            b.pix_fmt = "yuv420p"
+            for i in range(len(frames)):
+                if first == "proxy" or i == 0:
+                    for p in a.encode(av.VideoFrame.from_ndarray(frames[i], format="gray")):
+                        c.mux(p)
+                for p in b.encode(av.VideoFrame.from_ndarray(big[i], format="gray")):
+                    c.mux(p)
+            for s in (a, b):
+                for p in s.encode():
+                    c.mux(p)
+        items = list(iter_frames(tmp_path / name))
+        assert len(items) == 6 and all(it.ok for it in items), name
+        assert items[0].image.shape == (2 * H, 2 * W), name
+        assert np.abs(items[3].image.astype(float) - big[3]).mean() < 3
