@@ -151,6 +151,7 @@ def _expected_frames(src: Source, start, stop, step) -> int | None:
     else:
         try:
             import av
+
             from .video import video_stream
             with av.open(src.paths[0]) as c:
                 n = int(video_stream(c).frames or 0)
