@@ -388,9 +388,31 @@ def _luma(frame) -> np.ndarray:
         grey = _grey_plane(frame, _GREY_BITS[name])
     else:
         grey = frame.to_ndarray(format="gray")
+    # a display matrix with a reflection (a front camera's mirror image): FFmpeg's rotation
+    # is that of the matrix after a vertical flip of the stored frame (an hflip read as a
+    # 180 degree turn put the image upside down)
+    if _mirrored(frame):
+        grey = grey[::-1]
     # PyAV's rotation: degrees counter-clockwise that undo the stored orientation
     turns = int(round(float(getattr(frame, "rotation", 0) or 0) / 90.0)) % 4
-    return np.ascontiguousarray(np.rot90(grey, turns)) if turns else grey
+    if turns:
+        return np.ascontiguousarray(np.rot90(grey, turns))
+    return np.ascontiguousarray(grey) if grey.strides[0] < 0 else grey
+
+
+def _mirrored(frame) -> bool:
+    """True when the frame's display matrix reflects it (negative determinant)."""
+    try:
+        import ctypes
+
+        import av
+        sd = frame.side_data.get(av.sidedata.sidedata.Type.DISPLAYMATRIX)
+        if sd is None or sd.buffer_size < 36:
+            return False
+        m = np.frombuffer(ctypes.string_at(sd.buffer_ptr, 36), np.int32).astype(float)
+    except Exception:                      # no side data (older PyAV, other frames)
+        return False
+    return m[0] * m[4] - m[1] * m[3] < 0
 
 
 _DISPOSITION_ATTACHED_PIC = 1024

@@ -500,6 +500,32 @@ def test_rotated_phone_video_is_read_upright(tmp_path, turn):
         assert np.abs(it.image.astype(float) - f).mean() < 1.5
 
 
+@pytest.mark.parametrize("case", ["hflip", "vflip", "transpose", "antitranspose"])
+def test_mirrored_phone_video_is_read_as_a_player_shows_it(tmp_path, case):
+    """A display matrix with a reflection (front cameras mirror): FFmpeg's rotation is
+    that of the matrix after a vertical flip, so a horizontal mirror read as a 180 degree
+    turn put the frame upside down (every frame failed as "upside down?"). The reader
+    returns what a player shows."""
+    one = 1 << 16
+    shown = make_frames(3)
+    h0, w0 = shown[0].shape
+    op, mat = {
+        "hflip": (lambda f: f[:, ::-1], (-one, 0, 0, one, w0 * one, 0)),
+        "vflip": (lambda f: f[::-1], (one, 0, 0, -one, 0, h0 * one)),
+        "transpose": (lambda f: f.T, (0, one, one, 0, 0, 0)),
+        "antitranspose": (lambda f: f[::-1, ::-1].T, (0, -one, -one, 0, h0 * one,
+                                                      w0 * one))}[case]
+    stored = [np.ascontiguousarray(op(f)) for f in shown]
+    p = tmp_path / "front.mp4"
+    write_video(p, stored, codec="libx264", pix_fmt="yuv420p", options={"crf": "10"})
+    _set_display_matrix(p, *mat)
+    items = list(iter_frames(p))
+    assert len(items) == 3
+    for it, f in zip(items, shown):
+        assert it.image.shape == f.shape
+        assert np.abs(it.image.astype(float) - f).mean() < 1.5
+
+
 def _write_planes(path, pix_fmt, planes, color_range=None):
     with av.open(str(path), "w") as c:
         s = c.add_stream("ffv1", rate=RATE)
