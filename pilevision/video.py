@@ -365,7 +365,7 @@ def _hdr_linear(frame, trc: int) -> np.ndarray:
     return np.clip(np.rint(lin * 65535.0), 0, 65535).astype(np.uint16)
 
 
-def _luma(frame) -> np.ndarray:
+def _luma(frame, sar=None) -> np.ndarray:
     """Grey array of a decoded PyAV frame, upright.
 
     The Y plane is taken as it is when it is already full range (MJPEG's yuvj*,
@@ -388,6 +388,8 @@ def _luma(frame) -> np.ndarray:
         grey = _grey_plane(frame, _GREY_BITS[name])
     else:
         grey = frame.to_ndarray(format="gray")
+    if sar and sar != 1:
+        grey = _square_pixels(grey, sar)
     # a display matrix with a reflection (a front camera's mirror image): FFmpeg's rotation
     # is that of the matrix after a vertical flip of the stored frame (an hflip read as a
     # 180 degree turn put the image upside down)
@@ -398,6 +400,18 @@ def _luma(frame) -> np.ndarray:
     if turns:
         return np.ascontiguousarray(np.rot90(grey, turns))
     return np.ascontiguousarray(grey) if grey.strides[0] < 0 else grey
+
+
+def _square_pixels(grey: np.ndarray, sar) -> np.ndarray:
+    """A frame of non-square pixels (``sar``: their width over height; camcorders, DV,
+    anamorphic video) stretched, as a player shows it: wider pixels widen the frame,
+    narrower ones heighten it (linear interpolation; nothing is thrown away). Read as
+    stored, the cell looked 1.5-2.3 times too wide and every frame failed."""
+    import cv2
+
+    h, w = grey.shape
+    size = (int(round(w * sar)), h) if sar > 1 else (w, int(round(h / sar)))
+    return cv2.resize(grey, size, interpolation=cv2.INTER_LINEAR)
 
 
 def _mirrored(frame) -> bool:
@@ -563,6 +577,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         else:
             table_times = True
         slow = 1.0 if fps else _slow_motion(container, stream, path, lo == 0)
+        sar = stream.sample_aspect_ratio       # (None or 1: square pixels)
         counter = lo
         n_table = len(table) if table is not None else 0
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
@@ -725,7 +740,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     continue
                 chain = None
                 if hold_left > 0:
-                    held.append((index, frame.pts, _luma(frame) if selected else None))
+                    held.append((index, frame.pts, _luma(frame, sar) if selected else None))
                     hold_left -= 1
                     if hold_left == 0:             # no frame marked: the damage is here
                         yield from release(False)
@@ -733,7 +748,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                                  f"({log_msg}), with no keyframe between")
                     continue
                 if selected:
-                    yield item(index, frame.pts, image=_luma(frame))
+                    yield item(index, frame.pts, image=_luma(frame, sar))
         yield from release(False)           # a logged error not yet placed: held frames
         if errors and not broken:       # damaged frames at the end that never came out
             yield from missing(max(max(errors) + 1, lo + n_table))

@@ -849,3 +849,35 @@ def test_the_main_video_track_is_read_not_a_proxy_or_cover(tmp_path):
         assert len(items) == 6 and all(it.ok for it in items), name
         assert items[0].image.shape == (2 * H, 2 * W), name
         assert np.abs(items[3].image.astype(float) - big[3]).mean() < 3
+
+
+@pytest.mark.parametrize("sar", [(4, 3), (10, 11)])
+def test_non_square_pixels_are_stretched_as_a_player_shows_them(tmp_path, sar):
+    """Camcorder and DV video store non-square pixels (sample aspect ratio 4:3, 10:11):
+    read as stored, the cell looked 1.5-2.3 times too wide and every frame failed. The
+    frame is stretched to square pixels (the wider dimension, by interpolation)."""
+    from fractions import Fraction
+
+    ratio = Fraction(*sar)
+    shown = [cv2.resize(f, (4 * W, 4 * H), interpolation=cv2.INTER_CUBIC)
+             for f in make_frames(3)]
+    w_st = 2 * int(round(2 * W / ratio)) if ratio > 1 else 4 * W        # (even: 4:2:0)
+    h_st = 4 * H if ratio > 1 else 2 * int(round(2 * H * ratio))
+    stored = [cv2.resize(f, (w_st, h_st), interpolation=cv2.INTER_AREA) for f in shown]
+    with av.open(str(tmp_path / "dv.mp4"), "w") as c:
+        s = c.add_stream("libx264", rate=RATE, options={"crf": "10"})
+        s.height, s.width = h_st, w_st
+        s.pix_fmt = "yuv420p"
+        s.codec_context.sample_aspect_ratio = ratio
+        for f in stored:
+            for p in s.encode(av.VideoFrame.from_ndarray(f, format="gray")):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    items = list(iter_frames(tmp_path / "dv.mp4"))
+    assert len(items) == 3
+    for it, f in zip(items, shown):
+        got = it.image
+        assert abs(got.shape[1] / got.shape[0] - W / H) < 0.02
+        back = cv2.resize(got.astype(np.float32), (4 * W, 4 * H))
+        assert np.abs(back - f).mean() < 2.5
