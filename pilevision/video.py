@@ -907,6 +907,7 @@ def _iter_video_opencv(path: str, start, stop, step, fps) -> Iterator[FrameItem]
 
 def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameItem]:
     path = src.paths[0]
+    pyav_why = None                         # why PyAV could not open it (then OpenCV)
     if backend in ("auto", "pyav"):
         try:
             import av
@@ -921,17 +922,31 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
             if backend == "pyav":
                 raise
         except Exception as exc:  # av.error.FFmpegError and friends
-            if backend == "pyav":
-                yield FrameItem(src.name, 0, 0.0, error=f"{path}: cannot open: {exc}")
+            why = _open_failure(path, exc)
+            if backend == "pyav" or why.startswith("the file is empty"):
+                yield FrameItem(src.name, 0, 0.0, error=f"{path}: cannot open: {why}")
                 return
-            log.info("%s: PyAV cannot open it (%s); trying OpenCV", path, exc)
+            log.info("%s: PyAV cannot open it (%s); trying OpenCV", path, why)
+            pyav_why = why
         else:
             yield from _named(_iter_video_pyav(path, start, stop, step, fps), src.name)
             return
     try:
         yield from _named(_iter_video_opencv(path, start, stop, step, fps), src.name)
     except ImageReadError as exc:
-        yield FrameItem(src.name, 0, 0.0, error=str(exc))
+        yield FrameItem(src.name, 0, 0.0,
+                        error=str(exc) + (f" (FFmpeg: {pyav_why})" if pyav_why else ""))
+
+
+def _open_failure(path: str, exc: Exception) -> str:
+    """Why a video file does not open, in words: an empty file says so (FFmpeg's "Invalid
+    data found" does not)."""
+    try:
+        if os.path.getsize(path) == 0:
+            return "the file is empty (0 bytes)"
+    except OSError:
+        pass
+    return " ".join(str(exc).split()) or type(exc).__name__
 
 
 def _named(items: Iterator[FrameItem], name: str) -> Iterator[FrameItem]:

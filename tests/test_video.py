@@ -298,6 +298,11 @@ def test_unopenable_video_is_one_error_item(tmp_path):
     bad.write_bytes(b"not a video at all" * 10)
     items = list(iter_frames(bad))
     assert len(items) == 1 and not items[0].ok and "bad.mp4" in items[0].error
+    assert "FFmpeg: " in items[0].error and "Invalid data" in items[0].error  # its reason
+    empty = tmp_path / "empty.mp4"                 # a recording that never started
+    empty.write_bytes(b"")
+    items = list(iter_frames(empty))
+    assert len(items) == 1 and items[0].error.endswith("the file is empty (0 bytes)")
 
 
 def test_streaming_decodes_lazily(tmp_path):
