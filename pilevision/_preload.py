@@ -1,7 +1,14 @@
 """Imported by the process executor's fork server before it forks the workers: the
-per-frame stages and their compiled kernels are loaded there once, not in every worker."""
+per-frame stages and their compiled kernels are loaded there once, not in every worker;
+so is PyAV (about 0.1 s to import), which a worker decoding video segments needs at once."""
 
 from . import pipeline  # noqa: F401
 from ._kernels import warm
+
+try:
+    import av  # noqa: F401
+    import av.logging  # noqa: F401
+except ImportError:          # pragma: no cover (a base dependency; OpenCV reads without it)
+    pass
 
 warm()
