@@ -634,6 +634,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         # and reordering's delay): those are held; a frame among them marked corrupt
         # explains the log (the ones before it are clean), else all of them fail and the
         # chain runs to the next keyframe.
+        last_dts = None
+        dropped = 0                     # frames missing from the file, not yet said
         chain: str | None = None
         held: list = []
         hold_left = 0
@@ -677,6 +679,12 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 broken = True
                 break
             n_sent += 1
+            if table is None and packet.size and packet.dts is not None:
+                # frames counted as they come out (AVI with a reordering codec): a gap in
+                # the packets' slots is a frame missing from the file (a capture's drop)
+                if last_dts is not None and packet.dts - last_dts > 1:
+                    dropped += int(packet.dts - last_dts - 1)
+                last_dts = packet.dts
             try:
                 with av.logging.Capture(local=False) as logs:
                     frames = packet.decode()
@@ -697,6 +705,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 hold_left = max(hold_left, n_sent - n_out, 1)
             for frame in frames:
                 n_out += 1
+                if dropped:
+                    # where the lost frame was is not known here (an AVI's frame pts
+                    # are decode slots, for some codecs out of order): said, not placed
+                    log.warning("%s: %d frame(s) missing from the file (dropped by the "
+                                "recording) near frame %d: the later frames' numbers and "
+                                "times are early by as many; re-mux it (to MKV or MP4) "
+                                "with timestamps, or check the recording", path, dropped,
+                                counter)
+                    dropped = 0
                 index = index_of(frame.pts)
                 if first and seek_pts is not None and index > lo:
                     raise _SeekMissed(index)

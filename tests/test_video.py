@@ -790,7 +790,11 @@ def test_a_file_cut_short_gives_rows_to_the_frames_its_header_lists(tmp_path, na
     assert [it.frame for it in items] == list(range(16))
     n_ok = sum(it.ok for it in items)
     assert 4 <= n_ok <= 10 and all(it.ok for it in items[:n_ok])
-    assert all("cut short" in it.error for it in items[n_ok + 1:])
+    # after the good frames all fail: the last packets read are damaged (which frame a
+    # threaded decoder names for it varies), the frames beyond the data are "cut short"
+    assert not any(it.ok for it in items[n_ok:])
+    assert sum("cut short" in it.error for it in items[n_ok:]) >= 16 - n_ok - 3
+    assert "cut short" in items[-1].error
     assert [it.time_s for it in items[:n_ok]] == pytest.approx([i / RATE for i in range(n_ok)])
     segs = split_video(tmp_path / name, n_parts=3)
     if len(segs) > 1:
@@ -886,3 +890,38 @@ def test_non_square_pixels_are_stretched_as_a_player_shows_them(tmp_path, sar):
         assert abs(got.shape[1] / got.shape[0] - W / H) < 0.02
         back = cv2.resize(got.astype(np.float32), (4 * W, 4 * H))
         assert np.abs(back - f).mean() < 2.5
+
+
+@pytest.mark.parametrize("codec, options", [
+    ("mpeg4", {"qscale": "2", "bf": "1", "g": "6"}),
+    ("libx264", {"crf": "18", "bf": "1", "g": "6", "x264-params": "b-pyramid=none"})])
+def test_a_frame_dropped_from_an_avi_with_b_frames_is_said(tmp_path, codec, options,
+                                                          caplog):
+    """AVI with B-frames: frames are counted as they come out. A frame missing from the
+    file (a capture's dropped chunk) puts every later row a frame early, and nothing said
+    so. The gap in the packets' slots is warned about, naming the file and the frame
+    near it (the lost frame's place is not known: an AVI's frame pts are decode slots);
+    an AVI without a gap is not."""
+    import logging
+
+    write_video(tmp_path / "full.avi", make_frames(18), codec=codec, pix_fmt="yuv420p",
+                options=options)
+    with av.open(str(tmp_path / "full.avi")) as inp, \
+            av.open(str(tmp_path / "drop.avi"), "w") as out:
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        n = 0
+        for pk in inp.demux(ist):
+            if not pk.size:
+                continue
+            n += 1
+            if n == 8:                         # the 8th packet in decode order is lost
+                continue
+            pk.stream = ost
+            out.mux(pk)
+    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+        assert len(list(iter_frames(tmp_path / "full.avi"))) == 18
+        assert not caplog.records
+        list(iter_frames(tmp_path / "drop.avi"))
+    said = [r.getMessage() for r in caplog.records]
+    assert any("drop.avi" in m and "missing from the file" in m for m in said), said
