@@ -151,10 +151,11 @@ def _textured(n, h=144, w=256):
                     255).astype(np.uint8) for i in range(n)]
 
 
-def _damaged_copy(src, dst, packets):
+def _damaged_copy(src, dst, packets, fill=0):
     """``src`` re-muxed with 2 % of the bytes of the given packets (past their first 64,
-    and a third in) overwritten at random: an SD card's bit errors, packets lost from an
-    IP camera."""
+    and a third in) overwritten: zeros (``fill``; an unreadable sector of an SD card) or,
+    with ``fill=None``, random bytes (bit errors; these often decode without a complaint
+    from the decoder, and then cannot be told from a good frame)."""
     rng = np.random.default_rng(0)
     with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
         ist = inp.streams.video[0]
@@ -163,7 +164,8 @@ def _damaged_copy(src, dst, packets):
             b = bytearray(bytes(pk))
             if k in packets:
                 lo, m = 64 + (len(b) - 64) // 3, max(16, len(b) // 50)
-                b[lo:lo + m] = rng.integers(0, 256, m, dtype=np.uint8).tobytes()
+                b[lo:lo + m] = (bytes([fill]) * m if fill is not None
+                                else rng.integers(0, 256, m, dtype=np.uint8).tobytes())
             q = av.Packet(bytes(b))
             q.pts, q.dts, q.time_base, q.is_keyframe, q.stream = (pk.pts, pk.dts,
                                                                   pk.time_base,
@@ -172,7 +174,8 @@ def _damaged_copy(src, dst, packets):
 
 
 @pytest.mark.parametrize("codec, pix_fmt, options, ext, bad, after", [
-    ("libx264", "yuv420p", {"g": "8", "bf": "0", "crf": "18"}, "mp4", 3, range(4, 8)),
+    ("libx264", "yuv420p", {"g": "8", "bf": "0", "crf": "18", "threads": "1"}, "mp4", 3,
+     range(4, 8)),
     ("mjpeg", "yuvj420p", {"qscale": "2"}, "avi", 3, ())])
 def test_damage_the_decoder_conceals_fails_the_frames_it_reaches(tmp_path, codec, pix_fmt,
                                                                  options, ext, bad, after):
