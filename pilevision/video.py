@@ -768,7 +768,9 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     yield item(index, frame.pts, image=_luma(frame, sar))
         yield from release(False)           # a logged error not yet placed: held frames
         if errors and not broken:       # damaged frames at the end that never came out
-            yield from missing(max(max(errors) + 1, lo + n_table))
+            upto = max(max(errors) + 1, lo + n_table)
+            yield from missing(upto)
+            covered = max(covered, upto)
         if expected is not None and expected > lo + n_table and not done:
             # a file cut short: the frames its header lists beyond its data
             last = expected if stop is None else min(expected, stop)
