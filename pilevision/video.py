@@ -547,14 +547,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             expected = scan[2]
     if t0 is None and table:
         t0 = table[0]
-    import av.logging
-
     container = av.open(path)
-    level = av.logging.get_level()
-    if level is None or level < av.logging.ERROR:      # (None: FFmpeg's log is off)
-        av.logging.set_level(av.logging.ERROR)          # to hear of concealed damage
-    skip_repeated = av.logging.get_skip_repeated()
-    av.logging.set_skip_repeated(False)     # (the same error on another frame is news)
     try:
         stream = video_stream(container)
         if len(container.streams.video) > 1 and stream.index != \
@@ -562,6 +555,9 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
             log.info("%s: %d video streams: stream #%d (%dx%d) is read", path,
                      len(container.streams.video), stream.index, stream.width, stream.height)
         stream.thread_type = thread_type
+        # refuse damaged data rather than conceal it (patched pictures came out ok rows)
+        stream.codec_context.options = {**stream.codec_context.options,
+                                        "err_detect": "explode"}
         tb, rate = _stream_clock(stream)
         if container.format.flags & _AVFMT_NOTIMESTAMPS and not fps:
             # a raw stream (.h264, .hevc, .mjpeg from a Raspberry Pi or an IP camera): the
@@ -627,32 +623,17 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         damaged = False
         covered = lo                    # every index below this has been accounted for
         # Damage the decoder conceals: it outputs the frame (and the frames predicted from
-        # it) with status ok, patched from neighbours (v 6-28 % off on such frames). A
-        # frame it marks corrupt, or whose packet it cannot decode, taints the frames after
-        # it up to the next keyframe (``chain``): failed rows. An error it logs is in one
-        # of the frames still inside it (the packets sent and not yet out: its threads'
-        # and reordering's delay): those are held; a frame among them marked corrupt
-        # explains the log (the ones before it are clean), else all of them fail and the
-        # chain runs to the next keyframe.
+        # it) with status ok, patched from neighbours (v 6-28 % off on such frames). It is
+        # told to refuse damaged data instead (``err_detect=explode``: such a packet's frame
+        # then fails to decode, as above), and a frame it still marks corrupt fails. Either
+        # taints the frames after it up to the next keyframe (``chain``): failed rows.
+        chain: str | None = None
+        n_out = 0
         last_dts = None
         dropped = 0                     # frames missing from the file, not yet said
-        chain: str | None = None
-        held: list = []
-        hold_left = 0
-        log_msg = ""
-        n_sent = n_out = 0
 
         def damaged_item(index, p, why):
             return item(index, p, error=f"{path}: frame {index}: damaged: {why}")
-
-        def release(clean: bool) -> Iterator[FrameItem]:
-            for index, p, image in held:
-                if image is None:
-                    continue                       # not selected
-                yield (item(index, p, image=image) if clean else damaged_item(
-                    index, p, f"the decoder reported damaged data ({log_msg}) in this "
-                              "frame or one near it"))
-            held.clear()
 
         def missing(upto: int) -> Iterator[FrameItem]:
             nearby = next(iter(errors.values()), None)
@@ -669,8 +650,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         packets = container.demux(stream)
         while not done:
             try:
-                with av.logging.Capture(local=False):   # the demuxer's (its errors raise)
-                    packet = next(packets)
+                packet = next(packets)
             except StopIteration:
                 break
             except av.error.FFmpegError as exc:     # broken container: stop this source
@@ -678,7 +658,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 covered = max(covered, counter + 1)
                 broken = True
                 break
-            n_sent += 1
             if table is None and packet.size and packet.dts is not None:
                 # frames counted as they come out (AVI with a reordering codec): a gap in
                 # the packets' slots is a frame missing from the file (a capture's drop)
@@ -686,23 +665,16 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     dropped += int(packet.dts - last_dts - 1)
                 last_dts = packet.dts
             try:
-                with av.logging.Capture(local=False) as logs:
-                    frames = packet.decode()
+                frames = packet.decode()
             except av.error.FFmpegError as exc:
                 index = index_of(packet.pts)
                 counter = index + 1
                 if index >= covered:
-                    errors[index] = str(exc)
+                    errors[index] = f"damaged: the decoder refused its data ({exc})"
                     damaged = True
                     chain = (f"predicted from a frame that could not be decoded (frame "
                              f"{index} or just before it), with no keyframe between")
-                yield from release(True)            # what the decoder logged was this
-                hold_left = 0
                 continue
-            logged = next((m for lv, _n, m in logs if lv <= av.logging.ERROR), None)
-            if logged is not None:
-                log_msg = logged.strip()
-                hold_left = max(hold_left, n_sent - n_out, 1)
             for frame in frames:
                 n_out += 1
                 if dropped:
@@ -725,8 +697,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if index < covered:
                     continue
                 if index > covered and damaged:
-                    yield from release(False)
-                    hold_left = 0
                     yield from missing(index)
                 elif index > covered and n_out == 1 and seek_pts is None:
                     # a recording that starts after a keyframe (an IP camera's capture, a
@@ -742,8 +712,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 covered = index + 1
                 selected = _selected(index, start, end, step)
                 if frame.is_corrupt:
-                    yield from release(True)       # the log was about this frame
-                    hold_left = 0
                     chain = (f"predicted from frame {index}, which the decoder reports "
                              "damaged, with no keyframe between")
                     if selected:
@@ -756,17 +724,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                         yield damaged_item(index, frame.pts, chain)
                     continue
                 chain = None
-                if hold_left > 0:
-                    held.append((index, frame.pts, _luma(frame, sar) if selected else None))
-                    hold_left -= 1
-                    if hold_left == 0:             # no frame marked: the damage is here
-                        yield from release(False)
-                        chain = (f"after frames the decoder reported damaged data in "
-                                 f"({log_msg}), with no keyframe between")
-                    continue
                 if selected:
                     yield item(index, frame.pts, image=_luma(frame, sar))
-        yield from release(False)           # a logged error not yet placed: held frames
         if errors and not broken:       # damaged frames at the end that never came out
             upto = max(max(errors) + 1, lo + n_table)
             yield from missing(upto)
@@ -782,9 +741,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                         "short: a recording not closed, a copy not finished)"))
     finally:
         container.close()
-        if level is None or level < av.logging.ERROR:
-            av.logging.set_level(level)
-        av.logging.set_skip_repeated(skip_repeated)
 
 
 class _SeekMissed(Exception):
