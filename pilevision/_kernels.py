@@ -441,7 +441,7 @@ def omega1(z):
             -1.0 / 3072.0 + d * (13.0 / 61440.0)))))
     else:
         lz = math.log(z)
-        w = z - lz + lz / z + lz * (lz - 2.0) / (2.0 * z * z)
+        w = z - lz + lz / z + lz * (lz - 2.0) / (2.0 * z) / z    # (z * z overflows)
     for _ in range(6):
         r = z - w - math.log(w)
         w1 = 1.0 + w

@@ -287,8 +287,9 @@ class EnergyFit:
     (3-6 % taken as independent). With independent errors ``serial_tau`` has a median of
     1.01-1.08 (95th percentile 1.4-2.5 from 100 to 20 frames) and the coverage is
     69-78 % / 97-98 %. (A sum over more lags, corrected for the fit as in the per-frame
-    sandwich, ran away on 40 frames: tau 10 for independent errors.) ``serial_rho1`` is
-    NaN where not estimated.
+    sandwich, ran away on 40 frames: tau 10 for independent errors.) Not estimated (tau 1,
+    ``serial_rho1`` NaN) with fewer than 10 pairs of consecutive frames of one source, or
+    residuals at round-off.
     """
 
     success: bool
@@ -422,16 +423,26 @@ def _runs_of(labels: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
 
 
-def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int) -> tuple[float, float]:
+#: fewest pairs of consecutive frames (within one source) to estimate the correlation from
+SERIAL_MIN_PAIRS = 10
+
+
+def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int,
+                   scale: float = 1.0) -> tuple[float, float]:
     """``(tau, rho_1)``: the variance factor ``(1 + rho) / (1 - rho)`` of AR(1) errors,
     with ``rho`` the lag-1 autocorrelation of the residual scores ``psi`` (in time order;
     pairs within runs of equal ``labels``) plus ``k / n``, what a fit of ``k`` parameters
-    takes from it (see :class:`EnergyFit`), clipped to [0, 0.95]."""
+    takes from it (see :class:`EnergyFit`), clipped to [0, 0.95]. ``(1, NaN)``, not
+    estimated, with fewer than :data:`SERIAL_MIN_PAIRS` pairs (a run of 5 frames read
+    tau 17 from the k / n term alone; one frame per source, no pair at all, 1.9) or
+    residuals at round-off against ``scale`` (exact data read tau 5-39)."""
     n = int(psi.size)
-    if n <= k + 2:
+    runs = _runs_of(labels)
+    pairs = sum(b - a - 1 for a, b in runs)
+    rms = float(np.sqrt(np.mean(psi * psi))) if n else 0.0
+    if n <= k + 2 or pairs < SERIAL_MIN_PAIRS or not rms > 1e-9 * scale:
         return 1.0, math.nan
-    r1 = float(_residual_acf(np.ascontiguousarray(psi, dtype=float),
-                             _runs_of(labels), 1)[0])
+    r1 = float(_residual_acf(np.ascontiguousarray(psi, dtype=float), runs, 1)[0])
     rho = min(max(r1 + k / n, 0.0), 0.95)
     return (1.0 + rho) / (1.0 - rho), rho
 
@@ -549,7 +560,9 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
         pred = fit.predict_hinge(H) if hinge else fit.predict_line(H)
         psi = ((y - pred) * np.sqrt(w))[t_order]
         k = 3 if hinge and fit.n_below_H_star > 0 else 2
-        tau, rho1 = _serial_factor(psi, labels[t_order], k)
+        # (round-off: residuals against the stated errors, or the data's size unweighted)
+        ref = 1.0 if weighted else float(np.sqrt(np.mean(y[use] ** 2)))
+        tau, rho1 = _serial_factor(psi, labels[t_order], k, ref)
         if tau > 1.0:
             fit = _fit_sorted(H[use], y[use], w[use], list(flags), weighted, alpha,
                               min_below, n_grid, tau=tau)

@@ -729,13 +729,14 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
 
 def test_omega_matches_scipys_wright_omega():
     """The compiled Wright omega (the fit's curve h = a omega) against scipy's: within the
-    problem's own conditioning (|z| + 1 ulp of z) from z = -800 to 1e12."""
+    problem's own conditioning (|z| + 1 ulp of z) from z = -800 to 1e300 (beyond 1e154 the
+    asymptotic start overflowed to NaN)."""
     from scipy.special import wrightomega
 
     from pilevision._kernels import omega1
     z = np.concatenate([np.linspace(-800, -650, 50), np.linspace(-50, 50, 4001),
-                        np.geomspace(50, 1e12, 400), [-2.0, 1.0, np.nextafter(-2, -3),
-                                                      np.nextafter(1, 2)]])
+                        np.geomspace(50, 1e300, 400), [-2.0, 1.0, np.nextafter(-2, -3),
+                                                       np.nextafter(1, 2)]])
     w = np.array([omega1(v) for v in z])
     ref = np.real(wrightomega(z))
     tol = 4e-16 * (np.abs(z) + 1.0)

@@ -420,3 +420,25 @@ def test_one_frame_below_H_star_says_why_the_line_is_kept():
     assert "few_points_below_H_star" in fit.flags
     assert fit.message.startswith("levelling off not established: 1 frame(s) below")
     assert "no significant" not in fit.message
+
+
+def test_serial_correlation_is_not_read_where_it_cannot_be_measured():
+    """Fewer than 10 pairs of consecutive frames of one source, or residuals at round-off,
+    carry no measure of the correlation: tau is 1 and rho1 NaN there. (The k / n term
+    alone read tau 17 on 5 frames and 1.9 with one frame per source; exact data, whose
+    residuals are round-off, read tau 5-39.)"""
+    rng = np.random.default_rng(5)
+    H = np.linspace(3.0, 19.0, 30)
+    v_true = np.sqrt(2 * (14.0 + G_EFF * H))
+    v = v_true + rng.normal(0, SIGMA_V, H.size)
+    ve = np.full(H.size, SIGMA_V)
+    each = fit_energy_vs_H(H, v, ve, groups=np.arange(H.size))      # no pair at all
+    assert each.serial_tau == 1.0 and np.isnan(each.serial_rho1)
+    few = fit_energy_vs_H(H[:9], v[:9], ve[:9])                     # 8 pairs
+    assert few.serial_tau == 1.0 and np.isnan(few.serial_rho1)
+    exact = fit_energy_vs_H(H, v_true, ve)
+    assert exact.serial_tau == 1.0 and np.isnan(exact.serial_rho1)
+    exact_u = fit_energy_vs_H(H, v_true)                             # unweighted
+    assert exact_u.serial_tau == 1.0
+    measured = fit_energy_vs_H(H, v, ve)
+    assert np.isfinite(measured.serial_rho1)
