@@ -442,6 +442,8 @@ def omega1(z):
     else:
         lz = math.log(z)
         w = z - lz + lz / z + lz * (lz - 2.0) / (2.0 * z) / z    # (z * z overflows)
+        if z > 1e100:       # exact to the last bit already; the iteration's squares overflow
+            return w
     for _ in range(6):
         r = z - w - math.log(w)
         w1 = 1.0 + w
