@@ -740,5 +740,6 @@ def test_omega_matches_scipys_wright_omega():
     w = np.array([omega1(v) for v in z])
     ref = np.real(wrightomega(z))
     tol = 4e-16 * (np.abs(z) + 1.0)
-    assert np.all((w == ref) | (np.abs(w - ref) <= tol * ref)), np.max(np.abs(w - ref) / ref)
+    rel = np.abs(w - ref) / np.where(ref > 0, ref, 1.0)
+    assert np.all((w == ref) | (rel <= tol)), np.max(rel)
     assert omega1(np.inf) == np.inf and omega1(-np.inf) == 0.0 and np.isnan(omega1(np.nan))
