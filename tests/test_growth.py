@@ -125,6 +125,16 @@ def test_reported_errors_match_scatter_over_seeds():
     assert cover >= 0.85
 
 
+def _ar1(n, rho, sd, seed):
+    """n AR(1) errors of marginal sd ``sd`` and correlation ``rho`` from one to the next."""
+    rng = np.random.default_rng(seed)
+    e = np.zeros(n)
+    e[0] = rng.normal(0, sd)
+    for i in range(1, n):
+        e[i] = rho * e[i - 1] + rng.normal(0, sd * np.sqrt(1 - rho ** 2))
+    return e
+
+
 def test_errors_do_not_shrink_when_the_frames_deviate_together():
     """A run of frames off together (errors correlated in time: the stream, the peak's
     position) moves the slope without adding scatter, and the per-frame errors are
@@ -133,12 +143,7 @@ def test_errors_do_not_shrink_when_the_frames_deviate_together():
     small (rms z 3.4, 2-sigma coverage 45 %); from the stated errors they cover."""
     def streaky(seed, rho=0.85, sd=0.5 * SIGMA_V):
         df = make_frames(seed=seed, sigma_v=0.0)
-        rng = np.random.default_rng(1000 + seed)
-        e = np.zeros(len(df))
-        e[0] = rng.normal(0, sd)
-        for i in range(1, len(df)):
-            e[i] = rho * e[i - 1] + rng.normal(0, sd * np.sqrt(1 - rho ** 2))
-        df["v_cm_s"] = df["v_cm_s"] + e
+        df["v_cm_s"] = df["v_cm_s"] + _ar1(len(df), rho, sd, 1000 + seed)
         df.loc[df["v_cm_s"].notna(), "v_err_cm_s"] = SIGMA_V    # twice the deviation's sd
         return df
 
@@ -154,12 +159,7 @@ def _ar1_table(seed, rho=0.8, hinge=True):
     """v_vs_H table of make_frames with AR(1) v errors (correlation rho from one frame to
     the next), stated as their marginal sd."""
     df = make_frames(seed=seed, sigma_v=0.0, hinge=hinge)
-    rng = np.random.default_rng(2000 + seed)
-    e = np.zeros(len(df))
-    e[0] = rng.normal(0, SIGMA_V)
-    for i in range(1, len(df)):
-        e[i] = rho * e[i - 1] + rng.normal(0, SIGMA_V * np.sqrt(1 - rho ** 2))
-    df["v_cm_s"] = df["v_cm_s"] + e
+    df["v_cm_s"] = df["v_cm_s"] + _ar1(len(df), rho, SIGMA_V, 2000 + seed)
     df.loc[df["v_cm_s"].notna(), "v_err_cm_s"] = SIGMA_V
     return v_vs_H_table(df)
 

@@ -498,12 +498,16 @@ def test_rotated_phone_video_is_read_upright(tmp_path, turn):
     h, w = stored[0].shape
     mat = {1: (0, one, -one, 0, h * one, 0), 2: (-one, 0, 0, -one, w * one, h * one),
            3: (0, -one, one, 0, 0, w * one)}[turn]
-    p = tmp_path / "phone.mp4"
+    _assert_shown_as(tmp_path / "phone.mp4", stored, mat, upright)
+
+
+def _assert_shown_as(p, stored, mat, shown):
+    """Encode ``stored`` with the display matrix ``mat``; the reader returns ``shown``."""
     write_video(p, stored, codec="libx264", pix_fmt="yuv420p", options={"crf": "10"})
     _set_display_matrix(p, *mat)
     items = list(iter_frames(p))
-    assert len(items) == 3
-    for it, f in zip(items, upright):
+    assert len(items) == len(shown)
+    for it, f in zip(items, shown):
         assert it.image.shape == f.shape
         assert np.abs(it.image.astype(float) - f).mean() < 1.5
 
@@ -523,15 +527,8 @@ def test_mirrored_phone_video_is_read_as_a_player_shows_it(tmp_path, case):
         "transpose": (lambda f: f.T, (0, one, one, 0, 0, 0)),
         "antitranspose": (lambda f: f[::-1, ::-1].T, (0, -one, -one, 0, h0 * one,
                                                       w0 * one))}[case]
-    stored = [np.ascontiguousarray(op(f)) for f in shown]
-    p = tmp_path / "front.mp4"
-    write_video(p, stored, codec="libx264", pix_fmt="yuv420p", options={"crf": "10"})
-    _set_display_matrix(p, *mat)
-    items = list(iter_frames(p))
-    assert len(items) == 3
-    for it, f in zip(items, shown):
-        assert it.image.shape == f.shape
-        assert np.abs(it.image.astype(float) - f).mean() < 1.5
+    _assert_shown_as(tmp_path / "front.mp4", [np.ascontiguousarray(op(f)) for f in shown],
+                     mat, shown)
 
 
 def _write_planes(path, pix_fmt, planes, color_range=None):
