@@ -227,7 +227,8 @@ def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
 
 
 def _segments(seg: np.ndarray):
-    """(start, stop) of each run of equal values of a sorted ``seg``."""
+    """(start, stop) of each run of equal consecutive values of ``seg`` (the flanks of a
+    sorted ``seg``; the sources of a time-ordered table)."""
     cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
     edges = np.concatenate(([0], cut, [seg.size]))
     return list(zip(edges[:-1].tolist(), edges[1:].tolist()))

@@ -37,7 +37,7 @@ import pandas as pd
 from scipy import optimize, stats
 
 from ._json import json_clean
-from ._lsq import _residual_acf
+from ._lsq import _residual_acf, _segments
 from .tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
@@ -414,15 +414,6 @@ def _aic(chi2: float, n: int, k: int, c: float = 1.0) -> float:
     return n * math.log(max(chi2, 1e-300) / n) / c + 2 * k
 
 
-def _runs_of(labels: np.ndarray) -> list[tuple[int, int]]:
-    """(start, stop) of each stretch of equal consecutive ``labels``."""
-    if labels.size == 0:
-        return []
-    cut = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-    edges = np.concatenate(([0], cut, [labels.size]))
-    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
-
-
 #: fewest pairs of consecutive frames (within one source) to estimate the correlation from
 SERIAL_MIN_PAIRS = 10
 
@@ -437,7 +428,7 @@ def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int,
     tau 17 from the k / n term alone; one frame per source, no pair at all, 1.9) or
     residuals at round-off against ``scale`` (exact data read tau 5-39)."""
     n = int(psi.size)
-    runs = _runs_of(labels)
+    runs = _segments(labels)
     pairs = sum(b - a - 1 for a, b in runs)
     rms = float(np.sqrt(np.mean(psi * psi))) if n else 0.0
     if n <= k + 2 or pairs < SERIAL_MIN_PAIRS or not rms > 1e-9 * scale:
