@@ -137,17 +137,15 @@ def _poly_basis(n, deg):
 
 @functools.lru_cache(maxsize=32)
 def _block_basis(rows, cols, block, deg):
-    """Powers of the block centres' [-1, 1] coordinates on the full working grid, and
-    their outer products (rows of ``py_i py_j``, ``px_k px_l``) for the normal equations."""
+    """Powers ``(py, px)`` of the block centres' [-1, 1] coordinates on the full working
+    grid (the basis of :func:`_fit_backlight`'s normal equations)."""
     ty = ((np.arange(rows // block) + 0.5) * block - 0.5) / max(rows - 1, 1) * 2 - 1
     tx = ((np.arange(cols // block) + 0.5) * block - 0.5) / max(cols - 1, 1) * 2 - 1
     py = np.stack([ty ** k for k in range(deg + 1)], axis=1)
     px = np.stack([tx ** k for k in range(deg + 1)], axis=1)
-    pyy = (py[:, :, None] * py[:, None, :]).reshape(py.shape[0], -1)
-    pxx = (px[:, :, None] * px[:, None, :]).reshape(px.shape[0], -1)
-    for a in (py, px, pyy, pxx):
+    for a in (py, px):
         a.setflags(write=False)
-    return py, px, pyy, pxx
+    return py, px
 
 
 def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.inf,
@@ -166,7 +164,7 @@ def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.in
     rb, cb = rows // block, cols // block
     if rb < deg + 1 or cb < deg + 1:
         block, rb, cb = 1, rows, cols
-    py, px, _, _ = _block_basis(rows, cols, block, deg)
+    py, px = _block_basis(rows, cols, block, deg)
     status, bl, norm = backlight_model(
         np.ascontiguousarray(img, dtype=np.float32), np.ascontiguousarray(use, dtype=bool),
         float(lit_above), float(lo), float(hi), int(block), py, px,

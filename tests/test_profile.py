@@ -286,7 +286,7 @@ def test_backlight_normal_equations_equal_the_design_matrix_fit():
     v = (img * use)[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
     ok = w > 0.8
     ri, ci = np.nonzero(ok)
-    py, px, _, _ = _block_basis(rows, cols, b, 3)
+    py, px = _block_basis(rows, cols, b, 3)
     A = (py[ri][:, :, None] * px[ci][:, None, :]).reshape(ri.size, -1)
     coef = np.linalg.lstsq(A, v[ok] / w[ok], rcond=None)[0].reshape(4, 4)
     ty, tx = np.linspace(-1, 1, rows), np.linspace(-1, 1, cols)
