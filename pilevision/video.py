@@ -628,7 +628,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         # then fails to decode, as above), and a frame it still marks corrupt fails. Either
         # taints the frames after it up to the next keyframe (``chain``): failed rows.
         chain: str | None = None
-        n_out = 0
         last_dts = None
         dropped = 0                     # frames missing from the file, not yet said
 
@@ -676,7 +675,6 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                              f"{index} or just before it), with no keyframe between")
                 continue
             for frame in frames:
-                n_out += 1
                 if dropped:
                     # where the lost frame was is not known here (an AVI's frame pts
                     # are decode slots, for some codecs out of order): said, not placed
@@ -689,7 +687,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 index = index_of(frame.pts)
                 if first and seek_pts is not None and index > lo:
                     raise _SeekMissed(index)
-                first = False
+                was_first, first = first, False
                 counter = index + 1
                 if end is not None and index >= end:
                     done = True
@@ -698,7 +696,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     continue
                 if index > covered and damaged:
                     yield from missing(index)
-                elif index > covered and n_out == 1 and seek_pts is None:
+                elif index > covered and was_first and seek_pts is None:
                     # a recording that starts after a keyframe (an IP camera's capture, a
                     # cut without re-encoding or edit list): the frames before the first
                     # one the decoder can start from never come out
