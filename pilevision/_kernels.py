@@ -964,6 +964,162 @@ def box_nanmean(a, h):
     return out
 
 
+@_jit
+def band_prelude(u, v_c, u0, v0, step, obst_w, any_col, backlight, rows, w, inside):
+    """Per full-resolution column ``u`` (coarse surface row ``v_c``) of
+    :func:`pilevision.profile._profile_from`: the band's centre row ``base`` (kept ``w``
+    inside the image when ``inside``), whether its working column is obstructed or outside
+    the interior, and the segmentation's backlight model at the surface (float64)."""
+    n = u.size
+    nw = obst_w.size
+    br = backlight.shape[0]
+    base = np.empty(n, np.int64)
+    obstructed = np.empty(n, np.bool_)
+    b_model = np.empty(n)
+    for i in range(n):
+        c = min(max((u[i] - u0) // step, 0), nw - 1)
+        obstructed[i] = obst_w[c] or not any_col[c]
+        b = np.int64(np.rint(v_c[i]))
+        if inside:
+            b = min(max(b, w), rows - 1 - w)
+        base[i] = b
+        r = np.int64(np.rint((v_c[i] - v0 + 0.5) / step - 0.5))
+        b_model[i] = backlight[min(max(r, 0), br - 1), c]
+    return base, obstructed, b_model
+
+
+@_jit
+def _finite_median(a):
+    """Median of the finite values of ``a`` (NaN when there are none)."""
+    n = 0
+    for i in range(a.size):
+        if math.isfinite(a[i]):
+            n += 1
+    v = np.empty(n)
+    n = 0
+    for i in range(a.size):
+        if math.isfinite(a[i]):
+            v[n] = a[i]
+            n += 1
+    return _median(v)
+
+
+@_jit
+def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast,
+                 floor_margin):
+    """The sub-pixel surface in each column's band, :func:`pilevision.profile._profile_from`'s
+    edge tracer from the gathered band on (the levels, the thin layer by the floor, the
+    checks); returns ``(valid, v_edge, quality)``.
+
+    * Backlight level ``b_s``: ``b_model`` scaled by one factor, the median over the
+      unobstructed columns of the band's top 4 samples over it (1 if there are none).
+    * Pile level ``p_s``: the band's bottom 4 samples, obstructed columns left out,
+      averaged over ``ncol`` columns (:func:`box_nanmean`; where none is left, the median of
+      all).
+    * Edge: the 50 % crossing of ``b_s`` and ``p_s`` (:func:`band_edges`).
+    * Near the floor (the band's bottom within 2.5 px of ``v_floor``) where an edge lies
+      more than ``floor_margin`` px above the floor (a thin layer of pile), the pile level
+      is the pile's transmittance (median of bottom / ``b_s`` away from the floor) times
+      ``b_s``; the bare floor there keeps its own level, the columns away from the floor
+      the level averaged over those away from it; the columns whose level so changed are
+      traced again.
+    * Valid: found, not obstructed, contrast ``(b_s - p_s) / b_s >= min_contrast``, the
+      crossing clear of the band's ends, and within 2 px of the running median of 7 valid
+      neighbours (when more than 7 are valid: a grain touching the surface).
+    """
+    n, m = band.shape
+    h = ncol // 2
+    top, bottom = band_end_means(band, 4)
+    n_free = 0
+    for i in range(n):
+        if not obstructed[i]:
+            n_free += 1
+    ratio = np.empty(n_free)
+    k = 0
+    has_nan = False
+    for i in range(n):
+        if not obstructed[i]:
+            ratio[k] = top[i] / max(b_model[i], 1e-6)
+            has_nan = has_nan or math.isnan(ratio[k])
+            k += 1
+    kappa = 1.0 if n_free == 0 else (math.nan if has_nan else _median(ratio))
+    b_s = kappa * b_model
+    p = np.empty(n)
+    for i in range(n):
+        p[i] = math.nan if obstructed[i] else bottom[i]
+    p_s = box_nanmean(p, h)
+    fill = math.nan
+    for i in range(n):
+        if not math.isfinite(p_s[i]):
+            if math.isnan(fill):
+                fill = _finite_median(p)
+                if math.isnan(fill):
+                    fill = 0.0
+            p_s[i] = fill
+    found, j, v_edge = band_edges(band, 0.5 * (b_s + p_s), base, w)
+    near = np.empty(n, np.bool_)
+    thin = np.empty(n, np.bool_)
+    any_thin = False
+    for i in range(n):
+        near[i] = base[i] + w > v_floor[i] - 2.5
+        thin[i] = near[i] and found[i] and v_floor[i] - v_edge[i] > floor_margin
+        any_thin = any_thin or thin[i]
+    if any_thin:
+        p_pile = np.empty(n)
+        p_bare = np.empty(n)
+        tau = np.empty(n)
+        for i in range(n):
+            p_pile[i] = math.nan if near[i] else p[i]
+            p_bare[i] = p[i] if near[i] and not thin[i] else math.nan
+            tau[i] = p_pile[i] / max(b_s[i], 1e-6)
+        tau_s = _finite_median(tau)
+        if math.isnan(tau_s):
+            tau_s = 0.0
+        ps_pile = box_nanmean(p_pile, h)
+        for i in range(n):
+            if not math.isfinite(ps_pile[i]):
+                ps_pile[i] = tau_s * b_s[i]
+        ps_bare = box_nanmean(p_bare, h)
+        n_redo = 0
+        redo = np.empty(n, np.int64)
+        for i in range(n):
+            if not math.isfinite(ps_bare[i]):
+                ps_bare[i] = ps_pile[i]
+            if near[i]:
+                new = tau_s * b_s[i] if thin[i] else ps_bare[i]
+            else:
+                new = ps_pile[i]
+            if abs(new - p_s[i]) > 1e-9 * max(abs(p_s[i]), 1e-9):
+                redo[n_redo] = i
+                n_redo += 1
+            p_s[i] = new
+        if n_redo:
+            idx = redo[:n_redo]
+            f2, j2, v2 = band_edges(band[idx], 0.5 * (b_s[idx] + p_s[idx]), base[idx], w)
+            for q in range(n_redo):
+                found[idx[q]], j[idx[q]], v_edge[idx[q]] = f2[q], j2[q], v2[q]
+    quality = np.empty(n)
+    valid = np.empty(n, np.bool_)
+    n_valid = 0
+    for i in range(n):
+        quality[i] = (b_s[i] - p_s[i]) / b_s[i] if b_s[i] > 0 else 0.0
+        valid[i] = (found[i] and not obstructed[i] and quality[i] >= min_contrast
+                    and j[i] >= 3 and j[i] < m - 5)
+        n_valid += valid[i]
+    if n_valid > 7:
+        vi = np.empty(n_valid, np.int64)
+        k = 0
+        for i in range(n):
+            if valid[i]:
+                vi[k] = i
+                k += 1
+        med = running_median7(v_edge[vi])
+        for q in range(n_valid):
+            if abs(v_edge[vi[q]] - med[q]) > 2.0:
+                valid[vi[q]] = False
+    return valid, v_edge, quality
+
+
 # ----------------------------------------------------------------------------- covariance
 @_jit
 def residual_acf(psi, starts, stops, maxlag):
@@ -1341,6 +1497,10 @@ def warm() -> None:
     apply_homography(H, x, x)
     apply_homography(np.eye(3), x, x)
     band_end_means(np.ones((2, 9), np.float32), 4)
+    base2, obs2, bm2 = band_prelude(i8[:2], x[:2], 0, 0.0, 1, np.zeros(2, np.bool_),
+                                    np.ones(2, np.bool_), np.ones((4, 2), np.float32), 8, 2,
+                                    True)
+    band_surface(np.ones((2, 9), np.float32), base2, 2, bm2, obs2, x[:2] + 10.0, 9, 0.3, 1.5)
     box_nanmean(x, 1)
     residual_acf(x, 0 * one, 8 * one, 2)
     lagged_meat(J, 0 * one, 8 * one, x[:2])

@@ -34,15 +34,13 @@ import cv2
 import numpy as np
 
 from ._kernels import (
-    band_edges,
-    band_end_means,
     band_gather,
-    box_nanmean,
+    band_prelude,
+    band_surface,
     mad,
-    running_median7,
     trimmed_line,
 )
-from ._stats import median, nanmedian, true_runs
+from ._stats import median, true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
 from .imageio import _LUMA, _lut
@@ -162,11 +160,6 @@ def _linearise(raw, response):
     if colour:
         lin = cv2.transform(lin, _LUMA[None, :]).reshape(raw.shape[:-1])
     return lin
-
-
-def _box_nanmean(a, size):
-    """Running mean over ``size`` neighbours, ignoring NaN (NaN where all are NaN)."""
-    return box_nanmean(np.ascontiguousarray(a, dtype=float), size // 2)
 
 
 def _working_image(crop, step, response):
@@ -400,15 +393,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     ua = int(math.ceil(cu[any_col].min() - step / 2 + 0.5))
     ub = int(math.floor(cu[any_col].max() + step / 2 - 0.5))
     u = np.arange(max(ua, 0), min(ub, cols - 1) + 1)
-    wcol = np.clip((u - u0) // step, 0, cu.size - 1)
-    obstructed = seg.obstructed[wcol] | ~any_col[wcol]
     v_c = np.interp(u, cu[good], seg.surface_v_px[good])
     w = int(band_px) if band_px else max(9, step + 4)
-    offs = np.arange(-w, w + 1)
-    base = np.round(v_c).astype(int)
     inside = rows >= 2 * w + 1   # the band lies inside the image (moved in at its edges)
-    if inside:
-        base = np.clip(base, w, rows - 1 - w)
+    base, obstructed, b_model = band_prelude(
+        u, v_c, int(u0), float(seg.origin_px[1]), int(step),
+        np.ascontiguousarray(seg.obstructed, dtype=bool), any_col, seg.backlight, rows, w,
+        inside)
     if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
         # grey camera values: gathered and linearised in one compiled pass
         lin = band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
@@ -416,69 +407,23 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         if inside:
             idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
         else:
+            offs = np.arange(-w, w + 1)
             idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-        lin = _linearise(np.take(flat, idx, axis=0), response)  # (n, 2w+1)
-    k = 4
-    # backlight level: the segmentation's smooth backlight model at the surface, scaled to
-    # this band's top rows by one robust factor -- grains above the surface cannot bias it
-    wr = np.clip(((v_c - seg.origin_px[1] + 0.5) / step - 0.5).round().astype(int), 0,
-                 seg.backlight.shape[0] - 1)
-    b_model = seg.backlight[wr, wcol].astype(np.float64)
-    b_top, p = band_end_means(lin, k)    # the band's top rows; its bottom (pile) rows
-    ratio = b_top[~obstructed] / np.maximum(b_model[~obstructed], 1e-6)
-    kappa = median(ratio) if ratio.size else 1.0
-    b_s = kappa * b_model
-    p[obstructed] = np.nan  # the stream's values must not leak into its neighbours
-    ncol = max(1, int(level_columns))
-    m = 2 * w + 1
-
-    def edges(p_s, rows=None):
-        """Sub-pixel 50 % crossing per column (``rows``: a subset of the columns)."""
-        level = 0.5 * (b_s + p_s)
-        if rows is None:
-            return band_edges(lin, level, base, w)
-        return band_edges(lin[rows], level[rows], base[rows], w)
-
-    def smooth(values, fill):
-        out = _box_nanmean(values, ncol)
-        gaps = ~np.isfinite(out)
-        if not gaps.any():
-            return out
-        return np.where(gaps, fill() if callable(fill) else fill, out)
-
-    p_s = smooth(p, lambda: nanmedian(p) if np.isfinite(p).any() else 0.0)
-    found, j, v_edge = edges(p_s)
-    # Near the floor the band's bottom rows reach the (brighter) frame below the floor. Where
-    # a thin layer of pile lies on the floor, its level is the pile's transmittance (measured
-    # where the band is inside the pile) times the local backlight, else the edge is placed
-    # too high; where the floor is bare the band's own (frame) level is right.
+        lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+    # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
+    # this band's top rows by one robust factor (grains above the surface cannot bias it).
+    # Near the floor the band's bottom rows reach the (brighter) frame below the floor:
+    # where a thin layer of pile lies on the floor, its level is the pile's transmittance
+    # (measured where the band is inside the pile) times the local backlight, else the edge
+    # is placed too high; where the floor is bare the band's own (frame) level is right.
+    # The levels, edges and checks: one compiled pass (band_surface).
     xc, _ = cal.px_to_cm(u.astype(float), v_c)
     _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
-    near = base + w > v_floor - 2.5
-    thin = near & found & (v_floor - v_edge > FLOOR_MARGIN_PX)
-    if thin.any():
-        bare = near & ~thin
-        p_pile = np.where(near, np.nan, p)
-        tau = p_pile / np.maximum(b_s, 1e-6)   # the pile's transmittance: one number
-        tau_s = nanmedian(tau) if np.isfinite(tau).any() else 0.0
-        ps_pile = smooth(p_pile, tau_s * b_s)
-        ps_bare = smooth(np.where(bare, p, np.nan), ps_pile)
-        p_new = np.where(near, np.where(thin, tau_s * b_s, ps_bare), ps_pile)
-        redo = np.flatnonzero(np.abs(p_new - p_s) > 1e-9 * np.maximum(np.abs(p_s), 1e-9))
-        p_s = p_new
-        if redo.size:  # only the columns whose pile level changed
-            found[redo], j[redo], v_edge[redo] = edges(p_s, redo)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        quality = np.where(b_s > 0, (b_s - p_s) / b_s, 0.0)
-    valid = found & ~obstructed & (quality >= min_contrast)
-    valid &= (j >= 3) & (j < m - 5)
-    # isolated jumps (a grain touching the surface): far from the running median
-    if valid.sum() > 7:
-        vi = np.flatnonzero(valid)
-        med = running_median7(v_edge[vi])
-        valid[vi[np.abs(v_edge[vi] - med) > 2.0]] = False
+    valid, v_edge, quality = band_surface(
+        lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
+        max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
     edge_px = 3.0 / cal.px_per_cm_x
     valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)

@@ -253,8 +253,8 @@ def test_peak_found_across_a_gap_wider_than_the_window(seed):
 
 @pytest.mark.parametrize("n", [1, 3, 8, 9, 200])
 def test_box_nanmean_equals_its_direct_definition(n):
-    """The convolution smoother of the profile levels equals the plain windowed mean."""
-    from pilevision.profile import _box_nanmean
+    """The smoother of the profile levels equals the plain windowed mean."""
+    from pilevision._kernels import box_nanmean
     rng = np.random.default_rng(n)
     a = rng.normal(size=n)
     a[rng.random(n) < 0.3] = np.nan
@@ -266,7 +266,7 @@ def test_box_nanmean_equals_its_direct_definition(n):
             w = w[np.isfinite(w)]
             if w.size:
                 ref[i] = w.mean()
-        np.testing.assert_allclose(_box_nanmean(a, size), ref, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(box_nanmean(a, h), ref, rtol=1e-12, atol=1e-12)
 
 
 def test_backlight_normal_equations_equal_the_design_matrix_fit():
