@@ -1120,6 +1120,91 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
     return valid, v_edge, quality
 
 
+@_jit
+def _stable_order(x):
+    """Indices that sort ``x`` (finite) stably: an insertion sort, linear for the nearly
+    sorted x of a profile (x follows the image column but for the camera's tilt)."""
+    n = x.size
+    o = np.arange(n)
+    for i in range(1, n):
+        k = o[i]
+        v = x[k]
+        q = i
+        while q > 0 and x[o[q - 1]] > v:
+            o[q] = o[q - 1]
+            q -= 1
+        o[q] = k
+    return o
+
+
+@_jit
+def surface_finish(x, h, valid, quality, v_edge, u, edge_px, cell_w, floor_h,
+                   cloud_contrast):
+    """The last checks and the order of :func:`pilevision.profile._profile_from`'s points.
+
+    Points within ``edge_px`` of a wall are not valid. Where more than 20 are valid, those
+    in the upper half of the pile (above half the highest; more than 10 of them) whose
+    contrast is below ``cloud_contrast`` times their median are not either (a cloud of
+    grains resting on the surface). Valid points below ``floor_h`` are ``on_floor``. Heights
+    of the others become NaN and their contrast 0; everything is put in order of x (stably).
+    The noise is ``1.4826 MAD / sqrt 6`` of the valid heights' second differences (NaN with
+    10 or fewer). Returns ``(x, h, quality, valid, on_floor, u, v, order, n_cloud, noise)``.
+    """
+    n = x.size
+    n_valid = 0
+    h_top = -math.inf
+    for i in range(n):
+        if valid[i] and not (x[i] > edge_px and x[i] < cell_w - edge_px):
+            valid[i] = False
+        if valid[i]:
+            n_valid += 1
+            h_top = max(h_top, h[i])
+    n_cloud = 0
+    if n_valid > 20:
+        n_thick = 0
+        for i in range(n):
+            if valid[i] and h[i] > 0.5 * h_top:
+                n_thick += 1
+        if n_thick > 10:
+            q = np.empty(n_thick)
+            k = 0
+            for i in range(n):
+                if valid[i] and h[i] > 0.5 * h_top:
+                    q[k] = quality[i]
+                    k += 1
+            q_ref = _median(q)
+            for i in range(n):
+                if valid[i] and h[i] > 0.5 * h_top and quality[i] < cloud_contrast * q_ref:
+                    valid[i] = False
+                    n_cloud += 1
+    order = _stable_order(x)
+    xo, ho, qo = np.empty(n), np.empty(n), np.empty(n)
+    vo, uo = np.empty(n), np.empty(n)
+    valo, flo = np.empty(n, np.bool_), np.empty(n, np.bool_)
+    n_valid = 0
+    for k in range(n):
+        i = order[k]
+        ok = valid[i]
+        xo[k] = x[i]
+        ho[k] = h[i] if ok else math.nan
+        qo[k] = quality[i] if ok else 0.0
+        valo[k] = ok
+        flo[k] = ok and h[i] < floor_h
+        uo[k] = u[i]
+        vo[k] = v_edge[i] if ok else math.nan
+        n_valid += ok
+    noise = math.nan
+    if n_valid > 10:
+        hv = np.empty(n_valid)
+        k = 0
+        for i in range(n):
+            if valo[i]:
+                hv[k] = ho[i]
+                k += 1
+        noise = 1.4826 * mad(hv[2:] - 2 * hv[1:-1] + hv[:-2]) / math.sqrt(6)
+    return xo, ho, qo, valo, flo, uo, vo, order, n_cloud, noise
+
+
 # ----------------------------------------------------------------------------- covariance
 @_jit
 def residual_acf(psi, starts, stops, maxlag):
@@ -1304,6 +1389,136 @@ def column_scan(inner, dark, norm, top_r, reach):
                     dark_above[c] += 1
     return lowest, n_above, sum_above, dark_above
 
+
+
+@_jit
+def _interp_int(n, xp, fp):
+    """``np.interp(arange(n), xp, fp)`` for increasing integer ``xp`` (numpy's formula:
+    the left point's value plus the slope times the distance; the ends held)."""
+    out = np.empty(n)
+    m = xp.size
+    j = 0
+    for i in range(n):
+        if i <= xp[0]:
+            out[i] = fp[0]
+            continue
+        if i >= xp[m - 1]:
+            out[i] = fp[m - 1]
+            continue
+        while xp[j + 1] <= i:
+            j += 1
+        if i == xp[j]:
+            out[i] = fp[j]
+        else:
+            slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+            out[i] = slope * (i - xp[j]) + fp[j]
+    return out
+
+
+@_jit
+def _strided_median(img, mask, every, also, use_also):
+    """Median of ``img[::every, ::every]`` where ``mask`` (and ``also``, with ``use_also``)
+    is True there; NaN where none is."""
+    rows, cols = img.shape
+    n = 0
+    for r in range(0, rows, every):
+        for c in range(0, cols, every):
+            if mask[r, c] and (not use_also or also[r, c]):
+                n += 1
+    v = np.empty(n)
+    n = 0
+    for r in range(0, rows, every):
+        for c in range(0, cols, every):
+            if mask[r, c] and (not use_also or also[r, c]):
+                v[n] = img[r, c]
+                n += 1
+    return _median(v)
+
+
+@_jit
+def segment_columns(small, norm, dark, interior, inner, any_in, top_r, floor_r, on_floor,
+                    reach, v0, step, margin, thr):
+    """:func:`pilevision.segment._segment_working` from the pile mask on (see the module
+    notes there): per working column the coarse surface (:func:`column_scan`, refined to
+    the 50 % crossing of the normalised image between the lowest lit pixel and the one
+    below, the level halfway between 1 and the pile's median, at most 0.3, over every 3rd
+    pixel), the obstructed columns (dilated by ``margin``), the surface row in
+    full-resolution v where measured, the resting pile below the surface (interpolated
+    across the columns without one), and the pile's and the lit cell's median levels
+    (every 5th pixel). Returns ``(surface_v, obstructed, rest, pile_fraction, empty,
+    pile_level, backlight_level)``; ``empty``: under 0.2 % of the interior or fewer than 3
+    columns 2 working px tall (then ``rest`` is all False, ``pile_fraction`` 0)."""
+    rows, cols = norm.shape
+    lowest, n_above, sum_above, dark_above = column_scan(inner, dark, norm, top_r, reach)
+    p_med = _strided_median(norm, dark, 3, dark, False)
+    p_norm = 0.1 if math.isnan(p_med) else min(0.3, p_med)
+    level32 = np.float32(0.5 * (1.0 + p_norm))
+    surf_r = np.empty(cols)
+    obstructed = np.zeros(cols, np.bool_)
+    any_obst = False
+    for c in range(cols):
+        low = lowest[c]
+        surf_r[c] = low + 0.5
+        if low >= 0 and low + 1 < rows:
+            a = norm[low, c]
+            b = norm[min(low + 1, rows - 1), c]
+            fr = (a - level32) / (a - b) if a > b else np.float32(0.5)   # (in float32)
+            surf_r[c] = low + min(max(fr, 0.0), 1.0)
+        if any_in[c]:
+            nd = max(n_above[c], 1)
+            obstructed[c] = (low < 0 or dark_above[c] > 0.5 * nd
+                             or sum_above[c] < 0.6 * n_above[c] or low <= top_r[c])
+            any_obst = any_obst or obstructed[c]
+    if any_obst:
+        grown = np.zeros(cols, np.bool_)
+        for c in range(cols):
+            if obstructed[c]:
+                for q in range(max(c - margin, 0), min(c + margin + 1, cols)):
+                    grown[q] = True
+        for c in range(cols):
+            obstructed[c] = grown[c] and any_in[c]
+    surface_v = np.full(cols, math.nan)
+    n_good = 0
+    for c in range(cols):
+        if any_in[c] and not obstructed[c] and lowest[c] >= 0 and on_floor[c]:
+            surface_v[c] = v0 + (surf_r[c] + 0.5) * step - 0.5
+            n_good += 1
+    gi = np.empty(n_good, np.int64)
+    k = 0
+    for c in range(cols):
+        if math.isfinite(surface_v[c]):
+            gi[k] = c
+            k += 1
+    if n_good >= 2:
+        sr_all = _interp_int(cols, gi, surf_r[gi])
+    else:
+        sr_all = np.full(cols, float(rows))
+    rest = np.zeros((rows, cols), np.bool_)
+    n_rest = 0
+    n_interior = 0
+    for r in range(rows):
+        for c in range(cols):
+            if interior[r, c]:
+                n_interior += 1
+                if n_good and r + 0.5 > sr_all[c]:
+                    rest[r, c] = True
+                    n_rest += 1
+    pile_fraction = n_rest / max(n_interior, 1)
+    n_tall = 0
+    for c in range(cols):
+        if math.isfinite(surface_v[c]) and any_in[c] and (floor_r[c] + 0.5) - sr_all[c] >= 2.0:
+            n_tall += 1
+    empty = pile_fraction < 0.002 or n_tall < 3
+    if empty:
+        rest[:, :] = False
+        pile_fraction = 0.0
+    pile_level = _strided_median(small, rest, 5, rest, False)
+    lit = np.empty((rows, cols), np.bool_)
+    for r in range(0, rows, 5):
+        for c in range(0, cols, 5):
+            lit[r, c] = norm[r, c] > thr
+    backlight_level = _strided_median(small, inner, 5, lit, True)
+    return surface_v, obstructed, rest, pile_fraction, empty, pile_level, backlight_level
 
 
 # ----------------------------------------------------------------------------- the peak
@@ -1501,6 +1716,7 @@ def warm() -> None:
                                     np.ones(2, np.bool_), np.ones((4, 2), np.float32), 8, 2,
                                     True)
     band_surface(np.ones((2, 9), np.float32), base2, 2, bm2, obs2, x[:2] + 10.0, 9, 0.3, 1.5)
+    surface_finish(x, x, np.ones(8, np.bool_), x, x, i8, 0.1, 5.0, 0.1, 0.8)
     box_nanmean(x, 1)
     residual_acf(x, 0 * one, 8 * one, 2)
     lagged_meat(J, 0 * one, 8 * one, x[:2])
@@ -1508,6 +1724,11 @@ def warm() -> None:
     inner.setflags(write=False)     # the segmentation's cached geometry is read-only
     top.setflags(write=False)
     column_scan(inner, np.zeros((4, 2), np.bool_), np.ones((4, 2), np.float32), top, 1)
+    one2 = np.ones(2, np.bool_)
+    one2.setflags(write=False)
+    segment_columns(np.ones((4, 2), np.float32), np.ones((4, 2), np.float32),
+                    np.zeros((4, 2), np.bool_), inner, inner, one2, top, top, one2, 1, 0.0, 1,
+                    1, 0.5)
     sums = line_sums(np.ones((4, 2), np.float32), np.ones((4, 2), np.bool_), 1)
     line_profile_rms(*sums, 20)
     trimmed_line(x, x)

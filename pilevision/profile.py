@@ -37,10 +37,10 @@ from ._kernels import (
     band_gather,
     band_prelude,
     band_surface,
-    mad,
+    surface_finish,
     trimmed_line,
 )
-from ._stats import median, true_runs
+from ._stats import true_runs
 from .calibrate import Calibration
 from .errors import SegmentationError
 from .imageio import _LUMA, _lut
@@ -425,40 +425,25 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
         max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
     x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
-    edge_px = 3.0 / cal.px_per_cm_x
-    valid &= (x > edge_px) & (x < cal.cell_w_cm - edge_px)
-    # a cloud of bouncing grains resting on the upper flanks has no lit pixel between it
-    # and the pile, so it is traced as the surface; it lets light through between its
-    # grains, so it is lighter than the packed pile below a true surface. Where the pile is
-    # thick (the upper half: its transmittance is uniform there) such columns are dropped.
-    if valid.sum() > 20:
-        thick = valid & (h > 0.5 * float(np.max(h[valid])))
-        if thick.sum() > 10:
-            q_ref = median(quality[thick])
-            cloud = thick & (quality < CLOUD_CONTRAST * q_ref)
-            valid &= ~cloud
-            # a few columns by the stream are routine (like the isolated jumps above); a
-            # cloud over a stretch of the surface is worth saying
-            if cloud.sum() / cal.px_per_cm_x >= 0.3:
-                flags.append(f"{FLAG_CLOUD}: {int(cloud.sum())} columns dropped")
-    # within ~1.5 px of the floor the surface cannot be told from the floor's own edge:
-    # such points show where the pile meets the floor (the foot) but carry no height
-    on_floor = valid & (h < FLOOR_MARGIN_PX / cal.px_per_cm_h)
-    h = np.where(valid, h, np.nan)
-    quality = np.where(valid, quality, 0.0)
-    order = np.argsort(x, kind="stable")
-    x, h, quality, valid = x[order], h[order], quality[order], valid[order]
-    on_floor = on_floor[order]
-    uo, vo = u[order].astype(float), np.where(valid, v_edge[order], np.nan)
+    # Points within 3 px of a wall are not measured. A cloud of bouncing grains resting on
+    # the upper flanks has no lit pixel between it and the pile, so it is traced as the
+    # surface; it lets light through between its grains, so it is lighter than the packed
+    # pile below a true surface: where the pile is thick (the upper half: its transmittance
+    # is uniform there) such columns are dropped. Within ~1.5 px of the floor the surface
+    # cannot be told from the floor's own edge: such points show where the pile meets the
+    # floor (the foot) but carry no height. Then the points in order of x, and the noise
+    # from the second differences of consecutive valid heights (surface_finish).
+    x, h, quality, valid, on_floor, uo, vo, order, n_cloud, noise = surface_finish(
+        np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(h, dtype=float), valid,
+        quality, v_edge, u, 3.0 / cal.px_per_cm_x, float(cal.cell_w_cm),
+        FLOOR_MARGIN_PX / cal.px_per_cm_h, CLOUD_CONTRAST)
+    # a few columns by the stream are routine (like the isolated jumps); a cloud over a
+    # stretch of the surface is worth saying
+    if n_cloud / cal.px_per_cm_x >= 0.3:
+        flags.append(f"{FLAG_CLOUD}: {int(n_cloud)} columns dropped")
     if valid.sum() < 10:
         flags.append("fewer than 10 surface points measured")
-
-    # noise from second differences of consecutive valid points
-    hv = h[valid]
-    noise = math.nan
-    if hv.size > 10:
-        d2 = hv[2:] - 2 * hv[1:-1] + hv[:-2]
-        noise = float(1.4826 * mad(d2) / math.sqrt(6))
+    noise = float(noise)
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)

@@ -34,8 +34,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._kernels import backlight_model, column_scan, line_profile_rms, line_sums, otsu_threshold
-from ._stats import median
+from ._kernels import (
+    backlight_model,
+    line_profile_rms,
+    line_sums,
+    otsu_threshold,
+    segment_columns,
+)
 from .calibrate import Calibration
 from .errors import SegmentationError
 
@@ -237,8 +242,7 @@ def _geometry(calibration, origin, step, shape):
     on_floor = np.abs(h_bottom) < 2.5 * step / calibration.px_per_cm_h
     g = {"interior": interior, "inner": inner, "any_in": any_in, "floor_r": floor_r,
          "top_r": top_r, "col_u": col_u, "on_floor": on_floor,
-         "n_interior": int(interior.sum()), "inner_sub": _sub(inner),
-         "inner_sub5": _sub(inner, 5), "rr": np.arange(rows)[:, None]}
+         "n_interior": int(interior.sum()), "inner_sub": _sub(inner)}
     for v in g.values():
         if isinstance(v, np.ndarray):
             v.setflags(write=False)
@@ -292,65 +296,22 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         flags.append(f"{FLAG_SATURATED}: {100 * saturated:.0f} % of the cell at full scale "
                      "(edges move; lower the exposure)")
 
-    # per-column geometry of the cell: floor and top rows (working coordinates)
-    col_u, rr, any_in = geo["col_u"], geo["rr"], geo["any_in"]
-    floor_r, top_r = geo["floor_r"], geo["top_r"]
-    # the pile is what is dark from the floor up to the lowest lit pixel of the column:
-    # dark things not resting on the floor (stray or airborne grains) never count
-    pile = dark
-
-    # lowest bright pixel of each column -> coarse surface; and the stretch just above it
-    # (for the obstructed columns below)
+    # Per working column: the pile is what is dark from the floor up to the lowest lit
+    # pixel of the column (dark things not resting on the floor, stray or airborne grains,
+    # never count); that pixel gives the coarse surface, refined to the 50 % crossing of
+    # the normalised image. Obstructed columns: the stretch just above the surface is mostly
+    # dark (stream, funnel; only that stretch matters: the stream may wander across other
+    # columns higher up without hiding their surface), or the surface is at the very top of
+    # the cell with nothing lit above it. The resting pile is the interior below the
+    # surface, interpolated across obstructed columns; columns at the walls (crossed by a
+    # slanted wall) take the nearest measured height. One compiled pass (segment_columns).
+    any_in, top_r = geo["any_in"], geo["top_r"]
     reach = max(3, int(round(1.0 * calibration.px_per_cm / step)))
-    lowest, n_above, sum_above, dark_above = column_scan(inner, pile, norm, top_r, reach)
-    surf_r = lowest + 0.5  # boundary between the lowest lit pixel and the one below
-    # refine within the working grid: 50 % crossing of the normalised image
-    ok = (lowest >= 0) & (lowest + 1 < rows)
-    c_ok = np.flatnonzero(ok)
-    a = norm[lowest[c_ok], c_ok]
-    b = norm[np.minimum(lowest[c_ok] + 1, rows - 1), c_ok]
-    pn = _sub(norm)[_sub(pile)]
-    p_norm = min(0.3, median(pn)) if pn.size else 0.1
-    level = 0.5 * (1.0 + p_norm)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        fr = np.where(a > b, (a - level) / (a - b), 0.5)
-    surf_r[c_ok] = lowest[c_ok] + np.clip(fr, 0, 1)
-
-    # obstructed columns: the space above the surface is mostly dark (stream, funnel)
-    # only the stretch just above the surface matters: the stream may wander across other
-    # columns higher up without hiding their surface
-    # (a column with nothing above its surface is not dim: sum 0 < 0.6 * count 0 is False)
-    n_div = np.maximum(n_above, 1)
-    obstructed = any_in & ((lowest < 0) | (dark_above > 0.5 * n_div)
-                           | (sum_above < 0.6 * n_above))
-    # a surface at the very top of the cell with nothing lit above it is not measured
-    obstructed |= any_in & (lowest <= top_r)
-    if obstructed.any():
-        margin = max(1, int(math.ceil(0.2 * calibration.px_per_cm / step)))
-        k = np.ones(2 * margin + 1, np.uint8)
-        obstructed = np.convolve(obstructed.astype(np.uint8), k, mode="same") > 0
-        obstructed &= any_in
-
-    on_floor = geo["on_floor"]
-    surface_v = np.where(any_in & ~obstructed & (lowest >= 0) & on_floor,
-                         v0 + (surf_r + 0.5) * step - 0.5, np.nan)
-    # resting pile = interior below the surface (interpolated across obstructed columns)
-    good = np.isfinite(surface_v)
-    if good.sum() >= 2:
-        sr_all = np.interp(np.arange(cols), np.flatnonzero(good), surf_r[good])
-    else:
-        sr_all = np.full(cols, float(rows))
-    gi = np.flatnonzero(good)
-    between = np.zeros(cols, bool)
-    if gi.size:
-        # columns at the walls (crossed by a slanted wall) take the nearest measured height
-        between[:] = True
-    rest = interior & (rr + 0.5 > sr_all[None, :]) & between[None, :]
-    pile_fraction = float(rest.sum() / max(geo["n_interior"], 1))
-    floor_px = np.where(any_in, floor_r + 0.5, np.nan)
-    height_w = floor_px - sr_all
-    tall = np.where(good, height_w, 0.0) >= 2.0
-    if pile_fraction < 0.002 or tall.sum() < 3:
+    margin = max(1, int(math.ceil(0.2 * calibration.px_per_cm / step)))
+    surface_v, obstructed, rest, pile_fraction, empty, pile_level, backlight_level = \
+        segment_columns(small, norm, dark, interior, inner, any_in, top_r, geo["floor_r"],
+                        geo["on_floor"], reach, float(v0), int(step), margin, float(thr))
+    if empty:
         flag = "no pile found: the cell looks empty"
         cols_in = np.flatnonzero(any_in)
         below_top = np.minimum(top_r[cols_in] + 1, rows - 1)   # just under the cell's top
@@ -358,17 +319,12 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
             flag += (" (but dark along its top edge: is the image upside down? turn it "
                      "upright)")
         flags.append(flag)
-        rest = np.zeros_like(rest)
-        pile_fraction = 0.0
     if obstructed.any():
         flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
                      "columns")
-    pv = _sub(small, 5)[_sub(rest, 5)]
-    pile_level = median(pv) if pv.size else math.nan
-    lit_px = _sub(small, 5)[geo["inner_sub5"] & (_sub(norm, 5) > thr)]
-    backlight_level = median(lit_px) if lit_px.size else math.nan
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
-                        origin_px=(int(u0), int(v0)), step_px=int(step), column_u_px=col_u,
+                        origin_px=(int(u0), int(v0)), step_px=int(step),
+                        column_u_px=geo["col_u"],
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
                         pile_level=pile_level, backlight_level=backlight_level,
                         pile_fraction=pile_fraction, flags=tuple(flags))
