@@ -227,8 +227,8 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
     if p0 is None:
         xps, ts, as_ = [], [], []
         for k, d in enumerate(dirs):
-            m = seg == k
-            g = guess_shape(x[m], h[m], h_m=h_m, direction=d,
+            xk, hk = (x, h) if K == 1 else (x[seg == k], h[seg == k])
+            g = guess_shape(xk, hk, h_m=h_m, direction=d,
                             t_r=t_fixed if t_fixed is not None else t_start,
                             tail=tail and k not in straight, h_min=3.0 * sigma)
             xps.append(g[0])
@@ -242,7 +242,7 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
         a_first = as_[0] if math.isfinite(as_[0]) else (sum(fin) / len(fin) if fin else 0.0)
         a0 = max(a_first, 1e-3 * h_m)
         p0 = np.array(xps + [t0, a0 if tail else 0.0], dtype=float)
-        if not np.all(np.isfinite(p0)):
+        if not all(math.isfinite(v) for v in p0.tolist()):
             return None
         p0[K] = min(max(p0[K], lo[K]), hi[K])
     free = np.ones(K + 2, dtype=bool)
@@ -262,20 +262,20 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
             prob.set_sigma(s_new)
             p, st, info = _lm(prob, p, free, lo, hi, **tol)
             iters += info["iterations"]
-    at_lo = free & (p <= lo * (1 + 1e-9) + 1e-15)
-    at_hi = free & (p >= hi * (1 - 1e-9))
-    at_bound = at_lo | at_hi
+    at_bound = free & ((p <= lo * (1 + 1e-9) + 1e-15) | (p >= hi * (1 - 1e-9)))
     fcov = free & ~at_bound
+    i_cov = np.flatnonzero(fcov)
     if quick:  # no covariance wanted: leave it NaN
         cov = None
     else:
-        cov = _sandwich(prob, st, fcov) if np.any(fcov) else np.zeros((0, 0))
+        cov = _sandwich(prob, st, fcov) if i_cov.size else np.zeros((0, 0))
     C = np.zeros((K + 2, K + 2))
-    C[np.ix_(free, free)] = np.nan
-    if cov is not None and not np.any(at_bound):
+    i_free = np.flatnonzero(free)
+    C[i_free[:, None], i_free] = np.nan
+    if cov is not None and i_cov.size == i_free.size:
         # (with a parameter pinned at a bound the others' errors would be conditional on
         # it: they stay unknown)
-        C[np.ix_(fcov, fcov)] = cov
+        C[i_cov[:, None], i_cov] = cov
     aic, bic = _ic(prob, st, int(free.sum()))
     return {"p": p, "C": C, "cov_ok": cov is not None, "state": st, "prob": prob,
             "free": free, "at_bound": at_bound, "lo": lo, "hi": hi,
@@ -319,9 +319,13 @@ def _errs(der, C):
     names = list(der)
     G = np.array([der[k][1] for k in names])
     unknown = np.isnan(C)
-    var = np.einsum("ij,jk,ik->i", G, np.where(unknown, 0.0, C), G)
-    nz = (G != 0).astype(float)
-    touched = np.einsum("ij,jk,ik->i", nz, unknown.astype(float), nz) > 0
+    if unknown.any():
+        var = ((G @ np.where(unknown, 0.0, C)) * G).sum(axis=1)
+        nz = (G != 0).astype(float)
+        touched = ((nz @ unknown.astype(float)) * nz).sum(axis=1) > 0
+    else:
+        var = ((G @ C) * G).sum(axis=1)
+        touched = np.zeros(len(names), bool)
     out = {}
     for k, v, t in zip(names, var.tolist(), touched.tolist()):
         out[k] = _NAN if t or not v >= 0 else math.sqrt(v)
@@ -714,7 +718,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
     if not fit["cov_ok"]:
         flags.add("no_covariance")
         msgs.append("covariance singular: stderr NaN")
-    if np.any(fit["at_bound"]):
+    if fit["at_bound"].any():
         flags.add("at_bound")
         names = ["t_r" if i == K else "a" if i == K + 1 else "x_p" for i in
                  np.flatnonzero(fit["at_bound"])]
@@ -764,6 +768,7 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
     n_used = int(st["active"].size)
     k = int(fit["free"].sum())
     r = st["r"]
+    rss = float(r @ r)
     rm = der.get("R_m_cm", (_NAN, None))[0]
     return FitResult(
         model=mdl.name, params=params,
@@ -775,8 +780,8 @@ def _build(mdl, fit, x, h, seg, dirs, h_m, gamma, u, flags, common, edge_systema
         gamma_per_s=gamma, u_cm_s=u if mdl.name == "bcre-growth" else _NAN,
         R_m_cm=rm, R_m_err_cm=err.get("R_m_cm", _NAN),
         x_p_cm=float(p[0]), x_p_err_cm=err["x_p_0"], h_m_cm=h_m, noise_cm=prob.sigma,
-        rms_residual_cm=float(np.sqrt(np.mean(r**2))),
-        redchi=float(np.sum(r**2) / prob.sigma**2 / max(n_used - k, 1)),
+        rms_residual_cm=math.sqrt(rss / r.size) if r.size else _NAN,
+        redchi=rss / prob.sigma**2 / max(n_used - k, 1),
         aic=fit["aic"], bic=fit["bic"], n_points=common["n_points"], n_used=n_used,
         success=fit["converged"] and not stuck, message="; ".join(msgs) if msgs else "ok",
         flags=tuple(sorted(flags)), direction=dirs[0], flank=common["flank"],
@@ -842,8 +847,17 @@ def _wedge_irls(x, h, d, h_m, f, loss, n_iter=3):
 
 
 def _replace(result, **changes):
-    from dataclasses import replace
-    return replace(result, **changes)
+    """``dataclasses.replace`` for a :class:`FitResult` (every field set by ``__init__``, no
+    ``__post_init__``): its attributes copied and the changes set, without the 37-field
+    ``__init__`` of a frozen dataclass (a twentieth of the time; a fit makes two)."""
+    unknown = changes.keys() - result.__dataclass_fields__.keys()
+    if unknown:
+        raise TypeError(f"FitResult has no field(s) {sorted(unknown)}")
+    new = object.__new__(type(result))
+    attrs = new.__dict__
+    attrs.update(result.__dict__)
+    attrs.update(changes)
+    return new
 
 
 def _block_length(main) -> int:
