@@ -55,8 +55,9 @@ def on_grid(a) -> bool:
     """Whether every value of ``a`` but NaN is a multiple of :data:`PROFILE_GRID` (as
     ``np.round(v, 6)`` makes it) below 1e9 in magnitude (so no infinity): its six-decimal
     text then reads back as exactly that float (both are the double nearest to k / 10**6)."""
-    num = a[~np.isnan(a)]
-    return bool(np.all(np.abs(num) < 1e9) and np.array_equal(np.round(num, 6), num))
+    from ._kernels import on_grid6
+    a = np.atleast_2d(np.asarray(a, dtype=float))
+    return bool(on_grid6(np.ascontiguousarray(a.reshape(-1, a.shape[-1]))))
 
 
 def profile_csv_text(source: str, frame: int, profile) -> str:

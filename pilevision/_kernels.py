@@ -1640,6 +1640,22 @@ def running_median7(a):
     return out
 
 @_jit
+def on_grid6(a):
+    """Whether every value of ``a`` (2-D float) but NaN is below 1e9 in magnitude and a
+    multiple of 1e-6 as ``np.round(v, 6)`` makes it (``rint(v * 1e6) / 1e6 == v``, numpy's
+    formula)."""
+    m, n = a.shape
+    for i in range(m):
+        for j in range(n):
+            v = a[i, j]
+            if v != v:
+                continue
+            if not abs(v) < 1e9 or np.rint(v * 1e6) / 1e6 != v:
+                return False
+    return True
+
+
+@_jit
 def fixed6_rows(a, prefix):
     """CSV lines of the rows of ``a`` (2-D float, every finite value a multiple of 1e-6
     below 1e9 in magnitude): ``prefix`` (bytes as uint8) then the cells with six decimals,
@@ -1753,3 +1769,4 @@ def warm() -> None:
              np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,
              p0 - 1.0, p0 + 1.0, 2, 1e-10, 1e-13, np.zeros(0), False, 1e-3, 5.0, 4.0)
     fixed6_rows(np.zeros((2, 3)), np.frombuffer(b"x,0,", np.uint8))   # read-only, as given
+    on_grid6(np.zeros((2, 3)))

@@ -344,7 +344,7 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
     """The batch layer's per-frame function: ``{"row": dict, "profile": ndarray | None}``.
 
     ``row`` has :data:`ROW_COLUMNS`; ``profile`` is ``(n, 3)`` of x_cm, h_cm and the fitted
-    h at x (decimated to about ``n_profile_points``), for the report's figures, rounded to
+    h at x (decimated to at most ``n_profile_points``), for the report's figures, rounded to
     1e-6 cm (10 nm, where a 1080p pixel is about 0.4 mm): profiles.csv then holds six
     decimals that read back exactly, written in a few hundredths of a millisecond instead
     of the ~0.8 ms of 17-digit text.
@@ -357,7 +357,7 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
         keep = np.isfinite(h)
         x, h = x[keep], h[keep]
         if x.size:
-            step = max(1, x.size // n_profile_points)
+            step = max(1, -(-x.size // n_profile_points))   # (at most n_profile_points)
             x, h = x[::step], h[::step]
             hf = np.full_like(h, np.nan)
             fit = res.fit
