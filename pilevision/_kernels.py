@@ -74,7 +74,10 @@ def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
 def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
     """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``: the same
     cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
-    Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`."""
+    Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`. Returns
+    ``(beta, c, cost, converged)``: the cost with the slope weight at ``beta``, as the
+    general LM's state has it; not converged when no step lowers the cost before the
+    damping runs out, or after ``max_iter`` steps."""
     w_slope = 1.0 / math.sqrt(1.0 + beta * beta)
     cost = _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta, c)
     lam = 1e-3
@@ -105,7 +108,7 @@ def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
             pred = -(gb * db + gc * dc) - 0.5 * (a11 * db * db + 2 * a12 * db * dc
                                                   + a22 * dc * dc)
             if pred <= 1e-13 * cost:
-                return beta, c                          # converged
+                return beta, c, cost, True              # converged
             trial = _wedge_cost(x, h, h_m, f, code, beta + db, c + dc, w_slope, beta, c)
             if math.isfinite(trial) and trial <= cost:
                 beta, c = beta + db, c + dc
@@ -116,10 +119,10 @@ def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
                 break
             lam *= 4.0
         if not moved:
-            return beta, c
+            return beta, c, cost, False
         if abs(db) <= tol * (1 + abs(beta)) and abs(dc) <= tol * (1 + abs(c)):
-            return beta, c
-    return beta, c
+            return beta, c, cost, True
+    return beta, c, cost, False
 
 
 @_jit
@@ -128,7 +131,7 @@ def wedge_line(x, h, h_m, f, code, n_iter):
 
     A few passes of iteratively reweighted linear least squares (the loss's weights,
     clipped points weight 0) from the plain line, then :func:`_wedge_polish` to the
-    optimum. Returns ``(ok, beta, c)``.
+    optimum. Returns ``(ok, beta, c, cost, converged)`` (the polish's cost and verdict).
     """
     n = x.size
     w = np.ones(n)
@@ -145,7 +148,7 @@ def wedge_line(x, h, h_m, f, code, n_iter):
             sxy += w[i] * x[i] * y
         det = sw * sxx - sx * sx
         if not det > 0:
-            return False, math.nan, math.nan
+            return False, math.nan, math.nan, math.nan, False
         b_new, c_new = (sw * sxy - sx * sy) / det, (sxx * sy - sx * sxy) / det
         done = abs(b_new - beta) <= 1e-10 * (1 + abs(b_new))
         beta, c = b_new, c_new
@@ -162,9 +165,9 @@ def wedge_line(x, h, h_m, f, code, n_iter):
             else:
                 w[i] = 0.0
         if not any_w:
-            return False, math.nan, math.nan
-    beta, c = _wedge_polish(x, h, h_m, f, code, beta, c, 40, 1e-10)
-    return True, beta, c
+            return False, math.nan, math.nan, math.nan, False
+    beta, c, cost, converged = _wedge_polish(x, h, h_m, f, code, beta, c, 40, 1e-10)
+    return True, beta, c, cost, converged
 
 
 # ----------------------------------------------------------------------------- the curve

@@ -200,10 +200,14 @@ class FitResult:
 
 def _ic(prob, st, k):
     """AIC and BIC from the robust cost (equal to RSS/2 for inliers)."""
-    n = st["active"].size
+    return _aic_bic(st["active"].size, st["cost"], k)
+
+
+def _aic_bic(n, cost, k):
+    """AIC and BIC of a fit of ``k`` parameters to ``n`` points with robust ``cost``."""
     if n <= k:          # nothing left to compare: no evidence either way
         return _NAN, _NAN
-    rss = max(2.0 * st["cost"], 1e-300)
+    rss = max(2.0 * cost, 1e-300)
     base = n * math.log(rss / n)
     return base + 2 * k, base + k * math.log(n)
 
@@ -809,11 +813,20 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
             return result
     idx = tail_fit["state"]["active"]
     start = None if mdl.has_tail else main["p"].copy()  # None: the wedge's own guess
+    wedge_aic = _NAN
     if start is None and len(dirs) == 1 and t_fixed is None:
-        start = _wedge_irls(x[idx], h[idx], dirs[0], h_m, prob.f, loss)
-    wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma, False,
-                          loss, orth, p0=start, fixed=idx, quick=True)
-    delta = wedge_fit["aic"] - tail_fit["aic"]
+        got = _wedge_irls(x[idx], h[idx], dirs[0], h_m, prob.f, loss)
+        if got is not None:
+            start, cost = got
+            if orth and math.isfinite(cost):
+                # the polish converged on the general LM's fixed point (same cost, weights
+                # and clip), where that LM would stop at its first step: its AIC is this
+                wedge_aic = _aic_bic(idx.size, cost, 2)[0]
+    if not math.isfinite(wedge_aic):
+        wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma,
+                              False, loss, orth, p0=start, fixed=idx, quick=True)
+        wedge_aic = wedge_fit["aic"]
+    delta = wedge_aic - tail_fit["aic"]
     if not math.isfinite(delta):     # one of the two kept no points: no verdict
         return result
     has_tail = bool(delta > TAIL_DELTA_AIC)
@@ -828,22 +841,25 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
 
 
 def _wedge_irls(x, h, d, h_m, f, loss, n_iter=3):
-    """Near-optimal start ``[x_p, t_r, 0]`` for the robust wedge on one flank.
+    """Near-optimal start ``[x_p, t_r, 0]`` for the robust wedge on one flank, and its
+    robust cost (slope-weighted residuals; NaN unless the polish converged); None when the
+    points give no wedge.
 
     Above the floor the wedge ``h = h_m - t_r d (x - x_p)`` is linear in ``(beta, c)`` with
     ``h - h_m = beta x + c``, and its slope weight is one constant, so a few passes of
     iteratively reweighted linear least squares (the loss's weights, the floor clip's
     points held at h = 0) come near the optimum, and a two-parameter Levenberg-Marquardt
     lands on it (:func:`pilevision._kernels.wedge_line`); the general LM then confirms it
-    in one evaluation instead of five.
+    in one evaluation instead of five, or is not needed (the wedge-versus-tail AIC takes the
+    polish's cost).
     """
-    ok, beta, c = wedge_line(np.ascontiguousarray(x, dtype=float),
-                             np.ascontiguousarray(h, dtype=float), float(h_m), float(f),
-                             LOSS_CODES[loss], n_iter)
+    ok, beta, c, cost, converged = wedge_line(
+        np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(h, dtype=float),
+        float(h_m), float(f), LOSS_CODES[loss], n_iter)
     t_r = -d * beta
     if not (ok and np.isfinite(t_r) and t_r > 0):
         return None
-    return np.array([c / (t_r * d), t_r, 0.0])
+    return np.array([c / (t_r * d), t_r, 0.0]), (float(cost) if converged else _NAN)
 
 
 def _replace(result, **changes):

@@ -475,8 +475,12 @@ def test_wedge_polish_lands_on_the_general_lm_optimum(direction):
     idx = np.arange(x.size)
     ref = F._fit_core(x, h, seg, [direction], 15.0, False, None, None, 0.01, False,
                       "soft_l1", True, fixed=idx)          # full tolerance, its own guess
-    start = F._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
+    start, cost = F._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
     np.testing.assert_allclose(start[:2], ref["p"][:2], rtol=1e-7)
+    # and its cost is the general LM's cost there (the tail test's AIC takes it), no
+    # higher than at the LM's own optimum
+    assert cost == pytest.approx(ref["prob"].state(start)["cost"], rel=1e-12)
+    assert cost <= ref["state"]["cost"] * (1 + 1e-12)
 
 
 def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_floor():
@@ -492,7 +496,7 @@ def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_
         t, a, n = rng.uniform(0.3, 1.0), rng.uniform(0.2, 2.0), int(rng.integers(30, 120))
         x = 5 + np.sort(rng.uniform(0.0, 25.0, n))
         h = np.maximum(h_of_x(x, x_p=5.0, h_m=10.0, t_r=t, a=a), 0) + rng.normal(0, 0.03, n)
-        start = F._wedge_irls(x, h, 1, 10.0, 0.075, "cauchy")
+        start, _ = F._wedge_irls(x, h, 1, 10.0, 0.075, "cauchy")
         fit = F._fit_core(x, h, np.zeros(n, int), [1], 10.0, False, None, None, 0.03, False,
                           "cauchy", True, p0=start, fixed=np.arange(n))
         off.append(float(np.max(np.abs(fit["p"][:2] / start[:2] - 1))))
