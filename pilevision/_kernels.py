@@ -348,6 +348,88 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
             wt[i] = nw[i] * max(1.0 - u * u, 0.0)
     return True, coef
 
+@_jit
+def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tailed):
+    """First-order shift of the fit's free parameters per unit height systematic
+    (:func:`pilevision.fit._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
+    (free columns of ``J``), ``w = max(psi', 0.05 rho')`` and ``dr = wts (1 - dh/dh_m)``,
+    ``dh/dh_m = (1 + a/h_m) h/(h + a)`` at the model heights ``h = h_act - dh`` (1 on a
+    straight flank, or for ``a = 0``). Returns ``(ok, step)`` (not ok when singular)."""
+    n = J.shape[0]
+    idx = np.flatnonzero(free)
+    k = idx.size
+    A = np.zeros((k, k))
+    b = np.zeros(k)
+    for i in range(n):
+        g = 1.0
+        if a > 0 and not (has_tailed and not tailed_act[i]):
+            hm = h_act[i] - dh[i]
+            g = (1.0 + a / h_m) * hm / (hm + a)
+        dr = wts[i] * (1.0 - g)
+        w = max(dpsi[i], 0.05 * rho1[i])
+        for q in range(k):
+            jq = J[i, idx[q]]
+            b[q] += jq * w * dr
+            for r in range(k):
+                A[q, r] += jq * w * J[i, idx[r]]
+    return gauss_solve(A, b, 0.0)
+
+
+@_jit
+def shape_guess(x, h, h_m, direction, t_r, has_t, tail, h_min):
+    """:func:`pilevision.models.guess_shape` (see there) in one pass: the finite points above
+    ``h_min`` (at most ~800: every ``n // 400``-th of more), the columns of the integrated
+    form and :func:`shape_irls`. Returns ``(x_p, t_r, a)``, NaN where undetermined."""
+    nan = math.nan
+    lo = max(h_min, 0.0)
+    n = 0
+    for i in range(x.size):
+        if math.isfinite(x[i]) and math.isfinite(h[i]) and h[i] > lo:
+            n += 1
+    every = n // 400 if n > 800 else 1
+    m = (n + every - 1) // every
+    if m < 3 or not h_m > 0 or (has_t and not t_r > 0):
+        return nan, nan, nan
+    p = 1 + (0 if has_t else 1) + (1 if tail else 0)
+    A = np.empty((m, p))
+    y = np.empty(m)
+    inv_h = np.empty(m)
+    k = 0
+    q = 0
+    for i in range(x.size):
+        if not (math.isfinite(x[i]) and math.isfinite(h[i]) and h[i] > lo):
+            continue
+        if q % every == 0:
+            hi = h[i]
+            yi = direction * x[i]
+            A[k, 0] = 1.0
+            c = 1
+            if has_t:
+                yi = yi - (h_m - hi) / t_r
+            else:
+                A[k, 1] = h_m - hi
+                c = 2
+            if tail:
+                A[k, c] = math.log(h_m / hi)
+            y[k] = yi
+            inv_h[k] = 1.0 / hi
+            k += 1
+        q += 1
+    ok, coef = shape_irls(A, y, inv_h, 1.0 / t_r if has_t else nan, tail)
+    if not ok:
+        return nan, nan, nan
+    for j in range(p):
+        if not math.isfinite(coef[j]):
+            return nan, nan, nan
+    x_p = direction * coef[0]
+    if not has_t:
+        if not coef[1] > 0:
+            return nan, nan, nan
+        t_r = 1.0 / coef[1]
+    a = max(coef[p - 1] * t_r, 0.0) if tail else 0.0
+    return x_p, t_r, a
+
+
 # ----------------------------------------------------------------------------- the LM
 @_jit
 def normal_equations(J, r, rho1, dpsi, free):
@@ -1722,6 +1804,7 @@ def warm() -> None:
     assemble(i8, x, x, x, x, x, x, 1)
     weigh(x, J, x, x, False, True, 1, 0.1)
     gauss_solve(np.eye(2), np.ones(2), 0.0)
+    edge_shift(J, np.ones(3, np.bool_), x, x, x, x, x, 0.5, 2.0, np.ones(8, np.bool_), False)
     band_edges(np.ones((2, 9), np.float32), x[:2], i8[:2], 2)
     lut8, lut16 = np.zeros(256, np.float32), np.zeros(65536, np.float32)
     band_gather(np.zeros((8, 3), np.uint8), i8[:2] + 3, i8[:2], 2, lut8)
@@ -1753,6 +1836,8 @@ def warm() -> None:
     trimmed_line(x, x)
     mad(x)
     shape_irls(np.ones((8, 2)) + J[:, :2] * x[:, None], x, x, math.nan, True)
+    shape_guess(x, 3.0 - x, 3.0, 1.0, 1.0, False, True, 0.0)
+    shape_guess(x, 3.0 - x, 3.0, -1.0, 1.0, True, False, 0.0)
     running_median7(x)
     free = np.ones(3, np.bool_)
     g, A = normal_equations(J, x, x, x, free)

@@ -39,9 +39,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._kernels import LOSS_CODES, wedge_line
+from ._kernels import LOSS_CODES, edge_shift, wedge_line
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA, _lm, _noise_from_data, _Problem, _sandwich
-from ._stats import median, solve_small
+from ._stats import median
 from .models import get_model, guess_shape, h_of_x
 
 __all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
@@ -102,6 +102,7 @@ class Param:
 
 
 _NAN = float("nan")
+_NO_MASK = np.zeros(0, dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -688,20 +689,16 @@ def _add_edge_systematic(main, delta):
     act = st["active"]
     if act.size <= int(free.sum()):
         return
-    a = p[K + 1] if prob.tail else 0.0
-    if a > 0:
-        # dh/dh_m at fixed s from t_r s = h_m - h + a ln(h_m/h): (1 + a/h_m) h/(h + a)
-        h_model = prob.h[act] - st["dh"]
-        dh_dhm = (1.0 + a / prob.h_m) * h_model / (h_model + a)
-        if prob.tailed is not None:     # a straight flank moves with h_m one to one
-            dh_dhm = np.where(prob.tailed[act], dh_dhm, 1.0)
-    else:
-        dh_dhm = 1.0
-    dr = st["wts"] * (1.0 - dh_dhm)               # d(residual)/d(delta)
-    J = st["J"][:, free]
-    w = np.maximum(st["dpsi"], 0.05 * st["rho1"])
-    step = solve_small(J.T @ (w[:, None] * J), J.T @ (w * dr))
-    if step is None:
+    a = float(p[K + 1]) if prob.tail else 0.0
+    # dh/dh_m at fixed s from t_r s = h_m - h + a ln(h_m/h): (1 + a/h_m) h/(h + a) (a
+    # straight flank moves with h_m one to one); then the Gauss-Newton step, compiled
+    tailed = prob.tailed
+    ok, step = edge_shift(st["J"], free, st["wts"], st["dpsi"], st["rho1"],
+                          np.ascontiguousarray(prob.h[act], dtype=float), st["dh"], a,
+                          float(prob.h_m),
+                          _NO_MASK if tailed is None else np.ascontiguousarray(tailed[act]),
+                          tailed is not None)
+    if not ok:
         return
     dp = np.zeros_like(p)
     dp[free] = -step * delta

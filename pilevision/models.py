@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import wrightomega
 
-from ._kernels import omega_derivatives, omega_refine, shape_irls
+from ._kernels import omega_derivatives, omega_refine, shape_guess
 
 __all__ = [
     "MODEL_NAMES", "ParamSpec", "Model", "MODELS", "get_model",
@@ -195,37 +195,15 @@ def guess_shape(x_cm, h_cm, *, h_m: float, direction: int = 1, t_r: float | None
         NaN where the data cannot determine them (fewer than 3 usable points);
         ``a`` is clipped at 0.
     """
-    x = np.asarray(x_cm, dtype=float)
-    h = np.asarray(h_cm, dtype=float)
-    ok = np.isfinite(x) & np.isfinite(h) & (h > max(h_min, 0.0))
-    x, h = x[ok], h[ok]
-    if x.size > 800:  # a starting value needs no more points
-        x, h = x[:: x.size // 400], h[:: x.size // 400]
-    nan3 = (np.nan, np.nan, np.nan)
-    if x.size < 3 or not (h_m > 0) or (t_r is not None and not t_r > 0):
-        return nan3
-    y = direction * x
-    cols = [np.ones_like(h)]
-    if t_r is None:
-        cols.append(h_m - h)
-    else:
-        y = y - (h_m - h) / t_r
-    if tail:
-        cols.append(np.log(h_m / h))
-    A = np.stack(cols, axis=1)
-    ok, coef = shape_irls(A, y, 1.0 / h, math.nan if t_r is None else 1.0 / t_r, tail)
-    if not ok:
-        return nan3
-    if not np.all(np.isfinite(coef)):
-        return nan3
-    x_p = float(direction * coef[0])
-    if t_r is None:
-        inv_t = float(coef[1])
-        if not (inv_t > 0):
-            return nan3
-        t_r = 1.0 / inv_t
-    a = float(max(coef[-1] * t_r, 0.0)) if tail else 0.0
-    return x_p, float(t_r), a
+    x = np.ascontiguousarray(x_cm, dtype=float).ravel()
+    h = np.ascontiguousarray(h_cm, dtype=float).ravel()
+    if x.shape != h.shape:
+        raise ValueError(f"x_cm and h_cm must have one size, got {x.size} and {h.size}")
+    # (a starting value needs no more than ~800 points: every (n // 400)-th of more)
+    x_p, t, a = shape_guess(x, h, float(h_m), float(direction),
+                            math.nan if t_r is None else float(t_r), t_r is not None,
+                            bool(tail), float(h_min))
+    return float(x_p), float(t), float(a)
 
 
 @dataclass(frozen=True)
