@@ -1035,16 +1035,30 @@ def band_end_means(band, k):
 @_jit
 def box_nanmean(a, h):
     """Mean over the ``2 h + 1`` neighbours of each value (those in range), ignoring NaN;
-    NaN where all are NaN."""
+    NaN where all are NaN. A running sum (what enters the window added, what leaves it
+    subtracted), summed afresh every 256 values so that rounding cannot build up: within
+    a few 1e-15 of the direct sums for values of order one."""
     n = a.size
     out = np.empty(n)
+    s = 0.0
+    c = 0
     for i in range(n):
-        s = 0.0
-        c = 0
-        for k in range(max(i - h, 0), min(i + h + 1, n)):
-            if math.isfinite(a[k]):
+        if i % 256 == 0:
+            s = 0.0
+            c = 0
+            for k in range(max(i - h, 0), min(i + h + 1, n)):
+                if math.isfinite(a[k]):
+                    s += a[k]
+                    c += 1
+        else:
+            k = i + h
+            if k < n and math.isfinite(a[k]):
                 s += a[k]
                 c += 1
+            k = i - h - 1
+            if k >= 0 and math.isfinite(a[k]):
+                s -= a[k]
+                c -= 1
         out[i] = s / c if c > 0 else math.nan
     return out
 

@@ -251,7 +251,7 @@ def test_peak_found_across_a_gap_wider_than_the_window(seed):
     assert not any("only one flank" in f for f in prof.flags)
 
 
-@pytest.mark.parametrize("n", [1, 3, 8, 9, 200])
+@pytest.mark.parametrize("n", [1, 3, 8, 9, 200, 1700])
 def test_box_nanmean_equals_its_direct_definition(n):
     """The smoother of the profile levels equals the plain windowed mean."""
     from pilevision._kernels import box_nanmean
