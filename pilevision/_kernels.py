@@ -1721,6 +1721,45 @@ def trimmed_line(x, y):
 
 
 @_jit
+def peak_in_window(xv, hv, gap, window):
+    """:func:`pilevision.profile._peak_in_window`: from the highest point, twice, the lines
+    of the points within ``window`` on each side beyond ``gap`` (:func:`trimmed_line`,
+    at least 6 a side) intersected, the apex moved there. Returns ``(x_p, h_m, one)``;
+    ``one``: only one flank near the peak (then ``x_p`` as it got and ``h_m`` the highest
+    point)."""
+    n = xv.size
+    i0 = 0
+    for i in range(1, n):
+        if hv[i] > hv[i0]:
+            i0 = i
+    x0, top = xv[i0], hv[i0]
+    xl, hl = np.empty(n), np.empty(n)
+    xr, hr = np.empty(n), np.empty(n)
+    mL = cL = math.nan
+    for _ in range(2):
+        nl = nr = 0
+        for i in range(n):
+            if abs(xv[i] - x0) <= window:
+                if xv[i] < x0 - gap:
+                    xl[nl], hl[nl] = xv[i], hv[i]
+                    nl += 1
+                elif xv[i] > x0 + gap:
+                    xr[nr], hr[nr] = xv[i], hv[i]
+                    nr += 1
+        if nl < 6 or nr < 6:
+            return x0, top, True
+        mL, cL = trimmed_line(xl[:nl], hl[:nl])
+        mR, cR = trimmed_line(xr[:nr], hr[:nr])
+        if not (mL > 0.05 and mR < -0.05):
+            return x0, top, True
+        xp = (cR - cL) / (mL - mR)
+        if abs(xp - x0) > window / 2:
+            return x0, top, True
+        x0 = xp
+    return x0, mL * x0 + cL, False
+
+
+@_jit
 def running_median7(a):
     """Median of each value's 7 neighbours, the ends extended by repeating the end values
     (``scipy.ndimage.median_filter(a, 7, mode="nearest")``)."""
@@ -1848,6 +1887,7 @@ def warm() -> None:
     sums = line_sums(np.ones((4, 2), np.float32), np.ones((4, 2), np.bool_), 1)
     line_profile_rms(*sums, 20)
     trimmed_line(x, x)
+    peak_in_window(x, x, 0.01, 1.5)
     mad(x)
     shape_irls(np.ones((8, 2)) + J[:, :2] * x[:, None], x, x, math.nan, True)
     shape_guess(x, 3.0 - x, 3.0, 1.0, 1.0, False, True, 0.0)

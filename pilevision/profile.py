@@ -37,6 +37,7 @@ from ._kernels import (
     band_gather,
     band_prelude,
     band_surface,
+    peak_in_window,
     surface_finish,
     trimmed_line,
 )
@@ -288,24 +289,12 @@ def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
 
 
 def _peak_in_window(xv, hv, gap_cm, window_cm):
-    i0 = int(np.argmax(hv))
-    x0, top = float(xv[i0]), float(hv[i0])
-    for _ in range(2):
-        near = np.abs(xv - x0) <= window_cm
-        xn, hn = xv[near], hv[near]
-        left = xn < x0 - gap_cm
-        right = xn > x0 + gap_cm
-        if left.sum() < 6 or right.sum() < 6:
-            return x0, top, (FLAG_ONE_FLANK,)
-        mL, cL = _trimmed_line(xn[left], hn[left])
-        mR, cR = _trimmed_line(xn[right], hn[right])
-        if not (mL > 0.05 and mR < -0.05):
-            return x0, top, (FLAG_ONE_FLANK,)
-        xp = (cR - cL) / (mL - mR)
-        if abs(xp - x0) > window_cm / 2:
-            return x0, top, (FLAG_ONE_FLANK,)
-        x0 = float(xp)
-    return x0, float(mL * x0 + cL), ()
+    """Apex from the highest point: the flanks' lines within the window intersected, twice
+    (:func:`pilevision._kernels.peak_in_window`); ``(x_p, h_m, flags)``."""
+    x0, top, one = peak_in_window(np.ascontiguousarray(xv, dtype=float),
+                                  np.ascontiguousarray(hv, dtype=float), float(gap_cm),
+                                  float(window_cm))
+    return float(x0), float(top), ((FLAG_ONE_FLANK,) if one else ())
 
 
 def extract_profile(image, calibration: Calibration, *, response="auto", source=None,
