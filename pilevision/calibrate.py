@@ -320,11 +320,11 @@ class Calibration:
 
         Clipped to ``image_shape`` (rows, cols) when given, else to :attr:`image_size`.
         """
-        c = self.outline_image_px
-        u0 = int(math.floor(c[:, 0].min())) - margin_px
-        v0 = int(math.floor(c[:, 1].min())) - margin_px
-        u1 = int(math.ceil(c[:, 0].max())) + 1 + margin_px
-        v1 = int(math.ceil(c[:, 1].max())) + 1 + margin_px
+        u_lo, u_hi, v_lo, v_hi = self._extent(self.outline_image_px)
+        u0 = int(math.floor(u_lo)) - margin_px
+        v0 = int(math.floor(v_lo)) - margin_px
+        u1 = int(math.ceil(u_hi)) + 1 + margin_px
+        v1 = int(math.ceil(v_hi)) + 1 + margin_px
         if image_shape is not None:
             w, h = image_shape[1], image_shape[0]
         elif self.image_size is not None:
@@ -332,6 +332,13 @@ class Calibration:
         else:
             return u0, v0, u1, v1
         return max(u0, 0), max(v0, 0), min(u1, w), min(v1, h)
+
+    @staticmethod
+    def _extent(points) -> tuple[float, float, float, float]:
+        """``(u_min, u_max, v_min, v_max)`` of ``(n, 2)`` points (Python floats: every frame
+        asks, and four numpy reductions cost more than the loop)."""
+        u, v = zip(*points.tolist())
+        return min(u), max(u), min(v), max(v)
 
     def check_image(self, image_shape, source=None) -> None:
         """Raise :class:`CalibrationError` unless the image fits this calibration."""
@@ -341,9 +348,8 @@ class Calibration:
             raise CalibrationError(
                 f"calibration does not fit {name}: it was made for {self.image_size[0]}x"
                 f"{self.image_size[1]} px images, this one is {w}x{h} px")
-        c = self.corners_px
-        if c[:, 0].max() < 0 or c[:, 1].max() < 0 or c[:, 0].min() > w - 1 \
-                or c[:, 1].min() > h - 1:
+        u_lo, u_hi, v_lo, v_hi = self._extent(self.corners_px)
+        if u_hi < 0 or v_hi < 0 or u_lo > w - 1 or v_lo > h - 1:
             raise CalibrationError(f"calibration does not fit {name}: the cell lies outside "
                                    f"the {w}x{h} px image")
 

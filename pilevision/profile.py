@@ -408,12 +408,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # (measured where the band is inside the pile) times the local backlight, else the edge
     # is placed too high; where the floor is bare the band's own (frame) level is right.
     # The levels, edges and checks: one compiled pass (band_surface).
-    xc, _ = cal.px_to_cm(u.astype(float), v_c)
+    uf = u.astype(float)
+    xc, _ = cal.px_to_cm(uf, v_c)
     _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
     valid, v_edge, quality = band_surface(
         lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
         max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
-    x, h = cal.px_to_cm(u.astype(float), np.where(valid, v_edge, v_c))
+    x, h = cal.px_to_cm(uf, np.where(valid, v_edge, v_c))
     # Points within 3 px of a wall are not measured. A cloud of bouncing grains resting on
     # the upper flanks has no lit pixel between it and the pile, so it is traced as the
     # surface; it lets light through between its grains, so it is lighter than the packed
@@ -451,8 +452,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         thr = max(3 * (noise if math.isfinite(noise) else 0.0), 0.5 / cal.px_per_cm_h)
         sel = valid & (away * (x - x_p) > 0)
         xs, hs = x[sel], h[sel]
-        o = np.argsort(away * (xs - x_p))
-        xs, hs = xs[o], hs[o]
+        if away < 0:        # (x is in increasing order: from the peak outward, reversed)
+            xs, hs = xs[::-1], hs[::-1]
         low = np.flatnonzero(hs <= thr)
         if low.size:
             foot = float(xs[low[0]])
