@@ -950,6 +950,33 @@ def otsu_threshold(norm, inner, every, hi, t_lo, t_hi):
 
 # ----------------------------------------------------------------------------- the profile
 @_jit
+def working_grey8(crop, step, lut):
+    """The working image of an 8-bit grey crop (:func:`pilevision.profile._working_image`):
+    ``cv2.resize(crop, (cols // step, rows // step), INTER_LINEAR)`` then ``lut``, in one
+    pass. At an integer factor that resize takes, per working pixel, the 2 x 2 pixels
+    around its centre ``(r + 0.5) step - 0.5`` for an even step, averaged with OpenCV's
+    rounding (``(sum + 2) >> 2``), and the centre pixel for an odd one: the same values
+    (checked on 300 random crops with steps 2-15)."""
+    rows, cols = crop.shape[0] // step, crop.shape[1] // step
+    out = np.empty((rows, cols), np.float32)
+    o = (step - 1) // 2
+    if step % 2 == 0:
+        for r in range(rows):
+            y = r * step + o
+            for c in range(cols):
+                x = c * step + o
+                s = (np.int64(crop[y, x]) + crop[y, x + 1] + crop[y + 1, x]
+                     + crop[y + 1, x + 1] + 2) >> 2
+                out[r, c] = lut[s]
+    else:
+        for r in range(rows):
+            y = r * step + o
+            for c in range(cols):
+                out[r, c] = lut[crop[y, c * step + o]]
+    return out
+
+
+@_jit
 def band_gather(img, base, u, w, lut):
     """The search band of a grey 8- or 16-bit image through the linearising table ``lut``
     (float32): row ``r`` is column ``u[r]``, image rows ``base[r] - w`` to ``base[r] + w``
@@ -1861,6 +1888,7 @@ def warm() -> None:
     band_edges(np.ones((2, 9), np.float32), x[:2], i8[:2], 2)
     lut8, lut16 = np.zeros(256, np.float32), np.zeros(65536, np.float32)
     band_gather(np.zeros((8, 3), np.uint8), i8[:2] + 3, i8[:2], 2, lut8)
+    working_grey8(np.zeros((9, 9), np.uint8)[1:7, 1:7], 2, lut8)   # a crop: a strided view
     band_gather(np.zeros((8, 3), np.uint16), i8[:2] + 3, i8[:2], 2, lut16)
     H = np.eye(3)
     H.setflags(write=False)         # a Calibration's matrices are read-only

@@ -40,6 +40,7 @@ from ._kernels import (
     peak_in_window,
     surface_finish,
     trimmed_line,
+    working_grey8,
 )
 from ._stats import true_runs
 from .calibrate import Calibration
@@ -166,6 +167,8 @@ def _linearise(raw, response):
 def _working_image(crop, step, response):
     """Reduce a raw crop by ``step`` (camera values), then linear grey."""
     c = crop
+    if c.ndim == 2 and c.dtype == np.uint8 and step > 1:
+        return working_grey8(c, step, _lut(response, 8))
     if c.dtype not in (np.uint8, np.uint16):
         c = c.astype(np.float32)
     h, w = c.shape[0] // step, c.shape[1] // step

@@ -415,3 +415,19 @@ def test_an_upside_down_image_says_so(rotation):
                Camera(width=960, height=540, rotation_deg=rotation), seed=1)
     res = analyze_image(r.image, material="sand", response="srgb")
     assert not res.ok and "upside down" in res.message
+
+
+@pytest.mark.parametrize("step", [2, 3, 5, 6, 9])
+def test_working_image_of_8_bit_grey_equals_opencvs_resize(step):
+    """The compiled 8-bit working image is OpenCV's INTER_LINEAR reduction, then the tone
+    curve's table, to the bit (on a strided crop, as the profile passes it)."""
+    import cv2
+
+    from pilevision._kernels import working_grey8
+    from pilevision.imageio import _lut
+    rng = np.random.default_rng(step)
+    img = np.clip(rng.normal(120, 70, (40 * step + 7, 61 * step + 5)), 0, 255).astype(np.uint8)
+    crop = img[3:3 + 37 * step, 2:2 + 58 * step]
+    ref = cv2.resize(crop, (58, 37), interpolation=cv2.INTER_LINEAR)
+    lut = _lut("srgb", 8)
+    np.testing.assert_array_equal(working_grey8(crop, step, lut), lut[ref])
