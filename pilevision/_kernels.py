@@ -541,6 +541,15 @@ def omega1(z):
 
 
 @_jit
+def omega_array(z):
+    """:func:`omega1` of each value of a 1-D ``z``."""
+    out = np.empty(z.size)
+    for i in range(z.size):
+        out[i] = omega1(z[i])
+    return out
+
+
+@_jit
 def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
     """:meth:`pilevision._lsq._Problem.active` without a fixed set."""
     n = x.size
@@ -1880,6 +1889,7 @@ def warm() -> None:
     loss_arrays(1, x)
     wedge_line(x, x, 1.0, 0.1, 1, 3)
     omega_refine(x, x)
+    omega_array(x)
     omega_derivatives(x, x, x, 0.1, 0.1, 1.0)
     assemble(i8, x, x, x, x, x, x, 1)
     weigh(x, J, x, x, False, True, 1, 0.1)

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import wrightomega
 
-from ._kernels import omega_derivatives, omega_refine, shape_guess
+from ._kernels import omega_array, omega_derivatives, omega_refine, shape_guess
 
 __all__ = [
     "MODEL_NAMES", "ParamSpec", "Model", "MODELS", "get_model",
@@ -72,7 +72,9 @@ def h_of_s(s, *, h_m: float, t_r: float, a: float) -> np.ndarray:
     if a <= 0:
         return np.clip(h_m - s * t_r, 0.0, None)
     z = np.log(h_m / a) + (h_m - s * t_r) / a
-    return a * np.real(wrightomega(z))
+    # Wright omega, compiled (:func:`pilevision._kernels.omega1`: scipy's wrightomega to a
+    # few ulp, without its complex arithmetic; a fitted curve is drawn on every frame)
+    return a * omega_array(np.ascontiguousarray(z, dtype=float).ravel()).reshape(z.shape)
 
 
 def s_of_h(h, *, h_m: float, t_r: float, a: float) -> np.ndarray:
