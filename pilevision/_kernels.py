@@ -841,10 +841,11 @@ def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
         cv[:] = 0.0
         for r in range(br * block, (br + 1) * block):   # contiguous along the row
             ir, mr = img[r], inner[r]
-            for c in range(n_c):
-                use = 1.0 if (mr[c] and ir[c] > lit_above) else 0.0
+            for c in range(n_c):            # (no branch on the pixel: the loop vectorises)
+                v = ir[c]
+                use = mr[c] & (v > lit_above)
                 cw[c] += use
-                cv[c] += use * ir[c]
+                cv[c] += v if use else np.float32(0.0)
         for bc in range(cb):
             for c in range(bc * block, (bc + 1) * block):
                 sw[br, bc] += cw[c]
@@ -899,6 +900,15 @@ def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
     for c in range(cols):
         for k in range(d):
             pc[k, c] = pcol[c, k]
+    if d == 4:      # degree 3 (the segmentation's): the sum written out, twice as fast
+        for r in range(rows):
+            t0, t1, t2, t3 = tmp[r, 0], tmp[r, 1], tmp[r, 2], tmp[r, 3]
+            o, nr, ir = out[r], norm[r], img[r]
+            for c in range(cols):
+                v = t0 * pc[0, c] + t1 * pc[1, c] + t2 * pc[2, c] + t3 * pc[3, c]
+                o[c] = min(max(v, lo), hi)
+                nr[c] = ir[c] / o[c]
+        return 0, out, norm
     row = np.empty(cols)
     for r in range(rows):
         row[:] = 0.0

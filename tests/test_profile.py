@@ -269,8 +269,10 @@ def test_box_nanmean_equals_its_direct_definition(n):
         np.testing.assert_allclose(box_nanmean(a, h), ref, rtol=1e-12, atol=1e-12)
 
 
-def test_backlight_normal_equations_equal_the_design_matrix_fit():
-    """The separable assembly of the backlight fit gives the plain least-squares answer."""
+@pytest.mark.parametrize("deg", [2, 3])
+def test_backlight_normal_equations_equal_the_design_matrix_fit(deg):
+    """The separable assembly of the backlight fit gives the plain least-squares answer
+    (degree 3, the segmentation's, has its own evaluation loop)."""
     from pilevision.segment import _block_basis, _fit_backlight
     rng = np.random.default_rng(3)
     rows, cols = 60, 110
@@ -279,18 +281,18 @@ def test_backlight_normal_equations_equal_the_design_matrix_fit():
     img += rng.normal(0, 0.01, img.shape).astype(np.float32)
     use = np.ones((rows, cols), bool)
     use[35:, 20:70] = False                          # a pile hides part of the cell
-    got = _fit_backlight(img, use)
+    got = _fit_backlight(img, use, deg=deg)
     b = 5
     rb, cb = rows // b, cols // b
     w = use[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
     v = (img * use)[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
     ok = w > 0.8
     ri, ci = np.nonzero(ok)
-    py, px = _block_basis(rows, cols, b, 3)
+    py, px = _block_basis(rows, cols, b, deg)
     A = (py[ri][:, :, None] * px[ci][:, None, :]).reshape(ri.size, -1)
-    coef = np.linalg.lstsq(A, v[ok] / w[ok], rcond=None)[0].reshape(4, 4)
+    coef = np.linalg.lstsq(A, v[ok] / w[ok], rcond=None)[0].reshape(deg + 1, deg + 1)
     ty, tx = np.linspace(-1, 1, rows), np.linspace(-1, 1, cols)
-    by, bx = (np.stack([t ** k for k in range(4)], 1) for t in (ty, tx))
+    by, bx = (np.stack([t ** k for k in range(deg + 1)], 1) for t in (ty, tx))
     ref = by @ coef @ bx.T
     np.testing.assert_allclose(got, ref, rtol=2e-5)
     assert np.abs(got - img).max() < 0.05             # and it is the backlight
