@@ -1030,6 +1030,23 @@ def apply_homography(H, x, y):
 
 
 @_jit
+def _band_edge(band, r, lv, base_r, w):
+    """:func:`band_edges` of row ``r`` at level ``lv``: ``(found, j, v)``."""
+    m = band.shape[1]
+    j = w
+    found = False
+    for i in range(m - 5, -1, -1):
+        if (band[r, i] >= lv and band[r, i + 1] >= lv and band[r, i + 2] >= lv
+                and not band[r, i + 3] >= lv and not band[r, i + 4] >= lv):
+            found = True
+            j = i + 2
+            break
+    a0, a1 = band[r, j], band[r, j + 1]
+    frac = (a0 - lv) / (a0 - a1) if a0 != a1 else 0.5
+    return found, j, base_r - w + j + min(max(frac, 0.0), 1.0)
+
+
+@_jit
 def band_edges(band, level, base, w):
     """Sub-pixel crossing of ``level`` in each row of ``band`` (one image column per row,
     top to bottom), :func:`pilevision.profile._profile_from`'s edge tracer.
@@ -1040,23 +1057,12 @@ def band_edges(band, level, base, w):
     whether an edge was found, its last bright sample and the edge's row
     ``base - w + j + fraction`` (``j = w`` where none).
     """
-    n, m = band.shape
+    n = band.shape[0]
     found = np.zeros(n, np.bool_)
     jj = np.full(n, w, np.int64)
     v = np.empty(n)
     for r in range(n):
-        lv = level[r]
-        j = w
-        for i in range(m - 5, -1, -1):
-            if (band[r, i] >= lv and band[r, i + 1] >= lv and band[r, i + 2] >= lv
-                    and not band[r, i + 3] >= lv and not band[r, i + 4] >= lv):
-                found[r] = True
-                j = i + 2
-                break
-        jj[r] = j
-        a0, a1 = band[r, j], band[r, j + 1]
-        frac = (a0 - lv) / (a0 - a1) if a0 != a1 else 0.5
-        v[r] = base[r] - w + j + min(max(frac, 0.0), 1.0)
+        found[r], jj[r], v[r] = _band_edge(band, r, level[r], base[r], w)
     return found, jj, v
 
 
@@ -1238,11 +1244,9 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
                 redo[n_redo] = i
                 n_redo += 1
             p_s[i] = new
-        if n_redo:
-            idx = redo[:n_redo]
-            f2, j2, v2 = band_edges(band[idx], 0.5 * (b_s[idx] + p_s[idx]), base[idx], w)
-            for q in range(n_redo):
-                found[idx[q]], j[idx[q]], v_edge[idx[q]] = f2[q], j2[q], v2[q]
+        for q in range(n_redo):     # the columns whose pile level changed, traced again
+            i = redo[q]
+            found[i], j[i], v_edge[i] = _band_edge(band, i, 0.5 * (b_s[i] + p_s[i]), base[i], w)
     quality = np.empty(n)
     valid = np.empty(n, np.bool_)
     n_valid = 0
@@ -1638,16 +1642,18 @@ def segment_columns(small, norm, dark, interior, inner, any_in, top_r, floor_r, 
         sr_all = _interp_int(cols, gi, surf_r[gi])
     else:
         sr_all = np.full(cols, float(rows))
-    rest = np.zeros((rows, cols), np.bool_)
+    rest = np.empty((rows, cols), np.bool_)
     n_rest = 0
     n_interior = 0
+    any_good = n_good > 0
     for r in range(rows):
-        for c in range(cols):
-            if interior[r, c]:
-                n_interior += 1
-                if n_good and r + 0.5 > sr_all[c]:
-                    rest[r, c] = True
-                    n_rest += 1
+        rf = r + 0.5
+        for c in range(cols):               # (no branch on the pixel: twice as fast)
+            inside = interior[r, c]
+            v = inside & any_good & (rf > sr_all[c])
+            rest[r, c] = v
+            n_interior += inside
+            n_rest += v
     pile_fraction = n_rest / max(n_interior, 1)
     n_tall = 0
     for c in range(cols):
