@@ -1047,6 +1047,35 @@ def _band_edge(band, r, lv, base_r, w):
 
 
 @_jit
+def segment_angle_spread(H, inverses, x0, h0, x1, h1):
+    """Root sum of squares (rad) of the change of the angle of the segment from ``(x0, h0)``
+    to ``(x1, h1)`` (cell-plane cm) when its ends are mapped to the image by ``H`` and
+    back by each of ``inverses`` (``(m, 3, 3)``; the angles' differences taken within
+    (-pi, pi]); :meth:`pilevision.calibrate.Calibration.slope_angle_error_deg`."""
+    us = np.empty(2)
+    vs = np.empty(2)
+    for q in range(2):
+        x, y = (x0, h0) if q == 0 else (x1, h1)
+        w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
+        us[q] = (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w
+        vs[q] = (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+    base = math.atan2(h1 - h0, x1 - x0)
+    var = 0.0
+    for k in range(inverses.shape[0]):
+        G = inverses[k]
+        xs = np.empty(2)
+        hs = np.empty(2)
+        for q in range(2):
+            w = G[2, 0] * us[q] + G[2, 1] * vs[q] + G[2, 2]
+            xs[q] = (G[0, 0] * us[q] + G[0, 1] * vs[q] + G[0, 2]) / w
+            hs[q] = (G[1, 0] * us[q] + G[1, 1] * vs[q] + G[1, 2]) / w
+        d = math.atan2(hs[1] - hs[0], xs[1] - xs[0]) - base
+        d -= 2.0 * math.pi * np.rint(d / (2.0 * math.pi))
+        var += d * d
+    return math.sqrt(var)
+
+
+@_jit
 def band_edges(band, level, base, w):
     """Sub-pixel crossing of ``level`` in each row of ``band`` (one image column per row,
     top to bottom), :func:`pilevision.profile._profile_from`'s edge tracer.
@@ -1920,6 +1949,9 @@ def warm() -> None:
     H.setflags(write=False)         # a Calibration's matrices are read-only
     apply_homography(H, x, x)
     apply_homography(np.eye(3), x, x)
+    inv8 = np.zeros((8, 3, 3)) + np.eye(3)
+    inv8.setflags(write=False)
+    segment_angle_spread(H, inv8, 0.0, 1.0, 1.0, 0.0)
     band_end_means(np.ones((2, 9), np.float32), 4)
     base2, obs2, bm2 = band_prelude(i8[:2], x[:2], 0, 0.0, 1, np.zeros(2, np.bool_),
                                     np.ones(2, np.bool_), np.ones((4, 2), np.float32), 8, 2,

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from ._atomic import atomic_write_text
-from ._kernels import apply_homography
+from ._kernels import apply_homography, segment_angle_spread
 from ._stats import true_runs
 from ._version import __version__
 from .errors import CalibrationError
@@ -47,13 +47,6 @@ def _apply_h(H, x, y):
         # a profile's columns: one compiled pass, the same operations (same floats)
         return apply_homography(H, np.ascontiguousarray(x), np.ascontiguousarray(y))
     (a, b, c), (d, e, f), (g, h, i) = H.tolist()  # Python floats: cheaper than H[i, j]
-    w = g * x + h * y + i
-    return (a * x + b * y + c) / w, (d * x + e * y + f) / w
-
-
-def _map_point(H, x, y):
-    """One point through the homography ``H`` given as nested lists (Python floats)."""
-    (a, b, c), (d, e, f), (g, h, i) = H
     w = g * x + h * y + i
     return (a * x + b * y + c) / w, (d * x + e * y + f) / w
 
@@ -267,32 +260,28 @@ class Calibration:
         corner independently) puts into it: a corner off tilts and stretches the cell's
         frame. 0 when the uncertainty is unknown or zero."""
         moved = self._corner_moved_inverses
-        if not moved:
+        if moved is None:
             return 0.0
         (x0, x1), (h0, h1) = np.asarray(x_cm, float).tolist(), np.asarray(h_cm, float).tolist()
-        pts = [_map_point(self.H_cm2px.tolist(), x, h) for x, h in ((x0, h0), (x1, h1))]
-        base = math.atan2(h1 - h0, x1 - x0)
-        var = 0.0
-        for inv in moved:      # two points: Python floats, not 2-element arrays
-            (xa, ha), (xb, hb) = (_map_point(inv, u, v) for u, v in pts)
-            var += math.remainder(math.atan2(hb - ha, xb - xa) - base, 2 * math.pi) ** 2
-        return math.degrees(math.sqrt(var))
+        # (compiled: two points through nine small maps, every frame)
+        return math.degrees(segment_angle_spread(self.H_cm2px, moved, x0, h0, x1, h1))
 
     @functools.cached_property
-    def _corner_moved_inverses(self) -> tuple:
-        """px -> cm maps (nested lists) with one corner coordinate moved by its uncertainty (8;
-        none when the uncertainty is unknown or zero), computed once per calibration."""
+    def _corner_moved_inverses(self) -> np.ndarray | None:
+        """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty;
+        None when the uncertainty is unknown or zero. Computed once per calibration."""
         sig_px = float(self.uncertainty_cm) * self.px_per_cm
         if not (math.isfinite(sig_px) and sig_px > 0):
-            return ()
+            return None
         out = []
         for k in range(4):
             for j in range(2):
                 c = np.array(self.corners_px, float)
                 c[k, j] += sig_px
-                out.append(np.linalg.inv(_homography(c, self.cell_w_cm,
-                                                     self.cell_h_cm)).tolist())
-        return tuple(out)
+                out.append(np.linalg.inv(_homography(c, self.cell_w_cm, self.cell_h_cm)))
+        inv = np.ascontiguousarray(np.stack(out))
+        inv.setflags(write=False)
+        return inv
 
     @functools.cached_property
     def px_per_cm_x(self) -> float:
