@@ -352,21 +352,23 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
     res = analyze_image(image, calibration=calibration, **options)
     prof = None
     if res.profile is not None:
-        x = np.asarray(res.profile.x_cm, float)
         h = np.asarray(res.profile.h_cm, float)
-        keep = np.isfinite(h)
-        x, h = x[keep], h[keep]
-        if x.size:
-            step = max(1, -(-x.size // n_profile_points))   # (at most n_profile_points)
-            x, h = x[::step], h[::step]
-            hf = np.full_like(h, np.nan)
+        keep = np.flatnonzero(np.isfinite(h))
+        if keep.size:
+            step = max(1, -(-keep.size // n_profile_points))   # (at most n_profile_points)
+            keep = keep[::step]
+            prof = np.full((keep.size, 3), np.nan)
+            x = prof[:, 0] = np.asarray(res.profile.x_cm, float)[keep]
+            prof[:, 1] = h[keep]
             fit = res.fit
             if fit is not None and fit.success:
                 # the fitted curve only on the fitted flank's side of the peak (both
                 # sides for flank="both")
-                d = int(getattr(fit, "direction", res.profile.away))
-                side = (np.ones(x.shape, bool) if fit.flank == "both"
-                        else d * (x - fit.x_p_cm) >= 0)
-                hf[side] = np.asarray(fit.h_fit(x[side]), float)
-            prof = np.round(np.column_stack((x, h, hf)), 6)
+                if fit.flank == "both":
+                    prof[:, 2] = fit.h_fit(x)
+                else:
+                    d = int(getattr(fit, "direction", res.profile.away))
+                    side = d * (x - fit.x_p_cm) >= 0
+                    prof[side, 2] = fit.h_fit(x[side])
+            np.round(prof, 6, out=prof)
     return {"row": res.to_row(), "profile": prof}
