@@ -224,8 +224,35 @@ def _single_thread_opencv() -> None:
         _WORKER["cv2_single"] = True
 
 
+#: glibc's mallopt parameters (malloc.h) and the values a worker sets
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+WORKER_MMAP_THRESHOLD = 32 << 20
+WORKER_TRIM_THRESHOLD = 128 << 20
+
+
+def _keep_freed_memory() -> bool:
+    """In a worker process (glibc only): serve allocations up to 32 MiB from the heap and
+    keep up to 128 MiB of freed memory instead of returning it to the system. A frame's
+    arrays (the 2 MB 1080p image first) are then reused from frame to frame; a fresh
+    worker had them mapped anew and faulted in on every frame, 0.7 ms of 9.9 a 1080p JPEG
+    frame (measured with one worker; 9.2 ms with this, the serial executor's 8.9). Returns
+    whether it was set."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):        # not glibc (macOS, musl): left as it is
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, WORKER_MMAP_THRESHOLD)
+                and mallopt(_M_TRIM_THRESHOLD, WORKER_TRIM_THRESHOLD))
+
+
 def _pool_init(frame_fn, calibrate_fn, options, main_pid=None) -> None:
     _single_thread_opencv()
+    _keep_freed_memory()
     _WORKER.update(frame_fn=frame_fn, calibrate_fn=calibrate_fn, options=options)
     if main_pid is not None:
         _watch_main(main_pid)

@@ -720,3 +720,28 @@ def test_resume_refuses_another_take_under_the_same_name(media, tmp_path):
     write_folder(imgs, frames[:1], pattern="frame1a{}.png")  # inserted among the done ones
     with pytest.raises(OutputExistsError, match="imgs: its first 8 files"):
         run(imgs, tmp_path / "g", resume=True)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_worker_keeps_freed_memory_for_the_next_frame():
+    """A worker's frame arrays are reused from frame to frame: after the setting, a freed
+    8 MiB array's pages serve the next one without a page fault (a fresh process without
+    it maps them anew: ~400 faults the second time)."""
+    code = textwrap.dedent("""
+        import resource, numpy as np
+        from pilevision._batch_tasks import _keep_freed_memory
+        assert _keep_freed_memory()
+        def faults():
+            return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        out = []
+        for _ in range(3):
+            f0 = faults()
+            a = np.ones(8 << 20, np.uint8)
+            out.append(faults() - f0)
+            del a
+        print(out[1], out[2])
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       check=True)
+    second, third = (int(v) for v in r.stdout.split())
+    assert second < 50 and third < 50, r.stdout
