@@ -7,7 +7,7 @@ per call, and every numpy operation on them costs microseconds whatever it compu
 loops do in one call what took a dozen numpy operations each; they are the only
 implementation of what they compute (the numpy callers hand them contiguous arrays and
 read back arrays). Compiled on first use and cached beside the module (``cache=True``), so
-a new install compiles once (about 13 s here) and later processes load the machine code;
+a new install compiles once (about 55 s here) and later processes load the machine code;
 :func:`warm` loads them all (the process executor's fork server calls it).
 
 ``error_model="numpy"``: a division by zero gives inf or NaN, as numpy's does, instead of
@@ -1926,7 +1926,7 @@ def fixed6_rows(a, prefix):
 def warm() -> None:
     """Load every kernel for the argument types the per-frame stages pass (from the cache;
     compiled first on a new install), so that processes forked after this start at full
-    speed instead of each loading them at its first frame (about 0.4 s)."""
+    speed instead of each loading them at its first frame (about 1.4 s)."""
     x = np.linspace(1.0, 2.0, 8)
     i8 = np.zeros(8, np.int64)
     J = np.ones((8, 3))
