@@ -57,6 +57,8 @@ def on_grid(a) -> bool:
     text then reads back as exactly that float (both are the double nearest to k / 10**6)."""
     from ._kernels import on_grid6
     a = np.atleast_2d(np.asarray(a, dtype=float))
+    if not a.size:
+        return True
     return bool(on_grid6(np.ascontiguousarray(a.reshape(-1, a.shape[-1]))))
 
 

@@ -51,7 +51,8 @@ def decimate_profile(profile, n: int = PROFILE_POINTS) -> np.ndarray | None:
             raise ValueError(f"profile: expected shape (n, 3) (x_cm, h_cm, h_fit_cm), "
                              f"got {arr.shape}")
     if len(arr) > n:
-        arr = arr[np.unique(np.linspace(0, len(arr) - 1, n).round().astype(int))]
+        # (more points than n: the rounded positions are at least 1 apart, so distinct)
+        arr = arr[np.linspace(0, len(arr) - 1, n).round().astype(np.intp)]
     return arr
 
 
@@ -227,22 +228,20 @@ def _single_thread_opencv() -> None:
 #: glibc's mallopt parameters (malloc.h) and the values a worker sets
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 WORKER_MMAP_THRESHOLD = 32 << 20
-WORKER_TRIM_THRESHOLD = 128 << 20
+WORKER_TRIM_THRESHOLD = 32 << 20
 
 
 def _keep_freed_memory() -> bool:
     """In a worker process (glibc only): serve allocations up to 32 MiB from the heap and
-    keep up to 128 MiB of freed memory instead of returning it to the system. A frame's
-    arrays (the 2 MB 1080p image first) are then reused from frame to frame; a fresh
-    worker had them mapped anew and faulted in on every frame, 0.7 ms of 9.9 a 1080p JPEG
-    frame (measured with one worker; 9.2 ms with this, the serial executor's 8.9). Returns
-    whether it was set."""
+    keep up to 32 MiB of freed memory at its top instead of returning it to the system
+    (a worker's memory grows by up to that much). A frame's arrays (the 2 MB 1080p image
+    first) are then reused from frame to frame; a fresh worker had them mapped anew and
+    faulted in on every frame, 0.7 ms of 9.9 a 1080p JPEG frame (measured with one
+    worker; 9.2 ms with this, the serial executor's 8.9). Returns whether it was set."""
     import ctypes
-    import ctypes.util
 
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
+        mallopt = ctypes.CDLL(None).mallopt   # the process's own C library
     except (OSError, AttributeError):        # not glibc (macOS, musl): left as it is
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int

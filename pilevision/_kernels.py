@@ -1192,7 +1192,8 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
     checks); returns ``(valid, v_edge, quality)``.
 
     * Backlight level ``b_s``: ``b_model`` scaled by one factor, the median over the
-      unobstructed columns of the band's top 4 samples over it (1 if there are none).
+      unobstructed columns of the band's top 4 samples over it (where finite; 1 if there
+      are none).
     * Pile level ``p_s``: the band's bottom 4 samples, obstructed columns left out,
       averaged over ``ncol`` columns (:func:`box_nanmean`; where none is left, the median of
       all).
@@ -1210,19 +1211,14 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
     n, m = band.shape
     h = ncol // 2
     top, bottom = band_end_means(band, 4)
-    n_free = 0
-    for i in range(n):
-        if not obstructed[i]:
-            n_free += 1
-    ratio = np.empty(n_free)
+    ratio = np.empty(n)
     k = 0
-    has_nan = False
     for i in range(n):
-        if not obstructed[i]:
-            ratio[k] = top[i] / max(b_model[i], 1e-6)
-            has_nan = has_nan or math.isnan(ratio[k])
+        q = top[i] / max(b_model[i], 1e-6)
+        if not obstructed[i] and math.isfinite(q):    # (NaN pixels in a band: left out)
+            ratio[k] = q
             k += 1
-    kappa = 1.0 if n_free == 0 else (math.nan if has_nan else _median(ratio))
+    kappa = _median(ratio[:k]) if k else 1.0
     b_s = kappa * b_model
     p = np.empty(n)
     for i in range(n):
@@ -1595,19 +1591,19 @@ def _interp_int(n, xp, fp):
 
 @_jit
 def _strided_median(img, mask, every, also, use_also):
-    """Median of ``img[::every, ::every]`` where ``mask`` (and ``also``, with ``use_also``)
-    is True there; NaN where none is."""
+    """Median of the finite values of ``img[::every, ::every]`` where ``mask`` (and
+    ``also``, with ``use_also``) is True there; NaN where none is."""
     rows, cols = img.shape
     n = 0
     for r in range(0, rows, every):
         for c in range(0, cols, every):
-            if mask[r, c] and (not use_also or also[r, c]):
+            if mask[r, c] and (not use_also or also[r, c]) and math.isfinite(img[r, c]):
                 n += 1
     v = np.empty(n)
     n = 0
     for r in range(0, rows, every):
         for c in range(0, cols, every):
-            if mask[r, c] and (not use_also or also[r, c]):
+            if mask[r, c] and (not use_also or also[r, c]) and math.isfinite(img[r, c]):
                 v[n] = img[r, c]
                 n += 1
     return _median(v)
@@ -1809,6 +1805,8 @@ def peak_in_window(xv, hv, gap, window):
     ``one``: only one flank near the peak (then ``x_p`` as it got and ``h_m`` the highest
     point)."""
     n = xv.size
+    if n == 0:
+        return math.nan, math.nan, True
     i0 = 0
     for i in range(1, n):
         if hv[i] > hv[i0]:

@@ -815,9 +815,12 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
         got = _wedge_irls(x[idx], h[idx], dirs[0], h_m, prob.f, loss)
         if got is not None:
             start, cost = got
-            if orth and math.isfinite(cost):
+            t_lo, t_hi = main["lo"][len(dirs)], main["hi"][len(dirs)]
+            if orth and math.isfinite(cost) and t_lo <= start[1] <= t_hi:
                 # the polish converged on the general LM's fixed point (same cost, weights
-                # and clip), where that LM would stop at its first step: its AIC is this
+                # and clip), where that LM would stop at its first step: its AIC is this.
+                # (Not with the angle beyond the LM's 1-85 deg: the LM's first step goes
+                # to the bound, where the clipped wedge's cost may be lower.)
                 wedge_aic = _aic_bic(idx.size, cost, 2)[0]
     if not math.isfinite(wedge_aic):
         wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma,

@@ -344,7 +344,8 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
     """The batch layer's per-frame function: ``{"row": dict, "profile": ndarray | None}``.
 
     ``row`` has :data:`ROW_COLUMNS`; ``profile`` is ``(n, 3)`` of x_cm, h_cm and the fitted
-    h at x (decimated to at most ``n_profile_points``), for the report's figures, rounded to
+    h at x (decimated to about ``n_profile_points``; the batch layer keeps 200 of more),
+    for the report's figures, rounded to
     1e-6 cm (10 nm, where a 1080p pixel is about 0.4 mm): profiles.csv then holds six
     decimals that read back exactly, written in a few hundredths of a millisecond instead
     of the ~0.8 ms of 17-digit text.
@@ -355,7 +356,7 @@ def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
         h = np.asarray(res.profile.h_cm, float)
         keep = np.flatnonzero(np.isfinite(h))
         if keep.size:
-            step = max(1, -(-keep.size // n_profile_points))   # (at most n_profile_points)
+            step = max(1, keep.size // n_profile_points)
             keep = keep[::step]
             prof = np.full((keep.size, 3), np.nan)
             x = prof[:, 0] = np.asarray(res.profile.x_cm, float)[keep]

@@ -167,7 +167,8 @@ def _linearise(raw, response):
 def _working_image(crop, step, response):
     """Reduce a raw crop by ``step`` (camera values), then linear grey."""
     c = crop
-    if c.ndim == 2 and c.dtype == np.uint8 and step > 1:
+    if (c.ndim == 2 and c.dtype == np.uint8 and step > 1 and c.shape[0] % step == 0
+            and c.shape[1] % step == 0):   # (working_crop's are: the resize's own cells)
         return working_grey8(c, step, _lut(response, 8))
     if c.dtype not in (np.uint8, np.uint16):
         c = c.astype(np.float32)

@@ -160,6 +160,9 @@ def test_flat_rows_and_decimated_profiles():
     dec = decimate_profile(prof)
     assert len(dec) == 200 and dec[0, 0] == 0 and dec[-1, 0] == 999
     assert np.all(np.diff(dec[:, 0]) > 0)
+    for n in (201, 222, 399):         # just above 200: every point but a few, none twice
+        dec = decimate_profile(np.column_stack([np.arange(float(n))] * 3))
+        assert len(dec) == 200 and dec[-1, 0] == n - 1 and np.all(np.diff(dec[:, 0]) > 0)
     assert decimate_profile({"x_cm": [0, 1], "h_cm": [2, 3]}).shape == (2, 3)
     with pytest.raises(ValueError, match="profile"):
         decimate_profile(np.zeros((4, 2)))
@@ -739,9 +742,8 @@ def test_a_worker_keeps_freed_memory_for_the_next_frame():
             a = np.ones(8 << 20, np.uint8)
             out.append(faults() - f0)
             del a
-        print(out[1], out[2])
+        print(out[1])
     """)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        check=True)
-    second, third = (int(v) for v in r.stdout.split())
-    assert second < 50 and third < 50, r.stdout
+    assert int(r.stdout) < 50, r.stdout

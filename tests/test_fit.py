@@ -446,6 +446,24 @@ def test_wedge_start_from_irls_reaches_the_same_wedge_optimum(direction, monkeyp
     assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
 
 
+def test_wedge_polish_beyond_85_deg_is_not_taken_for_the_wedges_optimum(monkeypatch):
+    """A flank steeper than the fit's 85 deg bound: the wedge polish lands at 85.4 deg,
+    where the general LM's first step goes to the bound and on to a lower cost (the
+    wedge clipped at the floor is not convex). Its cost taken as the wedge's optimum gave
+    a tail where the LM's wedge finds none (delta AIC 73 against -2)."""
+    import pilevision.fit as F
+    rng = np.random.default_rng(4)
+    x = 5 + np.sort(rng.uniform(0, 8, 400))
+    h = np.maximum(h_of_x(x, x_p=5, h_m=10, t_r=math.tan(math.radians(87)), a=2.0), 0)
+    h = h + rng.normal(0, 0.02, 400)
+    kw = dict(h_m_cm=10.0, model="bcre", gamma_per_s=20.0, loss="linear")
+    fast = F.fit_flank(x, h, **kw)
+    monkeypatch.setattr(F, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
+    slow = F.fit_flank(x, h, **kw)
+    assert fast.has_tail == slow.has_tail
+    assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
+
+
 def test_edge_systematic_term_matches_a_shifted_refit():
     """The rank-one systematic added to v's error equals the change of v when every height
     and h_m move by the systematic (to a few %)."""

@@ -433,3 +433,30 @@ def test_working_image_of_8_bit_grey_equals_opencvs_resize(step):
     ref = cv2.resize(crop, (58, 37), interpolation=cv2.INTER_LINEAR)
     lut = _lut("srgb", 8)
     np.testing.assert_array_equal(working_grey8(crop, step, lut), lut[ref])
+
+
+def test_nan_pixels_of_a_float_image_are_left_out():
+    """Dead pixels marked NaN in a float (linear) image, in the lit cell and in the pile:
+    the backlight, the levels and the medians leave them out (before, one NaN in the lit
+    cell failed the frame with "too few lit pixels"; one in a band made every column
+    invalid), and the surface away from them is measured as without them."""
+    from pilevision.imageio import to_linear
+    r = _render("720p-sand-grey-rot-3")
+    cal = find_cell(r.image, response=r.truth.camera["response"])
+    lin = np.ascontiguousarray(to_linear(r.image, r.truth.camera["response"]), np.float32)
+    if lin.ndim == 3:
+        lin = np.ascontiguousarray(lin.mean(axis=2), np.float32)
+    ref = extract_profile(lin, cal, response="linear")
+    bad = lin.copy()
+    u, v = cal.cm_to_px(np.array([35.0, ref.x_peak_cm]), np.array([15.0, ref.h_m_cm / 3]))
+    for uu, vv in zip(u.astype(int), v.astype(int)):       # one in the cell, one in the pile
+        bad[vv - 20:vv + 20, uu - 20:uu + 20] = np.nan
+    segs = []
+    prof = extract_profile(bad, cal, response="linear", segmentation_out=segs)
+    assert np.isfinite(segs[0].pile_level) and np.isfinite(segs[0].backlight_level)
+    assert prof.valid.sum() >= ref.valid.sum() - 40   # (bands through the patch: unmeasured)
+    # away from the pile's patch the surface is as without it (next to it the coarse
+    # segmentation takes the patch for lit: not measured there, or off by ~1 mm)
+    far = prof.valid & ref.valid & (np.abs(prof.x_cm - ref.x_peak_cm) > 1.5)
+    assert far.sum() > 0.8 * ref.valid.sum()
+    assert np.max(np.abs(prof.h_cm[far] - ref.h_cm[far])) < 0.02
