@@ -1052,23 +1052,11 @@ def segment_angle_spread(H, inverses, x0, h0, x1, h1):
     to ``(x1, h1)`` (cell-plane cm) when its ends are mapped to the image by ``H`` and
     back by each of ``inverses`` (``(m, 3, 3)``; the angles' differences taken within
     (-pi, pi]); :meth:`pilevision.calibrate.Calibration.slope_angle_error_deg`."""
-    us = np.empty(2)
-    vs = np.empty(2)
-    for q in range(2):
-        x, y = (x0, h0) if q == 0 else (x1, h1)
-        w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-        us[q] = (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w
-        vs[q] = (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
+    us, vs = apply_homography(H, np.array([x0, x1]), np.array([h0, h1]))
     base = math.atan2(h1 - h0, x1 - x0)
     var = 0.0
     for k in range(inverses.shape[0]):
-        G = inverses[k]
-        xs = np.empty(2)
-        hs = np.empty(2)
-        for q in range(2):
-            w = G[2, 0] * us[q] + G[2, 1] * vs[q] + G[2, 2]
-            xs[q] = (G[0, 0] * us[q] + G[0, 1] * vs[q] + G[0, 2]) / w
-            hs[q] = (G[1, 0] * us[q] + G[1, 1] * vs[q] + G[1, 2]) / w
+        xs, hs = apply_homography(inverses[k], us, vs)
         d = math.atan2(hs[1] - hs[0], xs[1] - xs[0]) - base
         d -= 2.0 * math.pi * np.rint(d / (2.0 * math.pi))
         var += d * d
