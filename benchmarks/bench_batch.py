@@ -7,14 +7,20 @@ else plain arrays), all printed:
    per-frame function through ``run_batch`` on one core (serial executor), for a JPEG
    folder and an H.264 video, and their ratio;
 2. ``--workers 2`` against ``--workers 1`` (process executor) and their ratio (each run
-   includes starting its worker processes, ~0.5 s);
+   includes starting its worker processes, ~40 ms with the fork server running), next to
+   the host's own ceiling for that ratio, measured just after: the same per-frame work
+   (decode + per-frame function, one OpenCV thread, no batch layer) in two independent
+   processes at once against one alone. On a shared host the two vCPUs slow each other
+   down by 0-18 % (a pure-Python loop too), so the ceiling moves between about 1.7x and
+   2.0x from one minute to the next; ``speedup / ceiling`` is the executor's own share;
 3. peak memory (RSS) of a serial run over a long video, sampled every 100 frames, to show
    it does not grow with the frame count.
 
 The per-frame function is ``pilevision.pipeline.analyze_frame_row`` when that module
 imports (``--frame-fn auto``, the default), else a dummy doing comparable pixel work
 (blur, vertical gradient, per-column edge). Note that on a 2-core machine shared with
-other jobs the ``--workers 2`` figure is only as good as the cores that were free.
+other jobs the ``--workers 2`` figure is only as good as the cores that were free: hence
+the ceiling printed beside it.
 
 The process executor decodes videos in the workers, in keyframe segments (the test video
 has a keyframe a second, 25 frames), and reads image files in the workers.
@@ -154,6 +160,80 @@ LONG_SCRIPT = textwrap.dedent("""
 """)
 
 
+CEILING_SCRIPT = textwrap.dedent("""
+    import json, sys, time
+    sys.path.insert(0, {bench_dir!r})
+    import bench_batch
+    from pilevision._batch_tasks import _keep_freed_memory, _single_thread_opencv
+    _single_thread_opencv()          # as a worker process is set up
+    _keep_freed_memory()
+    fn, opts, cal = bench_batch.{fn_name}, {options!r}, {cal_expr}
+    frames = bench_batch.endless_frames({kind!r}, {path!r})
+    fn(next(frames), cal, **opts)    # loads the compiled kernels
+    print("ready", flush=True)
+    sys.stdin.readline()             # go: every process of the measurement is ready
+    t0, n = time.perf_counter(), 0
+    while time.perf_counter() - t0 < {seconds}:
+        fn(next(frames), cal, **opts)
+        n += 1
+    print(json.dumps({{"fps": n / (time.perf_counter() - t0)}}), flush=True)
+""")
+
+
+def endless_frames(kind: str, path: str):
+    """Grey frames of a JPEG folder (read one by one) or a video (decoded on this thread,
+    as a worker decodes its segments), over and over."""
+    from pilevision.video import iter_segment, read_grey, split_video
+
+    if kind == "jpeg":
+        files = sorted(str(p) for p in Path(path).iterdir())
+        while True:
+            for f in files:
+                yield read_grey(f)
+    seg = split_video(path, n_parts=1)[0]
+    while True:
+        for item in iter_segment(seg, threads=False):
+            yield item.image
+
+
+def ceiling(kind: str, path: str, fn_name: str, options: dict, cal_expr: str,
+            seconds: float = 2.0) -> tuple[float, float, float]:
+    """The per-frame work (decode + frame_fn) in one process alone, then in two independent
+    processes at once: (one alone fr/s, each of the two fr/s summed, their ratio)."""
+    script = CEILING_SCRIPT.format(bench_dir=str(Path(__file__).parent), fn_name=fn_name,
+                                   options=options, cal_expr=cal_expr, kind=kind,
+                                   path=str(path), seconds=seconds)
+
+    def together(n: int) -> float:
+        procs = [subprocess.Popen([sys.executable, "-c", script], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True) for _ in range(n)]
+        for p in procs:
+            if p.stdout.readline().strip() != "ready":
+                raise RuntimeError("a ceiling process did not start")
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        rates = []
+        for p in procs:
+            out, _ = p.communicate()
+            if p.returncode:
+                raise RuntimeError(f"a ceiling process failed ({p.returncode})")
+            rates.append(json.loads(out.strip().splitlines()[-1])["fps"])
+        return sum(rates)
+
+    one = together(1)
+    two = together(2)
+    return one, two, two / one
+
+
+def calibration_expr(calibration) -> str:
+    """Python source that rebuilds ``calibration`` in another process."""
+    if calibration is None:
+        return "None"
+    return (f"__import__('pilevision.calibrate', fromlist=['x']).Calibration"
+            f".from_json({calibration.to_json()!r})")
+
+
 def pipeline_fn(image, calibration, **options):
     from pilevision.pipeline import analyze_frame_row
     return analyze_frame_row(image, calibration, **options)
@@ -222,23 +302,24 @@ def main(argv=None) -> int:
     # start the forkserver once, so that its one-off start-up is not charged to a run
     batch_rate(folder, work / "o_warm", noop_frame_fn, None, executor="processes",
                workers=2, stop=2, options={})
-    for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
+    print("   (ceiling: the same decode + per-frame function in two independent processes"
+          " at once against one alone, measured just after: what these two cores give now)")
+    for label, inp, kind in (("JPEG folder", folder, "jpeg"), ("H.264 video", mp4, "video")):
         r1, _ = batch_rate(inp, work / "o_w1", fn, calibration, executor="processes",
                            workers=1, options=options)
         r2, _ = batch_rate(inp, work / "o_w2", fn, calibration, executor="processes",
                            workers=2, options=options)
+        c1, c2, cr = ceiling(kind, inp, fn.__name__, options, calibration_expr(calibration))
         print(f"   {label:12s} workers=1 {r1:6.1f} fr/s | workers=2 {r2:6.1f} fr/s | "
-              f"speedup = {r2 / r1:.2f}x   (os.cpu_count={os.cpu_count()}, load "
+              f"speedup = {r2 / r1:.2f}x | ceiling {c1:6.1f} -> {c2:6.1f} fr/s = {cr:.2f}x | "
+              f"speedup/ceiling = {r2 / r1 / cr:.0%}   (os.cpu_count={os.cpu_count()}, load "
               f"{os.getloadavg()[0]:.1f})")
 
     if long_mp4 is not None:
         print(f"\n3. memory: serial run over the {args.long_frames}-frame 1080p H.264 video")
-        cal_expr = "None"
-        if calibration is not None:
-            cal_expr = (f"__import__('pilevision.calibrate', fromlist=['x']).Calibration"
-                        f".from_json({calibration.to_json()!r})")
         script = LONG_SCRIPT.format(bench_dir=str(Path(__file__).parent),
-                                    fn_name=fn.__name__, cal_expr=cal_expr,
+                                    fn_name=fn.__name__,
+                                    cal_expr=calibration_expr(calibration),
                                     video=str(long_mp4), out=str(work / "o_long"),
                                     options=options)
         r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
