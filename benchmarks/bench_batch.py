@@ -299,9 +299,11 @@ def main(argv=None) -> int:
               f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
-    # start the forkserver once, so that its one-off start-up is not charged to a run
-    batch_rate(folder, work / "o_warm", noop_frame_fn, None, executor="processes",
-               workers=2, stop=2, options={})
+    # start the forkserver once, so that its one-off start-up is not charged to a run, and
+    # run the per-frame function in its workers once (the first such run after the kernels
+    # were compiled was once 0.5 s slower, with nothing to show why)
+    batch_rate(folder, work / "o_warm", fn, calibration, executor="processes", workers=2,
+               stop=8, options=options)
     print("   (ceiling: the same decode + per-frame function in two independent processes"
           " at once against one alone, measured just after: what these two cores give now)")
     for label, inp, kind in (("JPEG folder", folder, "jpeg"), ("H.264 video", mp4, "video")):
