@@ -24,6 +24,7 @@ and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
 from __future__ import annotations
 
 import bisect
+import collections
 import dataclasses
 import glob
 import logging
@@ -481,7 +482,7 @@ def _stream_clock(stream):
     return stream.time_base, stream.average_rate or stream.guessed_rate
 
 
-def _scan_packets(path: str):
+def _scan_packets(path: str, container=None):
     """The video stream's frame timestamps, read from the packets only (no decoding):
     ``(pts, keyframe_pts)``, ``pts`` sorted (presentation order: a frame's index is its
     pts's position here, so a variable frame rate loses no frame). None when a packet
@@ -490,12 +491,13 @@ def _scan_packets(path: str):
     without re-encoding) are not frames. In AVI a codec that reorders frames (MPEG-4 part 2
     with packed B-frames, H.264) has no real pts: None there too. Returns
     ``(pts, keyframe_pts, expected)``, ``expected`` the frames the header lists when the
-    file holds fewer (cut short), else ``len(pts)``."""
+    file holds fewer (cut short), else ``len(pts)``. ``container``: the file already
+    opened (about 17 ms an opening for 1080p H.264), read to its end and closed here."""
     import av
 
     pts, keys = [], []
     discarded = 0
-    with av.open(path) as c:
+    with container if container is not None else av.open(path) as c:
         stream = video_stream(c)
         codec = getattr(stream.codec_context, "codec", None)
         if c.format.name == "avi" and getattr(codec, "reorder", True) \
@@ -525,7 +527,7 @@ def _scan_packets(path: str):
 
 def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                      hi=None, pts=None, t0=None, thread_type="AUTO",
-                     expected=None) -> Iterator[FrameItem]:
+                     expected=None, opened=None) -> Iterator[FrameItem]:
     """Decode frames ``lo <= frame < hi`` (selected by start/stop/step), seeking first to
     the keyframe at ``seek_pts`` when given.
 
@@ -533,7 +535,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     packets' (``pts``: those of frames ``lo..hi-1``; default: all, read first by
     :func:`_scan_packets`); its time is ``(pts - t0) * time_base`` with ``t0`` the pts of
     frame 0 (default: the first frame's). ``thread_type``: FFmpeg's decoder threading
-    ("AUTO": frame and slice threads, "NONE": this thread only).
+    ("AUTO": frame and slice threads, "NONE": this thread only). ``opened``: the file
+    already opened, for the scan of its packets (closed here).
     """
     import av
 
@@ -541,10 +544,13 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     if pts is not None:
         table = list(pts)
     elif lo == 0 and seek_pts is None:
-        scan = _scan_packets(path)
+        scan = _scan_packets(path, opened)
+        opened = None
         table = scan[0] if scan else None
         if scan and expected is None:
             expected = scan[2]
+    if opened is not None:
+        opened.close()
     if t0 is None and table:
         t0 = table[0]
     container = av.open(path)
@@ -645,9 +651,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     yield item(j, pts_of(j), error=f"{path}: frame {j}: {why}")
 
         first = True
-        done = broken = False
+        done = broken = flushed = False
+        # The packets of the frames wanted, by pts. Once the last of them has gone to the
+        # decoder, the frames it still holds back (its reorder delay) are drained from it,
+        # instead of being pushed out by the next keyframe's packets: those were decoded
+        # for nothing at the end of every segment (about 45 ms a segment, 1080p H.264).
+        wanted = (collections.Counter(table[:end - lo])
+                  if end is not None and table is not None and end > lo else None)
         packets = container.demux(stream)
-        while not done:
+        while not done and not flushed:
             try:
                 packet = next(packets)
             except StopIteration:
@@ -663,6 +675,11 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if last_dts is not None and packet.dts - last_dts > 1:
                     dropped += int(packet.dts - last_dts - 1)
                 last_dts = packet.dts
+            if wanted and packet.pts in wanted:
+                wanted[packet.pts] -= 1
+                if not wanted[packet.pts]:
+                    del wanted[packet.pts]
+                flushed = not wanted
             try:
                 frames = packet.decode()
             except av.error.FFmpegError as exc:
@@ -673,7 +690,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                     damaged = True
                     chain = (f"predicted from a frame that could not be decoded (frame "
                              f"{index} or just before it), with no keyframe between")
-                continue
+                frames = []
+                if not flushed:
+                    continue
+            drain_error = None
+            if flushed:
+                try:
+                    frames = [*frames, *stream.codec_context.decode(None)]
+                except av.error.FFmpegError as exc:
+                    drain_error = f"damaged: the decoder refused its data ({exc})"
             for frame in frames:
                 if dropped:
                     # where the lost frame was is not known here (an AVI's frame pts
@@ -724,6 +749,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 chain = None
                 if selected:
                     yield item(index, frame.pts, image=_luma(frame, sar))
+            if drain_error is not None and (end is None or covered < end):
+                errors.setdefault(covered, drain_error)   # the frames still held: failed
         if errors and not broken:       # damaged frames at the end that never came out
             upto = max(max(errors) + 1, lo + n_table)
             yield from missing(upto)
@@ -790,10 +817,11 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     import av
 
     path = os.fspath(path)
-    with av.open(path) as c:
-        if "mpegts" in c.format.name:
-            return []
-    scan = _scan_packets(path)
+    c = av.open(path)
+    if "mpegts" in c.format.name:
+        c.close()
+        return []
+    scan = _scan_packets(path, c)
     if not scan or not scan[0] or not scan[1]:
         return []
     table, keys, expected = scan
@@ -884,13 +912,7 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
     if backend in ("auto", "pyav"):
         try:
             import av
-            with av.open(path) as probe:    # fall back only if PyAV cannot open it
-                has_video = bool(probe.streams.video)
-            if not has_video:
-                yield FrameItem(src.name, 0, 0.0,
-                                error=f"{path}: no video stream in the file (audio or data "
-                                      "only)")
-                return
+            probe = av.open(path)           # fall back only if PyAV cannot open it
         except ImportError:
             if backend == "pyav":
                 raise
@@ -902,7 +924,15 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
             log.info("%s: PyAV cannot open it (%s); trying OpenCV", path, why)
             pyav_why = why
         else:
-            yield from _named(_iter_video_pyav(path, start, stop, step, fps), src.name)
+            if not probe.streams.video:
+                probe.close()
+                yield FrameItem(src.name, 0, 0.0,
+                                error=f"{path}: no video stream in the file (audio or data "
+                                      "only)")
+                return
+            # (the packets are scanned through the probe: one opening fewer)
+            yield from _named(_iter_video_pyav(path, start, stop, step, fps, opened=probe),
+                              src.name)
             return
     try:
         yield from _named(_iter_video_opencv(path, start, stop, step, fps), src.name)

@@ -3,6 +3,7 @@ read as images; folders, globs, frame selection, times, corrupt and non-image fr
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from fractions import Fraction
 
@@ -346,6 +347,49 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
                                            min_frames=4)
            for it in iter_segment(seg, start=3, stop=31, step=4)]
     assert sel == list(range(3, 31, 4))
+
+
+def _zero_packets(src, dst, frames) -> None:
+    """Copy a video, zeroing the packets of the given frames (by presentation order)."""
+    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+        ist = inp.streams.video[0]
+        ost = out.add_stream_from_template(ist)
+        packets = [p for p in inp.demux(ist) if p.size]
+        order = sorted(p.pts for p in packets)
+        for p in packets:
+            if order.index(p.pts) in frames:
+                q = av.Packet(bytes(p.size))
+                q.pts, q.dts, q.time_base = p.pts, p.dts, p.time_base
+                p = q
+            p.stream = ost
+            out.mux(p)
+
+
+def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
+    """H.264 with B-frames: the decoder holds its last frames back until more packets
+    come. A run's last frames were pushed out by decoding the next keyframe's packets:
+    wasted work at the end of every worker's segment (about 45 ms a 1080p segment), and
+    damage there failed the run's own intact frames (6 and 7 below, "predicted from a
+    frame that could not be decoded"). They are now drained from the decoder once the
+    run's packets are in."""
+    from pilevision.video import iter_segment, split_video
+
+    clean, bad = tmp_path / "clean.mp4", tmp_path / "bad.mp4"
+    write_video(clean, make_frames(24), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "18", "bf": "3", "g": "8"})
+    _zero_packets(clean, bad, {8})                 # the second keyframe is damaged
+    truth = {it.frame: it.image for it in iter_frames(clean)}
+    # (cut where the undamaged file has its keyframes: the zeroed packet lost its flag)
+    segs = [dataclasses.replace(s, path=str(bad))
+            for s in split_video(clean, n_parts=3, min_frames=1, max_frames=4)]
+    assert [(s.begin, s.end) for s in segs] == [(0, 8), (8, 16), (16, 24)]
+    for items in (list(iter_segment(segs[0])), list(iter_frames(bad, stop=8))):
+        assert [it.frame for it in items] == list(range(8))
+        assert all(it.ok for it in items), [it.error for it in items if not it.ok]
+        for it in items:
+            np.testing.assert_array_equal(it.image, truth[it.frame])
+    # the damaged keyframe's own segment still says so
+    assert not next(iter_segment(segs[1])).ok
 
 
 def test_long_videos_are_cut_into_short_segments(tmp_path):
