@@ -656,6 +656,14 @@ def test_a_given_calibration_that_does_not_fit_the_frames_is_refused(tmp_path):
         run(folder, tmp_path / "o", calibration=wrong, frame_fn=flat_fn,
             options={"response": "srgb"})
     assert not (tmp_path / "o").exists()
+    # checked on the first frame that reads, when the first selected one does not
+    damaged = tmp_path / "damaged"
+    damaged.mkdir()
+    (damaged / "f0.jpg").write_bytes(b"not a JPEG")
+    (damaged / "f1.jpg").write_bytes(big.encoded)
+    with pytest.raises(CalibrationError, match="edges are not where its corners put them"):
+        run(damaged, tmp_path / "o", calibration=wrong, frame_fn=flat_fn,
+            options={"response": "srgb"})
     right = from_corners(find_cell(big.image, response="srgb").corners_px)
     s = run(folder, tmp_path / "o2", calibration=right, frame_fn=flat_fn,
             options={"response": "srgb"})
