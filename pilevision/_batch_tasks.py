@@ -7,6 +7,7 @@ are the same whichever ran them.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import os
@@ -211,8 +212,8 @@ def process_segment(task: dict, frame_fn: Callable, calibrate_fn: Callable | Non
 
 # --------------------------------------------------------------------------- workers
 _WORKER: dict = {}
-#: single frames sent to a process worker together
-CHUNK_FRAMES = 4
+#: image-file frames sent to a process worker together, at most (see :func:`_chunked`)
+CHUNK_FRAMES = 16
 
 
 def _single_thread_opencv() -> None:
@@ -293,24 +294,34 @@ def _run_task(task: dict, frame_fn, calibrate_fn, options) -> dict:
     return process_frame(task, frame_fn, calibrate_fn, options)
 
 
-def _chunked(tasks, size: int):
-    """Consecutive image-file tasks grouped ``size`` at a time: fewer, larger tasks for a
-    process pool, whose per-task cost falls on the main process. Video segments and frames
-    decoded here (arrays, whose shipping costs the same either way) pass one by one."""
-    buf: list = []
+def _chunked(tasks, size: int, workers: int = 1):
+    """Consecutive image-file tasks grouped for a process pool, whose per-task cost falls
+    on the main process (about 1 ms of its time a task, against 0.1-0.2 ms a frame:
+    measured with 2 workers on 1080p JPEG, where it was 7 % of a core with 4 frames a task,
+    the cores the workers need). ``size`` frames a task while more than ``4 * size *
+    workers`` follow (read ahead), then fewer ("guided": about the remaining frames over
+    ``2 * workers``, down to 1), so that the workers finish together rather than one
+    finishing a whole last task alone. Video segments and frames decoded here (arrays, whose
+    shipping costs the same either way) pass one by one, in order."""
+    ahead = 4 * size * workers
+    buf: collections.deque = collections.deque()
+
+    def take(n: int) -> dict:
+        return {"chunk": [buf.popleft() for _ in range(n)]}
+
+    def tail():                       # the remaining frames are all in buf
+        while buf:
+            yield take(max(1, min(size, -(-len(buf) // (2 * workers)))))
+
     for task in tasks:
         if "segment" in task or task.get("image") is not None:
-            if buf:
-                yield {"chunk": buf}
-                buf = []
+            yield from tail()
             yield task
             continue
         buf.append(task)
-        if len(buf) >= size:
-            yield {"chunk": buf}
-            buf = []
-    if buf:
-        yield {"chunk": buf}
+        if len(buf) > ahead:
+            yield take(size)
+    yield from tail()
 
 
 def _pool_task(task: dict) -> dict:
@@ -345,7 +356,7 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
                                  initargs=(frame_fn, calibrate_fn, options,
                                            os.getpid())) as pool:
             try:
-                for task in _chunked(tasks, CHUNK_FRAMES):
+                for task in _chunked(tasks, CHUNK_FRAMES, workers):
                     pending.add(pool.submit(_pool_task, task))
                     while len(pending) >= max_in_flight:
                         done, pending = wait(pending, return_when=FIRST_COMPLETED)

@@ -548,15 +548,37 @@ def test_profile_on_the_micro_grid_is_written_with_six_decimals_exactly():
 
 
 def test_image_file_tasks_go_to_the_pool_in_chunks():
-    """Image files are grouped (in order, none lost); segments and shipped arrays are not."""
+    """Image files are grouped (in order, none lost); segments and shipped arrays are not.
+    Full chunks while many frames follow (each task costs the main process about 1 ms),
+    then smaller ones, so that two workers finish together: 500 frames in chunks of 16
+    alone would leave one worker 12 frames of work after the other."""
+    import heapq
+
     from pilevision._batch_tasks import _chunked
+
+    def makespan(sizes, workers=2):      # each chunk to the first worker free
+        done = [0] * workers
+        for n in sizes:
+            heapq.heapreplace(done, done[0] + n)
+        return max(done)
+
     files = [{"path": f"f{i}.jpg", "image": None, "frame": i} for i in range(7)]
     seg = {"segment": object()}
     arr = {"image": np.zeros((2, 2)), "frame": 99}
     out = list(_chunked(files[:5] + [seg, arr] + files[5:], 4))
-    assert [len(t["chunk"]) if "chunk" in t else t for t in out] == [4, 1, seg, arr, 2]
+    assert [t for t in out if "chunk" not in t] == [seg, arr]
+    assert out.index(seg) == out.index(arr) - 1 and all(
+        "chunk" in t for t in out[:out.index(seg)])
     got = [t["frame"] for c in out if "chunk" in c for t in c["chunk"]]
     assert got == list(range(7))
+    assert all(1 <= len(c["chunk"]) <= 4 for c in out if "chunk" in c)
+
+    files = [{"path": f"f{i}.jpg", "image": None, "frame": i} for i in range(500)]
+    sizes = [len(c["chunk"]) for c in _chunked(files, 16, workers=2)]
+    assert sum(sizes) == 500 and max(sizes) == 16 and sizes[-1] == 1
+    assert sizes.count(16) >= 25 and len(sizes) <= 45        # few tasks
+    assert makespan(sizes) == 250                             # both finish together
+    assert makespan([16] * 31 + [4]) == 256
 
 
 def test_a_source_with_no_frames_or_no_video_is_a_failed_row(media, tmp_path):
