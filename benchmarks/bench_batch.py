@@ -11,8 +11,9 @@ else plain arrays), all printed:
    the host's own ceiling for that ratio, measured just after: the same per-frame work
    (decode + per-frame function, one OpenCV thread, no batch layer) in two independent
    processes at once against one alone. On a shared host the two vCPUs slow each other
-   down by 0-18 % (a pure-Python loop too), so the ceiling moves between about 1.7x and
-   2.0x from one minute to the next; ``speedup / ceiling`` is the executor's own share;
+   down by 0-18 % (a pure-Python loop too), so the ceiling moves between about 1.6x and
+   2.0x from one minute to the next; ``speedup / ceiling`` is the executor's own share.
+   ``--rounds`` rounds (3), each printed, then their medians;
 3. peak memory (RSS) of a serial run over a long video, sampled every 100 frames, to show
    it does not grow with the frame count.
 
@@ -26,7 +27,7 @@ The process executor decodes videos in the workers, in keyframe segments (the te
 has a keyframe a second, 25 frames), and reads image files in the workers.
 
 Run: ``python benchmarks/bench_batch.py`` (``--frames 100 --long-frames 1000``);
-``--quick`` for a smoke run (8 frames, 200-frame long video).
+``--quick`` for a smoke run (8 frames, 200-frame long video, one round).
 """
 
 from __future__ import annotations
@@ -245,11 +246,13 @@ def main(argv=None) -> int:
     ap.add_argument("--long-frames", type=int, default=1000, help="frames of the long video")
     ap.add_argument("--distinct", type=int, default=8, help="distinct scenes rendered")
     ap.add_argument("--frame-fn", choices=("auto", "dummy", "pipeline"), default="auto")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="rounds of the workers comparison (the host's speed drifts)")
     ap.add_argument("--quick", action="store_true", help="8 frames, 200-frame long video")
     ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the media")
     args = ap.parse_args(argv)
     if args.quick:
-        args.frames, args.long_frames, args.distinct = 8, 200, 4
+        args.frames, args.long_frames, args.distinct, args.rounds = 8, 200, 4, 1
     name = args.frame_fn
     if name == "auto":
         try:
@@ -305,17 +308,28 @@ def main(argv=None) -> int:
     batch_rate(folder, work / "o_warm", fn, calibration, executor="processes", workers=2,
                stop=8, options=options)
     print("   (ceiling: the same decode + per-frame function in two independent processes"
-          " at once against one alone, measured just after: what these two cores give now)")
+          " at once against one alone, measured just after: what these two cores give now;"
+          f" {args.rounds} rounds, then the medians)")
     for label, inp, kind in (("JPEG folder", folder, "jpeg"), ("H.264 video", mp4, "video")):
-        r1, _ = batch_rate(inp, work / "o_w1", fn, calibration, executor="processes",
-                           workers=1, options=options)
-        r2, _ = batch_rate(inp, work / "o_w2", fn, calibration, executor="processes",
-                           workers=2, options=options)
-        c1, c2, cr = ceiling(kind, inp, fn.__name__, options, calibration_expr(calibration))
-        print(f"   {label:12s} workers=1 {r1:6.1f} fr/s | workers=2 {r2:6.1f} fr/s | "
-              f"speedup = {r2 / r1:.2f}x | ceiling {c1:6.1f} -> {c2:6.1f} fr/s = {cr:.2f}x | "
-              f"speedup/ceiling = {r2 / r1 / cr:.0%}   (os.cpu_count={os.cpu_count()}, load "
-              f"{os.getloadavg()[0]:.1f})")
+        speedups, ceilings = [], []
+        for _round in range(args.rounds):
+            r1, _ = batch_rate(inp, work / "o_w1", fn, calibration, executor="processes",
+                               workers=1, options=options)
+            r2, _ = batch_rate(inp, work / "o_w2", fn, calibration, executor="processes",
+                               workers=2, options=options)
+            c1, c2, cr = ceiling(kind, inp, fn.__name__, options,
+                                 calibration_expr(calibration))
+            speedups.append(r2 / r1)
+            ceilings.append(cr)
+            print(f"   {label:12s} workers=1 {r1:6.1f} fr/s | workers=2 {r2:6.1f} fr/s | "
+                  f"speedup = {r2 / r1:.2f}x | ceiling {c1:6.1f} -> {c2:6.1f} fr/s = "
+                  f"{cr:.2f}x | speedup/ceiling = {r2 / r1 / cr:.0%}   (load "
+                  f"{os.getloadavg()[0]:.1f})")
+        sp, ce = float(np.median(speedups)), float(np.median(ceilings))
+        print(f"   {label:12s} median of {args.rounds}: speedup = {sp:.2f}x, ceiling = "
+              f"{ce:.2f}x, speedup/ceiling = "
+              f"{float(np.median(np.divide(speedups, ceilings))):.0%}  "
+              f"(os.cpu_count={os.cpu_count()})")
 
     if long_mp4 is not None:
         print(f"\n3. memory: serial run over the {args.long_frames}-frame 1080p H.264 video")
