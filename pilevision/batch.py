@@ -169,8 +169,8 @@ def _check_given_calibration(calibration, sources, options, start, stop, step) -
 
     if not isinstance(calibration, Calibration):
         return
-    def first_ok(src, until):
-        items = iter_source(src, start=start, stop=until, step=step)
+    def first_ok(src, until, threads=True):
+        items = iter_source(src, start=start, stop=until, step=step, threads=threads)
         try:
             return next((it for it in items if it.error is None), None)
         finally:
@@ -178,9 +178,10 @@ def _check_given_calibration(calibration, sources, options, start, stop, step) -
 
     one = (start or 0) + 1
     for src in sources:
-        # the first selected frame alone first: a video's decoder then stops at it (about
-        # 35 ms less for 1080p H.264 than decoding on); failing that, the first that reads
-        first = first_ok(src, one if stop is None else min(stop, one))
+        # the first selected frame alone first, decoded on this thread: a video's decoder
+        # then stops at it (about 35 ms less for 1080p H.264 than decoding on); failing
+        # that, the first that reads
+        first = first_ok(src, one if stop is None else min(stop, one), threads=False)
         if first is None:
             first = first_ok(src, stop)
         if first is not None:

@@ -652,12 +652,17 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
 
         first = True
         done = broken = flushed = False
-        # The packets of the frames wanted, by pts. Once the last of them has gone to the
-        # decoder, the frames it still holds back (its reorder delay) are drained from it,
-        # instead of being pushed out by the next keyframe's packets: those were decoded
-        # for nothing at the end of every segment (about 45 ms a segment, 1080p H.264).
-        wanted = (collections.Counter(table[:end - lo])
-                  if end is not None and table is not None and end > lo else None)
+        # The packets of the frames wanted, by pts (with every packet sharing one). Once
+        # the last of them has gone to the decoder, the frames it still holds back (its
+        # reorder delay) are drained from it, instead of being pushed out by the next
+        # keyframe's packets: those were decoded for nothing at the end of every segment
+        # (about 45 ms a segment, 1080p H.264). Only when decoding on this thread: a
+        # frame-threaded decoder drained with damaged data in it gave no frames and no
+        # error (rows lost) or failed intact frames.
+        wanted = None
+        if end is not None and table is not None and end > lo and thread_type == "NONE":
+            every = collections.Counter(table)
+            wanted = {p: every[p] for p in table[:int(end) - lo]}
         packets = container.demux(stream)
         while not done and not flushed:
             try:
@@ -906,7 +911,8 @@ def _iter_video_opencv(path: str, start, stop, step, fps) -> Iterator[FrameItem]
         cap.release()
 
 
-def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameItem]:
+def _iter_video(src: Source, start, stop, step, fps, backend,
+                threads: bool = True) -> Iterator[FrameItem]:
     path = src.paths[0]
     pyav_why = None                         # why PyAV could not open it (then OpenCV)
     if backend in ("auto", "pyav"):
@@ -931,7 +937,8 @@ def _iter_video(src: Source, start, stop, step, fps, backend) -> Iterator[FrameI
                                       "only)")
                 return
             # (the packets are scanned through the probe: one opening fewer)
-            yield from _named(_iter_video_pyav(path, start, stop, step, fps, opened=probe),
+            yield from _named(_iter_video_pyav(path, start, stop, step, fps, opened=probe,
+                                               thread_type="AUTO" if threads else "NONE"),
                               src.name)
             return
     try:
@@ -961,7 +968,7 @@ def _named(items: Iterator[FrameItem], name: str) -> Iterator[FrameItem]:
 
 def iter_source(src: Source, *, start: int | None = None, stop: int | None = None,
                 step: int = 1, fps: float | None = None, lazy: bool = False,
-                backend: str = "auto") -> Iterator[FrameItem]:
+                backend: str = "auto", threads: bool = True) -> Iterator[FrameItem]:
     """Stream the frames of one source.
 
     Parameters
@@ -977,6 +984,10 @@ def iter_source(src: Source, *, start: int | None = None, stop: int | None = Non
         :meth:`FrameItem.load`, e.g. in a worker process). Videos are always decoded.
     backend : {"auto", "pyav", "opencv"}
         Video decoder; "auto" uses PyAV and falls back to OpenCV.
+    threads : bool
+        Let FFmpeg's decoder use its threads (PyAV). ``False`` decodes on the calling
+        thread only, as :func:`iter_segment` does: slower for a whole video, quicker to a
+        few frames (the decoder stops once their packets are in).
     """
     _check_selection(start, stop, step)
     if fps is not None and not fps > 0:
@@ -984,7 +995,7 @@ def iter_source(src: Source, *, start: int | None = None, stop: int | None = Non
     if backend not in ("auto", "pyav", "opencv"):
         raise ValueError(f"backend: must be 'auto', 'pyav' or 'opencv', got {backend!r}")
     if src.kind == "video":
-        return _iter_video(src, start, stop, step, fps, backend)
+        return _iter_video(src, start, stop, step, fps, backend, threads)
     return _iter_images(src, start, stop, step, fps, lazy)
 
 

@@ -349,18 +349,22 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
     assert sel == list(range(3, 31, 4))
 
 
-def _zero_packets(src, dst, frames) -> None:
-    """Copy a video, zeroing the packets of the given frames (by presentation order)."""
+def _zero_packets(src, dst, frames, same_pts=None) -> None:
+    """Copy a video, zeroing the packets of the given frames (by presentation order);
+    ``same_pts=(i, j)``: frame j's packet gets frame i's pts (a careless muxer)."""
     with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
         ist = inp.streams.video[0]
         ost = out.add_stream_from_template(ist)
         packets = [p for p in inp.demux(ist) if p.size]
         order = sorted(p.pts for p in packets)
         for p in packets:
-            if order.index(p.pts) in frames:
+            k = order.index(p.pts)
+            if k in frames:
                 q = av.Packet(bytes(p.size))
                 q.pts, q.dts, q.time_base = p.pts, p.dts, p.time_base
                 p = q
+            if same_pts and k == same_pts[1]:
+                p.pts = order[same_pts[0]]
             p.stream = ost
             out.mux(p)
 
@@ -371,8 +375,8 @@ def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
     wasted work at the end of every worker's segment (about 45 ms a 1080p segment), and
     damage there failed the run's own intact frames (6 and 7 below, "predicted from a
     frame that could not be decoded"). They are now drained from the decoder once the
-    run's packets are in."""
-    from pilevision.video import iter_segment, split_video
+    run's packets are in (decoding on one thread, as the workers' segments do)."""
+    from pilevision.video import expand_inputs, iter_segment, iter_source, split_video
 
     clean, bad = tmp_path / "clean.mp4", tmp_path / "bad.mp4"
     write_video(clean, make_frames(24), codec="libx264", pix_fmt="yuv420p",
@@ -383,13 +387,66 @@ def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
     segs = [dataclasses.replace(s, path=str(bad))
             for s in split_video(clean, n_parts=3, min_frames=1, max_frames=4)]
     assert [(s.begin, s.end) for s in segs] == [(0, 8), (8, 16), (16, 24)]
-    for items in (list(iter_segment(segs[0])), list(iter_frames(bad, stop=8))):
+    one_pass = iter_source(expand_inputs(bad)[0], stop=8, threads=False)
+    for items in (list(iter_segment(segs[0])), list(one_pass)):
         assert [it.frame for it in items] == list(range(8))
         assert all(it.ok for it in items), [it.error for it in items if not it.ok]
         for it in items:
             np.testing.assert_array_equal(it.image, truth[it.frame])
     # the damaged keyframe's own segment still says so
     assert not next(iter_segment(segs[1])).ok
+
+
+def _signature(items):
+    import hashlib
+    return [(it.frame, it.ok, hashlib.md5(it.image.tobytes()).hexdigest() if it.ok else None)
+            for it in items]
+
+
+def test_a_run_drained_early_keeps_frames_sharing_a_pts_and_float_bounds(tmp_path):
+    """Two packets with one pts (frames 13 and 14): a run ending at 14 waits for both
+    before draining the decoder (drained after the first, frame 13 came out ok with
+    frame 14's picture). A float stop (5.0) is a stop like 5."""
+    from pilevision.video import expand_inputs, iter_source
+
+    clean, dup = tmp_path / "clean.mp4", tmp_path / "dup.mp4"
+    write_video(clean, make_frames(30), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "20", "bf": "1", "g": "8", "preset": "veryfast"})
+    _zero_packets(clean, dup, set(), same_pts=(13, 14))
+    src = expand_inputs(dup)[0]
+    whole = _signature(iter_source(src, threads=False))
+    assert _signature(iter_source(src, stop=14, threads=False)) == whole[:14]
+    five = list(iter_source(expand_inputs(clean)[0], stop=5.0, threads=False))
+    assert [it.frame for it in five] == list(range(5)) and all(it.ok for it in five)
+
+
+def test_frame_threaded_decoding_is_not_drained_early(tmp_path, monkeypatch):
+    """FFmpeg's frame threads (what a decoder on a machine of several cores uses): drained
+    with a damaged packet still in it, the decoder gave no frames and no error (frames 8-10
+    of a stop at 11 had no rows) or failed intact ones. Threaded runs decode on as before:
+    every selected frame has a row, and the intact ones before the damage are ok."""
+    from pilevision.video import iter_frames
+
+    opened = av.open
+
+    def threaded(*a, **k):              # three decoder threads, whatever the machine
+        c = opened(*a, **k)
+        for s in c.streams.video:
+            s.codec_context.thread_count = 3
+        return c
+
+    clean, bad = tmp_path / "clean.mp4", tmp_path / "bad.mp4"
+    write_video(clean, make_frames(30), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "20", "bf": "3", "g": "10",
+                         "x264-params": "b-pyramid=normal:b-adapt=0:scenecut=0"})
+    _zero_packets(clean, bad, {10})                # the keyframe at 10
+    truth = {f: sig for f, _, sig in _signature(iter_frames(clean))}
+    monkeypatch.setattr(av, "open", threaded)
+    for stop in (10, 11, 12):
+        items = list(iter_frames(bad, stop=stop))
+        assert [it.frame for it in items] == list(range(stop))
+        assert all(ok for _, ok, _ in _signature(items[:8]))
+        assert all(sig == truth[f] for f, ok, sig in _signature(items) if ok)
 
 
 def test_long_videos_are_cut_into_short_segments(tmp_path):
