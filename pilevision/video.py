@@ -632,8 +632,22 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         # it) with status ok, patched from neighbours (v 6-28 % off on such frames). It is
         # told to refuse damaged data instead (``err_detect=explode``: such a packet's frame
         # then fails to decode, as above), and a frame it still marks corrupt fails. Either
-        # taints the frames after it up to the next keyframe (``chain``): failed rows.
+        # taints the frames after it up to the next keyframe: failed rows. Where the packets
+        # carry pts (``by_pts``) that is reckoned in decode order: the frames fed to the
+        # decoder after the damage up to the next keyframe's packet (``taint``), and an open
+        # GOP's leading pictures after that keyframe (fed after it, shown before it: their
+        # references are in the damaged GOP). In output order alone (``chain``, also kept)
+        # a keyframe decoded before the damage but shown after it ended the taint: frames
+        # predicted from the damaged one came out ok with wrong pictures, 3-29 DN off.
         chain: str | None = None
+        by_pts = table is not None
+        taint: str | None = None
+        lead: tuple | None = None           # (keyframe pts, taint) for leading pictures
+        tainted: dict = {}                  # pts of frames fed while tainted -> why
+        start_key = None                    # pts of the first keyframe fed
+        recent: collections.deque = collections.deque(maxlen=256)    # (pts, key) fed
+        lag = 0 if thread_type == "NONE" else (stream.codec_context.thread_count
+                                               or os.cpu_count() or 1) + 1
         last_dts = None
         dropped = 0                     # frames missing from the file, not yet said
 
@@ -685,16 +699,40 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if not wanted[packet.pts]:
                     del wanted[packet.pts]
                 flushed = not wanted
+            if by_pts and packet.pts is not None:
+                if packet.is_keyframe:
+                    if start_key is None:
+                        start_key = packet.pts
+                    lead = (packet.pts, taint) if taint is not None else None
+                    taint = None
+                elif taint is not None:
+                    tainted[packet.pts] = taint
+                elif lead is not None and packet.pts < lead[0]:
+                    tainted[packet.pts] = lead[1]
+                recent.append((packet.pts, packet.is_keyframe))
             try:
                 frames = packet.decode()
             except av.error.FFmpegError as exc:
                 index = index_of(packet.pts)
                 counter = index + 1
+                why = (f"predicted from a frame that could not be decoded (frame {index} or "
+                       "just before it), with no keyframe between")
+                # (not an open GOP's leading pictures just after a seek: they are predicted
+                # from the GOP before, which was not decoded, and no later frame is)
+                leading = (start_key is not None and packet.pts is not None
+                           and packet.pts < start_key)
+                if not leading:
+                    taint = why
+                if by_pts and lag and not leading:
+                    # frame threads report it up to ``lag`` packets late: the packets fed
+                    # just before may be the damaged one's or predicted from it
+                    for p_, key in list(recent)[-lag - 1:-1]:
+                        if not key:
+                            tainted.setdefault(p_, why)
                 if index >= covered:
                     errors[index] = f"damaged: the decoder refused its data ({exc})"
                     damaged = True
-                    chain = (f"predicted from a frame that could not be decoded (frame "
-                             f"{index} or just before it), with no keyframe between")
+                    chain = why
                 frames = []
                 if not flushed:
                     continue
@@ -742,14 +780,30 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if frame.is_corrupt:
                     chain = (f"predicted from frame {index}, which the decoder reports "
                              "damaged, with no keyframe between")
+                    if by_pts:                  # the packets fed after its own
+                        after = False
+                        for p_, key in recent:
+                            if after and key:
+                                break
+                            if after:
+                                tainted.setdefault(p_, chain)
+                            after = after or p_ == frame.pts
+                        else:
+                            if after and taint is None:
+                                taint = chain   # and those still to come
                     if selected:
                         yield damaged_item(index, frame.pts,
                                            "the decoder reports damaged data in it "
                                            "(concealed)")
                     continue
-                if chain is not None and not frame.key_frame:
+                # (either reckoning fails a frame: a frame-threaded decoder reports damage
+                # a few packets late, where the decode order alone misses frames)
+                why = tainted.pop(frame.pts, None) if by_pts else None
+                if why is None and chain is not None and not frame.key_frame:
+                    why = chain
+                if why is not None:
                     if selected:
-                        yield damaged_item(index, frame.pts, chain)
+                        yield damaged_item(index, frame.pts, why)
                     continue
                 chain = None
                 if selected:

@@ -1026,3 +1026,39 @@ def test_a_frame_dropped_from_an_avi_with_b_frames_is_said(tmp_path, codec, opti
         list(iter_frames(tmp_path / "drop.avi"))
     said = [r.getMessage() for r in caplog.records]
     assert any("drop.avi" in m and "missing from the file" in m for m in said), said
+
+
+def test_frames_predicted_from_a_damaged_one_are_never_ok_with_a_wrong_picture(tmp_path):
+    """H.264 with pyramid B-frames, one packet zeroed at a time. The frames predicted from
+    it were failed only until a keyframe came *out* of the decoder; a keyframe decoded
+    before the damage but shown after it ended that, and frames decoded after the damage
+    came out ok with wrong pictures (3-29 DN off; 174 of 5040 rows in a sweep of three
+    encodings). Reckoned in decode order (as the workers' segments decode: one thread),
+    no ok row has a picture other than the undamaged file's."""
+    import hashlib
+
+    from pilevision.video import iter_segment, split_video
+
+    def md5(a):
+        return hashlib.md5(a.tobytes()).hexdigest()
+
+    clean = tmp_path / "clean.mp4"
+    write_video(clean, make_frames(24), codec="libx264", pix_fmt="yuv420p",
+                options={"crf": "20", "bf": "3", "g": "10",
+                         "x264-params": "b-pyramid=normal:b-adapt=0:scenecut=0"})
+    truth = {it.frame: md5(it.image) for it in iter_frames(clean)}
+    n_failed = 0
+    for k in range(1, 20):
+        if k == 10:                                   # (a keyframe)
+            continue
+        bad = tmp_path / f"bad{k}.mp4"
+        _zero_packets(clean, bad, {k})
+        for n_parts in (1, 3):
+            items = [it for seg in split_video(bad, n_parts=n_parts, min_frames=1)
+                     for it in iter_segment(seg)]
+            assert [it.frame for it in items] == list(range(24))
+            wrong = [it.frame for it in items if it.ok and md5(it.image) != truth[it.frame]]
+            assert not wrong, (k, n_parts, wrong)
+            n_failed += sum(not it.ok for it in items)
+            assert not items[k].ok and items[0].ok and items[20].ok   # keyframes 0, 20
+    assert n_failed < 0.35 * 18 * 2 * 24, n_failed   # the rest of its GOP (237 here)
