@@ -646,8 +646,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         tainted: dict = {}                  # pts of frames fed while tainted -> why
         start_key = None                    # pts of the first keyframe fed
         recent: collections.deque = collections.deque(maxlen=256)    # (pts, key) fed
-        lag = 0 if thread_type == "NONE" else (stream.codec_context.thread_count
-                                               or os.cpu_count() or 1) + 1
+        n_keys = 0                          # keyframe packets fed
         last_dts = None
         dropped = 0                     # frames missing from the file, not yet said
 
@@ -703,6 +702,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 if packet.is_keyframe:
                     if start_key is None:
                         start_key = packet.pts
+                    n_keys += 1
                     lead = (packet.pts, taint) if taint is not None else None
                     taint = None
                 elif taint is not None:
@@ -717,12 +717,19 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 counter = index + 1
                 why = (f"predicted from a frame that could not be decoded (frame {index} or "
                        "just before it), with no keyframe between")
-                # (not an open GOP's leading pictures just after a seek: they are predicted
-                # from the GOP before, which was not decoded, and no later frame is)
+                # Not for the first keyframe's leading pictures (predicted from the GOP
+                # before it, which was not decoded; no later frame is), nor in the first
+                # GOP after a seek: there, on an open GOP, H.264's decoder refuses the first
+                # P-frame's packet and then puts out every frame intact, that one too (an
+                # undamaged open-GOP file failed frames in every segment). There the
+                # output-order reckoning alone applies, as for frame-less pts.
                 leading = (start_key is not None and packet.pts is not None
-                           and packet.pts < start_key)
+                           and packet.pts < start_key) or (
+                    seek_pts is not None and n_keys <= 1)
                 if not leading:
                     taint = why
+                n_threads = stream.codec_context.thread_count   # (known once decoding)
+                lag = n_threads if thread_type != "NONE" and n_threads > 1 else 0
                 if by_pts and lag and not leading:
                     # frame threads report it up to ``lag`` packets late: the packets fed
                     # just before may be the damaged one's or predicted from it

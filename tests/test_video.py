@@ -1033,11 +1033,12 @@ def test_frames_predicted_from_a_damaged_one_are_never_ok_with_a_wrong_picture(t
     it were failed only until a keyframe came *out* of the decoder; a keyframe decoded
     before the damage but shown after it ended that, and frames decoded after the damage
     came out ok with wrong pictures (3-29 DN off; 174 of 5040 rows in a sweep of three
-    encodings). Reckoned in decode order (as the workers' segments decode: one thread),
-    no ok row has a picture other than the undamaged file's."""
+    encodings). Reckoned in decode order (decoding on one thread, from the start), no ok
+    row has a picture other than the undamaged file's. (In the first GOP after a seek the
+    output-order reckoning alone still applies: see _iter_video_pyav.)"""
     import hashlib
 
-    from pilevision.video import iter_segment, split_video
+    from pilevision.video import expand_inputs, iter_source
 
     def md5(a):
         return hashlib.md5(a.tobytes()).hexdigest()
@@ -1053,12 +1054,10 @@ def test_frames_predicted_from_a_damaged_one_are_never_ok_with_a_wrong_picture(t
             continue
         bad = tmp_path / f"bad{k}.mp4"
         _zero_packets(clean, bad, {k})
-        for n_parts in (1, 3):
-            items = [it for seg in split_video(bad, n_parts=n_parts, min_frames=1)
-                     for it in iter_segment(seg)]
-            assert [it.frame for it in items] == list(range(24))
-            wrong = [it.frame for it in items if it.ok and md5(it.image) != truth[it.frame]]
-            assert not wrong, (k, n_parts, wrong)
-            n_failed += sum(not it.ok for it in items)
-            assert not items[k].ok and items[0].ok and items[20].ok   # keyframes 0, 20
-    assert n_failed < 0.35 * 18 * 2 * 24, n_failed   # the rest of its GOP (237 here)
+        items = list(iter_source(expand_inputs(bad)[0], threads=False))
+        assert [it.frame for it in items] == list(range(24))
+        wrong = [it.frame for it in items if it.ok and md5(it.image) != truth[it.frame]]
+        assert not wrong, (k, wrong)
+        n_failed += sum(not it.ok for it in items)
+        assert not items[k].ok and items[0].ok and items[20].ok   # keyframes 0, 20
+    assert n_failed < 0.35 * 18 * 24, n_failed       # the rest of its GOP
