@@ -270,8 +270,12 @@ def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
                   executor="processes", workers=2, frame_fn=killing_fn, calibrate_fn=find_cal,
                   progress=False, report=False)
     """)
+    # The fork server loads the compiled kernels: compiled here first (on a fresh install
+    # this is the suite's first use, about 55 s, which ran past the timeout below in CI)
+    from pilevision._kernels import warm
+    warm()
     # (without the workers' watch on the main process this hangs: they hold its pipes)
-    r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=90)
     assert r.returncode == -9, r.stderr.decode()[-2000:]
     workers = [int(p.name) for p in pids.iterdir()]
     assert workers
