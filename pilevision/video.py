@@ -722,15 +722,15 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
                 # GOP after a seek: there, on an open GOP, H.264's decoder refuses the first
                 # P-frame's packet and then puts out every frame intact, that one too (an
                 # undamaged open-GOP file failed frames in every segment). There the
-                # output-order reckoning alone applies, as for frame-less pts.
-                leading = (start_key is not None and packet.pts is not None
-                           and packet.pts < start_key) or (
+                # output-order reckoning alone applies, as where packets carry no pts.
+                exempt = (start_key is not None and packet.pts is not None
+                          and packet.pts < start_key) or (
                     seek_pts is not None and n_keys <= 1)
-                if not leading:
+                if not exempt:
                     taint = why
                 n_threads = stream.codec_context.thread_count   # (known once decoding)
                 lag = n_threads if thread_type != "NONE" and n_threads > 1 else 0
-                if by_pts and lag and not leading:
+                if by_pts and lag and not exempt:
                     # frame threads report it up to ``lag`` packets late: the packets fed
                     # just before may be the damaged one's or predicted from it
                     for p_, key in list(recent)[-lag - 1:-1]:
