@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pilevision.calibrate import find_cell
-from pilevision.fit import fit_profile
-from pilevision.profile import extract_profile
-from pilevision.synth import Camera, Scene, render
+from pilevision.calibrate.calibration import find_cell
+from pilevision.fit.flank import fit_profile
+from pilevision.profile.surface import extract_profile
+from pilevision.synth.scenes import Camera, Scene, render
 
 CASES = {
     "720p sand grey rot -3": (Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0,
@@ -40,7 +40,7 @@ CASES = {
 
 
 def blur_study(blurs=(0.3, 1.0, 2.0), seeds=range(4)) -> None:
-    from pilevision.calibrate import from_corners
+    from pilevision.calibrate.calibration import from_corners
 
     print("\nv error against blur (noise-free 1080p sugar PNG, true calibration)")
     bands = ((3, 10), (10, 50), (50, 200), (200, 1000))

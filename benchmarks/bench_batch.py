@@ -1,6 +1,6 @@
 """Throughput and memory of the batch layer on 1080p frames.
 
-Measured in one run, on media generated here (``pilevision.synth`` scenes when available,
+Measured in one run, on media generated here (``pilevision.synth.scenes`` scenes when available,
 else plain arrays), all printed:
 
 1. decode-only throughput (frames decoded to grey, nothing else) against the full
@@ -69,7 +69,7 @@ def make_media(work: Path, n_frames: int, n_distinct: int, long_frames: int):
     import cv2
 
     try:
-        from pilevision.synth import Camera, Scene, render
+        from pilevision.synth.scenes import Camera, Scene, render
         cam = Camera(width=W, height=H)
         renders = [render(Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0,
                                 h_m_cm=6.0 + 9.0 * i / max(1, n_distinct - 1)), cam, seed=i)
@@ -77,7 +77,7 @@ def make_media(work: Path, n_frames: int, n_distinct: int, long_frames: int):
         jpegs = [r.encoded for r in renders]
         rgbs = [r.image if r.image.ndim == 3 else np.repeat(r.image[..., None], 3, 2)
                 for r in renders]
-        kind = "pilevision.synth sand piles"
+        kind = "pilevision.synth.scenes sand piles"
     except ImportError:
         yy, xx = np.mgrid[0:H, 0:W]
         rgbs = []
@@ -113,7 +113,7 @@ def make_media(work: Path, n_frames: int, n_distinct: int, long_frames: int):
 
 
 def decode_only(inp) -> tuple[float, int]:
-    from pilevision.video import iter_frames
+    from pilevision.io.video import iter_frames
 
     t0 = time.perf_counter()
     n = 0
@@ -124,7 +124,7 @@ def decode_only(inp) -> tuple[float, int]:
 
 
 def batch_rate(inp, out, frame_fn, calibration, **kw) -> tuple[float, object]:
-    from pilevision.batch import run_batch
+    from pilevision.batch.run import run_batch
 
     s = run_batch(inp, out, frame_fn=frame_fn, calibration=calibration,
                   calibrate_fn=False if calibration is None else None, recheck_every=0,
@@ -137,7 +137,7 @@ LONG_SCRIPT = textwrap.dedent("""
     import json, sys
     sys.path.insert(0, {bench_dir!r})
     import bench_batch
-    from pilevision.batch import run_batch
+    from pilevision.batch.run import run_batch
     samples = []
     def rss_mb(key="VmRSS:"):
         for line in open("/proc/self/status"):
@@ -165,7 +165,7 @@ CEILING_SCRIPT = textwrap.dedent("""
     import json, sys, time
     sys.path.insert(0, {bench_dir!r})
     import bench_batch
-    from pilevision._batch_tasks import _keep_freed_memory, _single_thread_opencv
+    from pilevision.batch.tasks import _keep_freed_memory, _single_thread_opencv
     _single_thread_opencv()          # as a worker process is set up
     _keep_freed_memory()
     fn, opts, cal = bench_batch.{fn_name}, {options!r}, {cal_expr}
@@ -184,7 +184,7 @@ CEILING_SCRIPT = textwrap.dedent("""
 def endless_frames(kind: str, path: str):
     """Grey frames of a JPEG folder (read one by one) or a video (decoded on this thread,
     as a worker decodes its segments), over and over."""
-    from pilevision.video import iter_segment, read_grey, split_video
+    from pilevision.io.video import iter_segment, read_grey, split_video
 
     if kind == "jpeg":
         files = sorted(str(p) for p in Path(path).iterdir())
@@ -231,7 +231,7 @@ def calibration_expr(calibration) -> str:
     """Python source that rebuilds ``calibration`` in another process."""
     if calibration is None:
         return "None"
-    return (f"__import__('pilevision.calibrate', fromlist=['x']).Calibration"
+    return (f"__import__('pilevision.calibrate.calibration', fromlist=['x']).Calibration"
             f".from_json({calibration.to_json()!r})")
 
 
@@ -272,15 +272,15 @@ def main(argv=None) -> int:
           f"frames; made in {time.perf_counter() - t0:.0f} s in {work}")
     calibration = None
     if name == "pipeline":
-        from pilevision.calibrate import find_cell
-        from pilevision.video import iter_frames
+        from pilevision.calibrate.calibration import find_cell
+        from pilevision.io.video import iter_frames
         first = next(iter_frames(folder)).image
         calibration = find_cell(first, response="srgb")
         # a process's first frame loads the compiled kernels (once; a worker forked from
         # the process executor's fork server has them already): not a per-frame cost
         t1 = time.perf_counter()
         fn(first, calibration, **options)
-        from pilevision._kernels import warm
+        from pilevision._numba import warm
         warm()      # and the batch layer's (profiles.csv text)
         print(f"first frame of this process (loads the compiled kernels): "
               f"{time.perf_counter() - t1:.2f} s, once")

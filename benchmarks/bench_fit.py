@@ -20,8 +20,8 @@ import timeit
 import numpy as np
 from scipy.optimize import brentq, curve_fit
 
-from pilevision.fit import fit_flank
-from pilevision.models import h_of_x, s_of_h, slope_of_x
+from pilevision.fit.flank import fit_flank
+from pilevision.fit.models import h_of_x, s_of_h, slope_of_x
 
 H_M, T_R, A, X_P, SIGMA, N = 15.0, 1.0, 0.5, 4.0, 0.01, 2000
 

@@ -17,10 +17,10 @@ import time
 import cv2
 import numpy as np
 
-from pilevision.calibrate import find_cell
-from pilevision.profile import _profile_from, _working_image, extract_profile
-from pilevision.segment import _segment_working, working_crop, working_step
-from pilevision.synth import Camera, Scene, render
+from pilevision.calibrate.calibration import find_cell
+from pilevision.profile.segment import _segment_working, working_crop, working_step
+from pilevision.profile.surface import _profile_from, _working_image, extract_profile
+from pilevision.synth.scenes import Camera, Scene, render
 
 
 def _t(fn, repeat):

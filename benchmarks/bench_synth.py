@@ -7,7 +7,7 @@ import time
 
 import cv2
 
-from pilevision.synth import Camera, Scene, render
+from pilevision.synth.scenes import Camera, Scene, render
 
 
 def main():

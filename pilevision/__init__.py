@@ -4,14 +4,14 @@ Public API (see ``docs/architecture.md``).
 """
 
 from ._version import __version__
-from .calibrate import Calibration, find_cell, from_corners, from_scale
+from .calibrate.calibration import Calibration, find_cell, from_corners, from_scale
 from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
-from .fit import FitResult, Param, fit_flank, fit_profile
-from .imageio import read_image, to_grey, to_linear
-from .materials import Material, get_material
+from .fit.flank import FitResult, Param, fit_flank, fit_profile
+from .fit.materials import Material, get_material
+from .io.images import read_image, to_grey, to_linear
 from .pipeline import FrameResult, analyze_image
-from .profile import Profile, extract_profile
-from .segment import Segmentation, segment_pile
+from .profile.segment import Segmentation, segment_pile
+from .profile.surface import Profile, extract_profile
 
 __all__ = [
     "__version__",
@@ -45,6 +45,6 @@ __all__ = [
 def __getattr__(name):
     # the batch layer pulls in the executors; import it only when asked for
     if name == "run_batch":
-        from .batch import run_batch
+        from .batch.run import run_batch
         return run_batch
     raise AttributeError(f"module 'pilevision' has no attribute {name!r}")

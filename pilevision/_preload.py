@@ -3,7 +3,7 @@ per-frame stages and their compiled kernels are loaded there once, not in every 
 so is PyAV (about 0.1 s to import), which a worker decoding video segments needs at once."""
 
 from . import pipeline  # noqa: F401
-from ._kernels import warm
+from ._numba import warm
 
 try:
     import av  # noqa: F401

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ._kernels import gauss_solve
+from ._numba import gauss_solve
 
 
 def median(a) -> float:

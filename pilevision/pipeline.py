@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import response as _response
 from ._version import __version__
 from .errors import PilevisionError
-from .materials import get_material
-from .models import MODEL_NAMES
+from .fit.materials import get_material
+from .fit.models import MODEL_NAMES
+from .io import response as _response
 from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
 __all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "check_options", "ROW_COLUMNS"]
@@ -168,7 +168,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         Reuse a calibration (one serves every frame of a video); else ``corners`` are used,
         else the cell is found automatically.
     material : str, optional
-        A preset of :mod:`pilevision.materials`: its angle of repose is the starting value
+        A preset of :mod:`pilevision.fit.materials`: its angle of repose is the starting value
         of the fit (not a truth), its gamma is used unless ``gamma`` is given.
     gamma : float, optional
         gamma (1/s) for v = a gamma. Unknown gamma: v is NaN with a reason.
@@ -243,10 +243,10 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     t0 = time.perf_counter()
     try:
         if isinstance(image_or_path, (str, Path)):
-            from .imageio import read_image
+            from .io.images import read_image
             image = read_image(image_or_path)
         else:
-            from .imageio import check_array
+            from .io.images import check_array
             image = check_array(image_or_path, name)
     except PilevisionError as exc:
         return failed("read", exc)
@@ -255,7 +255,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
 
     # --- calibrate
     t0 = time.perf_counter()
-    from . import calibrate as _cal
+    from .calibrate import calibration as _cal
     try:
         if calibration is None:
             if corners is not None:
@@ -283,7 +283,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
 
     # --- profile (segmentation inside)
     t0 = time.perf_counter()
-    from .profile import extract_profile
+    from .profile.surface import extract_profile
     try:
         profile = extract_profile(image, calibration, response=response, source=name)
     except PilevisionError as exc:
@@ -325,7 +325,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
 
     # --- fit
     t0 = time.perf_counter()
-    from .fit import fit_profile
+    from .fit.flank import fit_profile
     fit = fit_profile(profile, flank=flank, model=model,
                       gamma_per_s=None if math.isnan(gamma_used) else gamma_used,
                       angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s,

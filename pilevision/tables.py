@@ -5,7 +5,7 @@ failed frames carry NaN values, ``status`` and ``error``.
 """
 
 #: ``frames.csv``: one row per frame (``FrameResult.to_row()`` plus source/frame/time;
-#: ``u_cm_s`` and ``u_over_v`` are filled across frames by ``pilevision.growth``).
+#: ``u_cm_s`` and ``u_over_v`` are filled across frames by ``pilevision.growth.analysis``).
 #: ``x_peak_cm`` is the measured peak, ``x_p_fit_cm`` the fitted curve's offset,
 #: ``direction`` the side its flank runs to (+1: towards larger x; the away flank's for a
 #: both-flank fit), which the front velocity follows;

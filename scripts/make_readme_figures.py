@@ -13,9 +13,9 @@ from pathlib import Path
 
 import cv2
 
-from pilevision.imageio import read_image
-from pilevision.overlay import plot_fit_overlay
+from pilevision.io.images import read_image
 from pilevision.pipeline import analyze_image
+from pilevision.report.overlay import plot_fit_overlay
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "data" / "samples"

@@ -9,7 +9,7 @@ import argparse
 import shutil
 from pathlib import Path
 
-from pilevision.synth import Camera, GrowthLaw, Scene, render, render_growth
+from pilevision.synth.scenes import Camera, GrowthLaw, Scene, render, render_growth
 
 STILLS = {
     # the paper's sugar pile: theta_c 45 deg, gamma 23/s, v 11.5 cm/s (a = 0.5 cm)

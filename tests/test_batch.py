@@ -20,7 +20,7 @@ import pytest
 from test_video import H, N, W, make_frames, write_folder, write_video
 
 from pilevision import tables
-from pilevision.batch import decimate_profile, process_frame, read_frames_table, run_batch
+from pilevision.batch.run import decimate_profile, process_frame, read_frames_table, run_batch
 from pilevision.errors import PilevisionError
 
 
@@ -220,7 +220,7 @@ def test_hard_kill_of_the_process_then_resume(media, tmp_path):
         sys.path.insert(0, {str(tmp_path.parent)!r})
         sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
         from test_batch import dummy_fn, find_cal, bar_length
-        from pilevision.batch import run_batch
+        from pilevision.batch.run import run_batch
         def killer(image, cal):
             if bar_length(image) // 4 - 1 == 7:
                 os._exit(9)
@@ -265,14 +265,14 @@ def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
         os.environ["PV_TEST_MAIN"] = str(os.getpid())
         os.environ["PV_TEST_PIDS"] = {str(pids)!r}
         from test_batch import killing_fn, find_cal
-        from pilevision.batch import run_batch
+        from pilevision.batch.run import run_batch
         run_batch([{str(d / "imgs")!r}] * 1 + [{str(d / "ok.mkv")!r}], {str(tmp_path / "o")!r},
                   executor="processes", workers=2, frame_fn=killing_fn, calibrate_fn=find_cal,
                   progress=False, report=False)
     """)
     # The fork server loads the compiled kernels: compiled here first (on a fresh install
     # this is the suite's first use, about 55 s, which ran past the timeout below in CI)
-    from pilevision._kernels import warm
+    from pilevision._numba import warm
     warm()
     # (without the workers' watch on the main process this hangs: they hold its pipes)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=90)
@@ -378,8 +378,8 @@ def cli_fn(image, calibration, **options):
 
 
 def test_command_line(media, tmp_path, capsys):
-    from pilevision.calibrate import from_corners
-    from pilevision.cli import main
+    from pilevision.calibrate.calibration import from_corners
+    from pilevision.cli.app import main
 
     d, _ = media
     corners = "0,0;63,0;63,47;0,47"
@@ -442,8 +442,8 @@ def test_video_segments_decoded_in_workers_give_the_same_rows(tmp_path):
 
 
 def test_command_line_calibration_file(media, tmp_path):
-    from pilevision.calibrate import from_corners
-    from pilevision.cli import main
+    from pilevision.calibrate.calibration import from_corners
+    from pilevision.cli.app import main
 
     d, _ = media
     cal = from_corners([[1, 2], [60, 1], [62, 45], [0, 46]], (45, 22))
@@ -462,7 +462,7 @@ def test_command_line_calibration_file(media, tmp_path):
 def test_profiles_sorted_by_blocks_streaming(tmp_path):
     """The final profiles.csv: frames in order, a frame written twice keeps its last block,
     a torn last line dropped, resume's filter honoured."""
-    from pilevision._batch_io import sort_csv_blocks
+    from pilevision.batch.sinks import sort_csv_blocks
     cols = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
     p = tmp_path / "profiles.csv"
     lines = [",".join(cols),
@@ -486,7 +486,7 @@ def test_sorted_profiles_are_left_alone_and_quoted_sources_parse(tmp_path):
     import csv
     import os
 
-    from pilevision._batch_io import fmt_cell, fmt_float_rows, sort_csv_blocks
+    from pilevision.batch.sinks import fmt_cell, fmt_float_rows, sort_csv_blocks
     cols = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
     p = tmp_path / "profiles.csv"
     with open(p, "w", newline="") as fh:
@@ -512,7 +512,7 @@ def test_profile_text_is_the_csv_writer_of_the_cells(source):
     import csv
     import io
 
-    from pilevision._batch_io import fmt_cell, profile_csv_text
+    from pilevision.batch.sinks import fmt_cell, profile_csv_text
     rng = np.random.default_rng(1)
     a = rng.normal(size=(50, 3)) * 10
     a[::7, 2] = np.nan
@@ -532,7 +532,7 @@ def test_profile_on_the_micro_grid_is_written_with_six_decimals_exactly():
     same cells csv.reader gives back, to the bit, whatever the sign and size."""
     import csv
 
-    from pilevision._batch_io import on_grid, profile_csv_text
+    from pilevision.batch.sinks import on_grid, profile_csv_text
     rng = np.random.default_rng(3)
     a = np.round(rng.uniform(-1, 1, (400, 3)) * 10.0 ** rng.uniform(-7, 8.9, (400, 3)), 6)
     a[::9, 1] = np.nan
@@ -558,7 +558,7 @@ def test_image_file_tasks_go_to_the_pool_in_chunks():
     alone would leave one worker 12 frames of work after the other."""
     import heapq
 
-    from pilevision._batch_tasks import _chunked
+    from pilevision.batch.tasks import _chunked
 
     def makespan(sizes, workers=2):      # each chunk to the first worker free
         done = [0] * workers
@@ -624,7 +624,7 @@ def test_odd_names_run_and_resume(media, tmp_path, monkeypatch, capsys):
     import os
     import shutil
 
-    from pilevision.cli import main
+    from pilevision.cli.app import main
 
     d, _ = media
     odd = os.fsdecode(b"caf\xe9.mkv")
@@ -668,7 +668,7 @@ def test_a_given_calibration_that_does_not_fit_the_frames_is_refused(tmp_path):
     """Corners measured on a 640x360 image, given for 1280x720 frames (a calibration
     without its image size): every row would be wrong. Checked on each input's first
     frame before anything is written: the cell's edges must be where the corners say."""
-    from pilevision.calibrate import find_cell, from_corners
+    from pilevision.calibrate.calibration import find_cell, from_corners
     from pilevision.errors import CalibrationError
     from pilevision.synth import Camera, Scene, render
 
@@ -709,7 +709,7 @@ def test_frame_flags_reach_frames_csv_and_are_counted_in_the_summary(tmp_path):
     d.mkdir()
     for i in range(3):
         cv2.imwrite(str(d / f"f{i}.png"), cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR))
-    from pilevision.calibrate import from_corners
+    from pilevision.calibrate.calibration import from_corners
     cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
     s = run_batch(d, tmp_path / "out", executor="serial", progress=False, calibration=cal,
                   options={"material": "sand", "model": "wedge", "response": "srgb"})
@@ -766,7 +766,7 @@ def test_a_worker_keeps_freed_memory_for_the_next_frame():
     it maps them anew: ~400 faults the second time)."""
     code = textwrap.dedent("""
         import resource, numpy as np
-        from pilevision._batch_tasks import _keep_freed_memory
+        from pilevision.batch.tasks import _keep_freed_memory
         assert _keep_freed_memory()
         def faults():
             return resource.getrusage(resource.RUSAGE_SELF).ru_minflt

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from pilevision.calibrate import Calibration, find_cell, from_corners, from_scale
+from pilevision.calibrate.calibration import Calibration, find_cell, from_corners, from_scale
 from pilevision.errors import CalibrationError
 from pilevision.synth import Camera, Scene, render
 
@@ -203,8 +203,8 @@ def test_pile_covering_most_of_the_floor():
     tail's points) took the BR corner from 2.26 to 0.19 px (v from -7 % to +1 %), and the
     calibration's uncertainty, larger on a short baseline, reaches v's error. A pile that
     leaves less than MIN_FLOOR_FRACTION of the floor clear: refused, saying why."""
-    from pilevision.fit import fit_profile
-    from pilevision.profile import extract_profile
+    from pilevision.fit.flank import fit_profile
+    from pilevision.profile.surface import extract_profile
 
     r = render(Scene(x_p_cm=26.0), Camera(width=1280, height=720), seed=0)
     cal = find_cell(r.image, response="srgb")
@@ -222,7 +222,7 @@ def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
     """A translucent (or overexposed) frame: the dark-to-bright step at the cell's inner
     edge is weak and the frame's outer edge was taken instead (px/cm 17 % high, no
     error). Its aspect gives it away: refused, saying why."""
-    from pilevision.response import decode, encode
+    from pilevision.io.response import decode, encode
 
     r = render(Scene(), Camera(width=1280, height=720), seed=0)
     t = r.truth
@@ -246,7 +246,7 @@ def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
 def test_compiled_homography_gives_the_same_floats_as_numpy():
     """Long 1-D arrays go through the compiled pass; it must give numpy's floats, bit for
     bit (the profile's x and h are compared across executors to the last digit)."""
-    from pilevision.calibrate import _apply_h
+    from pilevision.calibrate.calibration import _apply_h
     rng = np.random.default_rng(2)
     for _ in range(20):
         H = rng.normal(size=(3, 3))
@@ -264,7 +264,7 @@ def test_compiled_homography_gives_the_same_floats_as_numpy():
 def render_through(lin_fn, scene, camera, seed):
     """``render`` with ``lin_fn`` applied to the linear-light scene before the optics' blur
     and the noise (what a lens or the light does that the renderer does not model)."""
-    from pilevision import synth
+    from pilevision.synth import scenes as synth
 
     orig = synth._linear_scene
     synth._linear_scene = lambda s, c, rng: lin_fn(orig(s, c, rng)).astype(np.float32)
@@ -373,7 +373,7 @@ def test_a_bow_left_uncorrected_is_flagged():
     JSON from elsewhere, a bow the lens model did not take away) is flagged per frame."""
     import dataclasses
 
-    from pilevision.calibrate import BOW_FLAG_PX
+    from pilevision.calibrate.calibration import BOW_FLAG_PX
     from pilevision.pipeline import analyze_image
     r = _render("640x360-glass-glare")
     cal = find_cell(r.image, response="srgb")

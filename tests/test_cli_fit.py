@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pilevision.cli import main
+from pilevision.cli.app import main
 from pilevision.synth import Camera, Scene, Truth, render
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
@@ -41,7 +41,7 @@ def sugar_json(tmp_path_factory):
 def test_fit_sugar_sample_against_truth(sugar_json, sugar_truth):
     code, (rec,), err, _ = sugar_json
     assert code == 0 and err == ""
-    from pilevision._cli_fit import JSON_KEYS
+    from pilevision.cli.fit import JSON_KEYS
     assert tuple(rec) == JSON_KEYS
     assert rec["status"] == "ok" and rec["model"] == "bcre" and rec["material"] == "sugar"
     assert rec["gamma_per_s"] == 23.0
@@ -288,7 +288,7 @@ def test_bootstrap_uncertainties_from_the_command_line(capsys, sugar_json, sugar
 def test_batch_takes_the_bootstrap_option_as_fit_does(tmp_path):
     """The per-frame options are fit's: --bootstrap in a batch gives each frame bootstrap
     errors (the same best fit), and the run records it."""
-    from pilevision.batch import read_frames_table
+    from pilevision.batch.run import read_frames_table
     video = str(SAMPLES / "growing_sand.mp4")
     common = ["--material", "sand", "--executor", "serial", "--stop", "2", "--no-report",
               "-q"]
@@ -345,7 +345,7 @@ def test_the_table_names_a_and_v_as_the_model_defines_them(capsys):
 def test_a_run_that_recorded_bootstrap_0_resumes_from_the_command_line(tmp_path):
     """No --bootstrap is bootstrap 0: a run made through the API with bootstrap=0 resumes
     with the command line's options ("0 then, None now" refused it)."""
-    from pilevision.batch import run_batch
+    from pilevision.batch.run import run_batch
     video = str(SAMPLES / "growing_sand.mp4")
     out = tmp_path / "r"
     options = {"material": "sand", "gamma": None, "angle_deg": None, "model": None,

@@ -2,7 +2,7 @@ import json
 
 import cv2
 
-from pilevision.cli import main
+from pilevision.cli.app import main
 
 
 def test_synth_still_and_refuses_overwrite(tmp_path, capsys):

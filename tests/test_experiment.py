@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pilevision.cli import main
+from pilevision.cli.app import main
 from pilevision.synth import Camera, GrowthLaw, Scene, render_growth
 
 LAW = GrowthLaw(c0_cm2_s2=32.0, g_eff_cm_s2=4.0, H_star_cm=9.0)

@@ -1,4 +1,4 @@
-"""Oracle tests of pilevision.fit on exact model profiles plus seeded noise."""
+"""Oracle tests of pilevision.fit.flank on exact model profiles plus seeded noise."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from pilevision.fit import FitFlag, FitResult, fit_flank, fit_profile
-from pilevision.models import MODEL_NAMES, h_of_s, h_of_x, s_of_h, slope_of_x
+from pilevision.fit.flank import FitFlag, FitResult, fit_flank, fit_profile
+from pilevision.fit.models import MODEL_NAMES, h_of_s, h_of_x, s_of_h, slope_of_x
 
 
 def flank(rng, *, h_m, angle_deg, a, x_p=4.0, direction=1, sigma=0.01, n=2000,
@@ -181,7 +181,7 @@ def test_bootstrap_keeps_the_edge_systematic_and_is_reproducible():
 def test_bootstrap_blocks_follow_the_residuals_correlation():
     from scipy.ndimage import gaussian_filter1d
 
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
 
     rng = np.random.default_rng(9)
     x = np.linspace(0.0, 20.0, 600)
@@ -294,7 +294,7 @@ def test_summary_is_json_ready():
 
 
 def _profile(rng, away=1):
-    """A stand-in for pilevision.profile.Profile: a symmetric-ish sugar pile."""
+    """A stand-in for pilevision.profile.surface.Profile: a symmetric-ish sugar pile."""
     xa, ha = flank(rng, x_p=10.0, direction=away, sigma=0.01, n=1200, **SUGAR)
     xt, ht = flank(rng, x_p=9.5, direction=-away, sigma=0.01, n=400, h_end=8.0, **SUGAR)
     sides = {"away": (xa, ha), "toward": (xt, ht)}
@@ -383,7 +383,7 @@ def test_an_angle_pinned_at_its_bound_has_no_error_bars():
 
 @pytest.mark.parametrize("L", [0, 3, 12, 40])
 def test_lagged_meat_and_residual_acf_equal_the_direct_sums(L):
-    from pilevision._lsq import _lagged_meat, _residual_acf, _segments
+    from pilevision.fit._lsq import _lagged_meat, _residual_acf, _segments
     rng = np.random.default_rng(L)
     J = rng.normal(size=(300, 3))
     psi = rng.normal(size=300)
@@ -434,7 +434,7 @@ def test_v_intervals_hold_with_noise_correlated_along_the_flank():
 @pytest.mark.parametrize("direction", [1, -1])
 def test_wedge_start_from_irls_reaches_the_same_wedge_optimum(direction, monkeypatch):
     """The wedge-versus-tail evidence must not depend on where the wedge fit started."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     x = 4.0 + direction * np.linspace(0.05, 22.0, 1500)
     h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
     h = h + 0.01 * np.random.default_rng(3).normal(size=x.size)
@@ -451,7 +451,7 @@ def test_wedge_polish_beyond_85_deg_is_not_taken_for_the_wedges_optimum(monkeypa
     where the general LM's first step goes to the bound and on to a lower cost (the
     wedge clipped at the floor is not convex). Its cost taken as the wedge's optimum gave
     a tail where the LM's wedge finds none (delta AIC 73 against -2)."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     rng = np.random.default_rng(4)
     x = 5 + np.sort(rng.uniform(0, 8, 400))
     h = np.maximum(h_of_x(x, x_p=5, h_m=10, t_r=math.tan(math.radians(87)), a=2.0), 0)
@@ -485,7 +485,7 @@ def test_edge_systematic_term_matches_a_shifted_refit():
 def test_wedge_polish_lands_on_the_general_lm_optimum(direction):
     """The written-out two-parameter LM of the wedge's start has the general LM's fixed
     point (held slope weights, clip at the floor), so the latter only confirms it."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     x = 4.0 + direction * np.linspace(0.05, 22.0, 900)
     h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
     h = h + 0.01 * np.random.default_rng(5).normal(size=x.size)
@@ -507,7 +507,7 @@ def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_
     point that crosses the floor between the line and the trial keeps its weight). With
     the weights taken from the trial line it stopped elsewhere on 1 in 10 such flanks (up
     to 47 % off) and the general LM needed 15 iterations to get back."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     rng = np.random.default_rng(1)
     off = []
     for _ in range(60):
@@ -527,8 +527,8 @@ def test_both_flanks_of_a_pile_near_the_wall_start_from_the_away_flanks_shape():
     the wall and the stream, whose shape guess is wild (t_r 15, a 196 cm). The joint fit's
     starting a was the mean of the flanks' guesses and it stopped in a false minimum
     (63 deg, v 179 cm/s, "no tail"), moving to 54-61 deg with h_m changed by one ulp."""
-    from pilevision.calibrate import from_corners
-    from pilevision.profile import extract_profile
+    from pilevision.calibrate.calibration import from_corners
+    from pilevision.profile.surface import extract_profile
     from pilevision.synth import Camera, Scene, render
     r = render(Scene(x_p_cm=2.0), Camera(width=640, height=360), seed=5)
     prof = extract_profile(r.image, from_corners(r.truth.corners_px,
@@ -577,7 +577,7 @@ def test_a_free_toward_flanks_shape_is_decided_by_its_data(toward_a):
     when it has one, and stands straight to a sharp foot when it is straight (as the
     renderer draws it); fitted with the tail regardless, a straight one was misfitted (rms
     400-1500 um against 36, v 8-26 % high)."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     rng = np.random.default_rng(8)
     xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=1200, **SUGAR)
     xt, ht = flank(rng, h_m=15.0, angle_deg=45.0, a=toward_a, x_p=10.0, direction=-1,
@@ -600,7 +600,7 @@ def test_a_straight_free_toward_flank_with_the_noise_estimated(monkeypatch):
     """Noise estimated from the data (noise_cm None): the shared-tail misfit inflates it
     10x (0.099 for 0.01 cm), and the straight fit kept that level; it estimates its own
     now. If the straight fit cannot be made, the shared tail stays, flagged."""
-    import pilevision.fit as F
+    import pilevision.fit.flank as F
     rng = np.random.default_rng(8)
     xa, ha = flank(rng, x_p=10.0, direction=1, sigma=0.01, n=1200, **SUGAR)
     xt, ht = flank(rng, h_m=15.0, angle_deg=45.0, a=0.0, x_p=10.0, direction=-1,
@@ -627,9 +627,9 @@ def test_a_straight_free_toward_flank_with_the_noise_estimated(monkeypatch):
 def test_a_toward_flank_that_reaches_the_floor_inside_the_cell_is_not_at_the_wall():
     """The renderer's toward flank reaching the floor 6 cm before the wall: not a walled
     flank, and its shape (straight, by the renderer) found from the data."""
-    import pilevision.fit as F
-    from pilevision.calibrate import from_corners
-    from pilevision.profile import extract_profile
+    import pilevision.fit.flank as F
+    from pilevision.calibrate.calibration import from_corners
+    from pilevision.profile.surface import extract_profile
     from pilevision.synth import Camera, Scene, render
     r = render(Scene(x_p_cm=14.0, h_m_cm=8.0), Camera(width=640, height=360), seed=3)
     prof = extract_profile(r.image, from_corners(r.truth.corners_px,
@@ -701,8 +701,8 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
     compiled sandwich covariance at each optimum as its Python reference's."""
     import copy
 
-    import pilevision.fit as F
-    from pilevision._lsq import _lm, _lm_py, _sandwich, _sandwich_py
+    import pilevision.fit.flank as F
+    from pilevision.fit._lsq import _lm, _lm_py, _sandwich, _sandwich_py
     calls = []
 
     def recording(prob, p0, free, lo, hi, **kw):
@@ -755,7 +755,7 @@ def test_omega_matches_scipys_wright_omega():
     asymptotic start overflowed to NaN)."""
     from scipy.special import wrightomega
 
-    from pilevision._kernels import omega1
+    from pilevision.fit._kernels import omega1
     z = np.concatenate([np.linspace(-800, -650, 50), np.linspace(-50, 50, 4001),
                         np.geomspace(50, 1e300, 400), [-2.0, 1.0, np.nextafter(-2, -3),
                                                        np.nextafter(1, 2)]])

@@ -1,4 +1,4 @@
-"""Tests of pilevision.growth against frames tables generated from a known truth.
+"""Tests of pilevision.growth.analysis against frames tables generated from a known truth.
 
 Truth law (the renderer's): v^2/2 = c0 + g_eff * max(H - H_star, 0), Gaussian noise of
 known sigma on v, the same sigma given as v_err; a few failed rows (NaN, status failed).
@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from pilevision.growth import (
+from pilevision.growth.analysis import (
     add_growth_columns,
     fit_energy_vs_H,
     front_position,
@@ -207,7 +207,7 @@ def test_serial_factor_stays_near_one_for_independent_errors():
 def test_serial_correlation_pairs_frames_of_one_source_only():
     """Residuals of two sources are not paired across the boundary: two identical rising
     ramps read together as one would pair the first ramp's top with the second's bottom."""
-    from pilevision.growth import _serial_factor
+    from pilevision.growth.analysis import _serial_factor
     ramp = np.linspace(-1.0, 1.0, 12)
     psi = np.concatenate([ramp, ramp])
     together = _serial_factor(psi, np.zeros(24, int), 2)
@@ -298,8 +298,8 @@ def test_without_a_levelling_off_no_H_star_is_stated():
     import matplotlib
     matplotlib.use("Agg")
 
-    from pilevision.plots import plot_energy_vs_H
-    from pilevision.report import render_html
+    from pilevision.report.build import render_html
+    from pilevision.report.plots import plot_energy_vs_H
     H = np.linspace(17.0, 6.5, 36)
     v = np.sqrt(2 * (10 + 2 * H))
     ve = 0.005 * v

@@ -6,8 +6,8 @@ import pytest
 from PIL import Image
 
 from pilevision.errors import ImageReadError
-from pilevision.imageio import read_image, to_grey, to_linear
-from pilevision.response import decode, encode
+from pilevision.io.images import read_image, to_grey, to_linear
+from pilevision.io.response import decode, encode
 
 
 def _rgb(h=48, w=64, seed=0):
@@ -53,7 +53,7 @@ def test_16_bit_colour_keeps_all_16_bits(tmp_path, ext):
 def test_orientation_of_16_bit_colour_matches_pillows(orientation):
     from PIL import ImageOps
 
-    from pilevision.imageio import _orient
+    from pilevision.io.images import _orient
 
     a = _rgb(h=6, w=10, seed=orientation)
     im = Image.fromarray(a)

@@ -1,4 +1,4 @@
-"""Tests of pilevision.materials: the paper's Table 1."""
+"""Tests of pilevision.fit.materials: the paper's Table 1."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from pilevision.materials import MATERIAL_NAMES, Material, get_material
+from pilevision.fit.materials import MATERIAL_NAMES, Material, get_material
 
 TABLE1 = {  # name: (theta_c, grain size mm, tail, gamma)
     "glass-spherical": (30.0, 0.3, False, math.nan),

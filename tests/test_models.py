@@ -1,4 +1,4 @@
-"""Tests of pilevision.models: the explicit form, its inverse, derivatives, guesses."""
+"""Tests of pilevision.fit.models: the explicit form, its inverse, derivatives, guesses."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from pilevision.models import (
+from pilevision.fit.models import (
     MODEL_NAMES,
     MODELS,
     get_model,

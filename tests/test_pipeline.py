@@ -53,7 +53,7 @@ def test_frame_row_carries_decimated_profile(sand):
     assert fitted.sum() > 0.5 * len(prof)
     err = prof[fitted, 2] - sand.truth.h_at(prof[fitted, 0])
     assert np.median(np.abs(err)) < 0.02  # the fitted curve lies on the true surface
-    from pilevision._batch_io import on_grid
+    from pilevision.batch.sinks import on_grid
     assert on_grid(prof)          # profiles.csv writes it with six decimals, exactly
 
 
@@ -93,7 +93,7 @@ def test_reported_v_errors_are_honest_on_images():
 
 def test_16_bit_colour_file_is_measured_at_16_bits(tmp_path):
     """A 16-bit linear colour PNG (scientific cameras): read with every bit, measured."""
-    from pilevision.imageio import read_image
+    from pilevision.io.images import read_image
 
     r = render(Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=9.0, h_m_cm=12),
                Camera(width=1280, height=720, fmt="png", bit_depth=16, colour=True,
@@ -144,8 +144,8 @@ def test_no_pile_is_a_failed_profile_not_a_fit_error(small_sugar):
 def test_saturated_backlight_is_flagged(small_sugar):
     """Twice the exposure clips the backlight: the edges move by about a pixel and nothing
     else tells; the frame is flagged (a normal exposure is not)."""
-    from pilevision.response import decode, encode
-    from pilevision.segment import FLAG_SATURATED
+    from pilevision.io.response import decode, encode
+    from pilevision.profile.segment import FLAG_SATURATED
 
     img = small_sugar.image
     over = np.round(encode(np.clip(decode(img / 255.0, "srgb") * 2.0, 0, 1), "srgb") * 255)
@@ -194,7 +194,7 @@ def test_default_response_suits_8_bit_camera_images_and_16_bit_linear_data(sand)
 def test_bt709_response_is_the_video_camera_curve():
     """Video follows Rec. 709: undoing sRGB instead leaves a blurred edge a little high
     (v +0.45 % at 2 px blur here, +0.11-0.19 % with bt709, over two seeds)."""
-    from pilevision.response import decode, encode
+    from pilevision.io.response import decode, encode
     x = np.linspace(0, 1, 1001)
     np.testing.assert_allclose(decode(encode(x, "bt709"), "bt709", np.float64), x,
                                atol=1e-12)
@@ -234,11 +234,11 @@ def test_wedge_angle_errors_include_the_calibration():
 
 
 def test_the_fork_servers_warm_up_loads_every_kernel_a_frame_calls(sand):
-    """Workers forked after :func:`pilevision._kernels.warm` (the process executor's fork
+    """Workers forked after :func:`pilevision._numba.warm` (the process executor's fork
     server runs it) must not load or compile anything at their first frame: the warm-up
     passes the argument types the stages pass, so a frame adds no signature."""
-    from pilevision import _kernels as K
-    from pilevision._batch_io import profile_csv_text
+    from pilevision import _numba as K
+    from pilevision.batch.sinks import profile_csv_text
 
     kernels = {n: f for n, f in vars(K).items() if hasattr(f, "signatures")}
     if not kernels:
@@ -259,7 +259,7 @@ def test_a_flank_ending_at_the_wall_gets_no_foot_inset():
     before, on nothing); the away flank's foot is magnified."""
     import matplotlib
     matplotlib.use("Agg")
-    from pilevision.overlay import plot_fit_overlay
+    from pilevision.report.overlay import plot_fit_overlay
     r = render(Scene(material="sugar", h_m_cm=15.0, x_p_cm=4.0),
                Camera(width=960, height=540), seed=3)
     for flank, n_insets in (("toward", 0), ("away", 1)):

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 import pytest
 
-from pilevision.calibrate import find_cell, from_corners
+from pilevision.calibrate.calibration import find_cell, from_corners
 from pilevision.errors import CalibrationError, SegmentationError
-from pilevision.imageio import to_linear
-from pilevision.profile import FLAG_NO_PILE, FLAG_TAIL_CUT, Profile, extract_profile
-from pilevision.segment import segment_pile
+from pilevision.io.images import to_linear
+from pilevision.profile.segment import segment_pile
+from pilevision.profile.surface import FLAG_NO_PILE, FLAG_TAIL_CUT, Profile, extract_profile
 from pilevision.synth import Camera, Scene, render
 
 CASES = {
@@ -254,7 +254,7 @@ def test_peak_found_across_a_gap_wider_than_the_window(seed):
 @pytest.mark.parametrize("n", [1, 3, 8, 9, 200, 1700])
 def test_box_nanmean_equals_its_direct_definition(n):
     """The smoother of the profile levels equals the plain windowed mean."""
-    from pilevision._kernels import box_nanmean
+    from pilevision.profile._kernels import box_nanmean
     rng = np.random.default_rng(n)
     a = rng.normal(size=n)
     a[rng.random(n) < 0.3] = np.nan
@@ -273,7 +273,7 @@ def test_box_nanmean_equals_its_direct_definition(n):
 def test_backlight_normal_equations_equal_the_design_matrix_fit(deg):
     """The separable assembly of the backlight fit gives the plain least-squares answer
     (degree 3, the segmentation's, has its own evaluation loop)."""
-    from pilevision.segment import _block_basis, _fit_backlight
+    from pilevision.profile.segment import _block_basis, _fit_backlight
     rng = np.random.default_rng(3)
     rows, cols = 60, 110
     yy, xx = np.mgrid[0:rows, 0:cols] / 50.0
@@ -304,7 +304,7 @@ def test_otsu_threshold_equals_opencvs():
     the interior full or with holes)."""
     import cv2
 
-    from pilevision._kernels import otsu_threshold
+    from pilevision.profile._kernels import otsu_threshold
     rng = np.random.default_rng(0)
     for k in range(150):
         rows, cols = (int(v) for v in rng.integers(12, 160, 2))
@@ -356,9 +356,9 @@ def test_peak_under_a_wide_stream_at_the_wall(seed):
 def test_band_gather_equals_take_then_linearise(dtype, response):
     """The compiled band of a grey frame is exactly np.take of the band's pixels through
     the linearising table (the path colour and float images still take)."""
-    from pilevision._kernels import band_gather
-    from pilevision.imageio import _lut
-    from pilevision.profile import _linearise
+    from pilevision.io.images import _lut
+    from pilevision.profile._kernels import band_gather
+    from pilevision.profile.surface import _linearise
     rng = np.random.default_rng(5)
     bits = 8 * np.dtype(dtype).itemsize
     img = rng.integers(0, 2 ** bits, (120, 300)).astype(dtype)
@@ -392,7 +392,7 @@ def test_a_backlight_banded_along_its_rows_is_flagged(amplitude, period):
     the smooth backlight model now show them (and not a strong smooth vignetting, which
     the column means show as much)."""
     from pilevision.pipeline import analyze_image
-    from pilevision.segment import FLAG_BANDS
+    from pilevision.profile.segment import FLAG_BANDS
     sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
                h_m_cm=14)
     cam = Camera(width=960, height=540)
@@ -425,8 +425,8 @@ def test_working_image_of_8_bit_grey_equals_opencvs_resize(step):
     curve's table, to the bit (on a strided crop, as the profile passes it)."""
     import cv2
 
-    from pilevision._kernels import working_grey8
-    from pilevision.imageio import _lut
+    from pilevision.io.images import _lut
+    from pilevision.profile._kernels import working_grey8
     rng = np.random.default_rng(step)
     img = np.clip(rng.normal(120, 70, (40 * step + 7, 61 * step + 5)), 0, 255).astype(np.uint8)
     crop = img[3:3 + 37 * step, 2:2 + 58 * step]
@@ -440,7 +440,7 @@ def test_nan_pixels_of_a_float_image_are_left_out():
     the backlight, the levels and the medians leave them out (before, one NaN in the lit
     cell failed the frame with "too few lit pixels"; one in a band made every column
     invalid), and the surface away from them is measured as without them."""
-    from pilevision.imageio import to_linear
+    from pilevision.io.images import to_linear
     r = _render("720p-sand-grey-rot-3")
     cal = find_cell(r.image, response=r.truth.camera["response"])
     lin = np.ascontiguousarray(to_linear(r.image, r.truth.camera["response"]), np.float32)

@@ -1,4 +1,4 @@
-"""Tests of pilevision.report and ``pilevision report DIR`` on a synthetic run folder.
+"""Tests of pilevision.report.build and ``pilevision report DIR`` on a synthetic run folder.
 
 The run folder is what the batch layer writes: frames.csv (truth law v^2/2 = c0 + g_eff
 max(H - H*, 0) with noise on v, a few failed rows), profiles.csv (BCRE curves, noisy
@@ -13,10 +13,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import pilevision.cli
-from pilevision.cli import main
-from pilevision.models import h_of_s
-from pilevision.report import FIGURE_NAMES, build_report, choose_stages
+import pilevision.cli.app
+from pilevision.cli.app import main
+from pilevision.fit.models import h_of_s
+from pilevision.report.build import FIGURE_NAMES, build_report, choose_stages
 from pilevision.tables import FRAME_COLUMNS, PROFILE_COLUMNS, V_VS_H_COLUMNS
 
 C0, G_EFF, H_STAR, SIGMA_V, GAMMA = 30.0, 4.0, 8.0, 0.15, 20.0
@@ -193,7 +193,7 @@ def test_choose_stages_spans_the_growth(built):
 def only_report_command(monkeypatch):
     """Register only the report command: the dispatcher imports every _cli_*.py, and these
     tests must not depend on other commands (built in parallel)."""
-    monkeypatch.setattr(pilevision.cli, "COMMANDS", ("report",))
+    monkeypatch.setattr(pilevision.cli.app, "COMMANDS", ("report",))
 
 
 def test_cli_report_rebuilds(run_dir, capsys):
@@ -300,7 +300,7 @@ def test_an_outlier_frame_is_named_with_its_source(tmp_path):
 def test_energy_fit_pairs_residuals_within_each_source(tmp_path):
     """Two inputs in one run: the v^2/2 fit's frame-to-frame correlation pairs frames of
     one source only (the table is by source, then time), and the report states it."""
-    from pilevision.growth import fit_energy_vs_H, v_vs_H_table
+    from pilevision.growth.analysis import fit_energy_vs_H, v_vs_H_table
     make_run(tmp_path)
     df = pd.read_csv(tmp_path / "frames.csv")
     # the second input: the same growth, its v errors reversed in time (another run)

@@ -52,7 +52,7 @@ def test_solve_small_singular_is_none():
                 max_size=80))
 def test_compiled_quickselect_median_equals_numpy(values):
     """The kernels' median (the peak's trimmed lines use it), ties included."""
-    from pilevision._kernels import _median
+    from pilevision._numba import _median
     a = np.array(values)
     assert _median(a) == np.median(a)
     np.testing.assert_array_equal(a, np.array(values))      # the input is left alone

@@ -6,7 +6,15 @@ import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
-from pilevision.synth import Camera, GrowthLaw, Scene, Truth, growth_states, render, render_growth
+from pilevision.synth import (
+    Camera,
+    GrowthLaw,
+    Scene,
+    Truth,
+    growth_states,
+    render,
+    render_growth,
+)
 
 # noise-free, linear, 16-bit: what the truth says must be measurable to < 0.1 px
 CLEAN = dict(photons=0.0, noise=0.0, response="linear", fmt="png", bit_depth=16,

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pilevision.errors import ImageReadError
-from pilevision.video import expand_inputs, iter_frames, natural_key, read_grey
+from pilevision.io.video import expand_inputs, iter_frames, natural_key, read_grey
 
 H, W, N, RATE = 48, 64, 12, 10
 
@@ -114,7 +114,7 @@ def test_opencv_fallback_reads_same_frames(tmp_path):
     write_video(tmp_path / "v.avi", frames, codec="mjpeg", pix_fmt="yuvj420p",
                 options={"qscale": "2"})
     src = expand_inputs(tmp_path / "v.avi")[0]
-    from pilevision.video import iter_source
+    from pilevision.io.video import iter_source
     a = list(iter_source(src, backend="pyav"))
     b = list(iter_source(src, backend="opencv"))
     assert [i.frame for i in a] == [i.frame for i in b] == list(range(N))
@@ -185,7 +185,7 @@ def test_damage_the_decoder_conceals_fails_the_frames_it_reaches(tmp_path, codec
     logs an error for gets a failed row saying so, and so do the frames predicted from it
     up to the next keyframe (H.264, keyframes every 8 frames); the others are read as from
     the undamaged file, whole or in segments."""
-    from pilevision.video import iter_segment, split_video
+    from pilevision.io.video import iter_segment, split_video
     frames = _textured(16)
     write_video(tmp_path / f"src.{ext}", frames, codec=codec, pix_fmt=pix_fmt,
                 options=options)
@@ -325,7 +325,7 @@ def test_streaming_decodes_lazily(tmp_path):
 ])
 def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_fmt,
                                                            options, n_parts, n_segs):
-    from pilevision.video import iter_segment, split_video
+    from pilevision.io.video import iter_segment, split_video
 
     frames = make_frames(40)
     path = tmp_path / "v.mkv"
@@ -376,7 +376,7 @@ def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
     damage there failed the run's own intact frames (6 and 7 below, "predicted from a
     frame that could not be decoded"). They are now drained from the decoder once the
     run's packets are in (decoding on one thread, as the workers' segments do)."""
-    from pilevision.video import expand_inputs, iter_segment, iter_source, split_video
+    from pilevision.io.video import expand_inputs, iter_segment, iter_source, split_video
 
     clean, bad = tmp_path / "clean.mp4", tmp_path / "bad.mp4"
     write_video(clean, make_frames(24), codec="libx264", pix_fmt="yuv420p",
@@ -407,7 +407,7 @@ def test_a_run_drained_early_keeps_frames_sharing_a_pts_and_float_bounds(tmp_pat
     """Two packets with one pts (frames 13 and 14): a run ending at 14 waits for both
     before draining the decoder (drained after the first, frame 13 came out ok with
     frame 14's picture). A float stop (5.0) is a stop like 5."""
-    from pilevision.video import expand_inputs, iter_source
+    from pilevision.io.video import expand_inputs, iter_source
 
     clean, dup = tmp_path / "clean.mp4", tmp_path / "dup.mp4"
     write_video(clean, make_frames(30), codec="libx264", pix_fmt="yuv420p",
@@ -425,7 +425,7 @@ def test_frame_threaded_decoding_is_not_drained_early(tmp_path, monkeypatch):
     with a damaged packet still in it, the decoder gave no frames and no error (frames 8-10
     of a stop at 11 had no rows) or failed intact ones. Threaded runs decode on as before:
     every selected frame has a row, and the intact ones before the damage are ok."""
-    from pilevision.video import iter_frames
+    from pilevision.io.video import iter_frames
 
     opened = av.open
 
@@ -452,7 +452,7 @@ def test_frame_threaded_decoding_is_not_drained_early(tmp_path, monkeypatch):
 def test_long_videos_are_cut_into_short_segments(tmp_path):
     """A segment's rows come back together: however long the video and few the parts
     asked for, max_frames keeps each to about that many frames (cut at keyframes)."""
-    from pilevision.video import split_video
+    from pilevision.io.video import split_video
 
     path = tmp_path / "v.mkv"
     write_video(path, make_frames(60), codec="libx264", pix_fmt="yuv420p",
@@ -470,7 +470,7 @@ def test_tapered_segments_let_parallel_workers_finish_together(tmp_path):
     pass."""
     import heapq
 
-    from pilevision.video import iter_segment, split_video
+    from pilevision.io.video import iter_segment, split_video
 
     path = tmp_path / "v.mkv"
     write_video(path, make_frames(70), codec="libx264", pix_fmt="yuv420p",
@@ -548,7 +548,7 @@ def test_variable_frame_rate_keeps_every_frame_in_order(tmp_path, case):
         np.testing.assert_array_equal(it.image, frames[it.frame])
     np.testing.assert_allclose([it.time_s for it in items], np.array(pts) / 1000, atol=1e-9)
     # a B-frame H.264 stream at these times, cut into segments: the same frames and times
-    from pilevision.video import iter_segment, split_video
+    from pilevision.io.video import iter_segment, split_video
     q = tmp_path / "vfr.mp4"
     _write_timed(q, frames, pts, tb, codec="libx264", pix_fmt="yuv420p",
                  options={"crf": "18", "g": "3", "bf": "2"})
@@ -571,7 +571,7 @@ def test_times_start_at_the_first_frame(tmp_path):
     _write_timed(p, frames, [50 + i for i in range(6)], Fraction(1, RATE), codec="mjpeg",
                  pix_fmt="yuvj420p", options={"qscale": "2"})
     src = expand_inputs(p)[0]
-    from pilevision.video import iter_source
+    from pilevision.io.video import iter_source
     for backend in ("pyav", "opencv"):
         items = list(iter_source(src, backend=backend))
         assert [it.frame for it in items] == list(range(6)), backend
@@ -687,7 +687,7 @@ def test_camcorder_and_phone_extensions_are_videos(tmp_path):
         items = list(iter_frames(p))
         assert [it.frame for it in items] == [0, 1, 2] and all(it.ok for it in items), name
         if fmt == "mpegts":      # seeking misses in a transport stream: decoded in one go
-            from pilevision.video import split_video
+            from pilevision.io.video import split_video
             assert split_video(p, n_parts=3, min_frames=1) == []
 
 
@@ -786,7 +786,7 @@ def test_a_raw_stream_is_timed_at_its_codecs_rate(tmp_path, caplog):
         pytest.approx([i / 10 for i in range(8)])
     write_video(tmp_path / "cam.mjpeg", frames, codec="mjpeg", pix_fmt="yuvj420p", rate=4,
                 fmt="mjpeg", options={"qscale": "2"})
-    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+    with caplog.at_level(logging.WARNING, logger="pilevision.io.video"):
         items = list(iter_frames(tmp_path / "cam.mjpeg"))
     assert [it.time_s for it in items] == pytest.approx([i / 25 for i in range(8)])
     assert any("cam.mjpeg" in r.getMessage() and "--fps" in r.getMessage()
@@ -882,7 +882,7 @@ def test_a_file_cut_short_gives_rows_to_the_frames_its_header_lists(tmp_path, na
     at the front) lists more frames than the data holds. Those frames had no rows (the
     run ended ok after the last frame read); they get failed rows saying the file is cut
     short, in one pass and in segments alike."""
-    from pilevision.video import iter_segment, split_video
+    from pilevision.io.video import iter_segment, split_video
     frames = _textured(16)
     write_video(tmp_path / name, frames, **options)
     data = (tmp_path / name).read_bytes()
@@ -922,7 +922,7 @@ def test_android_slow_motion_is_timed_at_its_capture_rate(tmp_path, caplog):
             if pk.size:
                 pk.stream = ost
                 out.mux(pk)
-    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+    with caplog.at_level(logging.WARNING, logger="pilevision.io.video"):
         items = list(iter_frames(tmp_path / "tagged.mp4"))
     assert [it.time_s for it in items] == pytest.approx([i / 240 for i in range(6)])
     assert any("slow-motion" in r.getMessage() for r in caplog.records)
@@ -1020,7 +1020,7 @@ def test_a_frame_dropped_from_an_avi_with_b_frames_is_said(tmp_path, codec, opti
                 continue
             pk.stream = ost
             out.mux(pk)
-    with caplog.at_level(logging.WARNING, logger="pilevision.video"):
+    with caplog.at_level(logging.WARNING, logger="pilevision.io.video"):
         assert len(list(iter_frames(tmp_path / "full.avi"))) == 18
         assert not caplog.records
         list(iter_frames(tmp_path / "drop.avi"))
@@ -1038,7 +1038,7 @@ def test_frames_predicted_from_a_damaged_one_are_never_ok_with_a_wrong_picture(t
     output-order reckoning alone still applies: see _iter_video_pyav.)"""
     import hashlib
 
-    from pilevision.video import expand_inputs, iter_source
+    from pilevision.io.video import expand_inputs, iter_source
 
     def md5(a):
         return hashlib.md5(a.tobytes()).hexdigest()

@@ -1,0 +1,23 @@
+"""Stage 5: many frames (video files, image folders) in parallel, resumable."""
+
+from .run import (
+    EXECUTORS,
+    PROFILE_POINTS,
+    BatchSummary,
+    decimate_profile,
+    process_frame,
+    process_segment,
+    read_frames_table,
+    run_batch,
+)
+
+__all__ = [
+    "BatchSummary",
+    "run_batch",
+    "process_frame",
+    "process_segment",
+    "decimate_profile",
+    "read_frames_table",
+    "EXECUTORS",
+    "PROFILE_POINTS",
+]

@@ -1,0 +1,7 @@
+"""The ``pilevision`` command line."""
+
+from .app import main
+
+__all__ = [
+    "main",
+]

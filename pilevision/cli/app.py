@@ -1,0 +1,105 @@
+"""The ``pilevision`` command line: a thin dispatcher over per-command modules.
+
+Each command lives in ``pilevision/cli/<name>.py`` with ``add_parser(subparsers)``,
+which registers its options and sets ``func`` to ``run(args) -> int``.
+User errors (:class:`~pilevision.errors.PilevisionError`, bad arguments) come out as one
+line on stderr and a non-zero exit code, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from .._version import __version__
+from ..errors import OutputExistsError, PilevisionError
+
+COMMANDS = ("fit", "calibrate", "batch", "report", "synth")
+
+log = logging.getLogger("pilevision")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pilevision",
+        description="Surface profiles, BCRE fits and v(H) tables from photographs and "
+                    "videos of 2D granular piles.")
+    parser.add_argument("--version", action="version", version=f"pilevision {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        importlib.import_module(f"pilevision.cli.{name}").add_parser(sub)
+    return parser
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Options every command shares: -v/-q and --force."""
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
+    p.add_argument("-q", "--quiet", action="store_true", help="only errors")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+
+def _setup_logging(args):
+    """Send the ``pilevision`` logger to stderr at the level -v/-q ask for.
+
+    Returns a function that restores the logger as it was, so that calling ``main()``
+    in-process (tests, notebooks) leaves no global logging state behind.
+    """
+    level = logging.WARNING
+    if getattr(args, "quiet", False):
+        level = logging.ERROR
+    elif getattr(args, "verbose", 0) >= 2:
+        level = logging.DEBUG
+    elif getattr(args, "verbose", 0) == 1:
+        level = logging.INFO
+    saved = (log.level, log.propagate, list(log.handlers))
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("pilevision: %(levelname)s: %(message)s"))
+    log.handlers = [handler]
+    log.setLevel(level)
+    log.propagate = False
+
+    def restore():
+        log.setLevel(saved[0])
+        log.propagate = saved[1]
+        log.handlers = saved[2]
+    return restore
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: 0 for --help/--version, 2 for usage errors
+        return int(exc.code or 0)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    restore_logging = _setup_logging(args)
+    try:
+        return int(args.func(args) or 0)
+    except OutputExistsError as exc:  # a usage error: nothing was run
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 2
+    except PilevisionError as exc:
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 1
+    except ValueError as exc:  # an invalid option value, raised up front by the library
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into head & co.
+        sys.stderr.close()
+        return 0
+    except OSError as exc:  # a folder that cannot be made, a disk full: the path says which
+        print(f"pilevision: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("pilevision: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        restore_logging()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,109 @@
+"""``pilevision batch``: whole experiments, frames in, frames.csv and the report out."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+
+from .common import _nonneg_int, _positive, add_frame_options, frame_options_from_args
+from .app import add_common
+
+__all__ = ["add_parser", "run"]
+
+log = logging.getLogger(__name__)
+
+_EPILOG = """\
+examples:
+  pilevision batch growing.mp4 --out run1 --material sand --funnel-outlet-cm 20
+  pilevision batch frames/ --fps 25 --out run2 --workers 4
+  pilevision batch 'day*/cam.mkv' --out run3 --scheduler tcp://10.0.0.5:8786
+  pilevision batch growing.mp4 --out run1 --material sand --funnel-outlet-cm 20 --resume
+                                        # after a kill: the same options, then --resume
+
+exit status: 0 all frames ok, 1 some frames failed (see the error column), 2 usage.
+"""
+
+
+def _pos_int(text: str) -> int:
+    v = _nonneg_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+def _function(text: str):
+    mod, sep, name = str(text).partition(":")
+    if not sep or not mod or not name:
+        raise argparse.ArgumentTypeError(f"expected MODULE:FUNCTION, got {text!r}")
+    try:
+        return getattr(importlib.import_module(mod), name)
+    except (ImportError, AttributeError) as exc:
+        raise argparse.ArgumentTypeError(f"cannot import {text}: {exc}") from None
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Register ``batch`` on the dispatcher's subparsers."""
+    p = subparsers.add_parser(
+        "batch", help="process every frame of videos / image folders into frames.csv",
+        description="Fit every frame of one or more videos (mp4, avi, mov, mkv ...), image "
+                    "folders or globs, in parallel; write frames.csv, profiles.csv, run.json "
+                    "and the report into --out. Resumable.",
+        epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("inputs", nargs="+", metavar="INPUT",
+                   help="video file, folder of images, image files or a quoted glob")
+    p.add_argument("-o", "--out", required=True, metavar="DIR", help="output folder")
+    r = p.add_argument_group("execution")
+    r.add_argument("--workers", type=_pos_int, metavar="N",
+                   help="worker processes (default: all cores)")
+    r.add_argument("--executor", choices=("processes", "serial", "dask"), default="processes",
+                   help="where frames run (default: processes)")
+    r.add_argument("--scheduler", metavar="ADDRESS",
+                   help="dask.distributed scheduler address (implies --executor dask)")
+    r.add_argument("--resume", action="store_true",
+                   help="keep the frames already in DIR/frames.csv and do the rest")
+    r.add_argument("--no-report", dest="report", action="store_false",
+                   help="only frames.csv, profiles.csv and run.json: no v_vs_H.csv, "
+                        "summary.json, figures or report.html ('pilevision report DIR' "
+                        "makes them later)")
+    r.add_argument("--frame-fn", type=_function, metavar="MODULE:FUNCTION",
+                   help="per-frame function (default pilevision.pipeline.analyze_frame_row)")
+    s = p.add_argument_group("frames")
+    s.add_argument("--fps", type=_positive, metavar="F",
+                   help="frames per second: time_s = frame / F (overrides the container's "
+                        "timestamps; image folders without it: time_s = frame)")
+    s.add_argument("--start", type=_nonneg_int, metavar="I", help="first frame index")
+    s.add_argument("--stop", type=_nonneg_int, metavar="I", help="stop before this frame")
+    s.add_argument("--step", type=_pos_int, default=1, metavar="K", help="every K-th frame")
+    s.add_argument("--recheck-every", type=_nonneg_int, default=50, metavar="K",
+                   help="look for the cell again every K frames and warn if it moved "
+                        "(0: never)")
+    add_frame_options(p)
+    add_common(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the batch; 0 all ok, 1 some frames failed, 2 bad arguments."""
+    from ..batch.run import run_batch
+
+    try:
+        options = frame_options_from_args(args)     # calibration/corners: run_batch
+        summary = run_batch(
+            args.inputs, args.out, options=options, workers=args.workers,
+            executor=args.executor, scheduler=args.scheduler, resume=args.resume,
+            force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
+            step=args.step, fps=args.fps, frame_fn=args.frame_fn,
+            recheck_every=args.recheck_every, report=args.report)
+    except ValueError as exc:
+        print(f"pilevision batch: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        skipped = f", {summary.n_skipped} kept from before" if summary.n_skipped else ""
+        print(f"{summary.out_dir}: {summary.n_frames} frames ({summary.n_ok} ok, "
+              f"{summary.n_failed} failed{skipped}); {summary.n_processed} done in "
+              f"{summary.wall_s:.1f} s ({summary.frames_per_s:.1f} frames/s, "
+              f"{summary.executor} x{summary.workers})", file=sys.stderr)
+    return 0 if summary.n_failed == 0 else 1

@@ -1,0 +1,95 @@
+"""``pilevision calibrate IMAGE --out calib.json``: find (or take) the cell's corners."""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .._atomic import atomic_write_text
+from ..errors import OutputExistsError, PilevisionError
+
+log = logging.getLogger("pilevision")
+
+
+def add_parser(sub) -> None:
+    from .common import add_calibration_options
+    from .app import add_common
+
+    p = sub.add_parser(
+        "calibrate", help="find the cell's inner corners and save the px -> cm calibration",
+        description="Detect the four inner corners of the backlit cell (or take --corners), "
+                    "save the calibration as JSON for `fit`/`batch --calibration`, and "
+                    "optionally draw the found corners and cell outline on the image.")
+    p.add_argument("image", metavar="IMAGE")
+    p.add_argument("--out", required=True, metavar="CALIB.json", help="calibration file")
+    p.add_argument("--plot", metavar="CHECK.png", help="the image with the found cell drawn")
+    add_calibration_options(p)
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def draw_calibration(image, cal):
+    """The image (RGB uint8) with the cell outline, corners and a 5 cm grid drawn on it."""
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype == np.uint16:
+        img = (img / 257).astype(np.uint8)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    img = np.ascontiguousarray(img.copy())
+    lw = max(1, int(round(img.shape[1] / 800)))
+    W, C = cal.cell_w_cm, cal.cell_h_cm
+    t = np.linspace(0.0, 1.0, 33)       # lines as polylines: a lens's distortion bends them
+
+    def line(x, h, colour, width, closed=False):
+        u, v = cal.cm_to_px(x, h)
+        cv2.polylines(img, [np.round(np.c_[u, v] * 16).astype(np.int32)], closed, colour,
+                      width, cv2.LINE_AA, 4)
+
+    for x in np.arange(5.0, W, 5.0):
+        line(np.full_like(t, x), t * C, (0, 160, 255), 1)
+    for h in np.arange(5.0, C, 5.0):
+        line(t * W, np.full_like(t, h), (0, 160, 255), 1)
+    o = np.asarray(cal.outline_image_px)   # the four corners, or the bowed edges' points
+    cv2.polylines(img, [np.round(o * 16).astype(np.int32)], True, (255, 40, 40), lw,
+                  cv2.LINE_AA, 4)
+    c = np.asarray(cal.corners_image_px)
+    for (u, v), name in zip(c, ("TL", "TR", "BR", "BL")):
+        cv2.circle(img, (int(round(u)), int(round(v))), 6 * lw, (255, 220, 0), lw)
+        cv2.putText(img, name, (int(u) + 8 * lw, int(v) - 8 * lw), cv2.FONT_HERSHEY_SIMPLEX,
+                    0.5 * lw, (255, 220, 0), lw, cv2.LINE_AA)
+    return img
+
+
+def run(args) -> int:
+    from ..io.images import read_image
+    from .common import IMAGE_SUFFIXES, calibration_from_args, check_suffix
+
+    out = Path(args.out)
+    plot = Path(args.plot) if args.plot else None
+    if plot is not None:
+        check_suffix(plot, IMAGE_SUFFIXES)
+    if not args.force:
+        for p in (out, plot):
+            if p is not None and p.exists():
+                raise OutputExistsError(f"{p} exists: use --force to overwrite")
+    image = read_image(args.image)
+    cal = calibration_from_args(args, image, source=args.image)
+    atomic_write_text(out, cal.to_json())
+    if not args.quiet:
+        print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
+              f" {cal.px_per_cm_h:.3f} px/cm along h; "
+              + (f"corner uncertainty {cal.uncertainty_cm * 10:.3f} mm; "
+                 if math.isfinite(cal.uncertainty_cm) else "")
+              + f"wrote {out}")
+    if plot is not None:
+        import cv2
+        img = draw_calibration(image, cal)
+        plot.parent.mkdir(parents=True, exist_ok=True)
+        if not cv2.imwrite(str(plot), img[..., ::-1]):
+            raise PilevisionError(f"cannot write {plot}")
+    return 0

@@ -1,0 +1,349 @@
+"""Robust, projected Levenberg-Marquardt for the flank fit (private to :mod:`pilevision.fit.flank`).
+
+Parameters ``p = [x_p_0 .. x_p_{K-1}, t_r, a]`` (one offset per flank, shared shape).
+The residual of a point is its vertical residual times a slope weight
+``1/sqrt(1 + (dh/dx)^2)`` held fixed in the Jacobian; the robust loss is minimised with
+its exact gradient and the Gauss-Newton Hessian including the loss's second-order term.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .._stats import median
+from ._cov_kernels import lagged_meat, noise_correlation, residual_acf, sandwich_cov
+from ._kernels import (
+    LOSS_CODES,
+    assemble,
+    lm_solve,
+    lm_trial,
+    loss_arrays,
+    normal_equations,
+    weigh,
+)
+from .models import _h_derivatives_omega, h_derivatives
+
+F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
+H_CUT_SIGMA = 2.0       # points where the fitted h is below this many noise levels are cut
+_NAN = float("nan")
+_NO_WEIGHTS = np.zeros(0)
+_NO_INDEX = np.zeros(0, dtype=np.int64)
+_NO_MASK = np.zeros(0, dtype=bool)
+_LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
+
+# ----------------------------------------------------------------------------- losses
+def _loss(name: str, z: np.ndarray):
+    """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' for z = (r/f)^2."""
+    return loss_arrays(LOSS_CODES[name], np.ascontiguousarray(z, dtype=float))
+
+
+# ----------------------------------------------------------------------------- core
+class _Problem:
+    """Data and settings of one fit; parameters p = [x_p_0 .. x_p_{K-1}, t_r, a]."""
+
+    def __init__(self, x, h, seg, dirs, h_m, tail, sigma, loss, orthogonal, f_scale,
+                 straight=()):
+        self.x, self.h, self.seg = x, h, seg
+        self.K = len(dirs)
+        # flanks fitted straight at the shared t_r (a flank that ends at a wall, where
+        # the rolling grains stop, has no tail): a per-point mask of the others, or None
+        self.straight = tuple(straight)
+        self.tailed = (~np.isin(seg, self.straight)) if (tail and self.straight) else None
+        self.dpt = np.asarray(dirs, dtype=float)[seg]
+        self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
+        self.code = LOSS_CODES[loss]
+        self.fixed = None   # a fixed set of points (no tail cut), for the AIC comparison
+        self.clip = False   # wedge clipped at the floor (h = max(line, 0))
+        self._omega = None  # (active index array, omega there) of the last evaluation
+        self.set_sigma(sigma, f_scale)
+
+    def set_sigma(self, sigma, f_scale=F_SCALE_SIGMA):
+        self.sigma = sigma
+        self.f = f_scale * sigma
+        self.h_cut = H_CUT_SIGMA * sigma
+
+    def s_all(self, p):
+        K = self.K
+        xp = p[0] if K == 1 else p[:K][self.seg]
+        return self.dpt * (self.x - xp)
+
+    def active(self, p, s=None):
+        """Points where the curve at p is above the cut (h is monotone in s)."""
+        K = self.K
+        if self.fixed is not None:
+            return self.fixed
+        s = self.s_all(p) if s is None else s
+        if self.h_cut >= self.h_m:
+            return np.zeros(0, dtype=np.intp)
+        a = p[K + 1] if self.tail else 0.0
+        s_cut = (self.h_m - self.h_cut) / p[K]
+        if a > 0:
+            s_tail = s_cut + a / p[K] * math.log(self.h_m / self.h_cut)
+            if self.tailed is not None:
+                return np.flatnonzero(s <= np.where(self.tailed, s_tail, s_cut))
+            s_cut = s_tail
+        return np.flatnonzero(s <= s_cut)
+
+    def state(self, p, active=None, wts=None):
+        """Residuals, Jacobian, cost on ``active`` (default: the cut at p).
+
+        Slope weights from p unless ``wts`` is given.
+        """
+        K = self.K
+        s = self.s_all(p)
+        if active is None:
+            active = self.active(p, s)
+        sa = s[active]
+        da = self.dpt[active]
+        a = p[K + 1] if self.tail else 0.0
+        if a > 0:
+            # omega at the previous evaluation's parameters, a warm start (same points)
+            w0 = self._omega[1] if (self._omega is not None and self._omega[0] is active) \
+                else None
+            h, dh_ds, dh_dt, dh_da, w = _h_derivatives_omega(sa, self.h_m, p[K], a, w0)
+            self._omega = (active, w)
+            if self.tailed is not None:
+                line = ~self.tailed[active]
+                t = float(p[K])
+                h[line], dh_ds[line], dh_dt[line], dh_da[line] = \
+                    self.h_m - t * sa[line], -t, -sa[line], 0.0
+        elif not self.tail:
+            # the wedge: a is not a parameter, so dh/da is never used
+            t = float(p[K])
+            h = self.h_m - t * sa
+            dh_ds, dh_dt, dh_da = np.full(sa.size, -t), -sa, np.zeros(sa.size)
+        else:
+            h, dh_ds, dh_dt, dh_da = h_derivatives(sa, h_m=self.h_m, t_r=p[K], a=0.0)
+        if self.clip:
+            below = h < 0
+            if np.any(below):
+                h, dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v)
+                                          for v in (h, dh_ds, dh_dt, dh_da))
+        J, dh, m = assemble(self.seg[active], da, self.h[active], h, dh_ds, dh_dt, dh_da, K)
+        st = {"J0": J, "dh": dh, "m": m, "active": active}
+        return self.weigh(st, wts)
+
+    def weigh(self, st, wts=None):
+        """(Re)apply slope weights (fresh from the state's slopes if ``wts`` is None)."""
+        r, J, wts, r1, dpsi, cost = weigh(st["dh"], st["J0"], st["m"],
+                                          _NO_WEIGHTS if wts is None else wts, wts is None,
+                                          self.orth, self.code, float(self.f))
+        return dict(st, r=r, J=J, wts=wts, rho1=r1, dpsi=dpsi, cost=cost,
+                    finite=math.isfinite(cost))
+
+
+def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
+    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info).
+
+    The iteration of :func:`_lm_py`, compiled whole (:func:`pilevision.fit._kernels.lm_solve`):
+    the same steps, states and warm starts of omega, a few times faster (the Python loop
+    spent most of its time calling the small kernels). Omega where not warm-started comes
+    from :func:`pilevision.fit._kernels.omega1` (scipy's ``wrightomega`` in :func:`_lm_py`;
+    they agree to a few ulp), so the fits agree to about 1e-12, not bit for bit.
+    """
+    fixed = prob.fixed
+    warm = fixed is not None and prob._omega is not None and prob._omega[0] is fixed
+    f64 = np.ascontiguousarray
+    (p, act, J0, dh, m, r, J, wts, r1, dpsi, cost, it, converged, w, w_ok) = lm_solve(
+        f64(prob.x, dtype=float), f64(prob.h, dtype=float), f64(prob.seg, dtype=np.int64),
+        f64(prob.dpt, dtype=float), int(prob.K), float(prob.h_m), bool(prob.tail),
+        _NO_MASK if prob.tailed is None else f64(prob.tailed, dtype=bool),
+        prob.tailed is not None,
+        _NO_INDEX if fixed is None else f64(fixed, dtype=np.int64), fixed is not None,
+        bool(prob.clip), float(prob.h_cut), bool(prob.orth), int(prob.code), float(prob.f),
+        f64(p0, dtype=float), f64(free, dtype=bool), f64(lo, dtype=float),
+        f64(hi, dtype=float), int(max_iter), float(xtol), float(ftol),
+        prob._omega[1] if warm else _NO_WEIGHTS, warm, _LAM0, _LAM_DOWN, _LAM_UP)
+    if fixed is not None:
+        act = fixed                      # the same array, as the loop keeps it
+    if w_ok and w.size == act.size and w.size:
+        prob._omega = (act, w)
+    elif prob.tail:
+        prob._omega = None
+    st = {"J0": J0, "dh": dh, "m": m, "active": act, "r": r, "J": J, "wts": wts,
+          "rho1": r1, "dpsi": dpsi, "cost": cost, "finite": math.isfinite(cost)}
+    return p, st, {"iterations": int(it), "converged": bool(converged)}
+
+
+def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
+    """The Levenberg-Marquardt of :func:`_lm` as a Python loop over the small kernels
+    (kept as its reference: the tests compare the two)."""
+    p = p0.copy()
+    st = prob.state(p)
+    lam, it, converged = _LAM0, 0, False
+    for it in range(1, max_iter + 1):  # noqa: B007
+        if st["active"].size < 2:
+            break
+        # exact gradient; Gauss-Newton Hessian with the robust second-order term
+        # (psi' = rho' + 2 z rho'', floored to stay positive definite)
+        g, A = normal_equations(st["J"], st["r"], st["rho1"], st["dpsi"], free)
+        accepted = False
+        while lam < 1e12:
+            ok, trial, pred = lm_trial(A, g, lam, p, free, lo, hi)
+            if not ok:
+                lam *= 10.0
+                continue
+            if 0.0 <= pred <= ftol * st["cost"]:
+                # the step cannot lower the cost by more than ftol: converged, without
+                # spending an evaluation on it
+                converged = accepted = True
+                break
+            cand = prob.state(trial, st["active"], st["wts"])
+            if cand["finite"] and cand["cost"] <= st["cost"]:
+                accepted = True
+                dp = np.abs(trial - p)
+                dcost = st["cost"] - cand["cost"]
+                p = trial
+                # the tail cut follows the fit, but is frozen after a while so that a
+                # point sitting on the threshold cannot make the iteration cycle
+                new_active = prob.active(p) if it < 12 else st["active"]
+                same = (new_active.size == st["active"].size
+                        and np.array_equal(new_active, st["active"]))
+                # fresh slope weights (and tail cut) at the new p
+                st = prob.weigh(cand) if same else prob.state(p, new_active)
+                lam = max(lam / _LAM_DOWN, 1e-12)
+                small = np.all(dp <= xtol * (np.abs(p) + xtol)) or dcost <= ftol * cand["cost"]
+                converged = bool(small and same)
+                break
+            if 0.0 <= pred <= ftol * st["cost"] or np.all(np.abs(trial - p)
+                                                          <= xtol * (np.abs(p) + xtol)):
+                # a step this small (or this little predicted gain) that does not lower
+                # the cost: the optimum is reached and rounding decides the comparison.
+                # (A negative prediction is no such sign: a step clipped at a bound need
+                # not descend; more damping shortens it. Taken for convergence, it stopped
+                # small-tail fits at their start: v 0.15 for 2 cm/s, "no tail".)
+                converged = True
+                break
+            lam *= _LAM_UP
+        if not accepted or converged:
+            converged = converged or (not accepted and np.linalg.norm(g) <= 1e-8 * (1 + st["cost"]))
+            break
+    return p, st, {"iterations": it, "converged": converged}
+
+
+def _segments(seg: np.ndarray):
+    """(start, stop) of each run of equal consecutive values of ``seg`` (the flanks of a
+    sorted ``seg``; the sources of a time-ordered table)."""
+    cut = np.flatnonzero(seg[1:] != seg[:-1]) + 1
+    edges = np.concatenate(([0], cut, [seg.size]))
+    return list(zip(edges[:-1].tolist(), edges[1:].tolist()))
+
+
+def _run_arrays(runs):
+    r = np.array(runs, dtype=np.int64).reshape(-1, 2)
+    return np.ascontiguousarray(r[:, 0]), np.ascontiguousarray(r[:, 1])
+
+
+def _residual_acf(psi: np.ndarray, runs, maxlag: int) -> np.ndarray:
+    """Autocorrelation of ``psi`` at lags 1..maxlag, pairs within one flank (``runs``) only,
+    normalised by the lag-0 sum."""
+    return residual_acf(np.ascontiguousarray(psi, dtype=float), *_run_arrays(runs), maxlag)
+
+
+def _noise_correlation(rho_hat: np.ndarray, n: int, k: int):
+    """The noise's autocorrelation from the residuals' ``rho_hat`` (lags 1..).
+
+    A fit of k parameters removes k smooth components from its residuals; for noise of
+    integrated autocorrelation time ``tau = 1 + 2 sum rho`` this lowers their
+    autocorrelation at every lag by about ``delta = tau k / n`` (and their variance by the
+    factor ``1 - delta``): ``rho_hat ~ (rho - delta) / (1 - delta)``. Undone here, solved
+    together with ``tau``; the sum runs up to the first lag where the corrected
+    autocorrelation reaches zero. Returns ``(rho[1..L], delta)``
+    (:func:`pilevision.fit._cov_kernels.noise_correlation`).
+    """
+    return noise_correlation(np.ascontiguousarray(rho_hat, dtype=float), int(n), int(k))
+
+
+def _lagged_meat(J: np.ndarray, runs, rho: np.ndarray) -> np.ndarray:
+    """``sum_{l=1..L} rho_l sum_i (J_i J_{i+l}^T + J_{i+l} J_i^T)`` within each flank."""
+    return lagged_meat(np.ascontiguousarray(J, dtype=float), *_run_arrays(runs),
+                       np.ascontiguousarray(rho, dtype=float))
+
+
+def _along_flanks(prob, st, J, psi):
+    """``J`` and ``psi`` (rows of the active points) in order along each flank, and the
+    flanks' runs of rows."""
+    act = st["active"]
+    xa, sa = prob.x[act], prob.seg[act]
+    if not (prob.K == 1 and np.all(np.diff(xa) >= 0)):
+        order = np.lexsort((xa, sa))
+        sa, J, psi = sa[order], J[order], psi[order]
+    return J, psi, _segments(sa)
+
+
+def _residual_correlation(psi, runs, n: int, k: int):
+    """The noise's autocorrelation ``(rho[1..L], delta)`` from residual scores ordered
+    along the flanks (:func:`_noise_correlation`)."""
+    return _noise_correlation(_residual_acf(psi, runs, max(2, min(200, n // 8))), n, k)
+
+
+def _sandwich(prob, st, free):
+    """Robust sandwich covariance of the free parameters (None if singular): that of
+    :func:`_sandwich_py` in one compiled call (:func:`pilevision.fit._cov_kernels.sandwich_cov`;
+    the same sums in another order, to about 1e-13)."""
+    act = st["active"]
+    f64 = np.ascontiguousarray
+    ok, C = sandwich_cov(f64(st["J"], dtype=float), f64(st["r"], dtype=float),
+                         f64(st["rho1"], dtype=float), f64(st["dpsi"], dtype=float),
+                         f64(free, dtype=bool), f64(prob.x[act], dtype=float),
+                         f64(prob.seg[act], dtype=np.int64), int(prob.K))
+    return C if ok else None
+
+
+def _sandwich_py(prob, st, free):
+    """Robust sandwich covariance of the free parameters (None if singular).
+
+    Residuals correlated along the contour (blur, JPEG blocks, grain texture: edges traced
+    on neighbouring image columns are not independent) carry less information than their
+    number says. The middle term is ``sum_i g_i g_i^T`` (``g_i = J_i psi_i``, per point,
+    robust to unequal noise) plus the lagged terms ``s^2 sum_l rho_l sum_i J_i J_{i+l}^T``
+    with the noise's autocorrelation ``rho`` estimated from the residuals and corrected for
+    what the fit removes from them (:func:`_noise_correlation`). Built from the Jacobian
+    rather than from products of residual scores, whose sum the fit sets to zero (which
+    makes a Newey-West estimate shrink as its bandwidth grows). For independent noise
+    ``rho`` is about zero and this is the ordinary sandwich with the ``n / (n - k)``
+    correction.
+    """
+    r, J = st["r"], st["J"][:, free]
+    n, k = J.shape
+    if n <= k:
+        return None
+    r1, dpsi = st["rho1"], st["dpsi"]     # the loss's weights at r (from weigh)
+    A = J.T @ (dpsi[:, None] * J)
+    J, psi, runs = _along_flanks(prob, st, J, r1 * r)
+    rho, delta = _residual_correlation(psi, runs, n, k)
+    g = J * psi[:, None]
+    s2 = float(psi @ psi) / n
+    B = (g.T @ g + s2 * _lagged_meat(J, runs, rho)) / (1.0 - delta)
+    try:
+        ev = np.abs(np.linalg.eigvalsh(A))  # A is symmetric: condition from eigenvalues
+        if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):
+            return None
+        Ai = np.linalg.inv(A)
+    except np.linalg.LinAlgError:
+        return None
+    C = Ai @ B @ Ai
+    return C if np.all(np.isfinite(C)) and np.all(np.diag(C) >= 0) else None
+
+
+def _noise_from_data(x, h, seg):
+    """Vertical noise (cm) from the residual of linear interpolation between neighbours."""
+    vals = []
+    for k in np.unique(seg):
+        o = np.argsort(x[seg == k], kind="stable")
+        xs, hs = x[seg == k][o], h[seg == k][o]
+        if xs.size < 5:
+            continue
+        dl, dr = xs[1:-1] - xs[:-2], xs[2:] - xs[1:-1]
+        ok = (dl > 0) & (dr > 0)
+        wl = np.where(ok, dr / np.where(ok, dl + dr, 1.0), 0.5)
+        e = hs[1:-1] - (wl * hs[:-2] + (1 - wl) * hs[2:])
+        vals.append((np.abs(e) / np.sqrt(1 + wl**2 + (1 - wl) ** 2))[ok])
+    if not vals:
+        return _NAN
+    v = np.concatenate(vals)
+    return float(1.4826 * median(v)) if v.size else _NAN
+
+

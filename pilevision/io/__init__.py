@@ -1,0 +1,55 @@
+"""Reading frames: image files, videos and folders, the camera's tone curve."""
+
+from .images import (
+    MIN_IMAGE_SIDE_PX,
+    check_array,
+    read_image,
+    to_grey,
+    to_linear,
+)
+from .response import (
+    check,
+    decode,
+    decode_lut,
+    encode,
+    resolve,
+)
+from .video import (
+    IMAGE_EXTENSIONS,
+    VIDEO_EXTENSIONS,
+    FrameItem,
+    Source,
+    VideoSegment,
+    expand_inputs,
+    iter_frames,
+    iter_segment,
+    iter_source,
+    natural_key,
+    read_grey,
+    split_video,
+)
+
+__all__ = [
+    "read_image",
+    "check_array",
+    "to_grey",
+    "to_linear",
+    "MIN_IMAGE_SIDE_PX",
+    "check",
+    "resolve",
+    "encode",
+    "decode",
+    "decode_lut",
+    "VIDEO_EXTENSIONS",
+    "IMAGE_EXTENSIONS",
+    "FrameItem",
+    "Source",
+    "natural_key",
+    "expand_inputs",
+    "iter_source",
+    "iter_frames",
+    "read_grey",
+    "VideoSegment",
+    "split_video",
+    "iter_segment",
+]

@@ -1,0 +1,468 @@
+"""The pile's surface profile h(x) in cell-plane centimetres, located to sub-pixel precision.
+
+Pixel convention (the one place it is stated for this stage, as in
+``docs/architecture.md``): image arrays are ``(rows, cols[, 3])``; the centre of pixel
+(row i, col j) is at ``(u=j, v=i)``, ``v`` grows downwards. Cell-plane ``x_cm`` runs from
+the inner left wall to the right, ``h_cm`` up from the inner floor; pixels are mapped to cm
+through the calibration's homography (points are mapped, the frame is never warped).
+
+Method: :mod:`pilevision.profile.segment` gives a coarse surface per ~1 mm working column and the
+columns the stream hides. For every full-resolution column of the cell, a short vertical
+band of pixels around the coarse surface is taken, converted to linear light (the camera's
+tone curve undone, ``response``), and the surface placed at the sub-pixel 50 % crossing
+between the local backlight level (top of the band) and the local pile level (bottom of the
+band), both smoothed along the surface over a few columns. Because the optics blur in
+linear light symmetrically about the edge, this crossing is the true edge. Columns with no
+clean step, a grain hanging just above the surface, or hidden by the stream are marked
+invalid (``h_cm`` NaN), never guessed.
+
+The peak (x_p, h_m) is the intersection of straight lines fitted to the two flanks within
+1.5 cm of the apex, which is robust to the stream landing on the peak; the *away* flank is
+the one towards the farther wall (running away from the pour point near the other: the
+right flank when the peak is left of the cell's middle), its *foot* the first point where
+the surface meets the floor within the noise. A peak right of the middle makes the left
+flank the away one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from .._stats import true_runs
+from ..calibrate.calibration import Calibration
+from ..errors import SegmentationError
+from ..io.images import _LUMA, _lut
+from ..io.response import decode, resolve
+from ._kernels import (
+    band_gather,
+    band_prelude,
+    band_surface,
+    peak_in_window,
+    surface_finish,
+    trimmed_line,
+    working_grey8,
+)
+from .segment import Segmentation, _segment_working, working_crop, working_step
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
+
+FLAG_NO_PILE = "no pile found: the cell looks empty"
+#: points whose surface lies closer than this to the floor line are not valid heights
+FLOOR_MARGIN_PX = 1.5
+FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
+FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
+FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
+FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+#: a column of the upper half of the pile whose contrast is below this share of the
+#: typical there is a cloud of grains on the surface, not the surface: at 640x360 with 200
+#: airborne grains such columns had 0.38-0.78 of it, the surface's own 0.83 and more
+CLOUD_CONTRAST = 0.8
+FLAG_CLOUD = "grains resting on the surface (lighter than the pile) not taken for it"
+FLAG_PEAK_STREAM = ("peak hidden by the stream on one side: x_p at the stream's middle, h_m "
+                    "from the visible flank's line there")
+FLAG_PEAK_GAP = ("peak hidden over {width:.1f} cm: x_p, h_m from the flanks' lines "
+                 "extrapolated across it")
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """Surface profile of a pile (see the module notes for the conventions).
+
+    Attributes
+    ----------
+    x_cm, h_cm : ndarray (n,)
+        Surface points, x increasing; ``h_cm`` NaN where not measured.
+    quality : ndarray (n,)
+        Edge contrast ``(backlight - pile) / backlight``; 0 where invalid.
+    valid : ndarray of bool (n,)
+    x_peak_cm, h_m_cm : float
+        Peak position and height (NaN without a pile).
+    away : int
+        +1 when the flank running away from the pour point goes to increasing x, else -1.
+    foot_x_cm : float
+        Where the away flank meets the floor within the noise; NaN if it does not in the
+        cell (then a "tail cut off" flag is set).
+    noise_cm : float
+        Estimated per-point noise of ``h_cm``.
+    flags : tuple of str
+    calibration : Calibration
+    u_px, v_px : ndarray (n,)
+        Image position of each point (v NaN where invalid).
+    on_floor : ndarray of bool (n,) or None
+        Valid points within ``FLOOR_MARGIN_PX`` of the floor line: there the surface cannot
+        be told from the floor's own edge, so they say "no pile above the floor here" but
+        carry no usable height; :meth:`flank` leaves them out.
+    """
+
+    x_cm: np.ndarray
+    h_cm: np.ndarray
+    quality: np.ndarray
+    valid: np.ndarray
+    x_peak_cm: float
+    h_m_cm: float
+    away: int
+    foot_x_cm: float
+    noise_cm: float
+    flags: tuple
+    calibration: Calibration
+    u_px: np.ndarray | None = None
+    v_px: np.ndarray | None = None
+    on_floor: np.ndarray | None = None
+
+    @property
+    def x_p_cm(self) -> float:
+        """Alias of :attr:`x_peak_cm`."""
+        return self.x_peak_cm
+
+    def flank(self, which: str = "away", *, floor: bool = False):
+        """Valid points ``(x_cm, h_cm)`` of one flank, ordered from the peak outward.
+
+        Points on the floor (``on_floor``) are left out unless ``floor=True``.
+        """
+        if which not in ("away", "toward"):
+            raise ValueError(f"which must be 'away' or 'toward', got {which!r}")
+        if not math.isfinite(self.x_peak_cm):
+            return np.empty(0), np.empty(0)
+        d = self.away if which == "away" else -self.away
+        sel = self.valid & (d * (self.x_cm - self.x_peak_cm) > 0)
+        if self.on_floor is not None and not floor:
+            sel &= ~self.on_floor
+        x, h = self.x_cm[sel], self.h_cm[sel]
+        order = np.argsort(d * (x - self.x_peak_cm))
+        return x[order], h[order]
+
+    def to_frame(self) -> pd.DataFrame:
+        """DataFrame with columns ``x_cm, h_cm, quality, valid, on_floor``."""
+        import pandas as pd  # here: the per-frame stages do without it (30 MB a process)
+
+        on_floor = (self.on_floor if self.on_floor is not None
+                    else np.zeros(self.x_cm.shape, bool))
+        return pd.DataFrame({"x_cm": self.x_cm, "h_cm": self.h_cm, "quality": self.quality,
+                             "valid": self.valid, "on_floor": on_floor})
+
+
+def _linearise(raw, response):
+    """Camera values (``(..., 3)`` colour or grey) -> float32 linear grey."""
+    colour = raw.ndim == 3 and raw.shape[-1] == 3
+    if raw.dtype == np.uint8:
+        lin = cv2.LUT(raw, _lut(response, 8))
+    elif raw.dtype == np.uint16:
+        lin = _lut(response, 16)[raw]
+    else:
+        lin = decode(raw, response)
+    lin = np.asarray(lin, dtype=np.float32)
+    if colour:
+        lin = cv2.transform(lin, _LUMA[None, :]).reshape(raw.shape[:-1])
+    return lin
+
+
+def _working_image(crop, step, response):
+    """Reduce a raw crop by ``step`` (camera values), then linear grey."""
+    c = crop
+    if (c.ndim == 2 and c.dtype == np.uint8 and step > 1 and c.shape[0] % step == 0
+            and c.shape[1] % step == 0):   # (working_crop's are: the resize's own cells)
+        return working_grey8(c, step, _lut(response, 8))
+    if c.dtype not in (np.uint8, np.uint16):
+        c = c.astype(np.float32)
+    h, w = c.shape[0] // step, c.shape[1] // step
+    # INTER_LINEAR at an integer factor averages the 2x2 pixels around each working
+    # centre ((r + 0.5) * step - 0.5): cheap, and centred as the module notes say
+    small = cv2.resize(c, (w, h), interpolation=cv2.INTER_LINEAR) if step > 1 else c
+    if small.ndim == 3:
+        if small.dtype == np.uint8 or small.dtype == np.uint16:
+            small = cv2.transform(small, _LUMA[None, :]).reshape(h, w).astype(small.dtype)
+        else:
+            small = small @ _LUMA
+    if small.dtype == np.uint8:
+        return cv2.LUT(small, _lut(response, 8))
+    return _linearise(small, response)
+
+
+def _trimmed_line(x, y):
+    """Line through ``(x, y)`` refitted once without points beyond 3 robust sigmas."""
+    return trimmed_line(np.ascontiguousarray(x, dtype=float),
+                        np.ascontiguousarray(y, dtype=float))
+
+
+def _peak(x, h, valid, gap_cm, window_cm=1.5):
+    """Peak from the intersection of lines on both flanks; returns x_p, h_m, flags.
+
+    Where the stream and the grains around it hide more than the window's share of one
+    flank next to the apex, the window is widened (twice, then three times) before the
+    peak falls back to the highest measured point.
+    """
+    xv, hv = x[valid], h[valid]
+    if xv.size < 3:
+        return math.nan, math.nan, ()
+    for win in (window_cm, 2 * window_cm, 3 * window_cm):
+        found = _peak_in_window(xv, hv, gap_cm, win)
+        if not found[2]:
+            return found
+    across = _peak_across_gap(xv, hv, window_cm)
+    return across if across is not None else found
+
+
+def _widened(select, window_cm, times, n_min=6):
+    """``select(w)`` (a mask) for ``w`` = 1, 2 ... ``times`` windows, the first with at least
+    ``n_min`` points; None if none has."""
+    for k in range(1, times + 1):
+        sel = select(k * window_cm)
+        if sel.sum() >= n_min:
+            return sel
+    return None
+
+
+def _peak_across_gap(xv, hv, window_cm):
+    """Peak hidden in a wide gap (a broad stream, a cloud of bouncing grains): the flanks'
+    lines fitted next to the gap's two ends (``window_cm`` of points on each, widened up
+    to three times for at least 6 points), intersected; the apex must lie in the gap.
+    None when that fails. (A window centred on the highest measured point reaches too
+    little of the far flank when the gap is wider than the window: h_m was the highest
+    point, 6-16 mm low at 640x360 with 200 airborne grains.)"""
+    o = np.argsort(xv, kind="stable")
+    xs, hs = xv[o], hv[o]
+    i0 = int(np.argmax(hs))
+    dx = np.diff(xs)
+    if dx.size == 0:
+        return None
+    step = float(np.median(dx))
+    # the gap next to the highest point, on the side where the other flank lies
+    gaps = [(float(dx[i0 - 1]), i0 - 1) if i0 > 0 else (0.0, -1),
+            (float(dx[i0]), i0) if i0 < dx.size else (0.0, -1)]
+    width, j = max(gaps)
+    if j < 0 or width < 5 * step:
+        return None
+    lo, hi = float(xs[j]), float(xs[j + 1])
+    lines = []
+    for side in (-1, 1):
+        sel = _widened(lambda w, side=side: (xs <= lo) & (xs >= lo - w) if side < 0
+                       else (xs >= hi) & (xs <= hi + w), window_cm, 3)
+        if sel is None:
+            return None
+        lines.append(_trimmed_line(xs[sel], hs[sel]))
+    (mL, cL), (mR, cR) = lines
+    if not (mL > 0.05 and mR < -0.05):
+        return None
+    xp = (cR - cL) / (mL - mR)
+    if not lo - step <= xp <= hi + step:
+        return None
+    flags = (FLAG_PEAK_GAP.format(width=width),) if width > window_cm else ()
+    return float(xp), float(mL * xp + cL), flags
+
+
+def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
+                       max_width_cm=3.0):
+    """Apex under a stream that hides one flank (a wide stream next to the wall): the pile
+    peaks where the grains land, so x_p is the middle of the hidden run next to the
+    highest measured point and h_m the visible flank's line there. None when the run does
+    not qualify (none next to the point, wider than ``max_width_cm``, reaching a wall) or
+    the flank's line does not rise towards it. (Before, h_m was the highest measured point:
+    7-12 mm low with a 1.5 cm stream at x_p = 1.5 cm.)"""
+    if not (math.isfinite(x0) and hidden.any()):
+        return None
+    step = float(np.median(np.diff(x))) if x.size > 1 else math.nan
+    runs = [(x[a], x[b - 1]) for a, b in true_runs(hidden)]
+    near = [(lo, hi) for lo, hi in runs
+            if min(abs(lo - x0), abs(hi - x0)) <= max(0.3, 5 * step)]
+    if not near:
+        return None
+    lo, hi = min(near, key=lambda r: min(abs(r[0] - x0), abs(r[1] - x0)))
+    if hi - lo > max_width_cm or lo < 0.2 or hi > cell_w_cm - 0.2:
+        return None
+    xc = 0.5 * (lo + hi)
+    side = 1.0 if x0 >= xc else -1.0               # the visible flank's side
+    sel = _widened(lambda w: valid & (side * (x - x0) >= 0) & (side * (x - x0) <= w),
+                   window_cm, 2)
+    if sel is None:
+        return None
+    m_, c_ = _trimmed_line(x[sel], h[sel])
+    if not side * m_ < -0.05:
+        return None
+    h_c = m_ * xc + c_
+    if not h_c >= top:
+        return None
+    return float(xc), float(h_c), (FLAG_PEAK_STREAM,)
+
+
+def _peak_in_window(xv, hv, gap_cm, window_cm):
+    """Apex from the highest point: the flanks' lines within the window intersected, twice
+    (:func:`pilevision.profile._kernels.peak_in_window`); ``(x_p, h_m, flags)``."""
+    x0, top, one = peak_in_window(np.ascontiguousarray(xv, dtype=float),
+                                  np.ascontiguousarray(hv, dtype=float), float(gap_cm),
+                                  float(window_cm))
+    return float(x0), float(top), ((FLAG_ONE_FLANK,) if one else ())
+
+
+def extract_profile(image, calibration: Calibration, *, response="auto", source=None,
+                    band_px=None, level_columns=9, min_contrast=0.3,
+                    segmentation_out: list | None = None) -> Profile:
+    """Surface profile of the pile in one image.
+
+    Parameters
+    ----------
+    image : ndarray
+        As read (uint8/uint16/float, grey ``(rows, cols)`` or RGB ``(rows, cols, 3)``),
+        camera values, not yet linearised.
+    calibration : Calibration
+        Must belong to images of this size.
+    response : {"auto", "linear", "srgb", "bt709"} or float
+        The camera's tone curve, undone before the edge is located: "srgb" for ordinary
+        8-bit JPEGs, "bt709" for video that follows Rec. 709, "linear" for raw/scientific
+        cameras; "auto" is "srgb" for 8-bit images and "linear" for 16-bit and float ones.
+    source : str, optional
+        Name for messages.
+    band_px : int, optional
+        Half-height of the search band around the coarse surface (full-res px); default
+        ``1.5 * working step + 6``.
+    level_columns : int
+        Columns over which the pile and backlight levels are smoothed (median).
+    min_contrast : float
+        Smallest ``(backlight - pile) / backlight`` accepted for a point.
+    segmentation_out : list, optional
+        If given, the :class:`~pilevision.profile.segment.Segmentation` is appended to it.
+
+    Returns
+    -------
+    Profile
+
+    Raises
+    ------
+    SegmentationError
+        When the cell is dark (no backlight to measure against).
+    CalibrationError
+        When the calibration does not fit the image.
+    """
+    img = np.asarray(image)
+    response = resolve(response, img)
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] not in (3, 4)):
+        raise ValueError(f"image must be (rows, cols) or (rows, cols, 3), got {img.shape}")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = img[..., :3]
+    if not isinstance(calibration, Calibration):
+        raise ValueError(f"calibration must be a Calibration, got {type(calibration).__name__}")
+    calibration.check_image(img.shape, source)
+    cal = calibration
+    step = working_step(cal)
+    u0, v0, u1, v1 = working_crop(cal, img.shape, step)
+    if u1 - u0 < 4 * step or v1 - v0 < 4 * step:
+        raise SegmentationError(f"cannot measure {source or 'the image'}: the cell is only "
+                                f"{u1 - u0}x{v1 - v0} px in the image")
+    small = _working_image(img[v0:v1, u0:u1], step, response)
+    seg = _segment_working(small, cal, (u0, v0), step, source)
+    if segmentation_out is not None:
+        segmentation_out.append(seg)
+    return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
+
+
+def _empty(cal, flags):
+    e = np.empty(0)
+    return Profile(e, e, e, np.empty(0, bool), math.nan, math.nan, 1, math.nan, math.nan,
+                   tuple(flags), cal, e, e)
+
+
+def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
+                  level_columns, min_contrast) -> Profile:
+    flags = list(seg.flags)
+    if any(f.startswith(FLAG_NO_PILE) for f in flags):
+        return _empty(cal, flags)
+    rows, cols = img.shape[:2]
+    step = seg.step_px
+    u0, _ = seg.origin_px
+    good = np.isfinite(seg.surface_v_px)
+    if good.sum() < 2:
+        flags.append("no measurable surface column")
+        return _empty(cal, flags)
+    # full-resolution columns spanned by the interior's working columns
+    cu = seg.column_u_px
+    any_col = seg.interior.any(axis=0)
+    ua = int(math.ceil(cu[any_col].min() - step / 2 + 0.5))
+    ub = int(math.floor(cu[any_col].max() + step / 2 - 0.5))
+    u = np.arange(max(ua, 0), min(ub, cols - 1) + 1)
+    v_c = np.interp(u, cu[good], seg.surface_v_px[good])
+    w = int(band_px) if band_px else max(9, step + 4)
+    inside = rows >= 2 * w + 1   # the band lies inside the image (moved in at its edges)
+    base, obstructed, b_model = band_prelude(
+        u, v_c, int(u0), float(seg.origin_px[1]), int(step),
+        np.ascontiguousarray(seg.obstructed, dtype=bool), any_col, seg.backlight, rows, w,
+        inside)
+    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
+        # grey camera values: gathered and linearised in one compiled pass
+        lin = band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
+    else:
+        if inside:
+            idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+        else:
+            offs = np.arange(-w, w + 1)
+            idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
+        # np.take on the flat pixel array: several times faster than 2-D fancy indexing
+        flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
+        lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+    # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
+    # this band's top rows by one robust factor (grains above the surface cannot bias it).
+    # Near the floor the band's bottom rows reach the (brighter) frame below the floor:
+    # where a thin layer of pile lies on the floor, its level is the pile's transmittance
+    # (measured where the band is inside the pile) times the local backlight, else the edge
+    # is placed too high; where the floor is bare the band's own (frame) level is right.
+    # The levels, edges and checks: one compiled pass (band_surface).
+    uf = u.astype(float)
+    xc, _ = cal.px_to_cm(uf, v_c)
+    _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
+    valid, v_edge, quality = band_surface(
+        lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
+        max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
+    x, h = cal.px_to_cm(uf, np.where(valid, v_edge, v_c))
+    # Points within 3 px of a wall are not measured. A cloud of bouncing grains resting on
+    # the upper flanks has no lit pixel between it and the pile, so it is traced as the
+    # surface; it lets light through between its grains, so it is lighter than the packed
+    # pile below a true surface: where the pile is thick (the upper half: its transmittance
+    # is uniform there) such columns are dropped. Within ~1.5 px of the floor the surface
+    # cannot be told from the floor's own edge: such points show where the pile meets the
+    # floor (the foot) but carry no height. Then the points in order of x, and the noise
+    # from the second differences of consecutive valid heights (surface_finish).
+    x, h, quality, valid, on_floor, uo, vo, order, n_cloud, noise = surface_finish(
+        np.ascontiguousarray(x, dtype=float), np.ascontiguousarray(h, dtype=float), valid,
+        quality, v_edge, u, 3.0 / cal.px_per_cm_x, float(cal.cell_w_cm),
+        FLOOR_MARGIN_PX / cal.px_per_cm_h, CLOUD_CONTRAST)
+    # a few columns by the stream are routine (like the isolated jumps); a cloud over a
+    # stretch of the surface is worth saying
+    if n_cloud / cal.px_per_cm_x >= 0.3:
+        flags.append(f"{FLAG_CLOUD}: {int(n_cloud)} columns dropped")
+    if valid.sum() < 10:
+        flags.append("fewer than 10 surface points measured")
+    noise = float(noise)
+    # stream: hidden columns near the top; the gap to skip near the apex
+    gap = max(3.0 / cal.px_per_cm_x, 0.03)
+    x_p, h_m, pflags = _peak(x, h, valid, gap)
+    if FLAG_ONE_FLANK in pflags:
+        under = _peak_under_stream(x, h, valid, obstructed[order], x_p, h_m, cal.cell_w_cm)
+        if under is not None:
+            x_p, h_m, pflags = under
+    flags.extend(pflags)
+    if math.isfinite(x_p) and FLAG_PEAK_STREAM not in pflags:
+        near = (np.abs(x - x_p) < 0.3) & ~valid
+        if near.sum() > 3:
+            flags.append(FLAG_PEAK_HIDDEN)
+    away = 1 if not math.isfinite(x_p) or x_p <= cal.cell_w_cm / 2 else -1
+    foot = math.nan
+    if math.isfinite(x_p):
+        thr = max(3 * (noise if math.isfinite(noise) else 0.0), 0.5 / cal.px_per_cm_h)
+        sel = valid & (away * (x - x_p) > 0)
+        xs, hs = x[sel], h[sel]
+        if away < 0:        # (x is in increasing order: from the peak outward, reversed)
+            xs, hs = xs[::-1], hs[::-1]
+        low = np.flatnonzero(hs <= thr)
+        if low.size:
+            foot = float(xs[low[0]])
+        elif xs.size:
+            flags.append(FLAG_TAIL_CUT if away > 0 else FLAG_TAIL_CUT_LEFT)
+    return Profile(x_cm=x, h_cm=h, quality=quality, valid=valid, x_peak_cm=float(x_p),
+                   h_m_cm=float(h_m), away=away, foot_x_cm=foot, noise_cm=noise,
+                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo, on_floor=on_floor)

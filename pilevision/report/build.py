@@ -1,0 +1,585 @@
+"""The report of a batch run: from ``frames.csv`` (+ ``profiles.csv``, ``run.json``) to
+``v_vs_H.csv``, ``summary.json``, ``figures/*.png`` and one self-contained ``report.html``.
+
+:func:`build_report` needs only the output folder of a run (no video): it fills the
+across-frame columns ``u_cm_s`` / ``u_over_v`` of ``frames.csv`` (and, for a run with the
+``bcre-growth`` model, ``v_cm_s`` = gamma a + u), rewriting it atomically when they change
+(every other cell is kept byte for byte), fits v^2/2 against H and draws
+the figures. Every file is written atomically (temporary file in the folder, then
+``os.replace``), so a reader never sees half a file.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import logging
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .._atomic import atomic_write_bytes, atomic_write_text
+from .._json import json_clean
+from .._version import __version__
+from ..errors import PilevisionError
+from ..growth import analysis as growth
+from ..tables import FLAG_SEPARATOR, FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
+from . import plots
+
+__all__ = [
+    "FIGURE_NAMES",
+    "REQUIRED_FRAME_COLUMNS",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "build_report",
+    "choose_stages",
+    "read_frames",
+    "render_html",
+]
+
+log = logging.getLogger("pilevision.report.build")
+
+#: columns ``frames.csv`` must have for a report; the others are filled with NaN (warning)
+REQUIRED_FRAME_COLUMNS = ("frame", "time_s", "status", "h_m_cm", "v_cm_s", "H_cm")
+
+#: figure files written to ``figures/`` (key -> file name)
+FIGURE_NAMES = {
+    "energy_vs_H": "fig3b_energy_vs_H.png",
+    "profiles": "fig3a_profiles.png",
+    "time_series": "time_series.png",
+    "contours": "contours_overlay.png",
+}
+
+
+# --------------------------------------------------------------------------- writing
+# atomic_write_bytes / atomic_write_text come from pilevision._atomic (re-exported here)
+
+def _csv_bytes(df: pd.DataFrame) -> bytes:
+    return df.to_csv(index=False, lineterminator="\n").encode("utf-8", "backslashreplace")
+
+
+# --------------------------------------------------------------------------- reading
+
+def read_frames(path) -> pd.DataFrame:
+    """Read and check a ``frames.csv``.
+
+    Raises
+    ------
+    PilevisionError
+        One line naming the file, when it is missing, empty, not CSV or lacks one of
+        :data:`REQUIRED_FRAME_COLUMNS`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PilevisionError(f"{path.parent}: no frames.csv in this folder "
+                              f"(run 'pilevision batch --out {path.parent}' first)")
+    try:
+        df = pd.read_csv(path)
+    except pd.errors.EmptyDataError:
+        raise PilevisionError(f"{path}: empty file, not a frames table") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise PilevisionError(f"{path}: not a readable CSV table ({msg})") from None
+    missing = [c for c in REQUIRED_FRAME_COLUMNS if c not in df.columns]
+    if missing:
+        raise PilevisionError(f"{path}: not a frames table, missing column(s) "
+                              f"{', '.join(missing)}")
+    extra_missing = [c for c in FRAME_COLUMNS if c not in df.columns]
+    if extra_missing:
+        log.warning("%s: column(s) %s missing, taken as empty", path, ", ".join(extra_missing))
+        for c in extra_missing:
+            df[c] = "" if c in ("source", "error", "flags") else np.nan
+    bad = pd.to_numeric(df["frame"], errors="coerce").isna() & df["frame"].notna()
+    if bad.any():
+        raise PilevisionError(f"{path}: column frame is not numeric (row "
+                              f"{int(np.flatnonzero(bad.to_numpy())[0]) + 2})")
+    df["source"] = df["source"].fillna("").astype(str)
+    df["status"] = df["status"].fillna("").astype(str)
+    for c in ("error", "flags"):
+        df[c] = df[c].astype(object).where(df[c].notna(), "").astype(str)
+    return df
+
+
+def flag_kind(flag: str) -> str:
+    """What a flag says, without its numbers: the text before its first colon, digits
+    written as N ("stream or funnel hides 12 of 900 columns" -> "stream or funnel hides N
+    of N columns"), so that frames with the same warning count together."""
+    return re.sub(r"\d+(?:\.\d+)?", "N", flag.split(":", 1)[0]).strip()
+
+
+def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
+    """Frames carrying each kind of flag (:func:`flag_kind`), most frequent first."""
+    counts: dict[str, int] = {}
+    for text in frames["flags"]:
+        for kind in {flag_kind(f) for f in str(text).split(FLAG_SEPARATOR) if f.strip()}:
+            counts[kind] = counts.get(kind, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
+def _read_profiles(path: Path):
+    if not path.is_file():
+        return None
+    try:
+        prof = pd.read_csv(path)
+    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError,
+            ValueError) as exc:
+        log.warning("%s: unreadable, profile figures skipped (%s)", path, exc)
+        return None
+    missing = [c for c in PROFILE_COLUMNS if c not in prof.columns and c != "source"]
+    if missing:
+        log.warning("%s: missing column(s) %s, profile figures skipped", path,
+                    ", ".join(missing))
+        return None
+    if "source" not in prof.columns:
+        prof["source"] = ""
+    prof["source"] = prof["source"].fillna("").astype(str)
+    return prof
+
+
+def _read_run(path: Path) -> dict:
+    if not path.is_file():
+        return {}
+    try:
+        run = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        log.warning("%s: unreadable, run options left out of the summary (%s)", path, exc)
+        return {}
+    if not isinstance(run, dict):
+        log.warning("%s: not a JSON object, left out of the summary", path)
+        return {}
+    return run
+
+
+def _run_options(run: dict) -> dict:
+    """The per-frame options a run recorded (``{}`` when run.json has none)."""
+    opts = run.get("options")
+    return opts if isinstance(opts, dict) else {}
+
+
+def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = False,
+                    **kw) -> tuple[pd.DataFrame, bool]:
+    """Fill u_cm_s/u_over_v; rewrite ``path`` atomically when they change.
+
+    ``growth_model`` (a run with ``--model bcre-growth``): v_cm_s too, as gamma a + u
+    (:func:`pilevision.growth.analysis.add_growth_columns`). v_err stays the fit's (u's own error,
+    from the regression over the window, is left out).
+    """
+    new = growth.add_growth_columns(frames, growth_model=growth_model, **kw)
+    cols = ("u_cm_s", "u_over_v", "v_cm_s") if growth_model else ("u_cm_s", "u_over_v")
+    changed = False
+    for c in cols:
+        old = pd.to_numeric(frames[c], errors="coerce").to_numpy(float)
+        nv = new[c].to_numpy(float)
+        same = np.array_equal(np.isnan(old), np.isnan(nv)) and np.allclose(
+            np.nan_to_num(old), np.nan_to_num(nv), rtol=1e-9, atol=1e-12)
+        changed |= not same
+    if changed:
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+        for c in cols:
+            vals = ["" if not np.isfinite(x) else repr(float(x)) for x in new[c]]
+            if c in raw.columns:
+                raw[c] = vals
+            else:  # insert at its place in FRAME_COLUMNS
+                pos = FRAME_COLUMNS.index(c)
+                before = [k for k in FRAME_COLUMNS[:pos] if k in raw.columns]
+                loc = raw.columns.get_loc(before[-1]) + 1 if before else len(raw.columns)
+                raw.insert(loc, c, vals)
+        atomic_write_bytes(path, _csv_bytes(raw))
+    return new, changed
+
+
+# --------------------------------------------------------------------------- choosing
+
+def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
+                  exclude=()) -> list[tuple[str, int]]:
+    """Up to ``n`` (source, frame) keys evenly spaced in time among the ok frames that
+    have a profile, from the source with most such frames; earliest and latest included.
+    ``exclude``: (source, frame) keys not to draw (e.g. outliers of the energy fit).
+    """
+    if profiles_df is None or len(profiles_df) == 0 or n < 1:
+        return []
+    have = set(zip(profiles_df["source"].astype(str),
+                   pd.to_numeric(profiles_df["frame"], errors="coerce").dropna().astype(int)))
+    have -= {(str(s), int(f)) for s, f in exclude}
+    ok = frames_df.loc[growth.ok_mask(frames_df)]
+    keys = [(str(s), int(f)) for s, f in zip(ok["source"], ok["frame"]) if
+            (str(s), int(f)) in have]
+    if not keys:
+        return []
+    src_counts = pd.Series([k[0] for k in keys]).value_counts()
+    best = src_counts.index[0]
+    sub = ok.loc[ok["source"].astype(str) == best]
+    t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+    fr = sub["frame"].astype(int).to_numpy()
+    has = np.array([(best, int(f)) in have for f in fr])
+    fr, t = fr[has], t[has]
+    tt = np.where(np.isfinite(t), t, fr.astype(float))
+    order = np.argsort(tt, kind="stable")
+    fr, tt = fr[order], tt[order]
+    if len(fr) <= n:
+        return [(best, int(f)) for f in fr]
+    targets = np.linspace(tt[0], tt[-1], n)
+    picks = []
+    for target in targets:
+        i = int(np.argmin(np.abs(tt - target)))
+        if fr[i] not in picks:
+            picks.append(int(fr[i]))
+    return [(best, f) for f in picks]
+
+
+def _rejected_keys(frames, table, fit) -> set:
+    """(source, frame) of the ok frames the energy fit left out as outliers."""
+    keys = set()
+    ok = frames.loc[growth.ok_mask(frames)]
+    t_ok = pd.to_numeric(ok["time_s"], errors="coerce").to_numpy(float)
+    f_ok = pd.to_numeric(ok["frame"], errors="coerce").to_numpy(float)
+    for i in fit.rejected_index:
+        f, t = float(table["frame"].iloc[i]), float(table["time_s"].iloc[i])
+        m = (f_ok == f) & ((t_ok == t) | (np.isnan(t_ok) & np.isnan(t)))
+        keys |= {(str(s), int(f)) for s in ok["source"].to_numpy()[m]}
+    return keys
+
+
+# --------------------------------------------------------------------------- figures
+
+def _png(ax_or_fig) -> bytes:
+    fig = getattr(ax_or_fig, "figure", ax_or_fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    return buf.getvalue()
+
+
+def _figures(frames, table, fit, profiles, stages, overlay) -> dict[str, bytes]:
+    out = {}
+    out["energy_vs_H"] = _png(plots.plot_energy_vs_H(table, fit))
+    out["profiles"] = _png(plots.plot_profiles(profiles, stages, frames))
+    axes = plots.new_axes((8.0, 9.0), nrows=4, ncols=1, sharex=True)
+    plots.plot_vs_time(frames, "h_m_cm", ylabel="h_m: peak height (cm)", ax=axes[0])
+    plots.plot_vs_time(frames, "H_cm", ylabel="H: drop height (cm)", ax=axes[1],
+                       legend=False)
+    plots.plot_vs_time(frames, "v_cm_s", err_column="v_err_cm_s",
+                       ylabel="v: rolling velocity (cm/s)", ax=axes[2], legend=False)
+    plots.plot_vs_time(frames, "u_cm_s", ylabel="u: front velocity (cm/s)", ax=axes[3],
+                       legend=False)
+    for ax in axes[:-1]:
+        ax.set_xlabel("")
+    n_bad = int((frames["status"] != STATUS_OK).sum()) if "status" in frames.columns else 0
+    axes[0].set_title("Growth against time" + (f" (red ticks: the {n_bad} failed frames)"
+                                               if n_bad else ""))
+    out["time_series"] = _png(axes[0])
+    if overlay:
+        out["contours"] = _png(plots.plot_contours(profiles, overlay, frames))
+    return out
+
+
+# --------------------------------------------------------------------------- summary
+
+def _front_summary(frames: pd.DataFrame, window: int, h_ref_cm=None) -> dict:
+    u = pd.to_numeric(frames["u_cm_s"], errors="coerce").to_numpy(float)
+    r = pd.to_numeric(frames["u_over_v"], errors="coerce").to_numpy(float)
+    fu, fr = u[np.isfinite(u)], r[np.isfinite(r)]
+    max_r = float(np.max(np.abs(fr))) if fr.size else math.nan
+    return {
+        "window_frames": int(window),
+        "h_ref_cm": h_ref_cm,
+        "h_ref": ("given" if h_ref_cm is not None
+                  else "half the lowest peak height of each window"),
+        "n_frames_with_u": int(fu.size),
+        "median_u_cm_s": float(np.median(fu)) if fu.size else math.nan,
+        "median_u_over_v": float(np.median(fr)) if fr.size else math.nan,
+        "max_abs_u_over_v": max_r,
+        "quasi_static": bool(max_r < 0.1) if fr.size else None,
+        "note": "quasi_static: max |u/v| < 0.1 (the paper assumes u << v)",
+    }
+
+
+def _gamma_note(table) -> str:
+    """`` (gamma = 20 /s)``: the gamma the v were computed with (v scales with it)."""
+    vals = growth.gammas_used(table)
+    if not vals:
+        return ""
+    return " (gamma = " + ", ".join(f"{v:g}" for v in vals) + " /s; v scales with it)"
+
+
+def _build_summary(frames, table, fit, run, front, files) -> dict:
+    counts = frames["status"].replace("", "unknown").value_counts()
+    summary = dict(run)  # run options, inputs, calibration, version, counts, timings
+    batch_version = run.get("pilevision_version", run.get("version"))
+    if batch_version is not None:
+        summary["batch_version"] = batch_version
+    energy = fit.summary()
+    energy["rejected_frames"] = [
+        {"source": str(table["source"].iloc[i]) if "source" in table.columns else "",
+         "frame": int(table["frame"].iloc[i]),
+         "time_s": float(table["time_s"].iloc[i])} for i in fit.rejected_index]
+    gammas = growth.gammas_used(table)
+    opts = _run_options(run)
+    if "funnel_outlet_cm" in opts or run.get("frame_fn") == "pilevision.pipeline." \
+            "analyze_frame_row":        # (the pipeline's options: H = outlet - h_m)
+        summary["funnel_outlet_assumed"] = opts.get("funnel_outlet_cm") is None
+    summary.update({
+        "pilevision_version": __version__,
+        "version": __version__,
+        # v = a gamma: the v^2/2 slope scales with gamma^2
+        "gamma_per_s": gammas[0] if len(gammas) == 1 else (gammas or None),
+        "energy_fit": energy,
+        "front_velocity": front,
+        "frame_counts": {"total": int(len(frames)),
+                         "by_status": {str(k): int(v) for k, v in counts.items()},
+                         "by_flag": flag_counts(frames),
+                         "sources": sorted(set(frames["source"].astype(str)))},
+        "files": files,
+    })
+    return json_clean(summary)
+
+
+# --------------------------------------------------------------------------- HTML
+
+_CSS = """
+body{font-family:system-ui,-apple-system,"Segoe UI",Helvetica,Arial,sans-serif;margin:2em auto;
+max-width:1100px;padding:0 1em;color:#222;line-height:1.4}
+h1{font-size:1.6em;margin-bottom:.2em} h2{border-bottom:1px solid #ccc;padding-bottom:.2em;
+margin-top:1.6em} .meta{color:#555;font-size:.9em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.88em}
+th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left;vertical-align:top}
+th{background:#f2f2f2} td.num{text-align:right;font-variant-numeric:tabular-nums}
+figure{margin:1em 0} figure img{max-width:100%;height:auto;border:1px solid #ddd}
+figcaption{font-size:.88em;color:#444;margin-top:.3em}
+.ok{color:#176317;font-weight:600} .warn{color:#a04000;font-weight:600}
+pre{background:#f7f7f7;padding:.6em;overflow:auto;font-size:.8em}
+details{margin:.6em 0} summary{cursor:pointer;font-weight:600}
+"""
+
+
+def _fmt(x, digits=4) -> str:
+    if x is None:
+        return "–"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, (int, np.integer)):
+        return str(int(x))
+    if isinstance(x, (float, np.floating)):
+        return f"{x:.{digits}g}" if math.isfinite(x) else "–"
+    if isinstance(x, (list, tuple)):
+        return "[" + ", ".join(_fmt(v, digits) for v in x) + "]"
+    return str(x)
+
+
+def _table_html(df: pd.DataFrame, max_rows: int | None = None) -> str:
+    shown = df if max_rows is None else df.head(max_rows)
+    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in shown.columns)
+    rows = []
+    for rec in shown.itertuples(index=False):
+        cells = []
+        for v in rec:
+            num = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+                v, bool)
+            cls = ' class="num"' if num else ""
+            cells.append(f"<td{cls}>{html.escape(_fmt(v, 5))}</td>")
+        rows.append("<tr>" + "".join(cells) + "</tr>")
+    more = ""
+    if max_rows is not None and len(df) > max_rows:
+        more = f"<p class='meta'>first {max_rows} of {len(df)} rows shown</p>"
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>{more}"
+
+
+def _kv_html(pairs) -> str:
+    rows = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_fmt(v))}</td></tr>"
+                   for k, v in pairs)
+    return f"<table><tbody>{rows}</tbody></table>"
+
+
+def _img(png: bytes, alt: str, caption: str) -> str:
+    b64 = base64.b64encode(png).decode("ascii")
+    return (f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{b64}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
+                frames: pd.DataFrame, title: str) -> str:
+    """The self-contained report page: inline CSS, figures as base64 PNG, no external
+    resources (no scripts, links or remote images)."""
+    ef = summary.get("energy_fit", {})
+    fv = summary.get("front_velocity", {})
+    fc = summary.get("frame_counts", {})
+    flags = ef.get("flags") or []
+    verdict = ("<span class='ok'>v²/2 levels off below H*</span>" if ef.get("levels_off")
+               else "<span class='warn'>levelling off not established (too few frames "
+                    "below H*)</span>" if "few_points_below_H_star" in flags
+               else "<span class='warn'>levelling off favoured by AIC but not significant "
+                    "(the line's slope may be biased)</span>" if "levelling_off_weak" in flags
+               else "<span class='warn'>no significant levelling off</span>")
+    if not ef.get("success"):
+        verdict = f"<span class='warn'>fit failed: {html.escape(str(ef.get('message')))}</span>"
+    key = _kv_html([
+        ("preferred model", ef.get("model")),
+        ("slope of v²/2 against H (cm/s²)",
+         f"{_fmt(ef.get('slope_cm_s2'))} ± {_fmt(ef.get('slope_err_cm_s2'), 2)}"),
+        ("intercept at H = 0 (cm²/s²)",
+         f"{_fmt(ef.get('intercept_cm2_s2'))} ± {_fmt(ef.get('intercept_err_cm2_s2'), 2)}"),
+        *([("plateau c0 (cm²/s²)", f"{_fmt(ef.get('c0_cm2_s2'))} ± "
+                                   f"{_fmt(ef.get('c0_err_cm2_s2'), 2)}"),
+           ("H* (cm)", f"{_fmt(ef.get('H_star_cm'))} ± {_fmt(ef.get('H_star_err_cm'), 2)}; "
+                       f"95 % interval {_fmt(ef.get('H_star_ci95_cm'))}")]
+          if ef.get("levels_off") or not ef.get("success") else
+          [("H* (cm)", "not established (see the verdict above)"
+            + (f"; one may still hide below H = {_fmt(ef['H_star_upper_cm'])} cm (95 %)"
+               if ef.get("H_star_upper_cm") is not None else ""))]),
+        ("line: slope (cm/s²), intercept (cm²/s²)",
+         f"{_fmt(ef.get('line_slope_cm_s2'))} ± {_fmt(ef.get('line_slope_err_cm_s2'), 2)}, "
+         f"{_fmt(ef.get('line_intercept_cm2_s2'))}"),
+        ("ΔAIC (line − two-segment)", ef.get("delta_aic")),
+        ("F-test p (nominal)", ef.get("f_pvalue")),
+        ("reduced χ² line / two-segment",
+         f"{_fmt(ef.get('redchi_line'), 3)} / {_fmt(ef.get('redchi_hinge'), 3)}"),
+        ("frame-to-frame correlation of the residuals",
+         f"lag 1: {_fmt(ef.get('serial_rho1'), 2)}; errors widened ×"
+         f"{_fmt(math.sqrt(ef['serial_tau']) if ef.get('serial_tau') else None, 3)}"),
+        ("frames in fit", ef.get("n_points")),
+        ("flags", ", ".join(ef.get("flags") or []) or "none"),
+        ("frames left out as outliers",
+         ", ".join(str(r["frame"]) for r in ef.get("rejected_frames") or []) or "none"),
+        ("median front velocity u (cm/s)", fv.get("median_u_cm_s")),
+        *([("funnel outlet (for H = outlet − h_m)",
+            "assumed at the cell's top edge: give --funnel-outlet-cm"
+            if summary["funnel_outlet_assumed"] else "given")]
+          if "funnel_outlet_assumed" in summary else []),
+        ("max |u/v| (quasi-static if ≪ 1)", fv.get("max_abs_u_over_v")),
+    ])
+    counts = _kv_html([("total frames", fc.get("total"))]
+                      + [(f"status {k}", v) for k, v in (fc.get("by_status") or {}).items()]
+                      + [(f"flagged: {k}", v) for k, v in (fc.get("by_flag") or {}).items()])
+    failed = frames.loc[frames["status"] != STATUS_OK, ["source", "frame", "time_s", "status",
+                                                        "error"]]
+    failed_html = (_table_html(failed, max_rows=100) if len(failed)
+                   else "<p>No failed frames.</p>")
+    caps = {
+        "energy_vs_H": f"Fig. 3b{_gamma_note(table)}: v²/2 of each ok frame against the drop "
+                       "height H, error bars "
+                       "v·δv; dashed: straight line, solid: two-segment fit, shaded: 68 % "
+                       "profile interval of H*.",
+        "profiles": "Fig. 3a: surface profiles at growth stages (circles: measured, lines: "
+                    "fitted curves).",
+        "time_series": "Peak height h_m, drop height H, rolling velocity v and front "
+                       "velocity u against time"
+                       + ("; red ticks: failed frames." if len(failed) else "."),
+        "contours": "Measured surface contours of several frames, coloured by time.",
+    }
+    figs = "".join(_img(figures[k], FIGURE_NAMES[k], caps[k])
+                   for k in ("energy_vs_H", "profiles", "time_series", "contours")
+                   if k in figures)
+    run_keys = {k: summary[k] for k in ("options", "inputs", "calibration", "timings",
+                                        "counts") if k in summary}
+    inputs = summary.get("inputs")
+    inputs_txt = html.escape(json.dumps(inputs) if inputs is not None else "(no run.json)")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{html.escape(title)}</title><style>{_CSS}</style></head>
+<body>
+<h1>{html.escape(title)}</h1>
+<p class="meta">pilevision {html.escape(__version__)} · inputs: {inputs_txt}</p>
+<h2>Result</h2>
+<p>{verdict}. {html.escape(str(ef.get('message', '')))}</p>
+{key}
+<p class="meta">Law fitted: v²/2 = c0 + g_eff · max(H − H*, 0) against the straight line,
+weighted by δ(v²/2) = v·δv; errors scaled by the reduced χ². The F-test p-value is nominal
+(H* is undefined under the straight line).</p>
+<h2>Figures</h2>
+{figs}
+<h2>Frames</h2>
+{counts}
+<h3>Failed frames</h3>
+{failed_html}
+<details><summary>v against H table ({len(table)} rows, also in v_vs_H.csv)</summary>
+{_table_html(table)}
+</details>
+<details><summary>Run options, calibration and timings (run.json)</summary>
+<pre>{html.escape(json.dumps(run_keys, indent=2) if run_keys else "(no run.json)")}</pre>
+</details>
+</body></html>
+"""
+
+
+# --------------------------------------------------------------------------- entry
+
+def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5,
+                 min_frames: int = 3, h_ref_cm: float | None = None,
+                 direction="auto") -> dict:
+    """Rebuild every report file of a run folder from its ``frames.csv``.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder with ``frames.csv`` and optionally ``profiles.csv`` and ``run.json``.
+    stages : int
+        Growth stages drawn in the profile figure (Fig. 3a).
+    overlay : int
+        Frames whose measured contours are overlaid (needs ``profiles.csv``).
+    window, min_frames, h_ref_cm, direction
+        Front-velocity options, see :func:`pilevision.growth.analysis.front_velocity`.
+
+    Returns
+    -------
+    dict
+        The summary written to ``summary.json``.
+
+    Writes ``frames.csv`` (only when u_cm_s/u_over_v, or a bcre-growth run's v_cm_s,
+    change), ``v_vs_H.csv``,
+    ``summary.json``, ``figures/*.png`` and ``report.html``, each atomically.
+
+    Raises
+    ------
+    PilevisionError
+        When ``frames.csv`` is missing or malformed (one line naming it).
+    """
+    if stages < 0 or overlay < 0:
+        raise ValueError(f"stages and overlay must be >= 0, got {stages}, {overlay}")
+    out_dir = Path(out_dir)
+    if not out_dir.is_dir():
+        raise PilevisionError(f"{out_dir}: not a folder")
+    frames_path = out_dir / "frames.csv"
+    frames = read_frames(frames_path)
+    run = _read_run(out_dir / "run.json")
+    growth_model = _run_options(run).get("model") == "bcre-growth"
+    frames, rewrote = _fill_u_columns(frames_path, frames, window=window,
+                                      min_frames=min_frames, h_ref_cm=h_ref_cm,
+                                      direction=direction, growth_model=growth_model)
+    if rewrote:
+        log.info("%s: u_cm_s and u_over_v filled%s", frames_path,
+                 "; v = gamma a + u (bcre-growth)" if growth_model else "")
+    profiles = _read_profiles(out_dir / "profiles.csv")
+
+    table = growth.v_vs_H_table(frames)
+    fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
+                                 groups=table["source"])
+    if not fit.success:
+        log.warning("%s: v^2/2 against H not fitted: %s", out_dir, fit.message)
+    stage_keys = choose_stages(frames, profiles, stages, exclude=_rejected_keys(frames, table,
+                                                                              fit))
+    overlay_keys = choose_stages(frames, profiles, overlay)
+    figures = _figures(frames, table, fit, profiles, stage_keys, overlay_keys)
+
+    fig_dir = out_dir / "figures"
+    files = ["frames.csv", "v_vs_H.csv", "summary.json", "report.html"]
+    for k, png in figures.items():
+        atomic_write_bytes(fig_dir / FIGURE_NAMES[k], png)
+        files.append(f"figures/{FIGURE_NAMES[k]}")
+    for k, name in FIGURE_NAMES.items():     # a figure not made this time: no stale copy
+        if k not in figures:
+            (fig_dir / name).unlink(missing_ok=True)
+    atomic_write_bytes(out_dir / "v_vs_H.csv", _csv_bytes(table.loc[:, list(V_VS_H_COLUMNS)]))
+    front = _front_summary(frames, window, h_ref_cm)
+    summary = _build_summary(frames, table, fit, run, front, files)
+    summary["figure_stages"] = [{"source": s, "frame": f} for s, f in stage_keys]
+    atomic_write_text(out_dir / "summary.json",
+                      json.dumps(summary, indent=2, allow_nan=False) + "\n")
+    title = f"pilevision report: {out_dir.resolve().name}"
+    atomic_write_text(out_dir / "report.html", render_html(summary, figures, table, frames,
+                                                           title))
+    return summary

@@ -1,0 +1,29 @@
+"""Synthetic scenes with known truth: what a camera in front of a cell sees."""
+
+from .scenes import (
+    MATERIAL_LOOKS,
+    Camera,
+    GrowthLaw,
+    Render,
+    Scene,
+    Truth,
+    growth_states,
+    homography,
+    pile_height,
+    render,
+    render_growth,
+)
+
+__all__ = [
+    "Scene",
+    "Camera",
+    "Truth",
+    "Render",
+    "render",
+    "homography",
+    "pile_height",
+    "GrowthLaw",
+    "growth_states",
+    "render_growth",
+    "MATERIAL_LOOKS",
+]
