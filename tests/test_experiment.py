@@ -12,6 +12,8 @@ from pilevision.synth import Camera, GrowthLaw, Scene, render_growth
 
 LAW = GrowthLaw(c0_cm2_s2=32.0, g_eff_cm_s2=4.0, H_star_cm=9.0)
 
+pytestmark = [pytest.mark.slow, pytest.mark.video]
+
 
 @pytest.fixture(scope="module")
 def experiment(tmp_path_factory):

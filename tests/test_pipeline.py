@@ -211,6 +211,7 @@ def test_bt709_response_is_the_video_camera_curve():
     assert srgb.v_cm_s - right.v_cm_s > 0.002 * 9.0
 
 
+@pytest.mark.slow
 def test_wedge_angle_errors_include_the_calibration():
     """A straight flank (spherical glass, wedge) pins its angle to ~0.0003 deg, but the
     corners' own uncertainty tilts the cell's frame by ~0.001 deg: without it the angle's

@@ -12,7 +12,7 @@ from PIL import Image
 from pilevision.cli.app import main
 from pilevision.synth import Camera, Scene, Truth, render
 
-SAMPLES = Path(__file__).resolve().parents[1] / "data" / "samples"
+SAMPLES = Path(__file__).resolve().parents[2] / "data" / "samples"
 SUGAR = SAMPLES / "sugar.jpg"
 
 
@@ -304,6 +304,7 @@ def test_batch_takes_the_bootstrap_option_as_fit_does(tmp_path):
     assert "bootstrap" not in json.loads((tmp_path / "c" / "run.json").read_text())["options"]
 
 
+@pytest.mark.slow
 def test_batch_says_when_the_funnel_outlet_is_assumed(tmp_path, capsys):
     """H = outlet - h_m: without --funnel-outlet-cm the outlet is the cell's top edge,
     which fit says and batch said nowhere (a 30 cm cell with the outlet at 35 cm: H* 11.0

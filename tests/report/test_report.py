@@ -196,6 +196,7 @@ def only_report_command(monkeypatch):
     monkeypatch.setattr(pilevision.cli.app, "COMMANDS", ("report",))
 
 
+@pytest.mark.slow
 def test_cli_report_rebuilds(run_dir, capsys):
     (run_dir / "report.html").unlink()
     assert main(["report", str(run_dir), "--stages", "3"]) == 0

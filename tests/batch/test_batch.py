@@ -17,11 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 import pytest
-from test_video import H, N, W, make_frames, write_folder, write_video
+from support import H, N, W, make_frames, write_folder, write_video
 
 from pilevision import tables
 from pilevision.batch.run import decimate_profile, process_frame, read_frames_table, run_batch
 from pilevision.errors import PilevisionError
+
+pytestmark = pytest.mark.video
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,7 @@ def test_torn_last_line_is_dropped_on_resume(media, tmp_path):
     assert (out / "frames.csv").read_text() == ref
 
 
+@pytest.mark.slow
 def test_hard_kill_of_the_process_then_resume(media, tmp_path):
     d, _ = media
     run(d / "ok.mkv", tmp_path / "ref")
@@ -219,6 +222,7 @@ def test_hard_kill_of_the_process_then_resume(media, tmp_path):
         import os, sys
         sys.path.insert(0, {str(tmp_path.parent)!r})
         sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
+        sys.path.insert(0, {str(__file__.rsplit('/', 2)[0])!r})
         from test_batch import dummy_fn, find_cal, bar_length
         from pilevision.batch.run import run_batch
         def killer(image, cal):
@@ -251,6 +255,7 @@ def killing_fn(image, calibration):
     return dummy_fn(image, calibration)
 
 
+@pytest.mark.slow
 def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
     """SIGKILL of the batch leaves no worker fitting frames for nobody."""
     import os
@@ -262,6 +267,7 @@ def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
     script = textwrap.dedent(f"""
         import os, sys
         sys.path.insert(0, {str(__file__.rsplit('/', 1)[0])!r})
+        sys.path.insert(0, {str(__file__.rsplit('/', 2)[0])!r})
         os.environ["PV_TEST_MAIN"] = str(os.getpid())
         os.environ["PV_TEST_PIDS"] = {str(pids)!r}
         from test_batch import killing_fn, find_cal
@@ -293,6 +299,8 @@ def test_workers_end_when_the_main_process_is_killed(media, tmp_path):
     assert not alive, f"workers still running after the main process was killed: {alive}"
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_executors_give_the_same_rows(media, tmp_path, caplog):
     d, _ = media
     inputs = [d / "v.avi", d / "imgs"]
@@ -321,6 +329,8 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+@pytest.mark.slow
+@pytest.mark.dask
 def test_a_separate_dask_scheduler_and_workers_give_the_same_rows(media, tmp_path):
     """--scheduler ADDRESS: a scheduler and two workers started as their own processes,
     as on a cluster (they see none of this process's state; arrays are shipped to them)."""
@@ -336,7 +346,9 @@ def test_a_separate_dask_scheduler_and_workers_give_the_same_rows(media, tmp_pat
     addr = f"tcp://127.0.0.1:{_free_port()}"
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(
-        [os.path.dirname(os.path.abspath(__file__))] + env.get("PYTHONPATH", "").split(os.pathsep))
+        [os.path.dirname(os.path.abspath(__file__)),
+         os.path.dirname(os.path.dirname(os.path.abspath(__file__)))]
+        + env.get("PYTHONPATH", "").split(os.pathsep))
     log = open(tmp_path / "cluster.log", "wb")
     procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler",
                                "--host", "127.0.0.1", "--port", addr.rsplit(":", 1)[1],

@@ -62,7 +62,8 @@ def _h_error_px(r, prof):
     return np.abs(err_cm), 1.0 / t.px_per_cm  # |error| in cm, and cm per px
 
 
-@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n == "4k-sugar" else n
+                                  for n in CASES])
 def test_profile_matches_truth(name):
     r = _render(name)
     cal, prof = _measured(name)
@@ -376,7 +377,7 @@ def _banded(amplitude, period_px, scene, camera, seed):
     """A render under a backlight banded along its rows (a PWM-dimmed LED panel filmed with
     a rolling shutter): linear light times 1 + A sin(2 pi row / period), before the blur
     and the noise."""
-    from test_calibrate import render_through
+    from support import render_through
 
     def bands(lin):
         t = np.arange(lin.shape[0], dtype=np.float32)

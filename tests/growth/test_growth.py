@@ -180,6 +180,7 @@ def test_errors_cover_when_frames_are_correlated_in_time():
     assert 0.5 < np.median([f.serial_rho1 for f in fits]) < 0.95
 
 
+@pytest.mark.slow
 def test_correlated_errors_do_not_make_a_levelling_off():
     """On straight-line runs with AR(1) errors (rho = 0.8) a levelling off was found in
     3 of 150 taken as independent (nominal alpha 1 %); with the F statistic and the AIC

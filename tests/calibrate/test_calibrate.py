@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from support import render_through
 
 from pilevision.calibrate.calibration import Calibration, find_cell, from_corners, from_scale
 from pilevision.errors import CalibrationError
@@ -259,19 +260,6 @@ def test_compiled_homography_gives_the_same_floats_as_numpy():
         np.testing.assert_array_equal(Y, (d * x + e * y + f) / w)
         X2, Y2 = _apply_h(H, x[:, None], y[:, None])      # 2-D: the numpy path
         np.testing.assert_array_equal(X2[:, 0], X)
-
-
-def render_through(lin_fn, scene, camera, seed):
-    """``render`` with ``lin_fn`` applied to the linear-light scene before the optics' blur
-    and the noise (what a lens or the light does that the renderer does not model)."""
-    from pilevision.synth import scenes as synth
-
-    orig = synth._linear_scene
-    synth._linear_scene = lambda s, c, rng: lin_fn(orig(s, c, rng)).astype(np.float32)
-    try:
-        return render(scene, camera, seed=seed)
-    finally:
-        synth._linear_scene = orig
 
 
 def _distorted(k1, scene, camera, seed):

@@ -1,0 +1,27 @@
+"""Shared test set-up: markers, and the compiled kernels loaded once per session.
+
+Markers: ``slow`` (process-level runs and large renders; ``-m "not slow"`` for a quick
+loop), ``video`` (encodes or decodes video files), ``dask`` (starts a Dask cluster).
+Helpers that several modules import (tiny videos, image folders, renders through a lens)
+live in ``support.py`` beside this file.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+
+def pytest_configure(config):
+    for name, what in (("slow", "process-level runs and large renders"),
+                       ("video", "encodes or decodes video files"),
+                       ("dask", "starts a Dask cluster")):
+        config.addinivalue_line("markers", f"{name}: {what}")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _kernels_loaded():
+    """Every stage's kernels loaded (compiled on a fresh install) before the first test,
+    so that no test's timing includes the compilation."""
+    from pilevision._numba import warm
+
+    warm()
