@@ -7,8 +7,8 @@ import importlib
 import logging
 import sys
 
-from .common import _nonneg_int, _positive, add_frame_options, frame_options_from_args
 from .app import add_common
+from .common import _nonneg_int, _positive, add_frame_options, frame_options_from_args
 
 __all__ = ["add_parser", "run"]
 

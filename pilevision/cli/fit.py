@@ -25,8 +25,8 @@ JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", 
 
 
 def add_parser(sub) -> None:
-    from .common import add_frame_options
     from .app import add_common
+    from .common import add_frame_options
 
     p = sub.add_parser(
         "fit", help="fit the surface shape of one or more photographs",

@@ -61,7 +61,7 @@ def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
 def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
     """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``: the same
     cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
-    Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`. Returns
+    Hessian and stopping rules as the general LM of :mod:`pilevision.fit._lsq`. Returns
     ``(beta, c, cost, converged)``: the cost with the slope weight at ``beta``, as the
     general LM's state has it; not converged when no step lowers the cost before the
     damping runs out, or after ``max_iter`` steps."""
@@ -187,7 +187,7 @@ def omega_refine(z, w0):
 
 @jit(warm=lambda: [(_x(), _x(), _x(), 0.1, 0.1, 1.0)])
 def omega_derivatives(s, z, w, lnq, a, t_r):
-    """The curve ``h = a w`` and its derivatives (see :func:`pilevision.models.h_derivatives`)
+    """The curve ``h = a w`` and its derivatives (see :func:`pilevision.fit.models.h_derivatives`)
     from omega ``w`` at ``z = ln(h_m/a) + (h_m - s t_r)/a``, ``lnq = ln(h_m/a)``."""
     n = s.size
     h, dh_ds, dh_dt, dh_da = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -249,7 +249,7 @@ def weigh(dh, J0, m, wts, fresh, orth, code, f):
 
 @jit(warm=lambda: [(np.ones((8, 2)) + np.ones((8, 2)) * _x()[:, None], _x(), _x(), math.nan, True)])
 def shape_irls(A, y, inv_h, inv_t_fixed, tail):
-    """The two weighted passes of :func:`pilevision.models.guess_shape` (see there): linear
+    """The two weighted passes of :func:`pilevision.fit.models.guess_shape` (see there): linear
     least squares of ``y`` on the columns of ``A``, then Tukey's biweight on the x
     residuals scaled by ``1/(1/t_r + (a/t_r)/h)``, ``1/t_r`` from the pass (``coef[1]``) or
     ``inv_t_fixed`` when not NaN. Returns ``(ok, coef)``: not ok when the first pass is
@@ -296,7 +296,7 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
                     np.ones(8, np.bool_), False)])
 def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tailed):
     """First-order shift of the fit's free parameters per unit height systematic
-    (:func:`pilevision.fit._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
+    (:func:`pilevision.fit.flank._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
     (free columns of ``J``), ``w = max(psi', 0.05 rho')`` and ``dr = wts (1 - dh/dh_m)``,
     ``dh/dh_m = (1 + a/h_m) h/(h + a)`` at the model heights ``h = h_act - dh`` (1 on a
     straight flank, or for ``a = 0``). Returns ``(ok, step)`` (not ok when singular)."""
@@ -323,7 +323,7 @@ def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tail
 @jit(warm=lambda: [(_x(), 3.0 - _x(), 3.0, 1.0, 1.0, False, True, 0.0),
                      (_x(), 3.0 - _x(), 3.0, -1.0, 1.0, True, False, 0.0)])
 def shape_guess(x, h, h_m, direction, t_r, has_t, tail, h_min):
-    """:func:`pilevision.models.guess_shape` (see there) in one pass: the finite points above
+    """:func:`pilevision.fit.models.guess_shape` (see there) in one pass: the finite points above
     ``h_min`` (at most ~800: every ``n // 400``-th of more), the columns of the integrated
     form and :func:`shape_irls`. Returns ``(x_p, t_r, a)``, NaN where undetermined."""
     nan = math.nan
@@ -497,7 +497,7 @@ def omega_array(z):
 
 @jit
 def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
-    """:meth:`pilevision._lsq._Problem.active` without a fixed set."""
+    """:meth:`pilevision.fit._lsq._Problem.active` without a fixed set."""
     n = x.size
     out = np.empty(n, np.int64)
     if h_cut >= h_m:
@@ -523,7 +523,7 @@ def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
 def _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, clip, p, act,
               w_prev, warm):
     """The curve and its Jacobian on the points ``act`` at ``p``
-    (:meth:`pilevision._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
+    (:meth:`pilevision.fit._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
     ``w`` omega there (warm-started from ``w_prev`` when ``warm``)."""
     n = act.size
     t = p[K]
@@ -583,7 +583,7 @@ def _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, clip, p, act
 def lm_solve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, fixed, has_fixed,
              clip, h_cut, orth, code, f, p0, free, lo, hi, max_iter, xtol, ftol,
              w_init, warm_init, lam0, lam_down, lam_up):
-    """:func:`pilevision._lsq._lm` in one call (see there for the iteration): the projected,
+    """:func:`pilevision.fit._lsq._lm` in one call (see there for the iteration): the projected,
     iteratively reweighted Levenberg-Marquardt of the flank fit.
 
     Returns ``(p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, iterations, converged,

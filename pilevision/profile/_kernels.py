@@ -13,7 +13,7 @@ from .._numba import _median, gauss_solve, jit, mad, readonly
 
 @jit(warm=lambda: [_backlight_args()])
 def backlight_model(img, inner, lit_above, lo, hi, block, py, px, prow, pcol):
-    """The segmentation's smooth backlight (:func:`pilevision.segment._fit_backlight`) in
+    """The segmentation's smooth backlight (:func:`pilevision.profile.segment._fit_backlight`) in
     one pass: a tensor-product polynomial (``py``/``px``: its basis at the block centres,
     ``prow``/``pcol`` on the full grid) fitted by least squares to the means of the pixels
     of ``inner`` brighter than ``lit_above`` over ``block x block`` blocks at least 80 %
@@ -162,7 +162,7 @@ def otsu_threshold(norm, inner, every, hi, t_lo, t_hi):
 # ----------------------------------------------------------------------------- the profile
 @jit(warm=lambda: [(np.zeros((9, 9), np.uint8)[1:7, 1:7], 2, np.zeros(256, np.float32))])
 def working_grey8(crop, step, lut):
-    """The working image of an 8-bit grey crop (:func:`pilevision.profile._working_image`):
+    """The working image of an 8-bit grey crop (:func:`pilevision.profile.surface._working_image`):
     ``cv2.resize(crop, (cols // step, rows // step), INTER_LINEAR)`` then ``lut``, in one
     pass. At an integer factor that resize takes, per working pixel, the 2 x 2 pixels
     around its centre ``(r + 0.5) step - 0.5`` for an even step, averaged with OpenCV's
@@ -195,7 +195,7 @@ def band_gather(img, base, u, w, lut):
     """The search band of a grey 8- or 16-bit image through the linearising table ``lut``
     (float32): row ``r`` is column ``u[r]``, image rows ``base[r] - w`` to ``base[r] + w``
     (all inside the image), as ``lut[img[rows, u]]``; what ``np.take`` and ``cv2.LUT`` give
-    in :func:`pilevision.profile._profile_from`, in one pass."""
+    in :func:`pilevision.profile.surface._profile_from`, in one pass."""
     n = base.size
     m = 2 * w + 1
     out = np.empty((n, m), np.float32)
@@ -227,7 +227,7 @@ def _band_edge(band, r, lv, base_r, w):
 @jit(warm=lambda: [(np.ones((2, 9), np.float32), _x()[:2], _i8(2), 2)])
 def band_edges(band, level, base, w):
     """Sub-pixel crossing of ``level`` in each row of ``band`` (one image column per row,
-    top to bottom), :func:`pilevision.profile._profile_from`'s edge tracer.
+    top to bottom), :func:`pilevision.profile.surface._profile_from`'s edge tracer.
 
     The edge is the lowest place where >= 3 samples at or above the level are followed by
     >= 2 below it (so a grain hanging above the surface is passed over), at the crossing
@@ -296,7 +296,7 @@ def box_nanmean(a, h):
 @jit(warm=lambda: [_prelude_args()])
 def band_prelude(u, v_c, u0, v0, step, obst_w, any_col, backlight, rows, w, inside):
     """Per full-resolution column ``u`` (coarse surface row ``v_c``) of
-    :func:`pilevision.profile._profile_from`: the band's centre row ``base`` (kept ``w``
+    :func:`pilevision.profile.surface._profile_from`: the band's centre row ``base`` (kept ``w``
     inside the image when ``inside``), whether its working column is obstructed or outside
     the interior, and the segmentation's backlight model at the surface (float64)."""
     n = u.size
@@ -336,7 +336,8 @@ def _finite_median(a):
 @jit(warm=lambda: [_band_surface_args()])
 def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast,
                  floor_margin):
-    """The sub-pixel surface in each column's band, :func:`pilevision.profile._profile_from`'s
+    """The sub-pixel surface in each column's band,
+    :func:`pilevision.profile.surface._profile_from`'s
     edge tracer from the gathered band on (the levels, the thin layer by the floor, the
     checks); returns ``(valid, v_edge, quality)``.
 
@@ -463,7 +464,7 @@ def _stable_order(x):
 @jit(warm=lambda: [(_x(), _x(), np.ones(8, np.bool_), _x(), _x(), _i8(8), 0.1, 5.0, 0.1, 0.8)])
 def surface_finish(x, h, valid, quality, v_edge, u, edge_px, cell_w, floor_h,
                    cloud_contrast):
-    """The last checks and the order of :func:`pilevision.profile._profile_from`'s points.
+    """The last checks and the order of :func:`pilevision.profile.surface._profile_from`'s points.
 
     Points within ``edge_px`` of a wall are not valid. Where more than 20 are valid, those
     in the upper half of the pile (above half the highest; more than 10 of them) whose
@@ -677,7 +678,7 @@ def _strided_median(img, mask, every, also, use_also):
 @jit(warm=lambda: [_segment_columns_args()])
 def segment_columns(small, norm, dark, interior, inner, any_in, top_r, floor_r, on_floor,
                     reach, v0, step, margin, thr):
-    """:func:`pilevision.segment._segment_working` from the pile mask on (see the module
+    """:func:`pilevision.profile.segment._segment_working` from the pile mask on (see the module
     notes there): per working column the coarse surface (:func:`column_scan`, refined to
     the 50 % crossing of the normalised image between the lowest lit pixel and the one
     below, the level halfway between 1 and the pile's median, at most 0.3, over every 3rd
@@ -810,7 +811,7 @@ def trimmed_line(x, y):
 
 @jit(warm=lambda: [(_x(), _x(), 0.01, 1.5)])
 def peak_in_window(xv, hv, gap, window):
-    """:func:`pilevision.profile._peak_in_window`: from the highest point, twice, the lines
+    """:func:`pilevision.profile.surface._peak_in_window`: from the highest point, twice, the lines
     of the points within ``window`` on each side beyond ``gap`` (:func:`trimmed_line`,
     at least 6 a side) intersected, the apex moved there. Returns ``(x_p, h_m, one)``;
     ``one``: only one flank near the peak (then ``x_p`` as it got and ``h_m`` the highest

@@ -27,7 +27,6 @@ its centre at ``v = v0 + (r + 0.5) * step - 0.5`` (likewise for u).
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -36,13 +35,8 @@ import numpy as np
 
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
-from ._kernels import (
-    backlight_model,
-    line_profile_rms,
-    line_sums,
-    otsu_threshold,
-    segment_columns,
-)
+from ._kernels import otsu_threshold, segment_columns
+from .backlight import BANDS_RMS, _fit_backlight, _row_bands
 
 __all__ = ["Segmentation", "segment_pile", "working_step", "FLAG_SATURATED",
            "SATURATED_FRACTION"]
@@ -52,12 +46,6 @@ FLAG_SATURATED = "backlight saturated"
 #: more of the lit cell than this at full scale: flagged
 SATURATED_FRACTION = 0.01
 FLAG_BANDS = "backlight banded across rows"
-#: flagged above this rms (relative) of the lit cell's row means about a smooth trend:
-#: bands of 5-10 % (a PWM-dimmed LED panel filmed with a rolling shutter) put v 2-5 % low,
-#: which the smooth backlight model cannot follow
-BANDS_RMS = 0.01
-#: ... and above this many times the rms of its column means
-BANDS_OVER_COLUMNS = 1.5
 _FULL_SCALE = 1.0 - 1e-6    # linear light of the top code value, less rounding
 
 
@@ -130,74 +118,6 @@ class Segmentation:
 def working_step(calibration: Calibration) -> int:
     """Working pixel size (full-resolution px): about 1.7 mm, at least 1."""
     return max(1, int(round(calibration.px_per_cm / 6.0)))
-
-
-@functools.lru_cache(maxsize=32)
-def _poly_basis(n, deg):
-    t = np.linspace(-1.0, 1.0, n)
-    b = np.stack([t ** k for k in range(deg + 1)], axis=1).astype(np.float32)
-    b.setflags(write=False)
-    return b
-
-
-@functools.lru_cache(maxsize=32)
-def _block_basis(rows, cols, block, deg):
-    """Powers ``(py, px)`` of the block centres' [-1, 1] coordinates on the full working
-    grid (the basis of :func:`_fit_backlight`'s normal equations)."""
-    ty = ((np.arange(rows // block) + 0.5) * block - 0.5) / max(rows - 1, 1) * 2 - 1
-    tx = ((np.arange(cols // block) + 0.5) * block - 0.5) / max(cols - 1, 1) * 2 - 1
-    py = np.stack([ty ** k for k in range(deg + 1)], axis=1)
-    px = np.stack([tx ** k for k in range(deg + 1)], axis=1)
-    for a in (py, px):
-        a.setflags(write=False)
-    return py, px
-
-
-def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.inf,
-                   hi=math.inf, with_norm=False):
-    """Tensor-product polynomial fit of ``img`` over pixels ``use``; returns the model.
-
-    The fit runs on ``block x block`` means of the used pixels (blocks at least 80 %
-    used), which is as good for a smooth illumination and many times faster; the normal
-    equations, their solution and the model are one compiled pass
-    (:func:`pilevision.profile._kernels.backlight_model`). Pixels of ``use`` no brighter than
-    ``lit_above`` are left out too; the model is clipped to ``[lo, hi]``. None when too few
-    blocks are used or the system is singular; with ``with_norm``, ``(model, img /
-    model)``.
-    """
-    rows, cols = img.shape
-    rb, cb = rows // block, cols // block
-    if rb < deg + 1 or cb < deg + 1:
-        block, rb, cb = 1, rows, cols
-    py, px = _block_basis(rows, cols, block, deg)
-    status, bl, norm = backlight_model(
-        np.ascontiguousarray(img, dtype=np.float32), np.ascontiguousarray(use, dtype=bool),
-        float(lit_above), float(lo), float(hi), int(block), py, px,
-        _poly_basis(rows, deg), _poly_basis(cols, deg))
-    if status:
-        return None
-    return (bl, norm) if with_norm else bl
-
-
-def _profile_rms(norm, lit, axis, min_px=20):
-    """Relative rms, about a quadratic trend, of the means of ``norm`` (the image over its
-    smooth backlight model) over the ``lit`` pixels of each row (``axis=1``) or column
-    (``axis=0``) with at least ``min_px`` of them (0 with fewer than 8 such lines;
-    :func:`pilevision.profile._kernels.line_profile_rms`)."""
-    s, n = line_sums(np.ascontiguousarray(norm, dtype=np.float32),
-                     np.ascontiguousarray(lit, dtype=bool), int(axis))
-    return line_profile_rms(s, n, int(min_px))
-
-
-def _row_bands(norm, lit):
-    """How banded the lit cell is along its rows: the rms of its row means about a smooth
-    trend (:func:`_profile_rms`); above :data:`BANDS_RMS` only when it also exceeds
-    ``BANDS_OVER_COLUMNS`` times that of its column means (what a smooth model leaves of
-    a strong vignetting, and the noise, shows in both), else 0."""
-    rows = _profile_rms(norm, lit, 1)
-    if not rows > BANDS_RMS:      # (the common case: the columns need no look)
-        return rows
-    return rows if rows > BANDS_OVER_COLUMNS * _profile_rms(norm, lit, 0) else 0.0
 
 
 def _sub(mask, step=3):

@@ -274,7 +274,7 @@ def test_box_nanmean_equals_its_direct_definition(n):
 def test_backlight_normal_equations_equal_the_design_matrix_fit(deg):
     """The separable assembly of the backlight fit gives the plain least-squares answer
     (degree 3, the segmentation's, has its own evaluation loop)."""
-    from pilevision.profile.segment import _block_basis, _fit_backlight
+    from pilevision.profile.backlight import _block_basis, _fit_backlight
     rng = np.random.default_rng(3)
     rows, cols = 60, 110
     yy, xx = np.mgrid[0:rows, 0:cols] / 50.0
