@@ -35,6 +35,7 @@ import numpy as np
 
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
+from ..flags import FLAGS, Flag, flag
 from ._kernels import otsu_threshold, segment_columns
 from .backlight import BANDS_RMS, _fit_backlight, _row_bands
 
@@ -42,10 +43,10 @@ __all__ = ["Segmentation", "segment_pile", "working_step", "FLAG_SATURATED",
            "SATURATED_FRACTION"]
 
 #: flag of a frame whose lit cell is clipped at the top code value
-FLAG_SATURATED = "backlight saturated"
+FLAG_SATURATED = FLAGS["backlight_saturated"].text.split(":")[0]
 #: more of the lit cell than this at full scale: flagged
 SATURATED_FRACTION = 0.01
-FLAG_BANDS = "backlight banded across rows"
+FLAG_BANDS = FLAGS["backlight_banded"].text.split(":")[0]
 _FULL_SCALE = 1.0 - 1e-6    # linear light of the top code value, less rounding
 
 
@@ -207,14 +208,11 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
     flags = []
     bands = _row_bands(norm, inner & (norm > thr))
     if bands > BANDS_RMS:
-        flags.append(f"{FLAG_BANDS}: {100 * bands:.1f} % rms from row to row (LED flicker "
-                     "with a rolling shutter? the edges move with it: v may be a few % off; "
-                     "light the cell with DC or expose for whole PWM periods)")
+        flags.append(flag("backlight_banded", pct=100 * bands))
     if saturated > SATURATED_FRACTION:
         # clipped backlight: the half-level crossing of a blurred edge moves into the lit
         # side (by about a pixel at twice the exposure) and nothing in the image says so
-        flags.append(f"{FLAG_SATURATED}: {100 * saturated:.0f} % of the cell at full scale "
-                     "(edges move; lower the exposure)")
+        flags.append(flag("backlight_saturated", pct=100 * saturated))
 
     # Per working column: the pile is what is dark from the floor up to the lowest lit
     # pixel of the column (dark things not resting on the floor, stray or airborne grains,
@@ -232,16 +230,15 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         segment_columns(small, norm, dark, interior, inner, any_in, top_r, geo["floor_r"],
                         geo["on_floor"], reach, float(v0), int(step), margin, float(thr))
     if empty:
-        flag = "no pile found: the cell looks empty"
+        text = flag("no_pile")
         cols_in = np.flatnonzero(any_in)
         below_top = np.minimum(top_r[cols_in] + 1, rows - 1)   # just under the cell's top
         if cols_in.size and float(dark[below_top, cols_in].mean()) > 0.3:
-            flag += (" (but dark along its top edge: is the image upside down? turn it "
-                     "upright)")
-        flags.append(flag)
+            text = Flag(text + " (but dark along its top edge: is the image upside down? "
+                        "turn it upright)", text.code)
+        flags.append(text)
     if obstructed.any():
-        flags.append(f"stream or funnel hides {int(obstructed.sum())} of {int(any_in.sum())} "
-                     "columns")
+        flags.append(flag("obstructed", n=int(obstructed.sum()), of=int(any_in.sum())))
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
                         origin_px=(int(u0), int(v0)), step_px=int(step),
                         column_u_px=geo["col_u"],

@@ -36,6 +36,7 @@ import numpy as np
 from .._stats import true_runs
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
+from ..flags import codes, flag
 from ..io.images import _LUMA, _lut
 from ..io.response import decode, resolve
 from ._kernels import (
@@ -54,22 +55,18 @@ if TYPE_CHECKING:
 
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
 
-FLAG_NO_PILE = "no pile found: the cell looks empty"
+FLAG_NO_PILE = flag("no_pile")
 #: points whose surface lies closer than this to the floor line are not valid heights
 FLOOR_MARGIN_PX = 1.5
-FLAG_TAIL_CUT = "pile reaches the right wall: tail cut off"
-FLAG_TAIL_CUT_LEFT = "pile reaches the left wall: tail cut off"
-FLAG_PEAK_HIDDEN = "peak hidden (stream): x_p, h_m from the flanks' intersection"
-FLAG_ONE_FLANK = "only one flank near the peak: h_m is the highest measured point"
+FLAG_TAIL_CUT = flag("tail_cut_right")
+FLAG_TAIL_CUT_LEFT = flag("tail_cut_left")
+FLAG_PEAK_HIDDEN = flag("peak_hidden")
+FLAG_ONE_FLANK = flag("one_flank")
 #: a column of the upper half of the pile whose contrast is below this share of the
 #: typical there is a cloud of grains on the surface, not the surface: at 640x360 with 200
 #: airborne grains such columns had 0.38-0.78 of it, the surface's own 0.83 and more
 CLOUD_CONTRAST = 0.8
-FLAG_CLOUD = "grains resting on the surface (lighter than the pile) not taken for it"
-FLAG_PEAK_STREAM = ("peak hidden by the stream on one side: x_p at the stream's middle, h_m "
-                    "from the visible flank's line there")
-FLAG_PEAK_GAP = ("peak hidden over {width:.1f} cm: x_p, h_m from the flanks' lines "
-                 "extrapolated across it")
+FLAG_PEAK_STREAM = flag("peak_stream_one_side")
 
 
 @dataclass(frozen=True, eq=False)
@@ -254,7 +251,7 @@ def _peak_across_gap(xv, hv, window_cm):
     xp = (cR - cL) / (mL - mR)
     if not lo - step <= xp <= hi + step:
         return None
-    flags = (FLAG_PEAK_GAP.format(width=width),) if width > window_cm else ()
+    flags = (flag("peak_gap", width=width),) if width > window_cm else ()
     return float(xp), float(mL * xp + cL), flags
 
 
@@ -371,14 +368,14 @@ def _empty(cal, flags):
 def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
                   level_columns, min_contrast) -> Profile:
     flags = list(seg.flags)
-    if any(f.startswith(FLAG_NO_PILE) for f in flags):
+    if "no_pile" in codes(flags):
         return _empty(cal, flags)
     rows, cols = img.shape[:2]
     step = seg.step_px
     u0, _ = seg.origin_px
     good = np.isfinite(seg.surface_v_px)
     if good.sum() < 2:
-        flags.append("no measurable surface column")
+        flags.append(flag("no_surface_column"))
         return _empty(cal, flags)
     # full-resolution columns spanned by the interior's working columns
     cu = seg.column_u_px
@@ -434,9 +431,9 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # a few columns by the stream are routine (like the isolated jumps); a cloud over a
     # stretch of the surface is worth saying
     if n_cloud / cal.px_per_cm_x >= 0.3:
-        flags.append(f"{FLAG_CLOUD}: {int(n_cloud)} columns dropped")
+        flags.append(flag("cloud_dropped", n=int(n_cloud)))
     if valid.sum() < 10:
-        flags.append("fewer than 10 surface points measured")
+        flags.append(flag("few_surface_points"))
     noise = float(noise)
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
