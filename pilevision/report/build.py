@@ -17,7 +17,6 @@ import io
 import json
 import logging
 import math
-import re
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +26,7 @@ from .._atomic import atomic_write_bytes, atomic_write_text
 from .._json import json_clean
 from .._version import __version__
 from ..errors import PilevisionError
+from ..flags import FLAGS, codes
 from ..growth import analysis as growth
 from ..tables import FLAG_SEPARATOR, FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
 from . import plots
@@ -105,19 +105,18 @@ def read_frames(path) -> pd.DataFrame:
     return df
 
 
-def flag_kind(flag: str) -> str:
-    """What a flag says, without its numbers: the text before its first colon, digits
-    written as N ("stream or funnel hides 12 of 900 columns" -> "stream or funnel hides N
-    of N columns"), so that frames with the same warning count together."""
-    return re.sub(r"\d+(?:\.\d+)?", "N", flag.split(":", 1)[0]).strip()
-
-
 def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
-    """Frames carrying each kind of flag (:func:`flag_kind`), most frequent first."""
+    """Frames carrying each flag, by its code (:mod:`pilevision.flags`; from the
+    ``flag_codes`` column, or from the texts of ``flags`` for a frames.csv without it),
+    most frequent first."""
     counts: dict[str, int] = {}
-    for text in frames["flags"]:
-        for kind in {flag_kind(f) for f in str(text).split(FLAG_SEPARATOR) if f.strip()}:
-            counts[kind] = counts.get(kind, 0) + 1
+    has_codes = "flag_codes" in frames.columns
+    for i, text in enumerate(frames["flags"]):
+        got = str(frames["flag_codes"].iat[i]).split() if has_codes else []
+        if not got or got == ["nan"]:
+            got = codes(f for f in str(text).split(FLAG_SEPARATOR) if f.strip())
+        for code in set(got):
+            counts[code] = counts.get(code, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
@@ -453,7 +452,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
     ])
     counts = _kv_html([("total frames", fc.get("total"))]
                       + [(f"status {k}", v) for k, v in (fc.get("by_status") or {}).items()]
-                      + [(f"flagged: {k}", v) for k, v in (fc.get("by_flag") or {}).items()])
+                      + [(f"flagged: {k}" + (f" ({FLAGS[k].description})" if k in FLAGS else ""), v)
+                         for k, v in (fc.get("by_flag") or {}).items()])
     failed = frames.loc[frames["status"] != STATUS_OK, ["source", "frame", "time_s", "status",
                                                         "error"]]
     failed_html = (_table_html(failed, max_rows=100) if len(failed)

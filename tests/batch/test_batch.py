@@ -731,8 +731,8 @@ def test_frame_flags_reach_frames_csv_and_are_counted_in_the_summary(tmp_path):
     assert df["flags"].str.contains("pile reaches the right wall: tail cut off").all()
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     by_flag = summary["frame_counts"]["by_flag"]
-    assert by_flag["pile reaches the right wall"] == 3
-    assert "flagged: pile reaches the right wall" in \
+    assert by_flag["tail_cut_right"] == 3
+    assert "flagged: tail_cut_right (The pile reaches the right wall" in \
         (tmp_path / "out" / "report.html").read_text()
 
 
