@@ -14,7 +14,7 @@ from .._numba import jit, readonly
 @jit(warm=lambda: [(readonly(np.eye(3)), _x(), _x()), (np.eye(3), _x(), _x())])
 def apply_homography(H, x, y):
     """``(x, y)`` (1-D float arrays of one size) through the 3x3 homography ``H``, the same
-    operations in the same order as :func:`pilevision.calibrate._apply_h`."""
+    operations in the same order as :func:`pilevision.calibrate.apply_h`."""
     a, b, c = H[0, 0], H[0, 1], H[0, 2]
     d, e, f = H[1, 0], H[1, 1], H[1, 2]
     g, h, i = H[2, 0], H[2, 1], H[2, 2]

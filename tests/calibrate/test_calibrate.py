@@ -247,7 +247,7 @@ def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
 def test_compiled_homography_gives_the_same_floats_as_numpy():
     """Long 1-D arrays go through the compiled pass; it must give numpy's floats, bit for
     bit (the profile's x and h are compared across executors to the last digit)."""
-    from pilevision.calibrate.calibration import _apply_h
+    from pilevision.calibrate import apply_h as _apply_h
     rng = np.random.default_rng(2)
     for _ in range(20):
         H = rng.normal(size=(3, 3))
