@@ -37,6 +37,7 @@ import numpy as np
 
 from .._atomic import atomic_write_text
 from .._version import __version__
+from ..calibrate.calibration import apply_h
 from ..fit.models import MODEL_NAMES, h_of_s, shape_length
 from ..io import response as _response
 
@@ -237,11 +238,6 @@ def homography(scene: Scene, camera: Camera) -> np.ndarray:
     return H / H[2, 2]
 
 
-def _apply_h(H, x, y):
-    w = H[2, 0] * x + H[2, 1] * y + H[2, 2]
-    return (H[0, 0] * x + H[0, 1] * y + H[0, 2]) / w, (H[1, 0] * x + H[1, 1] * y + H[1, 2]) / w
-
-
 def pile_height(x_cm, scene: Scene) -> np.ndarray:
     """True surface height (cm) of the pile at cell positions ``x_cm``.
 
@@ -329,7 +325,7 @@ class Truth:
         return pile_height(x_cm, self._scene)
 
     def cm_to_px(self, x_cm, h_cm):
-        return _apply_h(self.H_cm2px, np.asarray(x_cm, float), np.asarray(h_cm, float))
+        return apply_h(self.H_cm2px, np.asarray(x_cm, float), np.asarray(h_cm, float))
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
@@ -368,9 +364,9 @@ class Truth:
 
 
 def _local_scale(H, x, h, eps=1e-3):
-    u0, v0 = _apply_h(H, x, h)
-    ux, vx = _apply_h(H, x + eps, h)
-    uh, vh = _apply_h(H, x, h + eps)
+    u0, v0 = apply_h(H, x, h)
+    ux, vx = apply_h(H, x + eps, h)
+    uh, vh = apply_h(H, x, h + eps)
     return np.hypot(ux - u0, vx - v0) / eps, np.hypot(uh - u0, vh - v0) / eps
 
 
@@ -436,7 +432,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     Hinv = np.linalg.inv(H)
     h_img, w_img = camera.height, camera.width
     uu, vv = np.meshgrid(np.arange(w_img, dtype=np.float32), np.arange(h_img, dtype=np.float32))
-    x, h = _apply_h(Hinv.astype(np.float32), uu, vv)
+    x, h = apply_h(Hinv.astype(np.float32), uu, vv)
     # |grad x| and |grad h| in cm per px: distances to the cell's straight edges in px
     gx_inv, gh_inv = (1.0 / np.maximum(np.hypot(*np.gradient(f)), 1e-12) for f in (x, h))
     W, C = scene.cell_w_cm, scene.cell_h_cm
@@ -507,7 +503,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
         ax = scene.x_p_cm + rng.normal(0, 0.6, k)
         bx = scene.x_p_cm + rng.uniform(-1.5, 4.0, k // 2)
         bh = pile_height(bx, scene) + rng.uniform(0.4, 1.5, k // 2)
-        cu, cv_ = _apply_h(H, np.r_[ax, bx], np.r_[ah, bh])
+        cu, cv_ = apply_h(H, np.r_[ax, bx], np.r_[ah, bh])
         r = rng.uniform(0.4, 0.7, cu.size) * grain_px
         occl = np.maximum(occl, 0.9 * _draw_dots((h_img, w_img), zip(cu, cv_), r))
     if scene.stray_grains:
@@ -516,7 +512,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
         sh = rng.uniform(0.5, C - 0.5, 4 * k)
         ok = sh > pile_height(sx, scene) + 1.0
         sx, sh = sx[ok][:k], sh[ok][:k]
-        cu, cv_ = _apply_h(H, sx, sh)
+        cu, cv_ = apply_h(H, sx, sh)
         r = rng.uniform(0.5, 1.0, cu.size) * grain_px
         occl = np.maximum(occl, 0.95 * _draw_dots((h_img, w_img), zip(cu, cv_), r))
     occl *= inner
@@ -525,7 +521,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     fx = scene.x_p_cm
     poly_cm = np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.45, outlet + 2.2],
                         [fx + 0.35, outlet], [fx - 0.35, outlet], [fx - 0.45, outlet + 2.2]])
-    pu, pv = _apply_h(H, poly_cm[:, 0], poly_cm[:, 1])
+    pu, pv = apply_h(H, poly_cm[:, 0], poly_cm[:, 1])
     funnel = np.zeros((h_img, w_img), np.uint8)
     cv2.fillPoly(funnel, [np.round(np.c_[pu, pv] * 16).astype(np.int32)], 255,
                  cv2.LINE_AA, 4)
@@ -614,7 +610,7 @@ def render(scene: Scene | None = None, camera: Camera | None = None, seed: int |
     lin = _linear_scene(scene, camera, rng)
     image, encoded = _camera_pipeline(lin, camera, rng)
     W, C = scene.cell_w_cm, scene.cell_h_cm
-    cu, cv_ = _apply_h(H, np.array([0, W, W, 0.0]), np.array([C, C, 0, 0.0]))
+    cu, cv_ = apply_h(H, np.array([0, W, W, 0.0]), np.array([C, C, 0, 0.0]))
     xs = np.arange(0.0, W + 1e-9, 0.01)
     truth = Truth(scene=_plain(scene), camera=_plain(camera),
                   seed=seed, H_cm2px=H, corners_px=np.c_[cu, cv_],
