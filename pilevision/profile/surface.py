@@ -187,7 +187,10 @@ def _working_image(crop, step, response):
 
 
 def _trimmed_line(x, y):
-    """Line through ``(x, y)`` refitted once without points beyond 3 robust sigmas."""
+    """Line through ``(x, y)`` refitted once without points beyond 3 robust sigmas: the
+    compiled :func:`pilevision.profile._kernels.trimmed_line` on contiguous float arrays
+    (the cell's edge lines, :func:`pilevision.calibrate.lines._trimmed_line`, trim four
+    times with another sigma floor through ``np.polyfit``: other floats, kept apart)."""
     return trimmed_line(np.ascontiguousarray(x, dtype=float),
                         np.ascontiguousarray(y, dtype=float))
 
