@@ -2,7 +2,7 @@
 
 :mod:`.calibration` holds :class:`Calibration` (the homography and the lens model),
 :mod:`.detect` finds the cell (:func:`find_cell`), :mod:`.lines` the robust line fits of its
-edges.
+edges, :mod:`.board` the calibration from a printed chessboard (:func:`.board.from_board`).
 """
 
 from .calibration import (

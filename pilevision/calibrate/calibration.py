@@ -30,7 +30,7 @@ from ._kernels import apply_homography, segment_angle_spread
 
 __all__ = ["Calibration", "apply_h", "from_corners", "from_scale"]
 
-_METHODS = ("auto", "corners", "scale")
+_METHODS = ("auto", "corners", "scale", "board")
 
 
 def apply_h(H, x, y):
@@ -103,6 +103,48 @@ BOW_SIGNIFICANCE = 6.0
 
 
 
+def _cv_lens(camera_matrix, dist_coeffs):
+    fx, fy = camera_matrix[0, 0], camera_matrix[1, 1]
+    cx, cy = camera_matrix[0, 2], camera_matrix[1, 2]
+    k1, k2, p1, p2, k3 = dist_coeffs.tolist()
+    return float(fx), float(fy), float(cx), float(cy), k1, k2, p1, p2, k3
+
+
+def _cv_distort(camera_matrix, dist_coeffs, u, v):
+    """Undistorted (pinhole) px -> image px through OpenCV's lens model (``k1, k2, p1, p2,
+    k3`` of ``cv2.calibrateCamera``: radial and tangential terms in coordinates
+    normalised by the focal length, about the principal point)."""
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = _cv_lens(camera_matrix, dist_coeffs)
+    x = (np.asarray(u, dtype=float) - cx) / fx
+    y = (np.asarray(v, dtype=float) - cy) / fy
+    r2 = x * x + y * y
+    g = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * g + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * g + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return cx + fx * xd, cy + fy * yd
+
+
+def _cv_undistort(camera_matrix, dist_coeffs, u, v):
+    """Image px -> undistorted px: :func:`_cv_distort` inverted by fixed-point iteration
+    (as ``cv2.undistortPoints`` does, run to convergence: 1e-15 in normalised
+    coordinates)."""
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = _cv_lens(camera_matrix, dist_coeffs)
+    xd = (np.asarray(u, dtype=float) - cx) / fx
+    yd = (np.asarray(v, dtype=float) - cy) / fy
+    x, y = xd, yd
+    for _ in range(50):
+        r2 = x * x + y * y
+        g = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        nx = (xd - 2.0 * p1 * x * y - p2 * (r2 + 2.0 * x * x)) / g
+        ny = (yd - p1 * (r2 + 2.0 * y * y) - 2.0 * p2 * x * y) / g
+        done = np.max(np.abs(nx - x), initial=0.0) < 1e-15 and \
+            np.max(np.abs(ny - y), initial=0.0) < 1e-15
+        x, y = nx, ny
+        if done:
+            break
+    return cx + fx * x, cy + fy * y
+
+
 def _cell_points(w_cm, h_cm):
     return np.array([[0.0, h_cm], [w_cm, h_cm], [w_cm, 0.0], [0.0, 0.0]])
 
@@ -142,8 +184,9 @@ class Calibration:
         Size of the images the calibration belongs to.
     H_cm2px : ndarray (3, 3) or None
         Homography ``(x_cm, h_cm, 1) -> (u, v, w)``; computed from the corners when None.
-    method : {"auto", "corners", "scale"}
-        How it was obtained (:func:`find_cell`, :func:`from_corners`, :func:`from_scale`).
+    method : {"auto", "corners", "scale", "board"}
+        How it was obtained (:func:`find_cell`, :func:`from_corners`, :func:`from_scale`,
+        :func:`pilevision.calibrate.board.from_board`).
     version : str
         pilevision version that made it.
     uncertainty_cm : float
@@ -165,6 +208,14 @@ class Calibration:
     bow_after_px : float
         The edges' largest significant bow left after the distortion's correction (NaN
         when nothing was corrected).
+    camera_matrix : ndarray (3, 3) or None
+        The lens as OpenCV models it, with ``dist_coeffs`` (a calibration from a printed
+        board, :func:`pilevision.calibrate.board.from_board`): ``fx, fy, cx, cy`` (no skew).
+        ``corners_px`` and ``H_cm2px`` are in undistorted pixels then, as with ``k1``
+        (which must be 0). None: no OpenCV lens.
+    dist_coeffs : ndarray (5,) or None
+        OpenCV's ``k1, k2, p1, p2, k3`` (fewer are padded with zeros), with
+        ``camera_matrix``.
     source : str or None
         The image the calibration was made from.
     response : str or None
@@ -186,6 +237,8 @@ class Calibration:
     bow_after_px: float = math.nan
     source: str | None = field(default=None)
     response: str | None = None
+    camera_matrix: np.ndarray | None = None
+    dist_coeffs: np.ndarray | None = None
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -231,12 +284,39 @@ class Calibration:
         if not math.isfinite(k1) or (k1 != 0.0 and self.image_size is None):
             raise ValueError(f"k1 must be finite, and needs image_size when not 0, got {k1!r}")
         object.__setattr__(self, "k1", k1)
+        self._check_cv_lens()
+
+    def _check_cv_lens(self):
+        """``camera_matrix`` and ``dist_coeffs`` validated and stored read-only."""
+        K, d = self.camera_matrix, self.dist_coeffs
+        if K is None and d is None:
+            return
+        if K is None or d is None:
+            raise ValueError("camera_matrix and dist_coeffs go together: one is None")
+        K = np.array(K, dtype=float)
+        d = np.array(d, dtype=float).ravel()
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 1] != 0 or \
+                not (K[0, 0] > 0 and K[1, 1] > 0) or K[2].tolist() != [0.0, 0.0, 1.0]:
+            raise ValueError(f"camera_matrix must be a finite 3x3 [[fx, 0, cx], [0, fy, cy], "
+                             f"[0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        if d.size > 5 or not np.all(np.isfinite(d)):
+            raise ValueError(f"dist_coeffs must be up to 5 finite numbers (k1, k2, p1, p2, "
+                             f"k3), got {d.tolist()}")
+        if self.k1:
+            raise ValueError("k1 must be 0 with an OpenCV lens (camera_matrix, dist_coeffs)")
+        d = np.concatenate([d, np.zeros(5 - d.size)])
+        K.setflags(write=False)
+        d.setflags(write=False)
+        object.__setattr__(self, "camera_matrix", K)
+        object.__setattr__(self, "dist_coeffs", d)
 
     # ---------------------------------------------------------------- mapping
     def px_to_cm(self, u, v):
         """Pixel ``(u, v)`` -> cell-plane ``(x_cm, h_cm)`` (arrays broadcast)."""
         if self.k1:
             u, v = _undistort(self.k1, self.image_size, u, v)
+        elif self.camera_matrix is not None:
+            u, v = _cv_undistort(self.camera_matrix, self.dist_coeffs, u, v)
         return apply_h(self._H_px2cm, u, v)
 
     def cm_to_px(self, x, h):
@@ -244,14 +324,22 @@ class Calibration:
         u, v = apply_h(self.H_cm2px, x, h)
         if self.k1:
             u, v = _distort(self.k1, self.image_size, u, v)
+        elif self.camera_matrix is not None:
+            u, v = _cv_distort(self.camera_matrix, self.dist_coeffs, u, v)
         return u, v
+
+    @property
+    def has_lens(self) -> bool:
+        """True when the image shows the cell through a lens distortion (``k1`` or an
+        OpenCV lens): its straight edges bow in the image then."""
+        return bool(self.k1) or self.camera_matrix is not None
 
     @functools.cached_property
     def outline_image_px(self) -> np.ndarray:
         """The cell's inner outline where the image shows it, ``(4 n, 2)`` px, TL -> TR ->
         BR -> BL: the four corners without a lens distortion, else 64 points along each
         edge (its edges bow then)."""
-        if not self.k1:
+        if not self.has_lens:
             return self.corners_px
         W, C = self.cell_w_cm, self.cell_h_cm
         t = np.linspace(0.0, 1.0, 64, endpoint=False)
@@ -266,9 +354,11 @@ class Calibration:
     def corners_image_px(self) -> np.ndarray:
         """The inner corners where the image shows them (``corners_px`` through the lens's
         distortion; the same array without one)."""
-        if not self.k1:
+        if not self.has_lens:
             return self.corners_px
-        u, v = _distort(self.k1, self.image_size, self.corners_px[:, 0], self.corners_px[:, 1])
+        cu, cv_ = self.corners_px[:, 0], self.corners_px[:, 1]
+        u, v = _distort(self.k1, self.image_size, cu, cv_) if self.k1 else \
+            _cv_distort(self.camera_matrix, self.dist_coeffs, cu, cv_)
         c = np.column_stack([u, v])
         c.setflags(write=False)
         return c
@@ -418,16 +508,20 @@ class Calibration:
         """Plain-JSON representation (NaN written as null)."""
         def num(v):
             return None if not math.isfinite(v) else float(v)
-        return {"corners_px": self.corners_px.tolist(), "cell_w_cm": self.cell_w_cm,
-                "cell_h_cm": self.cell_h_cm,
-                "image_size": None if self.image_size is None else list(self.image_size),
-                "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
-                "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
-                "residual_px": num(self.residual_px), "bow_px": num(self.bow_px),
-                "k1": self.k1, "bow_after_px": num(self.bow_after_px),
-                "source": self.source,
-                "response": self.response,
-                "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
+        d = {"corners_px": self.corners_px.tolist(), "cell_w_cm": self.cell_w_cm,
+             "cell_h_cm": self.cell_h_cm,
+             "image_size": None if self.image_size is None else list(self.image_size),
+             "H_cm2px": self.H_cm2px.tolist(), "method": self.method,
+             "version": self.version, "uncertainty_cm": num(self.uncertainty_cm),
+             "residual_px": num(self.residual_px), "bow_px": num(self.bow_px),
+             "k1": self.k1, "bow_after_px": num(self.bow_after_px),
+             "source": self.source,
+             "response": self.response,
+             "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
+        if self.camera_matrix is not None:     # (only then: other calibrations unchanged)
+            d["camera_matrix"] = self.camera_matrix.tolist()
+            d["dist_coeffs"] = self.dist_coeffs.tolist()
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> Calibration:
