@@ -26,9 +26,39 @@ def add_parser(sub) -> None:
     p.add_argument("image", metavar="IMAGE")
     p.add_argument("--out", required=True, metavar="CALIB.json", help="calibration file")
     p.add_argument("--plot", metavar="CHECK.png", help="the image with the found cell drawn")
+    p.add_argument("--board", type=_board_spec, metavar="chessboard:COLSxROWS:SQUARE_CM",
+                   help="IMAGE shows a printed chessboard in the cell plane (inner corners as "
+                        "OpenCV counts them, the square's side in cm, e.g. "
+                        "chessboard:9x6:2.5): the homography and the lens distortion from it; "
+                        "reuse the saved file with --calibration for the experiment's frames")
+    p.add_argument("--board-origin", type=_origin, default=(0.0, 0.0), metavar="X,H",
+                   help="where the board's bottom-left inner corner lies in the cell plane, "
+                        "in cm from the inner left wall and the floor (default 0,0)")
     add_calibration_options(p)
     add_common(p)
     p.set_defaults(func=run)
+
+
+def _board_spec(text):
+    import argparse
+
+    from ..calibrate.board import parse_board_spec
+    try:
+        return parse_board_spec(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _origin(text):
+    import argparse
+
+    try:
+        x, h = (float(t) for t in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give X,H in cm (e.g. 2.5,1)") from None
+    if not (math.isfinite(x) and math.isfinite(h)):
+        raise argparse.ArgumentTypeError(f"{text!r}: X and H must be finite numbers")
+    return x, h
 
 
 def draw_calibration(image, cal):
@@ -78,7 +108,14 @@ def run(args) -> int:
             if p is not None and p.exists():
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
     image = read_image(args.image)
-    cal = calibration_from_args(args, image, source=args.image)
+    if args.board is not None:
+        if args.corners or getattr(args, "calibration", None):
+            raise ValueError("--board and --corners: give one of them, not both")
+        from ..calibrate.board import from_board
+        cal = from_board(image, args.board, cell_size_cm=args.cell_size_cm,
+                         origin_cm=args.board_origin, source=args.image)
+    else:
+        cal = calibration_from_args(args, image, source=args.image)
     atomic_write_text(out, cal.to_json())
     if not args.quiet:
         print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"

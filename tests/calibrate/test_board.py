@@ -102,3 +102,33 @@ def test_no_board_in_the_image_says_so_in_one_line():
         from_board(img, SPEC, source="empty.png")
     msg = str(exc.value)
     assert msg.startswith("--board chessboard:9x6") and "empty.png" in msg and "\n" not in msg
+
+
+def test_calibrate_command_takes_a_board_and_refuses_a_bad_spec(tmp_path, capsys):
+    """``pilevision calibrate BOARD.png --board ...`` writes a calibration whose board-plane
+    lengths are right; a spec that does not parse is a usage error naming --board."""
+    import json
+
+    import cv2
+
+    from pilevision.calibrate import Calibration
+    from pilevision.cli import main
+    from pilevision.synth.board import Board, render_board
+
+    board = Board(cols=9, rows=6, square_cm=3.0, origin_cm=(6.0, 3.0))
+    r = render_board(board, k1=0.0, seed=3)
+    img = tmp_path / "board.png"
+    cv2.imwrite(str(img), r.image if r.image.ndim == 2 else r.image[..., ::-1])
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(img), "--board", "chessboard:9x6:3", "--board-origin",
+                 "6,3", "--out", str(out), "-q"]) == 0
+    cal = Calibration.from_dict(json.loads(out.read_text()))
+    (x0, x1), (h0, h1) = cal.px_to_cm(r.corners_px[[0, -1], 0], r.corners_px[[0, -1], 1])
+    span = np.hypot(x1 - x0, h1 - h0)
+    true = np.hypot(*(r.corners_cm[-1] - r.corners_cm[0]))
+    assert abs(span / true - 1) < 1e-3
+    assert main(["calibrate", str(img), "--board", "chessboard:9:3", "--out",
+                 str(tmp_path / "x.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) >= 1 and "--board" in err[-1]
+    assert not (tmp_path / "x.json").exists()
