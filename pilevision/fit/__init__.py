@@ -5,9 +5,6 @@ from .flank import (
     H_CUT_SIGMA,
     MIN_POINTS,
     TAIL_DELTA_AIC,
-    FitFlag,
-    FitResult,
-    Param,
     fit_flank,
     fit_profile,
 )
@@ -33,6 +30,7 @@ from .models import (
     slope_of_x,
     x_of_h,
 )
+from .result import FitFlag, FitResult, Param
 
 __all__ = [
     "MODEL_NAMES",

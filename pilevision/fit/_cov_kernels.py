@@ -13,7 +13,7 @@ from .._numba import jit
 
 @jit(warm=lambda: [(np.ones((8, 3)), _x(), _x(), _x(), np.ones(3, np.bool_), _x(), _i8(8), 1)])
 def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
-    """:func:`pilevision._lsq._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
+    """:func:`pilevision.fit._covariance._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
     covariance of the free parameters with the residuals' correlation along each flank
     (``xa``, ``sa``: the active points' x and flank index)."""
     idx = np.flatnonzero(free)
@@ -125,7 +125,7 @@ def residual_acf(psi, starts, stops, maxlag):
 
 @jit(warm=lambda: [(_x(), 100, 3)])
 def noise_correlation(rho_hat, n, k):
-    """:func:`pilevision._lsq._noise_correlation` (see there): ``(rho[1..L], delta)``."""
+    """:func:`pilevision.fit._covariance._noise_correlation` (see there): ``(rho[1..L], delta)``."""
     delta = k / n
     if rho_hat.size == 0:
         return rho_hat.copy(), delta

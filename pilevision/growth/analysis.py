@@ -37,7 +37,7 @@ import pandas as pd
 from scipy import optimize, stats
 
 from .._json import json_clean
-from ..fit._lsq import _residual_acf, _segments
+from ..fit._covariance import _residual_acf, _segments
 from ..tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [

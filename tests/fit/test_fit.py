@@ -181,7 +181,7 @@ def test_bootstrap_keeps_the_edge_systematic_and_is_reproducible():
 def test_bootstrap_blocks_follow_the_residuals_correlation():
     from scipy.ndimage import gaussian_filter1d
 
-    import pilevision.fit.flank as F
+    import pilevision.fit._bootstrap as B
 
     rng = np.random.default_rng(9)
     x = np.linspace(0.0, 20.0, 600)
@@ -193,19 +193,19 @@ def test_bootstrap_blocks_follow_the_residuals_correlation():
         h = h0 + 0.02 * w[100:700] / w[100:700].std()
         seen = []
 
-        def spy(main, seen=seen, orig=F._block_length):
+        def spy(main, seen=seen, orig=B._block_length):
             seen.append(orig(main))
             return seen[-1]
 
-        orig = F._block_length
-        F._block_length = spy
+        orig = B._block_length
+        B._block_length = spy
         try:
             fit_flank(x, h, h_m_cm=15.0, gamma_per_s=23.0, bootstrap=5)
         finally:
-            F._block_length = orig
+            B._block_length = orig
         lengths[smooth] = seen[0]
     assert lengths[0] <= 10 and lengths[3] >= 12, lengths    # white noise: about pairs
-    idx = F._block_resample(np.random.default_rng(0), np.r_[np.zeros(50, int), np.ones(30, int)],
+    idx = B._block_resample(np.random.default_rng(0), np.r_[np.zeros(50, int), np.ones(30, int)],
                             np.arange(80.0), 8)
     assert idx.size == 80 and np.all(idx[:50] < 50) and np.all(idx[50:] >= 50)
     assert np.all(np.diff(idx[:8]) == 1)              # a block is a run of neighbours
@@ -383,7 +383,7 @@ def test_an_angle_pinned_at_its_bound_has_no_error_bars():
 
 @pytest.mark.parametrize("L", [0, 3, 12, 40])
 def test_lagged_meat_and_residual_acf_equal_the_direct_sums(L):
-    from pilevision.fit._lsq import _lagged_meat, _residual_acf, _segments
+    from pilevision.fit._covariance import _lagged_meat, _residual_acf, _segments
     rng = np.random.default_rng(L)
     J = rng.normal(size=(300, 3))
     psi = rng.normal(size=300)
@@ -434,13 +434,14 @@ def test_v_intervals_hold_with_noise_correlated_along_the_flank():
 @pytest.mark.parametrize("direction", [1, -1])
 def test_wedge_start_from_irls_reaches_the_same_wedge_optimum(direction, monkeypatch):
     """The wedge-versus-tail evidence must not depend on where the wedge fit started."""
+    import pilevision.fit._tail as T
     import pilevision.fit.flank as F
     x = 4.0 + direction * np.linspace(0.05, 22.0, 1500)
     h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
     h = h + 0.01 * np.random.default_rng(3).normal(size=x.size)
     kw = dict(h_m_cm=15.0, direction=direction, gamma_per_s=23.0, noise_cm=0.01)
     fast = F.fit_flank(x, h, **kw)
-    monkeypatch.setattr(F, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
+    monkeypatch.setattr(T, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
     slow = F.fit_flank(x, h, **kw)
     assert fast.has_tail and slow.has_tail
     assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
@@ -451,6 +452,7 @@ def test_wedge_polish_beyond_85_deg_is_not_taken_for_the_wedges_optimum(monkeypa
     where the general LM's first step goes to the bound and on to a lower cost (the
     wedge clipped at the floor is not convex). Its cost taken as the wedge's optimum gave
     a tail where the LM's wedge finds none (delta AIC 73 against -2)."""
+    import pilevision.fit._tail as T
     import pilevision.fit.flank as F
     rng = np.random.default_rng(4)
     x = 5 + np.sort(rng.uniform(0, 8, 400))
@@ -458,7 +460,7 @@ def test_wedge_polish_beyond_85_deg_is_not_taken_for_the_wedges_optimum(monkeypa
     h = h + rng.normal(0, 0.02, 400)
     kw = dict(h_m_cm=10.0, model="bcre", gamma_per_s=20.0, loss="linear")
     fast = F.fit_flank(x, h, **kw)
-    monkeypatch.setattr(F, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
+    monkeypatch.setattr(T, "_wedge_irls", lambda *a, **k: None)   # the wedge's own guess
     slow = F.fit_flank(x, h, **kw)
     assert fast.has_tail == slow.has_tail
     assert fast.delta_aic_tail == pytest.approx(slow.delta_aic_tail, rel=1e-6, abs=1e-3)
@@ -485,15 +487,16 @@ def test_edge_systematic_term_matches_a_shifted_refit():
 def test_wedge_polish_lands_on_the_general_lm_optimum(direction):
     """The written-out two-parameter LM of the wedge's start has the general LM's fixed
     point (held slope weights, clip at the floor), so the latter only confirms it."""
-    import pilevision.fit.flank as F
+    import pilevision.fit._core as C
+    import pilevision.fit._tail as T
     x = 4.0 + direction * np.linspace(0.05, 22.0, 900)
     h = h_of_x(x, x_p=4.0, h_m=15.0, t_r=1.0, a=0.5, direction=direction)
     h = h + 0.01 * np.random.default_rng(5).normal(size=x.size)
     seg = np.zeros(x.size, int)
     idx = np.arange(x.size)
-    ref = F._fit_core(x, h, seg, [direction], 15.0, False, None, None, 0.01, False,
+    ref = C._fit_core(x, h, seg, [direction], 15.0, False, None, None, 0.01, False,
                       "soft_l1", True, fixed=idx)          # full tolerance, its own guess
-    start, cost = F._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
+    start, cost = T._wedge_irls(x, h, direction, 15.0, ref["prob"].f, "soft_l1")
     np.testing.assert_allclose(start[:2], ref["p"][:2], rtol=1e-7)
     # and its cost is the general LM's cost there (the tail test's AIC takes it), no
     # higher than at the LM's own optimum
@@ -507,15 +510,16 @@ def test_wedge_start_is_the_general_lm_fixed_point_on_short_flanks_crossing_the_
     point that crosses the floor between the line and the trial keeps its weight). With
     the weights taken from the trial line it stopped elsewhere on 1 in 10 such flanks (up
     to 47 % off) and the general LM needed 15 iterations to get back."""
-    import pilevision.fit.flank as F
+    import pilevision.fit._core as C
+    import pilevision.fit._tail as T
     rng = np.random.default_rng(1)
     off = []
     for _ in range(60):
         t, a, n = rng.uniform(0.3, 1.0), rng.uniform(0.2, 2.0), int(rng.integers(30, 120))
         x = 5 + np.sort(rng.uniform(0.0, 25.0, n))
         h = np.maximum(h_of_x(x, x_p=5.0, h_m=10.0, t_r=t, a=a), 0) + rng.normal(0, 0.03, n)
-        start, _ = F._wedge_irls(x, h, 1, 10.0, 0.075, "cauchy")
-        fit = F._fit_core(x, h, np.zeros(n, int), [1], 10.0, False, None, None, 0.03, False,
+        start, _ = T._wedge_irls(x, h, 1, 10.0, 0.075, "cauchy")
+        fit = C._fit_core(x, h, np.zeros(n, int), [1], 10.0, False, None, None, 0.03, False,
                           "cauchy", True, p0=start, fixed=np.arange(n))
         off.append(float(np.max(np.abs(fit["p"][:2] / start[:2] - 1))))
     # (one of the 60 moves by 1.2e-4, as it did before the polish was compiled)
@@ -701,15 +705,18 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
     compiled sandwich covariance at each optimum as its Python reference's."""
     import copy
 
-    import pilevision.fit.flank as F
-    from pilevision.fit._lsq import _lm, _lm_py, _sandwich, _sandwich_py
+    import pilevision.fit._bootstrap as B
+    import pilevision.fit._core as C
+    from pilevision.fit._covariance import _sandwich, _sandwich_py
+    from pilevision.fit._lsq import _lm, _lm_py
     calls = []
 
     def recording(prob, p0, free, lo, hi, **kw):
         calls.append((copy.deepcopy(prob), p0.copy(), free.copy(), lo.copy(), hi.copy(), kw))
         return _lm(prob, p0, free, lo, hi, **kw)
 
-    monkeypatch.setattr(F, "_lm", recording)
+    monkeypatch.setattr(C, "_lm", recording)    # the main and auxiliary fits
+    monkeypatch.setattr(B, "_lm", recording)    # the bootstrap's refits
     for i in range(16):
         _, x, h, kw, _, _ = _case(i)
         fit_flank(x, h, **kw)
