@@ -5,6 +5,7 @@ h(s) and its derivatives, the shape guess, and the whole Levenberg-Marquardt ite
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 
@@ -61,7 +62,7 @@ def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
 def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
     """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``: the same
     cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
-    Hessian and stopping rules as the general LM of :mod:`pilevision._lsq`. Returns
+    Hessian and stopping rules as the general LM of :mod:`pilevision.fit._lsq`. Returns
     ``(beta, c, cost, converged)``: the cost with the slope weight at ``beta``, as the
     general LM's state has it; not converged when no step lowers the cost before the
     damping runs out, or after ``max_iter`` steps."""
@@ -296,7 +297,7 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
                     np.ones(8, np.bool_), False)])
 def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tailed):
     """First-order shift of the fit's free parameters per unit height systematic
-    (:func:`pilevision.fit._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
+    (:func:`pilevision.fit._core._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
     (free columns of ``J``), ``w = max(psi', 0.05 rho')`` and ``dr = wts (1 - dh/dh_m)``,
     ``dh/dh_m = (1 + a/h_m) h/(h + a)`` at the model heights ``h = h_act - dh`` (1 on a
     straight flank, or for ``a = 0``). Returns ``(ok, step)`` (not ok when singular)."""
@@ -495,24 +496,58 @@ def omega_array(z):
     return out
 
 
+# ----------------------------------------------------------------------------- the LM's state
+#: One flank fit as the compiled LM takes it (:class:`pilevision.fit._lsq._Problem`): the
+#: points ``x``, their observed heights ``h_obs``, flank indices ``seg`` and directions
+#: ``dpt``; ``K`` flanks; the peak height ``h_m``; ``tail`` (a fitted) and the per-point
+#: mask ``tailed`` of the tailed flanks (``has_tailed``: some flanks are straight); a
+#: ``fixed`` set of points (``has_fixed``; else the cut at ``h_cut`` follows the fit);
+#: ``clip`` the curve at the floor; slope-weighted residuals (``orth``); the loss ``code``
+#: and its scale ``f`` (cm); omega on ``fixed`` from the last evaluation (``w_warm``,
+#: used when ``warm``).
+LMProblem = namedtuple("LMProblem", [
+    "x", "h_obs", "seg", "dpt", "K", "h_m", "tail", "tailed", "has_tailed", "fixed",
+    "has_fixed", "clip", "h_cut", "orth", "code", "f", "w_warm", "warm"])
+#: The parameters' start ``p0``, which are ``free`` and their bounds ``lo``, ``hi``.
+LMParams = namedtuple("LMParams", ["p0", "free", "lo", "hi"])
+#: The iteration's settings: at most ``max_iter`` steps, the tolerances ``xtol`` (on the
+#: parameters, relative) and ``ftol`` (on the cost, relative), and the Marquardt damping's
+#: start ``lam0`` and its factors on a success (``lam_down``) and a failure (``lam_up``).
+LMSettings = namedtuple("LMSettings", ["max_iter", "xtol", "ftol", "lam0", "lam_down",
+                                       "lam_up"])
+#: The state at ``p`` on the active points: the curve's Jacobian ``J0``, residuals ``dh``
+#: and slopes ``m``; the slope-weighted residuals ``r`` and Jacobian ``J``, the slope
+#: weights ``wts``, the loss's ``rho1`` (rho') and ``dpsi`` (psi') and the ``cost``.
+LMState = namedtuple("LMState", ["J0", "dh", "m", "r", "J", "wts", "rho1", "dpsi", "cost"])
+#: Where an iteration stands: parameters ``p``, active points ``act``, the state there,
+#: the damping ``lam``, omega of the last evaluation ``w`` (``w_ok``: on ``act``).
+LMIter = namedtuple("LMIter", ["p", "act", "st", "lam", "w", "w_ok"])
+#: The LM's outcome: parameters ``p``, active points ``act`` and the state there
+#: (:data:`LMState`), the ``iterations`` taken, ``converged``, and omega of the last
+#: evaluation ``w`` (``w_ok``: on the final ``act``).
+LMResult = namedtuple("LMResult", ["p", "act", "st", "iterations", "converged", "w",
+                                   "w_ok"])
+
+
 @jit
-def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
-    """:meth:`pilevision._lsq._Problem.active` without a fixed set."""
-    n = x.size
+def _lm_active(prob, p):
+    """:meth:`pilevision.fit._lsq._Problem.active` without a fixed set."""
+    K, h_m, h_cut = prob.K, prob.h_m, prob.h_cut
+    n = prob.x.size
     out = np.empty(n, np.int64)
     if h_cut >= h_m:
         return out[:0]
-    a = p[K + 1] if tail else 0.0
+    a = p[K + 1] if prob.tail else 0.0
     s_cut = (h_m - h_cut) / p[K]
     s_tail = s_cut
     if a > 0:
         s_tail = s_cut + a / p[K] * math.log(h_m / h_cut)
-        if not has_tailed:
+        if not prob.has_tailed:
             s_cut = s_tail
     k = 0
     for i in range(n):
-        s = dpt[i] * (x[i] - p[seg[i]])
-        lim = s_tail if (a > 0 and has_tailed and tailed[i]) else s_cut
+        s = prob.dpt[i] * (prob.x[i] - p[prob.seg[i]])
+        lim = s_tail if (a > 0 and prob.has_tailed and prob.tailed[i]) else s_cut
         if s <= lim:
             out[k] = i
             k += 1
@@ -520,55 +555,67 @@ def _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed, h_cut, p):
 
 
 @jit
-def _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, clip, p, act,
-              w_prev, warm):
+def _lm_tail_curve(prob, sa, t, a, act, w_prev, warm):
+    """The tail's curve ``h = a omega`` and its derivatives at ``s = sa`` (straight on the
+    flanks without a tail): ``(h, dh_ds, dh_dt, dh_da, w)``, omega ``w`` warm-started from
+    ``w_prev`` when ``warm``."""
+    n = sa.size
+    h_m = prob.h_m
+    lnq = math.log(h_m / a)
+    z = np.empty(n)
+    for j in range(n):
+        z[j] = lnq + (h_m - sa[j] * t) / a
+    ok = False
+    w = np.empty(0)
+    if warm and w_prev.size == n:
+        ok, w = omega_refine(z, w_prev)
+    if not ok:
+        w = np.empty(n)
+        for j in range(n):
+            w[j] = omega1(z[j])
+    h, dh_ds, dh_dt, dh_da = omega_derivatives(sa, z, w, lnq, a, t)
+    if prob.has_tailed:
+        for j in range(n):
+            if not prob.tailed[act[j]]:
+                h[j] = h_m - t * sa[j]
+                dh_ds[j] = -t
+                dh_dt[j] = -sa[j]
+                dh_da[j] = 0.0
+    return h, dh_ds, dh_dt, dh_da, w
+
+
+@jit
+def _lm_curve(prob, p, act, w_prev, warm):
     """The curve and its Jacobian on the points ``act`` at ``p``
-    (:meth:`pilevision._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
+    (:meth:`pilevision.fit._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
     ``w`` omega there (warm-started from ``w_prev`` when ``warm``)."""
+    K, h_m = prob.K, prob.h_m
     n = act.size
     t = p[K]
-    a = p[K + 1] if tail else 0.0
+    a = p[K + 1] if prob.tail else 0.0
     sa = np.empty(n)
     seg_a = np.empty(n, np.int64)
     d_a = np.empty(n)
     h_a = np.empty(n)
     for j in range(n):
         i = act[j]
-        seg_a[j] = seg[i]
-        d_a[j] = dpt[i]
-        h_a[j] = h_obs[i]
-        sa[j] = dpt[i] * (x[i] - p[seg[i]])
+        seg_a[j] = prob.seg[i]
+        d_a[j] = prob.dpt[i]
+        h_a[j] = prob.h_obs[i]
+        sa[j] = prob.dpt[i] * (prob.x[i] - p[prob.seg[i]])
     has_w = False
     w = np.empty(0)
     if a > 0:
-        lnq = math.log(h_m / a)
-        z = np.empty(n)
-        for j in range(n):
-            z[j] = lnq + (h_m - sa[j] * t) / a
-        ok = False
-        if warm and w_prev.size == n:
-            ok, w = omega_refine(z, w_prev)
-        if not ok:
-            w = np.empty(n)
-            for j in range(n):
-                w[j] = omega1(z[j])
+        h, dh_ds, dh_dt, dh_da, w = _lm_tail_curve(prob, sa, t, a, act, w_prev, warm)
         has_w = True
-        h, dh_ds, dh_dt, dh_da = omega_derivatives(sa, z, w, lnq, a, t)
-        if has_tailed:
-            for j in range(n):
-                if not tailed[act[j]]:
-                    h[j] = h_m - t * sa[j]
-                    dh_ds[j] = -t
-                    dh_dt[j] = -sa[j]
-                    dh_da[j] = 0.0
     else:
         h, dh_ds, dh_dt, dh_da = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
         for j in range(n):
             h[j] = h_m - t * sa[j]
             dh_ds[j] = -t
             dh_dt[j] = -sa[j]
-            dh_da[j] = math.log(h_m / h[j]) if (tail and h[j] > 0) else 0.0
-    if clip:
+            dh_da[j] = math.log(h_m / h[j]) if (prob.tail and h[j] > 0) else 0.0
+    if prob.clip:
         for j in range(n):
             if h[j] < 0:
                 h[j] = 0.0
@@ -579,101 +626,119 @@ def _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, clip, p, act
     return J0, dh, m, w, has_w
 
 
-@jit(warm=lambda: [_lm_solve_args()])
-def lm_solve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed, fixed, has_fixed,
-             clip, h_cut, orth, code, f, p0, free, lo, hi, max_iter, xtol, ftol,
-             w_init, warm_init, lam0, lam_down, lam_up):
-    """:func:`pilevision._lsq._lm` in one call (see there for the iteration): the projected,
-    iteratively reweighted Levenberg-Marquardt of the flank fit.
+@jit
+def _lm_weigh(prob, J0, dh, m, wts, fresh):
+    """:func:`weigh` of the curve ``(J0, dh, m)`` as an :data:`LMState`."""
+    r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, wts, fresh, prob.orth, prob.code, prob.f)
+    return LMState(J0, dh, m, r, J, wts, rho1, dpsi, cost)
 
-    Returns ``(p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, iterations, converged,
-    w, w_current)``: the state at ``p`` and omega of the last evaluation (``w_current``:
-    on the final ``act``)."""
-    p = p0.copy()
-    no_w = np.empty(0)
-    act = fixed if has_fixed else _lm_active(x, seg, dpt, K, h_m, tail, tailed,
-                                              has_tailed, h_cut, p)
-    J0, dh, m, w, has_w = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed, has_tailed,
-                                    clip, p, act, w_init, warm_init)
-    w_cache = w if has_w else w_init
-    w_ok = has_w or warm_init          # w_cache belongs to act
-    r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, no_w, True, orth, code, f)
-    lam = lam0
+
+@jit
+def _lm_state(prob, p, act, w_prev, warm):
+    """The state at ``p`` on ``act`` with fresh slope weights: ``(LMState, w, has_w)``."""
+    J0, dh, m, w, has_w = _lm_curve(prob, p, act, w_prev, warm)
+    return _lm_weigh(prob, J0, dh, m, np.empty(0), True), w, has_w
+
+
+@jit
+def _lm_within(a, b, scale, xtol):
+    """Whether every ``|a - b|`` is within ``xtol (|scale| + xtol)`` (NaN counts as within)."""
+    for q in range(a.size):
+        if abs(a[q] - b[q]) > xtol * (abs(scale[q]) + xtol):
+            return False
+    return True
+
+
+@jit
+def _lm_same(a, b):
+    """Whether the index arrays ``a`` and ``b`` are equal."""
+    if a.size != b.size:
+        return False
+    for j in range(a.size):
+        if a[j] != b[j]:
+            return False
+    return True
+
+
+@jit
+def _lm_moved(prob, it, p, act, J0, dh, m, w, w_ok):
+    """After an accepted step to ``p`` (curve ``J0, dh, m`` on ``act``): the tail cut at
+    ``p`` (frozen after 11 iterations, so that a point sitting on the threshold cannot make
+    the iteration cycle) and the state there with fresh slope weights. Returns
+    ``(act, st, same, w, w_ok)``, ``same`` when the cut did not change."""
+    if prob.has_fixed or it >= 12:
+        same = True
+        new_act = act
+    else:
+        new_act = _lm_active(prob, p)
+        same = _lm_same(new_act, act)
+    if same:
+        return act, _lm_weigh(prob, J0, dh, m, np.empty(0), True), True, w, w_ok
+    st, w_new, has_w = _lm_state(prob, p, new_act, np.empty(0), False)
+    if has_w:
+        w = w_new
+    return new_act, st, False, w, has_w
+
+
+@jit
+def _lm_step(prob, par, cfg, it, cur):
+    """One iteration of :func:`lm_solve` from ``cur`` (:data:`LMIter`): the damping raised
+    until a step lowers the cost. Returns ``(cur, accepted, converged, g)``, ``g`` the
+    gradient at the start."""
+    p, act, st, lam, w, w_ok = cur
+    g, A = normal_equations(st.J, st.r, st.rho1, st.dpsi, par.free)
+    while lam < 1e12:
+        ok, trial, pred = lm_trial(A, g, lam, p, par.free, par.lo, par.hi)
+        if not ok:
+            lam *= 10.0
+            continue
+        if 0.0 <= pred <= cfg.ftol * st.cost:
+            # the step cannot lower the cost by more than ftol: converged
+            return LMIter(p, act, st, lam, w, w_ok), True, True, g
+        cJ0, cdh, cm, cw, chas = _lm_curve(prob, trial, act, w, w_ok)
+        if chas:
+            w = cw
+            w_ok = True
+        cand = _lm_weigh(prob, cJ0, cdh, cm, st.wts, False)
+        if math.isfinite(cand.cost) and cand.cost <= st.cost:
+            small = _lm_within(trial, p, trial, cfg.xtol)
+            dcost = st.cost - cand.cost
+            act, st_new, same, w, w_ok = _lm_moved(prob, it, trial, act, cJ0, cdh, cm, w,
+                                                   w_ok)
+            lam = max(lam / cfg.lam_down, 1e-12)
+            converged = (small or dcost <= cfg.ftol * cand.cost) and same
+            return LMIter(trial, act, st_new, lam, w, w_ok), True, converged, g
+        if 0.0 <= pred <= cfg.ftol * st.cost or _lm_within(trial, p, p, cfg.xtol):
+            # a step this small that does not lower the cost: the optimum is reached
+            return LMIter(p, act, st, lam, w, w_ok), False, True, g
+        lam *= cfg.lam_up
+    return LMIter(p, act, st, lam, w, w_ok), False, False, g
+
+
+@jit(warm=lambda: [_lm_solve_args()])
+def lm_solve(prob, par, cfg):
+    """:func:`pilevision.fit._lsq._lm` in one call (see there for the iteration): the
+    projected, iteratively reweighted Levenberg-Marquardt of the flank fit, of the problem
+    ``prob`` (:data:`LMProblem`) from ``par`` (:data:`LMParams`) with the settings ``cfg``
+    (:data:`LMSettings`). Returns an :data:`LMResult`."""
+    p = par.p0.copy()
+    act = prob.fixed if prob.has_fixed else _lm_active(prob, p)
+    st, w, has_w = _lm_state(prob, p, act, prob.w_warm, prob.warm)
+    cur = LMIter(p, act, st, cfg.lam0, w if has_w else prob.w_warm, has_w or prob.warm)
     it = 0
     converged = False
-    for it in range(1, max_iter + 1):
-        if act.size < 2:
+    for it in range(1, cfg.max_iter + 1):
+        if cur.act.size < 2:
             break
-        g, A = normal_equations(J, r, rho1, dpsi, free)
-        accepted = False
-        while lam < 1e12:
-            ok, trial, pred = lm_trial(A, g, lam, p, free, lo, hi)
-            if not ok:
-                lam *= 10.0
-                continue
-            if 0.0 <= pred <= ftol * cost:
-                converged = True
-                accepted = True
-                break
-            cJ0, cdh, cm, cw, chas = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail, tailed,
-                                               has_tailed, clip, trial, act, w_cache, w_ok)
-            if chas:
-                w_cache = cw
-                w_ok = True
-            cr, cJ, cwts, crho1, cdpsi, ccost = weigh(cdh, cJ0, cm, wts, False, orth, code, f)
-            if math.isfinite(ccost) and ccost <= cost:
-                accepted = True
-                small = True
-                for q in range(p.size):
-                    if abs(trial[q] - p[q]) > xtol * (abs(trial[q]) + xtol):
-                        small = False
-                dcost = cost - ccost
-                p = trial
-                if has_fixed or it >= 12:
-                    same = True
-                    new_act = act
-                else:
-                    new_act = _lm_active(x, seg, dpt, K, h_m, tail, tailed, has_tailed,
-                                         h_cut, p)
-                    same = new_act.size == act.size
-                    if same:
-                        for j in range(act.size):
-                            if new_act[j] != act[j]:
-                                same = False
-                                break
-                if same:
-                    J0, dh, m = cJ0, cdh, cm
-                    r, J, wts, rho1, dpsi, cost = weigh(cdh, cJ0, cm, no_w, True, orth,
-                                                        code, f)
-                else:
-                    act = new_act
-                    J0, dh, m, w, has_w = _lm_curve(x, h_obs, seg, dpt, K, h_m, tail,
-                                                    tailed, has_tailed, clip, p, act,
-                                                    no_w, False)
-                    if has_w:
-                        w_cache = w
-                    w_ok = has_w
-                    r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, no_w, True, orth, code,
-                                                        f)
-                lam = max(lam / lam_down, 1e-12)
-                converged = (small or dcost <= ftol * ccost) and same
-                break
-            tiny = True
-            for q in range(p.size):
-                if abs(trial[q] - p[q]) > xtol * (abs(p[q]) + xtol):
-                    tiny = False
-            if 0.0 <= pred <= ftol * cost or tiny:
-                converged = True
-                break
-            lam *= lam_up
+        cur, accepted, converged, g = _lm_step(prob, par, cfg, it, cur)
         if not accepted or converged:
             if not converged and not accepted:
                 gn = 0.0
                 for q in range(g.size):
                     gn += g[q] * g[q]
-                converged = math.sqrt(gn) <= 1e-8 * (1.0 + cost)
+                converged = math.sqrt(gn) <= 1e-8 * (1.0 + cur.st.cost)
             break
-    return (p, act, J0, dh, m, r, J, wts, rho1, dpsi, cost, it, converged, w_cache, w_ok)
+    return LMResult(cur.p, cur.act, cur.st, it, converged, cur.w, cur.w_ok)
 
 
 def _x():
@@ -693,6 +758,8 @@ def _lm_trial_args():
 def _lm_solve_args():
     x, free = _x(), np.ones(3, np.bool_)
     p0 = np.array([0.0, 1.0, 0.5])
-    return (x, 2.0 - x, _i8(8), x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_), False,
-            np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05, p0, free,
-            p0 - 1.0, p0 + 1.0, 2, 1e-10, 1e-13, np.zeros(0), False, 1e-3, 5.0, 4.0)
+    prob = LMProblem(x, 2.0 - x, _i8(8), x * 0 + 1.0, 1, 2.0, True, np.zeros(0, np.bool_),
+                     False, np.zeros(0, np.int64), False, False, 0.01, True, 1, 0.05,
+                     np.zeros(0), False)
+    return (prob, LMParams(p0, free, p0 - 1.0, p0 + 1.0),
+            LMSettings(2, 1e-10, 1e-13, 1e-3, 5.0, 4.0))

@@ -14,6 +14,9 @@ import numpy as np
 
 from ._kernels import (
     LOSS_CODES,
+    LMParams,
+    LMProblem,
+    LMSettings,
     assemble,
     lm_solve,
     lm_trial,
@@ -143,25 +146,30 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
     fixed = prob.fixed
     warm = fixed is not None and prob._omega is not None and prob._omega[0] is fixed
     f64 = np.ascontiguousarray
-    (p, act, J0, dh, m, r, J, wts, r1, dpsi, cost, it, converged, w, w_ok) = lm_solve(
-        f64(prob.x, dtype=float), f64(prob.h, dtype=float), f64(prob.seg, dtype=np.int64),
-        f64(prob.dpt, dtype=float), int(prob.K), float(prob.h_m), bool(prob.tail),
-        _NO_MASK if prob.tailed is None else f64(prob.tailed, dtype=bool),
-        prob.tailed is not None,
-        _NO_INDEX if fixed is None else f64(fixed, dtype=np.int64), fixed is not None,
-        bool(prob.clip), float(prob.h_cut), bool(prob.orth), int(prob.code), float(prob.f),
-        f64(p0, dtype=float), f64(free, dtype=bool), f64(lo, dtype=float),
-        f64(hi, dtype=float), int(max_iter), float(xtol), float(ftol),
-        prob._omega[1] if warm else _NO_WEIGHTS, warm, _LAM0, _LAM_DOWN, _LAM_UP)
-    if fixed is not None:
-        act = fixed                      # the same array, as the loop keeps it
-    if w_ok and w.size == act.size and w.size:
+    res = lm_solve(
+        LMProblem(f64(prob.x, dtype=float), f64(prob.h, dtype=float),
+                  f64(prob.seg, dtype=np.int64), f64(prob.dpt, dtype=float), int(prob.K),
+                  float(prob.h_m), bool(prob.tail),
+                  _NO_MASK if prob.tailed is None else f64(prob.tailed, dtype=bool),
+                  prob.tailed is not None,
+                  _NO_INDEX if fixed is None else f64(fixed, dtype=np.int64),
+                  fixed is not None, bool(prob.clip), float(prob.h_cut), bool(prob.orth),
+                  int(prob.code), float(prob.f), prob._omega[1] if warm else _NO_WEIGHTS,
+                  warm),
+        LMParams(f64(p0, dtype=float), f64(free, dtype=bool), f64(lo, dtype=float),
+                 f64(hi, dtype=float)),
+        LMSettings(int(max_iter), float(xtol), float(ftol), _LAM0, _LAM_DOWN, _LAM_UP))
+    act = fixed if fixed is not None else res.act   # the same array, as the loop keeps it
+    w = res.w
+    if res.w_ok and w.size == act.size and w.size:
         prob._omega = (act, w)
     elif prob.tail:
         prob._omega = None
-    st = {"J0": J0, "dh": dh, "m": m, "active": act, "r": r, "J": J, "wts": wts,
-          "rho1": r1, "dpsi": dpsi, "cost": cost, "finite": math.isfinite(cost)}
-    return p, st, {"iterations": int(it), "converged": bool(converged)}
+    s = res.st
+    st = {"J0": s.J0, "dh": s.dh, "m": s.m, "active": act, "r": s.r, "J": s.J,
+          "wts": s.wts, "rho1": s.rho1, "dpsi": s.dpsi, "cost": s.cost,
+          "finite": math.isfinite(s.cost)}
+    return res.p, st, {"iterations": int(res.iterations), "converged": bool(res.converged)}
 
 
 def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
