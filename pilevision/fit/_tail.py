@@ -45,6 +45,8 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
     if not math.isfinite(wedge_aic):
         wedge_fit = _fit_core(x, h, seg, dirs, h_m, False, t_fixed, t_start, prob.sigma,
                               False, loss, orth, p0=start, fixed=idx, quick=True)
+        if wedge_fit is None:
+            return _no_wedge(result)
         wedge_aic = wedge_fit["aic"]
     delta = wedge_aic - tail_fit["aic"]
     if not math.isfinite(delta):     # one of the two kept no points: no verdict
@@ -58,6 +60,17 @@ def _with_tail_test(result, mdl, main, x, h, seg, dirs, h_m, t_fixed, t_start, e
                               f"{delta:.1f} <= {TAIL_DELTA_AIC:g}); fit model='wedge' "
                               f"(values kept for diagnosis)")
     return _replace(result, **changes)
+
+
+def _no_wedge(result):
+    """The tail model's result when the wedge finds no starting values on the points (its
+    guess gives no angle: they do not fall away from the peak as a flank does, as a flat
+    layer's do) and the tail test has no alternative: a failed fit, flag ``bad_input``
+    (as the wedge model's own fit is there), the values kept for diagnosis."""
+    return _replace(result, success=False,
+                    flags=tuple(sorted(set(result.flags) | {"bad_input"})),
+                    message="no starting values for the wedge of the tail test: the points "
+                            "do not look like a flank (values kept for diagnosis)")
 
 
 def _wedge_irls(x, h, d, h_m, f, loss, n_iter=3):

@@ -695,6 +695,26 @@ def test_a_toward_flank_at_the_wall_fitted_alone_gives_no_v():
     assert abs(away.fit.v_cm_s / 11.5 - 1) < 0.05
 
 
+@pytest.mark.parametrize("model", ["bcre", "alonso-herrmann", "wedge"])
+def test_a_flat_layer_gives_a_failed_fit_not_an_exception(model):
+    """Points of a flat layer under a higher peak (no flank: a front-lit frame's profile
+    traced on the wrong edge): the tail model finds a start, the wedge of the tail test
+    none. That crashed the fit (TypeError in the tail test); it is a failed fit now, as
+    the wedge model's is, with the values kept for diagnosis."""
+    rng = np.random.default_rng(4)
+    x = np.linspace(0.0, 20.0, 200)
+    h = 4.0 + 0.05 * rng.normal(size=x.size)
+    r = fit_flank(x, h, h_m_cm=6.0, gamma_per_s=20.0, noise_cm=0.05, model=model)
+    assert not r.success and "bad_input" in r.flags
+    assert "the points do not look like a flank" in r.message
+    sides = {"away": (x, h), "toward": (-x, h)}
+    prof = SimpleNamespace(h_m_cm=6.0, x_peak_cm=0.0, away=1, noise_cm=0.05,
+                           flank=lambda which: sides[which])
+    for which in ("away", "toward", "both"):
+        r = fit_profile(prof, flank=which, gamma_per_s=20.0, model=model)
+        assert not r.success and "bad_input" in r.flags, (which, r.message)
+
+
 def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
     """The compiled Levenberg-Marquardt (``_lm``) against its Python reference (``_lm_py``)
     on every problem the fits hand it: each model and direction, noise given and
