@@ -13,21 +13,16 @@ import numpy as np
 from .._stats import median
 from ._covariance import _sandwich
 from ._kernels import edge_shift
-from ._lsq import F_SCALE_SIGMA, _lm, _Problem
+from ._lsq import _NO_MASK, F_SCALE_SIGMA, _lm, _Problem
 from .models import guess_shape
 from .result import _NAN, _Z95, FitResult, Param
 
 _A_MIN_REL = 1e-7       # lower bound of a, relative to h_m
-_NO_MASK = np.zeros(0, dtype=bool)
-
-
-def _ic(prob, st, k):
-    """AIC and BIC from the robust cost (equal to RSS/2 for inliers)."""
-    return _aic_bic(st["active"].size, st["cost"], k)
 
 
 def _aic_bic(n, cost, k):
-    """AIC and BIC of a fit of ``k`` parameters to ``n`` points with robust ``cost``."""
+    """AIC and BIC of a fit of ``k`` parameters to ``n`` points with robust ``cost``
+    (equal to RSS/2 for inliers)."""
     if n <= k:          # nothing left to compare: no evidence either way
         return _NAN, _NAN
     rss = max(2.0 * cost, 1e-300)
@@ -103,7 +98,7 @@ def _fit_core(x, h, seg, dirs, h_m, tail, t_fixed, t_start, sigma, est_noise, lo
         # (with a parameter pinned at a bound the others' errors would be conditional on
         # it: they stay unknown)
         C[i_cov[:, None], i_cov] = cov
-    aic, bic = _ic(prob, st, int(free.sum()))
+    aic, bic = _aic_bic(st["active"].size, st["cost"], int(free.sum()))
     return {"p": p, "C": C, "cov_ok": cov is not None, "state": st, "prob": prob,
             "free": free, "at_bound": at_bound, "lo": lo, "hi": hi,
             "converged": info["converged"], "iterations": iters, "aic": aic, "bic": bic}
@@ -176,7 +171,7 @@ def _add_edge_systematic(main, delta):
     # straight flank moves with h_m one to one); then the Gauss-Newton step, compiled
     tailed = prob.tailed
     ok, step = edge_shift(st["J"], free, st["wts"], st["dpsi"], st["rho1"],
-                          np.ascontiguousarray(prob.h[act], dtype=float), st["dh"], a,
+                          np.ascontiguousarray(prob.h_obs[act], dtype=float), st["dh"], a,
                           float(prob.h_m),
                           _NO_MASK if tailed is None else np.ascontiguousarray(tailed[act]),
                           tailed is not None)

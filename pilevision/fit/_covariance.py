@@ -98,9 +98,9 @@ def _sandwich_py(prob, st, free):
     n, k = J.shape
     if n <= k:
         return None
-    r1, dpsi = st["rho1"], st["dpsi"]     # the loss's weights at r (from weigh)
+    rho1, dpsi = st["rho1"], st["dpsi"]     # the loss's weights at r (from weigh)
     A = J.T @ (dpsi[:, None] * J)
-    J, psi, runs = _along_flanks(prob, st, J, r1 * r)
+    J, psi, runs = _along_flanks(prob, st, J, rho1 * r)
     rho, delta = _residual_correlation(psi, runs, n, k)
     g = J * psi[:, None]
     s2 = float(psi @ psi) / n

@@ -32,16 +32,6 @@ def _loss1(code, z):
     return math.log1p(z), 1.0 / t, (1.0 - z) / (t * t)
 
 
-@jit(warm=lambda: [(1, _x())])
-def loss_arrays(code, z):
-    """:func:`_loss1` over an array: (rho, rho', psi')."""
-    n = z.size
-    rho, r1, dpsi = np.empty(n), np.empty(n), np.empty(n)
-    for i in range(n):
-        rho[i], r1[i], dpsi[i] = _loss1(code, z[i])
-    return rho, r1, dpsi
-
-
 # ----------------------------------------------------------------------------- the wedge
 @jit
 def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
@@ -75,11 +65,11 @@ def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
             m = h_m + beta * x[i] + c
             if m > 0:   # clipped points carry no gradient
                 r = w_slope * (h[i] - m)
-                _, r1, dpsi = _loss1(code, (r / f) ** 2)
-                wg = r1 * r * w_slope
+                _, rho1, dpsi = _loss1(code, (r / f) ** 2)
+                wg = rho1 * r * w_slope
                 gb -= wg * x[i]
                 gc -= wg
-                hw = max(dpsi, 0.05 * r1) * w_slope * w_slope
+                hw = max(dpsi, 0.05 * rho1) * w_slope * w_slope
                 a11 += hw * x[i] * x[i]
                 a12 += hw * x[i]
                 a22 += hw
@@ -188,7 +178,7 @@ def omega_refine(z, w0):
 
 @jit(warm=lambda: [(_x(), _x(), _x(), 0.1, 0.1, 1.0)])
 def omega_derivatives(s, z, w, lnq, a, t_r):
-    """The curve ``h = a w`` and its derivatives (see :func:`pilevision.models.h_derivatives`)
+    """The curve ``h = a w`` and its derivatives (see :func:`pilevision.fit.models.h_derivatives`)
     from omega ``w`` at ``z = ln(h_m/a) + (h_m - s t_r)/a``, ``lnq = ln(h_m/a)``."""
     n = s.size
     h, dh_ds, dh_dt, dh_da = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -235,7 +225,7 @@ def weigh(dh, J0, m, wts, fresh, orth, code, f):
                 wts[i] = 1.0 / math.sqrt(1.0 + m[i] * m[i])
     r = np.empty(n)
     J = J0.copy() if orth else J0
-    r1, dpsi = np.empty(n), np.empty(n)
+    rho1, dpsi = np.empty(n), np.empty(n)
     s = 0.0
     for i in range(n):
         wi = wts[i] if orth else 1.0
@@ -243,14 +233,14 @@ def weigh(dh, J0, m, wts, fresh, orth, code, f):
         if orth:
             for j in range(J.shape[1]):
                 J[i, j] *= wi
-        rho, r1[i], dpsi[i] = _loss1(code, (r[i] / f) ** 2)
+        rho, rho1[i], dpsi[i] = _loss1(code, (r[i] / f) ** 2)
         s += rho
-    return r, J, wts, r1, dpsi, 0.5 * f * f * s
+    return r, J, wts, rho1, dpsi, 0.5 * f * f * s
 
 
 @jit(warm=lambda: [(np.ones((8, 2)) + np.ones((8, 2)) * _x()[:, None], _x(), _x(), math.nan, True)])
 def shape_irls(A, y, inv_h, inv_t_fixed, tail):
-    """The two weighted passes of :func:`pilevision.models.guess_shape` (see there): linear
+    """The two weighted passes of :func:`pilevision.fit.models.guess_shape` (see there): linear
     least squares of ``y`` on the columns of ``A``, then Tukey's biweight on the x
     residuals scaled by ``1/(1/t_r + (a/t_r)/h)``, ``1/t_r`` from the pass (``coef[1]``) or
     ``inv_t_fixed`` when not NaN. Returns ``(ok, coef)``: not ok when the first pass is
@@ -295,11 +285,11 @@ def shape_irls(A, y, inv_h, inv_t_fixed, tail):
 
 @jit(warm=lambda: [(np.ones((8, 3)), np.ones(3, np.bool_), _x(), _x(), _x(), _x(), _x(), 0.5, 2.0,
                     np.ones(8, np.bool_), False)])
-def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tailed):
+def edge_shift(J, free, wts, dpsi, rho1, h_a, dh, a, h_m, tailed_a, has_tailed):
     """First-order shift of the fit's free parameters per unit height systematic
-    (:func:`pilevision.fit._core._add_edge_systematic`): ``A^-1 J^T (w dr)`` with ``A = J^T w J``
-    (free columns of ``J``), ``w = max(psi', 0.05 rho')`` and ``dr = wts (1 - dh/dh_m)``,
-    ``dh/dh_m = (1 + a/h_m) h/(h + a)`` at the model heights ``h = h_act - dh`` (1 on a
+    (:func:`pilevision.fit._core._add_edge_systematic`): ``A^-1 J^T (hw dr)`` with ``A = J^T hw J``
+    (free columns of ``J``), ``hw = max(psi', 0.05 rho')`` and ``dr = wts (1 - dh/dh_m)``,
+    ``dh/dh_m = (1 + a/h_m) h/(h + a)`` at the model heights ``h = h_a - dh`` (1 on a
     straight flank, or for ``a = 0``). Returns ``(ok, step)`` (not ok when singular)."""
     n = J.shape[0]
     idx = np.flatnonzero(free)
@@ -308,23 +298,23 @@ def edge_shift(J, free, wts, dpsi, rho1, h_act, dh, a, h_m, tailed_act, has_tail
     b = np.zeros(k)
     for i in range(n):
         g = 1.0
-        if a > 0 and not (has_tailed and not tailed_act[i]):
-            hm = h_act[i] - dh[i]
-            g = (1.0 + a / h_m) * hm / (hm + a)
+        if a > 0 and not (has_tailed and not tailed_a[i]):
+            h_model = h_a[i] - dh[i]
+            g = (1.0 + a / h_m) * h_model / (h_model + a)
         dr = wts[i] * (1.0 - g)
-        w = max(dpsi[i], 0.05 * rho1[i])
+        hw = max(dpsi[i], 0.05 * rho1[i])
         for q in range(k):
             jq = J[i, idx[q]]
-            b[q] += jq * w * dr
+            b[q] += jq * hw * dr
             for r in range(k):
-                A[q, r] += jq * w * J[i, idx[r]]
+                A[q, r] += jq * hw * J[i, idx[r]]
     return gauss_solve(A, b, 0.0)
 
 
 @jit(warm=lambda: [(_x(), 3.0 - _x(), 3.0, 1.0, 1.0, False, True, 0.0),
                      (_x(), 3.0 - _x(), 3.0, -1.0, 1.0, True, False, 0.0)])
 def shape_guess(x, h, h_m, direction, t_r, has_t, tail, h_min):
-    """:func:`pilevision.models.guess_shape` (see there) in one pass: the finite points above
+    """:func:`pilevision.fit.models.guess_shape` (see there) in one pass: the finite points above
     ``h_min`` (at most ~800: every ``n // 400``-th of more), the columns of the integrated
     form and :func:`shape_irls`. Returns ``(x_p, t_r, a)``, NaN where undetermined."""
     nan = math.nan

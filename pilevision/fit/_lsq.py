@@ -20,7 +20,6 @@ from ._kernels import (
     assemble,
     lm_solve,
     lm_trial,
-    loss_arrays,
     normal_equations,
     weigh,
 )
@@ -33,26 +32,20 @@ _NO_INDEX = np.zeros(0, dtype=np.int64)
 _NO_MASK = np.zeros(0, dtype=bool)
 _LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
 
-# ----------------------------------------------------------------------------- losses
-def _loss(name: str, z: np.ndarray):
-    """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' for z = (r/f)^2."""
-    return loss_arrays(LOSS_CODES[name], np.ascontiguousarray(z, dtype=float))
-
-
 # ----------------------------------------------------------------------------- core
 class _Problem:
     """Data and settings of one fit; parameters p = [x_p_0 .. x_p_{K-1}, t_r, a]."""
 
-    def __init__(self, x, h, seg, dirs, h_m, tail, sigma, loss, orthogonal, f_scale,
+    def __init__(self, x, h_obs, seg, dirs, h_m, tail, sigma, loss, orth, f_scale,
                  straight=()):
-        self.x, self.h, self.seg = x, h, seg
+        self.x, self.h_obs, self.seg = x, h_obs, seg
         self.K = len(dirs)
         # flanks fitted straight at the shared t_r (a flank that ends at a wall, where
         # the rolling grains stop, has no tail): a per-point mask of the others, or None
         self.straight = tuple(straight)
         self.tailed = (~np.isin(seg, self.straight)) if (tail and self.straight) else None
         self.dpt = np.asarray(dirs, dtype=float)[seg]
-        self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orthogonal
+        self.h_m, self.tail, self.loss, self.orth = h_m, tail, loss, orth
         self.code = LOSS_CODES[loss]
         self.fixed = None   # a fixed set of points (no tail cut), for the AIC comparison
         self.clip = False   # wedge clipped at the floor (h = max(line, 0))
@@ -121,16 +114,16 @@ class _Problem:
             if np.any(below):
                 h, dh_ds, dh_dt, dh_da = (np.where(below, 0.0, v)
                                           for v in (h, dh_ds, dh_dt, dh_da))
-        J, dh, m = assemble(self.seg[active], da, self.h[active], h, dh_ds, dh_dt, dh_da, K)
+        J, dh, m = assemble(self.seg[active], da, self.h_obs[active], h, dh_ds, dh_dt, dh_da, K)
         st = {"J0": J, "dh": dh, "m": m, "active": active}
         return self.weigh(st, wts)
 
     def weigh(self, st, wts=None):
         """(Re)apply slope weights (fresh from the state's slopes if ``wts`` is None)."""
-        r, J, wts, r1, dpsi, cost = weigh(st["dh"], st["J0"], st["m"],
+        r, J, wts, rho1, dpsi, cost = weigh(st["dh"], st["J0"], st["m"],
                                           _NO_WEIGHTS if wts is None else wts, wts is None,
                                           self.orth, self.code, float(self.f))
-        return dict(st, r=r, J=J, wts=wts, rho1=r1, dpsi=dpsi, cost=cost,
+        return dict(st, r=r, J=J, wts=wts, rho1=rho1, dpsi=dpsi, cost=cost,
                     finite=math.isfinite(cost))
 
 
@@ -147,7 +140,7 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
     warm = fixed is not None and prob._omega is not None and prob._omega[0] is fixed
     f64 = np.ascontiguousarray
     res = lm_solve(
-        LMProblem(f64(prob.x, dtype=float), f64(prob.h, dtype=float),
+        LMProblem(f64(prob.x, dtype=float), f64(prob.h_obs, dtype=float),
                   f64(prob.seg, dtype=np.int64), f64(prob.dpt, dtype=float), int(prob.K),
                   float(prob.h_m), bool(prob.tail),
                   _NO_MASK if prob.tailed is None else f64(prob.tailed, dtype=bool),

@@ -50,7 +50,7 @@ __all__ = ["FitFlag", "Param", "FitResult", "fit_flank", "fit_profile",
 
 MIN_POINTS = 10         # fewer used points than this: failed fit
 #: sub-pixel edge systematic (px) of the profile tracer, common to neighbouring points:
-#: measured on renders, the tracer's heights are biased by 0.02-0.05 px (tests/test_profile)
+#: measured on renders, the tracer's heights are biased by 0.02-0.05 px (tests/profile)
 EDGE_SYSTEMATIC_PX = 0.05
 #: ``flank="both"``: a toward flank whose last point above the floor is this close to the
 #: wall ends at the wall and is fitted straight (a tail, a few times a, would need room)
