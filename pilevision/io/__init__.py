@@ -14,20 +14,18 @@ from .response import (
     encode,
     resolve,
 )
-from .video import (
+from .sources import (
     IMAGE_EXTENSIONS,
     VIDEO_EXTENSIONS,
     FrameItem,
     Source,
-    VideoSegment,
     expand_inputs,
     iter_frames,
-    iter_segment,
     iter_source,
     natural_key,
     read_grey,
-    split_video,
 )
+from .video import VideoSegment, iter_segment, split_video
 
 __all__ = [
     "read_image",

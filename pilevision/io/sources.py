@@ -1,0 +1,355 @@
+"""Inputs and their frames: video files, folders of images and globs, streamed one frame at a
+time, whatever the input is.
+
+Every frame comes out as a :class:`FrameItem` that carries its source, its frame index and
+its time (taken from the decoder, not counted by the caller) and either a grey image or the
+reason it could not be decoded. A corrupt frame or a non-image file in a folder is an item
+with ``error`` set; the iteration goes on.
+
+Videos are decoded by :mod:`pilevision.io.video` (PyAV, OpenCV's ``VideoCapture`` as the
+fallback). Image files are read with OpenCV as grey (``IMREAD_GRAYSCALE | IMREAD_ANYDEPTH``:
+8- or 16-bit kept, EXIF orientation respected, colour converted with the Rec. 601 luma
+weights, which is what the luma plane of a video is).
+
+Frame selection (``start``, ``stop``, ``step``) applies to each source's frame index with
+Python slice semantics. Times: a video frame's ``time_s`` is its container timestamp from
+the first frame's (``(pts - pts_0) * time_base``: frame 0 is at 0 s, as with OpenCV's
+reader); ``fps`` overrides it with ``frame / fps``; image sequences use ``frame / fps``
+and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
+"""
+
+from __future__ import annotations
+
+import glob
+import logging
+import os
+import re
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ImageReadError
+
+__all__ = [
+    "VIDEO_EXTENSIONS",
+    "IMAGE_EXTENSIONS",
+    "FrameItem",
+    "Source",
+    "natural_key",
+    "expand_inputs",
+    "iter_source",
+    "iter_frames",
+    "read_grey",
+]
+
+log = logging.getLogger(__name__)
+
+VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg",
+                              ".mpeg", ".wmv", ".mjpeg", ".mj2", ".nut", ".y4m", ".mts",
+                              ".m2ts", ".ts", ".m2t", ".3gp", ".3g2", ".mxf", ".flv",
+                              ".ogv", ".vob", ".dv", ".h264", ".h265", ".hevc", ".ivf"})
+IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp",
+                              ".pgm", ".ppm", ".pnm", ".pbm", ".jp2", ".exr", ".hdr"})
+#: files in an image folder that are not frames (sidecars such as synth's truth .json);
+#: skipped with a log line. Any other file is a frame, which fails if it is not an image.
+SIDECAR_EXTENSIONS = frozenset({".json", ".txt", ".csv", ".md", ".yaml", ".yml", ".log",
+                                ".html", ".py", ".ini", ".toml"})
+
+
+@dataclass(frozen=True)
+class FrameItem:
+    """One frame of one source, decoded or not.
+
+    Attributes
+    ----------
+    source : str
+        The source's name (the video path, the folder, the glob pattern).
+    frame : int
+        Frame index within the source, from 0 (from the container timestamps for videos).
+    time_s : float
+        Time of the frame in seconds (container timestamp, ``frame / fps`` or the index).
+    image : ndarray or None
+        Grey image ``(rows, cols)``, uint8 or uint16; None if not decoded (``error`` set) or
+        not loaded yet (``path`` set, see :meth:`load`).
+    error : str or None
+        Why the frame could not be decoded; None when fine.
+    path : str or None
+        Image file to read lazily (image sequences with ``lazy=True``).
+    """
+
+    source: str
+    frame: int
+    time_s: float
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    error: str | None = None
+    path: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        """True unless the frame is known to be undecodable."""
+        return self.error is None
+
+    def load(self) -> np.ndarray:
+        """The grey image, read from ``path`` if needed.
+
+        Raises
+        ------
+        ImageReadError
+            If the frame carries a decode error or the file is not an image.
+        """
+        if self.error is not None:
+            raise ImageReadError(self.error)
+        if self.image is not None:
+            return self.image
+        if self.path is None:
+            raise ImageReadError(f"{self.source}: frame {self.frame} has no image")
+        return read_grey(self.path)
+
+
+@dataclass(frozen=True)
+class Source:
+    """One input: a video file or an ordered sequence of image files."""
+
+    name: str
+    kind: str                      # "video" or "images"
+    paths: tuple[str, ...]         # one path for a video; the frames for images
+
+    def __len__(self) -> int:
+        return 1 if self.kind == "video" else len(self.paths)
+
+
+def natural_key(text: str) -> tuple:
+    """Sort key that orders embedded numbers by value (``frame2`` before ``frame10``)."""
+    parts = re.split(r"([0-9]+)", str(text))
+    folded = tuple((0, int(p), "") if p.isdecimal() else (1, 0, p.lower()) for p in parts)
+    return folded, str(text)          # case-insensitive first, the exact text breaks ties
+
+
+def read_grey(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as a grey array (uint8 or uint16).
+
+    Raises
+    ------
+    ImageReadError
+        The file does not exist or is not an image OpenCV can decode.
+    """
+    import cv2
+
+    path = os.fspath(path)
+    data = np.fromfile(path, dtype=np.uint8) if os.path.isfile(path) else None
+    if data is None:
+        raise ImageReadError(f"{path}: no such file")
+    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH) if data.size else None
+    if image is None:
+        raise ImageReadError(f"{path}: not an image (cannot decode)")
+    return image
+
+
+def _is_video(path: str) -> bool:
+    return Path(path).suffix.lower() in VIDEO_EXTENSIONS
+
+
+def _folder_frames(folder: str) -> list[str]:
+    paths = []
+    for entry in sorted(os.scandir(folder), key=lambda e: natural_key(e.name)):
+        if not entry.is_file():
+            continue
+        if not _is_frame_name(entry.name):
+            log.debug("%s: skipping %s (not a frame)", folder, entry.name)
+            continue
+        paths.append(entry.path)
+    return paths
+
+
+def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Source]:
+    """Turn command-line inputs into an ordered list of sources.
+
+    A video file is one source; a folder is one image sequence (its files in natural order,
+    sidecar files such as ``.json`` skipped); a glob pattern gives one image sequence of the
+    image files it matches (plus one source per video it matches); image files given one by
+    one (a shell-expanded glob) are grouped per folder into one sequence. Sidecar and
+    hidden files are skipped wherever they come from. Names are normalised (``imgs/`` is
+    ``imgs``); an input given twice, or image files that a folder given too already holds,
+    count once (with a warning).
+
+    Raises
+    ------
+    ImageReadError
+        An input that does not exist or a pattern that matches nothing.
+    ValueError
+        If ``inputs`` is empty.
+    """
+    if isinstance(inputs, (str, os.PathLike)):
+        inputs = [inputs]
+    inputs = [os.fspath(p) for p in inputs]
+    if not inputs:
+        raise ValueError("inputs: at least one video, folder, image or glob is needed")
+    sources: list[Source] = []
+    loose: dict[str, list[str]] = {}          # parent folder -> image files given one by one
+
+    def add_files(name: str, files: list[str]) -> None:
+        images = [f for f in files if not _is_video(f) and _is_frame_name(f)]
+        for f in files:
+            if _is_video(f):
+                sources.append(Source(os.path.normpath(f), "video", (f,)))
+        if images:
+            sources.append(Source(name, "images", tuple(sorted(images, key=natural_key))))
+
+    for item in inputs:
+        if os.path.isdir(item):
+            files = _folder_frames(item)
+            if not files:
+                raise ImageReadError(f"{item}: folder has no frames")
+            sources.append(Source(os.path.normpath(item), "images", tuple(files)))
+        elif os.path.isfile(item):
+            if _is_video(item):
+                sources.append(Source(os.path.normpath(item), "video", (item,)))
+            elif not _is_frame_name(item):
+                log.warning("%s: skipped (a sidecar or hidden file, not a frame)", item)
+            else:
+                parent = os.path.normpath(os.path.dirname(item) or ".")
+                if parent not in loose:
+                    loose[parent] = []
+                    sources.append(Source(parent, "images", ()))   # placeholder, keeps order
+                loose[parent].append(item)
+        elif glob.has_magic(item):
+            matches = [m for m in glob.glob(item) if os.path.isfile(m)]
+            if not matches:
+                raise ImageReadError(f"{item}: pattern matches no files")
+            add_files(os.path.normpath(item), sorted(matches, key=natural_key))
+        else:
+            raise ImageReadError(f"{item}: no such file or folder")
+    out: list[Source] = []
+    for s in sources:
+        if s.kind == "images" and not s.paths:
+            s = Source(s.name, "images", tuple(sorted(loose[s.name], key=natural_key)))
+        out.append(Source(_label(s.name), s.kind, s.paths))
+    if not out:
+        raise ImageReadError(f"{', '.join(inputs)}: no video or image among the inputs "
+                             "(sidecar and hidden files are skipped)")
+    return _merge_same_names(out)
+
+
+def _label(name: str) -> str:
+    """A source's name as it goes into the tables: a file name that is not valid UTF-8
+    (bytes from an old disk) gets U+FFFD where it cannot be shown, so that it can be
+    written; the file is still opened by its own name."""
+    try:
+        name.encode("utf-8")
+        return name
+    except UnicodeEncodeError:
+        return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
+def _is_frame_name(path: str) -> bool:
+    name = os.path.basename(path)
+    return not name.startswith(".") and Path(name).suffix.lower() not in SIDECAR_EXTENSIONS
+
+
+def _merge_same_names(sources: list[Source]) -> list[Source]:
+    """One source per name: a video given twice counts once; image sequences of one name (a
+    folder and files inside it) become one, each file once, in natural order."""
+    by_name: dict[str, Source] = {}
+    for s in sources:
+        old = by_name.get(s.name)
+        if old is None:
+            by_name[s.name] = s
+            continue
+        if old.kind != s.kind:
+            raise ImageReadError(f"{s.name}: given as a video and as images")
+        if s.kind == "video":
+            log.warning("%s: given twice, read once", s.name)
+            continue
+        seen = {os.path.normpath(p) for p in old.paths}
+        extra = [p for p in s.paths if os.path.normpath(p) not in seen]
+        log.warning("%s: given more than once: its frames are read once%s", s.name,
+                    f" ({len(extra)} more files)" if extra else "")
+        if extra:
+            by_name[s.name] = Source(s.name, "images",
+                                     tuple(sorted(old.paths + tuple(extra), key=natural_key)))
+    return list(by_name.values())
+
+
+def _selected(index: int, start: int | None, stop: int | None, step: int) -> bool:
+    if start is not None and index < start:
+        return False
+    if stop is not None and index >= stop:
+        return False
+    return (index - (start or 0)) % step == 0
+
+
+def _check_selection(start, stop, step) -> None:
+    if start is not None and (int(start) != start or start < 0):
+        raise ValueError(f"start: must be a non-negative integer, got {start!r}")
+    if stop is not None and (int(stop) != stop or stop < 0):
+        raise ValueError(f"stop: must be a non-negative integer, got {stop!r}")
+    if int(step) != step or step < 1:
+        raise ValueError(f"step: must be a positive integer, got {step!r}")
+
+
+def _iter_images(src: Source, start, stop, step, fps, lazy) -> Iterator[FrameItem]:
+    if fps is None:
+        log.info("%s: no --fps for an image sequence: time_s is the frame index", src.name)
+    for i, path in enumerate(src.paths):
+        if not _selected(i, start, stop, step):
+            continue
+        t = i / fps if fps else float(i)
+        if lazy:
+            yield FrameItem(src.name, i, t, path=path)
+            continue
+        try:
+            yield FrameItem(src.name, i, t, image=read_grey(path), path=path)
+        except ImageReadError as exc:
+            yield FrameItem(src.name, i, t, error=f"{type(exc).__name__}: {exc}", path=path)
+
+
+def iter_source(src: Source, *, start: int | None = None, stop: int | None = None,
+                step: int = 1, fps: float | None = None, lazy: bool = False,
+                backend: str = "auto", threads: bool = True) -> Iterator[FrameItem]:
+    """Stream the frames of one source.
+
+    Parameters
+    ----------
+    src : Source
+        From :func:`expand_inputs`.
+    start, stop, step : int
+        Frame selection on the source's frame index (slice semantics).
+    fps : float, optional
+        Frames per second: ``time_s = frame / fps`` (overrides container timestamps).
+    lazy : bool
+        Image sequences: yield items with ``path`` set and no image (read later with
+        :meth:`FrameItem.load`, e.g. in a worker process). Videos are always decoded.
+    backend : {"auto", "pyav", "opencv"}
+        Video decoder; "auto" uses PyAV and falls back to OpenCV.
+    threads : bool
+        Let FFmpeg's decoder use its threads (PyAV). ``False`` decodes on the calling
+        thread only, as :func:`iter_segment` does: slower for a whole video, quicker to a
+        few frames (the decoder stops once their packets are in).
+    """
+    _check_selection(start, stop, step)
+    if fps is not None and not fps > 0:
+        raise ValueError(f"fps: must be positive, got {fps!r}")
+    if backend not in ("auto", "pyav", "opencv"):
+        raise ValueError(f"backend: must be 'auto', 'pyav' or 'opencv', got {backend!r}")
+    if src.kind == "video":
+        from .video.backend import iter_video
+
+        return iter_video(src, start, stop, step, fps, backend, threads)
+    return _iter_images(src, start, stop, step, fps, lazy)
+
+
+def iter_frames(inputs, *, start: int | None = None, stop: int | None = None, step: int = 1,
+                fps: float | None = None, lazy: bool = False,
+                backend: str = "auto") -> Iterator[FrameItem]:
+    """Stream the frames of all inputs, source after source (see :func:`iter_source`).
+
+    Examples
+    --------
+    >>> for item in iter_frames(["run1.mp4", "stills/"], step=10):  # doctest: +SKIP
+    ...     print(item.source, item.frame, item.time_s, item.ok)
+    """
+    for src in expand_inputs(inputs):
+        yield from iter_source(src, start=start, stop=stop, step=step, fps=fps, lazy=lazy,
+                               backend=backend)
