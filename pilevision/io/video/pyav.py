@@ -4,13 +4,15 @@ row for every frame that damage stops or spoils."""
 
 from __future__ import annotations
 
-import bisect
 import collections
 import logging
 from collections.abc import Iterator
+from dataclasses import dataclass
 
 from ..sources import FrameItem, _selected
+from .damage import DamageTracker
 from .pictures import luma as _luma
+from .timeline import Timeline
 
 log = logging.getLogger(__name__)
 
@@ -148,107 +150,12 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         # refuse damaged data rather than conceal it (patched pictures came out ok rows)
         stream.codec_context.options = {**stream.codec_context.options,
                                         "err_detect": "explode"}
-        tb, rate = _stream_clock(stream)
-        if container.format.flags & _AVFMT_NOTIMESTAMPS and not fps:
-            # a raw stream (.h264, .hevc, .mjpeg from a Raspberry Pi or an IP camera): the
-            # demuxer invents its timestamps at 25 frames/s; the frames are counted at the
-            # rate the codec's own headers give (a 4 frames/s clip was timed 6.25x fast)
-            table_times = False
-            rate = stream.codec_context.framerate
-            if not rate:
-                rate = stream.average_rate or 25
-                if lo == 0:
-                    log.warning("%s: a raw video stream with no frame rate in it: times "
-                                "assume %s frames/s; give --fps", path, rate)
-        else:
-            table_times = True
-        slow = 1.0 if fps else _slow_motion(container, stream, path, lo == 0)
-        sar = stream.sample_aspect_ratio       # (None or 1: square pixels)
-        counter = lo
-        n_table = len(table) if table is not None else 0
+        timeline = _timeline(container, stream, path, table, lo=lo, t0=t0, fps=fps)
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
-
-        def index_of(p) -> int:
-            if p is None or table is None:
-                return counter
-            i = bisect.bisect_left(table, p)
-            if i < n_table and table[i] == p:
-                # frames sharing one pts (a careless muxer): the next one not yet out
-                while i + 1 < n_table and table[i + 1] == p and lo + i < covered:
-                    i += 1
-                return lo + i
-            if i == 0:
-                return lo - 1             # before this run's first frame (after a seek)
-            if i == n_table:
-                return lo + n_table       # after its last
-            return counter                # not a packet's pts: the next in order
-
-        def item(index: int, p, image=None, error=None) -> FrameItem:
-            nonlocal t0
-            if fps:
-                t = index / fps
-            elif table_times and table is not None and p is not None and tb is not None:
-                t = float((p - t0) * tb)
-            elif rate:                   # frames counted: a constant rate
-                t = index / float(rate)
-            elif table_times and p is not None and tb is not None:
-                t0 = p if t0 is None else t0
-                t = float((p - t0) * tb)
-            else:
-                t = float(index)
-            return FrameItem(path, index, t * slow, image=image, error=error)
-
-        def pts_of(index: int):
-            j = index - lo
-            return table[j] if table is not None and 0 <= j < n_table else None
-
+        rows = _Rows(path, timeline, start, end, step, stream.sample_aspect_ratio)
+        tracker = DamageTracker(by_pts=table is not None, after_seek=seek_pts is not None)
         if seek_pts is not None:
             container.seek(seek_pts, stream=stream, backward=True, any_frame=False)
-        # A damaged packet's frame (and the frames that depend on it, which the decoder
-        # then drops) must still get a row: packet errors are held, by the packet's index,
-        # until the output shows which frames are missing. A frame that does not come out
-        # with no error since the last good one is no picture (an N-VOP: "the same as
-        # before"), not damage: no row.
-        errors: dict[int, str] = {}
-        damaged = False
-        covered = lo                    # every index below this has been accounted for
-        # Damage the decoder conceals: it outputs the frame (and the frames predicted from
-        # it) with status ok, patched from neighbours (v 6-28 % off on such frames). It is
-        # told to refuse damaged data instead (``err_detect=explode``: such a packet's frame
-        # then fails to decode, as above), and a frame it still marks corrupt fails. Either
-        # taints the frames after it up to the next keyframe: failed rows. Where the packets
-        # carry pts (``by_pts``) that is reckoned in decode order: the frames fed to the
-        # decoder after the damage up to the next keyframe's packet (``taint``), and an open
-        # GOP's leading pictures after that keyframe (fed after it, shown before it: their
-        # references are in the damaged GOP). In output order alone (``chain``, also kept)
-        # a keyframe decoded before the damage but shown after it ended the taint: frames
-        # predicted from the damaged one came out ok with wrong pictures, 3-29 DN off.
-        chain: str | None = None
-        by_pts = table is not None
-        taint: str | None = None
-        lead: tuple | None = None           # (keyframe pts, taint) for leading pictures
-        tainted: dict = {}                  # pts of frames fed while tainted -> why
-        start_key = None                    # pts of the first keyframe fed
-        recent: collections.deque = collections.deque(maxlen=256)    # (pts, key) fed
-        n_keys = 0                          # keyframe packets fed
-        last_dts = None
-        dropped = 0                     # frames missing from the file, not yet said
-
-        def damaged_item(index, p, why):
-            return item(index, p, error=f"{path}: frame {index}: damaged: {why}")
-
-        def missing(upto: int) -> Iterator[FrameItem]:
-            nearby = next(iter(errors.values()), None)
-            for j in range(covered, upto if end is None else min(upto, end)):
-                exc = errors.pop(j, None)
-                if _selected(j, start, end, step):
-                    why = exc if exc is not None else (
-                        f"not decoded (damaged data nearby: {nearby})" if nearby
-                        else "not decoded")
-                    yield item(j, pts_of(j), error=f"{path}: frame {j}: {why}")
-
-        first = True
-        done = broken = flushed = False
         # The packets of the frames wanted, by pts (with every packet sharing one). Once
         # the last of them has gone to the decoder, the frames it still holds back (its
         # reorder delay) are drained from it, instead of being pushed out by the next
@@ -260,162 +167,189 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         if end is not None and table is not None and end > lo and thread_type == "NONE":
             every = collections.Counter(table)
             wanted = {p: every[p] for p in table[:int(end) - lo]}
-        packets = container.demux(stream)
-        while not done and not flushed:
-            try:
-                packet = next(packets)
-            except StopIteration:
-                break
-            except av.error.FFmpegError as exc:     # broken container: stop this source
-                yield item(counter, None, error=f"{path}: frame {counter}: demux: {exc}")
-                covered = max(covered, counter + 1)
-                broken = True
-                break
-            if table is None and packet.size and packet.dts is not None:
-                # frames counted as they come out (AVI with a reordering codec): a gap in
-                # the packets' slots is a frame missing from the file (a capture's drop)
-                if last_dts is not None and packet.dts - last_dts > 1:
-                    dropped += int(packet.dts - last_dts - 1)
-                last_dts = packet.dts
-            if wanted and packet.pts in wanted:
-                wanted[packet.pts] -= 1
-                if not wanted[packet.pts]:
-                    del wanted[packet.pts]
-                flushed = not wanted
-            if by_pts and packet.pts is not None:
-                if packet.is_keyframe:
-                    if start_key is None:
-                        start_key = packet.pts
-                    n_keys += 1
-                    lead = (packet.pts, taint) if taint is not None else None
-                    taint = None
-                elif taint is not None:
-                    tainted[packet.pts] = taint
-                elif lead is not None and packet.pts < lead[0]:
-                    tainted[packet.pts] = lead[1]
-                recent.append((packet.pts, packet.is_keyframe))
-            try:
-                frames = packet.decode()
-            except av.error.FFmpegError as exc:
-                index = index_of(packet.pts)
-                counter = index + 1
-                why = (f"predicted from a frame that could not be decoded (frame {index} or "
-                       "just before it), with no keyframe between")
-                # Not for the first keyframe's leading pictures (predicted from the GOP
-                # before it, which was not decoded; no later frame is), nor in the first
-                # GOP after a seek: there, on an open GOP, H.264's decoder refuses the first
-                # P-frame's packet and then puts out every frame intact, that one too (an
-                # undamaged open-GOP file failed frames in every segment). There the
-                # output-order reckoning alone applies, as where packets carry no pts.
-                exempt = (start_key is not None and packet.pts is not None
-                          and packet.pts < start_key) or (
-                    seek_pts is not None and n_keys <= 1)
-                if not exempt:
-                    taint = why
-                n_threads = stream.codec_context.thread_count   # (known once decoding)
-                lag = n_threads if thread_type != "NONE" and n_threads > 1 else 0
-                if by_pts and lag and not exempt:
-                    # frame threads report it up to ``lag`` packets late: the packets fed
-                    # just before may be the damaged one's or predicted from it
-                    for p_, key in list(recent)[-lag - 1:-1]:
-                        if not key:
-                            tainted.setdefault(p_, why)
-                if index >= covered:
-                    errors[index] = f"damaged: the decoder refused its data ({exc})"
-                    damaged = True
-                    chain = why
-                frames = []
-                if not flushed:
-                    continue
-            drain_error = None
-            if flushed:
-                try:
-                    frames = [*frames, *stream.codec_context.decode(None)]
-                except av.error.FFmpegError as exc:
-                    drain_error = f"damaged: the decoder refused its data ({exc})"
-            for frame in frames:
-                if dropped:
-                    # where the lost frame was is not known here (an AVI's frame pts
-                    # are decode slots, for some codecs out of order): said, not placed
-                    log.warning("%s: %d frame(s) missing from the file (dropped by the "
-                                "recording) near frame %d: the later frames' numbers and "
-                                "times are early by as many; re-mux it (to MKV or MP4) "
-                                "with timestamps, or check the recording", path, dropped,
-                                counter)
-                    dropped = 0
-                index = index_of(frame.pts)
-                if first and seek_pts is not None and index > lo:
-                    raise _SeekMissed(index)
-                was_first, first = first, False
-                counter = index + 1
-                if end is not None and index >= end:
-                    done = True
-                    break
-                if index < covered:
-                    continue
-                if index > covered and damaged:
-                    yield from missing(index)
-                elif index > covered and was_first and seek_pts is None:
-                    # a recording that starts after a keyframe (an IP camera's capture, a
-                    # cut without re-encoding or edit list): the frames before the first
-                    # one the decoder can start from never come out
-                    for j in range(covered, index):
-                        if _selected(j, start, end, step):
-                            yield item(j, pts_of(j), error=(
-                                f"{path}: frame {j}: not decodable: the stream starts "
-                                "without the keyframe it is predicted from"))
-                errors.pop(index, None)
-                damaged = bool(errors)
-                covered = index + 1
-                selected = _selected(index, start, end, step)
-                if frame.is_corrupt:
-                    chain = (f"predicted from frame {index}, which the decoder reports "
-                             "damaged, with no keyframe between")
-                    if by_pts:                  # the packets fed after its own
-                        after = False
-                        for p_, key in recent:
-                            if after and key:
-                                break
-                            if after:
-                                tainted.setdefault(p_, chain)
-                            after = after or p_ == frame.pts
-                        else:
-                            if after and taint is None:
-                                taint = chain   # and those still to come
-                    if selected:
-                        yield damaged_item(index, frame.pts,
-                                           "the decoder reports damaged data in it "
-                                           "(concealed)")
-                    continue
-                # (either reckoning fails a frame: a frame-threaded decoder reports damage
-                # a few packets late, where the decode order alone misses frames)
-                why = tainted.pop(frame.pts, None) if by_pts else None
-                if why is None and chain is not None and not frame.key_frame:
-                    why = chain
-                if why is not None:
-                    if selected:
-                        yield damaged_item(index, frame.pts, why)
-                    continue
-                chain = None
-                if selected:
-                    yield item(index, frame.pts, image=_luma(frame, sar))
-            if drain_error is not None and (end is None or covered < end):
-                errors.setdefault(covered, drain_error)   # the frames still held: failed
-        if errors and not broken:       # damaged frames at the end that never came out
-            upto = max(max(errors) + 1, lo + n_table)
-            yield from missing(upto)
-            covered = max(covered, upto)
+        done, broken = yield from _decode(container, stream, rows, tracker,
+                                          after_seek=seek_pts is not None,
+                                          threaded=thread_type != "NONE", wanted=wanted)
+        n_table = timeline.n_table
+        if tracker.errors and not broken:   # damaged frames at the end that never came out
+            upto = max(max(tracker.errors) + 1, lo + n_table)
+            yield from rows.missing(tracker, upto)
+            timeline.covered = max(timeline.covered, upto)
         if expected is not None and expected > lo + n_table and not done:
             # a file cut short: the frames its header lists beyond its data
             last = expected if stop is None else min(expected, stop)
-            for j in range(covered, last):
+            for j in range(timeline.covered, last):
                 if _selected(j, start, stop, step):
-                    yield item(j, pts_of(j), error=(
+                    yield rows.item(j, timeline.pts_of(j), error=(
                         f"{path}: frame {j}: missing: the file ends after "
                         f"{lo + n_table} of the {expected} frames its header lists (cut "
                         "short: a recording not closed, a copy not finished)"))
     finally:
         container.close()
+
+
+def _timeline(container, stream, path, table, *, lo, t0, fps) -> Timeline:
+    """The timeline of a decode of ``stream``: its clock, a raw stream's frame rate, a
+    slow-motion video's capture rate."""
+    tb, rate = _stream_clock(stream)
+    if container.format.flags & _AVFMT_NOTIMESTAMPS and not fps:
+        # a raw stream (.h264, .hevc, .mjpeg from a Raspberry Pi or an IP camera): the
+        # demuxer invents its timestamps at 25 frames/s; the frames are counted at the
+        # rate the codec's own headers give (a 4 frames/s clip was timed 6.25x fast)
+        table_times = False
+        rate = stream.codec_context.framerate
+        if not rate:
+            rate = stream.average_rate or 25
+            if lo == 0:
+                log.warning("%s: a raw video stream with no frame rate in it: times "
+                            "assume %s frames/s; give --fps", path, rate)
+    else:
+        table_times = True
+    slow = 1.0 if fps else _slow_motion(container, stream, path, lo == 0)
+    return Timeline(table, lo=lo, t0=t0, time_base=tb, rate=rate, table_times=table_times,
+                    fps=fps, slow=slow)
+
+
+@dataclass
+class _Rows:
+    """The rows of one decode: frame items, failed or not, for the frames selected
+    (``start <= frame < end``, every ``step``-th), with the timeline's times."""
+
+    path: str
+    timeline: Timeline
+    start: int | None
+    end: int | None
+    step: int
+    sar: object = None                 # the pixels' aspect ratio (None or 1: square)
+
+    def selected(self, index: int) -> bool:
+        return _selected(index, self.start, self.end, self.step)
+
+    def item(self, index: int, p, image=None, error=None) -> FrameItem:
+        return FrameItem(self.path, index, self.timeline.time_s(index, p), image=image,
+                         error=error)
+
+    def damaged(self, index: int, p, why: str) -> FrameItem:
+        return self.item(index, p, error=f"{self.path}: frame {index}: damaged: {why}")
+
+    def missing(self, tracker: DamageTracker, upto: int) -> Iterator[FrameItem]:
+        """Failed rows for the frames from ``covered`` to ``upto`` that did not come out
+        (their held errors, or the damage nearby)."""
+        tl = self.timeline
+        nearby = tracker.nearby()
+        for j in range(tl.covered, upto if self.end is None else min(upto, self.end)):
+            exc = tracker.take_error(j)
+            if self.selected(j):
+                why = exc if exc is not None else (
+                    f"not decoded (damaged data nearby: {nearby})" if nearby
+                    else "not decoded")
+                yield self.item(j, tl.pts_of(j), error=f"{self.path}: frame {j}: {why}")
+
+    def frame(self, tracker: DamageTracker, frame, index: int,
+              at_start: bool) -> Iterator[FrameItem]:
+        """The row of decoded frame ``frame`` at ``index`` (not yet covered), after those of
+        the frames before it that never came out. ``at_start``: the first frame of a decode
+        from the start of the file."""
+        tl = self.timeline
+        if index > tl.covered and tracker.damaged:
+            yield from self.missing(tracker, index)
+        elif index > tl.covered and at_start:
+            # a recording that starts after a keyframe (an IP camera's capture, a cut
+            # without re-encoding or edit list): the frames before the first one the
+            # decoder can start from never come out
+            for j in range(tl.covered, index):
+                if self.selected(j):
+                    yield self.item(j, tl.pts_of(j), error=(
+                        f"{self.path}: frame {j}: not decodable: the stream starts "
+                        "without the keyframe it is predicted from"))
+        tracker.take_error(index)
+        tl.covered = index + 1
+        selected = self.selected(index)
+        if frame.is_corrupt:
+            tracker.corrupt(index, frame.pts)
+            if selected:
+                yield self.damaged(index, frame.pts,
+                                   "the decoder reports damaged data in it (concealed)")
+            return
+        why = tracker.verdict(frame.pts, frame.key_frame)
+        if why is not None:
+            if selected:
+                yield self.damaged(index, frame.pts, why)
+            return
+        if selected:
+            yield self.item(index, frame.pts, image=_luma(frame, self.sar))
+
+
+def _decode(container, stream, rows: _Rows, tracker: DamageTracker, *, after_seek: bool,
+            threaded: bool, wanted: dict | None):
+    """Feed the packets to the decoder and yield the rows of the frames that come out, up
+    to ``rows.end`` (or, with ``wanted``, until its packets are in: the decoder is drained
+    then). Returns ``(done, broken)``: the end was reached, the container broke."""
+    import av
+
+    tl, path, end = rows.timeline, rows.path, rows.end
+    first = True
+    done = broken = flushed = False
+    packets = container.demux(stream)
+    while not done and not flushed:
+        try:
+            packet = next(packets)
+        except StopIteration:
+            break
+        except av.error.FFmpegError as exc:     # broken container: stop this source
+            yield rows.item(tl.counter, None, error=f"{path}: frame {tl.counter}: demux: {exc}")
+            tl.covered = max(tl.covered, tl.counter + 1)
+            broken = True
+            break
+        if packet.size:
+            tl.slot(packet.dts)
+        if wanted and packet.pts in wanted:
+            wanted[packet.pts] -= 1
+            if not wanted[packet.pts]:
+                del wanted[packet.pts]
+            flushed = not wanted
+        tracker.fed(packet.pts, packet.is_keyframe)
+        try:
+            frames = packet.decode()
+        except av.error.FFmpegError as exc:
+            index = tl.index_of(packet.pts)
+            tl.counter = index + 1
+            n_threads = stream.codec_context.thread_count   # (known once decoding)
+            tracker.refused(index, packet.pts, covered=tl.covered, reason=str(exc),
+                            lag=n_threads if threaded and n_threads > 1 else 0)
+            frames = []
+            if not flushed:
+                continue
+        drain_error = None
+        if flushed:
+            try:
+                frames = [*frames, *stream.codec_context.decode(None)]
+            except av.error.FFmpegError as exc:
+                drain_error = f"damaged: the decoder refused its data ({exc})"
+        for frame in frames:
+            if tl.dropped:
+                # where the lost frame was is not known here (an AVI's frame pts are
+                # decode slots, for some codecs out of order): said, not placed
+                log.warning("%s: %d frame(s) missing from the file (dropped by the "
+                            "recording) near frame %d: the later frames' numbers and times "
+                            "are early by as many; re-mux it (to MKV or MP4) with "
+                            "timestamps, or check the recording", path, tl.dropped,
+                            tl.counter)
+                tl.dropped = 0
+            index = tl.index_of(frame.pts)
+            if first and after_seek and index > tl.lo:
+                raise _SeekMissed(index)
+            was_first, first = first, False
+            tl.counter = index + 1
+            if end is not None and index >= end:
+                done = True
+                break
+            if index < tl.covered:
+                continue
+            yield from rows.frame(tracker, frame, index, was_first and not after_seek)
+        if drain_error is not None and (end is None or tl.covered < end):
+            tracker.errors.setdefault(tl.covered, drain_error)   # the frames still held
+    return done, broken
 
 
 class _SeekMissed(Exception):
