@@ -23,6 +23,7 @@ from .sources import (
     iter_frames,
     iter_source,
     natural_key,
+    read_frame,
     read_grey,
 )
 from .video import VideoSegment, iter_segment, split_video
@@ -46,6 +47,7 @@ __all__ = [
     "expand_inputs",
     "iter_source",
     "iter_frames",
+    "read_frame",
     "read_grey",
     "VideoSegment",
     "split_video",

@@ -7,9 +7,10 @@ reason it could not be decoded. A corrupt frame or a non-image file in a folder 
 with ``error`` set; the iteration goes on.
 
 Videos are decoded by :mod:`pilevision.io.video` (PyAV, OpenCV's ``VideoCapture`` as the
-fallback). Image files are read with OpenCV as grey (``IMREAD_GRAYSCALE | IMREAD_ANYDEPTH``:
-8- or 16-bit kept, EXIF orientation respected, colour converted with the Rec. 601 luma
-weights, which is what the luma plane of a video is).
+fallback): a frame is the luma plane, grey. Image files are read as ``pilevision fit`` reads
+them (:func:`read_frame`: 8- or 16-bit kept, EXIF orientation respected, colour kept), so a
+file gives the same row in either command; the pipeline converts colour to grey itself, with
+the Rec. 709 weights.
 
 Frame selection (``start``, ``stop``, ``step``) applies to each source's frame index with
 Python slice semantics. Times: a video frame's ``time_s`` is its container timestamp from
@@ -31,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import ImageReadError
+from .images import read_image, to_grey
 
 __all__ = [
     "VIDEO_EXTENSIONS",
@@ -41,6 +43,7 @@ __all__ = [
     "expand_inputs",
     "iter_source",
     "iter_frames",
+    "read_frame",
     "read_grey",
 ]
 
@@ -71,8 +74,10 @@ class FrameItem:
     time_s : float
         Time of the frame in seconds (container timestamp, ``frame / fps`` or the index).
     image : ndarray or None
-        Grey image ``(rows, cols)``, uint8 or uint16; None if not decoded (``error`` set) or
-        not loaded yet (``path`` set, see :meth:`load`).
+        The picture, uint8 or uint16: grey ``(rows, cols)`` for a video frame (its luma
+        plane), as :func:`read_frame` reads it for an image file (RGB ``(rows, cols, 3)``
+        for a colour one); None if not decoded (``error`` set) or not loaded yet (``path``
+        set, see :meth:`load`).
     error : str or None
         Why the frame could not be decoded; None when fine.
     path : str or None
@@ -92,7 +97,7 @@ class FrameItem:
         return self.error is None
 
     def load(self) -> np.ndarray:
-        """The grey image, read from ``path`` if needed.
+        """The image, read from ``path`` with :func:`read_frame` if needed.
 
         Raises
         ------
@@ -105,7 +110,7 @@ class FrameItem:
             return self.image
         if self.path is None:
             raise ImageReadError(f"{self.source}: frame {self.frame} has no image")
-        return read_grey(self.path)
+        return read_frame(self.path)
 
 
 @dataclass(frozen=True)
@@ -127,24 +132,31 @@ def natural_key(text: str) -> tuple:
     return folded, str(text)          # case-insensitive first, the exact text breaks ties
 
 
-def read_grey(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as a grey array (uint8 or uint16).
+def read_frame(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as a frame: the reader ``pilevision fit`` uses
+    (:func:`pilevision.io.images.read_image`: EXIF orientation applied, 8 or 16 bits kept,
+    colour kept as RGB), so that a still in a folder and the same file given to ``fit``
+    give the same row. The pipeline turns colour into grey itself (Rec. 709 weights, in
+    linear light where it measures light).
 
     Raises
     ------
     ImageReadError
-        The file does not exist or is not an image OpenCV can decode.
+        The file does not exist, is not an image, is truncated or is too small.
     """
-    import cv2
+    return read_image(path)
 
-    path = os.fspath(path)
-    data = np.fromfile(path, dtype=np.uint8) if os.path.isfile(path) else None
-    if data is None:
-        raise ImageReadError(f"{path}: no such file")
-    image = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE | cv2.IMREAD_ANYDEPTH) if data.size else None
-    if image is None:
-        raise ImageReadError(f"{path}: not an image (cannot decode)")
-    return image
+
+def read_grey(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as a grey array (uint8 or uint16): :func:`read_frame`, colour
+    combined with :func:`pilevision.io.images.to_grey` (Rec. 709 weights).
+
+    Raises
+    ------
+    ImageReadError
+        The file does not exist or is not an image that can be decoded.
+    """
+    return to_grey(read_frame(path))
 
 
 def _is_video(path: str) -> bool:
@@ -300,7 +312,7 @@ def _iter_images(src: Source, start, stop, step, fps, lazy) -> Iterator[FrameIte
             yield FrameItem(src.name, i, t, path=path)
             continue
         try:
-            yield FrameItem(src.name, i, t, image=read_grey(path), path=path)
+            yield FrameItem(src.name, i, t, image=read_frame(path), path=path)
         except ImageReadError as exc:
             yield FrameItem(src.name, i, t, error=f"{type(exc).__name__}: {exc}", path=path)
 

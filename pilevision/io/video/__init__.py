@@ -22,6 +22,7 @@ from ..sources import (
     iter_frames,
     iter_source,
     natural_key,
+    read_frame,
     read_grey,
 )
 from .pyav import video_stream
@@ -37,6 +38,7 @@ __all__ = [
     "expand_inputs",
     "iter_source",
     "iter_frames",
+    "read_frame",
     "read_grey",
     "VideoSegment",
     "split_video",
