@@ -67,6 +67,9 @@ def read_image(path) -> np.ndarray:
                 arr = _pil_to_array(im, name)
     except ImageReadError:
         raise
+    except PermissionError as exc:
+        raise ImageReadError(f"cannot read {name}: {exc.strerror or 'permission denied'}") \
+            from None
     except UnidentifiedImageError:
         raise ImageReadError(f"cannot read {name}: not an image file (format not "
                              "recognised)") from None

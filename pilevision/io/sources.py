@@ -21,10 +21,12 @@ and, without ``fps``, ``time_s = frame`` (the index, logged once per source).
 
 from __future__ import annotations
 
+import errno
 import glob
 import logging
 import os
 import re
+import stat
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -164,15 +166,47 @@ def _is_video(path: str) -> bool:
 
 
 def _folder_frames(folder: str) -> list[str]:
+    """The frame files of a folder, in natural order. An entry that cannot be a frame is
+    skipped: sidecar and hidden files quietly, anything else that is not a regular file
+    with a warning naming it and why (a link loop or a dangling link, a FIFO, which would
+    block if opened, a sub-folder named like an image). A regular file that cannot be
+    read stays: its frame fails with the reason."""
     paths = []
     for entry in sorted(os.scandir(folder), key=lambda e: natural_key(e.name)):
-        if not entry.is_file():
-            continue
         if not _is_frame_name(entry.name):
             log.debug("%s: skipping %s (not a frame)", folder, entry.name)
             continue
-        paths.append(entry.path)
+        why = _not_a_file(entry.path)
+        if why is None:
+            paths.append(entry.path)
+        elif why == "a folder" and Path(entry.name).suffix.lower() not in IMAGE_EXTENSIONS:
+            log.debug("%s: skipping %s (a folder)", folder, entry.name)
+        else:
+            log.warning("%s: skipped: %s, not an image file", entry.path, why)
     return paths
+
+
+def _not_a_file(path: str) -> str | None:
+    """None for a regular file (or a link to one); otherwise what the entry is, in words.
+    Only ``stat`` is called: a FIFO or a device is never opened."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as exc:
+        if os.path.islink(path):
+            if exc.errno == errno.ELOOP:
+                return "a symbolic link loop"
+            if isinstance(exc, FileNotFoundError):
+                return f"a dangling symbolic link (to {os.readlink(path)})"
+        return f"cannot be examined ({exc.strerror or exc})"
+    if stat.S_ISREG(mode):
+        return None
+    if stat.S_ISDIR(mode):
+        return "a folder"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a device"
 
 
 def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> list[Source]:
@@ -227,7 +261,7 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
                     sources.append(Source(parent, "images", ()))   # placeholder, keeps order
                 loose[parent].append(item)
         elif glob.has_magic(item):
-            matches = [m for m in glob.glob(item) if os.path.isfile(m)]
+            matches = [m for m in glob.glob(item) if _glob_file(m)]
             if not matches:
                 raise ImageReadError(f"{item}: pattern matches no files")
             add_files(os.path.normpath(item), sorted(matches, key=natural_key))
@@ -242,6 +276,15 @@ def expand_inputs(inputs: str | os.PathLike | Iterable[str | os.PathLike]) -> li
         raise ImageReadError(f"{', '.join(inputs)}: no video or image among the inputs "
                              "(sidecar and hidden files are skipped)")
     return _merge_same_names(out)
+
+
+def _glob_file(path: str) -> bool:
+    """A glob's match is a frame file; what cannot be (a link loop, a FIFO ...) is said and
+    skipped, folders quietly."""
+    why = _not_a_file(path)
+    if why is not None and why != "a folder":
+        log.warning("%s: skipped: %s, not an image file", path, why)
+    return why is None
 
 
 def _label(name: str) -> str:
