@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from ..sources import FrameItem, _selected
 from .damage import DamageTracker
 from .pictures import luma as _luma
-from .timeline import Timeline
+from .timeline import Resets, Timeline, reset_offsets
 
 log = logging.getLogger(__name__)
 
@@ -76,13 +76,18 @@ def _scan_packets(path: str, container=None):
     gives the timestamps before the break. Packets an edit list hides (a clip trimmed
     without re-encoding) are not frames. In AVI a codec that reorders frames (MPEG-4 part 2
     with packed B-frames, H.264) has no real pts: None there too. Returns
-    ``(pts, keyframe_pts, expected)``, ``expected`` the frames the header lists when the
-    file holds fewer (cut short), else ``len(pts)``. ``container``: the file already
-    opened (about 17 ms an opening for 1080p H.264), read to its end and closed here."""
+    ``(pts, keyframe_pts, expected, offsets)``, ``expected`` the frames the header lists
+    when the file holds fewer (cut short), else ``len(pts)``. Where the timestamps restart
+    (recordings joined with ``cat``: the dts goes backwards), each run's pts continue the
+    run before (``offsets``: one a run, added to its pts; ``[]`` when none restarts).
+    ``container``: the file already opened (about 17 ms an opening for 1080p H.264), read
+    to its end and closed here."""
     import av
 
-    pts, keys = [], []
+    runs: list[list[int]] = [[]]
+    keys = []
     discarded = 0
+    last_dts = None
     with container if container is not None else av.open(path) as c:
         stream = video_stream(c)
         codec = getattr(stream.codec_context, "codec", None)
@@ -99,16 +104,28 @@ def _scan_packets(path: str, container=None):
                     continue
                 if packet.pts is None:
                     return None
-                pts.append(int(packet.pts))
+                if Resets.is_new_run(last_dts, packet.dts):
+                    runs.append([])
+                last_dts = packet.dts if packet.dts is not None else last_dts
+                runs[-1].append(int(packet.pts))
                 if packet.is_keyframe:
-                    keys.append(int(packet.pts))
+                    keys.append((len(runs) - 1, int(packet.pts)))
         except av.error.FFmpegError:
             pass
+        tb, rate = _stream_clock(stream)
+    one = round(1 / (rate * tb)) if rate and tb else 1
+    offsets = reset_offsets(runs, one)
+    if offsets:
+        pts = [p + off for run, off in zip(runs, offsets) for p in run]
+        keys = [(k, p + offsets[k]) for k, p in keys]
+    else:
+        pts = runs[0]
+    keys = [p for _, p in keys]
     # fewer packets than the header lists: the file is cut short (a recording not closed,
     # a copy not finished); the frames it lost are counted so that they get rows
     expected = max(declared - discarded, len(pts)) if declared > len(pts) + discarded \
         else len(pts)
-    return sorted(pts), sorted(set(keys)), expected
+    return sorted(pts), sorted(set(keys)), expected, offsets
 
 
 def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
@@ -126,7 +143,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
     """
     import av
 
-    table = None
+    table, offsets = None, ()
     if pts is not None:
         table = list(pts)
     elif lo == 0 and seek_pts is None:
@@ -135,6 +152,11 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         table = scan[0] if scan else None
         if scan and expected is None:
             expected = scan[2]
+        if scan and scan[3]:
+            offsets = scan[3]
+            log.warning("%s: the timestamps restart %d time(s) (recordings joined?): the "
+                        "frames after a restart continue the times before it", path,
+                        len(offsets) - 1)
     if opened is not None:
         opened.close()
     if t0 is None and table:
@@ -151,6 +173,7 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         stream.codec_context.options = {**stream.codec_context.options,
                                         "err_detect": "explode"}
         timeline = _timeline(container, stream, path, table, lo=lo, t0=t0, fps=fps)
+        timeline.resets = Resets(offsets)
         end = hi if stop is None else (stop if hi is None else min(stop, hi))
         rows = _Rows(path, timeline, start, end, step, stream.sample_aspect_ratio)
         tracker = DamageTracker(by_pts=table is not None, after_seek=seek_pts is not None)
@@ -245,11 +268,11 @@ class _Rows:
                     else "not decoded")
                 yield self.item(j, tl.pts_of(j), error=f"{self.path}: frame {j}: {why}")
 
-    def frame(self, tracker: DamageTracker, frame, index: int,
+    def frame(self, tracker: DamageTracker, frame, pts, index: int,
               at_start: bool) -> Iterator[FrameItem]:
-        """The row of decoded frame ``frame`` at ``index`` (not yet covered), after those of
-        the frames before it that never came out. ``at_start``: the first frame of a decode
-        from the start of the file."""
+        """The row of decoded frame ``frame`` (its pts on the timeline: ``pts``) at
+        ``index`` (not yet covered), after those of the frames before it that never came
+        out. ``at_start``: the first frame of a decode from the start of the file."""
         tl = self.timeline
         if index > tl.covered and tracker.damaged:
             yield from self.missing(tracker, index)
@@ -266,18 +289,18 @@ class _Rows:
         tl.covered = index + 1
         selected = self.selected(index)
         if frame.is_corrupt:
-            tracker.corrupt(index, frame.pts)
+            tracker.corrupt(index, pts)
             if selected:
-                yield self.damaged(index, frame.pts,
+                yield self.damaged(index, pts,
                                    "the decoder reports damaged data in it (concealed)")
             return
-        why = tracker.verdict(frame.pts, frame.key_frame)
+        why = tracker.verdict(pts, frame.key_frame)
         if why is not None:
             if selected:
-                yield self.damaged(index, frame.pts, why)
+                yield self.damaged(index, pts, why)
             return
         if selected:
-            yield self.item(index, frame.pts, image=_luma(frame, self.sar))
+            yield self.item(index, pts, image=_luma(frame, self.sar))
 
 
 def _decode(container, stream, rows: _Rows, tracker: DamageTracker, *, after_seek: bool,
@@ -303,19 +326,21 @@ def _decode(container, stream, rows: _Rows, tracker: DamageTracker, *, after_see
             break
         if packet.size:
             tl.slot(packet.dts)
-        if wanted and packet.pts in wanted:
-            wanted[packet.pts] -= 1
-            if not wanted[packet.pts]:
-                del wanted[packet.pts]
+        pts = tl.resets.packet(packet.pts, packet.dts, counted=bool(packet.size) and not
+                               getattr(packet, "is_discard", False))
+        if wanted and pts in wanted:
+            wanted[pts] -= 1
+            if not wanted[pts]:
+                del wanted[pts]
             flushed = not wanted
-        tracker.fed(packet.pts, packet.is_keyframe)
+        tracker.fed(pts, packet.is_keyframe)
         try:
             frames = packet.decode()
         except av.error.FFmpegError as exc:
-            index = tl.index_of(packet.pts)
+            index = tl.index_of(pts)
             tl.counter = index + 1
             n_threads = stream.codec_context.thread_count   # (known once decoding)
-            tracker.refused(index, packet.pts, covered=tl.covered, reason=str(exc),
+            tracker.refused(index, pts, covered=tl.covered, reason=str(exc),
                             lag=n_threads if threaded and n_threads > 1 else 0)
             frames = []
             if not flushed:
@@ -336,7 +361,8 @@ def _decode(container, stream, rows: _Rows, tracker: DamageTracker, *, after_see
                             "timestamps, or check the recording", path, tl.dropped,
                             tl.counter)
                 tl.dropped = 0
-            index = tl.index_of(frame.pts)
+            pts = tl.resets.frame(frame.pts)
+            index = tl.index_of(pts)
             if first and after_seek and index > tl.lo:
                 raise _SeekMissed(index)
             was_first, first = first, False
@@ -346,7 +372,7 @@ def _decode(container, stream, rows: _Rows, tracker: DamageTracker, *, after_see
                 break
             if index < tl.covered:
                 continue
-            yield from rows.frame(tracker, frame, index, was_first and not after_seek)
+            yield from rows.frame(tracker, frame, pts, index, was_first and not after_seek)
         if drain_error is not None and (end is None or tl.covered < end):
             tracker.errors.setdefault(tl.covered, drain_error)   # the frames still held
     return done, broken

@@ -66,7 +66,9 @@ def split_video(path: str | os.PathLike, *, begin: int = 0, end: int | None = No
     scan = _scan_packets(path, c)
     if not scan or not scan[0] or not scan[1]:
         return []
-    table, keys, expected = scan
+    table, keys, expected, offsets = scan
+    if offsets:                     # timestamps that restart: seeking cannot place frames
+        return []
     position: dict[int, int] = {}
     for i, p in enumerate(table):
         position.setdefault(p, i)

@@ -46,6 +46,8 @@ class Timeline:
     dropped : int
         Frames missing from the file (gaps in the packets' decode slots, counted frames
         only) not yet reported.
+    resets : Resets
+        Where the timestamps restart, the offsets that continue them (none by default).
     """
 
     def __init__(self, table: Sequence[int] | None, *, lo: int = 0, t0=None,
@@ -64,6 +66,7 @@ class Timeline:
         self.covered = lo
         self.dropped = 0
         self._last_dts = None
+        self.resets = Resets()
 
     def index_of(self, p) -> int:
         """The frame index of pts ``p``.
@@ -117,3 +120,66 @@ class Timeline:
         if self._last_dts is not None and dts - self._last_dts > 1:
             self.dropped += int(dts - self._last_dts - 1)
         self._last_dts = dts
+
+
+def reset_offsets(runs: Sequence[Sequence[int]], default_interval: int = 1) -> list[int]:
+    """The pts offsets that make each run of a stream whose timestamps restart (two
+    recordings joined with ``cat``) continue the one before it: a run's first frame (its
+    smallest pts) comes one frame interval after the latest frame before it. The interval
+    is the median spacing of the runs before (``default_interval`` if they tell none).
+
+    Returns one offset a run, ``[]`` for a single run.
+    """
+    if len(runs) < 2:
+        return []
+    offsets = [0]
+    end = max(runs[0]) if runs[0] else 0
+    steps: list[int] = []
+    for before, run in zip(runs[:-1], runs[1:]):
+        ordered = sorted(before)
+        steps += [b - a for a, b in zip(ordered[:-1], ordered[1:]) if b > a]
+        interval = sorted(steps)[len(steps) // 2] if steps else max(1, default_interval)
+        offset = end + interval - min(run) if run else 0
+        offsets.append(offset)
+        if run:
+            end = max(end, max(run) + offset)
+    return offsets
+
+
+class Resets:
+    """Follows the runs of a stream whose timestamps restart (see :func:`reset_offsets`):
+    in decode order a run begins where a packet's dts goes backwards; in output order where
+    a frame's pts goes backwards, never ahead of the packets fed. ``offsets`` empty: no
+    reset, pts pass unchanged."""
+
+    def __init__(self, offsets: Sequence[int] = ()) -> None:
+        self.offsets = list(offsets)
+        self._fed = 0            # run of the last packet fed
+        self._out = 0            # run of the last frame out
+        self._last_dts = None
+        self._last_pts = None
+
+    @staticmethod
+    def is_new_run(last_dts, dts) -> bool:
+        """A packet's dts going backwards in decode order: the timestamps restart."""
+        return last_dts is not None and dts is not None and dts < last_dts
+
+    def packet(self, pts, dts, counted: bool = True):
+        """The continued pts of a packet fed to the decoder (``counted``: a packet the scan
+        counted, one with data and not discarded)."""
+        if not self.offsets:
+            return pts
+        if counted and dts is not None:
+            if self.is_new_run(self._last_dts, dts):
+                self._fed = min(self._fed + 1, len(self.offsets) - 1)
+            self._last_dts = dts
+        return None if pts is None else pts + self.offsets[self._fed]
+
+    def frame(self, pts):
+        """The continued pts of a frame the decoder puts out."""
+        if not self.offsets or pts is None:
+            return pts
+        if self._last_pts is not None and pts < self._last_pts and self._out < self._fed:
+            self._out += 1
+        self._last_pts = pts
+        return pts + self.offsets[self._out]
