@@ -14,20 +14,19 @@ from .response import (
     encode,
     resolve,
 )
-from .video import (
+from .sources import (
     IMAGE_EXTENSIONS,
     VIDEO_EXTENSIONS,
     FrameItem,
     Source,
-    VideoSegment,
     expand_inputs,
     iter_frames,
-    iter_segment,
     iter_source,
     natural_key,
+    read_frame,
     read_grey,
-    split_video,
 )
+from .video import VideoSegment, iter_segment, split_video
 
 __all__ = [
     "read_image",
@@ -48,6 +47,7 @@ __all__ = [
     "expand_inputs",
     "iter_source",
     "iter_frames",
+    "read_frame",
     "read_grey",
     "VideoSegment",
     "split_video",
