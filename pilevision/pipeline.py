@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -19,11 +19,12 @@ import numpy as np
 from ._version import __version__
 from .errors import PilevisionError
 from .fit.materials import get_material
-from .fit.models import MODEL_NAMES
 from .io import response as _response
+from .options import FrameOptions
 from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
-__all__ = ["FrameResult", "analyze_image", "analyze_frame_row", "check_options", "ROW_COLUMNS"]
+__all__ = ["FrameOptions", "FrameResult", "analyze_image", "analyze_frame_row", "check_options",
+           "frame_options", "ROW_COLUMNS"]
 
 #: the columns of :meth:`FrameResult.to_row` (the batch layer adds source, frame, time_s and
 #: the across-frame u_cm_s, u_over_v)
@@ -126,47 +127,45 @@ class FrameResult:
         return d
 
 
-def check_options(*, material=None, model=None, flank="away", gamma=None, angle_deg=None,
-                  funnel_outlet_cm=None, bootstrap=0, **_ignored) -> None:
-    """Raise ``ValueError`` naming the argument for options :func:`analyze_image` refuses
-    (the batch layer calls it before the first frame, so a typo stops the run at once)."""
-    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm, bootstrap)
-    if material is not None:
-        get_material(material)
+def check_options(**options) -> None:
+    """Raise ``ValueError`` naming the option for options :func:`analyze_image` refuses
+    (:class:`~pilevision.options.FrameOptions` does the checking; keywords that are not
+    options, such as ``calibration``, are ignored)."""
+    known = {f.name for f in fields(FrameOptions)}
+    FrameOptions(**{k: v for k, v in options.items() if k in known})
 
 
-def _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm=None, bootstrap=0):
-    if isinstance(bootstrap, bool) or not isinstance(bootstrap, (int, np.integer)) \
-            or bootstrap < 0 or bootstrap == 1:
-        raise ValueError(f"bootstrap must be 0 (none) or a number of resamples >= 2, got "
-                         f"{bootstrap!r}")
-    if funnel_outlet_cm is not None and not (math.isfinite(funnel_outlet_cm)
-                                             and funnel_outlet_cm > 0):
-        raise ValueError(f"funnel_outlet_cm must be a positive height above the floor (cm), "
-                         f"got {funnel_outlet_cm!r}")
-    if model is not None and model not in MODEL_NAMES:
-        raise ValueError(f"model must be one of {MODEL_NAMES}, got {model!r}")
-    if flank not in ("away", "toward", "both"):
-        raise ValueError(f"flank must be 'away', 'toward' or 'both', got {flank!r}")
-    if gamma is not None and not (gamma > 0 and math.isfinite(gamma)):
-        raise ValueError(f"gamma must be a positive number (1/s), got {gamma!r}")
-    if angle_deg is not None and not 0 < angle_deg < 90:
-        raise ValueError(f"angle_deg must be in (0, 90), got {angle_deg!r}")
+def frame_options(options: FrameOptions | None = None, **kw) -> FrameOptions:
+    """``options`` with the keyword options ``kw`` applied (``FrameOptions(**kw)`` when
+    ``options`` is None); ``ValueError`` for an invalid value, ``TypeError`` for an unknown
+    keyword."""
+    if options is None:
+        return FrameOptions(**kw)
+    if not isinstance(options, FrameOptions):
+        raise TypeError(f"options must be a FrameOptions, got {type(options).__name__}")
+    return options.replace(**kw) if kw else options
 
 
-def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
-                  angle_deg=None, model=None, flank="away", funnel_outlet_cm=None,
-                  response="auto", cell_size_cm=(45.0, 22.0), corners=None,
-                  u_cm_s=0.0, bootstrap=0, source=None) -> FrameResult:
+def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibration=None,
+                  u_cm_s=0.0, source=None, **kw) -> FrameResult:
     """Calibrate, extract the surface profile and fit one image of a pile.
 
     Parameters
     ----------
     image_or_path : ndarray or str or Path
         The image (grey or RGB; uint8, uint16 or float) or its file.
+    options : FrameOptions, optional
+        The per-frame options; the keywords below (``**kw``, the fields of
+        :class:`~pilevision.options.FrameOptions`) make one, or change the given one:
+        ``analyze_image(img, material="sand", gamma=20)``.
     calibration : Calibration, optional
         Reuse a calibration (one serves every frame of a video); else ``corners`` are used,
         else the cell is found automatically.
+    u_cm_s : float
+        Front velocity for the "bcre-growth" model: v = gamma a + u. (The batch layer fits
+        with u = 0, measures u across frames and then adds it to v.)
+    source : str, optional
+        Name for messages (default: the path, or "<array>").
     material : str, optional
         A preset of :mod:`pilevision.fit.materials`: its angle of repose is the starting value
         of the fit (not a truth), its gamma is used unless ``gamma`` is given.
@@ -192,34 +191,37 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
         Inner width and height of the cell (cm).
     corners : array (4, 2), optional
         Inner corners in px (TL, TR, BR, BL) instead of automatic detection.
-    u_cm_s : float
-        Front velocity for the "bcre-growth" model: v = gamma a + u. (The batch layer fits
-        with u = 0, measures u across frames and then adds it to v.)
     bootstrap : int
         Moving-block bootstrap refits for the uncertainties (0, default: the robust
         sandwich covariance); the same resamples every run (seed 0).
-    source : str, optional
-        Name for messages (default: the path, or "<array>").
 
     Returns
     -------
     FrameResult
+
+    Raises
+    ------
+    ValueError
+        An invalid option (named), before any work.
     """
-    _check_options(model, flank, gamma, angle_deg, funnel_outlet_cm, bootstrap)
-    _response.check(response)
+    opts = frame_options(options, **kw)
+    material, gamma, angle_deg = opts.material, opts.gamma, opts.angle_deg
+    model, flank, funnel_outlet_cm = opts.model, opts.flank, opts.funnel_outlet_cm
+    response, cell_size_cm, corners = opts.response, opts.cell_size_cm, opts.corners
+    bootstrap = opts.bootstrap
     if model is None:  # the material's natural model (unknown name: ValueError)
         model = get_material(material).model if material is not None else "bcre"
     if isinstance(image_or_path, (str, Path)):
         name = source or str(image_or_path)
     else:
         name = source or "<array>"
-    options = {"material": material, "gamma": gamma, "angle_deg": angle_deg, "model": model,
-               "flank": flank, "funnel_outlet_cm": funnel_outlet_cm,
-               "response": response, "cell_size_cm": list(cell_size_cm),
-               "corners": None if corners is None else np.asarray(corners).tolist(),
-               "u_cm_s": u_cm_s, "bootstrap": int(bootstrap)}
+    record = {"material": material, "gamma": gamma, "angle_deg": angle_deg, "model": model,
+              "flank": flank, "funnel_outlet_cm": funnel_outlet_cm,
+              "response": response, "cell_size_cm": list(cell_size_cm),
+              "corners": None if corners is None else np.asarray(corners).tolist(),
+              "u_cm_s": u_cm_s, "bootstrap": bootstrap}
     timings: dict[str, float] = {}
-    partial = dict(source=name, model=model, material=material, options=options,
+    partial = dict(source=name, model=model, material=material, options=record,
                    timings_s=timings)
 
     def failed(stage, exc, **kw):
@@ -251,7 +253,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     except PilevisionError as exc:
         return failed("read", exc)
     timings["decode"] = time.perf_counter() - t0
-    response = options["response"] = _response.resolve(response, image)
+    response = record["response"] = _response.resolve(response, image)
 
     # --- calibrate
     t0 = time.perf_counter()
@@ -329,7 +331,7 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
     fit = fit_profile(profile, flank=flank, model=model,
                       gamma_per_s=None if math.isnan(gamma_used) else gamma_used,
                       angle_deg=angle_deg, angle_guess_deg=angle_guess, u_cm_s=u_cm_s,
-                      bootstrap=int(bootstrap))
+                      bootstrap=bootstrap)
     timings["fit"] = time.perf_counter() - t0
     flags += [f for f in fit.flags if f not in flags]
     partial["flags"] = tuple(flags)
@@ -342,6 +344,9 @@ def analyze_image(image_or_path, *, calibration=None, material=None, gamma=None,
 def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,
                       **options) -> dict:
     """The batch layer's per-frame function: ``{"row": dict, "profile": ndarray | None}``.
+
+    ``options``: those of :func:`analyze_image` (a ``FrameOptions`` as ``options=``, or its
+    fields as keywords, which is how the batch layer passes them).
 
     ``row`` has :data:`ROW_COLUMNS`; ``profile`` is ``(n, 3)`` of x_cm, h_cm and the fitted
     h at x (decimated to about ``n_profile_points``; the batch layer keeps 200 of more),

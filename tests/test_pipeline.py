@@ -310,3 +310,13 @@ def test_the_row_says_which_side_the_fitted_flank_runs_to(sand):
         assert row["status"] == "ok" and row["direction"] == d
     row = analyze_image(sand.image, material="sand", response="srgb", flank="toward").to_row()
     assert row["direction"] == -1
+
+
+def test_options_object_and_keywords_agree(sand):
+    """analyze_image takes a FrameOptions, keywords, or both (the keywords change it)."""
+    from pilevision.options import FrameOptions
+    kw = analyze_image(sand.image, material="sand", response="srgb")
+    obj = analyze_image(sand.image, FrameOptions(material="sand", response="srgb"))
+    both = analyze_image(sand.image, FrameOptions(material="sand"), response="srgb")
+    assert kw.to_row() == obj.to_row() == both.to_row()
+    assert kw.options == obj.options == both.options

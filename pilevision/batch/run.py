@@ -30,9 +30,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import tables
+from .._json import dumps
 from .._version import __version__
 from ..errors import OutputExistsError, PilevisionError
 from ..io.video import FrameItem, Source, expand_inputs, iter_source, split_video
+from ..options import FrameOptions
 from .sinks import (
     CsvAppender,
     _jsonable,
@@ -233,10 +235,20 @@ def _changed_inputs(before, now, sources) -> list[str]:
     return out
 
 
-def _check_resume(out: Path, fingerprint: dict, sources=()) -> None:
+def _normalized_options(d):
+    """Recorded pipeline options with every field (a record of an earlier version lacks
+    those added since, which take their defaults); as they were if they do not read."""
+    try:
+        return FrameOptions.from_dict(d).to_dict()
+    except (TypeError, ValueError):
+        return d
+
+
+def _check_resume(out: Path, fingerprint: dict, sources=(), normalize=None) -> None:
     """Refuse to resume a run with other options, frame selection or calibration than the
     rows already written (they would mix silently); another per-frame function is only
-    warned about (a test's wrapper, a patched function)."""
+    warned about (a test's wrapper, a patched function). ``normalize``: applied to both
+    runs' options before they are compared."""
     try:
         before = json.loads((out / "run.json").read_text()).get("run")
     except (OSError, ValueError):
@@ -249,10 +261,8 @@ def _check_resume(out: Path, fingerprint: dict, sources=()) -> None:
     diffs = _changed_inputs(before.get("inputs"), fingerprint.get("inputs"), sources)
     for part in ("options", "selection", "calibration"):
         a, b = before.get(part), fingerprint.get(part)
-        if part == "options" and isinstance(a, dict) and isinstance(b, dict):
-            # no bootstrap recorded (a command-line run) is the same as bootstrap 0
-            a, b = ({k: v for k, v in d.items() if not (k == "bootstrap" and v == 0)}
-                    for d in (a, b))
+        if part == "options" and normalize is not None:
+            a, b = normalize(a), normalize(b)
         if a == b:
             continue
         if isinstance(a, dict) and isinstance(b, dict):
@@ -266,6 +276,46 @@ def _check_resume(out: Path, fingerprint: dict, sources=()) -> None:
     raise OutputExistsError(f"{out}: cannot resume with other settings than the run it "
                             f"continues ({'; '.join(diffs[:4])}); run with the same "
                             "settings, or without --resume and with --force to start over")
+
+
+def _run_options(options, frame_fn, calibration):
+    """``(frame_fn's keyword arguments, the options as run.json records them, the run's
+    calibration)``.
+
+    The pipeline's options (a :class:`~pilevision.options.FrameOptions`, or a dict of its
+    fields when ``frame_fn`` is the pipeline's) are validated here, before any work;
+    their corners become the run's calibration. Another ``frame_fn`` gets a dict as it is.
+    A dict may carry ``calibration`` or ``corners`` (as ``analyze_image`` takes them).
+    """
+    corners = None
+    if isinstance(options, FrameOptions):
+        fo = options
+    else:
+        d = dict(options or {})
+        given = d.pop("calibration", None)
+        corners = d.pop("corners", None)
+        if given is not None and corners is not None:
+            raise ValueError("options: give 'calibration' or 'corners', not both")
+        if calibration is None:
+            calibration = given
+        fo = FrameOptions.from_dict(d) if frame_fn is None else None
+        if fo is None:
+            if calibration is None and corners is not None:
+                calibration = _from_corners(corners, d.get("cell_size_cm"))
+            return d, d, calibration
+        if corners is not None:
+            fo = fo.replace(corners=corners)
+    if fo.corners is not None:
+        if calibration is not None:
+            raise ValueError("options: give a calibration or corners, not both")
+        calibration = _from_corners(fo.corners, fo.cell_size_cm)
+        fo = fo.replace(corners=None)        # recorded as the run's calibration
+    return fo.as_kwargs(), fo.to_dict(), calibration
+
+
+def _from_corners(corners, cell_size_cm):
+    from ..calibrate.calibration import from_corners
+    return from_corners(corners, tuple(cell_size_cm or (45.0, 22.0)))
 
 
 def _prepare_out_dir(out: Path, *, resume: bool, force: bool) -> None:
@@ -299,9 +349,11 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
     out_dir : str or path
         Output folder: ``frames.csv``, ``profiles.csv`` (if ``frame_fn`` returns
         profiles), ``run.json``, then whatever ``pilevision.report.build`` writes.
-    options : dict, optional
-        Keyword arguments for ``frame_fn`` (the ``pilevision fit`` options), recorded in
-        ``run.json``. Must be picklable.
+    options : FrameOptions or dict, optional
+        The per-frame options (those of ``pilevision fit``), recorded in ``run.json``:
+        a :class:`~pilevision.options.FrameOptions`, or a dict of its fields (checked
+        before any work). With another ``frame_fn``: a dict of its keyword arguments.
+        Must be picklable.
     workers : int, optional
         Worker processes (default: all cores). Ignored by ``"serial"``; for ``"dask"``
         without a scheduler, the LocalCluster's workers.
@@ -394,32 +446,20 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         max_in_flight = 2 * workers + 2
     if max_in_flight < 1:
         raise ValueError(f"max_in_flight: must be positive, got {max_in_flight!r}")
-    if fps is not None and not fps > 0:
-        raise ValueError(f"fps: must be positive, got {fps!r}")
-    options = dict(options or {})
-    # analyze_image-style options may carry the calibration: resolve it once, here
-    given = options.pop("calibration", None)
-    corners = options.pop("corners", None)
-    if given is not None and corners is not None:
-        raise ValueError("options: give 'calibration' or 'corners', not both")
-    if calibration is None and given is not None:
-        calibration = given
-    if calibration is None and corners is not None:
-        from ..calibrate.calibration import from_corners
-        calibration = from_corners(corners, tuple(options.get("cell_size_cm", (45.0, 22.0))))
+    if fps is not None and not (fps > 0 and math.isfinite(fps)):
+        raise ValueError(f"fps: must be a positive finite number, got {fps!r}")
+    options, record, calibration = _run_options(options, frame_fn, calibration)
     outlet_assumed = frame_fn is None and options.get("funnel_outlet_cm") is None
-    if frame_fn is None:                     # the pipeline's options: refuse typos up front
-        from ..pipeline import check_options
-        check_options(**options)
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, start, stop, step)
     out = Path(out_dir)
     _prepare_out_dir(out, resume=resume, force=force)
+    frame_fn_is_default = frame_fn is None
     frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()
     # what makes the rows what they are: a resume must match the run it continues
-    fingerprint = json.loads(json.dumps({
-        "options": options,
+    fingerprint = json.loads(dumps({
+        "options": record,
         "selection": {"start": start, "stop": stop, "step": step, "fps": fps},
         "frame_fn": f"{getattr(frame_fn, '__module__', '?')}."
                     f"{getattr(frame_fn, '__qualname__', repr(frame_fn))}",
@@ -427,7 +467,8 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
         "inputs": {src.name: _input_identity(src) for src in sources},
     }, default=_jsonable))
     if resume:
-        _check_resume(out, fingerprint, sources)
+        _check_resume(out, fingerprint, sources,
+                      normalize=_normalized_options if frame_fn_is_default else None)
     if outlet_assumed:                       # (said once the run is sure to start)
         log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
                     "edge (%g cm above the floor): give --funnel-outlet-cm",
@@ -686,7 +727,7 @@ def run_batch(inputs, out_dir, *, options: dict | None = None, workers: int | No
                                     else inputs)],
         "sources": [{"name": s.name, "kind": s.kind, "n_files": len(s.paths)}
                     for s in sources],
-        "options": options,
+        "options": record,
         "selection": fingerprint["selection"],
         "frame_fn": fingerprint["frame_fn"],
         "executor": executor, "workers": n_workers, "scheduler": scheduler,

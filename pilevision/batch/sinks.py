@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .._atomic import atomic_write_text
+from .._json import dumps, json_clean
 from ..errors import PilevisionError
 
 __all__ = ["fmt_cell", "fmt_float_rows", "profile_csv_text", "CsvAppender", "read_csv_rows",
@@ -223,7 +224,8 @@ def write_csv_atomic(path: Path, columns, rows) -> None:
 
 
 def write_json_atomic(path: Path, obj) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
+    """Strict JSON (NaN and infinities as null), written atomically."""
+    atomic_write_text(path, dumps(obj, indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(obj):
@@ -247,10 +249,10 @@ def calibration_dict(cal):
         return None
     if hasattr(cal, "to_json"):
         try:
-            return json.loads(cal.to_json())
+            return json_clean(json.loads(cal.to_json()))
         except (TypeError, ValueError):
             pass
-    return json.loads(json.dumps(cal, default=_jsonable))
+    return json_clean(cal, _jsonable)
 
 
 def read_frames_table(path: str | os.PathLike):

@@ -21,8 +21,16 @@ COMMANDS = ("fit", "calibrate", "batch", "report", "synth")
 log = logging.getLogger("pilevision")
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr and exit code 2
+    (``--help`` shows the usage)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="pilevision",
         description="Surface profiles, BCRE fits and v(H) tables from photographs and "
                     "videos of 2D granular piles.")

@@ -5,10 +5,17 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 
-from .common import _nonneg_int, _positive, add_frame_options, frame_options_from_args
 from .app import add_common
+from .common import (
+    _nonneg_int,
+    _positive,
+    add_frame_options,
+    calibration_file_from_args,
+    frame_options_from_args,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -85,14 +92,28 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
+#: more worker processes than this many per core are refused unless --force (a typo such
+#: as --workers 10000 would start thousands of processes)
+MAX_WORKERS_PER_CORE = 4
+
+
+def _check_workers(workers, force: bool) -> None:
+    cores = os.cpu_count() or 1
+    if workers is not None and workers > MAX_WORKERS_PER_CORE * cores and not force:
+        raise ValueError(f"--workers {workers}: more than {MAX_WORKERS_PER_CORE} per core "
+                         f"({cores} cores here); give --force to start that many")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the batch; 0 all ok, 1 some frames failed, 2 bad arguments."""
     from ..batch.run import run_batch
 
     try:
-        options = frame_options_from_args(args)     # calibration/corners: run_batch
+        options = frame_options_from_args(args)
+        _check_workers(args.workers, args.force)
         summary = run_batch(
-            args.inputs, args.out, options=options, workers=args.workers,
+            args.inputs, args.out, options=options,
+            calibration=calibration_file_from_args(args), workers=args.workers,
             executor=args.executor, scheduler=args.scheduler, resume=args.resume,
             force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
             step=args.step, fps=args.fps, frame_fn=args.frame_fn,

@@ -15,8 +15,8 @@ log = logging.getLogger("pilevision")
 
 
 def add_parser(sub) -> None:
-    from .common import add_calibration_options
     from .app import add_common
+    from .common import add_calibration_options
 
     p = sub.add_parser(
         "calibrate", help="find the cell's inner corners and save the px -> cm calibration",

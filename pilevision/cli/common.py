@@ -1,8 +1,9 @@
 """Command-line options shared by the per-frame commands (``fit``, ``batch``).
 
 ``add_frame_options(parser)`` registers the fit options and the calibration options;
-``frame_options_from_args(args)`` turns them into the keyword arguments of
-``pilevision.pipeline.analyze_image``; ``add_calibration_options`` /
+``frame_options_from_args(args)`` turns them into a
+:class:`~pilevision.options.FrameOptions` (``calibration_file_from_args`` loads
+``--calibration``); ``add_calibration_options`` /
 ``calibration_from_args(args, image)`` serve ``pilevision calibrate`` (a JSON file, four
 clicked corners or the cell found in the image).
 """
@@ -10,26 +11,38 @@ clicked corners or the cell found in the image).
 from __future__ import annotations
 
 import argparse
+import math
 
 __all__ = [
-    "MODELS",
     "FLANKS",
     "add_calibration_options",
     "add_frame_options",
     "frame_options_from_args",
+    "calibration_file_from_args",
     "calibration_from_args",
     "parse_cell_size",
     "parse_corners",
     "parse_response",
 ]
 
-MODELS = ("wedge", "alonso-herrmann", "bcre", "bcre-growth")
-FLANKS = ("away", "toward", "both")
-
+from ..options import FLANKS
 
 #: what ``--plot`` files may end with (matplotlib's writers; calibrate's drawing: OpenCV's)
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".tif", ".tiff", ".eps", ".webp")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
+
+
+#: advice in library messages that names a Python function, and what a command-line user
+#: does instead
+_CLI_ADVICE = (("give the corners with from_corners", "give the corners with --corners"),)
+
+
+def cli_words(message: str) -> str:
+    """``message`` with advice for Python callers (``from_corners``) put as the command
+    line's flag (``--corners``)."""
+    for python, flag in _CLI_ADVICE:
+        message = message.replace(python, flag)
+    return message
 
 
 def check_suffix(path, allowed, option: str = "--plot") -> None:
@@ -42,20 +55,30 @@ def check_suffix(path, allowed, option: str = "--plot") -> None:
                          f"{', '.join(allowed)} (it says which format to write)")
 
 
+def _type_error(exc: ValueError) -> argparse.ArgumentTypeError:
+    return argparse.ArgumentTypeError(str(exc))
+
+
 def parse_cell_size(text: str) -> tuple[float, float]:
-    """``"45x22"`` -> ``(45.0, 22.0)`` (width x height, cm)."""
+    """``"45x22"`` -> ``(45.0, 22.0)`` (width x height, cm; positive and finite)."""
+    from ..options import check_cell_size
+
     try:
         w, h = (float(v) for v in str(text).lower().replace("*", "x").split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"cell size must look like 45x22 (width x height in cm), got {text!r}") from None
-    if not (w > 0 and h > 0):
-        raise argparse.ArgumentTypeError(f"cell size must be positive, got {text!r}")
-    return w, h
+    try:
+        return check_cell_size((w, h), "cell size")
+    except ValueError as exc:
+        raise _type_error(exc) from None
 
 
 def parse_corners(text: str) -> tuple[tuple[float, float], ...]:
-    """``"x,y;x,y;x,y;x,y"`` (px, TL TR BR BL) -> four ``(u, v)`` pairs."""
+    """``"x,y;x,y;x,y;x,y"`` (px, TL TR BR BL) -> four ``(u, v)`` pairs (finite, distinct,
+    a convex quadrangle: :func:`pilevision.options.check_corners`)."""
+    from ..options import check_corners
+
     try:
         pts = tuple(tuple(float(v) for v in p.split(",")) for p in str(text).split(";"))
         if len(pts) != 4 or any(len(p) != 2 for p in pts):
@@ -64,38 +87,54 @@ def parse_corners(text: str) -> tuple[tuple[float, float], ...]:
         raise argparse.ArgumentTypeError(
             f"corners must be four x,y pairs separated by ';' (TL;TR;BR;BL in px), "
             f"got {text!r}") from None
-    return pts
+    try:
+        return check_corners(pts, "corners")
+    except ValueError as exc:
+        raise _type_error(exc) from None
 
 
 def parse_response(text: str) -> str | float:
     """``auto``, ``linear``, ``srgb``, ``bt709`` or a number (a power-law gamma such as
     2.2)."""
-    from ..io.response import check
+    from ..options import check_response
 
     try:
-        return check(str(text).strip().lower())
+        return check_response(str(text).strip().lower(), "response")
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
+        raise _type_error(exc) from None
 
 
 def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    v = _int(text)
     if v < 0:
         raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
     return v
 
 
 def _positive(text: str) -> float:
+    """A positive, finite number (``inf`` and ``nan`` refused)."""
+    v = _finite(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return v
+
+
+def _finite(text: str) -> float:
+    """A finite number (``inf`` and ``nan`` refused)."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
     return v
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
 def add_calibration_options(parser: argparse.ArgumentParser) -> None:
@@ -117,21 +156,24 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
     """Register the per-frame fit options and the calibration options on ``parser``
     (the calibration options of :func:`add_calibration_options` plus ``--calibration``)."""
+    from ..fit.models import MODEL_NAMES
+
     g = parser.add_argument_group("per-frame options (the same in fit and batch)")
     g.add_argument("--material", metavar="NAME",
                    help="material preset from the paper's Table 1 (angle, gamma ...)")
-    g.add_argument("--gamma", type=_positive, metavar="PER_S",
+    # values are parsed here and checked by FrameOptions (one rule, one message each)
+    g.add_argument("--gamma", type=float, metavar="PER_S",
                    help="exchange rate gamma in 1/s (overrides the material's)")
     g.add_argument("--angle", type=float, dest="angle_deg", metavar="DEG",
                    help="fix the repose angle in degrees (default: fitted)")
-    g.add_argument("--model", choices=MODELS, default=None,
+    g.add_argument("--model", choices=MODEL_NAMES, default=None,
                    help="surface-shape model (default: the material's, wedge for one "
                         "without a curved tail, else bcre)")
     g.add_argument("--flank", choices=FLANKS, default="away",
                    help="which flank to fit (relative to the pour point)")
     g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",
                    help="height of the funnel outlet above the cell floor (cm), for H")
-    g.add_argument("--bootstrap", type=_nonneg_int, default=0, metavar="N",
+    g.add_argument("--bootstrap", type=_int, default=0, metavar="N",
                    help="uncertainties from N moving-block bootstrap refits (default 0: "
                         "the robust sandwich covariance); about 1 ms a refit")
     add_calibration_options(parser)
@@ -139,43 +181,40 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
                         help="a saved calibration (pilevision calibrate) for every image")
 
 
-def frame_options_from_args(args: argparse.Namespace) -> dict:
-    """The keyword arguments of ``analyze_image`` (all but the image).
+def frame_options_from_args(args: argparse.Namespace):
+    """The :class:`~pilevision.options.FrameOptions` the per-frame flags ask for.
 
-    ``calibration`` is the Calibration loaded from ``--calibration`` (or None) and
-    ``corners`` the ``--corners`` pairs (or None), so ``analyze_image(path, **options)``
-    honours both. The batch layer takes these two out and calibrates once per input.
+    Raises
+    ------
+    ValueError
+        An invalid value (one line naming the flag), or ``--calibration`` and
+        ``--corners`` both given.
+    """
+    from ..options import FrameOptions
+
+    corners = getattr(args, "corners", None)
+    if getattr(args, "calibration", None) and corners:
+        raise ValueError("--calibration and --corners: give one of them, not both")
+    return FrameOptions(
+        material=args.material, gamma=args.gamma, angle_deg=args.angle_deg,
+        model=args.model, flank=args.flank, funnel_outlet_cm=args.funnel_outlet_cm,
+        response=args.response, cell_size_cm=tuple(args.cell_size_cm),
+        corners=corners or None, bootstrap=getattr(args, "bootstrap", 0))
+
+
+def calibration_file_from_args(args: argparse.Namespace):
+    """The Calibration saved in ``--calibration FILE`` (None without the flag).
 
     Raises
     ------
     CalibrationError
-        ``--calibration`` cannot be read.
-    ValueError
-        ``--calibration`` and ``--corners`` both given.
+        The file cannot be read.
     """
-    corners = getattr(args, "corners", None)
     path = getattr(args, "calibration", None)
-    if path and corners:
-        raise ValueError("--calibration and --corners: give one of them, not both")
-    calibration = None
-    if path:
-        from ..calibrate.calibration import Calibration
-        calibration = Calibration.from_json(path)
-    return {
-        "material": args.material,
-        "gamma": args.gamma,
-        "angle_deg": args.angle_deg,
-        "model": args.model,
-        "flank": args.flank,
-        "funnel_outlet_cm": args.funnel_outlet_cm,
-        "response": args.response,
-        "cell_size_cm": tuple(args.cell_size_cm),
-        "corners": [list(p) for p in corners] if corners else None,
-        "calibration": calibration,
-        # only when asked for: a run's recorded options (which --resume compares) stay
-        # those of earlier versions otherwise
-        **({"bootstrap": args.bootstrap} if getattr(args, "bootstrap", 0) else {}),
-    }
+    if not path:
+        return None
+    from ..calibrate.calibration import Calibration
+    return Calibration.from_json(path)
 
 
 def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
@@ -206,6 +245,10 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
         return from_corners(corners, size, image_size, source=source)
     if image is not None:
         from ..calibrate.calibration import find_cell
-        return find_cell(image, cell_size_cm=size, source=source,
-                         response=getattr(args, "response", "auto"))
+        from ..errors import CalibrationError
+        try:
+            return find_cell(image, cell_size_cm=size, source=source,
+                             response=getattr(args, "response", "auto"))
+        except CalibrationError as exc:
+            raise CalibrationError(cli_words(str(exc))) from None
     return None

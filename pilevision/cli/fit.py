@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import sys
@@ -10,7 +9,7 @@ from pathlib import Path
 
 from .._atomic import atomic_savefig, atomic_write_text
 from .._format import pm
-from .._json import json_clean
+from .._json import dumps, json_clean
 from ..errors import OutputExistsError
 
 log = logging.getLogger("pilevision")
@@ -25,8 +24,8 @@ JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", 
 
 
 def add_parser(sub) -> None:
-    from .common import add_frame_options
     from .app import add_common
+    from .common import add_frame_options
 
     p = sub.add_parser(
         "fit", help="fit the surface shape of one or more photographs",
@@ -124,9 +123,16 @@ def _table(res) -> str:
 def run(args) -> int:
     from ..io.images import read_image
     from ..pipeline import analyze_image
-    from .common import PLOT_SUFFIXES, check_suffix, frame_options_from_args
+    from .common import (
+        PLOT_SUFFIXES,
+        calibration_file_from_args,
+        check_suffix,
+        cli_words,
+        frame_options_from_args,
+    )
 
     options = frame_options_from_args(args)
+    calibration = calibration_file_from_args(args)
     if args.plot:
         check_suffix(args.plot, PLOT_SUFFIXES)
     several = len(args.images) > 1
@@ -147,12 +153,12 @@ def run(args) -> int:
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
     n_failed = 0
     for src in args.images:
-        res = analyze_image(src, **options)
+        res = analyze_image(src, options, calibration=calibration)
         if not res.ok:
             n_failed += 1
-            print(f"pilevision: error: {res.message}", file=sys.stderr)
+            print(f"pilevision: error: {cli_words(res.message)}", file=sys.stderr)
         if args.json:
-            print(json.dumps(result_json(res)), flush=True)
+            print(dumps(result_json(res)), flush=True)
         elif res.ok:
             print(_table(res), flush=True)
         plot = _per_image(args.plot, src, several)

@@ -13,8 +13,8 @@ import logging
 import sys
 from pathlib import Path
 
-from .common import _nonneg_int
 from .app import add_common
+from .common import _nonneg_int
 
 log = logging.getLogger("pilevision")
 

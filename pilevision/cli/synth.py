@@ -14,8 +14,8 @@ log = logging.getLogger("pilevision")
 
 
 def add_parser(sub) -> None:
-    from .common import parse_cell_size, parse_response
     from .app import add_common
+    from .common import parse_cell_size, parse_response
 
     p = sub.add_parser(
         "synth", help="render a synthetic backlit pile (still or video) with its truth",
