@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._atomic import atomic_write_text
+from .._atomic import atomic_open, atomic_write_text
 from .._json import dumps, json_clean
 from ..errors import PilevisionError
 
@@ -169,9 +169,8 @@ def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None,
             and all(a[1] == b[0] for a, b in zip(spans, spans[1:]))
             and (not spans or spans[-1][1] == end)):
         return {k: blocks[k] for k in keys}
-    tmp = path.with_name(f".{path.name}.tmp")
     out_blocks = {}
-    with open(path, "rb") as src_fh, open(tmp, "wb") as out:
+    with open(path, "rb") as src_fh, atomic_open(path, "wb") as out:
         out.write(header)
         pos = len(header)
         for k in keys:
@@ -180,9 +179,6 @@ def sort_csv_blocks(path: Path, columns: tuple[str, ...], key, keep=None,
             out.write(src_fh.read(b - a))
             out_blocks[k] = (pos, pos + b - a)
             pos += b - a
-        out.flush()
-        os.fsync(out.fileno())
-    os.replace(tmp, path)
     return out_blocks
 
 
@@ -213,14 +209,12 @@ def _scan_blocks(fh) -> tuple[dict, int]:
 
 
 def write_csv_atomic(path: Path, columns, rows) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="", encoding="utf-8", errors="backslashreplace") as fh:
+    """A whole CSV (header ``columns``, then ``rows``), written atomically."""
+    with atomic_open(path, "w", newline="", encoding="utf-8",
+                     errors="backslashreplace") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(columns)
         w.writerows(rows)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 def write_json_atomic(path: Path, obj) -> None:

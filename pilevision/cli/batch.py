@@ -52,6 +52,8 @@ def _function(text: str):
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``batch`` on the dispatcher's subparsers."""
+    from ..batch.tasks import EXECUTORS
+
     p = subparsers.add_parser(
         "batch", help="process every frame of videos / image folders into frames.csv",
         description="Fit every frame of one or more videos (mp4, avi, mov, mkv ...), image "
@@ -64,7 +66,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r = p.add_argument_group("execution")
     r.add_argument("--workers", type=_pos_int, metavar="N",
                    help="worker processes (default: all cores)")
-    r.add_argument("--executor", choices=("processes", "serial", "dask"), default="processes",
+    r.add_argument("--executor", choices=tuple(EXECUTORS), default="processes",
                    help="where frames run (default: processes)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="dask.distributed scheduler address (implies --executor dask)")
