@@ -177,7 +177,7 @@ class FrameOptions:
             raise ValueError(f"--flank must be one of {', '.join(FLANKS)} (got "
                              f"{self.flank!r})")
         if self.gamma is not None and not _positive_finite(self.gamma):
-            raise ValueError(f"--gamma must be a positive finite number in 1/s (got "
+            raise ValueError(f"--gamma must be a positive finite number (got "
                              f"{self.gamma!r})")
         if self.angle_deg is not None and not (_is_number(self.angle_deg)
                                                and 0 < float(self.angle_deg) < 90):

@@ -11,6 +11,7 @@ import sys
 from .app import add_common
 from .common import (
     _nonneg_int,
+    _pos_int,
     _positive,
     add_frame_options,
     calibration_file_from_args,
@@ -31,13 +32,6 @@ examples:
 
 exit status: 0 all frames ok, 1 some frames failed (see the error column), 2 usage.
 """
-
-
-def _pos_int(text: str) -> int:
-    v = _nonneg_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
-    return v
 
 
 def _function(text: str):

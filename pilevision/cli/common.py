@@ -130,6 +130,42 @@ def _finite(text: str) -> float:
     return v
 
 
+def _nonneg(text: str) -> float:
+    """A finite number >= 0."""
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def _angle(text: str) -> float:
+    """An angle of repose in degrees, in (0, 90)."""
+    v = _finite(text)
+    if not 0 < v < 90:
+        raise argparse.ArgumentTypeError(f"must be an angle in (0, 90) degrees, got {text!r}")
+    return v
+
+
+def _pos_int(text: str) -> int:
+    v = _int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    """``"1920x1080"`` -> ``(1920, 1080)`` (px, both >= 1)."""
+    try:
+        w, h = (int(t) for t in str(text).lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"image size must look like 1920x1080 (width x height in px), got {text!r}"
+        ) from None
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"image size must be at least 1x1 px, got {text!r}")
+    return w, h
+
+
 def _int(text: str) -> int:
     try:
         return int(text)

@@ -8,14 +8,22 @@ import math
 from pathlib import Path
 
 from ..errors import OutputExistsError, PilevisionError
-from ..fit.materials import get_material
 
 log = logging.getLogger("pilevision")
 
 
 def add_parser(sub) -> None:
     from .app import add_common
-    from .common import parse_cell_size, parse_response
+    from .common import (
+        _angle,
+        _finite,
+        _image_size,
+        _nonneg,
+        _pos_int,
+        _positive,
+        parse_cell_size,
+        parse_response,
+    )
 
     p = sub.add_parser(
         "synth", help="render a synthetic backlit pile (still or video) with its truth",
@@ -31,28 +39,29 @@ def add_parser(sub) -> None:
                         "glass-nonspherical, pmma")
     g.add_argument("--model", default="bcre",
                    choices=["wedge", "alonso-herrmann", "bcre", "bcre-growth"])
-    g.add_argument("--angle", type=float, default=None, help="angle of repose (deg); "
+    g.add_argument("--angle", type=_angle, default=None, help="angle of repose (deg); "
                    "default: the material's")
-    g.add_argument("--gamma", type=float, default=None, help="gamma (1/s); default: the "
+    g.add_argument("--gamma", type=_positive, default=None, help="gamma (1/s); default: the "
                    "material's, else 20")
-    g.add_argument("--v", type=float, default=11.5, help="rolling velocity v (cm/s)")
-    g.add_argument("--u", type=float, default=0.0, help="front velocity u (cm/s)")
-    g.add_argument("--l-e", type=float, default=0.5, help="Alonso-Herrmann length (cm)")
-    g.add_argument("--h-m", type=float, default=15.0, help="peak height (cm)")
-    g.add_argument("--x-p", type=float, default=4.0, help="peak position (cm)")
+    g.add_argument("--v", type=_finite, default=11.5, help="rolling velocity v (cm/s)")
+    g.add_argument("--u", type=_finite, default=0.0, help="front velocity u (cm/s)")
+    g.add_argument("--l-e", type=_finite, default=0.5, help="Alonso-Herrmann length (cm)")
+    g.add_argument("--h-m", type=_finite, default=15.0, help="peak height (cm)")
+    g.add_argument("--x-p", type=_finite, default=4.0, help="peak position (cm)")
     g.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0), metavar="WxH",
                    help="inner cell size WxH (cm)")
-    g.add_argument("--funnel-outlet-cm", type=float, default=None,
+    g.add_argument("--funnel-outlet-cm", type=_positive, default=None,
                    help="outlet height above the floor (cm); default the cell's top edge")
     g.add_argument("--no-stream", action="store_true", help="no falling stream")
     g.add_argument("--glare", action="store_true", help="add a faint glare streak")
     c = p.add_argument_group("camera")
-    c.add_argument("--size", default="1920x1080", help="image size WxH (px)")
-    c.add_argument("--rotation", type=float, default=1.5, help="in-plane rotation (deg)")
-    c.add_argument("--keystone", type=float, default=0.03, help="horizontal keystone")
-    c.add_argument("--blur", type=float, default=1.0, help="optics blur sigma (px)")
-    c.add_argument("--noise", type=float, default=0.004, help="read noise (fraction)")
-    c.add_argument("--photons", type=float, default=3000.0, help="electrons at full scale")
+    c.add_argument("--size", type=_image_size, default=(1920, 1080), metavar="WxH",
+                   help="image size WxH (px)")
+    c.add_argument("--rotation", type=_finite, default=1.5, help="in-plane rotation (deg)")
+    c.add_argument("--keystone", type=_finite, default=0.03, help="horizontal keystone")
+    c.add_argument("--blur", type=_nonneg, default=1.0, help="optics blur sigma (px)")
+    c.add_argument("--noise", type=_finite, default=0.004, help="read noise (fraction)")
+    c.add_argument("--photons", type=_finite, default=3000.0, help="electrons at full scale")
     c.add_argument("--response", type=parse_response, default="srgb",
                    help="linear, srgb or a gamma value")
     c.add_argument("--quality", type=int, default=90, help="JPEG quality")
@@ -61,10 +70,10 @@ def add_parser(sub) -> None:
     c.add_argument("--seed", type=int, default=0)
     v = p.add_argument_group("video (growing pile, constant flux)")
     v.add_argument("--video", action="store_true", help="write an H.264 MP4 of a growing pile")
-    v.add_argument("--frames", type=int, default=30, help="number of frames")
-    v.add_argument("--fps", type=float, default=5.0)
-    v.add_argument("--h-m-start", type=float, default=5.0)
-    v.add_argument("--h-m-end", type=float, default=15.0)
+    v.add_argument("--frames", type=_pos_int, default=30, help="number of frames")
+    v.add_argument("--fps", type=_positive, default=5.0)
+    v.add_argument("--h-m-start", type=_finite, default=5.0)
+    v.add_argument("--h-m-end", type=_finite, default=15.0)
     v.add_argument("--law", default="32,4,9",
                    help="c0,g_eff,H_star of v^2/2 = c0 + g_eff max(H - H_star, 0) (default: "
                         "it levels off at H* = 9 cm, inside the H the default growth spans, "
@@ -74,15 +83,8 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _pair(text: str, what: str) -> tuple[float, float]:
-    try:
-        a, b = (float(t) for t in text.lower().split("x"))
-    except ValueError:
-        raise PilevisionError(f"{what} must look like 45x22, got {text!r}") from None
-    return a, b
-
-
 def run(args) -> int:
+    from ..fit.materials import get_material
     from ..synth import scenes as synth
     from .common import check_suffix
 
@@ -102,7 +104,7 @@ def run(args) -> int:
             if t.exists():
                 raise OutputExistsError(f"{t} exists: use --force to overwrite")
     w_cm, h_cm = args.cell_size
-    w_px, h_px = _pair(args.size, "--size")
+    w_px, h_px = args.size
     try:
         mat = get_material(args.material)    # the preset's angle and gamma are defaults
         angle = mat.angle_deg if args.angle is None else args.angle

@@ -28,7 +28,7 @@ def test_synth_video(tmp_path):
 def test_synth_bad_values_are_one_line_errors(tmp_path, capsys):
     assert main(["synth", str(tmp_path / "x.png"), "--h-m", "40", "-q"]) == 1
     assert "h_m_cm" in capsys.readouterr().err
-    assert main(["synth", str(tmp_path / "x.png"), "--size", "big"]) == 1
+    assert main(["synth", str(tmp_path / "x.png"), "--size", "big"]) == 2   # a usage error
 
 
 def test_version(capsys):
