@@ -46,8 +46,6 @@ def _function(text: str):
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``batch`` on the dispatcher's subparsers."""
-    from ..batch.tasks import EXECUTORS
-
     p = subparsers.add_parser(
         "batch", help="process every frame of videos / image folders into frames.csv",
         description="Fit every frame of one or more videos (mp4, avi, mov, mkv ...), image "
@@ -60,7 +58,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     r = p.add_argument_group("execution")
     r.add_argument("--workers", type=_pos_int, metavar="N",
                    help="worker processes (default: all cores)")
-    r.add_argument("--executor", choices=tuple(EXECUTORS), default="processes",
+    # (checked by run_batch against its executors: the batch layer is imported only when
+    # a batch runs)
+    r.add_argument("--executor", default="processes", metavar="{serial,processes,dask}",
                    help="where frames run (default: processes)")
     r.add_argument("--scheduler", metavar="ADDRESS",
                    help="dask.distributed scheduler address (implies --executor dask)")
