@@ -167,10 +167,13 @@ class Browser:
             self.mouse("moved", x0 + t * (x1 - x0), y0 + t * (y1 - y0))
         self.mouse("released", x1, y1)
 
-    def screenshot(self, path) -> None:
+    def screenshot(self, path, clip=None) -> None:
+        """A PNG of the viewport (device px), or of ``clip = (x, y, width, height)`` CSS px."""
         import base64
 
-        data = self.send("Page.captureScreenshot", format="png")["data"]
+        extra = {} if clip is None else {"clip": dict(zip(("x", "y", "width", "height"), clip),
+                                                       scale=1)}
+        data = self.send("Page.captureScreenshot", format="png", **extra)["data"]
         with open(path, "wb") as f:
             f.write(base64.b64decode(data))
 

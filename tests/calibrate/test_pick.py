@@ -122,7 +122,7 @@ def test_load_picked_forms_and_errors():
 # ----------------------------------------------------------------------------- browser
 
 @needs_chromium
-def test_clicked_corners_give_the_calibration(browser, page, scene, tmp_path):
+def test_clicked_corners_give_the_calibration(browser, page, scene):
     b = browser
     _open(b, page)
     assert b.evaluate("devicePixelRatio") == VIEW[2]
@@ -148,7 +148,6 @@ def test_clicked_corners_give_the_calibration(browser, page, scene, tmp_path):
     got = re.search(r'--corners "([^"]+)"', cmd).group(1)
     pairs = [[float(t) for t in p.split(",")] for p in got.split(";")]
     assert cmd.startswith(COMMAND) and np.allclose(pairs, clicked, atol=1e-4)
-    b.screenshot(tmp_path / "grid.png")
 
     # the page's homography and grid are from_corners' (same corners, same sizes)
     x, h = np.meshgrid(np.arange(0.0, 45.1, 5.0), np.arange(0.0, 22.1, 5.5))
@@ -229,18 +228,17 @@ def test_pixel_centres_on_screen(browser, tmp_path):
     img = np.zeros((32, 40), np.uint8)
     img[20, 13] = 255
     _open(b, write_pick_page(img, tmp_path / "dot.html"))
+    want = b.evaluate("pilevisionPick.imageToScreen(13, 20)")
+    x0, y0 = math.floor(want[0]) - 20, math.floor(want[1]) - 20     # CSS px, a 40 px clip
     shot = tmp_path / "dot.png"
-    b.screenshot(shot)
+    b.screenshot(shot, clip=(x0, y0, 40, 40))
     from PIL import Image
 
     a = np.asarray(Image.open(shot).convert("L")).astype(float)
-    r = b.evaluate("(() => { const r = document.getElementById('view')"
-                   ".getBoundingClientRect(); return [r.right, r.bottom]; })()")
     dpr = VIEW[2]
-    a = a[:int(r[1] * dpr), :int(r[0] * dpr)]
+    assert a.shape == (40 * dpr, 40 * dpr)
     rows, cols = np.nonzero(a > 128)
-    centre = ((cols.mean() + 0.5) / dpr, (rows.mean() + 0.5) / dpr)
-    want = b.evaluate("pilevisionPick.imageToScreen(13, 20)")
+    centre = (x0 + (cols.mean() + 0.5) / dpr, y0 + (rows.mean() + 0.5) / dpr)
     assert np.hypot(centre[0] - want[0], centre[1] - want[1]) < 0.25   # CSS px; a pixel: ~7
 
 
