@@ -101,6 +101,26 @@ def test_page_is_one_self_contained_file(page):
     assert cfg["image_size"] == list(SIZE) and cfg["command"] == COMMAND
 
 
+def test_page_from_a_file_and_a_calibration(tmp_path):
+    from PIL import Image
+
+    img = np.zeros((40, 64), np.uint16)
+    img[5:30, 8:50] = 40000
+    Image.fromarray(img).save(tmp_path / "frame.png")
+    cal = from_corners([[8, 5], [49, 5], [49, 29], [8, 29]], (45.0, 22.0), (64, 40))
+    out = write_pick_page(tmp_path / "frame.png", tmp_path / "p.html", calibration=cal,
+                          surface_px=[[1.0, 2.0], [np.nan, np.nan], [3.0, 4.0]])
+    text = out.read_text()
+    cfg = json.loads(re.search(r'<script id="pick-config" type="application/json">(.*?)'
+                               r"</script>", text, re.S).group(1))
+    assert cfg["source"] == str(tmp_path / "frame.png") and cfg["image_size"] == [64, 40]
+    assert cfg["corners_px"] == cal.corners_px.tolist() and cfg["size_order"] == "given"
+    assert cfg["surface_px"][1] == [None, None] and cfg["download_name"] == \
+        "frame.calibration.json"
+    with pytest.raises(ValueError):
+        write_pick_page(img, tmp_path / "q.html", surface_px=[1.0, 2.0])
+
+
 def test_load_picked_forms_and_errors():
     corners = [[100.5, 80.25], [860.0, 70.0], [870.0, 450.0], [95.0, 470.0]]
     d = {"method": "corners", "corners_px": corners, "cell_w_cm": 45.0, "cell_h_cm": 22.0,
@@ -250,6 +270,7 @@ def test_download_writes_the_json(browser, page, scene, tmp_path):
            downloadPath=str(tmp_path))
     for u, v in scene.truth.corners_px.tolist():
         b.click(*_to_screen(b, u, v))
+    b.wait_for("!document.getElementById('download').disabled")
     _click_button(b, "#download")
     target = tmp_path / "synth.calibration.json"
     deadline = time.monotonic() + 10
