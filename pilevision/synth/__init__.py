@@ -1,5 +1,6 @@
 """Synthetic scenes with known truth: what a camera in front of a cell sees."""
 
+from .front import BACKGROUNDS, FrontLight
 from .scenes import (
     MATERIAL_LOOKS,
     Camera,
@@ -26,4 +27,6 @@ __all__ = [
     "growth_states",
     "render_growth",
     "MATERIAL_LOOKS",
+    "FrontLight",
+    "BACKGROUNDS",
 ]

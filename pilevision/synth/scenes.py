@@ -39,6 +39,7 @@ from .._atomic import atomic_write_text
 from .._version import __version__
 from ..fit.models import MODEL_NAMES, h_of_s, shape_length
 from ..io import response as _response
+from .front import FrontLight, front_linear
 
 __all__ = ["Scene", "Camera", "Truth", "Render", "render", "homography", "pile_height",
            "GrowthLaw", "growth_states", "render_growth",
@@ -87,6 +88,13 @@ class Scene:
         Grains stuck on the plate above the pile.
     glare : bool
         A faint diagonal glare streak on the front plate.
+    lighting : str
+        "back": a backlit panel behind the cell, the pile dark against it; "front": the
+        cell lit from the camera's side, the pile seen against its background as ``front``
+        describes (:mod:`pilevision.synth.front`).
+    front : FrontLight
+        The look of a front-lit scene (grains, background, reflections); unused when
+        backlit.
     """
 
     material: str = "sugar"
@@ -107,8 +115,14 @@ class Scene:
     airborne_grains: int = 40
     stray_grains: int = 8
     glare: bool = False
+    lighting: str = "back"
+    front: FrontLight = FrontLight()
 
     def __post_init__(self):
+        if isinstance(self.front, dict):    # (as read back from a truth's JSON)
+            object.__setattr__(self, "front", FrontLight(**self.front))
+        if self.lighting not in ("back", "front"):
+            raise ValueError(f"lighting must be 'back' or 'front', got {self.lighting!r}")
         if self.model not in MODEL_NAMES:
             raise ValueError(f"model must be one of {MODEL_NAMES}, got {self.model!r}")
         if self.material.lower() not in MATERIAL_LOOKS:
@@ -611,7 +625,7 @@ def render(scene: Scene | None = None, camera: Camera | None = None, seed: int |
     camera = camera or Camera()
     rng = np.random.default_rng(seed)
     H = homography(scene, camera)
-    lin = _linear_scene(scene, camera, rng)
+    lin = (front_linear if scene.lighting == "front" else _linear_scene)(scene, camera, rng)
     image, encoded = _camera_pipeline(lin, camera, rng)
     W, C = scene.cell_w_cm, scene.cell_h_cm
     cu, cv_ = _apply_h(H, np.array([0, W, W, 0.0]), np.array([C, C, 0, 0.0]))
