@@ -89,6 +89,10 @@ _SPECS = (
              "The falling stream or the funnel hides some columns just above the surface; "
              "they are dropped, never traced.",
              "stream or funnel hides {n} of {of} columns"),
+    FlagSpec("lighting_front", "segment",
+             "The cell is lit from the camera's side: the pile was told from its background "
+             "by its texture and its contrast to the background just above it.",
+             "front light: the pile measured against the background above it"),
     # ---- profile
     FlagSpec("no_surface_column", "profile",
              "No column gave a clean step from background to pile.",

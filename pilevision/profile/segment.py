@@ -38,6 +38,7 @@ from ..errors import SegmentationError
 from ..flags import FLAGS, Flag, flag
 from ._kernels import otsu_threshold, segment_columns
 from .backlight import BANDS_RMS, _fit_backlight, _row_bands
+from .front import FRONT_THRESHOLD, detect_lighting, front_normalised
 
 __all__ = ["Segmentation", "segment_pile", "working_step", "FLAG_SATURATED",
            "SATURATED_FRACTION"]
@@ -47,7 +48,9 @@ FLAG_SATURATED = FLAGS["backlight_saturated"].text.split(":")[0]
 #: more of the lit cell than this at full scale: flagged
 SATURATED_FRACTION = 0.01
 FLAG_BANDS = FLAGS["backlight_banded"].text.split(":")[0]
-_FULL_SCALE = 1.0 - 1e-6    # linear light of the top code value, less rounding
+_FULL_SCALE = 1.0 - 1e-6
+#: how the cell may be lit (:func:`segment_pile`'s ``lighting``)
+LIGHTINGS = ("back", "front", "auto")    # linear light of the top code value, less rounding
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,6 +86,12 @@ class Segmentation:
         Fraction of the cell interior covered by the resting pile.
     flags : tuple of str
         Findings, e.g. "no pile found: the cell looks empty".
+    lighting : str
+        "back" or "front": how the cell was lit (front: ``backlight`` is 1 and
+        ``normalised`` the image mapped per column with the pile at 0.1 and the background
+        at 1, :mod:`pilevision.profile.front`).
+    front_levels : tuple of ndarray or None
+        Front light: the pile and background levels ``(P, B)`` per working column.
     """
 
     mask: np.ndarray
@@ -99,6 +108,8 @@ class Segmentation:
     backlight_level: float
     pile_fraction: float
     flags: tuple = ()
+    lighting: str = "back"
+    front_levels: tuple | None = None
 
     @property
     def has_pile(self) -> bool:
@@ -173,16 +184,10 @@ def _geometry(calibration, origin, step, shape):
     return g
 
 
-def _segment_working(small, calibration, origin, step, source=None) -> Segmentation:
-    """Segmentation of a working-resolution linear grey crop (see module notes)."""
-    rows, cols = small.shape
-    u0, v0 = origin
-    name = source or "the image"
-    geo = _geometry(calibration, origin, step, small.shape)
-    interior, inner = geo["interior"], geo["inner"]
-    if geo["n_interior"] < 50:
-        raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
-                                "image (fewer than 50 working pixels)")
+def _backlit_dark(small, geo, name):
+    """The backlight model, the normalised image, Otsu's threshold, the dark pixels and the
+    backlight's flags of a backlit working image."""
+    inner = geo["inner"]
     vals = _sub(small)[geo["inner_sub"]]
     if vals.size < 20:
         vals = small[inner]
@@ -213,6 +218,40 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
         # clipped backlight: the half-level crossing of a blurred edge moves into the lit
         # side (by about a pixel at twice the exposure) and nothing in the image says so
         flags.append(flag("backlight_saturated", pct=100 * saturated))
+    return bl, norm, thr, dark, flags
+
+
+def _front_dark(small, geo, name):
+    """:func:`_backlit_dark` for a front-lit working image
+    (:func:`pilevision.profile.front.front_normalised`): the levels per column instead of
+    a backlight model."""
+    got = front_normalised(small, geo)
+    if got is None:
+        J = np.ones_like(small)
+        return J, J, FRONT_THRESHOLD, np.zeros(small.shape, bool), [], None
+    J, dark, levels = got
+    return np.ones_like(small), J, FRONT_THRESHOLD, dark, [], levels
+
+
+def _segment_working(small, calibration, origin, step, source=None,
+                     lighting="back") -> Segmentation:
+    """Segmentation of a working-resolution linear grey crop (see module notes)."""
+    rows, cols = small.shape
+    u0, v0 = origin
+    name = source or "the image"
+    geo = _geometry(calibration, origin, step, small.shape)
+    interior, inner = geo["interior"], geo["inner"]
+    if geo["n_interior"] < 50:
+        raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
+                                "image (fewer than 50 working pixels)")
+    levels = None
+    if lighting == "auto":
+        lighting = detect_lighting(small, geo)
+    if lighting == "front":
+        bl, norm, thr, dark, flags, levels = _front_dark(small, geo, name)
+        flags.append(flag("lighting_front"))
+    else:
+        bl, norm, thr, dark, flags = _backlit_dark(small, geo, name)
 
     # Per working column: the pile is what is dark from the floor up to the lowest lit
     # pixel of the column (dark things not resting on the floor, stray or airborne grains,
@@ -244,7 +283,8 @@ def _segment_working(small, calibration, origin, step, source=None) -> Segmentat
                         column_u_px=geo["col_u"],
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
                         pile_level=pile_level, backlight_level=backlight_level,
-                        pile_fraction=pile_fraction, flags=tuple(flags))
+                        pile_fraction=pile_fraction, flags=tuple(flags), lighting=lighting,
+                        front_levels=levels)
 
 
 def working_crop(calibration: Calibration, image_shape, step=None):
@@ -257,7 +297,7 @@ def working_crop(calibration: Calibration, image_shape, step=None):
 
 
 def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
-                 source=None) -> Segmentation:
+                 source=None, lighting="back") -> Segmentation:
     """Segment the resting pile in a linear-light grey image.
 
     Parameters
@@ -269,6 +309,12 @@ def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
         Working pixel size (full-resolution px); default :func:`working_step`.
     source : str, optional
         Name for messages.
+    lighting : {"back", "front", "auto"}
+        "back": a backlit cell, the pile dark against the lit panel; "front": lit from the
+        camera's side, the pile brighter or darker than what is behind the cell
+        (:mod:`pilevision.profile.front`); "auto": told from the image
+        (:func:`pilevision.profile.front.detect_lighting`), ``Segmentation.lighting`` says
+        which.
 
     Returns
     -------
@@ -285,6 +331,7 @@ def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
     if not isinstance(calibration, Calibration):
         raise ValueError(f"calibration must be a Calibration, got {type(calibration).__name__}")
     calibration.check_image(img.shape, source)
+    _check_lighting(lighting)
     step = int(step_px) if step_px else working_step(calibration)
     if step < 1:
         raise ValueError(f"step_px must be >= 1, got {step_px!r}")
@@ -292,4 +339,9 @@ def segment_pile(grey_linear, calibration: Calibration, *, step_px=None,
     crop = np.ascontiguousarray(img[v0:v1, u0:u1], dtype=np.float32)
     small = cv2.resize(crop, ((u1 - u0) // step, (v1 - v0) // step),
                        interpolation=cv2.INTER_LINEAR) if step > 1 else crop
-    return _segment_working(small, calibration, (u0, v0), step, source)
+    return _segment_working(small, calibration, (u0, v0), step, source, lighting)
+
+
+def _check_lighting(lighting):
+    if lighting not in LIGHTINGS:
+        raise ValueError(f"lighting must be one of {LIGHTINGS}, got {lighting!r}")

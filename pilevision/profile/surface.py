@@ -48,7 +48,14 @@ from ._kernels import (
     trimmed_line,
     working_grey8,
 )
-from .segment import Segmentation, _segment_working, working_crop, working_step
+from .front import front_band
+from .segment import (
+    Segmentation,
+    _check_lighting,
+    _segment_working,
+    working_crop,
+    working_step,
+)
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -97,6 +104,8 @@ class Profile:
         Valid points within ``FLOOR_MARGIN_PX`` of the floor line: there the surface cannot
         be told from the floor's own edge, so they say "no pile above the floor here" but
         carry no usable height; :meth:`flank` leaves them out.
+    lighting : str
+        "back" or "front": how the cell was lit (what ``lighting="auto"`` found).
     """
 
     x_cm: np.ndarray
@@ -113,6 +122,7 @@ class Profile:
     u_px: np.ndarray | None = None
     v_px: np.ndarray | None = None
     on_floor: np.ndarray | None = None
+    lighting: str = "back"
 
     @property
     def x_p_cm(self) -> float:
@@ -300,7 +310,7 @@ def _peak_in_window(xv, hv, gap_cm, window_cm):
 
 def extract_profile(image, calibration: Calibration, *, response="auto", source=None,
                     band_px=None, level_columns=9, min_contrast=0.3,
-                    segmentation_out: list | None = None) -> Profile:
+                    segmentation_out: list | None = None, lighting="back") -> Profile:
     """Surface profile of the pile in one image.
 
     Parameters
@@ -325,6 +335,10 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
         Smallest ``(backlight - pile) / backlight`` accepted for a point.
     segmentation_out : list, optional
         If given, the :class:`~pilevision.profile.segment.Segmentation` is appended to it.
+    lighting : {"back", "front", "auto"}
+        How the cell is lit (:func:`pilevision.profile.segment.segment_pile`): front-lit
+        images are mapped per column to a scale with the background at 1 and the pile at
+        0.1 (:mod:`pilevision.profile.front`) and traced as backlit ones.
 
     Returns
     -------
@@ -346,6 +360,7 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
     if not isinstance(calibration, Calibration):
         raise ValueError(f"calibration must be a Calibration, got {type(calibration).__name__}")
     calibration.check_image(img.shape, source)
+    _check_lighting(lighting)
     cal = calibration
     step = working_step(cal)
     u0, v0, u1, v1 = working_crop(cal, img.shape, step)
@@ -353,30 +368,45 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
         raise SegmentationError(f"cannot measure {source or 'the image'}: the cell is only "
                                 f"{u1 - u0}x{v1 - v0} px in the image")
     small = _working_image(img[v0:v1, u0:u1], step, response)
-    seg = _segment_working(small, cal, (u0, v0), step, source)
+    seg = _segment_working(small, cal, (u0, v0), step, source, lighting)
     if segmentation_out is not None:
         segmentation_out.append(seg)
     return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
 
 
-def _empty(cal, flags):
+def _front_gather(flat, idx, u, cols, response, cal):
+    """The bands of a front-lit image in linear grey, each averaged over the columns
+    within about 1.5 mm of its own (at its rows) and smoothed along it (sigma 1.5 px): the
+    grains' texture is damped, a straight edge's 50 % crossing stays where it is."""
+    k = max(1, int(round(0.15 * cal.px_per_cm_x)))
+    lo, hi = np.maximum(-u, -k), np.minimum(cols - 1 - u, k)
+    acc = None
+    for d in range(-k, k + 1):
+        dd = np.clip(d, lo, hi)[:, None]
+        part = _linearise(np.take(flat, idx + dd, axis=0), response)
+        acc = part if acc is None else acc + part
+    lin = (acc / np.float32(2 * k + 1)).astype(np.float32)
+    return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1.5, sigmaY=1e-3))
+
+
+def _empty(cal, flags, lighting="back"):
     e = np.empty(0)
     return Profile(e, e, e, np.empty(0, bool), math.nan, math.nan, 1, math.nan, math.nan,
-                   tuple(flags), cal, e, e)
+                   tuple(flags), cal, e, e, lighting=lighting)
 
 
 def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
                   level_columns, min_contrast) -> Profile:
     flags = list(seg.flags)
     if "no_pile" in codes(flags):
-        return _empty(cal, flags)
+        return _empty(cal, flags, seg.lighting)
     rows, cols = img.shape[:2]
     step = seg.step_px
     u0, _ = seg.origin_px
     good = np.isfinite(seg.surface_v_px)
     if good.sum() < 2:
         flags.append(flag("no_surface_column"))
-        return _empty(cal, flags)
+        return _empty(cal, flags, seg.lighting)
     # full-resolution columns spanned by the interior's working columns
     cu = seg.column_u_px
     any_col = seg.interior.any(axis=0)
@@ -390,7 +420,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         u, v_c, int(u0), float(seg.origin_px[1]), int(step),
         np.ascontiguousarray(seg.obstructed, dtype=bool), any_col, seg.backlight, rows, w,
         inside)
-    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
+    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16) \
+            and seg.lighting == "back":
         # grey camera values: gathered and linearised in one compiled pass
         lin = band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
     else:
@@ -401,7 +432,10 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-        lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+        if seg.lighting == "front":
+            lin = _front_gather(flat, idx, u, cols, response, cal)
+        else:
+            lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
     # this band's top rows by one robust factor (grains above the surface cannot bias it).
     # Near the floor the band's bottom rows reach the (brighter) frame below the floor:
@@ -409,12 +443,21 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # (measured where the band is inside the pile) times the local backlight, else the edge
     # is placed too high; where the floor is bare the band's own (frame) level is right.
     # The levels, edges and checks: one compiled pass (band_surface).
+    if seg.lighting == "front":
+        lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns))
     uf = u.astype(float)
     xc, _ = cal.px_to_cm(uf, v_c)
     _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
     valid, v_edge, quality = band_surface(
         lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
         max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
+    if seg.lighting == "front":
+        # bare floor: the segmentation found no pile in the column and, with a frame as
+        # dark as the background, there is no edge to trace: the surface is the floor
+        bare = ~valid & ~obstructed & (v_c >= v_floor - 0.5 * step)
+        v_edge = np.where(bare, v_floor, v_edge)
+        quality = np.where(bare, np.median(quality[valid]) if valid.any() else 0.0, quality)
+        valid = valid | bare
     x, h = cal.px_to_cm(uf, np.where(valid, v_edge, v_c))
     # Points within 3 px of a wall are not measured. A cloud of bouncing grains resting on
     # the upper flanks has no lit pixel between it and the pile, so it is traced as the
@@ -462,4 +505,5 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             flags.append(FLAG_TAIL_CUT if away > 0 else FLAG_TAIL_CUT_LEFT)
     return Profile(x_cm=x, h_cm=h, quality=quality, valid=valid, x_peak_cm=float(x_p),
                    h_m_cm=float(h_m), away=away, foot_x_cm=foot, noise_cm=noise,
-                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo, on_floor=on_floor)
+                   flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo, on_floor=on_floor,
+                   lighting=seg.lighting)
