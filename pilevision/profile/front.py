@@ -64,15 +64,12 @@ def _floor_runs(mask, floor_r):
     """Per column, the height (rows) of the run of ``mask`` resting on row ``floor_r``."""
     rows, cols = mask.shape
     r = np.arange(rows)[:, None]
-    below = r <= floor_r[None, :]
-    # count from the floor up: the run ends at the first row not in the mask
-    m = np.where(below, mask, False)[::-1]
-    start = rows - 1 - floor_r
-    run = np.zeros(cols, int)
-    for c in np.flatnonzero(floor_r >= 0):
-        col = m[start[c]:, c]
-        stop = np.flatnonzero(~col)
-        run[c] = stop[0] if stop.size else col.size
+    # rows from the floor up; the run ends at the first row not in the mask
+    off = np.clip(floor_r[None, :] - r, 0, rows - 1)
+    col = mask[off, np.arange(cols)[None, :]] & (r <= floor_r[None, :])
+    miss = ~col
+    run = np.where(miss.any(axis=0), np.argmax(miss, axis=0), rows)
+    run = np.where(floor_r >= 0, np.minimum(run, floor_r + 1), 0)
     return run
 
 
@@ -118,24 +115,24 @@ def front_normalised(small, geo):
     pile_col = run >= 4
     if pile_col.sum() < 3:
         return None
-    P = np.full(cols, np.nan)
-    B = np.full(cols, np.nan)
-    bare = np.zeros(cols, bool)
-    for c in np.flatnonzero(floor_r >= 0):
-        if pile_col[c]:
-            P[c] = np.median(small[top[c] + 1:min(top[c] + 4, floor_r[c]) + 1, c])
-            a = max(top[c] - 4, geo["top_r"][c])
-            if top[c] - 1 > a:
-                B[c] = np.median(small[a:top[c] - 1, c])
-        else:
-            bare[c] = True
+    # per column, 4 rows just below the textured top (the pile) and 3 just above it
+    # (the background), kept inside the column's interior
+    cidx = np.arange(cols)
+    has = floor_r >= 0
+    below = np.clip(top[:, None] + np.arange(1, 5)[None, :], 0, np.maximum(floor_r, 0)[:, None])
+    above = top[:, None] - np.arange(2, 5)[None, :]
+    P = np.where(pile_col & has, np.median(small[below, cidx[:, None]], axis=1), np.nan)
+    ok_b = pile_col & has & (above[:, -1] >= geo["top_r"])
+    B = np.where(ok_b, np.median(small[np.clip(above, 0, rows - 1), cidx[:, None]], axis=1),
+                 np.nan)
+    bare = has & ~pile_col
     P_s = _smooth_cols(P, np.isfinite(P))
     B_s = _smooth_cols(B, np.isfinite(B))
     if P_s is None or B_s is None:
         return None
     # where no pile rests on the floor, the background there is the column's reference
-    for c in np.flatnonzero(bare):
-        B_s[c] = np.median(small[max(floor_r[c] - 3, 0):floor_r[c] + 1, c])
+    near_floor = np.clip(floor_r[:, None] - np.arange(4)[None, :], 0, rows - 1)
+    B_s = np.where(bare, np.median(small[near_floor, cidx[:, None]], axis=1), B_s)
     d = B_s - P_s
     sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
     d = sign * np.maximum(sign * d, 0.05 * np.maximum(np.abs(P_s), np.abs(B_s)) + 1e-4)

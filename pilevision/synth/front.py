@@ -73,6 +73,7 @@ class FrontLight:
             raise ValueError(f"albedo must be in (0, 1], got {self.albedo}")
         if len(self.colour) != 3:
             raise ValueError(f"colour must be (R, G, B), got {self.colour!r}")
+        object.__setattr__(self, "colour", tuple(float(c) for c in self.colour))
 
     @property
     def level(self) -> float:
