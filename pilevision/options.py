@@ -17,7 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-__all__ = ["FrameOptions", "FLANKS", "check_cell_size", "check_corners", "check_response"]
+__all__ = ["FrameOptions", "FLANKS", "LIGHTINGS", "check_cell_size", "check_corners",
+           "check_response"]
 
 FLANKS = ("away", "toward", "both")
 
@@ -25,11 +26,13 @@ FLANKS = ("away", "toward", "both")
 _FLAGS = {"material": "--material", "gamma": "--gamma", "angle_deg": "--angle",
           "model": "--model", "flank": "--flank", "funnel_outlet_cm": "--funnel-outlet-cm",
           "response": "--response", "cell_size_cm": "--cell-size", "corners": "--corners",
-          "bootstrap": "--bootstrap"}
+          "bootstrap": "--bootstrap", "lighting": "--lighting"}
 
 
 #: fields that :meth:`FrameOptions.to_dict` writes only when they differ from this value
-_WHEN_SET = {"corners": None, "bootstrap": 0}
+_WHEN_SET = {"corners": None, "bootstrap": 0, "lighting": "back"}
+
+LIGHTINGS = ("back", "front", "auto")
 
 
 def _name(field_name: str) -> str:
@@ -141,6 +144,10 @@ class FrameOptions:
         Inner cell corners in px (TL, TR, BR, BL) instead of finding the cell.
     bootstrap : int
         Moving-block bootstrap refits for the uncertainties (0: the sandwich covariance).
+    lighting : {"back", "front", "auto"}
+        How the cell is lit: from behind (the pile dark against the light), from the
+        camera's side (the pile told from what is behind it by its texture and contrast),
+        or found from the image (:func:`pilevision.profile.front.detect_lighting`).
 
     Raises
     ------
@@ -159,6 +166,7 @@ class FrameOptions:
     cell_size_cm: tuple[float, float] = (45.0, 22.0)
     corners: tuple | None = None
     bootstrap: int = 0
+    lighting: str = "back"
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -173,6 +181,9 @@ class FrameOptions:
             if self.model not in MODEL_NAMES:
                 raise ValueError(f"--model must be one of {', '.join(MODEL_NAMES)} "
                                  f"(got {self.model!r})")
+        if self.lighting not in LIGHTINGS:
+            raise ValueError(f"--lighting must be one of {', '.join(LIGHTINGS)} (got "
+                             f"{self.lighting!r})")
         if self.flank not in FLANKS:
             raise ValueError(f"--flank must be one of {', '.join(FLANKS)} (got "
                              f"{self.flank!r})")

@@ -19,6 +19,7 @@ import numpy as np
 from ._version import __version__
 from .errors import PilevisionError
 from .fit.materials import get_material
+from .flags import codes, flag
 from .io import response as _response
 from .options import FrameOptions
 from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
@@ -93,6 +94,7 @@ class FrameResult:
         row["status"] = self.status
         row["error"] = self.message if self.status != STATUS_OK else ""
         row["flags"] = FLAG_SEPARATOR.join(self.flags)
+        row["flag_codes"] = " ".join(codes(self.flags))
         row["H_cm"] = self.H_cm
         row["gamma_per_s"] = float(self.gamma_per_s)
         if self.calibration is not None:
@@ -117,7 +119,8 @@ class FrameResult:
              "model": self.model, "material": self.material,
              "gamma_per_s": self.gamma_per_s, "funnel_outlet_cm": self.funnel_outlet_cm,
              "funnel_outlet_assumed": self.funnel_outlet_assumed,
-             "flags": list(self.flags), "timings_s": self.timings_s,
+             "flags": list(self.flags), "flag_codes": list(codes(self.flags)),
+             "timings_s": self.timings_s,
              "options": self.options, "pilevision_version": __version__}
         d.pop("error", None)
         if self.fit is not None:
@@ -230,53 +233,26 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
             msg = f"{name}: {msg}"
         return FrameResult(status=STATUS_FAILED, message=f"{stage}: {msg}", **partial, **kw)
 
-    # --- material presets
-    angle_guess = None
-    gamma_used = gamma
-    if material is not None:
-        mat = get_material(material)  # unknown name: ValueError listing the presets
-        angle_guess = mat.angle_deg
-        if gamma_used is None and math.isfinite(mat.gamma_per_s):
-            gamma_used = mat.gamma_per_s
-    gamma_used = _NAN if gamma_used is None else float(gamma_used)
+    angle_guess, gamma_used = _material_start(material, gamma)
     partial["gamma_per_s"] = gamma_used
 
-    # --- decode
     t0 = time.perf_counter()
     try:
-        if isinstance(image_or_path, (str, Path)):
-            from .io.images import read_image
-            image = read_image(image_or_path)
-        else:
-            from .io.images import check_array
-            image = check_array(image_or_path, name)
+        image = _read(image_or_path, name)
     except PilevisionError as exc:
         return failed("read", exc)
     timings["decode"] = time.perf_counter() - t0
     response = record["response"] = _response.resolve(response, image)
 
-    # --- calibrate
     t0 = time.perf_counter()
-    from .calibrate import calibration as _cal
     try:
-        if calibration is None:
-            if corners is not None:
-                calibration = _cal.from_corners(
-                    np.asarray(corners, float), cell_size_cm,
-                    image_size=(image.shape[1], image.shape[0]))
-            else:
-                calibration = _cal.find_cell(image, cell_size_cm=cell_size_cm, source=name,
-                                             response=response)
-        else:
-            calibration.check_image(image.shape, source=name)
-            cal_resp = getattr(calibration, "response", None)
-            if cal_resp is not None and str(cal_resp) != str(response):
-                partial["flags"] = (f"calibration found with response={cal_resp}, frame "
-                                    f"analysed with response={response}",)
+        calibration, cal_flags = _calibrate(image, calibration, corners, cell_size_cm,
+                                            response, name)
     except (PilevisionError, ValueError) as exc:
         return failed("calibrate", exc)
     timings["calibrate"] = time.perf_counter() - t0
     partial["calibration"] = calibration
+    partial["flags"] = tuple(cal_flags)
 
     outlet = funnel_outlet_cm
     partial["funnel_outlet_assumed"] = outlet is None
@@ -287,7 +263,8 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     t0 = time.perf_counter()
     from .profile.surface import extract_profile
     try:
-        profile = extract_profile(image, calibration, response=response, source=name)
+        profile = extract_profile(image, calibration, response=response, source=name,
+                                  lighting=opts.lighting)
     except PilevisionError as exc:
         return failed("profile", exc)
     timings["profile"] = time.perf_counter() - t0
@@ -296,34 +273,8 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         why = "; ".join(profile.flags) or "no surface point measured"
         return failed("profile", f"no pile surface measured ({why})")
     partial["H_cm"] = outlet - float(profile.h_m_cm)
-    flags = list(partial.get("flags", ())) + list(getattr(profile, "flags", ()))
-    w_given, h_given = (float(v) for v in cell_size_cm)
-    if w_given > h_given and calibration.cell_h_cm > calibration.cell_w_cm:
-        # "longer" sizing put the given width on the image's vertical sides
-        flags.append(f"cell taller than wide in the image: taken as {h_given:g} cm wide x "
-                     f"{w_given:g} cm tall; a camera on its side gives this (turn the image "
-                     f"upright), a tall cell too (say so: --cell-size {h_given:g} {w_given:g})")
-    bow = float(getattr(calibration, "bow_px", math.nan))
-    k1 = float(getattr(calibration, "k1", 0.0))
-    if k1:
-        flags.append(f"lens distortion corrected: the cell's edges bowed by {bow:.2f} px "
-                     f"(radial k1 = {k1:+.4f})")
-        lo, hi = _cal.K1_TESTED
-        if not lo <= k1 <= hi:
-            flags.append(f"strong lens distortion (k1 = {k1:+.3f}): corrected, but checked "
-                         f"only for k1 from {lo:+g} to {hi:+g} (v 1.6 % off at -0.08): "
-                         "undistort the images first")
-        bow = float(getattr(calibration, "bow_after_px", math.nan))
-    if bow > _cal.BOW_FLAG_PX:
-        flags.append(f"cell edges bow by {bow:.2f} px: lens distortion? (the cell-plane "
-                     "mapping assumes straight edges: v is off by a few % per px of bow; "
-                     "undistort the images first)")
-    unc_px = float(getattr(calibration, "uncertainty_cm", math.nan)) * calibration.px_per_cm
-    if unc_px > CALIBRATION_UNCERTAIN_PX:
-        # (its effect on the heights is in the fit's errors; this says where they come from)
-        flags.append(f"calibration uncertain: corners to +-{unc_px:.2f} px (an edge of the "
-                     "cell largely hidden or crossed by the stream, or a long tail over the "
-                     "floor)")
+    flags = (cal_flags + list(getattr(profile, "flags", ()))
+             + _calibration_flags(calibration, cell_size_cm))
 
     # --- fit
     t0 = time.perf_counter()
@@ -339,6 +290,75 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return FrameResult(status=STATUS_FAILED, message=f"fit: {name}: {fit.message}",
                            fit=fit, **partial)
     return FrameResult(status=STATUS_OK, message="", fit=fit, **partial)
+
+
+def _material_start(material, gamma) -> tuple[float | None, float]:
+    """The fit's starting angle (the material's, else None) and the gamma v = a gamma is
+    computed with (the given one, else the material's, else NaN)."""
+    angle_guess, gamma_used = None, gamma
+    if material is not None:
+        mat = get_material(material)  # unknown name: ValueError listing the presets
+        angle_guess = mat.angle_deg
+        if gamma_used is None and math.isfinite(mat.gamma_per_s):
+            gamma_used = mat.gamma_per_s
+    return angle_guess, (_NAN if gamma_used is None else float(gamma_used))
+
+
+def _read(image_or_path, name: str) -> np.ndarray:
+    """The image from its file, or the array checked against the pipeline's contract."""
+    if isinstance(image_or_path, (str, Path)):
+        from .io.images import read_image
+        return read_image(image_or_path)
+    from .io.images import check_array
+    return check_array(image_or_path, name)
+
+
+def _calibrate(image, calibration, corners, cell_size_cm, response, name):
+    """The frame's calibration (the given one checked against the image, else from
+    ``corners``, else the cell found) and the flags it raises here."""
+    from .calibrate import calibration as _cal
+
+    flags = []
+    if calibration is None:
+        if corners is not None:
+            calibration = _cal.from_corners(np.asarray(corners, float), cell_size_cm,
+                                            image_size=(image.shape[1], image.shape[0]))
+        else:
+            calibration = _cal.find_cell(image, cell_size_cm=cell_size_cm, source=name,
+                                         response=response)
+    else:
+        calibration.check_image(image.shape, source=name)
+        cal_resp = getattr(calibration, "response", None)
+        if cal_resp is not None and str(cal_resp) != str(response):
+            flags.append(flag("response_mismatch", cal=cal_resp, frame=response))
+    return calibration, flags
+
+
+def _calibration_flags(calibration, cell_size_cm) -> list:
+    """What the calibration says of the frame's set-up: the cell's orientation, the lens,
+    the corners' uncertainty (:mod:`pilevision.flags`, stage calibrate)."""
+    from .calibrate import calibration as _cal
+
+    flags = []
+    w_given, h_given = (float(v) for v in cell_size_cm)
+    if w_given > h_given and calibration.cell_h_cm > calibration.cell_w_cm:
+        # "longer" sizing put the given width on the image's vertical sides
+        flags.append(flag("cell_taller_than_wide", w=h_given, h=w_given))
+    bow = float(getattr(calibration, "bow_px", math.nan))
+    k1 = float(getattr(calibration, "k1", 0.0))
+    if k1:
+        flags.append(flag("lens_corrected", bow=bow, k1=k1))
+        lo, hi = _cal.K1_TESTED
+        if not lo <= k1 <= hi:
+            flags.append(flag("lens_strong", k1=k1, lo=lo, hi=hi))
+        bow = float(getattr(calibration, "bow_after_px", math.nan))
+    if bow > _cal.BOW_FLAG_PX:
+        flags.append(flag("edges_bow", bow=bow))
+    unc_px = float(getattr(calibration, "uncertainty_cm", math.nan)) * calibration.px_per_cm
+    if unc_px > CALIBRATION_UNCERTAIN_PX:
+        # (its effect on the heights is in the fit's errors; this says where they come from)
+        flags.append(flag("calibration_uncertain", px=unc_px))
+    return flags
 
 
 def analyze_frame_row(image, calibration=None, *, n_profile_points: int = 200,

@@ -209,6 +209,11 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
                    help="which flank to fit (relative to the pour point)")
     g.add_argument("--funnel-outlet-cm", type=float, dest="funnel_outlet_cm", metavar="Y",
                    help="height of the funnel outlet above the cell floor (cm), for H")
+    g.add_argument("--lighting", choices=("back", "front", "auto"), default="back",
+                   help="how the cell is lit: back (default: the pile dark against a lit "
+                        "panel), front (lamps on the camera's side: the pile told from the "
+                        "background behind it by its texture and contrast), auto (found "
+                        "from the image; the flags say which)")
     g.add_argument("--bootstrap", type=_int, default=0, metavar="N",
                    help="uncertainties from N moving-block bootstrap refits (default 0: "
                         "the robust sandwich covariance); about 1 ms a refit")
@@ -235,7 +240,8 @@ def frame_options_from_args(args: argparse.Namespace):
         material=args.material, gamma=args.gamma, angle_deg=args.angle_deg,
         model=args.model, flank=args.flank, funnel_outlet_cm=args.funnel_outlet_cm,
         response=args.response, cell_size_cm=tuple(args.cell_size_cm),
-        corners=corners or None, bootstrap=getattr(args, "bootstrap", 0))
+        corners=corners or None, bootstrap=getattr(args, "bootstrap", 0),
+        lighting=getattr(args, "lighting", "back"))
 
 
 def calibration_file_from_args(args: argparse.Namespace):
