@@ -54,7 +54,8 @@ ASPECT_TOLERANCE = 1.07
 
 def _fail(source, what):
     name = source or "the image"
-    raise CalibrationError(f"no backlit cell found in {name}: {what}")
+    raise CalibrationError(f"no backlit cell found in {name}: {what}; pick the corners by "
+                           "hand: pilevision calibrate IMAGE --pick --out pick.html")
 
 
 
@@ -162,7 +163,7 @@ def _bright_region(lin, f, source) -> np.ndarray:
     if x0 == 0 or y0 == 0 or x0 + bw >= sw or y0 + bh >= sh:
         _fail(source, f"the bright region covers {100 * frac:.0f} % of the image and reaches "
                       "its border: no dark frame around the cell (give the corners with "
-                      "from_corners)")
+                      "--corners)")
     M = lab == k
     inside = float(np.median(small[M]))
     ring = cv2.dilate(M.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0

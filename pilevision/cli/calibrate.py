@@ -26,6 +26,11 @@ def add_parser(sub) -> None:
     p.add_argument("image", metavar="IMAGE")
     p.add_argument("--out", required=True, metavar="CALIB.json", help="calibration file")
     p.add_argument("--plot", metavar="CHECK.png", help="the image with the found cell drawn")
+    p.add_argument("--pick", action="store_true",
+                   help="write --out as an HTML page (self-contained, no server) on which the "
+                        "cell's corners (or a scale) are clicked by hand, with the 5 cm grid "
+                        "and the traced surface drawn over the photo; it downloads the "
+                        "calibration JSON for --calibration and gives the command line")
     p.add_argument("--board", type=_board_spec, metavar="chessboard:COLSxROWS:SQUARE_CM",
                    help="IMAGE shows a printed chessboard in the cell plane (inner corners as "
                         "OpenCV counts them, the square's side in cm, e.g. "
@@ -37,6 +42,43 @@ def add_parser(sub) -> None:
     add_calibration_options(p)
     add_common(p)
     p.set_defaults(func=run)
+
+
+def _pick(args, out: Path) -> int:
+    """``--pick``: the page on which the corners are clicked, started from the cell found
+    automatically (and its traced surface) when there is one."""
+    from ..calibrate.pick import write_pick_page
+    from ..errors import CalibrationError
+    from ..io.images import read_image
+    from .common import calibration_from_args
+
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise ValueError(f"--pick writes an HTML page: give --out a .html name (got {out})")
+    if out.exists() and not args.force:
+        raise OutputExistsError(f"{out} exists: use --force to overwrite")
+    image = read_image(args.image)
+    cal, surface = None, None
+    try:
+        cal = calibration_from_args(args, image, source=args.image)
+    except (CalibrationError, ValueError) as exc:
+        log.info("%s", exc)
+    if cal is not None:
+        try:
+            from ..profile import extract_profile
+            prof = extract_profile(image, cal, response=args.response, source=args.image)
+            surface = np.c_[prof.u_px, prof.v_px]
+        except PilevisionError as exc:
+            log.info("%s", exc)
+    w, h = args.cell_size_cm
+    command = f"pilevision calibrate {args.image} --cell-size {w:g}x{h:g} --out calib.json"
+    write_pick_page(image, out, cell_size_cm=args.cell_size_cm, source=args.image,
+                    response=None, calibration=cal, surface_px=surface, command=command)
+    if not args.quiet:
+        print(f"{args.image}: wrote {out}" + (" (started from the cell found automatically)"
+                                             if cal is not None else "")
+              + ": open it in a browser, click the four inner corners, download the "
+                "calibration and give it to fit or batch with --calibration")
+    return 0
 
 
 def _board_spec(text):
@@ -100,6 +142,8 @@ def run(args) -> int:
     from .common import IMAGE_SUFFIXES, calibration_from_args, check_suffix
 
     out = Path(args.out)
+    if args.pick:
+        return _pick(args, out)
     plot = Path(args.plot) if args.plot else None
     if plot is not None:
         check_suffix(plot, IMAGE_SUFFIXES)
