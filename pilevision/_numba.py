@@ -36,6 +36,7 @@ ENGINES = ("numba", "python")
 KERNEL_MODULES = (
     "pilevision._numba",
     "pilevision.calibrate._kernels",
+    "pilevision.profile._segment_kernels",
     "pilevision.profile._kernels",
     "pilevision.fit._kernels",
     "pilevision.fit._cov_kernels",

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from ._kernels import backlight_model, line_profile_rms, line_sums
+from ._segment_kernels import backlight_model, line_profile_rms, line_sums
 
 #: flagged above this rms (relative) of the lit cell's row means about a smooth trend:
 #: bands of 5-10 % (a PWM-dimmed LED panel filmed with a rolling shutter) put v 2-5 % low,
@@ -51,7 +51,7 @@ def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.in
     The fit runs on ``block x block`` means of the used pixels (blocks at least 80 %
     used), which is as good for a smooth illumination and many times faster; the normal
     equations, their solution and the model are one compiled pass
-    (:func:`pilevision.profile._kernels.backlight_model`). Pixels of ``use`` no brighter than
+    (:func:`pilevision.profile._segment_kernels.backlight_model`). Pixels of ``use`` no brighter than
     ``lit_above`` are left out too; the model is clipped to ``[lo, hi]``. None when too few
     blocks are used or the system is singular; with ``with_norm``, ``(model, img /
     model)``.
@@ -74,7 +74,7 @@ def _profile_rms(norm, lit, axis, min_px=20):
     """Relative rms, about a quadratic trend, of the means of ``norm`` (the image over its
     smooth backlight model) over the ``lit`` pixels of each row (``axis=1``) or column
     (``axis=0``) with at least ``min_px`` of them (0 with fewer than 8 such lines;
-    :func:`pilevision.profile._kernels.line_profile_rms`)."""
+    :func:`pilevision.profile._segment_kernels.line_profile_rms`)."""
     s, n = line_sums(np.ascontiguousarray(norm, dtype=np.float32),
                      np.ascontiguousarray(lit, dtype=bool), int(axis))
     return line_profile_rms(s, n, int(min_px))

@@ -36,7 +36,7 @@ import numpy as np
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
 from ..flags import FLAGS, Flag, flag
-from ._kernels import otsu_threshold, segment_columns
+from ._segment_kernels import otsu_threshold, segment_columns
 from .backlight import BANDS_RMS, _fit_backlight, _row_bands
 from .front import FRONT_THRESHOLD, detect_lighting, front_normalised
 

@@ -305,7 +305,7 @@ def test_otsu_threshold_equals_opencvs():
     the interior full or with holes)."""
     import cv2
 
-    from pilevision.profile._kernels import otsu_threshold
+    from pilevision.profile._segment_kernels import otsu_threshold
     rng = np.random.default_rng(0)
     for k in range(150):
         rows, cols = (int(v) for v in rng.integers(12, 160, 2))
