@@ -45,9 +45,9 @@ print(prof[prof["valid"]].head())
 fig, ax = plt.subplots(figsize=(7, 3.5))
 ok = prof["valid"]
 x = prof["x_cm"].to_numpy()
-ax.plot(x[ok], prof["h_cm"][ok], ".", ms=2, label="measured surface")
+ax.plot(x[ok], prof["h_cm"][ok], ".", ms=1.5, color="0.4", label="measured surface")
 away = (x - fit.x_p_cm) * fit.direction >= 0
-ax.plot(x[away], fit.h_fit(x[away]), "-", lw=1, label="BCRE fit")
+ax.plot(x[away], fit.h_fit(x[away]), "r-", lw=1, label="BCRE fit")
 ax.set_xlabel("x (cm)")
 ax.set_ylabel("h (cm)")
 ax.set_aspect("equal")
