@@ -1,6 +1,7 @@
 """Sphinx configuration: ``python -m sphinx -W --keep-going -b html docs docs/_build/html``."""
 
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -32,7 +33,9 @@ templates_path = ["_templates"]
 default_role = "literal"
 smartquotes = False  # keep "--angle" and quotes as the terminal shows them
 
-# API pages: one per public name, from each subpackage's __all__
+# API pages: one per public name, from each subpackage's __all__, generated afresh at every
+# build (a stale page of a name that moved would be an orphan, and so a warning)
+shutil.rmtree(HERE / "reference" / "api", ignore_errors=True)
 autosummary_generate = True
 autosummary_ignore_module_all = False
 autosummary_imported_members = False
