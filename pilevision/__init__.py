@@ -1,6 +1,6 @@
 """pilevision: surface profiles, BCRE fits and v(H) tables from images of 2D granular piles.
 
-Public API (see ``docs/architecture.md``).
+Public API: the names below; the reference is in the docs (``docs/reference``).
 """
 
 from ._version import __version__

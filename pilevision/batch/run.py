@@ -3,7 +3,7 @@
 The batch layer only iterates, parallelises, records progress and writes: the per-frame work
 is a pure function ``frame_fn(grey_image, calibration, **options)`` (by default
 ``pilevision.pipeline.analyze_frame_row``) that knows nothing about frames, files or
-workers. See "Batch layer" in ``docs/architecture.md`` for the row contract.
+workers. The rows: :data:`pilevision.tables.FRAME_COLUMNS` (the docs' output-tables page).
 
 Executors: ``"serial"`` (in this process), ``"processes"`` (a local process pool, one
 OpenCV thread per worker, a bounded number of frames in flight) and ``"dask"``

@@ -1,6 +1,6 @@
 """The calibration: the map between image pixels and cell-plane centimetres.
 
-Conventions (``docs/architecture.md``): the centre of pixel (row i, col j) is at
+Conventions (``docs/conventions.rst``): the centre of pixel (row i, col j) is at
 ``(u=j, v=i)``; cell-plane ``x_cm`` runs from the inner left wall to the right, ``h_cm`` up
 from the inner floor; corners are always ordered TL, TR, BR, BL, i.e. the cell-plane points
 ``(0, H), (W, H), (W, 0), (0, 0)``.

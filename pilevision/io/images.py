@@ -1,6 +1,6 @@
 """Reading images and converting them to linear grey light.
 
-Arrays follow the pixel convention of ``docs/architecture.md``: ``(rows, cols)`` for grey,
+Arrays follow the pixel convention of ``docs/conventions.rst``: ``(rows, cols)`` for grey,
 ``(rows, cols, 3)`` in RGB order for colour; the centre of pixel (row i, col j) is at
 ``(u=j, v=i)``.
 """

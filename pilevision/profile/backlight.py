@@ -51,10 +51,10 @@ def _fit_backlight(img, use, deg=3, block=5, *, lit_above=-math.inf, lo=-math.in
     The fit runs on ``block x block`` means of the used pixels (blocks at least 80 %
     used), which is as good for a smooth illumination and many times faster; the normal
     equations, their solution and the model are one compiled pass
-    (:func:`pilevision.profile._segment_kernels.backlight_model`). Pixels of ``use`` no brighter than
-    ``lit_above`` are left out too; the model is clipped to ``[lo, hi]``. None when too few
-    blocks are used or the system is singular; with ``with_norm``, ``(model, img /
-    model)``.
+    (:func:`pilevision.profile._segment_kernels.backlight_model`). Pixels of ``use`` no
+    brighter than ``lit_above`` are left out too; the model is clipped to ``[lo, hi]``.
+    None when too few blocks are used or the system is singular; with ``with_norm``,
+    ``(model, img / model)``.
     """
     rows, cols = img.shape
     rb, cb = rows // block, cols // block

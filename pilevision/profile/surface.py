@@ -1,7 +1,7 @@
 """The pile's surface profile h(x) in cell-plane centimetres, located to sub-pixel precision.
 
 Pixel convention (the one place it is stated for this stage, as in
-``docs/architecture.md``): image arrays are ``(rows, cols[, 3])``; the centre of pixel
+``docs/conventions.rst``): image arrays are ``(rows, cols[, 3])``; the centre of pixel
 (row i, col j) is at ``(u=j, v=i)``, ``v`` grows downwards. Cell-plane ``x_cm`` runs from
 the inner left wall to the right, ``h_cm`` up from the inner floor; pixels are mapped to cm
 through the calibration's homography (points are mapped, the frame is never warped).

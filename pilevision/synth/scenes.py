@@ -6,7 +6,7 @@ resolve this tail?"). From physical parameters (:class:`Scene`) and a camera
 :class:`Truth`.
 
 Rendering happens in linear light at pixel centres (pixel (row i, col j) has its centre at
-``(u=j, v=i)``, see ``docs/architecture.md``). Edges are area-sampled analytically: the
+``(u=j, v=i)``, see ``docs/conventions.rst``). Edges are area-sampled analytically: the
 coverage of a pixel by the pile is a ramp of the signed distance to the true surface in
 pixels (first-order level-set distance), which is what supersampling converges to for an
 edge that is straight across a pixel. Then the optics blur (Gaussian, linear light), photon
