@@ -184,7 +184,7 @@ CEILING_SCRIPT = textwrap.dedent("""
 def endless_frames(kind: str, path: str):
     """Grey frames of a JPEG folder (read one by one) or a video (decoded on this thread,
     as a worker decodes its segments), over and over."""
-    from pilevision.io.video import iter_segment, read_grey, split_video
+    from pilevision.io.video import iter_chunk, read_grey, split_video
 
     if kind == "jpeg":
         files = sorted(str(p) for p in Path(path).iterdir())
@@ -193,7 +193,7 @@ def endless_frames(kind: str, path: str):
                 yield read_grey(f)
     seg = split_video(path, n_parts=1)[0]
     while True:
-        for item in iter_segment(seg, threads=False):
+        for item in iter_chunk(seg, threads=False):
             yield item.image
 
 

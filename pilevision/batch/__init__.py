@@ -6,7 +6,7 @@ from .run import (
     BatchSummary,
     decimate_profile,
     process_frame,
-    process_segment,
+    process_video_chunk,
     read_frames_table,
     run_batch,
 )
@@ -15,7 +15,7 @@ __all__ = [
     "BatchSummary",
     "run_batch",
     "process_frame",
-    "process_segment",
+    "process_video_chunk",
     "decimate_profile",
     "read_frames_table",
     "EXECUTORS",

@@ -1,7 +1,7 @@
 """The batch layer's two loops (private): tasks out to the executor, rows back to the sinks.
 
 :class:`TaskFeed` turns the sources into tasks (single frames decoded here, or video
-segments the workers decode themselves), skipping the frames a resumed run already has
+chunks the workers decode themselves), skipping the frames a resumed run already has
 and calibrating each source on its first frame where the cell is found. :class:`RowWriter`
 takes each result, appends its row to ``frames.csv`` (and its profile to
 ``profiles.csv``), logs failures and cell moves, and counts.
@@ -21,15 +21,15 @@ from ..io.video import FrameItem, Source, iter_source, split_video
 from .sinks import CsvAppender, fmt_cell
 from .tasks import complete_row, one_line
 
-__all__ = ["SEGMENT_MAX_FRAMES", "Selection", "RunStats", "RowWriter", "TaskFeed",
+__all__ = ["CHUNK_MAX_FRAMES", "Selection", "RunStats", "RowWriter", "TaskFeed",
            "expected_frames"]
 
 log = logging.getLogger("pilevision.batch.run")
 
-#: a video segment's rows arrive when the worker has done all of it: keep segments short
+#: a video chunk's rows arrive when the worker has done all of it: keep chunks short
 #: (cut at the first keyframe after this many frames), so that a kill loses little, a
 #: worker holds few rows and the cell is rechecked on time
-SEGMENT_MAX_FRAMES = 100
+CHUNK_MAX_FRAMES = 100
 
 
 @dataclass(frozen=True)
@@ -78,7 +78,7 @@ def expected_frames(src: Source, sel: Selection) -> int | None:
 
 
 class RowWriter:
-    """Receives every result (a frame's, or a segment's bundle of them) and writes it.
+    """Receives every result (a frame's, or a chunk's bundle of them) and writes it.
 
     ``profile_blocks`` maps ``(source, frame)`` to the byte range of its rows in
     ``profiles.csv`` (its last block when a frame is written again), for sorting at the
@@ -95,7 +95,7 @@ class RowWriter:
         self.profile_blocks = profile_blocks
 
     def __call__(self, res: dict) -> None:
-        if "results" in res:                 # a video segment decoded by the worker
+        if "results" in res:                 # a video chunk decoded by the worker
             self.stats.skipped += res["skipped"]
             for r in res["results"]:
                 self(r)
@@ -135,7 +135,7 @@ class TaskFeed:
 
     Image files are read where the frame runs (in parallel), except on Dask, whose
     workers may not see this machine's files (``lazy=False``: the arrays are shipped).
-    With ``split``, videos are cut into segments that the process workers decode
+    With ``split``, videos are cut into chunks that the process workers decode
     themselves; a source still to be calibrated is first read here, frame by frame, up
     to the frame where the cell is found.
     """
@@ -156,7 +156,7 @@ class TaskFeed:
             count = [0]
             items = _counted(iter_source(src, start=sel.start, stop=sel.stop, step=sel.step,
                                          fps=sel.fps, lazy=self.lazy), count)
-            segs = self._video_segments(src) if self.split and src.kind == "video" else []
+            segs = self._video_chunks(src) if self.split and src.kind == "video" else []
             if len(segs) < 2:   # one keyframe (or images): decode here, ship the frames
                 yield from self._frame_tasks(src, items, state, False)
             else:
@@ -166,7 +166,7 @@ class TaskFeed:
                     begin = None if found_at is None else found_at + 1
                 items.close()
                 if begin is not None:
-                    yield from self._segment_tasks(src, state, segs, begin)
+                    yield from self._chunk_tasks(src, state, segs, begin)
             if not segs and count[0] == 0:
                 self._no_frames(src)
             elif self.need_cal and state["cal"] is None:
@@ -236,7 +236,7 @@ class TaskFeed:
                 return item.frame
         return None
 
-    def _segment_tasks(self, src: Source, state: dict, segs: list, begin: int):
+    def _chunk_tasks(self, src: Source, state: dict, segs: list, begin: int):
         sel = self.sel
         mine = {f for s_, f in self.done if s_ == src.name}
         for seg in segs:
@@ -251,14 +251,14 @@ class TaskFeed:
                 self.stats.skipped += len(skip)
                 continue
             # recheck about every recheck_every frames
-            yield {"segment": seg, "source": src.name, "start": sel.start, "stop": sel.stop,
+            yield {"video_chunk": seg, "source": src.name, "start": sel.start, "stop": sel.stop,
                    "step": sel.step, "fps": sel.fps, "skip": skip,
                    "calibration": state["cal"], "recheck": self._recheck(state, len(frames))}
 
-    def _video_segments(self, src: Source) -> list:
+    def _video_chunks(self, src: Source) -> list:
         try:
             return split_video(src.paths[0], begin=self.sel.start or 0, end=self.sel.stop,
-                               n_parts=4 * self.workers, max_frames=SEGMENT_MAX_FRAMES,
+                               n_parts=4 * self.workers, max_frames=CHUNK_MAX_FRAMES,
                                taper=True)
         except Exception as exc:            # unreadable here: the one-pass reader reports it
             log.debug("%s: cannot split (%s)", src.name, exc)

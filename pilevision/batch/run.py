@@ -50,7 +50,7 @@ from .tasks import (
     PROFILE_POINTS,
     decimate_profile,
     process_frame,
-    process_segment,
+    process_video_chunk,
     run_executor,
 )
 
@@ -58,7 +58,7 @@ __all__ = [
     "BatchSummary",
     "run_batch",
     "process_frame",
-    "process_segment",
+    "process_video_chunk",
     "decimate_profile",
     "read_frames_table",
     "EXECUTORS",
@@ -269,10 +269,10 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     max_in_flight : int, optional
         Tasks submitted but not yet written (default ``2 * workers + 2``): bounds memory.
     split_videos : bool
-        Process executor: cut each video into segments (at keyframes where possible,
+        Process executor: cut each video into chunks (at keyframes where possible,
         :func:`pilevision.io.video.split_video`) that the workers decode themselves, so
         decoding runs in parallel too and no frames are shipped between processes. A
-        segment's rows arrive together (a kill loses the segments in flight). False:
+        chunk's rows arrive together (a kill loses the chunks in flight). False:
         decode in this process and ship the grey frames.
     report : bool
         Afterwards call ``pilevision.report.build.build_report(out_dir)``.

@@ -1,7 +1,7 @@
 """Task functions and executors of the batch layer (private; see :mod:`pilevision.batch.run`).
 
 Every executor calls the same task functions (:func:`process_frame`, and
-:func:`process_segment` for a run of video frames decoded by the worker itself), so the rows
+:func:`process_video_chunk` for a run of video frames decoded by the worker itself), so the rows
 are the same whichever ran them.
 """
 
@@ -18,11 +18,11 @@ import numpy as np
 
 from .. import tables
 from ..errors import PilevisionError
-from ..io.video import FrameItem, iter_segment
+from ..io.video import FrameItem, iter_chunk
 from .sinks import profile_csv_text
 
 __all__ = ["PROFILE_POINTS", "EXECUTORS", "decimate_profile", "complete_row", "one_line",
-           "process_frame", "process_segment", "run_executor"]
+           "process_frame", "process_video_chunk", "run_executor"]
 
 log = logging.getLogger("pilevision.batch.run")
 
@@ -164,14 +164,14 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
     return out
 
 
-def process_segment(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
+def process_video_chunk(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
                     options: dict) -> dict:
-    """Decode a :class:`~pilevision.io.video.VideoSegment` here and run each of its frames.
+    """Decode a :class:`~pilevision.io.video.VideoChunk` here and run each of its frames.
 
-    ``task`` holds ``segment``, ``source``, ``start``, ``stop``, ``step``, ``fps``,
+    ``task`` holds ``video_chunk``, ``source``, ``start``, ``stop``, ``step``, ``fps``,
     ``skip`` (frame indices already done), ``calibration`` and ``recheck`` (recheck the
-    cell on the segment's first frame). A decoder failure part-way makes failed rows for
-    the frames of the segment that did not come out.
+    cell on the chunk's first frame). A decoder failure part-way makes failed rows for
+    the frames of the chunk that did not come out.
 
     Returns
     -------
@@ -179,12 +179,12 @@ def process_segment(task: dict, frame_fn: Callable, calibrate_fn: Callable | Non
         ``results`` (a :func:`process_frame` result per frame, in frame order) and
         ``skipped`` (frames of ``skip`` met).
     """
-    seg, src = task["segment"], task["source"]
+    seg, src = task["video_chunk"], task["source"]
     start, stop, step = task["start"], task["stop"], task["step"]
     skip, results, skipped, recheck = task["skip"], [], 0, task["recheck"]
     seen = set()
     try:
-        for item in iter_segment(seg, start=start, stop=stop, step=step, fps=task["fps"]):
+        for item in iter_chunk(seg, start=start, stop=stop, step=step, fps=task["fps"]):
             seen.add(item.frame)
             if item.frame in skip:
                 skipped += 1
@@ -286,8 +286,8 @@ def _watch_main(pid: int, every_s: float = 1.0) -> None:
 
 
 def _run_task(task: dict, frame_fn, calibrate_fn, options) -> dict:
-    if "segment" in task:
-        return process_segment(task, frame_fn, calibrate_fn, options)
+    if "video_chunk" in task:
+        return process_video_chunk(task, frame_fn, calibrate_fn, options)
     if "chunk" in task:
         return {"results": [process_frame(t, frame_fn, calibrate_fn, options)
                             for t in task["chunk"]], "skipped": 0}
@@ -301,7 +301,7 @@ def _chunked(tasks, size: int, workers: int = 1):
     the cores the workers need). ``size`` frames a task while more than ``4 * size *
     workers`` follow (read ahead), then fewer ("guided": about the remaining frames over
     ``2 * workers``, down to 1), so that the workers finish together rather than one
-    finishing a whole last task alone. Video segments and frames decoded here (arrays, whose
+    finishing a whole last task alone. Video chunks and frames decoded here (arrays, whose
     shipping costs the same either way) pass one by one, in order."""
     ahead = 4 * size * workers
     buf: collections.deque = collections.deque()
@@ -314,7 +314,7 @@ def _chunked(tasks, size: int, workers: int = 1):
             yield take(max(1, min(size, -(-len(buf) // (2 * workers)))))
 
     for task in tasks:
-        if "segment" in task or task.get("image") is not None:
+        if "video_chunk" in task or task.get("image") is not None:
             yield from tail()
             yield task
             continue

@@ -26,7 +26,7 @@ from .sources import (
     read_frame,
     read_grey,
 )
-from .video import VideoSegment, iter_segment, split_video
+from .video import VideoChunk, iter_chunk, split_video
 
 __all__ = [
     "read_image",
@@ -49,7 +49,7 @@ __all__ = [
     "iter_frames",
     "read_frame",
     "read_grey",
-    "VideoSegment",
+    "VideoChunk",
     "split_video",
-    "iter_segment",
+    "iter_chunk",
 ]

@@ -380,7 +380,7 @@ def iter_source(src: Source, *, start: int | None = None, stop: int | None = Non
         Video decoder; "auto" uses PyAV and falls back to OpenCV.
     threads : bool
         Let FFmpeg's decoder use its threads (PyAV). ``False`` decodes on the calling
-        thread only, as :func:`iter_segment` does: slower for a whole video, quicker to a
+        thread only, as :func:`iter_chunk` does: slower for a whole video, quicker to a
         few frames (the decoder stops once their packets are in).
     """
     _check_selection(start, stop, step)

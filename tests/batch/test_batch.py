@@ -430,7 +430,7 @@ def mean_fn(image, calibration):
             "px_per_cm": calibration.px_per_cm}
 
 
-def test_video_segments_decoded_in_workers_give_the_same_rows(tmp_path):
+def test_video_chunks_decoded_in_workers_give_the_same_rows(tmp_path):
     video = tmp_path / "long.mp4"
     write_video(video, make_frames(60), codec="libx264", pix_fmt="yuv420p",
                 options={"crf": "18", "g": "7", "bf": "2"})
@@ -564,7 +564,7 @@ def test_profile_on_the_micro_grid_is_written_with_six_decimals_exactly():
 
 
 def test_image_file_tasks_go_to_the_pool_in_chunks():
-    """Image files are grouped (in order, none lost); segments and shipped arrays are not.
+    """Image files are grouped (in order, none lost); video chunks and shipped arrays are not.
     Full chunks while many frames follow (each task costs the main process about 1 ms),
     then smaller ones, so that two workers finish together: 500 frames in chunks of 16
     alone would leave one worker 12 frames of work after the other."""
@@ -579,7 +579,7 @@ def test_image_file_tasks_go_to_the_pool_in_chunks():
         return max(done)
 
     files = [{"path": f"f{i}.jpg", "image": None, "frame": i} for i in range(7)]
-    seg = {"segment": object()}
+    seg = {"video_chunk": object()}
     arr = {"image": np.zeros((2, 2)), "frame": 99}
     out = list(_chunked(files[:5] + [seg, arr] + files[5:], 4))
     assert [t for t in out if "chunk" not in t] == [seg, arr]

@@ -146,7 +146,7 @@ def test_damage_the_decoder_conceals_fails_the_frames_it_reaches(tmp_path, codec
     logs an error for gets a failed row saying so, and so do the frames predicted from it
     up to the next keyframe (H.264, keyframes every 8 frames); the others are read as from
     the undamaged file, whole or in segments."""
-    from pilevision.io.video import iter_segment, split_video
+    from pilevision.io.video import iter_chunk, split_video
     frames = _textured(16)
     write_video(tmp_path / f"src.{ext}", frames, codec=codec, pix_fmt=pix_fmt,
                 options=options)
@@ -165,7 +165,7 @@ def test_damage_the_decoder_conceals_fails_the_frames_it_reaches(tmp_path, codec
             np.testing.assert_array_equal(a.image, b.image)
     segs = split_video(tmp_path / f"bad.{ext}", n_parts=3)
     if len(segs) > 1:
-        parts = [it for s in segs for it in iter_segment(s)]
+        parts = [it for s in segs for it in iter_chunk(s)]
         assert {it.frame for it in parts if not it.ok} == failed
 
 
@@ -284,9 +284,9 @@ def test_streaming_decodes_lazily(tmp_path):
     ("libx264", "yuv420p", {"crf": "18"}, 3, 1),    # one keyframe: no cut
     ("mjpeg", "yuvj420p", {"qscale": "2"}, 5, 5),   # intra only, with a corrupt frame
 ])
-def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_fmt,
+def test_video_chunks_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_fmt,
                                                            options, n_parts, n_segs):
-    from pilevision.io.video import iter_segment, split_video
+    from pilevision.io.video import iter_chunk, split_video
 
     frames = make_frames(40)
     path = tmp_path / "v.mkv"
@@ -297,7 +297,7 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
     assert len(segs) == n_segs and segs[0].begin == 0 and segs[-1].end == 40
     assert all(s.seek_pts is not None for s in segs[1:])
     assert all(a.end == b.begin for a, b in zip(segs[:-1], segs[1:]))
-    parts = [it for seg in segs for it in iter_segment(seg)]
+    parts = [it for seg in segs for it in iter_chunk(seg)]
     assert [(i.frame, i.time_s, i.ok) for i in parts] == [(i.frame, i.time_s, i.ok)
                                                          for i in whole]
     for a, b in zip(parts, whole):
@@ -306,7 +306,7 @@ def test_video_segments_decode_the_same_frames_as_one_pass(tmp_path, codec, pix_
     # the selection applies across segments exactly as in one pass
     sel = [it.frame for seg in split_video(path, begin=3, end=31, n_parts=n_parts,
                                            min_frames=4)
-           for it in iter_segment(seg, start=3, stop=31, step=4)]
+           for it in iter_chunk(seg, start=3, stop=31, step=4)]
     assert sel == list(range(3, 31, 4))
 
 
@@ -337,7 +337,7 @@ def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
     damage there failed the run's own intact frames (6 and 7 below, "predicted from a
     frame that could not be decoded"). They are now drained from the decoder once the
     run's packets are in (decoding on one thread, as the workers' segments do)."""
-    from pilevision.io.video import expand_inputs, iter_segment, iter_source, split_video
+    from pilevision.io.video import expand_inputs, iter_chunk, iter_source, split_video
 
     clean, bad = tmp_path / "clean.mp4", tmp_path / "bad.mp4"
     write_video(clean, make_frames(24), codec="libx264", pix_fmt="yuv420p",
@@ -349,13 +349,13 @@ def test_a_run_of_frames_ends_without_decoding_past_it(tmp_path):
             for s in split_video(clean, n_parts=3, min_frames=1, max_frames=4)]
     assert [(s.begin, s.end) for s in segs] == [(0, 8), (8, 16), (16, 24)]
     one_pass = iter_source(expand_inputs(bad)[0], stop=8, threads=False)
-    for items in (list(iter_segment(segs[0])), list(one_pass)):
+    for items in (list(iter_chunk(segs[0])), list(one_pass)):
         assert [it.frame for it in items] == list(range(8))
         assert all(it.ok for it in items), [it.error for it in items if not it.ok]
         for it in items:
             np.testing.assert_array_equal(it.image, truth[it.frame])
     # the damaged keyframe's own segment still says so
-    assert not next(iter_segment(segs[1])).ok
+    assert not next(iter_chunk(segs[1])).ok
 
 
 def _signature(items):
@@ -431,7 +431,7 @@ def test_tapered_segments_let_parallel_workers_finish_together(tmp_path):
     pass."""
     import heapq
 
-    from pilevision.io.video import iter_segment, split_video
+    from pilevision.io.video import iter_chunk, split_video
 
     path = tmp_path / "v.mkv"
     write_video(path, make_frames(70), codec="libx264", pix_fmt="yuv420p",
@@ -449,7 +449,7 @@ def test_tapered_segments_let_parallel_workers_finish_together(tmp_path):
     assert sum(lengths) == 70 and lengths[-1] <= 5 and lengths[0] >= lengths[-1]
     assert makespan(even) == 40                      # 7 segments of 10: 4 to one worker
     assert makespan(tapered) == 35                   # the ideal: half of the 70 frames
-    parts = [(i.frame, i.time_s) for seg in tapered for i in iter_segment(seg)]
+    parts = [(i.frame, i.time_s) for seg in tapered for i in iter_chunk(seg)]
     assert parts == [(i.frame, i.time_s) for i in iter_frames(path)]
 
 
@@ -509,7 +509,7 @@ def test_variable_frame_rate_keeps_every_frame_in_order(tmp_path, case):
         np.testing.assert_array_equal(it.image, frames[it.frame])
     np.testing.assert_allclose([it.time_s for it in items], np.array(pts) / 1000, atol=1e-9)
     # a B-frame H.264 stream at these times, cut into segments: the same frames and times
-    from pilevision.io.video import iter_segment, split_video
+    from pilevision.io.video import iter_chunk, split_video
     q = tmp_path / "vfr.mp4"
     _write_timed(q, frames, pts, tb, codec="libx264", pix_fmt="yuv420p",
                  options={"crf": "18", "g": "3", "bf": "2"})
@@ -521,7 +521,7 @@ def test_variable_frame_rate_keeps_every_frame_in_order(tmp_path, case):
         assert int(np.argmin(d)) == it.frame
     segs = split_video(q, n_parts=3, min_frames=3)
     assert len(segs) >= 2
-    parts = [it for seg in segs for it in iter_segment(seg)]
+    parts = [it for seg in segs for it in iter_chunk(seg)]
     assert [(i.frame, i.time_s) for i in parts] == [(i.frame, i.time_s) for i in whole]
 
 
@@ -843,7 +843,7 @@ def test_a_file_cut_short_gives_rows_to_the_frames_its_header_lists(tmp_path, na
     at the front) lists more frames than the data holds. Those frames had no rows (the
     run ended ok after the last frame read); they get failed rows saying the file is cut
     short, in one pass and in segments alike."""
-    from pilevision.io.video import iter_segment, split_video
+    from pilevision.io.video import iter_chunk, split_video
     frames = _textured(16)
     write_video(tmp_path / name, frames, **options)
     data = (tmp_path / name).read_bytes()
@@ -860,7 +860,7 @@ def test_a_file_cut_short_gives_rows_to_the_frames_its_header_lists(tmp_path, na
     assert [it.time_s for it in items[:n_ok]] == pytest.approx([i / RATE for i in range(n_ok)])
     segs = split_video(tmp_path / name, n_parts=3)
     if len(segs) > 1:
-        parts = [it for s in segs for it in iter_segment(s)]
+        parts = [it for s in segs for it in iter_chunk(s)]
         assert [(it.frame, it.ok) for it in parts] == [(it.frame, it.ok) for it in items]
 
 

@@ -5,7 +5,7 @@ A video frame's index is its position in presentation order (the frames' timesta
 read from the packets first, so a variable frame rate, as phones record, loses no frame and
 gives no duplicate index); phone videos stored rotated are turned upright as a player shows
 them. The modules: :mod:`.pictures` (a decoded frame to a grey array), :mod:`.pyav` (stream
-probing, the packet scan, the frame iterator), :mod:`.segments` (runs of frames decoded by
+probing, the packet scan, the frame iterator), :mod:`.chunks` (runs of frames decoded by
 parallel workers), :mod:`.opencv` (the fallback), :mod:`.backend` (which one reads a file).
 
 What reads an input whatever it is (folders, globs, the frames' items) is in
@@ -25,8 +25,8 @@ from ..sources import (
     read_frame,
     read_grey,
 )
+from .chunks import VideoChunk, iter_chunk, split_video
 from .pyav import video_stream
-from .segments import VideoSegment, iter_segment, split_video
 
 __all__ = [
     "VIDEO_EXTENSIONS",
@@ -40,8 +40,8 @@ __all__ = [
     "iter_frames",
     "read_frame",
     "read_grey",
-    "VideoSegment",
+    "VideoChunk",
     "split_video",
-    "iter_segment",
+    "iter_chunk",
     "video_stream",
 ]

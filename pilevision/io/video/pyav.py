@@ -182,8 +182,8 @@ def _iter_video_pyav(path: str, start, stop, step, fps, *, seek_pts=None, lo=0,
         # The packets of the frames wanted, by pts (with every packet sharing one). Once
         # the last of them has gone to the decoder, the frames it still holds back (its
         # reorder delay) are drained from it, instead of being pushed out by the next
-        # keyframe's packets: those were decoded for nothing at the end of every segment
-        # (about 45 ms a segment, 1080p H.264). Only when decoding on this thread: a
+        # keyframe's packets: those were decoded for nothing at the end of every chunk
+        # (about 45 ms a chunk, 1080p H.264). Only when decoding on this thread: a
         # frame-threaded decoder drained with damaged data in it gave no frames and no
         # error (rows lost) or failed intact frames.
         wanted = None
