@@ -39,7 +39,7 @@ print(f"{cal.px_per_cm:.2f} px/cm")
 # The same options as ``pilevision fit``: the gamma is given (the preset has none), the
 # angle is fitted.
 res = pv.analyze_image(r.image, calibration=cal, material="glass-nonspherical",
-                       gamma=20.0, response="srgb")
+                       gamma_per_s=20.0, response="srgb")
 fit = res.fit
 print(res.status, fit.model)
 print(f"angle {fit.angle_deg:.2f} +- {fit.angle_err_deg:.2f} deg",

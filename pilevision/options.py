@@ -23,7 +23,7 @@ __all__ = ["FrameOptions", "FLANKS", "LIGHTINGS", "check_cell_size", "check_corn
 FLANKS = ("away", "toward", "both")
 
 #: the command-line flag of each field (the message names both where they differ)
-_FLAGS = {"material": "--material", "gamma": "--gamma", "angle_deg": "--angle",
+_FLAGS = {"material": "--material", "gamma_per_s": "--gamma", "angle_deg": "--angle",
           "model": "--model", "flank": "--flank", "funnel_outlet_cm": "--funnel-outlet-cm",
           "response": "--response", "cell_size_cm": "--cell-size", "corners": "--corners",
           "bootstrap": "--bootstrap", "lighting": "--lighting"}
@@ -125,8 +125,8 @@ class FrameOptions:
     ----------
     material : str or None
         A preset of :mod:`pilevision.fit.materials` (its angle starts the fit, its gamma is
-        used unless ``gamma`` is given).
-    gamma : float or None
+        used unless ``gamma_per_s`` is given).
+    gamma_per_s : float or None
         Exchange rate gamma (1/s) for v = a gamma; None: the material's, else unknown.
     angle_deg : float or None
         Fix the angle of repose (degrees, in (0, 90)); None: fitted.
@@ -157,7 +157,7 @@ class FrameOptions:
     """
 
     material: str | None = None
-    gamma: float | None = None
+    gamma_per_s: float | None = None
     angle_deg: float | None = None
     model: str | None = None
     flank: str = "away"
@@ -187,9 +187,9 @@ class FrameOptions:
         if self.flank not in FLANKS:
             raise ValueError(f"--flank must be one of {', '.join(FLANKS)} (got "
                              f"{self.flank!r})")
-        if self.gamma is not None and not _positive_finite(self.gamma):
-            raise ValueError(f"--gamma must be a positive finite number (got "
-                             f"{self.gamma!r})")
+        if self.gamma_per_s is not None and not _positive_finite(self.gamma_per_s):
+            raise ValueError(f"{_name('gamma_per_s')} must be a positive finite number "
+                             f"(got {self.gamma_per_s!r})")
         if self.angle_deg is not None and not (_is_number(self.angle_deg)
                                                and 0 < float(self.angle_deg) < 90):
             raise ValueError(f"{_name('angle_deg')} must be an angle of repose in (0, 90) "
@@ -235,6 +235,8 @@ class FrameOptions:
         of an earlier version), an unknown one is refused."""
         if not isinstance(d, dict):
             raise ValueError(f"options must be a mapping, got {type(d).__name__}")
+        if "gamma" in d and "gamma_per_s" not in d:   # the key of records from 0.x
+            d = {("gamma_per_s" if k == "gamma" else k): v for k, v in d.items()}
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:

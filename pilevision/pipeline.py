@@ -160,7 +160,7 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     options : FrameOptions, optional
         The per-frame options; the keywords below (``**kw``, the fields of
         :class:`~pilevision.options.FrameOptions`) make one, or change the given one:
-        ``analyze_image(img, material="sand", gamma=20)``.
+        ``analyze_image(img, material="sand", gamma_per_s=20)``.
     calibration : Calibration, optional
         Reuse a calibration (one serves every frame of a video); else ``corners`` are used,
         else the cell is found automatically.
@@ -208,7 +208,7 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         An invalid option (named), before any work.
     """
     opts = frame_options(options, **kw)
-    material, gamma, angle_deg = opts.material, opts.gamma, opts.angle_deg
+    material, gamma, angle_deg = opts.material, opts.gamma_per_s, opts.angle_deg
     model, flank, funnel_outlet_cm = opts.model, opts.flank, opts.funnel_outlet_cm
     response, cell_size_cm, corners = opts.response, opts.cell_size_cm, opts.corners
     bootstrap = opts.bootstrap
@@ -218,7 +218,7 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         name = source or str(image_or_path)
     else:
         name = source or "<array>"
-    record = {"material": material, "gamma": gamma, "angle_deg": angle_deg, "model": model,
+    record = {"material": material, "gamma_per_s": gamma, "angle_deg": angle_deg, "model": model,
               "flank": flank, "funnel_outlet_cm": funnel_outlet_cm,
               "response": response, "cell_size_cm": list(cell_size_cm),
               "corners": None if corners is None else np.asarray(corners).tolist(),

@@ -11,7 +11,7 @@ from pilevision.options import FrameOptions, check_corners
 
 
 def test_defaults_and_json_round_trip():
-    o = FrameOptions(material="sand", gamma=20, angle_deg=33.0, cell_size_cm=(40, 20),
+    o = FrameOptions(material="sand", gamma_per_s=20, angle_deg=33.0, cell_size_cm=(40, 20),
                      corners=[[0, 0], [63, 0], [63, 47], [0, 47]], bootstrap=50)
     assert o.cell_size_cm == (40.0, 20.0) and o.corners[2] == (63.0, 47.0)
     d = json.loads(json.dumps(o.to_dict(), allow_nan=False))
@@ -24,8 +24,8 @@ def test_defaults_and_json_round_trip():
 
 
 @pytest.mark.parametrize("kw, words", [
-    (dict(gamma=math.nan), "--gamma must be a positive finite number"),
-    (dict(gamma=math.inf), "--gamma"),
+    (dict(gamma_per_s=math.nan), "--gamma (gamma_per_s) must be a positive finite number"),
+    (dict(gamma_per_s=math.inf), "--gamma"),
     (dict(angle_deg=95.0), "--angle (angle_deg)"),
     (dict(model="cone"), "--model"),
     (dict(flank="up"), "--flank"),

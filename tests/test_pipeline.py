@@ -59,7 +59,7 @@ def test_frame_row_carries_decimated_profile(sand):
 
 @pytest.mark.parametrize("kw, match", [
     (dict(model="cone"), "model"), (dict(flank="up"), "flank"),
-    (dict(gamma=-1.0), "gamma"), (dict(angle_deg=95.0), "angle_deg"),
+    (dict(gamma_per_s=-1.0), "gamma"), (dict(angle_deg=95.0), "angle_deg"),
 ])
 def test_invalid_arguments_raise(sand, kw, match):
     with pytest.raises(ValueError, match=match):
@@ -129,9 +129,9 @@ def test_unusable_arrays_are_a_failed_read_naming_the_problem(small_sugar, make,
 
 def test_single_channel_and_grey_alpha_arrays_are_grey(small_sugar):
     grey = small_sugar.image.mean(axis=2).round().astype(np.uint8)
-    ref = analyze_image(grey, response="srgb", gamma=23.0)
+    ref = analyze_image(grey, response="srgb", gamma_per_s=23.0)
     for arr in (grey[..., None], np.dstack([grey, np.full_like(grey, 255)])):
-        res = analyze_image(arr, response="srgb", gamma=23.0)
+        res = analyze_image(arr, response="srgb", gamma_per_s=23.0)
         assert res.ok and res.fit.v_cm_s == ref.fit.v_cm_s
 
 
@@ -149,9 +149,9 @@ def test_saturated_backlight_is_flagged(small_sugar):
 
     img = small_sugar.image
     over = np.round(encode(np.clip(decode(img / 255.0, "srgb") * 2.0, 0, 1), "srgb") * 255)
-    res = analyze_image(over.astype(np.uint8), response="srgb", gamma=23.0)
+    res = analyze_image(over.astype(np.uint8), response="srgb", gamma_per_s=23.0)
     assert any(f.startswith(FLAG_SATURATED) for f in res.flags), res.flags
-    normal = analyze_image(img, response="srgb", gamma=23.0)
+    normal = analyze_image(img, response="srgb", gamma_per_s=23.0)
     assert not any(f.startswith(FLAG_SATURATED) for f in normal.flags)
 
 
@@ -160,12 +160,12 @@ def test_an_uncertain_calibration_is_flagged_and_reaches_v_error():
     noisy points and the bottom-left corner is ~2 px off (stated +-0.66 px). The frame is
     flagged, and the corner uncertainty is in v's error (v stays within it)."""
     r = render(Scene(x_p_cm=0.5), Camera(width=1280, height=720), seed=0)
-    res = analyze_image(r.image, response="srgb", gamma=23.0)
+    res = analyze_image(r.image, response="srgb", gamma_per_s=23.0)
     assert res.ok, res.message
     assert any(f.startswith("calibration uncertain") for f in res.flags), res.flags
     assert abs(res.fit.v_cm_s - 11.5) < 2 * res.fit.v_err_cm_s
     ok = analyze_image(render(Scene(), Camera(width=1280, height=720), seed=0).image,
-                       response="srgb", gamma=23.0)
+                       response="srgb", gamma_per_s=23.0)
     assert not any(f.startswith("calibration uncertain") for f in ok.flags)
 
 
@@ -284,18 +284,18 @@ def test_a_cell_standing_on_its_side_is_flagged():
     sc = Scene(material="sand", angle_deg=39, gamma_per_s=20, v_cm_s=10, x_p_cm=6,
                h_m_cm=14)
     r = render(sc, Camera(width=1280, height=720, rotation_deg=90, fill=0.5), seed=2)
-    res = analyze_image(r.image, material="sand", response="srgb", gamma=20)
+    res = analyze_image(r.image, material="sand", response="srgb", gamma_per_s=20)
     assert (res.calibration.cell_w_cm, res.calibration.cell_h_cm) == (22.0, 45.0)
     assert any("cell taller than wide" in f for f in res.flags)
     assert "cell taller than wide" in res.to_row()["flags"]
     from pilevision.tables import FLAG_SEPARATOR
     assert not any(FLAG_SEPARATOR in f for f in res.flags)
-    told = analyze_image(r.image, material="sand", response="srgb", gamma=20,
+    told = analyze_image(r.image, material="sand", response="srgb", gamma_per_s=20,
                          cell_size_cm=(22.0, 45.0))
     assert not any("cell taller than wide" in f for f in told.flags)
     upright = render(sc, Camera(width=640, height=360), seed=2)
     for size in ((45.0, 22.0), (22.0, 45.0)):      # "longer": either order, upright
-        res = analyze_image(upright.image, material="sand", response="srgb", gamma=20,
+        res = analyze_image(upright.image, material="sand", response="srgb", gamma_per_s=20,
                             cell_size_cm=size)
         assert res.ok and not any("taller" in f for f in res.flags), size
 

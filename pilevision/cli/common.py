@@ -237,7 +237,7 @@ def frame_options_from_args(args: argparse.Namespace):
     if getattr(args, "calibration", None) and corners:
         raise ValueError("--calibration and --corners: give one of them, not both")
     return FrameOptions(
-        material=args.material, gamma=args.gamma, angle_deg=args.angle_deg,
+        material=args.material, gamma_per_s=args.gamma, angle_deg=args.angle_deg,
         model=args.model, flank=args.flank, funnel_outlet_cm=args.funnel_outlet_cm,
         response=args.response, cell_size_cm=tuple(args.cell_size_cm),
         corners=corners or None, bootstrap=getattr(args, "bootstrap", 0),

@@ -349,7 +349,7 @@ def test_a_run_that_recorded_bootstrap_0_resumes_from_the_command_line(tmp_path)
     from pilevision.batch.run import run_batch
     video = str(SAMPLES / "growing_sand.mp4")
     out = tmp_path / "r"
-    options = {"material": "sand", "gamma": None, "angle_deg": None, "model": None,
+    options = {"material": "sand", "gamma_per_s": None, "angle_deg": None, "model": None,
                "flank": "away", "funnel_outlet_cm": 22.0, "response": "auto",
                "cell_size_cm": (45.0, 22.0), "bootstrap": 0}
     run_batch(video, out, options=options, executor="serial", stop=2, progress=False,

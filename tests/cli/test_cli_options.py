@@ -27,7 +27,7 @@ def one_line_usage_error(argv, capsys, words):
     (["--corners", "0,0;0,0;63,47;0,47"], "1 px apart"),          # coincident
     (["--cell-size", "infx22"], "--cell-size"),
     (["--response", "inf"], "--response"),
-    (["--gamma", "nan"], "--gamma must be a positive finite number (got nan)"),
+    (["--gamma", "nan"], "--gamma (gamma_per_s) must be a positive finite number (got nan)"),
     (["--angle", "95"], "--angle"),
 ])
 def test_batch_usage_errors(tmp_path, capsys, extra, words):

@@ -557,7 +557,7 @@ def test_both_flanks_fit_a_toward_flank_that_ends_at_the_wall_straight(scene, se
     r = render(sc, Camera(width=640, height=360), seed=seed)
     image = np.ascontiguousarray(r.image[:, ::-1]) if mirrored else r.image  # right wall
     away, both = (analyze_image(image, material=sc.material, response="srgb",
-                                gamma=sc.gamma_per_s, flank=f).fit for f in ("away", "both"))
+                                gamma_per_s=sc.gamma_per_s, flank=f).fit for f in ("away", "both"))
     assert away.direction == (-1 if mirrored else 1)
     assert both.success, both.message
     assert both.rms_residual_cm < 1.2 * away.rms_residual_cm
@@ -664,7 +664,7 @@ def test_a_start_away_from_the_angle_does_not_stop_the_fit_at_the_start(angle, v
     from pilevision.synth import Camera, Scene, render
     sc = Scene(material="sand", angle_deg=angle, v_cm_s=v)
     r = render(sc, Camera(width=640, height=360), seed=1)
-    f = analyze_image(r.image, material="sand", response="srgb", gamma=sc.gamma_per_s).fit
+    f = analyze_image(r.image, material="sand", response="srgb", gamma_per_s=sc.gamma_per_s).fit
     assert f.success, f.message
     assert abs(f.angle_deg - angle) < 0.3
     assert abs(f.v_cm_s / v - 1) < 0.05 and abs(f.v_cm_s - v) < 3 * f.v_err_cm_s

@@ -65,7 +65,7 @@ def make_run(folder, *, n=24, seed=0, profiles=True, run_json=True, failed_frame
         pd.concat(prof).to_csv(folder / "profiles.csv", index=False)
     if run_json:
         (folder / "run.json").write_text(json.dumps({
-            "options": {"model": "bcre", "gamma": GAMMA, "workers": 2},
+            "options": {"model": "bcre", "gamma_per_s": GAMMA, "workers": 2},
             "inputs": ["growth.mp4"],
             "calibration": {"px_per_cm": 40.0},
             "version": "0.1.0",
@@ -119,7 +119,7 @@ def test_build_report_writes_every_file_with_the_right_columns(built):
     assert abs(ef["slope_cm_s2"] - G_EFF) < 4 * ef["slope_err_cm_s2"]
     assert abs(ef["H_star_cm"] - H_STAR) < 1.0
     assert summary["frame_counts"]["by_status"] == {"ok": 22, "failed": 2}
-    assert summary["options"]["gamma"] == GAMMA and summary["timings"]["total_s"] == 12.5
+    assert summary["options"]["gamma_per_s"] == GAMMA and summary["timings"]["total_s"] == 12.5
     assert summary["inputs"] == ["growth.mp4"] and "pilevision_version" in summary
     fv = summary["front_velocity"]     # where u was taken is on record
     assert fv["h_ref_cm"] is None and fv["h_ref"].startswith("half the lowest peak")
