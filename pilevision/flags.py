@@ -102,6 +102,10 @@ _SPECS = (
              "surface were dropped.",
              "grains resting on the surface (lighter than the pile) not taken for it: "
              "{n} columns dropped"),
+    FlagSpec("excluded", "profile",
+             "Regions to ignore (--exclude, --mask, or the calibration's exclusions) hide "
+             "some columns' surface: those columns are dropped, never traced.",
+             "regions to ignore hide {n} of {of} columns"),
     FlagSpec("few_surface_points", "profile",
              "Fewer than 10 surface points were measured.",
              "fewer than 10 surface points measured"),
@@ -141,6 +145,11 @@ _SPECS = (
     FlagSpec("no_tail", "fit",
              "The flank is straight within the noise: a tail model does not fit (use the "
              "wedge).", "no_tail"),
+    FlagSpec("model_misfit", "fit",
+             "The tail model does not describe the flank (a deposit, a bed, a heap without "
+             "a tail: the wedge fits as well, or the tail model's angle is far from the "
+             "wedge's): the result is the wedge's, whose angle wedge_angle_deg always "
+             "reports.", "model_misfit"),
     FlagSpec("noise_estimated", "fit",
              "The edge noise was estimated from the residuals.", "noise_estimated"),
     FlagSpec("dropped_points", "fit", "Non-finite points were dropped before the fit.",

@@ -15,7 +15,8 @@ command-line parsers (:func:`check_cell_size`, :func:`check_corners`,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+import os
+from dataclasses import dataclass, field, fields, replace
 
 __all__ = ["FrameOptions", "FLANKS", "LIGHTINGS", "check_cell_size", "check_corners",
            "check_response"]
@@ -26,11 +27,13 @@ FLANKS = ("away", "toward", "both")
 _FLAGS = {"material": "--material", "gamma_per_s": "--gamma", "angle_deg": "--angle",
           "model": "--model", "flank": "--flank", "funnel_outlet_cm": "--funnel-outlet-cm",
           "response": "--response", "cell_size_cm": "--cell-size", "corners": "--corners",
-          "bootstrap": "--bootstrap", "lighting": "--lighting"}
+          "bootstrap": "--bootstrap", "lighting": "--lighting", "exclude": "--exclude",
+          "mask": "--mask"}
 
 
 #: fields that :meth:`FrameOptions.to_dict` writes only when they differ from this value
-_WHEN_SET = {"corners": None, "bootstrap": 0, "lighting": "back"}
+_WHEN_SET = {"corners": None, "bootstrap": 0, "lighting": "back", "exclude": [],
+             "mask": None}
 
 LIGHTINGS = ("back", "front", "auto")
 
@@ -117,6 +120,27 @@ def check_corners(corners, option: str = "--corners") -> tuple[tuple[float, floa
     return pts
 
 
+def _check_mask(mask):
+    """A mask's path (as a str; it must be a readable image) or a 2-D array (as bool);
+    ``ValueError`` naming ``--mask`` otherwise."""
+    if mask is None:
+        return None
+    if isinstance(mask, (str, os.PathLike)):
+        from .profile.exclude import read_mask
+        read_mask(mask, "--mask")          # readable now, not at the first frame
+        return str(mask)
+    import numpy as np
+    m = np.asarray(mask)
+    if m.ndim == 3:
+        m = m.any(axis=2)
+    if m.ndim != 2 or m.size == 0:
+        raise ValueError(f"--mask (mask) must be an image's path or a 2-D array of the "
+                         f"image's size (got shape {m.shape})")
+    m = m.astype(bool)
+    m.setflags(write=False)
+    return m
+
+
 @dataclass(frozen=True)
 class FrameOptions:
     """What every frame is analysed with; validated when made.
@@ -148,6 +172,12 @@ class FrameOptions:
         How the cell is lit: from behind (the pile dark against the light), from the
         camera's side (the pile told from what is behind it by its texture and contrast),
         or found from the image (:func:`pilevision.profile.front.detect_lighting`).
+    exclude : tuple of (x0, y0, x1, y1)
+        Rectangles of the image (px) to ignore: timestamps, letterbox bands, labels,
+        rulers (:mod:`pilevision.profile.exclude`); the columns they hide are dropped.
+    mask : str or ndarray or None
+        A mask image's path, or the mask (an array of the image's size): non-zero pixels
+        are ignored as ``exclude``'s are. (Not compared by ``==``: ``to_dict`` is.)
 
     Raises
     ------
@@ -167,6 +197,8 @@ class FrameOptions:
     corners: tuple | None = None
     bootstrap: int = 0
     lighting: str = "back"
+    exclude: tuple = ()
+    mask: object = field(default=None, compare=False)
 
     def __post_init__(self):
         set_ = object.__setattr__
@@ -207,6 +239,18 @@ class FrameOptions:
         set_(self, "cell_size_cm", check_cell_size(self.cell_size_cm, _name("cell_size_cm")))
         if self.corners is not None:
             set_(self, "corners", check_corners(self.corners, _name("corners")))
+        from .profile.exclude import check_rects
+        set_(self, "exclude", check_rects(self.exclude, "--exclude"))
+        set_(self, "mask", _check_mask(self.mask))
+
+    def mask_array(self):
+        """The mask as a boolean array (read from its file), or None."""
+        if self.mask is None:
+            return None
+        if isinstance(self.mask, str):
+            from .profile.exclude import read_mask
+            return read_mask(self.mask, "--mask")
+        return self.mask
 
     # ------------------------------------------------------------------ conversions
     def as_kwargs(self) -> dict:
@@ -224,6 +268,11 @@ class FrameOptions:
         d = self.as_kwargs()
         d["cell_size_cm"] = list(self.cell_size_cm)
         d["corners"] = None if self.corners is None else [list(p) for p in self.corners]
+        d["exclude"] = [list(r) for r in self.exclude]
+        if self.mask is not None and not isinstance(self.mask, str):
+            from .profile.exclude import mask_to_rects
+            d["mask"] = {"shape": list(self.mask.shape),
+                         "rects": [list(r) for r in mask_to_rects(self.mask)]}
         for name, off in _WHEN_SET.items():
             if d[name] == off:
                 del d[name]
@@ -242,6 +291,13 @@ class FrameOptions:
         if unknown:
             raise ValueError(f"unknown option(s) {', '.join(map(str, unknown))} (known: "
                              f"{', '.join(sorted(known))})")
+        if isinstance(d.get("mask"), dict):     # an array mask, as to_dict wrote it
+            import numpy as np
+
+            from .profile.exclude import ignore_mask
+            m = d["mask"]
+            got = ignore_mask(m["shape"], tuple(tuple(r) for r in m["rects"]))
+            d = dict(d, mask=np.zeros(m["shape"], bool) if got is None else got)
         return cls(**d)
 
     def replace(self, **changes) -> FrameOptions:

@@ -197,6 +197,13 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     bootstrap : int
         Moving-block bootstrap refits for the uncertainties (0, default: the robust
         sandwich covariance); the same resamples every run (seed 0).
+    lighting : {"back", "front", "auto"}
+        How the cell is lit (:class:`~pilevision.options.FrameOptions`).
+    exclude : sequence of (x0, y0, x1, y1)
+        Rectangles (px) to ignore, besides the calibration's ``exclusions``: the columns
+        they hide are dropped (flag ``excluded``), never traced.
+    mask : ndarray or str, optional
+        A mask of the image's size (or its file), non-zero = ignored.
 
     Returns
     -------
@@ -205,7 +212,8 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     Raises
     ------
     ValueError
-        An invalid option (named), before any work.
+        An invalid option (named), before any work; an exclusion outside the image or a
+        mask of another size (named), once the image is read.
     """
     opts = frame_options(options, **kw)
     material, gamma, angle_deg = opts.material, opts.gamma_per_s, opts.angle_deg
@@ -223,6 +231,10 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
               "response": response, "cell_size_cm": list(cell_size_cm),
               "corners": None if corners is None else np.asarray(corners).tolist(),
               "u_cm_s": u_cm_s, "bootstrap": bootstrap}
+    if opts.exclude:
+        record["exclude"] = [list(r) for r in opts.exclude]
+    if opts.mask is not None:
+        record["mask"] = opts.mask if isinstance(opts.mask, str) else "<array>"
     timings: dict[str, float] = {}
     partial = dict(source=name, model=model, material=material, options=record,
                    timings_s=timings)
@@ -243,11 +255,12 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return failed("read", exc)
     timings["decode"] = time.perf_counter() - t0
     response = record["response"] = _response.resolve(response, image)
+    ignored = _ignored(image.shape, opts)     # ValueError naming --exclude / --mask
 
     t0 = time.perf_counter()
     try:
         calibration, cal_flags = _calibrate(image, calibration, corners, cell_size_cm,
-                                            response, name)
+                                            response, name, ignored)
     except (PilevisionError, ValueError) as exc:
         return failed("calibrate", exc)
     timings["calibrate"] = time.perf_counter() - t0
@@ -262,16 +275,18 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     # --- profile (segmentation inside)
     t0 = time.perf_counter()
     from .profile.surface import extract_profile
+    segs = []
     try:
         profile = extract_profile(image, calibration, response=response, source=name,
-                                  lighting=opts.lighting)
+                                  lighting=opts.lighting, ignore=ignored,
+                                  segmentation_out=segs)
     except PilevisionError as exc:
-        return failed("profile", exc)
+        return failed("profile", f"{exc}{_what_to_give(opts.lighting, None)}")
     timings["profile"] = time.perf_counter() - t0
     partial["profile"] = profile
     if not (math.isfinite(float(profile.h_m_cm)) and np.any(profile.valid)):
-        why = "; ".join(profile.flags) or "no surface point measured"
-        return failed("profile", f"no pile surface measured ({why})")
+        return failed("profile", _no_pile_message(profile, segs[0] if segs else None,
+                                                  opts.lighting))
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = (cal_flags + list(getattr(profile, "flags", ()))
              + _calibration_flags(calibration, cell_size_cm))
@@ -313,9 +328,54 @@ def _read(image_or_path, name: str) -> np.ndarray:
     return check_array(image_or_path, name)
 
 
-def _calibrate(image, calibration, corners, cell_size_cm, response, name):
+def _ignored(shape, opts: FrameOptions):
+    """The pixels ``opts`` ignores (``exclude`` and ``mask``) in an image of ``shape``
+    (None: none); ``ValueError`` naming the option for a rectangle outside the image or a
+    mask of another size."""
+    if not opts.exclude and opts.mask is None:
+        return None
+    from .profile.exclude import check_fits, ignore_mask
+
+    mask = opts.mask_array()
+    check_fits(shape, opts.exclude, mask)
+    return ignore_mask(shape, opts.exclude, mask)
+
+
+#: what a frame in which no pile was told from its background may need
+_GIVE = ("give --lighting {other} if the cell is lit from the {side}, --exclude x0,y0,x1,y1 "
+         "(or --mask) over overlays in the cell (a timestamp, letterbox bands, a label), or "
+         "the cell's corners by hand (pilevision calibrate IMAGE --pick)")
+
+
+def _what_to_give(lighting: str, seg) -> str:
+    """The advice appended to a profile-stage failure: what was tried and what to give."""
+    used = getattr(seg, "lighting", None) or lighting
+    other, side = ("back", "back (a lit panel behind it)") if used == "front" else \
+        ("front", "camera's side")
+    tried = f"lighting {used}" + (" (chosen by auto)" if lighting == "auto" else "")
+    return f" (tried {tried}): " + _GIVE.format(other=other, side=side)
+
+
+def _no_pile_message(profile, seg, lighting: str) -> str:
+    """One line: no pile told from its background, what was tried (the lighting, the
+    contrast found in the cell) and what to give."""
+    why = "; ".join(profile.flags) or "no surface point measured"
+    contrast = ""
+    if seg is not None:
+        vals = np.asarray(seg.normalised, float)[np.asarray(seg.interior, bool)]
+        vals = vals[np.isfinite(vals)]
+        if vals.size:
+            lo, hi = np.percentile(vals, [5, 95])
+            c = (hi - lo) / hi if hi > 0 else 0.0
+            contrast = f", contrast in the cell {100 * c:.0f} % (5th to 95th percentile)"
+    advice = _what_to_give(lighting, seg)
+    return (f"no pile told from its background ({why}{contrast}){advice}")
+
+
+def _calibrate(image, calibration, corners, cell_size_cm, response, name, ignored=None):
     """The frame's calibration (the given one checked against the image, else from
-    ``corners``, else the cell found) and the flags it raises here."""
+    ``corners``, else the cell found, the ignored pixels filled in first) and the flags
+    it raises here."""
     from .calibrate import calibration as _cal
 
     flags = []
@@ -324,7 +384,11 @@ def _calibrate(image, calibration, corners, cell_size_cm, response, name):
             calibration = _cal.from_corners(np.asarray(corners, float), cell_size_cm,
                                             image_size=(image.shape[1], image.shape[0]))
         else:
-            calibration = _cal.find_cell(image, cell_size_cm=cell_size_cm, source=name,
+            seen = image
+            if ignored is not None:
+                from .profile.exclude import fill_columns
+                seen = fill_columns(image, ignored)
+            calibration = _cal.find_cell(seen, cell_size_cm=cell_size_cm, source=name,
                                          response=response)
     else:
         calibration.check_image(image.shape, source=name)

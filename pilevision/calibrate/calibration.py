@@ -221,6 +221,11 @@ class Calibration:
     response : str or None
         The camera tone curve undone when the edges were located (``find_cell``); None for
         manual calibrations. A frame analysed with another response is flagged.
+    exclusions : tuple of (x0, y0, x1, y1)
+        Regions of the image (px rectangles, :mod:`pilevision.profile.exclude`) every
+        frame measured with this calibration ignores: a burned-in timestamp, letterbox
+        bands, a label (``calibrate --exclude/--mask``, or the ``--pick`` page's
+        ``exclude_px``).
     """
 
     corners_px: np.ndarray
@@ -239,6 +244,7 @@ class Calibration:
     response: str | None = None
     camera_matrix: np.ndarray | None = None
     dist_coeffs: np.ndarray | None = None
+    exclusions: tuple = ()
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -284,6 +290,8 @@ class Calibration:
         if not math.isfinite(k1) or (k1 != 0.0 and self.image_size is None):
             raise ValueError(f"k1 must be finite, and needs image_size when not 0, got {k1!r}")
         object.__setattr__(self, "k1", k1)
+        from ..profile.exclude import check_rects   # (the exclusions: x0 < x1, y0 < y1)
+        object.__setattr__(self, "exclusions", check_rects(self.exclusions, "exclusions"))
         self._check_cv_lens()
 
     def _check_cv_lens(self):
@@ -521,6 +529,8 @@ class Calibration:
         if self.camera_matrix is not None:     # (only then: other calibrations unchanged)
             d["camera_matrix"] = self.camera_matrix.tolist()
             d["dist_coeffs"] = self.dist_coeffs.tolist()
+        if self.exclusions:
+            d["exclusions"] = [list(r) for r in self.exclusions]
         return d
 
     @classmethod
@@ -538,6 +548,8 @@ class Calibration:
             kw["k1"] = 0.0
         if kw.get("image_size") is not None:
             kw["image_size"] = tuple(kw["image_size"])
+        if "exclusions" not in kw and d.get("exclude_px"):   # a --pick page's JSON
+            kw["exclusions"] = d["exclude_px"]
         return cls(**kw)
 
     def to_json(self, path=None) -> str:

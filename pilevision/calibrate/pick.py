@@ -27,7 +27,8 @@ the cell) adds ``"H_cm2px"``, ``"px_per_cm"``, ``"floor_v_px"``, ``"left_wall_u_
 the clicked points (``"scale_points_px"``, ``"scale_distance_cm"``, ``"floor_points_px"``),
 with ``"method": "scale"``. Both load with :meth:`Calibration.from_json` as they are; the
 loader here, :func:`load_picked`, builds the calibration through ``from_corners`` /
-``from_scale`` and checks the form, and :func:`picked_exclusions` reads the rectangles.
+``from_scale`` and checks the form, and :func:`picked_exclusions` reads the rectangles
+(both loaders put them in the calibration's ``exclusions``).
 """
 
 from __future__ import annotations
@@ -199,9 +200,11 @@ def load_picked(path_or_dict) -> Calibration:
                              cell_size_cm=size, image_size=image_size, source=source)
         else:
             raise ValueError(f"method must be 'corners' or 'scale', got {method!r}")
-        picked_exclusions(d)
+        exclusions = picked_exclusions(d)
     except (KeyError, TypeError, ValueError) as exc:
         raise CalibrationError(f"not a usable picked calibration: {exc}") from None
+    if exclusions:      # the frames measured with it ignore them
+        cal = dataclasses.replace(cal, exclusions=tuple(exclusions), H_cm2px=cal.H_cm2px)
     if d.get("response") is not None:
         cal = dataclasses.replace(cal, response=str(d["response"]), H_cm2px=cal.H_cm2px)
     return cal

@@ -22,6 +22,7 @@ __all__ = [
     "calibration_from_args",
     "parse_cell_size",
     "parse_corners",
+    "parse_rect",
     "parse_response",
 ]
 
@@ -173,9 +174,28 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+def parse_rect(text: str) -> tuple[float, float, float, float]:
+    """``"x0,y0,x1,y1"`` (px, two opposite corners) -> a rectangle to ignore
+    (:func:`pilevision.profile.exclude.check_rects`)."""
+    from ..profile.exclude import check_rects
+
+    try:
+        vals = tuple(float(v) for v in str(text).split(","))
+        if len(vals) != 4:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"must be x0,y0,x1,y1 in px (two opposite corners of a rectangle to ignore), "
+            f"got {text!r}") from None
+    try:
+        return check_rects([vals], "rectangle")[0]
+    except ValueError as exc:
+        raise _type_error(exc) from None
+
+
 def add_calibration_options(parser: argparse.ArgumentParser) -> None:
-    """Register ``--cell-size``, ``--corners`` and ``--response`` (what finding the cell
-    needs; ``pilevision calibrate`` uses only these)."""
+    """Register ``--cell-size``, ``--corners``, ``--response``, ``--exclude`` and
+    ``--mask`` (what finding the cell needs; ``pilevision calibrate`` uses only these)."""
     c = parser.add_argument_group("calibration")
     c.add_argument("--cell-size", type=parse_cell_size, default=(45.0, 22.0),
                    dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
@@ -187,6 +207,15 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
                         "default): srgb for 8-bit images and videos (ordinary cameras and "
                         "phones), linear for 16-bit ones (raw, scientific cameras); bt709 "
                         "for video that follows Rec. 709")
+    c.add_argument("--exclude", type=parse_rect, action="append", default=None,
+                   metavar="x0,y0,x1,y1",
+                   help="a rectangle of the image (px) to ignore: a burned-in timestamp, "
+                        "letterbox bands, a label, a ruler (repeat for several); the "
+                        "columns it hides are dropped, never traced; calibrate saves it "
+                        "with the calibration, for every frame")
+    c.add_argument("--mask", metavar="FILE.png",
+                   help="an image of the photo's size whose non-zero pixels are ignored, "
+                        "as --exclude's rectangles are")
 
 
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
@@ -241,7 +270,9 @@ def frame_options_from_args(args: argparse.Namespace):
         model=args.model, flank=args.flank, funnel_outlet_cm=args.funnel_outlet_cm,
         response=args.response, cell_size_cm=tuple(args.cell_size_cm),
         corners=corners or None, bootstrap=getattr(args, "bootstrap", 0),
-        lighting=getattr(args, "lighting", "back"))
+        lighting=getattr(args, "lighting", "back"),
+        exclude=tuple(getattr(args, "exclude", None) or ()),
+        mask=getattr(args, "mask", None))
 
 
 def calibration_file_from_args(args: argparse.Namespace):
@@ -278,19 +309,51 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     if path and corners:
         raise ValueError("--calibration and --corners: give one of them, not both")
     size = tuple(getattr(args, "cell_size_cm", (45.0, 22.0)))
+    rects, ignored = _exclusions_from_args(args, image)
     if path:
         from ..calibrate.calibration import Calibration
-        return Calibration.from_json(path)
+        return _with_exclusions(Calibration.from_json(path), rects)
     image_size = None if image is None else (image.shape[1], image.shape[0])
     if corners:
         from ..calibrate.calibration import from_corners
-        return from_corners(corners, size, image_size, source=source)
+        return _with_exclusions(from_corners(corners, size, image_size, source=source),
+                                rects)
     if image is not None:
         from ..calibrate.calibration import find_cell
         from ..errors import CalibrationError
+        from ..profile.exclude import fill_columns
+        seen = image if ignored is None else fill_columns(image, ignored)
         try:
-            return find_cell(image, cell_size_cm=size, source=source,
-                             response=getattr(args, "response", "auto"))
+            cal = find_cell(seen, cell_size_cm=size, source=source,
+                            response=getattr(args, "response", "auto"))
         except CalibrationError as exc:
             raise CalibrationError(cli_words(str(exc))) from None
+        return _with_exclusions(cal, rects)
     return None
+
+
+def _exclusions_from_args(args, image):
+    """The rectangles ``--exclude`` and ``--mask`` (as rectangles,
+    :func:`pilevision.profile.exclude.mask_to_rects`) give, and the ignored pixels of
+    ``image`` (None: none, or no image); ``ValueError`` naming the option for one that
+    does not fit the image."""
+    from ..profile import exclude as _ex
+
+    rects = tuple(getattr(args, "exclude", None) or ())
+    mask_path = getattr(args, "mask", None)
+    mask = _ex.read_mask(mask_path, "--mask") if mask_path else None
+    if image is None:
+        return rects + (_ex.mask_to_rects(mask) if mask is not None else ()), None
+    _ex.check_fits(image.shape, rects, mask)
+    ignored = _ex.ignore_mask(image.shape, rects, mask)
+    return rects + (_ex.mask_to_rects(mask) if mask is not None else ()), ignored
+
+
+def _with_exclusions(cal, rects):
+    """``cal`` carrying ``rects`` besides its own exclusions (the frames measured with it
+    ignore them)."""
+    if not rects:
+        return cal
+    import dataclasses
+    return dataclasses.replace(cal, exclusions=tuple(cal.exclusions) + tuple(rects),
+                               H_cm2px=cal.H_cm2px)

@@ -92,6 +92,9 @@ class Segmentation:
         at 1, :mod:`pilevision.profile.front`).
     front_levels : tuple of ndarray or None
         Front light: the pile and background levels ``(P, B)`` per working column.
+    excluded : ndarray of bool (cols_w,) or None
+        Columns whose surface lies in a region to ignore (:mod:`pilevision.profile.exclude`):
+        their ``surface_v_px`` is NaN, they are never traced. None: no region ignored.
     """
 
     mask: np.ndarray
@@ -110,6 +113,7 @@ class Segmentation:
     flags: tuple = ()
     lighting: str = "back"
     front_levels: tuple | None = None
+    excluded: np.ndarray | None = None
 
     @property
     def has_pile(self) -> bool:
@@ -234,8 +238,12 @@ def _front_dark(small, geo, name):
 
 
 def _segment_working(small, calibration, origin, step, source=None,
-                     lighting="back") -> Segmentation:
-    """Segmentation of a working-resolution linear grey crop (see module notes)."""
+                     lighting="back", ignored=None) -> Segmentation:
+    """Segmentation of a working-resolution linear grey crop (see module notes).
+
+    ``ignored``: the working pixels of regions to ignore (``small`` already filled there,
+    :func:`pilevision.profile.exclude.fill_columns`); the columns whose coarse surface
+    lies within ``EXCLUDE_REACH`` working pixels of one are dropped (``excluded``)."""
     rows, cols = small.shape
     u0, v0 = origin
     name = source or "the image"
@@ -276,6 +284,10 @@ def _segment_working(small, calibration, origin, step, source=None,
             text = Flag(text + " (but dark along its top edge: is the image upside down? "
                         "turn it upright)", text.code)
         flags.append(text)
+    excluded = None
+    if ignored is not None:
+        excluded = _excluded_columns(surface_v, ignored, any_in, float(v0), int(step))
+        surface_v = np.where(excluded, np.nan, surface_v)
     if obstructed.any():
         flags.append(flag("obstructed", n=int(obstructed.sum()), of=int(any_in.sum())))
     return Segmentation(mask=rest, interior=interior, backlight=bl, normalised=norm,
@@ -284,7 +296,25 @@ def _segment_working(small, calibration, origin, step, source=None,
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
                         pile_level=pile_level, backlight_level=backlight_level,
                         pile_fraction=pile_fraction, flags=tuple(flags), lighting=lighting,
-                        front_levels=levels)
+                        front_levels=levels, excluded=excluded)
+
+
+#: working pixels above and below a column's coarse surface that must not be ignored for
+#: the column to be traced (the profile's band reaches about one and a half of them)
+EXCLUDE_REACH = 3
+
+
+def _excluded_columns(surface_v, ignored, any_in, v0, step):
+    """Working columns whose coarse surface lies within :data:`EXCLUDE_REACH` working
+    pixels of an ignored one, or that are ignored from top to bottom."""
+    rows = ignored.shape[0]
+    out = any_in & ignored.all(axis=0)
+    for c in np.flatnonzero(any_in & np.isfinite(surface_v)):
+        r = int(round((surface_v[c] - v0 + 0.5) / step - 0.5))
+        lo, hi = max(r - EXCLUDE_REACH, 0), min(r + EXCLUDE_REACH + 1, rows)
+        if lo < hi and ignored[lo:hi, c].any():
+            out[c] = True
+    return out
 
 
 def working_crop(calibration: Calibration, image_shape, step=None):

@@ -48,6 +48,7 @@ from ._kernels import (
     trimmed_line,
     working_grey8,
 )
+from .exclude import fill_columns, ignore_mask
 from .front import front_band
 from .segment import (
     Segmentation,
@@ -313,7 +314,8 @@ def _peak_in_window(xv, hv, gap_cm, window_cm):
 
 def extract_profile(image, calibration: Calibration, *, response="auto", source=None,
                     band_px=None, level_columns=9, min_contrast=0.3,
-                    segmentation_out: list | None = None, lighting="back") -> Profile:
+                    segmentation_out: list | None = None, lighting="back",
+                    ignore=None) -> Profile:
     """Surface profile of the pile in one image.
 
     Parameters
@@ -342,6 +344,10 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
         How the cell is lit (:func:`pilevision.profile.segment.segment_pile`): front-lit
         images are mapped per column to a scale with the background at 1 and the pile at
         0.1 (:mod:`pilevision.profile.front`) and traced as backlit ones.
+    ignore : ndarray of bool (rows, cols), optional
+        Pixels to ignore (:func:`pilevision.profile.exclude.ignore_mask`), besides the
+        calibration's ``exclusions``: the columns whose surface they hide are dropped,
+        flagged ``excluded``, never traced.
 
     Returns
     -------
@@ -371,10 +377,58 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
         raise SegmentationError(f"cannot measure {source or 'the image'}: the cell is only "
                                 f"{u1 - u0}x{v1 - v0} px in the image")
     small = _working_image(img[v0:v1, u0:u1], step, response)
-    seg = _segment_working(small, cal, (u0, v0), step, source, lighting)
+    ignored = _ignored(img.shape, cal, ignore)
+    ignored_w = None
+    if ignored is not None:
+        ignored_w = _working_ignored(ignored[v0:v1, u0:u1], step, small.shape)
+        small = fill_columns(small, ignored_w)
+    seg = _segment_working(small, cal, (u0, v0), step, source, lighting, ignored_w)
     if segmentation_out is not None:
         segmentation_out.append(seg)
-    return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
+    return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast,
+                         ignored)
+
+
+def _ignored(shape, cal, ignore):
+    """The ignored pixels: ``ignore`` and the calibration's ``exclusions`` (None: none)."""
+    rects = tuple(getattr(cal, "exclusions", None) or ())
+    got = ignore_mask(shape, rects) if rects else None
+    if ignore is not None:
+        ig = np.asarray(ignore, bool)
+        if ig.shape != tuple(shape[:2]):
+            raise ValueError(f"ignore must be a {shape[1]}x{shape[0]} mask of the image's "
+                             f"size, got {ig.shape[1]}x{ig.shape[0]}")
+        got = ig if got is None else (got | ig)
+    return got if got is not None and got.any() else None
+
+
+def _working_ignored(crop, step, shape):
+    """A working pixel is ignored when any of its full-resolution pixels is, or one of its
+    eight neighbours is (the reduction's interpolation reaches into them)."""
+    rows, cols = shape
+    c = np.zeros((rows * step, cols * step), bool)
+    r0, c0 = min(crop.shape[0], rows * step), min(crop.shape[1], cols * step)
+    c[:r0, :c0] = crop[:r0, :c0]
+    w = c.reshape(rows, step, cols, step).any(axis=(1, 3)).astype(np.uint8)
+    return cv2.dilate(w, np.ones((3, 3), np.uint8)).astype(bool)
+
+
+def _band_hits(ignored, base, u, w, spread):
+    """Full-resolution columns ``u`` whose band (rows ``base - w`` to ``base + w``) meets
+    an ignored pixel, widened by ``spread`` columns each way (what the front light's
+    averaging across columns reaches)."""
+    rows = ignored.shape[0]
+    ig = ignored[:, u]
+    cs = np.zeros((rows + 1, u.size), np.int32)
+    np.cumsum(ig, axis=0, out=cs[1:])
+    lo = np.clip(base - w, 0, rows)
+    hi = np.clip(base + w + 1, 0, rows)
+    j = np.arange(u.size)
+    hit = (cs[hi, j] - cs[lo, j]) > 0
+    if spread > 0 and hit.any():
+        hit = cv2.dilate(hit.astype(np.uint8)[None, :],
+                         np.ones((1, 2 * spread + 1), np.uint8)).astype(bool)[0]
+    return hit
 
 
 def _front_gather(flat, idx, u, cols, response, cal):
@@ -399,7 +453,7 @@ def _empty(cal, flags, lighting="back"):
 
 
 def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
-                  level_columns, min_contrast) -> Profile:
+                  level_columns, min_contrast, ignored=None) -> Profile:
     flags = list(seg.flags)
     if "no_pile" in codes(flags):
         return _empty(cal, flags, seg.lighting)
@@ -419,10 +473,23 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     v_c = np.interp(u, cu[good], seg.surface_v_px[good])
     w = int(band_px) if band_px else max(9, step + 4)
     inside = rows >= 2 * w + 1   # the band lies inside the image (moved in at its edges)
+    hidden_w = seg.obstructed if seg.excluded is None else (seg.obstructed | seg.excluded)
     base, obstructed, b_model = band_prelude(
         u, v_c, int(u0), float(seg.origin_px[1]), int(step),
-        np.ascontiguousarray(seg.obstructed, dtype=bool), any_col, seg.backlight, rows, w,
+        np.ascontiguousarray(hidden_w, dtype=bool), any_col, seg.backlight, rows, w,
         inside)
+    stream = obstructed
+    n_excluded = 0
+    if ignored is not None:
+        # the columns a region to ignore hides: never traced
+        spread = max(1, int(round(0.15 * cal.px_per_cm_x))) if seg.lighting == "front" else 0
+        hit = _band_hits(ignored, base, u, w, spread)
+        if seg.excluded is not None:
+            c_w = np.clip((u - int(u0)) // int(step), 0, seg.excluded.size - 1)
+            hit |= seg.excluded[c_w]
+            stream = obstructed & ~seg.excluded[c_w]
+        n_excluded = int(hit.sum())
+        obstructed = obstructed | hit
     if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16) \
             and seg.lighting == "back":
         # grey camera values: gathered and linearised in one compiled pass
@@ -476,6 +543,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         FLOOR_MARGIN_PX / cal.px_per_cm_h, CLOUD_CONTRAST)
     # a few columns by the stream are routine (like the isolated jumps); a cloud over a
     # stretch of the surface is worth saying
+    if n_excluded:
+        flags.append(flag("excluded", n=n_excluded, of=int(u.size)))
     if n_cloud / cal.px_per_cm_x >= 0.3:
         flags.append(flag("cloud_dropped", n=int(n_cloud)))
     if valid.sum() < 10:
@@ -485,7 +554,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)
     if FLAG_ONE_FLANK in pflags:
-        under = _peak_under_stream(x, h, valid, obstructed[order], x_p, h_m, cal.cell_w_cm)
+        under = _peak_under_stream(x, h, valid, stream[order], x_p, h_m, cal.cell_w_cm)
         if under is not None:
             x_p, h_m, pflags = under
     flags.extend(pflags)
