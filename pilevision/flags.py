@@ -147,9 +147,8 @@ _SPECS = (
              "wedge).", "no_tail"),
     FlagSpec("model_misfit", "fit",
              "The tail model does not describe the flank (a deposit, a bed, a heap without "
-             "a tail: the wedge fits as well, or the tail model's angle is far from the "
-             "wedge's): the result is the wedge's, whose angle wedge_angle_deg always "
-             "reports.", "model_misfit"),
+             "a tail: the wedge fits as well): the result is the wedge's (its angle, no v), "
+             "as wedge_angle_deg reports on every frame.", "model_misfit"),
     FlagSpec("noise_estimated", "fit",
              "The edge noise was estimated from the residuals.", "noise_estimated"),
     FlagSpec("dropped_points", "fit", "Non-finite points were dropped before the fit.",

@@ -105,7 +105,8 @@ class FrameResult:
         f = self.fit
         if f is not None:
             for c in ("angle_deg", "angle_err_deg", "tail_length_cm", "tail_length_err_cm",
-                      "a_cm", "v_cm_s", "v_err_cm_s", "rms_residual_cm"):
+                      "a_cm", "v_cm_s", "v_err_cm_s", "rms_residual_cm", "wedge_angle_deg",
+                      "wedge_angle_err_deg"):
                 row[c] = float(getattr(f, c))
             row["x_p_fit_cm"] = float(f.x_p_cm)
             row["direction"] = int(f.direction)

@@ -11,10 +11,13 @@ failed frames carry NaN values, ``status`` and ``error``.
 #: both-flank fit), which the front velocity follows;
 #: ``gamma_per_s`` the gamma v = a gamma was computed with (v scales with it); ``flags`` the
 #: frame's warnings from every stage, joined by " | " (empty when none), ``flag_codes`` their
-#: codes (:mod:`pilevision.flags`), joined by spaces.
+#: codes (:mod:`pilevision.flags`), joined by spaces; ``wedge_angle_deg`` the straight
+#: wedge's angle on the same flank, beside the tail model's ``angle_deg`` (the two are one
+#: where the wedge is the model, or where the tail model did not fit: flag ``model_misfit``).
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error", "flags", "flag_codes",
     "h_m_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg", "angle_err_deg",
+    "wedge_angle_deg", "wedge_angle_err_deg",
     "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
 )

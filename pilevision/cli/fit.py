@@ -17,6 +17,7 @@ log = logging.getLogger("pilevision")
 #: keys of one ``--json`` object, in order
 JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", "h_m_cm",
              "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg", "angle_fixed",
+             "wedge_angle_deg", "wedge_angle_err_deg", "model_misfit",
              "tail_length_cm", "tail_length_err_cm", "a_cm", "a_err_cm", "v_cm_s",
              "v_err_cm_s", "uncertainty", "H_cm", "funnel_outlet_cm", "funnel_outlet_assumed",
              "rms_residual_cm", "n_points", "has_tail", "delta_aic_tail", "px_per_cm",
@@ -62,7 +63,9 @@ def result_json(res) -> dict:
     d = {"source": res.source, "status": res.status, "message": res.message,
          "model": res.model, "material": res.material, "gamma_per_s": res.gamma_per_s,
          **{k: row.get(k) for k in ("h_m_cm", "x_peak_cm", "x_p_fit_cm", "angle_deg",
-                                    "angle_err_deg", "tail_length_cm", "tail_length_err_cm",
+                                    "angle_err_deg", "wedge_angle_deg",
+                                    "wedge_angle_err_deg", "tail_length_cm",
+                                    "tail_length_err_cm",
                                     "a_cm", "v_cm_s", "v_err_cm_s", "H_cm",
                                     "rms_residual_cm", "n_points", "has_tail",
                                     "px_per_cm")},
@@ -73,6 +76,7 @@ def result_json(res) -> dict:
          "delta_aic_tail": getattr(fit, "delta_aic_tail", math.nan) if fit else math.nan,
          "uncertainty": getattr(fit, "uncertainty", None) if fit is not None else None,
          "calibration_method": res.calibration.method if res.calibration else None,
+         "model_misfit": bool(fit is not None and "model_misfit" in fit.flags),
          "flags": list(res.flags)}
     from .._version import __version__
     d["pilevision_version"] = __version__
@@ -102,6 +106,11 @@ def _table(res) -> str:
         f"  peak h_m          {r['h_m_cm']:.3f} cm   at x = {r['x_peak_cm']:.2f} cm"
         " (from the profile)",
         f"  angle of repose   {pm(r['angle_deg'], r['angle_err_deg'], 2, fixed=angle_fixed)} deg",
+        *([f"  wedge's angle     {pm(r['wedge_angle_deg'], r['wedge_angle_err_deg'], 2)} deg"
+           " (a straight flank on the same points)"]
+          if res.model != "wedge" and math.isfinite(r["wedge_angle_deg"]) else []),
+        *([f"  model misfit      {res.fit.message}"]
+          if res.fit is not None and "model_misfit" in res.fit.flags else []),
         f"  tail length l_e   {pm(r['tail_length_cm'], r['tail_length_err_cm'], 3)} cm",
         (f"  a = l_e tan(th)   {r['a_cm']:.3f} cm" if ah else
          f"  a = (v-u)/gamma   {r['a_cm']:.3f} cm" if res.model == "bcre-growth" else

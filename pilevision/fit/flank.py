@@ -176,8 +176,59 @@ def fit_profile(profile, *, flank="away", **kw) -> FitResult:
     fitted angle's error also includes what the corners' uncertainty does to the angle
     (a corner off tilts the cell's frame: :meth:`Calibration.slope_angle_error_deg`);
     it dominates for a straight wedge, whose angle errors were 3x too small without it.
+
+    A tail model's result carries the wedge's angle beside its own (``wedge_angle_deg``,
+    the wedge fitted on the same flank(s)). Where the tail model does not describe the
+    flank (no tail: the wedge fits as well, as on a deposit, a bed, a heap without a
+    tail), the result is the wedge's, flag ``model_misfit`` (v, a and the tail NaN, the tail
+    model's angle in ``tail_model_angle_deg``).
     """
-    res = _fit_profile(profile, flank=flank, **kw)
+    res = _with_slope_error(_fit_profile(profile, flank=flank, **dict(kw)), profile)
+    return _with_wedge(res, profile, flank, kw)
+
+
+def _with_wedge(res, profile, flank, kw) -> FitResult:
+    """``res`` with the wedge's angle beside it (``wedge_angle_deg``: the wedge fitted on
+    the same flank(s)); the wedge's result instead, flag ``model_misfit``, when the tail
+    model does not describe the flank (:func:`_misfit`)."""
+    if not get_model(res.model).has_tail:
+        return _replace(res, wedge_angle_deg=res.angle_deg,
+                        wedge_angle_err_deg=res.angle_err_deg)
+    wkw = dict(kw, model="wedge", compare_tail=False, bootstrap=0)
+    wedge = _with_slope_error(_fit_profile(profile, flank=flank, **wkw), profile)
+    if not wedge.success:
+        return res
+    changes = {"wedge_angle_deg": wedge.angle_deg, "wedge_angle_err_deg": wedge.angle_err_deg}
+    why = _misfit(res, wedge)
+    if why is None:
+        return _replace(res, **changes)
+    flags = set(wedge.flags) | {"model_misfit"} | ({"no_tail"} & set(res.flags))
+    return _replace(wedge, **changes, flags=tuple(sorted(flags)), has_tail=False,
+                    delta_aic_tail=res.delta_aic_tail, tail_model_angle_deg=res.angle_deg,
+                    a_cm=_NAN, a_err_cm=_NAN, tail_length_cm=_NAN, tail_length_err_cm=_NAN,
+                    v_cm_s=_NAN, v_err_cm_s=_NAN,
+                    message=f"model misfit: {why}: the wedge's angle is reported (no tail, "
+                            f"no v; a deposit, a bed or a heap without a tail?)")
+
+
+def _misfit(res, wedge) -> str | None:
+    """Why the tail model's result ``res`` does not describe the flank the wedge
+    ``wedge`` was fitted on (None: it does): no tail, the wedge fits as well. A toward
+    flank at the wall keeps its own verdict (it has no tail by construction).
+
+    (The tail model's angle above the wedge's is no sign of a misfit: on renders of
+    growing piles with long tails, a = 1.5 cm on a 4 cm pile, the wedge's angle lies
+    13-19 deg below the true one the tail model finds.)"""
+    if "toward_flank_at_wall" in res.flags:
+        return None
+    if "no_tail" in res.flags:
+        return (f"no tail: the flank is straight within the noise (delta AIC "
+                f"{res.delta_aic_tail:.1f} <= {TAIL_DELTA_AIC:g})")
+    return None
+
+
+def _with_slope_error(res, profile) -> FitResult:
+    """``res`` with what the corners' uncertainty does to the fitted angle in its error."""
     cal = getattr(profile, "calibration", None)
     if cal is None or "angle_deg" not in res.params or not res.params["angle_deg"].free:
         return res
@@ -237,7 +288,8 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
             # a pile against a wall: too little of the toward flank to fit; the away
             # flank alone, said so
             alone = _fit(flanks[:1], flank="away", **kw)
-            if res is None or alone.success:
+            # (a straight away flank's no_tail is a verdict fit_profile falls back on)
+            if res is None or alone.success or "no_tail" in alone.flags:
                 why = (f"fewer than {MIN_POINTS} points" if short
                        else "no starting values on it")
                 msg = f"toward flank dropped ({why}): the away flank alone; {alone.message}"

@@ -38,6 +38,7 @@ class FitFlag(enum.IntFlag):
     TOWARD_FLANK_STRAIGHT = 4096
     TOWARD_SHAPE_UNDECIDED = 8192
     TOWARD_FLANK_AT_WALL = 16384
+    MODEL_MISFIT = 32768
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,10 @@ class FitResult:
     (BCRE) is the shape length, ``tail_length_cm = a/t_r`` the log coefficient ``l_e``.
     ``v_cm_s`` is ``gamma * a (+ u)``: it scales with the gamma assumed and its error
     excludes gamma's. Failed fits have ``success=False``, a ``message`` and ``flags``.
+    ``wedge_angle_deg`` (and its error) is the straight wedge's angle on the same flank(s),
+    reported beside a tail model's (:func:`pilevision.fit.flank.fit_profile`; the angle
+    itself for the wedge; NaN where not fitted). ``tail_model_angle_deg`` is the tail
+    model's angle where the result fell back to the wedge (flag ``model_misfit``).
     """
 
     model: str
@@ -108,6 +113,9 @@ class FitResult:
     n_iterations: int = 0
     curves: tuple = ()      # ((direction, x_p_cm, tailed), ...) one per fitted flank
     edge_systematic_cm: float = 0.0  # height systematic included in the errors (cm)
+    wedge_angle_deg: float = _NAN
+    wedge_angle_err_deg: float = _NAN
+    tail_model_angle_deg: float = _NAN
 
     def __bool__(self) -> bool:
         return bool(self.success)
@@ -143,7 +151,8 @@ class FitResult:
                   "h_m_cm", "noise_cm", "rms_residual_cm", "redchi", "aic", "bic",
                   "n_points", "n_used", "success", "message", "has_tail", "delta_aic_tail",
                   "direction", "flank", "uncertainty", "n_iterations",
-                  "edge_systematic_cm"):
+                  "edge_systematic_cm", "wedge_angle_deg", "wedge_angle_err_deg",
+                  "tail_model_angle_deg"):
             v = getattr(self, k)
             out[k] = v.item() if isinstance(v, np.generic) else v
         out["flags"] = list(self.flags)

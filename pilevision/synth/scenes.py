@@ -256,9 +256,12 @@ def pile_height(x_cm, scene: Scene) -> np.ndarray:
     """True surface height (cm) of the pile at cell positions ``x_cm``.
 
     Right of the peak the chosen model; left of it a straight slope at the angle of
-    repose down to the wall. Zero outside the cell.
+    repose down to the wall. Zero outside the cell. A scene of another shape
+    (:mod:`pilevision.synth.shapes`) gives its own ``surface_height``.
     """
     x = np.asarray(x_cm, dtype=float)
+    if hasattr(scene, "surface_height"):
+        return np.where((x >= 0) & (x <= scene.cell_w_cm), scene.surface_height(x), 0.0)
     s = x - scene.x_p_cm
     right = h_of_s(np.clip(s, 0, None), h_m=scene.h_m_cm, t_r=scene.t_r, a=scene.a_cm)
     left = np.clip(scene.h_m_cm + s * scene.t_r, 0.0, None)
