@@ -282,7 +282,8 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
                                   lighting=opts.lighting, ignore=ignored,
                                   segmentation_out=segs)
     except PilevisionError as exc:
-        return failed("profile", f"{exc}{_what_to_give(opts.lighting, None)}")
+        return failed("profile", f"{exc} (tried {_tried(opts.lighting, None)}): "
+                                 f"{_what_to_give(opts.lighting, None)}")
     timings["profile"] = time.perf_counter() - t0
     partial["profile"] = profile
     if not (math.isfinite(float(profile.h_m_cm)) and np.any(profile.valid)):
@@ -343,34 +344,38 @@ def _ignored(shape, opts: FrameOptions):
 
 
 #: what a frame in which no pile was told from its background may need
-_GIVE = ("give --lighting {other} if the cell is lit from the {side}, --exclude x0,y0,x1,y1 "
-         "(or --mask) over overlays in the cell (a timestamp, letterbox bands, a label), or "
-         "the cell's corners by hand (pilevision calibrate IMAGE --pick)")
+_GIVE = ("give --lighting {other} if the cell is lit from {side}, --exclude x0,y0,x1,y1 "
+         "(or --mask) over what covers the cell (a timestamp, letterbox bands, a label), "
+         "or its corners by hand (pilevision calibrate IMAGE --pick)")
+
+
+def _tried(lighting: str, seg) -> str:
+    used = getattr(seg, "lighting", None) or lighting
+    return f"lighting {used}" + (" (chosen by auto)" if lighting == "auto" else "")
 
 
 def _what_to_give(lighting: str, seg) -> str:
-    """The advice appended to a profile-stage failure: what was tried and what to give."""
+    """What to give after a profile-stage failure, for the lighting tried."""
     used = getattr(seg, "lighting", None) or lighting
-    other, side = ("back", "back (a lit panel behind it)") if used == "front" else \
-        ("front", "camera's side")
-    tried = f"lighting {used}" + (" (chosen by auto)" if lighting == "auto" else "")
-    return f" (tried {tried}): " + _GIVE.format(other=other, side=side)
+    other, side = (("back", "behind (a lit panel)") if used == "front"
+                   else ("front", "the camera's side"))
+    return _GIVE.format(other=other, side=side)
 
 
 def _no_pile_message(profile, seg, lighting: str) -> str:
     """One line: no pile told from its background, what was tried (the lighting, the
-    contrast found in the cell) and what to give."""
-    why = "; ".join(profile.flags) or "no surface point measured"
-    contrast = ""
+    contrast found in the cell), what the profile found and what to give."""
+    found = "; ".join(f for f in profile.flags if getattr(f, "code", "") != "lighting_front")
+    tried = _tried(lighting, seg)
     if seg is not None:
         vals = np.asarray(seg.normalised, float)[np.asarray(seg.interior, bool)]
         vals = vals[np.isfinite(vals)]
         if vals.size:
             lo, hi = np.percentile(vals, [5, 95])
             c = (hi - lo) / hi if hi > 0 else 0.0
-            contrast = f", contrast in the cell {100 * c:.0f} % (5th to 95th percentile)"
-    advice = _what_to_give(lighting, seg)
-    return (f"no pile told from its background ({why}{contrast}){advice}")
+            tried += f", contrast in the cell {100 * c:.0f} % (5th to 95th percentile)"
+    return (f"no pile told from its background (tried {tried}; "
+            f"{found or 'no surface point measured'}): {_what_to_give(lighting, seg)}")
 
 
 def _calibrate(image, calibration, corners, cell_size_cm, response, name, ignored=None):

@@ -220,10 +220,16 @@ def test_glass_sample_is_a_wedge_and_sand_has_a_tail(capsys):
     (g,) = _json_lines(capsys.readouterr().out)
     assert g["model"] == "wedge" and g["has_tail"] is False      # the material's model
     assert abs(g["angle_deg"] - 30.0) < 0.3
-    # asking for a tail on a straight flank: a failed result with the reason
+    # asking for a tail on a straight flank: the wedge's angle, flagged, with the reason
     assert main(["fit", str(glass), "--material", "glass", "--model", "bcre",
-                 "--response", "srgb"]) == 1
-    assert "no tail" in capsys.readouterr().err
+                 "--response", "srgb", "--json"]) == 0
+    (b,) = _json_lines(capsys.readouterr().out)
+    assert b["model_misfit"] is True and "model_misfit" in " ".join(b["flags"])
+    assert b["angle_deg"] == b["wedge_angle_deg"] and abs(b["angle_deg"] - 30.0) < 0.3
+    assert b["v_cm_s"] is None and b["has_tail"] is False
+    assert main(["fit", str(glass), "--material", "glass", "--model", "bcre",
+                 "--response", "srgb"]) == 0
+    assert "no tail" in capsys.readouterr().out
     t = Truth.from_json(sand.with_suffix(".json"))
     assert main(["fit", str(sand), "--material", "sand", "--response", "srgb",
                  "--json"]) == 0
