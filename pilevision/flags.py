@@ -125,6 +125,10 @@ _SPECS = (
     FlagSpec("one_flank", "profile",
              "Only one flank is measured near the peak: h_m is the highest measured point.",
              "only one flank near the peak: h_m is the highest measured point"),
+    FlagSpec("plateau", "profile",
+             "The top is level from a wall over a wide stretch (a bed, a flat-topped "
+             "heap): x_p is the plateau's edge, where the flank begins.",
+             "level top {width:.1f} cm wide from the wall: x_p at its edge"),
     FlagSpec("tail_cut_right", "profile",
              "The pile reaches the right wall: the away flank's tail is cut off.",
              "pile reaches the right wall: tail cut off"),

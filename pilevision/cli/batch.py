@@ -15,6 +15,7 @@ from .common import (
     _positive,
     add_frame_options,
     calibration_file_from_args,
+    check_exclusions_fit,
     frame_options_from_args,
 )
 
@@ -106,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         options = frame_options_from_args(args)
+        check_exclusions_fit(options, args.inputs)
         _check_workers(args.workers, args.force)
         summary = run_batch(
             args.inputs, args.out, options=options,

@@ -275,6 +275,21 @@ def frame_options_from_args(args: argparse.Namespace):
         mask=getattr(args, "mask", None))
 
 
+def check_exclusions_fit(options, inputs) -> None:
+    """``ValueError`` naming ``--exclude`` / ``--mask`` when they do not fit the first
+    frame of ``inputs`` (a usage error before any work; the frames of a run share a size).
+    Nothing is read without exclusions."""
+    if not options.exclude and options.mask is None:
+        return
+    from ..io.sources import iter_frames
+    from ..profile.exclude import check_fits
+
+    for item in iter_frames(inputs, stop=1):
+        if item.image is not None:
+            check_fits(item.image.shape, options.exclude, options.mask_array())
+            return
+
+
 def calibration_file_from_args(args: argparse.Namespace):
     """The Calibration saved in ``--calibration FILE`` (None without the flag).
 

@@ -41,6 +41,7 @@ from ._bootstrap import _bootstrap
 from ._core import _add_edge_systematic, _build, _fit_core
 from ._covariance import _noise_from_data
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA
+from ..flags import codes
 from ._tail import TAIL_DELTA_AIC, _with_tail_test
 from .models import get_model
 from .result import _NAN, _Z95, FitFlag, FitResult, Param, _failed, _replace
@@ -279,8 +280,10 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     if flank == "both":
         xt, ht, _ = flanks[1]
         short = int(np.count_nonzero(np.isfinite(xt) & np.isfinite(ht))) < MIN_POINTS
+        # a level top from the wall (a bed) has no toward flank: the plateau is not one
+        level = "plateau" in codes(getattr(profile, "flags", ()))
         straight = (1,) if _ends_at_wall(profile, flanks[1][0]) else "choose"
-        res = None if short else _fit(flanks, flank=flank, straight=straight, **kw)
+        res = None if short or level else _fit(flanks, flank=flank, straight=straight, **kw)
         if res is not None and len(res.curves) > 1 and res.curves[0][2] \
                 and not res.curves[1][2]:
             res = _replace(res, flags=tuple(sorted(set(res.flags) | {"toward_flank_straight"})))
@@ -291,7 +294,7 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
             # (a straight away flank's no_tail is a verdict fit_profile falls back on)
             if res is None or alone.success or "no_tail" in alone.flags:
                 why = (f"fewer than {MIN_POINTS} points" if short
-                       else "no starting values on it")
+                       else "a level top, no flank" if level else "no starting values on it")
                 msg = f"toward flank dropped ({why}): the away flank alone; {alone.message}"
                 return _replace(alone, flags=tuple(sorted(set(alone.flags)
                                                           | {"toward_flank_dropped"})),

@@ -303,6 +303,40 @@ def _peak_under_stream(x, h, valid, hidden, x0, top, cell_w_cm, window_cm=1.5,
     return float(xc), float(h_c), (FLAG_PEAK_STREAM,)
 
 
+#: a level top at least this wide (cm) is a plateau (a bed, a flat-topped heap), whose
+#: flank begins at its edge; a growing pile's apex is level over a millimetre or less
+PLATEAU_CM = 1.5
+
+
+def _plateau_edge(x, h, valid, x_p, h_m, noise, cal):
+    """``(x_edge, width)`` of a level top against a wall (a bed: level from the wall to
+    its edge, then a flank down to the floor), or None. The top is the run of valid points
+    within ``max(3 noise, 1 px)`` of ``h_m`` around ``x_p`` (gaps up to 3 mm bridged); at
+    least :data:`PLATEAU_CM` wide and reaching a wall (within 5 mm), its other end is where
+    the flank begins. (The highest point of a level top is where the noise puts it: the
+    flank was fitted from the plateau's middle, the angle 2.4 deg low on a 35 deg bed.)"""
+    if not (math.isfinite(x_p) and math.isfinite(h_m)):
+        return None
+    level = max(3 * (noise if math.isfinite(noise) else 0.0), 1.0 / cal.px_per_cm_h)
+    xs = x[valid & (h >= h_m - level)]
+    if xs.size < 3:
+        return None
+    xs = np.sort(xs)
+    breaks = np.flatnonzero(np.diff(xs) > 0.3)
+    starts, ends = np.r_[0, breaks + 1], np.r_[breaks, xs.size - 1]
+    k = int(np.argmin([0.0 if xs[a] <= x_p <= xs[b] else min(abs(xs[a] - x_p),
+                                                            abs(xs[b] - x_p))
+                       for a, b in zip(starts, ends)]))
+    lo, hi = float(xs[starts[k]]), float(xs[ends[k]])
+    if hi - lo < PLATEAU_CM:
+        return None
+    if lo <= 0.5:
+        return hi, hi - lo
+    if hi >= cal.cell_w_cm - 0.5:
+        return lo, hi - lo
+    return None
+
+
 def _peak_in_window(xv, hv, gap_cm, window_cm):
     """Apex from the highest point: the flanks' lines within the window intersected, twice
     (:func:`pilevision.profile._kernels.peak_in_window`); ``(x_p, h_m, flags)``."""
@@ -557,6 +591,11 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         under = _peak_under_stream(x, h, valid, stream[order], x_p, h_m, cal.cell_w_cm)
         if under is not None:
             x_p, h_m, pflags = under
+    edge = _plateau_edge(x, h, valid, x_p, h_m, noise, cal)
+    if edge is not None:
+        x_p, width = edge
+        pflags = tuple(f for f in pflags if f is not FLAG_ONE_FLANK) \
+            + (flag("plateau", width=width),)
     flags.extend(pflags)
     if math.isfinite(x_p) and FLAG_PEAK_STREAM not in pflags:
         near = (np.abs(x - x_p) < 0.3) & ~valid

@@ -98,3 +98,18 @@ def test_the_wedge_model_reports_its_own_angle_as_the_wedges(growing):
     assert res.fit.summary()["wedge_angle_deg"] == res.fit.angle_deg
     p = fit_profile(res.profile, model="wedge")
     assert p.wedge_angle_err_deg == p.angle_err_deg
+
+
+@pytest.mark.parametrize("flank", ["away", "both"])
+def test_a_bed_s_flank_begins_at_the_plateau_s_edge(flank):
+    sc = ShapedScene(shape="bed", angle_deg=35, h_m_cm=6, x_p_cm=10)
+    r = render_shaped(sc, CAM, seed=0)
+    res = analyze_image(r.image, response="srgb", gamma_per_s=20.0, flank=flank)
+    assert res.ok, res.message
+    assert "plateau" in res.to_row()["flag_codes"]
+    assert abs(res.profile.x_peak_cm - sc.x_p_cm) < 0.2
+    assert abs(res.profile.h_m_cm - sc.h_m_cm) < 0.05
+    f = res.fit
+    assert "model_misfit" in f.flags
+    assert abs(f.angle_deg - sc.angle_deg) < 3 * f.angle_err_deg + 0.05
+    assert f.angle_err_deg < 0.5

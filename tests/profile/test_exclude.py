@@ -172,6 +172,21 @@ def test_cli_exclude_outside_the_image_is_exit_2(sand, tmp_path, capsys):
     assert rc == 2
 
 
+def test_batch_exclude_outside_the_frames_is_exit_2_before_any_work(sand, tmp_path, capsys):
+    from pilevision.cli.app import main
+    folder = tmp_path / "in"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "f0.png"), sand.image[..., ::-1])
+    out = tmp_path / "out"
+    assert main(["batch", str(folder), "--out", str(out), "--exclude", "0,0,10,5000",
+                 "-q"]) == 2
+    assert "--exclude" in capsys.readouterr().err and not out.exists()
+    m = tmp_path / "small.png"
+    cv2.imwrite(str(m), np.zeros((10, 10), np.uint8))
+    assert main(["batch", str(folder), "--out", str(out), "--mask", str(m), "-q"]) == 2
+    assert "--mask" in capsys.readouterr().err and not out.exists()
+
+
 def test_calibrate_saves_the_exclusions(overlays, tmp_path):
     from pilevision.cli.app import main
     o = overlays["ruler"]
