@@ -165,8 +165,15 @@ def fill_columns(img: np.ndarray, ignored: np.ndarray) -> np.ndarray:
     that is not ignored (above it where none is below; a column ignored throughout is
     left as it is). ``img`` is ``(rows, cols)`` or ``(rows, cols, k)``."""
     ex = np.asarray(ignored, bool)
-    if not ex.any():
+    touched = ex.any(axis=0)
+    if not touched.any():
         return img
+    if not touched.all() and ex[:, touched].all(axis=0).sum() == 0:
+        # only the columns with ignored pixels change
+        out = img.copy()
+        j = np.flatnonzero(touched)
+        out[:, j] = fill_columns(img[:, j], ex[:, j])
+        return out
     rows = ex.shape[0]
     r = np.arange(rows)[:, None]
     below = np.minimum.accumulate(np.where(ex, rows, r)[::-1], axis=0)[::-1]

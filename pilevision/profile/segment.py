@@ -309,11 +309,15 @@ def _excluded_columns(surface_v, ignored, any_in, v0, step):
     pixels of an ignored one, or that are ignored from top to bottom."""
     rows = ignored.shape[0]
     out = any_in & ignored.all(axis=0)
-    for c in np.flatnonzero(any_in & np.isfinite(surface_v)):
-        r = int(round((surface_v[c] - v0 + 0.5) / step - 0.5))
-        lo, hi = max(r - EXCLUDE_REACH, 0), min(r + EXCLUDE_REACH + 1, rows)
-        if lo < hi and ignored[lo:hi, c].any():
-            out[c] = True
+    c = np.flatnonzero(any_in & np.isfinite(surface_v) & ignored.any(axis=0))
+    if c.size:
+        cs = np.zeros((rows + 1, c.size), np.int32)
+        np.cumsum(ignored[:, c], axis=0, out=cs[1:])
+        r = np.rint((surface_v[c] - v0 + 0.5) / step - 0.5).astype(np.int64)
+        lo = np.clip(r - EXCLUDE_REACH, 0, rows)
+        hi = np.clip(r + EXCLUDE_REACH + 1, 0, rows)
+        k = np.arange(c.size)
+        out[c] |= (cs[hi, k] - cs[lo, k]) > 0
     return out
 
 

@@ -440,11 +440,12 @@ def _working_ignored(crop, step, shape):
     """A working pixel is ignored when any of its full-resolution pixels is, or one of its
     eight neighbours is (the reduction's interpolation reaches into them)."""
     rows, cols = shape
-    c = np.zeros((rows * step, cols * step), bool)
+    c = np.zeros((rows * step, cols * step), np.uint8)
     r0, c0 = min(crop.shape[0], rows * step), min(crop.shape[1], cols * step)
     c[:r0, :c0] = crop[:r0, :c0]
-    w = c.reshape(rows, step, cols, step).any(axis=(1, 3)).astype(np.uint8)
-    return cv2.dilate(w, np.ones((3, 3), np.uint8)).astype(bool)
+    # (the share of ignored pixels per working pixel, > 0: any of them)
+    w = (cv2.resize(c * np.uint8(255), (cols, rows), interpolation=cv2.INTER_AREA) > 0)
+    return cv2.dilate(w.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
 
 
 def _band_hits(ignored, base, u, w, spread):
@@ -452,13 +453,15 @@ def _band_hits(ignored, base, u, w, spread):
     an ignored pixel, widened by ``spread`` columns each way (what the front light's
     averaging across columns reaches)."""
     rows = ignored.shape[0]
-    ig = ignored[:, u]
-    cs = np.zeros((rows + 1, u.size), np.int32)
-    np.cumsum(ig, axis=0, out=cs[1:])
-    lo = np.clip(base - w, 0, rows)
-    hi = np.clip(base + w + 1, 0, rows)
-    j = np.arange(u.size)
-    hit = (cs[hi, j] - cs[lo, j]) > 0
+    hit = np.zeros(u.size, bool)
+    j = np.flatnonzero(ignored.any(axis=0)[u])     # only the columns with ignored pixels
+    if j.size:
+        cs = np.zeros((rows + 1, j.size), np.int32)
+        np.cumsum(ignored[:, u[j]], axis=0, out=cs[1:])
+        lo = np.clip(base[j] - w, 0, rows)
+        hi = np.clip(base[j] + w + 1, 0, rows)
+        k = np.arange(j.size)
+        hit[j] = (cs[hi, k] - cs[lo, k]) > 0
     if spread > 0 and hit.any():
         hit = cv2.dilate(hit.astype(np.uint8)[None, :],
                          np.ones((1, 2 * spread + 1), np.uint8)).astype(bool)[0]
