@@ -37,9 +37,9 @@ def main() -> None:
     cal = from_corners(r.truth.corners_px, (45, 22), image_size=r.truth.image_size)
     prof = extract_profile(r.image, cal, response="srgb")
     for flank in ("away", "both"):
-        alone = best(lambda: _with_slope_error(_fit_profile(prof, flank=flank,
-                                                            gamma_per_s=20.0), prof))
-        both = best(lambda: fit_profile(prof, flank=flank, gamma_per_s=20.0))
+        alone = best(lambda f=flank: _with_slope_error(_fit_profile(prof, flank=f,
+                                                                    gamma_per_s=20.0), prof))
+        both = best(lambda f=flank: fit_profile(prof, flank=f, gamma_per_s=20.0))
         print(f"fit, flank={flank}: tail model alone {alone * 1e3:.2f} ms, with the wedge "
               f"beside it {both * 1e3:.2f} ms (x{both / alone:.2f})")
     plain = best(lambda: extract_profile(o.image, cal, response="srgb"))

@@ -290,7 +290,7 @@ class Calibration:
         if not math.isfinite(k1) or (k1 != 0.0 and self.image_size is None):
             raise ValueError(f"k1 must be finite, and needs image_size when not 0, got {k1!r}")
         object.__setattr__(self, "k1", k1)
-        from ..profile.exclude import check_rects   # (the exclusions: x0 < x1, y0 < y1)
+        from ..profile.exclude import check_rects  # (the exclusions: x0 < x1, y0 < y1)
         object.__setattr__(self, "exclusions", check_rects(self.exclusions, "exclusions"))
         self._check_cv_lens()
 

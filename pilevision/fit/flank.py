@@ -37,11 +37,11 @@ import math
 
 import numpy as np
 
+from ..flags import codes
 from ._bootstrap import _bootstrap
 from ._core import _add_edge_systematic, _build, _fit_core
 from ._covariance import _noise_from_data
 from ._lsq import F_SCALE_SIGMA, H_CUT_SIGMA
-from ..flags import codes
 from ._tail import TAIL_DELTA_AIC, _with_tail_test
 from .models import get_model
 from .result import _NAN, _Z95, FitFlag, FitResult, Param, _failed, _replace
