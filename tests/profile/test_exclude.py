@@ -198,3 +198,20 @@ def test_calibrate_saves_the_exclusions(overlays, tmp_path):
     cal = Calibration.from_json(out)
     assert cal.exclusions == (o.exclude[0],)
     _accurate(_run(o.image, calibration=cal))
+
+
+def test_front_lit_overlays_are_ignored_too():
+    from pilevision.synth import FrontLight
+    fl = FrontLight(albedo=0.1, colour=(1.0, 0.7, 0.5), background="grey wall", grain_mm=2.0)
+    r = render(Scene(material="glass", angle_deg=38.0, v_cm_s=9.0, lighting="front", front=fl),
+               Camera(width=1280, height=720), seed=1)
+    t = r.truth
+    o = letterbox(label(r, 18.0, 0.5, 5.0, 2.5), 60)
+    res = analyze_image(o.image, response="srgb", gamma_per_s=t.gamma_per_s, lighting="front",
+                        corners=o.truth.corners_px, exclude=o.exclude)
+    assert res.ok, res.message
+    assert "excluded" in res.to_row()["flag_codes"]
+    # the front-lit targets of issue 18
+    assert abs(res.fit.v_cm_s / t.v_cm_s - 1) < 0.03
+    assert abs(res.fit.angle_deg - t.angle_deg) < 0.2
+    assert abs(res.profile.h_m_cm - t.h_m_cm) < 0.1
