@@ -1,5 +1,6 @@
 """Stages 2-3: the pile separated from its background and its top surface h(x) in cm."""
 
+from .exclude import ignore_mask, mask_to_rects, read_mask
 from .segment import (
     FLAG_SATURATED,
     SATURATED_FRACTION,
@@ -24,4 +25,7 @@ __all__ = [
     "extract_profile",
     "FLAG_TAIL_CUT",
     "FLAG_NO_PILE",
+    "ignore_mask",
+    "mask_to_rects",
+    "read_mask",
 ]

@@ -1,6 +1,7 @@
 """Synthetic scenes with known truth: what a camera in front of a cell sees."""
 
 from .front import BACKGROUNDS, FrontLight
+from .overlays import Overlaid, label, letterbox, ruler, timestamp
 from .scenes import (
     MATERIAL_LOOKS,
     Camera,
@@ -14,6 +15,7 @@ from .scenes import (
     render,
     render_growth,
 )
+from .shapes import ShapedScene, ShapedTruth, mirror, mirror_x, render_shaped
 
 __all__ = [
     "Scene",
@@ -29,4 +31,14 @@ __all__ = [
     "MATERIAL_LOOKS",
     "FrontLight",
     "BACKGROUNDS",
+    "Overlaid",
+    "timestamp",
+    "letterbox",
+    "label",
+    "ruler",
+    "ShapedScene",
+    "ShapedTruth",
+    "render_shaped",
+    "mirror",
+    "mirror_x",
 ]
