@@ -215,3 +215,20 @@ def test_front_lit_overlays_are_ignored_too():
     assert abs(res.fit.v_cm_s / t.v_cm_s - 1) < 0.03
     assert abs(res.fit.angle_deg - t.angle_deg) < 0.2
     assert abs(res.profile.h_m_cm - t.h_m_cm) < 0.1
+
+
+def test_calibrate_saves_a_mask_as_its_rectangles(overlays, tmp_path):
+    from pilevision.cli.app import main
+    o = overlays["ruler"]
+    p = tmp_path / "ruler.png"
+    cv2.imwrite(str(p), o.image[..., ::-1])
+    m = tmp_path / "mask.png"
+    cv2.imwrite(str(m), o.mask().astype(np.uint8) * 255)
+    out = tmp_path / "cal.json"
+    assert main(["calibrate", str(p), "--out", str(out), "--mask", str(m), "-q"]) == 0
+    cal = Calibration.from_json(out)
+    assert np.array_equal(ignore_mask(o.image.shape, cal.exclusions), o.mask())
+    wrong = tmp_path / "wrong.png"
+    cv2.imwrite(str(wrong), np.zeros((10, 10), np.uint8))
+    assert main(["calibrate", str(p), "--out", str(tmp_path / "c2.json"), "--mask",
+                 str(wrong), "-q"]) == 2
