@@ -56,6 +56,10 @@ COLUMN_DOCS = {
                  "flank's for a both-flank fit)",
     "angle_deg": "the angle of repose theta_c (fitted, or the value ``--angle`` fixed)",
     "angle_err_deg": "its 1-sigma error (NaN when fixed)",
+    "wedge_angle_deg": "the straight wedge's angle on the same flank(s), beside a tail "
+                       "model's ``angle_deg`` (the same value for the wedge model, and where "
+                       "the tail model did not fit: flag ``model_misfit``)",
+    "wedge_angle_err_deg": "its 1-sigma error",
     "tail_length_cm": "the tail's length l_e = a / tan(theta_c)",
     "tail_length_err_cm": "its 1-sigma error",
     "a_cm": "the shape's length a = v / gamma (BCRE) or l_e tan(theta_c) "
