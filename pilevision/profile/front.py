@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.ndimage import binary_fill_holes, median_filter
+from scipy.ndimage import median_filter
 
 __all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
 
@@ -60,17 +60,30 @@ def _relative_texture(small):
     return np.sqrt(np.clip(m2 - m * m, 0, None)) / np.maximum(m, 1e-4)
 
 
-def _floor_runs(mask, floor_r):
-    """Per column, the height (rows) of the run of ``mask`` resting on row ``floor_r``."""
-    rows, cols = mask.shape
-    r = np.arange(rows)[:, None]
-    # rows from the floor up; the run ends at the first row not in the mask
-    off = np.clip(floor_r[None, :] - r, 0, rows - 1)
-    col = mask[off, np.arange(cols)[None, :]] & (r <= floor_r[None, :])
-    miss = ~col
-    run = np.where(miss.any(axis=0), np.argmax(miss, axis=0), rows)
-    run = np.where(floor_r >= 0, np.minimum(run, floor_r + 1), 0)
-    return run
+def _granularity(small, sm):
+    """Relative granular texture of the working image: the square root of the smaller
+    eigenvalue of the local structure tensor (3x3 gradients, 5x5 window) over the local
+    mean ``sm``. A grain texture varies in every direction and scores high; a smooth
+    background and the straight edges of what stands behind the cell (a shelf, a box, the
+    pile's own surface) vary in one direction only and score near 0."""
+    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
+    jxx = cv2.blur(gx * gx, (5, 5))
+    jyy = cv2.blur(gy * gy, (5, 5))
+    jxy = cv2.blur(gx * gy, (5, 5))
+    half = 0.5 * (jxx - jyy)
+    l2 = 0.5 * (jxx + jyy) - np.sqrt(half * half + jxy * jxy)
+    return np.sqrt(np.clip(l2, 0, None)) / (8.0 * np.maximum(sm, 1e-4))
+
+
+def _run_tops(mask, floor_r):
+    """Per column, the top row of the run of ``mask`` resting on row ``floor_r`` (the
+    lowest row at or above the floor not in ``mask``, plus one; ``floor_r + 1`` when
+    the floor's own row is not in it)."""
+    rows = mask.shape[0]
+    r = np.arange(rows, dtype=np.int32)[:, None]
+    gap = np.where(~mask & (r <= floor_r[None, :]), r, -1).max(axis=0)
+    return gap + 1
 
 
 def _smooth_cols(values, ok, size=7):
@@ -78,12 +91,50 @@ def _smooth_cols(values, ok, size=7):
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return None
-    sm = median_filter(values[idx], size=min(size, idx.size), mode="nearest")
-    return np.interp(np.arange(values.size), idx, sm)
+    v = values[idx]
+    if idx.size >= size:
+        half = size // 2
+        pad = np.pad(v, half, mode="edge")
+        v = np.median(np.lib.stride_tricks.sliding_window_view(pad, size), axis=1)
+    return np.interp(np.arange(values.size), idx, v)
+
+
+def _levels(sm, top, floor_r, top_r, pile_col):
+    """Per working column the pile level ``P`` (rows 3-6 below the textured top, which the
+    texture window puts a row or two above the edge, where the pile is thick enough) and the background level ``B`` (rows
+    2-4 above it; 5-7 rows above the floor where no pile rests), both smoothed over the columns; None
+    without them."""
+    rows, cols = sm.shape
+    cidx = np.arange(cols)[:, None]
+    has = floor_r >= 0
+    below = np.clip(top[:, None] + np.arange(3, 7)[None, :], 0, np.maximum(floor_r, 0)[:, None])
+    above = top[:, None] - np.arange(2, 5)[None, :]
+    # (only where the pile is thick enough for those rows to miss the floor's edge: the
+    # thin tail takes the level of the nearest thicker column)
+    thick = pile_col & has & (top + 8 <= floor_r)
+    P = np.where(thick, sm[below, cidx].mean(axis=1), np.nan)
+    ok_b = pile_col & has & (above[:, -1] >= top_r)
+    B = np.where(ok_b, sm[np.clip(above, 0, rows - 1), cidx].mean(axis=1), np.nan)
+    P_s = _smooth_cols(P, np.isfinite(P))
+    B_s = _smooth_cols(B, np.isfinite(B))
+    if P_s is None or B_s is None:
+        return None
+    # a column with no pile (or under 4 rows of it) takes its background from 5-7 rows
+    # above the floor, above a thin tail
+    near_floor = np.clip(floor_r[:, None] - np.arange(5, 8)[None, :], 0, rows - 1)
+    bare = has & ~pile_col
+    B_s = np.where(bare, sm[near_floor, cidx].mean(axis=1), B_s)
+    return P_s, B_s
 
 
 def front_normalised(small, geo):
     """The normalised image ``J`` of a front-lit working image (see the module notes).
+
+    The working image is first smoothed at the grain's scale (Gaussian, sigma one working
+    pixel), so that ``J`` of a pile of bright grains with dark gaps between them is the
+    pile's mean level, not its texture; the smoothing is symmetric, so the 50 % crossing
+    of an edge stays where it is. The pile is the run of granular texture
+    (:func:`_granularity`, above Otsu's threshold over the interior) resting on the floor.
 
     Parameters
     ----------
@@ -95,73 +146,68 @@ def front_normalised(small, geo):
     Returns
     -------
     tuple or None
-        ``(J, dark, levels)``: the normalised image (float32), the pile candidates (J below
-        :data:`FRONT_THRESHOLD` and textured or next to texture) and ``(P, B)``, the pile
-        and background levels per working column; None when nothing textured rests on
-        the floor.
+        ``(J, dark, levels)``: the normalised image (float32), the pile candidates (the
+        textured run on the floor, and J below :data:`FRONT_THRESHOLD` next to texture)
+        and ``(P, B)``, the pile and background levels per working column; None when
+        nothing textured rests on the floor.
     """
     inner, floor_r = geo["inner"], geo["floor_r"]
     rows, cols = small.shape
-    tex = _relative_texture(small)
-    vals = np.log(np.maximum(tex[inner], 1e-4))
+    sm = cv2.GaussianBlur(small, (5, 5), 1.0)
+    tex = _granularity(small, sm)
+    vals = tex[::2, ::2][inner[::2, ::2]]
     if vals.size < 20:
         return None
-    thr_t = np.exp(_otsu(vals))
+    thr_t = np.exp(_otsu(np.log(np.maximum(vals, 1e-4))))
     textured = ((tex > thr_t) & inner).astype(np.uint8)
-    textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
-    textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-    run = _floor_runs(textured.astype(bool) & inner, floor_r)
-    top = floor_r - run + 1
-    pile_col = run >= 4
+    k3 = np.ones((3, 3), np.uint8)
+    textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, k3)
+    textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3).astype(bool) & inner
+    top = _run_tops(textured, floor_r)
+    pile_col = (floor_r - top + 1) >= 4
     if pile_col.sum() < 3:
         return None
-    # per column, 4 rows just below the textured top (the pile) and 3 just above it
-    # (the background), kept inside the column's interior
-    cidx = np.arange(cols)
-    has = floor_r >= 0
-    below = np.clip(top[:, None] + np.arange(1, 5)[None, :], 0, np.maximum(floor_r, 0)[:, None])
-    above = top[:, None] - np.arange(2, 5)[None, :]
-    P = np.where(pile_col & has, np.median(small[below, cidx[:, None]], axis=1), np.nan)
-    ok_b = pile_col & has & (above[:, -1] >= geo["top_r"])
-    B = np.where(ok_b, np.median(small[np.clip(above, 0, rows - 1), cidx[:, None]], axis=1),
-                 np.nan)
-    bare = has & ~pile_col
-    P_s = _smooth_cols(P, np.isfinite(P))
-    B_s = _smooth_cols(B, np.isfinite(B))
-    if P_s is None or B_s is None:
+    got = _levels(sm, top, floor_r, geo["top_r"], pile_col)
+    if got is None:
         return None
-    # where no pile rests on the floor, the background there is the column's reference
-    near_floor = np.clip(floor_r[:, None] - np.arange(4)[None, :], 0, rows - 1)
-    B_s = np.where(bare, np.median(small[near_floor, cidx[:, None]], axis=1), B_s)
+    P_s, B_s = got
     d = B_s - P_s
     sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
     d = sign * np.maximum(sign * d, 0.05 * np.maximum(np.abs(P_s), np.abs(B_s)) + 1e-4)
     B_s = P_s + d
-    J = (PILE_LEVEL + (1 - PILE_LEVEL) * (small - P_s[None, :]) / d[None, :])
+    J = PILE_LEVEL + (1 - PILE_LEVEL) * (sm - P_s[None, :]) / d[None, :]
     J = np.clip(J, -1.0, 3.0).astype(np.float32)
-    near = cv2.dilate(textured, np.ones((5, 5), np.uint8)).astype(bool)
-    # the pile: its own level, or its texture (the gaps between bright grains are
-    # background-like in level), holes filled
-    dark = cv2.morphologyEx(((J < FRONT_THRESHOLD) & near).astype(np.uint8),
-                            cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
-    dark = binary_fill_holes(dark) & inner
+    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    r = np.arange(rows)[:, None]
+    # the pile: what is at its level next to texture (with the stream above the apex), and
+    # the textured run on the floor below its top rows (the gaps between bright grains)
+    dark = ((r >= top[None, :] + 3) | ((J < FRONT_THRESHOLD) & near)) & inner
     # away from texture it is background, whatever its level (a room's shapes)
     J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
     return J, dark, (P_s, B_s)
 
 
-def front_band(lin, u, column_u, levels, ncol):
+def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     """The gathered bands ``lin`` (one full-resolution column ``u`` per row) mapped to the
     normalised scale of :func:`front_normalised` with its working columns' levels, and
     the local background level per column (the band's top samples, a running median
-    over ``ncol`` columns) for the edge tracer."""
+    over ``ncol`` columns) for the edge tracer.
+
+    With ``first_row`` (the image row of each band's first sample) and ``v_floor`` (the
+    floor line's v per column), the samples more than half a pixel below the floor (the
+    frame, of any level against a front-lit background) are set to the pile's level: a
+    thin layer on the floor is then traced against its own level, and a bare floor is an
+    edge at the floor line."""
     P, B = levels
     p = np.interp(u, column_u, P)[:, None]
     b = np.interp(u, column_u, B)[:, None]
     J = (PILE_LEVEL + (1 - PILE_LEVEL) * (lin - p) / (b - p)).astype(np.float32)
+    if v_floor is not None:
+        rows = np.asarray(first_row)[:, None] + np.arange(lin.shape[1])[None, :]
+        J = np.where(rows > np.asarray(v_floor)[:, None] + 0.5, np.float32(PILE_LEVEL), J)
     top = J[:, :4].mean(axis=1)
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
-    return np.ascontiguousarray(J), np.clip(b_model, 0.3, 3.0)
+    return np.ascontiguousarray(J, dtype=np.float32), np.clip(b_model, 0.3, 3.0)
 
 
 def detect_lighting(small, geo) -> str:

@@ -446,11 +446,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # (measured where the band is inside the pile) times the local backlight, else the edge
     # is placed too high; where the floor is bare the band's own (frame) level is right.
     # The levels, edges and checks: one compiled pass (band_surface).
-    if seg.lighting == "front":
-        lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns))
     uf = u.astype(float)
     xc, _ = cal.px_to_cm(uf, v_c)
     _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
+    if seg.lighting == "front":
+        lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns),
+                                  base - w, v_floor)
     valid, v_edge, quality = band_surface(
         lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
         max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)

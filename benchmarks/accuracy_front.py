@@ -1,0 +1,129 @@
+"""Print the accuracy of front-lit profiles per background and grain kind, and the front
+path's per-frame cost against the backlit path's (issue 18's targets).
+
+    python benchmarks/accuracy_front.py [--seeds 1,2,3] [--size 1280x720] [--repeat 15]
+
+For every background (:data:`pilevision.synth.front.BACKGROUNDS`) and grain kind (bright
+white beads, tan sand of middle albedo, dark grains) a render per seed is traced with the
+true calibration and ``lighting="front"``: the median |h error| (mm, valid points), the
+h_m error (mm) and, through the BCRE fit with the true gamma, the angle (deg) and v (%)
+errors. Per group the median and the 90th percentile over the seeds are printed, then the
+same over all cases with the targets (v within 3 % median and 5 % p90, angle within
+0.2 deg median, h_m within 1 mm p90, no failed frame).
+
+The cost: :func:`pilevision.profile.extract_profile` on a front-lit render and on a backlit
+render of the same size and scene, timed alternately in one run (one core; the minimum over
+``--repeat`` with the median in brackets: the machine may be shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import cv2
+import numpy as np
+
+from pilevision.calibrate import from_corners
+from pilevision.errors import PilevisionError
+from pilevision.fit import fit_profile
+from pilevision.profile import extract_profile
+from pilevision.synth import Camera, FrontLight, Scene, render
+from pilevision.synth.front import BACKGROUNDS
+
+SCENE = {"material": "glass", "angle_deg": 38.0, "v_cm_s": 9.0}
+#: grain kinds: (albedo, colour, grain size mm)
+GRAINS = {
+    "white beads": (0.8, (1.0, 1.0, 1.0), 3.0),
+    "tan sand": (0.35, (1.0, 0.85, 0.6), 1.0),
+    "dark grains": (0.1, (0.9, 0.8, 0.7), 2.0),
+}
+
+
+def measure(fl, camera, seed):
+    """(median |h err| mm, h_m err mm, angle err deg, v err %) of one render, or None."""
+    r = render(Scene(lighting="front", front=fl, **SCENE), camera, seed=seed)
+    t = r.truth
+    cal = from_corners(t.corners_px, image_size=t.image_size)
+    try:
+        p = extract_profile(r.image, cal, lighting="front")
+        f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    except PilevisionError:
+        return None
+    if not (p.valid.any() and np.isfinite(f.v_cm_s)):
+        return None
+    err = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid]))
+    return (float(np.median(err)) * 10, (p.h_m_cm - t.h_m_cm) * 10,
+            f.angle_deg - t.angle_deg, (f.v_cm_s / t.v_cm_s - 1) * 100)
+
+
+def _summary(label, rows, failed):
+    a = np.abs(np.array(rows, float).reshape(-1, 4))
+    if not len(a):
+        print(f"{label:34s} all {failed} failed")
+        return
+    med, p90 = np.median(a, axis=0), np.percentile(a, 90, axis=0)
+    print(f"{label:34s} {med[0]:6.2f} {p90[0]:6.2f} {med[1]:6.2f} {p90[1]:6.2f} "
+          f"{med[2]:6.3f} {p90[2]:6.3f} {med[3]:6.2f} {p90[3]:6.2f} {failed:4d}")
+
+
+def accuracy(camera, seeds):
+    print(f"{'group':34s} {'|h| mm':>13s} {'|h_m| mm':>13s} {'|angle| deg':>13s} "
+          f"{'|v| %':>13s} {'fail':>4s}")
+    print(f"{'':34s} " + " ".join(f"{'med':>6s} {'p90':>6s}" for _ in range(4)))
+    every, n_failed = [], 0
+    for bg in BACKGROUNDS:
+        for kind, (albedo, colour, grain_mm) in GRAINS.items():
+            level = 0.6 if (bg == "grey wall" and albedo < 0.2) else None
+            fl = FrontLight(albedo=albedo, colour=colour, background=bg,
+                            background_level=level, grain_mm=grain_mm)
+            rows = [measure(fl, camera, s) for s in seeds]
+            failed = sum(r is None for r in rows)
+            rows = [r for r in rows if r is not None]
+            every += rows
+            n_failed += failed
+            _summary(f"{bg} / {kind}", rows, failed)
+    _summary("all", every, n_failed)
+    print("targets: |v| med < 3 %, p90 < 5 %; |angle| med < 0.2 deg; |h_m| p90 < 1 mm; "
+          "no failed frame")
+
+
+def cost(camera, repeat):
+    cv2.setNumThreads(1)
+    front = render(Scene(lighting="front", front=FrontLight(albedo=0.8, grain_mm=3.0),
+                         **SCENE), camera, seed=1)
+    back = render(Scene(**SCENE), camera, seed=1)
+    cases = []
+    for r, lighting in ((back, "back"), (front, "front")):
+        cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
+        extract_profile(r.image, cal, lighting=lighting)          # warm
+        cases.append((r.image, cal, lighting))
+    ts = {"back": [], "front": []}
+    for _ in range(repeat):
+        for img, cal, lighting in cases:
+            t0 = time.perf_counter()
+            extract_profile(img, cal, lighting=lighting)
+            ts[lighting].append((time.perf_counter() - t0) * 1e3)
+    b, f = (np.array(ts[k]) for k in ("back", "front"))
+    print(f"\nextract_profile per frame at {camera.width}x{camera.height} (ms, min "
+          f"[median] of {repeat}): back {b.min():.1f} [{np.median(b):.1f}], front "
+          f"{f.min():.1f} [{np.median(f):.1f}]; front / back {f.min() / b.min():.2f} "
+          f"[{np.median(f) / np.median(b):.2f}] (target <= 1.5)")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="1,2,3")
+    ap.add_argument("--size", default="1280x720")
+    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--no-accuracy", action="store_true")
+    args = ap.parse_args(argv)
+    w, h = (int(v) for v in args.size.split("x"))
+    camera = Camera(width=w, height=h)
+    if not args.no_accuracy:
+        accuracy(camera, [int(s) for s in args.seeds.split(",")])
+    cost(camera, args.repeat)
+
+
+if __name__ == "__main__":
+    main()
