@@ -41,9 +41,10 @@ def _otsu(values, bins=128):
     lo, hi = float(np.min(values)), float(np.max(values))
     if not hi > lo:
         return lo
-    hist, edges = np.histogram(values, bins=bins, range=(lo, hi))
-    p = hist.astype(float) / max(hist.sum(), 1)
-    c = 0.5 * (edges[1:] + edges[:-1])
+    q = np.minimum(((values - lo) * (bins / (hi - lo))).astype(np.int32), bins - 1)
+    p = np.bincount(q, minlength=bins).astype(float)
+    p /= max(p.sum(), 1)
+    c = lo + (np.arange(bins) + 0.5) * ((hi - lo) / bins)
     w0 = np.cumsum(p)
     m0 = np.cumsum(p * c)
     mt = m0[-1]
@@ -91,11 +92,7 @@ def _smooth_cols(values, ok, size=7):
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return None
-    v = values[idx]
-    if idx.size >= size:
-        half = size // 2
-        pad = np.pad(v, half, mode="edge")
-        v = np.median(np.lib.stride_tricks.sliding_window_view(pad, size), axis=1)
+    v = median_filter(values[idx], size=min(size, idx.size), mode="nearest")
     return np.interp(np.arange(values.size), idx, v)
 
 

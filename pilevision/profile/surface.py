@@ -380,15 +380,22 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
 def _front_gather(flat, idx, u, cols, response, cal):
     """The bands of a front-lit image in linear grey, each averaged over the columns
     within about 1.5 mm of its own (at its rows) and smoothed along it (sigma 1.5 px): the
-    grains' texture is damped, a straight edge's 50 % crossing stays where it is."""
+    grains' texture is damped, a straight edge's 50 % crossing stays where it is. (One
+    gather of all the columns, linearised at once.)"""
     k = max(1, int(round(0.15 * cal.px_per_cm_x)))
-    lo, hi = np.maximum(-u, -k), np.minimum(cols - 1 - u, k)
-    acc = None
-    for d in range(-k, k + 1):
-        dd = np.clip(d, lo, hi)[:, None]
-        part = _linearise(np.take(flat, idx + dd, axis=0), response)
-        acc = part if acc is None else acc + part
-    lin = (acc / np.float32(2 * k + 1)).astype(np.float32)
+    d = np.arange(-k, k + 1)
+    dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None])
+    n, m = idx.shape
+    raw = np.take(flat, (idx[:, :, None] + dd[:, None, :]).reshape(n * m, 2 * k + 1), axis=0)
+    if raw.dtype == np.uint8:
+        # linear light per sample, luma, the mean over the columns (OpenCV: no threads)
+        vals = cv2.LUT(raw, _lut(response, 8).astype(np.float32).reshape(1, 256))
+        if raw.ndim == 3:
+            vals = cv2.transform(vals, _LUMA[None, :])
+        lin = cv2.reduce(vals.reshape(n * m, 2 * k + 1), 1, cv2.REDUCE_AVG).reshape(n, m)
+    else:
+        lin = _linearise(raw, response).reshape(n, m, 2 * k + 1).mean(axis=2,
+                                                                       dtype=np.float32)
     return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1.5, sigmaY=1e-3))
 
 
