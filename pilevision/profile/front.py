@@ -112,6 +112,12 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     P = np.where(thick, sm[below, cidx].mean(axis=1), np.nan)
     ok_b = pile_col & has & (above[:, -1] >= top_r)
     B = np.where(ok_b, sm[np.clip(above, 0, rows - 1), cidx].mean(axis=1), np.nan)
+    # one material: a level far from the pile's typical one is not the pile's (the run
+    # climbed the stream, or the texture of what is behind the cell)
+    fin = np.isfinite(P)
+    if fin.sum() >= 3 and np.isfinite(B).any():
+        p_med, b_med = np.median(P[fin]), np.nanmedian(B)
+        P = np.where(np.abs(P - p_med) > 0.5 * abs(b_med - p_med), np.nan, P)
     P_s = _smooth_cols(P, np.isfinite(P))
     B_s = _smooth_cols(B, np.isfinite(B))
     if P_s is None or B_s is None:
@@ -170,11 +176,25 @@ def front_normalised(small, geo):
     P_s, B_s = got
     d = B_s - P_s
     sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
+    # a column whose background is nearly at the pile's level (a dark strip of the room
+    # behind dark grains) takes the background of its neighbours
+    weak = sign * d < 0.3 * np.median(sign * d[pile_col])
+    if weak.any() and not weak.all():
+        B_s = np.interp(np.arange(cols), np.flatnonzero(~weak), B_s[~weak])
+        d = B_s - P_s
     d = sign * np.maximum(sign * d, 0.05 * np.maximum(np.abs(P_s), np.abs(B_s)) + 1e-4)
     B_s = P_s + d
     J = PILE_LEVEL + (1 - PILE_LEVEL) * (sm - P_s[None, :]) / d[None, :]
     J = np.clip(J, -1.0, 3.0).astype(np.float32)
     near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    # the run on the floor stops where two rows are smooth and at the background's level:
+    # the gap between the apex and the grains falling above it
+    bg = ((J > 0.9) & (tex < thr_t)).astype(np.uint8)
+    bg = cv2.erode(bg, np.ones((2, 1), np.uint8), anchor=(0, 0)).astype(bool)
+    # ... and where it is under three columns wide (a chain of grains falling)
+    run = cv2.morphologyEx((textured & ~bg).astype(np.uint8), cv2.MORPH_OPEN,
+                           np.ones((1, 3), np.uint8)).astype(bool)
+    top = np.maximum(top, _run_tops(run, floor_r))
     r = np.arange(rows)[:, None]
     # the pile: what is at its level next to texture (with the stream above the apex), and
     # the textured run on the floor below its top rows (the gaps between bright grains)
@@ -192,16 +212,26 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
 
     With ``first_row`` (the image row of each band's first sample) and ``v_floor`` (the
     floor line's v per column), the samples more than half a pixel below the floor (the
-    frame, of any level against a front-lit background) are set to the pile's level: a
-    thin layer on the floor is then traced against its own level, and a bare floor is an
-    edge at the floor line."""
+    frame, of any level against a front-lit background) are set to the pile's level just
+    below its surface (the bands' bottom samples where they are inside the pile, a running
+    median over 31 columns, the nearest where none): a thin layer on the floor is then
+    traced against its own level, and a bare floor is an edge at the floor line. (The
+    working image's level ``P`` is lower than that of a textured pile: it is reduced in
+    camera values, and the mean of a tone curve is not the tone curve of the mean.)"""
     P, B = levels
     p = np.interp(u, column_u, P)[:, None]
     b = np.interp(u, column_u, B)[:, None]
     J = (PILE_LEVEL + (1 - PILE_LEVEL) * (lin - p) / (b - p)).astype(np.float32)
     if v_floor is not None:
-        rows = np.asarray(first_row)[:, None] + np.arange(lin.shape[1])[None, :]
-        J = np.where(rows > np.asarray(v_floor)[:, None] + 0.5, np.float32(PILE_LEVEL), J)
+        n, m = J.shape
+        rows = np.asarray(first_row)[:, None] + np.arange(m)[None, :]
+        vf = np.asarray(v_floor, dtype=float)
+        clear = rows[:, -1] < vf - 2.5          # the band's bottom inside the pile
+        bottom = J[:, -4:].mean(axis=1)
+        ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
+        level = _smooth_cols(bottom.astype(float), ok, size=31)
+        level = np.full(n, PILE_LEVEL) if level is None else level
+        J = np.where(rows > vf[:, None] + 0.5, level[:, None].astype(np.float32), J)
     top = J[:, :4].mean(axis=1)
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
     return np.ascontiguousarray(J, dtype=np.float32), np.clip(b_model, 0.3, 3.0)

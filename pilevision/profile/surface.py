@@ -49,6 +49,9 @@ from ._kernels import (
     working_grey8,
 )
 from .front import front_band
+
+#: front light: the bands are averaged over this much of the surface on either side
+FRONT_ALONG_CM = 0.15
 from .segment import (
     Segmentation,
     _check_lighting,
@@ -377,16 +380,26 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
     return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
 
 
-def _front_gather(flat, idx, u, cols, response, cal):
+def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15):
     """The bands of a front-lit image in linear grey, each averaged over the columns
-    within about 1.5 mm of its own (at its rows) and smoothed along it (sigma 1.5 px): the
-    grains' texture is damped, a straight edge's 50 % crossing stays where it is. (One
-    gather of all the columns, linearised at once.)"""
-    k = max(1, int(round(0.15 * cal.px_per_cm_x)))
+    within ``along_cm`` of its own along the coarse surface ``v_c`` (each neighbour's rows
+    shifted by the surface's slope, to the nearest pixel) and smoothed along the surface
+    (sigma 1.5 px): the grains' texture is damped, a straight edge's 50 % crossing stays
+    where it is and its step is not widened. (One gather of all the columns, linearised
+    at once.)"""
+    k = max(1, int(round(along_cm * cal.px_per_cm_x)))
     d = np.arange(-k, k + 1)
     dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None])
+    if v_c is not None:
+        slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
+        shift = np.rint(dd * slope[:, None]).astype(np.int64)
+        r0 = idx // cols
+        rr = np.clip(r0[:, :, None] + shift[:, None, :], 0, rows - 1)
+        full = rr * cols + (u[:, None, None] + dd[:, None, :])
+    else:
+        full = idx[:, :, None] + dd[:, None, :]
     n, m = idx.shape
-    raw = np.take(flat, (idx[:, :, None] + dd[:, None, :]).reshape(n * m, 2 * k + 1), axis=0)
+    raw = np.take(flat, full.reshape(n * m, 2 * k + 1), axis=0)
     if raw.dtype == np.uint8:
         # linear light per sample, luma, the mean over the columns (OpenCV: no threads)
         vals = cv2.LUT(raw, _lut(response, 8).astype(np.float32).reshape(1, 256))
@@ -396,7 +409,7 @@ def _front_gather(flat, idx, u, cols, response, cal):
     else:
         lin = _linearise(raw, response).reshape(n, m, 2 * k + 1).mean(axis=2,
                                                                        dtype=np.float32)
-    return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1.5, sigmaY=1e-3))
+    return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
 
 
 def _empty(cal, flags, lighting="back"):
@@ -443,7 +456,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
         if seg.lighting == "front":
-            lin = _front_gather(flat, idx, u, cols, response, cal)
+            lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM)
         else:
             lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
