@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.ndimage import median_filter
+from scipy.ndimage import grey_opening, median_filter
 
 __all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
 
@@ -195,6 +195,10 @@ def front_normalised(small, geo):
     run = cv2.morphologyEx((textured & ~bg).astype(np.uint8), cv2.MORPH_OPEN,
                            np.ones((1, 3), np.uint8)).astype(bool)
     top = np.maximum(top, _run_tops(run, floor_r))
+    # ... and its height profile is opened over 7 columns (a peak narrower than that is
+    # the stream or grains falling, not the pile's apex, which J still keeps in the pile)
+    hgt = grey_opening(np.where(floor_r >= 0, floor_r - top, 0), size=7, mode="nearest")
+    top = np.where(floor_r >= 0, floor_r - hgt, top)
     r = np.arange(rows)[:, None]
     # the pile: what is at its level next to texture (with the stream above the apex), and
     # the textured run on the floor below its top rows (the gaps between bright grains)
