@@ -380,6 +380,17 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
     return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast)
 
 
+_LUT32: dict = {}
+
+
+def _lut32(response):
+    """The 8-bit decoding table as a (1, 256) float32 array (for cv2.LUT)."""
+    key = str(response)
+    if key not in _LUT32:
+        _LUT32[key] = np.ascontiguousarray(_lut(response, 8), dtype=np.float32).reshape(1, 256)
+    return _LUT32[key]
+
+
 def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15):
     """The bands of a front-lit image in linear grey, each averaged over the columns
     within ``along_cm`` of its own along the coarse surface ``v_c`` (each neighbour's rows
@@ -388,27 +399,27 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
     where it is and its step is not widened. (One gather of all the columns, linearised
     at once.)"""
     k = max(1, int(round(along_cm * cal.px_per_cm_x)))
-    d = np.arange(-k, k + 1)
-    dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None])
+    # every second column beyond a few (the texture is damped as much, at half the cost)
+    d = np.arange(-k, k + 1, 2 if k >= 3 else 1, dtype=np.int32)
+    dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None]).astype(np.int32)
+    n, m = idx.shape
     if v_c is not None:
         slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
-        shift = np.rint(dd * slope[:, None]).astype(np.int64)
-        r0 = idx // cols
+        shift = np.rint(dd * slope[:, None]).astype(np.int32)
+        r0 = (idx // cols).astype(np.int32)
         rr = np.clip(r0[:, :, None] + shift[:, None, :], 0, rows - 1)
-        full = rr * cols + (u[:, None, None] + dd[:, None, :])
+        full = rr * np.int32(cols) + (u.astype(np.int32)[:, None, None] + dd[:, None, :])
     else:
         full = idx[:, :, None] + dd[:, None, :]
-    n, m = idx.shape
-    raw = np.take(flat, full.reshape(n * m, 2 * k + 1), axis=0)
+    raw = np.take(flat, full.reshape(n * m, d.size), axis=0)
     if raw.dtype == np.uint8:
         # linear light per sample, luma, the mean over the columns (OpenCV: no threads)
-        vals = cv2.LUT(raw, _lut(response, 8).astype(np.float32).reshape(1, 256))
+        vals = cv2.LUT(raw, _lut32(response))
         if raw.ndim == 3:
             vals = cv2.transform(vals, _LUMA[None, :])
-        lin = cv2.reduce(vals.reshape(n * m, 2 * k + 1), 1, cv2.REDUCE_AVG).reshape(n, m)
+        lin = cv2.reduce(vals.reshape(n * m, d.size), 1, cv2.REDUCE_AVG).reshape(n, m)
     else:
-        lin = _linearise(raw, response).reshape(n, m, 2 * k + 1).mean(axis=2,
-                                                                       dtype=np.float32)
+        lin = _linearise(raw, response).reshape(n, m, d.size).mean(axis=2, dtype=np.float32)
     return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
 
 
