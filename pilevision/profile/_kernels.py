@@ -60,6 +60,36 @@ def band_gather(img, base, u, w, lut):
     return out
 
 
+@jit(warm=lambda: [(np.zeros((12, 12, 3), np.uint8), _i8(2) + 5, _i8(2) + 4,
+                     np.zeros(2), 2, 2, 1, np.zeros(256, np.float32),
+                     np.ones(3, np.float32))])
+def front_band_gather(img, base, u, slope, w, k, stride, lut, luma):
+    """The search band of an 8-bit image ``(rows, cols, channels)`` in linear grey, each
+    sample averaged over the columns ``u[r] + d`` (``d`` from ``-k`` to ``k`` by
+    ``stride``, clipped to the image) at its row shifted by ``round(d * slope[r])`` (along
+    the surface; clipped to the image): ``lut`` per channel, weighted by ``luma`` (one
+    weight per channel) (:func:`pilevision.profile.surface._front_gather`, in one pass)."""
+    n = base.size
+    m = 2 * w + 1
+    rows, cols, nch = img.shape
+    out = np.zeros((n, m), np.float32)
+    for r in range(n):
+        cnt = 0
+        for d in range(-k, k + 1, stride):
+            c = min(max(u[r] + d, 0), cols - 1)
+            sh = int(np.rint((c - u[r]) * slope[r]))
+            for t in range(m):
+                y = min(max(base[r] - w + t + sh, 0), rows - 1)
+                acc = np.float32(0.0)
+                for ch in range(nch):
+                    acc += luma[ch] * lut[img[y, c, ch]]
+                out[r, t] += acc
+            cnt += 1
+        for t in range(m):
+            out[r, t] /= cnt
+    return out
+
+
 @jit
 def _band_edge(band, r, lv, base_r, w):
     """:func:`band_edges` of row ``r`` at level ``lv``: ``(found, j, v)``."""

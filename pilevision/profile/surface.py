@@ -43,6 +43,7 @@ from ._kernels import (
     band_gather,
     band_prelude,
     band_surface,
+    front_band_gather,
     peak_in_window,
     surface_finish,
     trimmed_line,
@@ -391,7 +392,8 @@ def _lut32(response):
     return _LUT32[key]
 
 
-def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15):
+def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15,
+                  img=None, base=None, w=None):
     """The bands of a front-lit image in linear grey, each averaged over the columns
     within ``along_cm`` of its own along the coarse surface ``v_c`` (each neighbour's rows
     shifted by the surface's slope, to the nearest pixel) and smoothed along the surface
@@ -400,7 +402,15 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
     at once.)"""
     k = max(1, int(round(along_cm * cal.px_per_cm_x)))
     # every second column beyond a few (the texture is damped as much, at half the cost)
-    d = np.arange(-k, k + 1, 2 if k >= 3 else 1, dtype=np.int32)
+    stride = 2 if k >= 3 else 1
+    if img is not None and img.dtype == np.uint8 and v_c is not None:
+        im3 = img if img.ndim == 3 else img[:, :, None]
+        luma = _LUMA if im3.shape[2] == 3 else np.ones(1, np.float32)
+        slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
+        lin = front_band_gather(im3, base, u, np.ascontiguousarray(slope, dtype=float), w,
+                                k, stride, _lut32(response).reshape(256), luma)
+        return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
+    d = np.arange(-k, k + 1, stride, dtype=np.int32)
     dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None]).astype(np.int32)
     n, m = idx.shape
     if v_c is not None:
@@ -467,7 +477,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
         if seg.lighting == "front":
-            lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM)
+            lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
+                                img, base, w)
         else:
             lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
