@@ -13,7 +13,8 @@ same over all cases with the targets (v within 3 % median and 5 % p90, angle wit
 
 The cost: :func:`pilevision.profile.extract_profile` on a front-lit render and on a backlit
 render of the same size and scene, timed alternately in one run (one core; the minimum over
-``--repeat`` with the median in brackets: the machine may be shared).
+``--repeat`` with the median in brackets), as the thread's CPU time (what a shared machine
+disturbs least) and as wall time.
 """
 
 from __future__ import annotations
@@ -98,17 +99,20 @@ def cost(camera, repeat):
         cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
         extract_profile(r.image, cal, lighting=lighting)          # warm
         cases.append((r.image, cal, lighting))
-    ts = {"back": [], "front": []}
+    ts = {(k, c): [] for k in ("back", "front") for c in ("wall", "cpu")}
     for _ in range(repeat):
         for img, cal, lighting in cases:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             extract_profile(img, cal, lighting=lighting)
-            ts[lighting].append((time.perf_counter() - t0) * 1e3)
-    b, f = (np.array(ts[k]) for k in ("back", "front"))
-    print(f"\nextract_profile per frame at {camera.width}x{camera.height} (ms, min "
-          f"[median] of {repeat}): back {b.min():.1f} [{np.median(b):.1f}], front "
-          f"{f.min():.1f} [{np.median(f):.1f}]; front / back {f.min() / b.min():.2f} "
-          f"[{np.median(f) / np.median(b):.2f}] (target <= 1.5)")
+            ts[lighting, "cpu"].append((time.thread_time() - c0) * 1e3)
+            ts[lighting, "wall"].append((time.perf_counter() - t0) * 1e3)
+    print(f"\nextract_profile per frame at {camera.width}x{camera.height} (ms, min [median] "
+          f"of {repeat}; one core):")
+    for c in ("cpu", "wall"):
+        b, f = (np.array(ts[k, c]) for k in ("back", "front"))
+        print(f"  {c:4s} time: back {b.min():.2f} [{np.median(b):.2f}], front {f.min():.2f} "
+              f"[{np.median(f):.2f}]; front / back {f.min() / b.min():.2f} "
+              f"[{np.median(f) / np.median(b):.2f}] (target <= 1.5)")
 
 
 def main(argv=None):

@@ -2,10 +2,11 @@
 
 Targets (issue 18): median |h error| and h_m within 1 mm (90th percentile over the cases);
 through the BCRE fit the angle within 0.2 deg (median) and v within 3 % (median; 5 % at the
-90th percentile). The darker-grain cases meet them; the brighter-grain (white beads) cases
-do not yet (their granular texture, gaps between bright grains as dark as the background,
-puts h_m 0.4-8 mm low and v 2-6 % off): that test is an expected failure with the
-measured numbers, not a loosened tolerance.
+90th percentile). The darker-grain cases meet them. The brighter-grain cases (white beads
+of 3-4 mm at 1280x720) meet all but v at the 90th percentile: one of the four is 8-9 % high
+(white beads against a room; the others within 4 %), so that test is an expected failure
+with the measured numbers, not a loosened tolerance. The wider sweep (three backgrounds by
+three grain kinds by three seeds) is ``benchmarks/accuracy_front.py``.
 """
 
 from __future__ import annotations
@@ -61,9 +62,9 @@ def test_front_light_darker_grains():
     _check([_measure(fl, seed) for fl in DARKER.values() for seed in (1,)])
 
 
-@pytest.mark.xfail(reason="bright grains: h_m 0.4-8 mm low, v 2-6 % off (measured at "
-                   "1280x720); the texture of white beads is not yet damped enough",
-                   strict=False)
+@pytest.mark.xfail(reason="bright grains: v at the 90th percentile 7 % (one case 8.6 % high, "
+                   "white beads against a room; h_m, the angle and the median v meet the "
+                   "targets), measured at 1280x720", strict=False)
 def test_front_light_brighter_grains():
     _check([_measure(fl, seed) for fl in BRIGHTER.values() for seed in (1, 2)])
 
@@ -102,3 +103,25 @@ def test_front_render_truth_round_trips():
     t = Truth.from_json(r.truth.to_json())
     assert t._scene.front == fl
     assert t._scene.lighting == "front"
+
+
+@pytest.mark.parametrize("colour", [True, False])
+def test_front_band_gather_matches_numpy(colour):
+    """The compiled gather of the front-lit bands gives what the numpy path gives."""
+    from pilevision.profile.surface import _front_gather
+
+    rng = np.random.default_rng(5)
+    rows, cols, w = 60, 80, 6
+    img = rng.integers(0, 256, (rows, cols, 3) if colour else (rows, cols), dtype=np.uint8)
+    u = np.arange(cols)
+    v_c = 30 + 0.6 * (u - 40) + 3 * np.sin(u / 7.0)
+    base = np.clip(np.rint(v_c).astype(np.int64), w, rows - 1 - w)
+    idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+    flat = img.reshape(rows * cols, -1) if colour else img.reshape(-1)
+
+    class Cal:
+        px_per_cm_x = 40.0
+
+    fast = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, img, base, w)
+    slow = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15)
+    np.testing.assert_allclose(fast, slow, rtol=1e-5, atol=1e-6)
