@@ -1,7 +1,7 @@
 """Pile segmentation: the dark pile resting on the floor of the backlit cell.
 
-Works on a reduced copy of the cell's bounding box (about 1.7 mm per working pixel, see
-:func:`working_step`), which is all the coarse mask needs; the sub-pixel surface is then
+Works on a reduced copy of the cell's bounding box (about 1.7 mm per working pixel, finer
+in a small cell, see :func:`working_step`), which is all the coarse mask needs; the sub-pixel surface is then
 located at full resolution by :mod:`pilevision.profile.surface`.
 
 Steps:
@@ -127,9 +127,15 @@ class Segmentation:
         return out
 
 
+#: the working grid has at least this many columns across the cell
+WORKING_COLUMNS = 250
+
+
 def working_step(calibration: Calibration) -> int:
-    """Working pixel size (full-resolution px): about 1.7 mm, at least 1."""
-    return max(1, int(round(calibration.px_per_cm / 6.0)))
+    """Working pixel size (full-resolution px): about 1.7 mm, finer in a cell under about
+    42 cm wide (at least :data:`WORKING_COLUMNS` across it), at least 1."""
+    across = calibration.cell_w_cm * calibration.px_per_cm_x / WORKING_COLUMNS
+    return max(1, int(round(min(calibration.px_per_cm / 6.0, across))))
 
 
 def _sub(mask, step=3):
