@@ -165,7 +165,10 @@ def front_normalised(small, geo):
     textured = ((tex > thr_t) & inner).astype(np.uint8)
     k3 = np.ones((3, 3), np.uint8)
     textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, k3)
-    textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3).astype(bool) & inner
+    textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3)
+    # a smoother patch of grains a few rows tall does not break the pile
+    textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, np.ones((7, 1), np.uint8))
+    textured = textured.astype(bool) & inner
     top = _run_tops(textured, floor_r)
     pile_col = (floor_r - top + 1) >= 4
     if pile_col.sum() < 3:
@@ -178,7 +181,7 @@ def front_normalised(small, geo):
     sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
     # a column whose background is nearly at the pile's level (a dark strip of the room
     # behind dark grains) takes the background of its neighbours
-    weak = sign * d < 0.3 * np.median(sign * d[pile_col])
+    weak = sign * d < 0.5 * np.median(sign * d[pile_col])
     if weak.any() and not weak.all():
         B_s = np.interp(np.arange(cols), np.flatnonzero(~weak), B_s[~weak])
         d = B_s - P_s
