@@ -98,9 +98,9 @@ def _smooth_cols(values, ok, size=7):
 
 def _levels(sm, top, floor_r, top_r, pile_col):
     """Per working column the pile level ``P`` (rows 3-6 below the textured top, which the
-    texture window puts a row or two above the edge, where the pile is thick enough) and the background level ``B`` (rows
-    2-4 above it; 5-7 rows above the floor where no pile rests), both smoothed over the columns; None
-    without them."""
+    texture window puts a row or two above the edge, where the pile is thick enough) and
+    the background level ``B`` (rows 2-4 above it; 5-7 rows above the floor where no pile
+    rests), both smoothed over the columns; None without them."""
     rows, cols = sm.shape
     cidx = np.arange(cols)[:, None]
     has = floor_r >= 0

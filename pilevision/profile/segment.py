@@ -1,8 +1,8 @@
 """Pile segmentation: the dark pile resting on the floor of the backlit cell.
 
 Works on a reduced copy of the cell's bounding box (about 1.7 mm per working pixel, finer
-in a small cell, see :func:`working_step`), which is all the coarse mask needs; the sub-pixel surface is then
-located at full resolution by :mod:`pilevision.profile.surface`.
+in a small cell, see :func:`working_step`), which is all the coarse mask needs; the
+sub-pixel surface is then located at full resolution by :mod:`pilevision.profile.surface`.
 
 Steps:
 

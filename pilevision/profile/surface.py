@@ -50,9 +50,6 @@ from ._kernels import (
     working_grey8,
 )
 from .front import front_band
-
-#: front light: the bands are averaged over this much of the surface on either side
-FRONT_ALONG_CM = 0.15
 from .segment import (
     Segmentation,
     _check_lighting,
@@ -65,6 +62,9 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
+
+#: front light: the bands are averaged over this much of the surface on either side
+FRONT_ALONG_CM = 0.15
 
 FLAG_NO_PILE = flag("no_pile")
 #: points whose surface lies closer than this to the floor line are not valid heights
