@@ -400,7 +400,11 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
     (sigma 1.5 px): the grains' texture is damped, a straight edge's 50 % crossing stays
     where it is and its step is not widened. (One gather of all the columns, linearised
     at once.)"""
+    # (at most a third of the band's half-height: the coarse surface's slope, by which
+    # the neighbours are shifted, is not exact, and the step must stay inside the band)
     k = max(1, int(round(along_cm * cal.px_per_cm_x)))
+    if w is not None:
+        k = max(1, min(k, w // 3))
     # every second column beyond a few (the texture is damped as much, at half the cost)
     stride = 2 if k >= 3 else 1
     if img is not None and img.dtype == np.uint8 and v_c is not None:

@@ -38,3 +38,24 @@ def test_large_cell_grid_unchanged():
     r = render(Scene(), Camera(width=960, height=540), seed=1)
     cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
     assert working_step(cal) == max(1, int(round(cal.px_per_cm / 6.0)))
+
+
+def test_six_cm_front_lit_cell_against_truth():
+    """Dark grains against a white wall in the same 6 cm cell, lit from the front (the
+    bands are averaged along the surface over at most a third of their half-height)."""
+    from pilevision.synth import FrontLight
+
+    fl = FrontLight(albedo=0.1, background="grey wall", background_level=0.6, grain_mm=0.5)
+    scene = Scene(**{**SMALL.__dict__, "lighting": "front", "front": fl})
+    r = render(scene, Camera(width=960, height=540), seed=1)
+    t = r.truth
+    cal = from_corners(t.corners_px, (SMALL.cell_w_cm, SMALL.cell_h_cm),
+                       image_size=t.image_size)
+    p = extract_profile(r.image, cal, lighting="auto")
+    assert p.lighting == "front"
+    err_px = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid])) * cal.px_per_cm_h
+    assert np.median(err_px) < 0.3, np.median(err_px)
+    assert abs(p.h_m_cm - t.h_m_cm) * cal.px_per_cm_h < 1.0
+    f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    assert abs(f.angle_deg - t.angle_deg) < 0.2, f.angle_deg
+    assert abs(f.v_cm_s / t.v_cm_s - 1) < 0.03, f.v_cm_s
