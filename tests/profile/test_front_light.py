@@ -111,7 +111,7 @@ def test_front_band_gather_matches_numpy(colour):
     from pilevision.profile.surface import _front_gather
 
     rng = np.random.default_rng(5)
-    rows, cols, w = 60, 80, 6
+    rows, cols, w = 60, 80, 9
     img = rng.integers(0, 256, (rows, cols, 3) if colour else (rows, cols), dtype=np.uint8)
     u = np.arange(cols)
     v_c = 30 + 0.6 * (u - 40) + 3 * np.sin(u / 7.0)
@@ -123,5 +123,5 @@ def test_front_band_gather_matches_numpy(colour):
         px_per_cm_x = 40.0
 
     fast = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, img, base, w)
-    slow = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15)
+    slow = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, None, base, w)
     np.testing.assert_allclose(fast, slow, rtol=1e-5, atol=1e-6)
