@@ -3,8 +3,9 @@
 Targets (issue 18): median |h error| and h_m within 1 mm (90th percentile over the cases);
 through the BCRE fit the angle within 0.2 deg (median) and v within 3 % (median; 5 % at the
 90th percentile). The darker-grain cases meet them. The brighter-grain cases (white beads
-of 3-4 mm at 1280x720) meet all but v at the 90th percentile: one of the four is 8-9 % high
-(white beads against a room; the others within 4 %), so that test is an expected failure
+of 3-4 mm at 1280x720) meet the h_m and angle targets but not v's: 3.2 % at the median,
+7 % at the 90th percentile (one of the four 8.8 % high, white beads against a room; the
+others within 3.5 %), so that test is an expected failure
 with the measured numbers, not a loosened tolerance. The wider sweep (three backgrounds by
 three grain kinds by three seeds) is ``benchmarks/accuracy_front.py``.
 """
@@ -62,9 +63,10 @@ def test_front_light_darker_grains():
     _check([_measure(fl, seed) for fl in DARKER.values() for seed in (1,)])
 
 
-@pytest.mark.xfail(reason="bright grains: v at the 90th percentile 7 % (one case 8.6 % high, "
-                   "white beads against a room; h_m, the angle and the median v meet the "
-                   "targets), measured at 1280x720", strict=False)
+@pytest.mark.xfail(reason="bright grains: v 3.2 % off at the median and 7 % at the 90th "
+                   "percentile (one case of four 8.8 % high, white beads against a room; "
+                   "targets 3 % and 5 %); h_m and the angle meet theirs; at 1280x720",
+                   strict=False)
 def test_front_light_brighter_grains():
     _check([_measure(fl, seed) for fl in BRIGHTER.values() for seed in (1, 2)])
 
