@@ -43,6 +43,7 @@ from ._kernels import (
     band_gather,
     band_prelude,
     band_surface,
+    front_band_gather,
     peak_in_window,
     surface_finish,
     trimmed_line,
@@ -62,6 +63,9 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = ["Profile", "extract_profile", "FLAG_TAIL_CUT", "FLAG_NO_PILE"]
+
+#: front light: the bands are averaged over this much of the surface on either side
+FRONT_ALONG_CM = 0.15
 
 FLAG_NO_PILE = flag("no_pile")
 #: points whose surface lies closer than this to the floor line are not valid heights
@@ -468,19 +472,60 @@ def _band_hits(ignored, base, u, w, spread):
     return hit
 
 
-def _front_gather(flat, idx, u, cols, response, cal):
+_LUT32: dict = {}
+
+
+def _lut32(response):
+    """The 8-bit decoding table as a (1, 256) float32 array (for cv2.LUT)."""
+    key = str(response)
+    if key not in _LUT32:
+        _LUT32[key] = np.ascontiguousarray(_lut(response, 8), dtype=np.float32).reshape(1, 256)
+    return _LUT32[key]
+
+
+def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15,
+                  img=None, base=None, w=None):
     """The bands of a front-lit image in linear grey, each averaged over the columns
-    within about 1.5 mm of its own (at its rows) and smoothed along it (sigma 1.5 px): the
-    grains' texture is damped, a straight edge's 50 % crossing stays where it is."""
-    k = max(1, int(round(0.15 * cal.px_per_cm_x)))
-    lo, hi = np.maximum(-u, -k), np.minimum(cols - 1 - u, k)
-    acc = None
-    for d in range(-k, k + 1):
-        dd = np.clip(d, lo, hi)[:, None]
-        part = _linearise(np.take(flat, idx + dd, axis=0), response)
-        acc = part if acc is None else acc + part
-    lin = (acc / np.float32(2 * k + 1)).astype(np.float32)
-    return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1.5, sigmaY=1e-3))
+    within ``along_cm`` of its own along the coarse surface ``v_c`` (each neighbour's rows
+    shifted by the surface's slope, to the nearest pixel) and smoothed along the surface
+    (sigma 1.5 px): the grains' texture is damped, a straight edge's 50 % crossing stays
+    where it is and its step is not widened. (One gather of all the columns, linearised
+    at once.)"""
+    # (at most a third of the band's half-height: the coarse surface's slope, by which
+    # the neighbours are shifted, is not exact, and the step must stay inside the band)
+    k = max(1, int(round(along_cm * cal.px_per_cm_x)))
+    if w is not None:
+        k = max(1, min(k, w // 3))
+    # every second column beyond a few (the texture is damped as much, at half the cost)
+    stride = 2 if k >= 3 else 1
+    if img is not None and img.dtype == np.uint8 and v_c is not None:
+        im3 = img if img.ndim == 3 else img[:, :, None]
+        luma = _LUMA if im3.shape[2] == 3 else np.ones(1, np.float32)
+        slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
+        lin = front_band_gather(im3, base, u, np.ascontiguousarray(slope, dtype=float), w,
+                                k, stride, _lut32(response).reshape(256), luma)
+        return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
+    d = np.arange(-k, k + 1, stride, dtype=np.int32)
+    dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None]).astype(np.int32)
+    n, m = idx.shape
+    if v_c is not None:
+        slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
+        shift = np.rint(dd * slope[:, None]).astype(np.int32)
+        r0 = (idx // cols).astype(np.int32)
+        rr = np.clip(r0[:, :, None] + shift[:, None, :], 0, rows - 1)
+        full = rr * np.int32(cols) + (u.astype(np.int32)[:, None, None] + dd[:, None, :])
+    else:
+        full = idx[:, :, None] + dd[:, None, :]
+    raw = np.take(flat, full.reshape(n * m, d.size), axis=0)
+    if raw.dtype == np.uint8:
+        # linear light per sample, luma, the mean over the columns (OpenCV: no threads)
+        vals = cv2.LUT(raw, _lut32(response))
+        if raw.ndim == 3:
+            vals = cv2.transform(vals, _LUMA[None, :])
+        lin = cv2.reduce(vals.reshape(n * m, d.size), 1, cv2.REDUCE_AVG).reshape(n, m)
+    else:
+        lin = _linearise(raw, response).reshape(n, m, d.size).mean(axis=2, dtype=np.float32)
+    return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
 
 
 def _empty(cal, flags, lighting="back"):
@@ -540,7 +585,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
         if seg.lighting == "front":
-            lin = _front_gather(flat, idx, u, cols, response, cal)
+            lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
+                                img, base, w)
         else:
             lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
@@ -550,11 +596,12 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # (measured where the band is inside the pile) times the local backlight, else the edge
     # is placed too high; where the floor is bare the band's own (frame) level is right.
     # The levels, edges and checks: one compiled pass (band_surface).
-    if seg.lighting == "front":
-        lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns))
     uf = u.astype(float)
     xc, _ = cal.px_to_cm(uf, v_c)
     _, v_floor = cal.cm_to_px(xc, np.zeros_like(xc))
+    if seg.lighting == "front":
+        lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns),
+                                  base - w, v_floor)
     valid, v_edge, quality = band_surface(
         lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
         max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
