@@ -80,19 +80,22 @@ def expected_frames(src: Source, sel: Selection) -> int | None:
 class RowWriter:
     """Receives every result (a frame's, or a chunk's bundle of them) and writes it.
 
-    ``profile_blocks`` maps ``(source, frame)`` to the byte range of its rows in
-    ``profiles.csv`` (its last block when a frame is written again), for sorting at the
-    end without reading the file again.
+    ``store``: a :class:`~pilevision.batch.profile_store.ProfileStore` that takes every
+    frame's profile (then ``profiles.csv`` is not written). ``profile_blocks`` maps
+    ``(source, frame)`` to the byte range of its rows in ``profiles.csv`` (its last block
+    when a frame is written again), for sorting at the end without reading the file
+    again.
     """
 
     def __init__(self, frames_path: Path, profiles_path: Path, stats: RunStats, bar,
-                 moved_tol_px: float, profile_blocks: dict):
+                 moved_tol_px: float, profile_blocks: dict, store=None):
         self.frames = CsvAppender(frames_path, tables.FRAME_COLUMNS)
         self.profiles_path = profiles_path
         self.profiles = (CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
                          if profiles_path.exists() else None)
         self.stats, self.bar, self.moved_tol_px = stats, bar, moved_tol_px
         self.profile_blocks = profile_blocks
+        self.store = store           # a ProfileStore: profiles go there, not to the CSV
 
     def __call__(self, res: dict) -> None:
         if "results" in res:                 # a video chunk decoded by the worker
@@ -102,7 +105,9 @@ class RowWriter:
             return
         row = res["row"]
         text = res.get("profile_csv")
-        if text:
+        if self.store is not None:                 # the Parquet store, for every frame
+            self.store.add(str(row["source"]), int(row["frame"]), res.get("profile"))
+        elif text:
             if self.profiles is None:
                 self.profiles = CsvAppender(self.profiles_path, tables.PROFILE_COLUMNS)
             k = (str(row["source"]), int(row["frame"]))
@@ -126,6 +131,8 @@ class RowWriter:
 
     def close(self) -> None:
         self.frames.close()
+        if self.store is not None:
+            self.store.close()
         if self.profiles is not None:
             self.profiles.close()
 

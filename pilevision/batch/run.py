@@ -34,6 +34,7 @@ from .._version import __version__
 from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
 from ..options import FrameOptions
+from . import profile_store
 from .feed import RowWriter, RunStats, Selection, TaskFeed, expected_frames
 from .resume import check_resume, input_identity, normalized_options, prepare_out_dir
 from .sinks import (
@@ -42,6 +43,7 @@ from .sinks import (
     read_csv_rows,
     read_frames_table,
     sort_csv_blocks,
+    status_counts,
     write_csv_atomic,
     write_json_atomic,
 )
@@ -215,7 +217,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
               frame_fn: Callable | None = None, calibrate_fn: Callable | None | bool = None,
               recheck_every: int = 50, moved_tol_px: float = 2.0,
               max_in_flight: int | None = None, split_videos: bool = True,
-              report: bool = True) -> BatchSummary:
+              report: bool = True, profiles_format: str = "parquet") -> BatchSummary:
     """Process every frame of the inputs and write the tables into ``out_dir``.
 
     Parameters
@@ -276,6 +278,10 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         decode in this process and ship the grey frames.
     report : bool
         Afterwards call ``pilevision.report.build.build_report(out_dir)``.
+    profiles_format : {"parquet", "csv"}
+        How the profiles are stored: the ``profiles.parquet/`` store
+        (:mod:`pilevision.batch.profile_store`) or ``profiles.csv``. Recorded in
+        ``run.json``; a resumed run must use the run's.
 
     Returns
     -------
@@ -308,6 +314,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     executor, workers, max_in_flight = _check_execution(
         executor, scheduler, workers, recheck_every, max_in_flight, fps)
     sel = Selection(start, stop, step, fps)
+    profile_store.check_format(profiles_format)
     options, record, calibration = _run_options(options, frame_fn, calibration)
     outlet_assumed = frame_fn is None and options.get("funnel_outlet_cm") is None
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
@@ -319,23 +326,26 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     if resume:
         check_resume(out, fingerprint, sources,
                      normalize=normalized_options if frame_fn is None else None)
+        profile_store.check_resume_format(out, profiles_format)
     frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()
     if outlet_assumed:                       # (said once the run is sure to start)
         log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
                     "edge (%g cm above the floor): give --funnel-outlet-cm",
                     float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
     write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
+                                         "profiles_format": profiles_format,
                                          "pilevision_version": __version__})
     calibrate_fn, need_cal = _calibrate_fn(calibrate_fn, calibration, recheck_every,
                                            options)
     done, profile_blocks = _working_files(out, resume)
+    store, done = profile_store.open_for_run(out, profiles_format, resume, done)
     stats = RunStats()
     from tqdm.auto import tqdm
     bar = tqdm(total=_progress_total(sources, sel, done) if progress else None,
                unit="frame", disable=not progress, dynamic_ncols=True,
                desc="pilevision batch")
     writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar, moved_tol_px,
-                       profile_blocks)
+                       profile_blocks, store)
     feed = TaskFeed(sources, sel, done=done, calibration=calibration,
                     calibrate_fn=calibrate_fn, need_cal=need_cal,
                     recheck_every=recheck_every, workers=workers,
@@ -358,7 +368,8 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     n = stats.processed
     write_json_atomic(out / "run.json", _run_record(
         fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
-        executor=executor, workers=n_workers, scheduler=scheduler, resume=resume))
+        executor=executor, workers=n_workers, scheduler=scheduler, resume=resume,
+        profiles_format=profiles_format))
     built = False
     if report:
         from ..report import build as _report
@@ -394,6 +405,7 @@ def _run_record(fingerprint, inputs, sources, record, calibration, stats: RunSta
         "executor": execution["executor"], "workers": execution["workers"],
         "scheduler": execution["scheduler"],
         "resume": bool(execution["resume"]),
+        "profiles_format": execution["profiles_format"],
         "calibration_given": calibration is not None,
         "calibration": given or {k: calibration_dict(v)
                                  for k, v in stats.calibrations.items()},
@@ -499,16 +511,13 @@ def _final_tables(out: Path, sources, profile_blocks: dict) -> tuple[dict, int]:
         return (order.get(r[0], len(order)), r[0], int(r[1]))
 
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
-    latest: dict = {}
-    for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS):
-        latest[(r[0], int(r[1]))] = r
-    rows = sorted(latest.values(), key=key)
-    write_csv_atomic(frames_path, tables.FRAME_COLUMNS, rows)
-    if profiles_path.exists():  # streamed: memory does not grow with the frame count
+    # both streamed (a frame's row is one line, its block): memory holds the frames'
+    # keys and byte ranges, not their rows
+    blocks = sort_csv_blocks(frames_path, tables.FRAME_COLUMNS,
+                             lambda src, frame: key((src, frame)))
+    if profiles_path.exists():
         sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS,
                         lambda src, frame: key((src, frame)),
                         blocks=profile_blocks if profile_blocks else None)
-    counts: dict[str, int] = {}
-    for r in rows:
-        counts[r[3]] = counts.get(r[3], 0) + 1
-    return counts, len(rows)
+    counts = status_counts(frames_path)
+    return counts, len(blocks)

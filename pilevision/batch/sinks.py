@@ -24,7 +24,7 @@ from ..errors import PilevisionError
 
 __all__ = ["fmt_cell", "fmt_float_rows", "profile_csv_text", "CsvAppender", "read_csv_rows",
            "sort_csv_blocks", "write_csv_atomic", "write_json_atomic", "calibration_dict",
-           "read_frames_table"]
+           "read_frames_table", "status_counts"]
 
 
 def fmt_cell(value) -> str:
@@ -206,6 +206,20 @@ def _scan_blocks(fh) -> tuple[dict, int]:
         blocks.pop(cur, None)
         blocks[cur] = (start, pos)
     return blocks, pos
+
+
+def status_counts(path: Path) -> dict:
+    """Rows of a frames table by ``status`` (its fourth column), read line by line."""
+    counts: dict[str, int] = {}
+    if not path.exists():
+        return counts
+    with open(path, newline="", encoding="utf-8", errors="surrogateescape") as fh:
+        rows = csv.reader(fh)
+        next(rows, None)
+        for r in rows:
+            if len(r) > 3:
+                counts[r[3]] = counts.get(r[3], 0) + 1
+    return counts
 
 
 def write_csv_atomic(path: Path, columns, rows) -> None:

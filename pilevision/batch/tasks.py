@@ -131,7 +131,7 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
     -------
     dict
         ``row`` (full FRAME_COLUMNS dict), ``profile_csv`` (the frame's profiles.csv lines,
-        "" if none),
+        "" if none), ``profile`` (its decimated points as float32, when it has some),
         ``shift_px`` (cell movement found by the recheck, NaN if none was made) and
         ``elapsed_s`` (time in this function).
     """
@@ -157,6 +157,7 @@ def process_frame(task: dict, frame_fn: Callable, calibrate_fn: Callable | None,
             out["row"] = complete_row(src, idx, t, row)
             if prof is not None and len(prof):   # formatted here, where frames run
                 out["profile_csv"] = profile_csv_text(src, idx, prof)
+                out["profile"] = prof.astype(np.float32)   # (for the Parquet store)
         except Exception as exc:
             out["row"] = complete_row(src, idx, t, error=one_line(exc))
             out["profile_csv"] = ""

@@ -49,7 +49,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "batch", help="process every frame of videos / image folders into frames.csv",
         description="Fit every frame of one or more videos (mp4, avi, mov, mkv ...), image "
-                    "folders or globs, in parallel; write frames.csv, profiles.csv, run.json "
+                    "folders or globs, in parallel; write frames.csv, the profiles, run.json "
                     "and the report into --out. Resumable.",
         epilog=_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("inputs", nargs="+", metavar="INPUT",
@@ -70,6 +70,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="only frames.csv, profiles.csv and run.json: no v_vs_H.csv, "
                         "summary.json, figures or report.html ('pilevision report DIR' "
                         "makes them later)")
+    r.add_argument("--profiles-format", choices=("parquet", "csv"), default="parquet",
+                   dest="profiles_format",
+                   help="how the surface profiles are stored: parquet (profiles.parquet/, "
+                        "the default) or csv (profiles.csv)")
     r.add_argument("--frame-fn", type=_function, metavar="MODULE:FUNCTION",
                    help="per-frame function (default pilevision.pipeline.analyze_frame_row)")
     s = p.add_argument_group("frames")
@@ -113,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
             executor=args.executor, scheduler=args.scheduler, resume=args.resume,
             force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
             step=args.step, fps=args.fps, frame_fn=args.frame_fn,
-            recheck_every=args.recheck_every, report=args.report)
+            recheck_every=args.recheck_every, report=args.report,
+            profiles_format=args.profiles_format)
     except ValueError as exc:
         print(f"pilevision batch: error: {exc}", file=sys.stderr)
         return 2

@@ -80,6 +80,7 @@ def run(inputs, out, **kw):
     kw.setdefault("report", False)
     kw.setdefault("frame_fn", dummy_fn)
     kw.setdefault("calibrate_fn", find_cal)
+    kw.setdefault("profiles_format", "csv")    # (the store: tests/batch/test_profile_store.py)
     return run_batch(inputs, out, **kw)
 
 
@@ -230,7 +231,8 @@ def test_hard_kill_of_the_process_then_resume(media, tmp_path):
                 os._exit(9)
             return dummy_fn(image, cal)
         run_batch({str(d / "ok.mkv")!r}, {str(tmp_path / "o")!r}, executor="serial",
-                  frame_fn=killer, calibrate_fn=find_cal, progress=False, report=False)
+                  frame_fn=killer, calibrate_fn=find_cal, progress=False, report=False,
+                  profiles_format="csv")
     """)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120)
     assert r.returncode == 9, r.stderr.decode()
