@@ -393,8 +393,22 @@ def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray):
     return beta, cov, float(r @ r)
 
 
+#: candidate H_star values whose profile chi-square is computed at once (bounds the
+#: (candidates, frames) work arrays to about 2 million values)
+_HINGE_BLOCK_VALUES = 1 << 21
+
+#: above this many frames the hinge's H_star grid takes quantiles of H, not every H
+_HINGE_GRID_MAX = 2000
+
+
 def _hinge_chi2(Hs: np.ndarray, H: np.ndarray, y: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Profile chi-square of the hinge over candidate H_star values (vectorised)."""
+    """Profile chi-square of the hinge over candidate H_star values (vectorised, in blocks
+    of candidates: memory O(frames), each value as one whole evaluation gives it)."""
+    Hs = np.asarray(Hs, float)
+    block = max(1, _HINGE_BLOCK_VALUES // max(H.size, 1))
+    if Hs.size > block:
+        return np.concatenate([_hinge_chi2(Hs[i:i + block], H, y, w)
+                               for i in range(0, Hs.size, block)])
     Z = np.maximum(H[None, :] - Hs[:, None], 0.0)          # (m, n)
     S0, Sy = w.sum(), (w * y).sum()
     Sz = (Z * w).sum(1)
@@ -458,7 +472,9 @@ def fit_energy_vs_H(H_cm, v_cm_s, v_err_cm_s=None, *, alpha: float = 0.01,
     min_below : int
         Fewest points on the plateau (H < H_star) to call it levelling off.
     n_grid : int
-        Grid size of the H_star profile (refined by a bounded 1-D minimisation).
+        Grid size of the H_star profile, with every H among the candidates (above 2000
+        frames, 2000 quantiles of H instead); the best is refined by a bounded 1-D
+        minimisation.
     clip : float or None
         Points whose weighted residual from the better model exceeds ``clip`` robust
         standard deviations (1.4826 MAD) are left out and the fit repeated (at most 20 %
@@ -601,7 +617,10 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid,
 
     # --- hinge: profile chi2 over H_star in [H_min, H_(n-3)] (>= 2 points above)
     lo, hi = float(H[0]), float(H[-3])
-    grid = np.unique(np.concatenate([np.linspace(lo, hi, n_grid), H[(H >= lo) & (H <= hi)]]))
+    inner = H[(H >= lo) & (H <= hi)]
+    if inner.size > _HINGE_GRID_MAX:    # a long run: H's quantiles (the optimum refined below)
+        inner = np.quantile(inner, np.linspace(0.0, 1.0, _HINGE_GRID_MAX))
+    grid = np.unique(np.concatenate([np.linspace(lo, hi, n_grid), inner]))
     prof = _hinge_chi2(grid, H, y, w)
     k = int(np.argmin(prof))
     a_, b_ = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
