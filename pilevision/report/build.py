@@ -65,8 +65,15 @@ def _csv_bytes(df: pd.DataFrame) -> bytes:
 
 # --------------------------------------------------------------------------- reading
 
-def read_frames(path) -> pd.DataFrame:
-    """Read and check a ``frames.csv``.
+#: the columns of ``frames.csv`` the report uses (the others are not read)
+REPORT_FRAME_COLUMNS = tuple(c for c in FRAME_COLUMNS if c not in (
+    "angle_err_deg", "tail_length_cm", "tail_length_err_cm", "rms_residual_cm", "n_points",
+    "has_tail", "px_per_cm"))
+
+
+def read_frames(path, columns=None) -> pd.DataFrame:
+    """Read and check a ``frames.csv``; ``columns``: only these of
+    :data:`~pilevision.tables.FRAME_COLUMNS` (default all).
 
     Raises
     ------
@@ -78,8 +85,10 @@ def read_frames(path) -> pd.DataFrame:
     if not path.is_file():
         raise PilevisionError(f"{path.parent}: no frames.csv in this folder "
                               f"(run 'pilevision batch --out {path.parent}' first)")
+    wanted = FRAME_COLUMNS if columns is None else tuple(columns)
     try:
-        df = pd.read_csv(path)
+        df = pd.read_csv(path, usecols=None if columns is None else
+                         (lambda c: c in wanted or c not in FRAME_COLUMNS))
     except pd.errors.EmptyDataError:
         raise PilevisionError(f"{path}: empty file, not a frames table") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as exc:
@@ -89,7 +98,7 @@ def read_frames(path) -> pd.DataFrame:
     if missing:
         raise PilevisionError(f"{path}: not a frames table, missing column(s) "
                               f"{', '.join(missing)}")
-    extra_missing = [c for c in FRAME_COLUMNS if c not in df.columns]
+    extra_missing = [c for c in wanted if c not in df.columns]
     if extra_missing:
         log.warning("%s: column(s) %s missing, taken as empty", path, ", ".join(extra_missing))
         for c in extra_missing:
@@ -120,24 +129,40 @@ def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
     return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
-def _read_profiles(path: Path):
-    if not path.is_file():
-        return None
+def _profile_index(out_dir: Path):
+    """``(source, frame)`` of the frames with profile points (a DataFrame, one row a
+    frame; :func:`pilevision.batch.profile_store.profile_keys`), or None when the run has
+    no profiles or they do not read (warning)."""
+    from ..batch import profile_store
+
     try:
-        prof = pd.read_csv(path)
-    except (pd.errors.EmptyDataError, pd.errors.ParserError, UnicodeDecodeError,
-            ValueError) as exc:
-        log.warning("%s: unreadable, profile figures skipped (%s)", path, exc)
+        return profile_store.profile_keys(out_dir)
+    except Exception as exc:  # an unreadable table: the report without its profile figures
+        log.warning("%s: profiles unreadable, profile figures skipped (%s)", out_dir,
+                    str(exc).strip().splitlines()[0] if str(exc).strip() else
+                    type(exc).__name__)
         return None
-    missing = [c for c in PROFILE_COLUMNS if c not in prof.columns and c != "source"]
-    if missing:
-        log.warning("%s: missing column(s) %s, profile figures skipped", path,
-                    ", ".join(missing))
+
+
+def _read_profiles(out_dir: Path, keys):
+    """The profiles of the frames ``keys`` ((source, frame) pairs) alone, as the figures
+    take them (columns :data:`PROFILE_COLUMNS`), or None when they do not read."""
+    from ..batch import profile_store
+
+    if not keys:
+        return pd.DataFrame({c: pd.Series(dtype=str if c == "source" else float)
+                             for c in PROFILE_COLUMNS})
+    try:
+        prof = profile_store.read_profiles(out_dir, frames=keys)
+    except Exception as exc:
+        log.warning("%s: profiles unreadable, profile figures skipped (%s)", out_dir,
+                    str(exc).strip().splitlines()[0] if str(exc).strip() else
+                    type(exc).__name__)
         return None
-    if "source" not in prof.columns:
-        prof["source"] = ""
+    if prof is None:
+        return None
     prof["source"] = prof["source"].fillna("").astype(str)
-    return prof
+    return prof.loc[:, list(PROFILE_COLUMNS)]
 
 
 def _read_run(path: Path) -> dict:
@@ -178,18 +203,39 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = Fa
             np.nan_to_num(old), np.nan_to_num(nv), rtol=1e-9, atol=1e-12)
         changed |= not same
     if changed:
-        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-        for c in cols:
-            vals = ["" if not np.isfinite(x) else repr(float(x)) for x in new[c]]
-            if c in raw.columns:
-                raw[c] = vals
-            else:  # insert at its place in FRAME_COLUMNS
-                pos = FRAME_COLUMNS.index(c)
-                before = [k for k in FRAME_COLUMNS[:pos] if k in raw.columns]
-                loc = raw.columns.get_loc(before[-1]) + 1 if before else len(raw.columns)
-                raw.insert(loc, c, vals)
-        atomic_write_bytes(path, _csv_bytes(raw))
+        _rewrite_columns(path, {c: new[c].to_numpy(float) for c in cols})
     return new, changed
+
+
+def _rewrite_columns(path: Path, values: dict) -> None:
+    """Rewrite the CSV ``path`` with the columns ``values`` (one float a row; NaN empty)
+    replaced, or inserted at their place in :data:`FRAME_COLUMNS`, every other cell as it
+    was; streamed row by row (memory: the new columns, not the table), atomically."""
+    import csv
+
+    from .._atomic import atomic_open
+
+    with open(path, newline="", encoding="utf-8", errors="surrogateescape") as src:
+        reader = csv.reader(src)
+        header = next(reader)
+        cols = list(header)
+        for c in values:
+            if c not in cols:  # insert at its place in FRAME_COLUMNS
+                pos = FRAME_COLUMNS.index(c)
+                before = [k for k in FRAME_COLUMNS[:pos] if k in cols]
+                cols.insert(cols.index(before[-1]) + 1 if before else len(cols), c)
+        src_of = [header.index(c) if c in header else None for c in cols]
+        new_of = {cols.index(c): v for c, v in values.items()}
+        with atomic_open(path, "w", newline="", encoding="utf-8",
+                         errors="surrogateescape") as fh:
+            w = csv.writer(fh, lineterminator="\n")
+            w.writerow(cols)
+            for i, row in enumerate(reader):
+                out = [row[j] if j is not None and j < len(row) else "" for j in src_of]
+                for k, v in new_of.items():
+                    x = float(v[i])
+                    out[k] = repr(x) if math.isfinite(x) else ""
+                w.writerow(out)
 
 
 # --------------------------------------------------------------------------- choosing
@@ -544,7 +590,7 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     if not out_dir.is_dir():
         raise PilevisionError(f"{out_dir}: not a folder")
     frames_path = out_dir / "frames.csv"
-    frames = read_frames(frames_path)
+    frames = read_frames(frames_path, REPORT_FRAME_COLUMNS)
     run = _read_run(out_dir / "run.json")
     growth_model = _run_options(run).get("model") == "bcre-growth"
     frames, rewrote = _fill_u_columns(frames_path, frames, window=window,
@@ -553,16 +599,19 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     if rewrote:
         log.info("%s: u_cm_s and u_over_v filled%s", frames_path,
                  "; v = gamma a + u (bcre-growth)" if growth_model else "")
-    profiles = _read_profiles(out_dir / "profiles.csv")
+    have = _profile_index(out_dir)       # (source, frame) pairs: what the choice needs
 
     table = growth.v_vs_H_table(frames)
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
                                  groups=table["source"])
     if not fit.success:
         log.warning("%s: v^2/2 against H not fitted: %s", out_dir, fit.message)
-    stage_keys = choose_stages(frames, profiles, stages, exclude=_rejected_keys(frames, table,
-                                                                              fit))
-    overlay_keys = choose_stages(frames, profiles, overlay)
+    stage_keys = choose_stages(frames, have, stages, exclude=_rejected_keys(frames, table,
+                                                                          fit))
+    overlay_keys = choose_stages(frames, have, overlay)
+    # only the profiles the figures draw are read
+    profiles = None if have is None else _read_profiles(
+        out_dir, list(dict.fromkeys(stage_keys + overlay_keys)))
     figures = _figures(frames, table, fit, profiles, stage_keys, overlay_keys)
 
     fig_dir = out_dir / "figures"
