@@ -184,15 +184,21 @@ class ColumnsDirective(SphinxDirective):
             return []
         comment = ModuleAnalyzer.for_module("pilevision.tables").find_attr_docs()
         comment = comment.get(("", name), [])
+        # a column set stored with types (``X_COLUMNS`` beside ``X_TYPES``): a type column
+        types = getattr(tables, name.removesuffix("_COLUMNS") + "_TYPES", None)
+        types = types if isinstance(types, dict) else None
         rows = []
         for col in columns:
             if col not in COLUMN_DOCS:
                 log.warning("column %r of pilevision.tables.%s is not described in "
                             "docs/_ext/pv_docs.py COLUMN_DOCS", col, name,
                             location=self.get_location())
-            rows.append([f"``{col}``", COLUMN_DOCS.get(col, "")])
+            rows.append([f"``{col}``", *([f"``{types.get(col, '')}``"] if types else []),
+                         COLUMN_DOCS.get(col, "")])
         lines = [ln.rstrip() for ln in comment] + [""] if comment else []
-        return _parse(self, lines + _list_table(["column", "meaning"], rows, "22 78"))
+        header, widths = ((["column", "type", "meaning"], "22 12 66") if types
+                          else (["column", "meaning"], "22 78"))
+        return _parse(self, lines + _list_table(header, rows, widths))
 
 
 class MaterialsDirective(SphinxDirective):

@@ -190,23 +190,41 @@ class ProfileStore:
 
 
 # --------------------------------------------------------------------------- reading
-def _index(folder: Path) -> dict:
-    """``{(source, frame): (part path, row group)}``: the last part listing each frame
-    (row group -1: listed without a profile)."""
+def _index(folder: Path):
+    """``(frames, parts)``: the frames the store's parts list, one row a frame (that of
+    the last part listing it), as a DataFrame with ``source``, ``frame``, ``part`` (an
+    index into ``parts``, their paths) and row group ``rg`` (-1: listed without a
+    profile)."""
+    import pandas as pd
     import pyarrow.parquet as pq
 
-    idx: dict = {}
+    srcs, frames, rgs, nums, parts = [], [], [], [], []
     for _, path in _parts(folder):
-        meta = pq.read_schema(path).metadata or {}
-        for s, f, rg in json.loads(meta.get(_META_KEY, b"[]")):
-            idx[(s, int(f))] = (path, int(rg))
-    return idx
+        listed = json.loads((pq.read_schema(path).metadata or {}).get(_META_KEY, b"[]"))
+        if not listed:
+            continue
+        s, f, rg = zip(*listed)
+        srcs.extend(s)
+        frames.append(np.asarray(f, np.int64))
+        rgs.append(np.asarray(rg, np.int32))
+        nums.append(np.full(len(listed), len(parts), np.int32))
+        parts.append(path)
+    if not parts:
+        return pd.DataFrame({"source": pd.Series(dtype=str),
+                             "frame": pd.Series(dtype=np.int64),
+                             "part": pd.Series(dtype=np.int32),
+                             "rg": pd.Series(dtype=np.int32)}), parts
+    df = pd.DataFrame({"source": pd.Series(srcs, dtype=str),
+                       "frame": np.concatenate(frames), "part": np.concatenate(nums),
+                       "rg": np.concatenate(rgs)})
+    return df.drop_duplicates(["source", "frame"], keep="last"), parts
 
 
 def complete_frames(out_dir) -> set:
     """``(source, frame)`` of the frames whose profile the store holds whole (with or
     without points); empty when there is no store. For ``--resume``."""
-    return set(_index(store_path(out_dir)))
+    idx, _ = _index(store_path(out_dir))
+    return set(zip(idx["source"], idx["frame"].tolist()))
 
 
 class _Want:
@@ -296,11 +314,17 @@ def _read_store(folder: Path, want, cols):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    idx = _index(folder)
-    chosen = {k: v for k, v in idx.items() if v[1] >= 0 and want(*k)}
+    idx, paths = _index(folder)
+    idx = idx.loc[idx["rg"].to_numpy() >= 0]
+    if want.frames is not None:
+        idx = idx.loc[idx["frame"].isin(want.frames)]
+    if want.sources is not None:
+        idx = idx.loc[idx["source"].isin(want.sources)]
     by_part: dict = {}
-    for k, (path, rg) in chosen.items():
-        by_part.setdefault(path, {}).setdefault(rg, set()).add(k)
+    for s, f, part, rg in zip(idx["source"], idx["frame"].tolist(), idx["part"].tolist(),
+                              idx["rg"].tolist()):
+        if want(s, f):
+            by_part.setdefault(paths[part], {}).setdefault(rg, set()).add((s, f))
     tabs = []
     for path in sorted(by_part):
         pf = pq.ParquetFile(path)
@@ -326,8 +350,9 @@ def profile_keys(out_dir):
 
     folder = store_path(out_dir)
     if folder.is_dir():
-        keys = sorted(k for k, (_, rg) in _index(folder).items() if rg >= 0)
-        return pd.DataFrame(keys, columns=["source", "frame"]).astype({"frame": np.int64})
+        idx, _ = _index(folder)
+        idx = idx.loc[idx["rg"].to_numpy() >= 0, ["source", "frame"]]
+        return idx.sort_values(["source", "frame"]).reset_index(drop=True)
     path = Path(out_dir) / "profiles.csv"
     if not path.is_file():
         return None

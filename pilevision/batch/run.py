@@ -40,6 +40,7 @@ from .resume import check_resume, input_identity, normalized_options, prepare_ou
 from .sinks import (
     _jsonable,
     calibration_dict,
+    csv_sorted,
     read_csv_rows,
     read_frames_table,
     sort_csv_blocks,
@@ -513,11 +514,12 @@ def _final_tables(out: Path, sources, profile_blocks: dict) -> tuple[dict, int]:
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
     # both streamed (a frame's row is one line, its block): memory holds the frames'
     # keys and byte ranges, not their rows
-    blocks = sort_csv_blocks(frames_path, tables.FRAME_COLUMNS,
-                             lambda src, frame: key((src, frame)))
+    if not csv_sorted(frames_path, lambda src, frame: key((src, frame))):
+        sort_csv_blocks(frames_path, tables.FRAME_COLUMNS,
+                        lambda src, frame: key((src, frame)))
     if profiles_path.exists():
         sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS,
                         lambda src, frame: key((src, frame)),
                         blocks=profile_blocks if profile_blocks else None)
     counts = status_counts(frames_path)
-    return counts, len(blocks)
+    return counts, sum(counts.values())

@@ -24,7 +24,7 @@ from ..errors import PilevisionError
 
 __all__ = ["fmt_cell", "fmt_float_rows", "profile_csv_text", "CsvAppender", "read_csv_rows",
            "sort_csv_blocks", "write_csv_atomic", "write_json_atomic", "calibration_dict",
-           "read_frames_table", "status_counts"]
+           "read_frames_table", "status_counts", "csv_sorted"]
 
 
 def fmt_cell(value) -> str:
@@ -220,6 +220,30 @@ def status_counts(path: Path) -> dict:
             if len(r) > 3:
                 counts[r[3]] = counts.get(r[3], 0) + 1
     return counts
+
+
+def csv_sorted(path: Path, key) -> bool:
+    """Whether a working CSV's rows are one a frame, in strictly increasing
+    ``key(source, frame)`` order, with no torn last line (then it needs no sorting);
+    streamed, in constant memory."""
+    if not path.exists() or path.stat().st_size == 0:
+        return True
+    with open(path, "rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        if fh.read(1) != b"\n":
+            return False
+    prev = None
+    with open(path, newline="", encoding="utf-8", errors="surrogateescape") as fh:
+        rows = csv.reader(fh)
+        next(rows, None)
+        for r in rows:
+            if len(r) < 2:
+                return False
+            k = key(r[0], int(r[1]))
+            if prev is not None and not prev < k:
+                return False
+            prev = k
+    return True
 
 
 def write_csv_atomic(path: Path, columns, rows) -> None:

@@ -394,8 +394,8 @@ def _wls(X: np.ndarray, y: np.ndarray, w: np.ndarray):
 
 
 #: candidate H_star values whose profile chi-square is computed at once (bounds the
-#: (candidates, frames) work arrays to about 2 million values)
-_HINGE_BLOCK_VALUES = 1 << 21
+#: (candidates, frames) work arrays to about 260,000 values, 2 MB each)
+_HINGE_BLOCK_VALUES = 1 << 18
 
 #: above this many frames the hinge's H_star grid takes quantiles of H, not every H
 _HINGE_GRID_MAX = 2000

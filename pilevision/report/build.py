@@ -248,21 +248,16 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
     """
     if profiles_df is None or len(profiles_df) == 0 or n < 1:
         return []
-    have = set(zip(profiles_df["source"].astype(str),
-                   pd.to_numeric(profiles_df["frame"], errors="coerce").dropna().astype(int)))
-    have -= {(str(s), int(f)) for s, f in exclude}
     ok = frames_df.loc[growth.ok_mask(frames_df)]
-    keys = [(str(s), int(f)) for s, f in zip(ok["source"], ok["frame"]) if
-            (str(s), int(f)) in have]
-    if not keys:
+    has = _has_profile(ok, profiles_df, exclude)
+    if not has.any():
         return []
-    src_counts = pd.Series([k[0] for k in keys]).value_counts()
+    ok_src = ok["source"].astype(str).to_numpy()
+    src_counts = pd.Series(ok_src[has]).value_counts()
     best = src_counts.index[0]
-    sub = ok.loc[ok["source"].astype(str) == best]
+    sub = ok.loc[has & (ok_src == best)]
     t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
     fr = sub["frame"].astype(int).to_numpy()
-    has = np.array([(best, int(f)) in have for f in fr])
-    fr, t = fr[has], t[has]
     tt = np.where(np.isfinite(t), t, fr.astype(float))
     order = np.argsort(tt, kind="stable")
     fr, tt = fr[order], tt[order]
@@ -275,6 +270,24 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
         if fr[i] not in picks:
             picks.append(int(fr[i]))
     return [(best, f) for f in picks]
+
+
+def _has_profile(ok: pd.DataFrame, profiles_df: pd.DataFrame, exclude=()) -> np.ndarray:
+    """Which rows of ``ok`` have a profile in ``profiles_df`` (its ``source`` and
+    ``frame`` columns) and are not in ``exclude``; vectorised (no set of 100,000 keys)."""
+    if not len(ok):
+        return np.zeros(0, bool)
+    frame = pd.to_numeric(profiles_df["frame"], errors="coerce")
+    real = frame.notna().to_numpy()
+    have = pd.MultiIndex.from_arrays([profiles_df["source"].astype(str).to_numpy()[real],
+                                      frame.to_numpy()[real].astype(np.int64)])
+    keys = pd.MultiIndex.from_arrays([ok["source"].astype(str).to_numpy(),
+                                      ok["frame"].astype(np.int64).to_numpy()])
+    has = keys.isin(have)
+    ex = {(str(s), int(f)) for s, f in exclude}
+    if ex:
+        has &= ~keys.isin(list(ex))
+    return np.asarray(has, bool)
 
 
 def _rejected_keys(frames, table, fit) -> set:
