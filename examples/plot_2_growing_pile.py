@@ -30,7 +30,7 @@ truth = render_growth(work / "grow.mp4", scene, camera, law,
 print(pd.DataFrame(truth)[["frame", "h_m_cm", "H_cm", "v_cm_s"]].round(3))
 
 # %%
-# Analyse every frame. ``report=False`` writes only ``frames.csv``, ``profiles.csv`` and
+# Analyse every frame. ``report=False`` writes only ``frames.csv``, the profiles and
 # ``run.json`` (``pilevision report DIR`` would add the figures and ``report.html``); the
 # serial executor keeps this example in one process.
 summary = pv.run_batch(work / "grow.mp4", work / "out",

@@ -30,11 +30,11 @@ V_VS_H_COLUMNS = ("source", "frame", "time_s", "H_cm", "v_cm_s", "v_err_cm_s", "
 #: ``profiles.csv``: decimated surface profiles per frame (long format), for figures.
 PROFILE_COLUMNS = ("source", "frame", "x_cm", "h_cm", "h_fit_cm")
 
-#: ``profiles.parquet/`` (the default, :mod:`pilevision.batch.profile_store`): the same
+#: ``profiles.parquet/`` (the default; ``pilevision.batch.profile_store``): the same
 #: profiles as Parquet parts, with these columns and types (x_cm, h_cm and h_fit_cm as
-#: float32: about 3e-6 cm at 45 cm, far below a pixel; NaN where not measured or not
-#: fitted). Read it with ``pilevision.batch.profile_store.read_profiles`` (only the frames
-#: asked for) or ``pandas.read_parquet``.
+#: float32: steps of 4e-6 cm at 45 cm, far below a pixel; NaN where not measured or not
+#: fitted). Read it with :func:`pilevision.batch.read_profiles` (only the frames asked
+#: for) or ``pandas.read_parquet``.
 PROFILE_STORE_COLUMNS = PROFILE_COLUMNS
 PROFILE_STORE_TYPES = {"source": "string", "frame": "int64", "x_cm": "float32",
                        "h_cm": "float32", "h_fit_cm": "float32"}

@@ -1,5 +1,6 @@
 """Stage 5: many frames (video files, image folders) in parallel, resumable."""
 
+from .profile_store import complete_frames, read_profiles
 from .run import (
     EXECUTORS,
     PROFILE_POINTS,
@@ -18,6 +19,8 @@ __all__ = [
     "process_video_chunk",
     "decimate_profile",
     "read_frames_table",
+    "read_profiles",
+    "complete_frames",
     "EXECUTORS",
     "PROFILE_POINTS",
 ]

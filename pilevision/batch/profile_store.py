@@ -4,7 +4,7 @@
 (``part-000000.parquet``, ...), each a complete Parquet file with the columns of
 :data:`pilevision.tables.PROFILE_STORE_COLUMNS` (types
 :data:`pilevision.tables.PROFILE_STORE_TYPES`: ``x_cm``, ``h_cm``, ``h_fit_cm`` as
-float32, which resolves a 45 cm cell to about 3e-6 cm, four orders of magnitude below a
+float32, in steps of 4e-6 cm at 45 cm, four orders of magnitude below a 1080p
 pixel), sorted by ``(source, frame)``, one row group per run of at most
 :data:`ROW_GROUP_FRAMES` frames of one source. A part is written to a hidden temporary
 file and renamed when its footer is on disk, so a killed writer leaves only whole parts

@@ -280,8 +280,8 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     report : bool
         Afterwards call ``pilevision.report.build.build_report(out_dir)``.
     profiles_format : {"parquet", "csv"}
-        How the profiles are stored: the ``profiles.parquet/`` store
-        (:mod:`pilevision.batch.profile_store`) or ``profiles.csv``. Recorded in
+        How the profiles are stored: the ``profiles.parquet/`` store (read it with
+        :func:`pilevision.batch.read_profiles`) or ``profiles.csv``. Recorded in
         ``run.json``; a resumed run must use the run's.
 
     Returns
