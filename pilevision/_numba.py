@@ -59,11 +59,17 @@ def engine() -> str:
 _PYTHON = engine() == "python"
 
 
-def jit(fn=None, *, warm: Callable[[], Iterable[tuple]] | None = None, **options):
+def jit(fn=None, *, warm: Callable[[], Iterable[tuple]] | None = None, inner: bool = False,
+        **options):
     """Compile ``fn`` with numba (cached on disk, ``error_model="numpy"``), or leave it plain
     Python under the python engine. ``warm`` returns the argument tuples :func:`warm` calls
     the kernel with, one per type signature the stages pass (a kernel called only from other
-    kernels needs none)."""
+    kernels needs none). ``inner``: called only from other kernels, never from Python, so
+    compiled without the wrapper that converts Python objects (a third of the compile time
+    of a kernel that takes named tuples)."""
+    if inner:
+        options = dict(options, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
     def wrap(f):
         k = f if _PYTHON else njit(cache=True, error_model="numpy", **options)(f)
         if warm is not None:
@@ -137,7 +143,7 @@ def gauss_solve(A, b, damping):
     return True, x
 
 
-@jit
+@jit(inner=True)
 def _select(a, k):
     """The k-th smallest value of ``a`` (reordered in place): Hoare's quickselect with a
     median-of-three pivot. (numba's np.median and np.sort take seconds to compile.)"""

@@ -1,5 +1,10 @@
 """Compiled loops of the fit's uncertainties: the residuals' autocorrelation along the
 contour and the robust sandwich covariance with the correlated-noise meat.
+
+The k x k algebra (k <= 6: the peak per flank, the slope, the tail) and the sort along the
+flanks are hand loops (:func:`abs_eig_range`, :func:`gauss_jordan_inv`,
+:func:`flank_order`): numba's ``np.linalg.eigvalsh``/``inv`` and ``np.argsort(kind=
+"mergesort")`` cost seconds of compilation each for work that takes microseconds here.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
     """:func:`pilevision.fit._covariance._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
     covariance of the free parameters with the residuals' correlation along each flank
     (``xa``, ``sa``: the active points' x and flank index)."""
-    idx = np.flatnonzero(free)
+    idx = free_indices(free)
     k = idx.size
     n = r.size
     C = np.zeros((k, k))
@@ -42,14 +47,13 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
                 ordered = False
                 break
     if not ordered:       # along each flank: by flank, then x (stable, as np.lexsort)
-        o1 = np.argsort(xa, kind="mergesort")
-        o2 = np.argsort(sa[o1], kind="mergesort")
-        order = o1[o2]
+        order = flank_order(sa, xa)
         Js = np.empty((n, k))
         ps = np.empty(n)
         ss = np.empty(n, np.int64)
         for i in range(n):
-            Js[i] = J[order[i]]
+            for a in range(k):
+                Js[i, a] = J[order[i], a]
             ps[i] = psi[order[i]]
             ss[i] = sa[order[i]]
         J, psi, s_sorted = Js, ps, ss
@@ -88,11 +92,13 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
         for b in range(k):
             if not math.isfinite(A[a, b]):
                 return False, C
-    ev = np.abs(np.linalg.eigvalsh(A))
-    if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):
+    ev_min, ev_max = abs_eig_range(A)
+    if not (ev_min > 0 and ev_max <= 1e13 * ev_min):
         return False, C
-    Ai = np.linalg.inv(A)
-    C = Ai @ B @ Ai
+    ok, Ai = gauss_jordan_inv(A)
+    if not ok:
+        return False, C
+    C = sandwich_product(Ai, B)
     for a in range(k):
         if not C[a, a] >= 0:
             return False, C
@@ -185,6 +191,167 @@ def lagged_meat(J, starts, stops, rho):
                     acc += Jt[c, i] * RJ[d, i]
                 B[c, d] += acc
     return 0.5 * (B + B.T)
+
+
+# ----------------------------------------------------------------------------- small algebra
+@jit(inner=True)
+def free_indices(free):
+    """``np.flatnonzero(free)`` of a boolean vector."""
+    n = 0
+    for q in range(free.size):
+        if free[q]:
+            n += 1
+    idx = np.empty(n, np.int64)
+    n = 0
+    for q in range(free.size):
+        if free[q]:
+            idx[n] = q
+            n += 1
+    return idx
+
+
+@jit(inner=True)
+def flank_order(sa, xa):
+    """The indices that sort the points by flank ``sa``, then by ``x`` ``xa``, ties in their
+    order (``np.lexsort((xa, sa))``; ``xa`` finite): a bottom-up merge sort."""
+    n = sa.size
+    order = np.arange(n)
+    tmp = np.empty(n, np.int64)
+    width = 1
+    while width < n:
+        for lo in range(0, n, 2 * width):
+            mid = min(lo + width, n)
+            hi = min(lo + 2 * width, n)
+            i, j, o = lo, mid, lo
+            while i < mid and j < hi:
+                a, b = order[i], order[j]
+                if sa[b] < sa[a] or (sa[b] == sa[a] and xa[b] < xa[a]):
+                    tmp[o] = b
+                    j += 1
+                else:
+                    tmp[o] = a
+                    i += 1
+                o += 1
+            while i < mid:
+                tmp[o] = order[i]
+                i += 1
+                o += 1
+            while j < hi:
+                tmp[o] = order[j]
+                j += 1
+                o += 1
+        order, tmp = tmp, order
+        width *= 2
+    return order
+
+
+@jit(inner=True)
+def abs_eig_range(A):
+    """The smallest and largest ``|eigenvalue|`` of the symmetric ``A`` (its lower
+    triangle, as ``np.linalg.eigvalsh``) by cyclic Jacobi rotations, to a few units of
+    rounding relative to the largest."""
+    k = A.shape[0]
+    M = np.empty((k, k))
+    for i in range(k):
+        for j in range(i + 1):
+            M[i, j] = A[i, j]
+            M[j, i] = A[i, j]
+    for _ in range(60):
+        off = 0.0
+        diag = 0.0
+        for p in range(k):
+            diag += M[p, p] * M[p, p]
+            for q in range(p + 1, k):
+                off += M[p, q] * M[p, q]
+        if not off > 1e-34 * diag:
+            break
+        for p in range(k - 1):
+            for q in range(p + 1, k):
+                apq = M[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (M[q, q] - M[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for r in range(k):
+                    mrp, mrq = M[r, p], M[r, q]
+                    M[r, p] = c * mrp - s * mrq
+                    M[r, q] = s * mrp + c * mrq
+                for r in range(k):
+                    mpr, mqr = M[p, r], M[q, r]
+                    M[p, r] = c * mpr - s * mqr
+                    M[q, r] = s * mpr + c * mqr
+    lo, hi = math.inf, 0.0
+    for p in range(k):
+        v = abs(M[p, p])
+        if not v >= lo:         # (NaN included)
+            lo = v
+        if not v <= hi:
+            hi = v
+    return lo, hi
+
+
+@jit(inner=True)
+def gauss_jordan_inv(A):
+    """``(ok, A^-1)`` by Gauss-Jordan elimination with partial pivoting; not ok when a
+    pivot is zero or not finite."""
+    k = A.shape[0]
+    M = np.zeros((k, 2 * k))
+    for i in range(k):
+        for j in range(k):
+            M[i, j] = A[i, j]
+        M[i, k + i] = 1.0
+    for c in range(k):
+        piv, best = c, abs(M[c, c])
+        for r in range(c + 1, k):
+            if abs(M[r, c]) > best:
+                piv, best = r, abs(M[r, c])
+        if best == 0.0 or not math.isfinite(best):
+            return False, np.zeros((k, k))
+        if piv != c:
+            for j in range(2 * k):
+                M[c, j], M[piv, j] = M[piv, j], M[c, j]
+        d = M[c, c]
+        for j in range(2 * k):
+            M[c, j] /= d
+        for r in range(k):
+            if r != c:
+                f = M[r, c]
+                if f != 0.0:
+                    for j in range(2 * k):
+                        M[r, j] -= f * M[c, j]
+    out = np.empty((k, k))
+    for i in range(k):
+        for j in range(k):
+            out[i, j] = M[i, k + j]
+    return True, out
+
+
+@jit(inner=True)
+def sandwich_product(Ai, B):
+    """``Ai @ B @ Ai`` of k x k matrices (``(Ai B) Ai``)."""
+    k = Ai.shape[0]
+    T = np.zeros((k, k))
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for q in range(k):
+                acc += Ai[i, q] * B[q, j]
+            T[i, j] = acc
+    C = np.zeros((k, k))
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for q in range(k):
+                acc += T[i, q] * Ai[q, j]
+            C[i, j] = acc
+    return C
 
 
 def _x():

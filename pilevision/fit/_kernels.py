@@ -14,7 +14,7 @@ from .._numba import gauss_solve, jit, mad
 LOSS_CODES = {"linear": 0, "soft_l1": 1, "huber": 2, "cauchy": 3}
 
 
-@jit
+@jit(inner=True)
 def _loss1(code, z):
     """rho(z), rho'(z) and psi'(r) = rho' + 2 z rho'' of one point, z = (r/f)^2."""
     if code == 0:
@@ -33,7 +33,7 @@ def _loss1(code, z):
 
 
 # ----------------------------------------------------------------------------- the wedge
-@jit
+@jit(inner=True)
 def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
     """Robust cost of the line ``h_m + beta x + c`` clipped at the floor, with the weights
     held from the line ``(beta_w, c_w)``: the residual of a point above that line's floor
@@ -48,7 +48,7 @@ def _wedge_cost(x, h, h_m, f, code, beta, c, w_slope, beta_w, c_w):
     return 0.5 * f * f * s
 
 
-@jit
+@jit(inner=True)
 def _wedge_polish(x, h, h_m, f, code, beta, c, max_iter, tol):
     """Levenberg-Marquardt on the wedge's two linear parameters ``(beta, c)``: the same
     cost, held per-point weights (slope weight above the floor, 1 where clipped), robust
@@ -519,7 +519,7 @@ LMResult = namedtuple("LMResult", ["p", "act", "st", "iterations", "converged", 
                                    "w_ok"])
 
 
-@jit
+@jit(inner=True)
 def _lm_active(prob, p):
     """:meth:`pilevision.fit._lsq._Problem.active` without a fixed set."""
     K, h_m, h_cut = prob.K, prob.h_m, prob.h_cut
@@ -544,7 +544,7 @@ def _lm_active(prob, p):
     return out[:k]
 
 
-@jit
+@jit(inner=True)
 def _lm_tail_curve(prob, sa, t, a, act, w_prev, warm):
     """The tail's curve ``h = a omega`` and its derivatives at ``s = sa`` (straight on the
     flanks without a tail): ``(h, dh_ds, dh_dt, dh_da, w)``, omega ``w`` warm-started from
@@ -574,7 +574,7 @@ def _lm_tail_curve(prob, sa, t, a, act, w_prev, warm):
     return h, dh_ds, dh_dt, dh_da, w
 
 
-@jit
+@jit(inner=True)
 def _lm_curve(prob, p, act, w_prev, warm):
     """The curve and its Jacobian on the points ``act`` at ``p``
     (:meth:`pilevision.fit._lsq._Problem.state` before the weights): ``(J0, dh, m, w, has_w)``,
@@ -616,21 +616,21 @@ def _lm_curve(prob, p, act, w_prev, warm):
     return J0, dh, m, w, has_w
 
 
-@jit
+@jit(inner=True)
 def _lm_weigh(prob, J0, dh, m, wts, fresh):
     """:func:`weigh` of the curve ``(J0, dh, m)`` as an :data:`LMState`."""
     r, J, wts, rho1, dpsi, cost = weigh(dh, J0, m, wts, fresh, prob.orth, prob.code, prob.f)
     return LMState(J0, dh, m, r, J, wts, rho1, dpsi, cost)
 
 
-@jit
+@jit(inner=True)
 def _lm_state(prob, p, act, w_prev, warm):
     """The state at ``p`` on ``act`` with fresh slope weights: ``(LMState, w, has_w)``."""
     J0, dh, m, w, has_w = _lm_curve(prob, p, act, w_prev, warm)
     return _lm_weigh(prob, J0, dh, m, np.empty(0), True), w, has_w
 
 
-@jit
+@jit(inner=True)
 def _lm_within(a, b, scale, xtol):
     """Whether every ``|a - b|`` is within ``xtol (|scale| + xtol)`` (NaN counts as within)."""
     for q in range(a.size):
@@ -639,7 +639,7 @@ def _lm_within(a, b, scale, xtol):
     return True
 
 
-@jit
+@jit(inner=True)
 def _lm_same(a, b):
     """Whether the index arrays ``a`` and ``b`` are equal."""
     if a.size != b.size:
@@ -650,7 +650,7 @@ def _lm_same(a, b):
     return True
 
 
-@jit
+@jit(inner=True)
 def _lm_moved(prob, it, p, act, J0, dh, m, w, w_ok):
     """After an accepted step to ``p`` (curve ``J0, dh, m`` on ``act``): the tail cut at
     ``p`` (frozen after 11 iterations, so that a point sitting on the threshold cannot make
@@ -670,7 +670,7 @@ def _lm_moved(prob, it, p, act, J0, dh, m, w, w_ok):
     return new_act, st, False, w, has_w
 
 
-@jit
+@jit(inner=True)
 def _lm_step(prob, par, cfg, it, cur):
     """One iteration of :func:`lm_solve` from ``cur`` (:data:`LMIter`): the damping raised
     until a step lowers the cost. Returns ``(cur, accepted, converged, g)``, ``g`` the

@@ -60,7 +60,7 @@ def band_gather(img, base, u, w, lut):
     return out
 
 
-@jit
+@jit(inner=True)
 def _band_edge(band, r, lv, base_r, w):
     """:func:`band_edges` of row ``r`` at level ``lv``: ``(found, j, v)``."""
     m = band.shape[1]
@@ -170,7 +170,7 @@ def band_prelude(u, v_c, u0, v0, step, obst_w, any_col, backlight, rows, w, insi
     return base, obstructed, b_model
 
 
-@jit
+@jit(inner=True)
 def _finite_median(a):
     """Median of the finite values of ``a`` (NaN when there are none)."""
     n = 0
@@ -297,7 +297,7 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
     return valid, v_edge, quality
 
 
-@jit
+@jit(inner=True)
 def _stable_order(x):
     """Indices that sort ``x`` (finite) stably: an insertion sort, linear for the nearly
     sorted x of a profile (x follows the image column but for the camera's tilt)."""
@@ -383,7 +383,7 @@ def surface_finish(x, h, valid, quality, v_edge, u, edge_px, cell_w, floor_h,
 
 
 # ----------------------------------------------------------------------------- the peak
-@jit
+@jit(inner=True)
 def _line(x, y, keep):
     """Least-squares slope and intercept of the points where ``keep``; NaN if degenerate."""
     n = 0

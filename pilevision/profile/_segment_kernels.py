@@ -261,7 +261,7 @@ def column_scan(inner, dark, norm, top_r, reach):
     return lowest, n_above, sum_above, dark_above
 
 
-@jit
+@jit(inner=True)
 def _interp_int(n, xp, fp):
     """``np.interp(arange(n), xp, fp)`` for increasing integer ``xp`` (numpy's formula:
     the left point's value plus the slope times the distance; the ends held)."""
@@ -285,7 +285,7 @@ def _interp_int(n, xp, fp):
     return out
 
 
-@jit
+@jit(inner=True)
 def _strided_median(img, mask, every, also, use_also):
     """Median of the finite values of ``img[::every, ::every]`` where ``mask`` (and
     ``also``, with ``use_also``) is True there; NaN where none is."""
