@@ -16,7 +16,7 @@ import sys
 from .._version import __version__
 from ..errors import OutputExistsError, PilevisionError
 
-COMMANDS = ("fit", "calibrate", "batch", "report", "synth")
+COMMANDS = ("fit", "calibrate", "batch", "report", "synth", "compile")
 
 log = logging.getLogger("pilevision")
 
