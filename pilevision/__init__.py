@@ -3,15 +3,8 @@
 Public API: the names below; the reference is in the docs (``docs/reference``).
 """
 
+from ._lazy import attributes
 from ._version import __version__
-from .calibrate.calibration import Calibration, find_cell, from_corners, from_scale
-from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
-from .fit.flank import FitResult, Param, fit_flank, fit_profile
-from .fit.materials import Material, get_material
-from .io.images import read_image, to_grey, to_linear
-from .pipeline import FrameResult, analyze_image
-from .profile.segment import Segmentation, segment_pile
-from .profile.surface import Profile, extract_profile
 
 __all__ = [
     "__version__",
@@ -42,9 +35,32 @@ __all__ = [
 ]
 
 
-def __getattr__(name):
-    # the batch layer pulls in the executors; import it only when asked for
-    if name == "run_batch":
-        from .batch.run import run_batch
-        return run_batch
-    raise AttributeError(f"module 'pilevision' has no attribute {name!r}")
+#: where each public name lives (imported on first use: ``import pilevision`` loads no
+#: stage, so a command pays only for the stages it runs)
+_NAMES = {
+    "PilevisionError": ".errors",
+    "ImageReadError": ".errors",
+    "CalibrationError": ".errors",
+    "SegmentationError": ".errors",
+    "fit_flank": ".fit.flank",
+    "fit_profile": ".fit.flank",
+    "FitResult": ".fit.flank",
+    "Param": ".fit.flank",
+    "Material": ".fit.materials",
+    "get_material": ".fit.materials",
+    "read_image": ".io.images",
+    "to_grey": ".io.images",
+    "to_linear": ".io.images",
+    "Calibration": ".calibrate.calibration",
+    "find_cell": ".calibrate.detect",
+    "from_corners": ".calibrate.calibration",
+    "from_scale": ".calibrate.calibration",
+    "Segmentation": ".profile.segment",
+    "segment_pile": ".profile.segment",
+    "Profile": ".profile.surface",
+    "extract_profile": ".profile.surface",
+    "analyze_image": ".pipeline",
+    "FrameResult": ".pipeline",
+    "run_batch": ".batch.run",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

@@ -1,15 +1,6 @@
 """Stage 5: many frames (video files, image folders) in parallel, resumable."""
 
-from .run import (
-    EXECUTORS,
-    PROFILE_POINTS,
-    BatchSummary,
-    decimate_profile,
-    process_frame,
-    process_video_chunk,
-    read_frames_table,
-    run_batch,
-)
+from .._lazy import attributes
 
 __all__ = [
     "BatchSummary",
@@ -21,3 +12,16 @@ __all__ = [
     "EXECUTORS",
     "PROFILE_POINTS",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "EXECUTORS": ".run",
+    "PROFILE_POINTS": ".run",
+    "BatchSummary": ".run",
+    "decimate_profile": ".run",
+    "process_frame": ".run",
+    "process_video_chunk": ".run",
+    "read_frames_table": ".run",
+    "run_batch": ".run",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

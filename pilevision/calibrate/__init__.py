@@ -5,13 +5,7 @@
 edges, :mod:`.board` the calibration from a printed chessboard (:func:`.board.from_board`).
 """
 
-from .calibration import (
-    Calibration,
-    apply_h,
-    from_corners,
-    from_scale,
-)
-from .detect import find_cell
+from .._lazy import attributes
 
 __all__ = [
     "Calibration",
@@ -20,3 +14,13 @@ __all__ = [
     "from_corners",
     "from_scale",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "Calibration": ".calibration",
+    "apply_h": ".calibration",
+    "from_corners": ".calibration",
+    "from_scale": ".calibration",
+    "find_cell": ".detect",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

@@ -1,36 +1,6 @@
 """Stage 4: the surface-shape models, the material presets and the flank fit."""
 
-from .flank import (
-    F_SCALE_SIGMA,
-    H_CUT_SIGMA,
-    MIN_POINTS,
-    TAIL_DELTA_AIC,
-    fit_flank,
-    fit_profile,
-)
-from .materials import (
-    MATERIAL_NAMES,
-    MATERIALS,
-    Material,
-    get_material,
-)
-from .models import (
-    MODEL_NAMES,
-    MODELS,
-    Model,
-    ParamSpec,
-    get_model,
-    guess_shape,
-    h_derivatives,
-    h_of_s,
-    h_of_x,
-    s_of_h,
-    shape_length,
-    slope_of_s,
-    slope_of_x,
-    x_of_h,
-)
-from .result import FitFlag, FitResult, Param
+from .._lazy import attributes
 
 __all__ = [
     "MODEL_NAMES",
@@ -61,3 +31,35 @@ __all__ = [
     "F_SCALE_SIGMA",
     "MIN_POINTS",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "F_SCALE_SIGMA": ".flank",
+    "H_CUT_SIGMA": ".flank",
+    "MIN_POINTS": ".flank",
+    "TAIL_DELTA_AIC": ".flank",
+    "fit_flank": ".flank",
+    "fit_profile": ".flank",
+    "MATERIAL_NAMES": ".materials",
+    "MATERIALS": ".materials",
+    "Material": ".materials",
+    "get_material": ".materials",
+    "MODEL_NAMES": ".models",
+    "MODELS": ".models",
+    "Model": ".models",
+    "ParamSpec": ".models",
+    "get_model": ".models",
+    "guess_shape": ".models",
+    "h_derivatives": ".models",
+    "h_of_s": ".models",
+    "h_of_x": ".models",
+    "s_of_h": ".models",
+    "shape_length": ".models",
+    "slope_of_s": ".models",
+    "slope_of_x": ".models",
+    "x_of_h": ".models",
+    "FitFlag": ".result",
+    "FitResult": ".result",
+    "Param": ".result",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

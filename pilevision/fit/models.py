@@ -36,7 +36,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import wrightomega
 
 from ._kernels import omega_array, omega_derivatives, omega_refine, shape_guess
 
@@ -141,6 +140,7 @@ def _h_derivatives_omega(s, h_m, t_r, a, w0=None):
     if w0 is not None and w0.shape == z.shape:
         ok, w = omega_refine(z, w0)
     if not ok:
+        from scipy.special import wrightomega  # (0.6 s to import: only when needed)
         w = wrightomega(z)
     out = omega_derivatives(s, z, w, lnq, a, t_r)
     return (*(v.reshape(shape) for v in out), w)

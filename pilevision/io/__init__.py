@@ -1,32 +1,6 @@
 """Reading frames: image files, videos and folders, the camera's tone curve."""
 
-from .images import (
-    MIN_IMAGE_SIDE_PX,
-    check_array,
-    read_image,
-    to_grey,
-    to_linear,
-)
-from .response import (
-    check,
-    decode,
-    decode_lut,
-    encode,
-    resolve,
-)
-from .sources import (
-    IMAGE_EXTENSIONS,
-    VIDEO_EXTENSIONS,
-    FrameItem,
-    Source,
-    expand_inputs,
-    iter_frames,
-    iter_source,
-    natural_key,
-    read_frame,
-    read_grey,
-)
-from .video import VideoChunk, iter_chunk, split_video
+from .._lazy import attributes
 
 __all__ = [
     "read_image",
@@ -53,3 +27,31 @@ __all__ = [
     "split_video",
     "iter_chunk",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "MIN_IMAGE_SIDE_PX": ".images",
+    "check_array": ".images",
+    "read_image": ".images",
+    "to_grey": ".images",
+    "to_linear": ".images",
+    "check": ".response",
+    "decode": ".response",
+    "decode_lut": ".response",
+    "encode": ".response",
+    "resolve": ".response",
+    "IMAGE_EXTENSIONS": ".sources",
+    "VIDEO_EXTENSIONS": ".sources",
+    "FrameItem": ".sources",
+    "Source": ".sources",
+    "expand_inputs": ".sources",
+    "iter_frames": ".sources",
+    "iter_source": ".sources",
+    "natural_key": ".sources",
+    "read_frame": ".sources",
+    "read_grey": ".sources",
+    "VideoChunk": ".video",
+    "iter_chunk": ".video",
+    "split_video": ".video",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

@@ -1,18 +1,6 @@
 """Stages 2-3: the pile separated from its background and its top surface h(x) in cm."""
 
-from .segment import (
-    FLAG_SATURATED,
-    SATURATED_FRACTION,
-    Segmentation,
-    segment_pile,
-    working_step,
-)
-from .surface import (
-    FLAG_NO_PILE,
-    FLAG_TAIL_CUT,
-    Profile,
-    extract_profile,
-)
+from .._lazy import attributes
 
 __all__ = [
     "Segmentation",
@@ -25,3 +13,17 @@ __all__ = [
     "FLAG_TAIL_CUT",
     "FLAG_NO_PILE",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "FLAG_SATURATED": ".segment",
+    "SATURATED_FRACTION": ".segment",
+    "Segmentation": ".segment",
+    "segment_pile": ".segment",
+    "working_step": ".segment",
+    "FLAG_NO_PILE": ".surface",
+    "FLAG_TAIL_CUT": ".surface",
+    "Profile": ".surface",
+    "extract_profile": ".surface",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.ndimage import binary_fill_holes, median_filter
 
 __all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
 
@@ -78,6 +77,7 @@ def _smooth_cols(values, ok, size=7):
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return None
+    from scipy.ndimage import median_filter
     sm = median_filter(values[idx], size=min(size, idx.size), mode="nearest")
     return np.interp(np.arange(values.size), idx, sm)
 
@@ -144,6 +144,7 @@ def front_normalised(small, geo):
     # background-like in level), holes filled
     dark = cv2.morphologyEx(((J < FRONT_THRESHOLD) & near).astype(np.uint8),
                             cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)).astype(bool)
+    from scipy.ndimage import binary_fill_holes
     dark = binary_fill_holes(dark) & inner
     # away from texture it is background, whatever its level (a room's shapes)
     J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
@@ -160,6 +161,7 @@ def front_band(lin, u, column_u, levels, ncol):
     b = np.interp(u, column_u, B)[:, None]
     J = (PILE_LEVEL + (1 - PILE_LEVEL) * (lin - p) / (b - p)).astype(np.float32)
     top = J[:, :4].mean(axis=1)
+    from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
     return np.ascontiguousarray(J), np.clip(b_model, 0.3, 3.0)
 

@@ -1,19 +1,6 @@
 """Synthetic scenes with known truth: what a camera in front of a cell sees."""
 
-from .front import BACKGROUNDS, FrontLight
-from .scenes import (
-    MATERIAL_LOOKS,
-    Camera,
-    GrowthLaw,
-    Render,
-    Scene,
-    Truth,
-    growth_states,
-    homography,
-    pile_height,
-    render,
-    render_growth,
-)
+from .._lazy import attributes
 
 __all__ = [
     "Scene",
@@ -30,3 +17,21 @@ __all__ = [
     "FrontLight",
     "BACKGROUNDS",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "BACKGROUNDS": ".front",
+    "FrontLight": ".front",
+    "MATERIAL_LOOKS": ".scenes",
+    "Camera": ".scenes",
+    "GrowthLaw": ".scenes",
+    "Render": ".scenes",
+    "Scene": ".scenes",
+    "Truth": ".scenes",
+    "growth_states": ".scenes",
+    "homography": ".scenes",
+    "pile_height": ".scenes",
+    "render": ".scenes",
+    "render_growth": ".scenes",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)
