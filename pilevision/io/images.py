@@ -46,7 +46,7 @@ def read_image(path) -> np.ndarray:
         The file is missing, empty, not an image, truncated or corrupt, or smaller than
         :data:`MIN_IMAGE_SIDE_PX` on a side. The message names the file and the problem.
     """
-    from PIL import Image, ImageOps, UnidentifiedImageError
+    from PIL import Image, UnidentifiedImageError
 
     p = Path(os.fspath(path))
     name = str(p)
@@ -58,13 +58,9 @@ def read_image(path) -> np.ndarray:
         raise ImageReadError(f"cannot read {name}: the file is empty (0 bytes)")
     try:
         with Image.open(p) as im:
-            im.load()  # decodes everything: truncated files fail here
-            if _is_16_bit_colour(im, p):
-                # Pillow keeps only 8 bits of 16-bit colour: OpenCV reads all 16
-                arr = _orient(_read_16_bit_colour(p, name), im.getexif().get(0x0112, 1))
-            else:
-                im = ImageOps.exif_transpose(im)
-                arr = _pil_to_array(im, name)
+            arr = _read_fast(im, p)          # an ordinary 8-bit JPEG or PNG: OpenCV
+            if arr is None:
+                arr = _read_pil(im, p, name)
     except ImageReadError:
         raise
     except PermissionError as exc:
@@ -123,6 +119,44 @@ def check_array(image, name: str = "<array>") -> np.ndarray:
                                  f"{lo} to {hi}")
         a = a.astype(np.uint16 if hi > 255 else np.uint8)
     return a
+
+
+def _read_pil(im, path: Path, name: str) -> np.ndarray:
+    """The pixels of the image Pillow opened (``im``), EXIF orientation applied."""
+    from PIL import ImageOps
+
+    im.load()  # decodes everything: truncated files fail here
+    if _is_16_bit_colour(im, path):
+        # Pillow keeps only 8 bits of 16-bit colour: OpenCV reads all 16
+        return _orient(_read_16_bit_colour(path, name), im.getexif().get(0x0112, 1))
+    return _pil_to_array(ImageOps.exif_transpose(im), name)
+
+
+def _read_fast(im, path: Path) -> np.ndarray | None:
+    """The pixels of an ordinary 8-bit JPEG or PNG (grey or RGB, complete: a JPEG ending
+    in its end-of-image marker, a PNG in its IEND chunk) decoded by OpenCV, 5-10 times
+    faster than Pillow for a 1080p JPEG and the same pixels (both decode with
+    libjpeg-turbo's exact integer IDCT and fancy upsampling: ``tests/io`` checks the
+    bundled samples); the EXIF orientation applied as Pillow's ``exif_transpose`` does.
+    None for anything else (Pillow reads it)."""
+    if im.format not in ("JPEG", "PNG") or im.mode not in ("L", "RGB"):
+        return None
+    if im.format == "PNG" and _is_16_bit_colour(im, path):
+        return None
+    data = np.fromfile(path, dtype=np.uint8)
+    tail = data[-12:].tobytes()
+    if im.format == "JPEG" and tail[-2:] != b"\xff\xd9":
+        return None
+    if im.format == "PNG" and tail[4:8] != b"IEND":
+        return None
+    grey = im.mode == "L"
+    flags = (cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_COLOR) | cv2.IMREAD_IGNORE_ORIENTATION
+    arr = cv2.imdecode(data, flags)
+    if arr is None or arr.dtype != np.uint8 or arr.shape[:2] != (im.height, im.width):
+        return None
+    if not grey:
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+    return _orient(arr, im.getexif().get(0x0112, 1))
 
 
 def _is_16_bit_colour(im, path: Path) -> bool:
