@@ -202,8 +202,10 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
     """
     if profiles_df is None or len(profiles_df) == 0 or n < 1:
         return []
-    have = set(zip(profiles_df["source"].astype(str),
-                   pd.to_numeric(profiles_df["frame"], errors="coerce").dropna().astype(int)))
+    pairs = pd.DataFrame({"source": profiles_df["source"].astype(str),
+                          "frame": pd.to_numeric(profiles_df["frame"], errors="coerce")})
+    pairs = pairs.dropna().drop_duplicates()        # (one row a frame, not a point)
+    have = set(zip(pairs["source"], pairs["frame"].astype(int)))
     have -= {(str(s), int(f)) for s, f in exclude}
     ok = frames_df.loc[growth.ok_mask(frames_df)]
     keys = [(str(s), int(f)) for s, f in zip(ok["source"], ok["frame"]) if
@@ -249,7 +251,8 @@ def _rejected_keys(frames, table, fit) -> set:
 def _png(ax_or_fig) -> bytes:
     fig = getattr(ax_or_fig, "figure", ax_or_fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    # zlib level 1: the same pixels, a fifth of the encoding time, files ~20 % larger
+    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": 1})
     return buf.getvalue()
 
 
