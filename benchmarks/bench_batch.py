@@ -15,7 +15,12 @@ else plain arrays), all printed:
    2.0x from one minute to the next; ``speedup / ceiling`` is the executor's own share.
    ``--rounds`` rounds (3), each printed, then their medians;
 3. peak memory (RSS) of a serial run over a long video, sampled every 100 frames, to show
-   it does not grow with the frame count.
+   it does not grow with the frame count;
+
+and (1b) the whole ``pilevision batch`` command on the JPEG folder in a fresh process
+(start-up, calibration, worker pool, tables and report included) against decode-only,
+with the per-frame ratio of 1. beside it (targets: >= 0.4 and >= 0.65 on 240 frames:
+``--frames 240``).
 
 The per-frame function is ``pilevision.pipeline.analyze_frame_row`` when that module
 imports (``--frame-fn auto``, the default), else a dummy doing comparable pixel work
@@ -131,6 +136,21 @@ def batch_rate(inp, out, frame_fn, calibration, **kw) -> tuple[float, object]:
                   progress=False, report=False, force=True, **kw)
     assert s.n_processed > 0
     return s.frames_per_s, s
+
+
+def whole_command(folder, out) -> tuple[float, float, int]:
+    """``pilevision batch FOLDER`` as a user runs it (default workers, the report built),
+    in a new process: (frames/s, wall s, frames)."""
+    root = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        p for p in (str(root), os.environ.get("PYTHONPATH")) if p))
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "pilevision", "batch", str(folder), "--out",
+                    str(out), "--material", "sand", "--response", "srgb",
+                    "--funnel-outlet-cm", "22", "--force", "-q"], env=env, check=True)
+    wall = time.perf_counter() - t0
+    n = len(list(Path(folder).iterdir()))
+    return n / wall, wall, n
 
 
 LONG_SCRIPT = textwrap.dedent("""
@@ -288,6 +308,7 @@ def main(argv=None) -> int:
 
     print("1. decode-only vs full per-frame function, serial executor (one process; OpenCV"
           " and FFmpeg may use their own threads)")
+    per_frame = {}
     for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
         dec, n = decode_only(inp)
         noop, _ = batch_rate(inp, work / "o_noop", noop_frame_fn, None, executor="serial",
@@ -300,6 +321,19 @@ def main(argv=None) -> int:
               f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, of which "
               f"{'read + ' if label.startswith('JPEG') else ''}frame_fn {fn_ms:5.1f} ms; "
               f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
+        per_frame[label] = (full, dec)
+
+    if name == "pipeline":
+        print("\n1b. the whole command in a fresh process (start-up, calibration, the worker "
+              "pool, frames.csv, the report) on the JPEG folder, against decode-only, "
+              "measured together")
+        whole, wall, n = whole_command(folder, work / "o_cmd")
+        dec, _ = decode_only(folder)
+        full, _ = per_frame["JPEG folder"]
+        print(f"   pilevision batch {n} JPEGs: {wall:.1f} s = {whole:6.1f} fr/s | decode "
+              f"{dec:6.1f} fr/s | whole/decode = {whole / dec:.2f} (target >= 0.4) | "
+              f"per-frame part full/decode (1.) = {full / dec:.2f} (target >= 0.65)   "
+              f"(load {os.getloadavg()[0]:.1f})")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
     # start the forkserver once, so that its one-off start-up is not charged to a run, and
