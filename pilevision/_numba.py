@@ -66,7 +66,8 @@ def jit(fn=None, *, warm: Callable[[], Iterable[tuple]] | None = None, inner: bo
     the kernel with, one per type signature the stages pass (a kernel called only from other
     kernels needs none). ``inner``: called only from other kernels, never from Python, so
     compiled without the wrapper that converts Python objects (a third of the compile time
-    of a kernel that takes named tuples)."""
+    of a kernel that takes named tuples); called from Python, such a kernel crashes the
+    process (its plain-Python version is ``kernel.py_func``)."""
     if inner:
         options = dict(options, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 

@@ -20,8 +20,9 @@ def pytest_configure(config):
 
 @pytest.fixture(scope="session", autouse=True)
 def _kernels_loaded():
-    """Every stage's kernels loaded (compiled on a fresh install) before the first test,
-    so that no test's timing includes the compilation."""
-    from pilevision._numba import warm
+    """Every stage's kernels compiled (on a fresh install or after an edit; in parallel
+    processes) before the first test, so that no test's timing includes the compilation;
+    each test's process loads the kernels it uses from the cache."""
+    from pilevision._numba import compile_kernels
 
-    warm()
+    compile_kernels()

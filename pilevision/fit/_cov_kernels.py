@@ -2,8 +2,8 @@
 contour and the robust sandwich covariance with the correlated-noise meat.
 
 The k x k algebra (k <= 6: the peak per flank, the slope, the tail) and the sort along the
-flanks are hand loops (:func:`abs_eig_range`, :func:`gauss_jordan_inv`,
-:func:`flank_order`): numba's ``np.linalg.eigvalsh``/``inv`` and ``np.argsort(kind=
+flanks are hand loops (:func:`_abs_eig_range`, :func:`_gauss_jordan_inv`,
+:func:`_flank_order`): numba's ``np.linalg.eigvalsh``/``inv`` and ``np.argsort(kind=
 "mergesort")`` cost seconds of compilation each for work that takes microseconds here.
 """
 
@@ -21,7 +21,7 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
     """:func:`pilevision.fit._covariance._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
     covariance of the free parameters with the residuals' correlation along each flank
     (``xa``, ``sa``: the active points' x and flank index)."""
-    idx = free_indices(free)
+    idx = _free_indices(free)
     k = idx.size
     n = r.size
     C = np.zeros((k, k))
@@ -47,7 +47,7 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
                 ordered = False
                 break
     if not ordered:       # along each flank: by flank, then x (stable, as np.lexsort)
-        order = flank_order(sa, xa)
+        order = _flank_order(sa, xa)
         Js = np.empty((n, k))
         ps = np.empty(n)
         ss = np.empty(n, np.int64)
@@ -92,13 +92,13 @@ def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
         for b in range(k):
             if not math.isfinite(A[a, b]):
                 return False, C
-    ev_min, ev_max = abs_eig_range(A)
+    ev_min, ev_max = _abs_eig_range(A)
     if not (ev_min > 0 and ev_max <= 1e13 * ev_min):
         return False, C
-    ok, Ai = gauss_jordan_inv(A)
+    ok, Ai = _gauss_jordan_inv(A)
     if not ok:
         return False, C
-    C = sandwich_product(Ai, B)
+    C = _sandwich_product(Ai, B)
     for a in range(k):
         if not C[a, a] >= 0:
             return False, C
@@ -126,7 +126,9 @@ def residual_acf(psi, starts, stops, maxlag):
             for i in range(a, b - lag):
                 s += psi[i + lag] * psi[i]
             acc[lag - 1] += s
-    return acc / c0
+    for lag in range(maxlag):
+        acc[lag] /= c0
+    return acc
 
 
 @jit(warm=lambda: [(_x(), 100, 3)])
@@ -135,7 +137,11 @@ def noise_correlation(rho_hat, n, k):
     delta = k / n
     if rho_hat.size == 0:
         return rho_hat.copy(), delta
-    csum = np.cumsum(rho_hat)
+    csum = np.empty(rho_hat.size)
+    total = 0.0
+    for i in range(rho_hat.size):
+        total += rho_hat[i]
+        csum[i] = total
     rho_L = 0
     for _ in range(50):
         thr = -delta / (1.0 - delta)
@@ -151,7 +157,10 @@ def noise_correlation(rho_hat, n, k):
             delta = d_new
             break
         delta = d_new
-    return rho_hat[:rho_L] * (1.0 - delta) + delta, delta
+    rho = np.empty(rho_L)
+    for i in range(rho_L):
+        rho[i] = rho_hat[i] * (1.0 - delta) + delta
+    return rho, delta
 
 
 @jit(warm=lambda: [(np.ones((8, 3)), np.zeros(1, np.int64), np.full(1, 8, np.int64), _x()[:2])])
@@ -190,12 +199,16 @@ def lagged_meat(J, starts, stops, rho):
                 for i in range(m):
                     acc += Jt[c, i] * RJ[d, i]
                 B[c, d] += acc
-    return 0.5 * (B + B.T)
+    S = np.empty((P, P))
+    for c in range(P):
+        for d in range(P):
+            S[c, d] = 0.5 * (B[c, d] + B[d, c])
+    return S
 
 
 # ----------------------------------------------------------------------------- small algebra
 @jit(inner=True)
-def free_indices(free):
+def _free_indices(free):
     """``np.flatnonzero(free)`` of a boolean vector."""
     n = 0
     for q in range(free.size):
@@ -211,7 +224,7 @@ def free_indices(free):
 
 
 @jit(inner=True)
-def flank_order(sa, xa):
+def _flank_order(sa, xa):
     """The indices that sort the points by flank ``sa``, then by ``x`` ``xa``, ties in their
     order (``np.lexsort((xa, sa))``; ``xa`` finite): a bottom-up merge sort."""
     n = sa.size
@@ -246,7 +259,7 @@ def flank_order(sa, xa):
 
 
 @jit(inner=True)
-def abs_eig_range(A):
+def _abs_eig_range(A):
     """The smallest and largest ``|eigenvalue|`` of the symmetric ``A`` (its lower
     triangle, as ``np.linalg.eigvalsh``) by cyclic Jacobi rotations, to a few units of
     rounding relative to the largest."""
@@ -298,7 +311,7 @@ def abs_eig_range(A):
 
 
 @jit(inner=True)
-def gauss_jordan_inv(A):
+def _gauss_jordan_inv(A):
     """``(ok, A^-1)`` by Gauss-Jordan elimination with partial pivoting; not ok when a
     pivot is zero or not finite."""
     k = A.shape[0]
@@ -334,7 +347,7 @@ def gauss_jordan_inv(A):
 
 
 @jit(inner=True)
-def sandwich_product(Ai, B):
+def _sandwich_product(Ai, B):
     """``Ai @ B @ Ai`` of k x k matrices (``(Ai B) Ai``)."""
     k = Ai.shape[0]
     T = np.zeros((k, k))
