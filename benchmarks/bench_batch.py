@@ -308,7 +308,6 @@ def main(argv=None) -> int:
 
     print("1. decode-only vs full per-frame function, serial executor (one process; OpenCV"
           " and FFmpeg may use their own threads)")
-    per_frame = {}
     for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
         dec, n = decode_only(inp)
         noop, _ = batch_rate(inp, work / "o_noop", noop_frame_fn, None, executor="serial",
@@ -321,18 +320,22 @@ def main(argv=None) -> int:
               f"{noop:6.1f} fr/s | full {full:6.1f} fr/s ({1e3 / full:5.1f} ms, of which "
               f"{'read + ' if label.startswith('JPEG') else ''}frame_fn {fn_ms:5.1f} ms; "
               f"{s.n_failed} failed) | full/decode = {full / dec:.2f}")
-        per_frame[label] = (full, dec)
 
     if name == "pipeline":
         print("\n1b. the whole command in a fresh process (start-up, calibration, the worker "
               "pool, frames.csv, the report) on the JPEG folder, against decode-only, "
               "measured together")
+        # back to back, decode-only before and after (the host's speed drifts)
+        dec1, _ = decode_only(folder)
+        full, _ = batch_rate(folder, work / "o_full", fn, calibration, executor="serial",
+                             options=options)
         whole, wall, n = whole_command(folder, work / "o_cmd")
-        dec, _ = decode_only(folder)
-        full, _ = per_frame["JPEG folder"]
+        dec2, _ = decode_only(folder)
+        dec = 0.5 * (dec1 + dec2)
         print(f"   pilevision batch {n} JPEGs: {wall:.1f} s = {whole:6.1f} fr/s | decode "
               f"{dec:6.1f} fr/s | whole/decode = {whole / dec:.2f} (target >= 0.4) | "
-              f"per-frame part full/decode (1.) = {full / dec:.2f} (target >= 0.65)   "
+              f"per-frame part (serial) full/decode = {full / dec:.2f} (target >= 0.65) | "
+              f"decode before/after {dec1:.1f}/{dec2:.1f} fr/s   "
               f"(load {os.getloadavg()[0]:.1f})")
 
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")

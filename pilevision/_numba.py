@@ -99,10 +99,10 @@ COMMAND_MODULES = {
 COMPILE_S = {
     "pilevision._numba": 2.0,
     "pilevision.calibrate._kernels": 1.0,
-    "pilevision.profile._segment_kernels": 10.0,
-    "pilevision.profile._kernels": 9.0,
-    "pilevision.fit._kernels": 20.0,
-    "pilevision.fit._cov_kernels": 6.0,
+    "pilevision.profile._segment_kernels": 9.5,
+    "pilevision.profile._kernels": 8.0,
+    "pilevision.fit._kernels": 18.5,
+    "pilevision.fit._cov_kernels": 5.5,
     "pilevision.batch._kernels": 0.6,
 }
 
