@@ -23,6 +23,6 @@ def _kernels_loaded():
     """Every stage's kernels compiled (on a fresh install or after an edit; in parallel
     processes) before the first test, so that no test's timing includes the compilation;
     each test's process loads the kernels it uses from the cache."""
-    from pilevision._numba import compile_kernels
+    from pilevision._compile import compile_kernels
 
     compile_kernels()

@@ -5,42 +5,42 @@ from __future__ import annotations
 
 import pytest
 
-from pilevision import _numba
+from pilevision import _compile, _numba
 from pilevision.cli.app import main
 
 
 def test_groups_balance_and_cover():
     mods = list(_numba.KERNEL_MODULES)
-    groups = _numba._groups(mods, 2)
+    groups = _compile._groups(mods, 2)
     assert sorted(m for g in groups for m in g) == sorted(mods)
-    loads = [sum(_numba.COMPILE_S[m] for m in g) for g in groups]
-    biggest = max(_numba.COMPILE_S.values())
+    loads = [sum(_compile.COMPILE_S[m] for m in g) for g in groups]
+    biggest = max(_compile.COMPILE_S.values())
     assert max(loads) - min(loads) <= biggest
-    assert _numba._groups(mods[:1], 4) == [mods[:1]]
+    assert _compile._groups(mods[:1], 4) == [mods[:1]]
 
 
 def test_estimate_rounds_up_to_5_s():
-    one = _numba.compile_estimate_s(["pilevision.batch._kernels"], 1)
+    one = _compile.compile_estimate_s(["pilevision.batch._kernels"], 1)
     assert one == 5
-    serial = _numba.compile_estimate_s(_numba.KERNEL_MODULES, 1)
-    assert serial >= sum(_numba.COMPILE_S.values())
-    assert _numba.compile_estimate_s(_numba.KERNEL_MODULES, 2) < serial
+    serial = _compile.compile_estimate_s(_numba.KERNEL_MODULES, 1)
+    assert serial >= sum(_compile.COMPILE_S.values())
+    assert _compile.compile_estimate_s(_numba.KERNEL_MODULES, 2) < serial
 
 
 def test_cached_kernels_need_nothing():
     # the session fixture compiled everything: nothing is said, nothing compiled
-    assert _numba.uncompiled() == []
-    assert _numba.prepare("fit") == []
+    assert _compile.uncompiled() == []
+    assert _compile.prepare("fit") == []
 
 
 def test_prepare_says_so_once(monkeypatch, capsys):
     todo = ["pilevision.fit._kernels"]
-    monkeypatch.setattr(_numba, "uncompiled", lambda modules=None: list(todo))
-    monkeypatch.setattr(_numba, "compile_kernels", lambda m, **kw: list(m))
-    assert _numba.prepare("fit") == todo
+    monkeypatch.setattr(_compile, "uncompiled", lambda modules=None: list(todo))
+    monkeypatch.setattr(_compile, "compile_kernels", lambda m, **kw: list(m))
+    assert _compile.prepare("fit") == todo
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["pilevision: compiling pilevision's kernels for this machine, once: "
-                   f"about {_numba.compile_estimate_s(todo)} s"]
+                   f"about {_compile.compile_estimate_s(todo)} s"]
 
 
 @pytest.mark.parametrize("argv", [["compile"], ["compile", "--jobs", "1"]])

@@ -335,7 +335,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
                unit="frame", disable=not progress, dynamic_ncols=True,
                desc="pilevision batch")
     if executor != "dask" or scheduler is None:      # (a cluster's workers: pilevision compile)
-        from .._numba import prepare
+        from .._compile import prepare
         prepare("batch", bar=bar)
     writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar, moved_tol_px,
                        profile_blocks)

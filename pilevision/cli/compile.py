@@ -30,7 +30,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .. import _numba
+    from .. import _compile, _numba
 
     if args.jobs is not None and args.jobs < 1:
         raise ValueError(f"--jobs: must be >= 1, got {args.jobs}")
@@ -39,19 +39,19 @@ def run(args) -> int:
               file=sys.stderr)
         return 0
     if args.force:
-        _numba.clear_cache()
-    todo = _numba.uncompiled()
+        _compile.clear_cache()
+    todo = _compile.uncompiled()
     if not todo:
         if not args.quiet:
             print("pilevision: the kernels are compiled for this machine already "
                   "(--force compiles them again)", file=sys.stderr)
         return 0
     if not args.quiet:
-        print("pilevision: " + _numba.NOTICE.format(
-            s=_numba.compile_estimate_s(todo, args.jobs)), file=sys.stderr, flush=True)
+        print("pilevision: " + _compile.NOTICE.format(
+            s=_compile.compile_estimate_s(todo, args.jobs)), file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
-        _numba.compile_kernels(todo, jobs=args.jobs)
+        _compile.compile_kernels(todo, jobs=args.jobs)
     except RuntimeError as exc:
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1

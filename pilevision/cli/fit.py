@@ -151,7 +151,7 @@ def run(args) -> int:
         for p in outputs:
             if p.exists():
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
-    from .._numba import prepare
+    from .._compile import prepare
     prepare("fit")                  # a new install: say so and compile, in parallel
     n_failed = 0
     for src in args.images:
