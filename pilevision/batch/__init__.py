@@ -1,16 +1,6 @@
 """Stage 5: many frames (video files, image folders) in parallel, resumable."""
 
-from .profile_store import complete_frames, read_profiles
-from .run import (
-    EXECUTORS,
-    PROFILE_POINTS,
-    BatchSummary,
-    decimate_profile,
-    process_frame,
-    process_video_chunk,
-    read_frames_table,
-    run_batch,
-)
+from .._lazy import attributes
 
 __all__ = [
     "BatchSummary",
@@ -19,8 +9,23 @@ __all__ = [
     "process_video_chunk",
     "decimate_profile",
     "read_frames_table",
-    "read_profiles",
-    "complete_frames",
     "EXECUTORS",
     "PROFILE_POINTS",
+    "complete_frames",
+    "read_profiles",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "EXECUTORS": ".run",
+    "PROFILE_POINTS": ".run",
+    "BatchSummary": ".run",
+    "decimate_profile": ".run",
+    "process_frame": ".run",
+    "process_video_chunk": ".run",
+    "read_frames_table": ".run",
+    "run_batch": ".run",
+    "complete_frames": ".profile_store",
+    "read_profiles": ".profile_store",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)

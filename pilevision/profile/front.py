@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.ndimage import grey_opening, median_filter
 
 __all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
 
@@ -92,6 +91,7 @@ def _smooth_cols(values, ok, size=7):
     idx = np.flatnonzero(ok)
     if idx.size == 0:
         return None
+    from scipy.ndimage import median_filter
     v = median_filter(values[idx], size=min(size, idx.size), mode="nearest")
     return np.interp(np.arange(values.size), idx, v)
 
@@ -200,6 +200,7 @@ def front_normalised(small, geo):
     top = np.maximum(top, _run_tops(run, floor_r))
     # ... and its height profile is opened over 7 columns (a peak narrower than that is
     # the stream or grains falling, not the pile's apex, which J still keeps in the pile)
+    from scipy.ndimage import grey_opening
     hgt = grey_opening(np.where(floor_r >= 0, floor_r - top, 0), size=7, mode="nearest")
     top = np.where(floor_r >= 0, floor_r - hgt, top)
     r = np.arange(rows)[:, None]
@@ -240,6 +241,7 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
         level = np.full(n, PILE_LEVEL) if level is None else level
         J = np.where(rows > vf[:, None] + 0.5, level[:, None].astype(np.float32), J)
     top = J[:, :4].mean(axis=1)
+    from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
     return np.ascontiguousarray(J, dtype=np.float32), np.clip(b_model, 0.3, 3.0)
 

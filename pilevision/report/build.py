@@ -308,7 +308,8 @@ def _rejected_keys(frames, table, fit) -> set:
 def _png(ax_or_fig) -> bytes:
     fig = getattr(ax_or_fig, "figure", ax_or_fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    # zlib level 1: the same pixels, a fifth of the encoding time, files ~20 % larger
+    fig.savefig(buf, format="png", dpi=110, pil_kwargs={"compress_level": 1})
     return buf.getvalue()
 
 

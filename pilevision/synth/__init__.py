@@ -1,21 +1,6 @@
 """Synthetic scenes with known truth: what a camera in front of a cell sees."""
 
-from .front import BACKGROUNDS, FrontLight
-from .overlays import Overlaid, label, letterbox, ruler, timestamp
-from .scenes import (
-    MATERIAL_LOOKS,
-    Camera,
-    GrowthLaw,
-    Render,
-    Scene,
-    Truth,
-    growth_states,
-    homography,
-    pile_height,
-    render,
-    render_growth,
-)
-from .shapes import ShapedScene, ShapedTruth, mirror, mirror_x, render_shaped
+from .._lazy import attributes
 
 __all__ = [
     "Scene",
@@ -42,3 +27,31 @@ __all__ = [
     "mirror",
     "mirror_x",
 ]
+
+#: where each public name lives (imported on first use)
+_NAMES = {
+    "BACKGROUNDS": ".front",
+    "FrontLight": ".front",
+    "MATERIAL_LOOKS": ".scenes",
+    "Camera": ".scenes",
+    "GrowthLaw": ".scenes",
+    "Render": ".scenes",
+    "Scene": ".scenes",
+    "Truth": ".scenes",
+    "growth_states": ".scenes",
+    "homography": ".scenes",
+    "pile_height": ".scenes",
+    "render": ".scenes",
+    "render_growth": ".scenes",
+    "Overlaid": ".overlays",
+    "timestamp": ".overlays",
+    "letterbox": ".overlays",
+    "label": ".overlays",
+    "ruler": ".overlays",
+    "ShapedScene": ".shapes",
+    "ShapedTruth": ".shapes",
+    "render_shaped": ".shapes",
+    "mirror": ".shapes",
+    "mirror_x": ".shapes",
+}
+__getattr__, __dir__ = attributes(__name__, _NAMES)
