@@ -79,6 +79,15 @@ def add_parser(sub) -> None:
                         "it levels off at H* = 9 cm, inside the H the default growth spans, "
                         "as the bundled sample)")
     v.add_argument("--frames-dir", default=None, help="also write the frames as JPEGs here")
+    v.add_argument("--intermittent", action="store_true",
+                   help="with --video: intermittent (stick-slip) growth, avalanches between "
+                        "--theta-max and --theta-r; writes <stem>_events.csv too")
+    v.add_argument("--theta-max", type=_angle, default=35.5,
+                   help="mean maximum angle of stability (deg), --intermittent")
+    v.add_argument("--theta-r", type=_angle, default=33.0,
+                   help="mean angle after an avalanche (deg), --intermittent")
+    v.add_argument("--flux-cm2-s", type=_positive, default=6.0,
+                   help="poured flux: the area's growth rate (cm^2/s), --intermittent")
     add_common(p)
     p.set_defaults(func=run)
 
@@ -94,9 +103,13 @@ def run(args) -> int:
     if not args.video and args.bit_depth == 16 and out.suffix.lower() != ".png":
         raise ValueError(f"{out}: --bit-depth 16 is written as PNG: name it .png")
     targets = [out]
+    if args.intermittent and not args.video:
+        raise ValueError("--intermittent needs --video")
     if args.video:
         stem = out.with_suffix("")
         targets += [Path(f"{stem}_truth.csv"), Path(f"{stem}_truth.json")]
+        if args.intermittent:
+            targets.append(Path(f"{stem}_events.csv"))
     else:
         targets.append(out.with_suffix(".json"))
     if not args.force:
@@ -123,7 +136,18 @@ def run(args) -> int:
                               response=args.response, fmt=fmt,
                               jpeg_quality=args.quality, bit_depth=args.bit_depth,
                               colour=not args.grey)
-        if args.video:
+        if args.video and args.intermittent:
+            from ..synth.intermittent import StickSlip, render_intermittent
+            cycle = StickSlip(theta_r_deg=args.theta_r, theta_max_deg=args.theta_max,
+                              flux_cm2_s=args.flux_cm2_s)
+            rows, events = render_intermittent(out, scene, camera, cycle,
+                                               h_m_start_cm=args.h_m_start,
+                                               n_frames=args.frames, fps=args.fps,
+                                               seed=args.seed, frames_dir=args.frames_dir)
+            if not args.quiet:
+                print(f"wrote {out} ({len(rows)} frames, {len(events)} avalanches), "
+                      f"{targets[1]} and {targets[3]}")
+        elif args.video:
             try:
                 c0, g_eff, h_star = (float(t) for t in args.law.split(","))
             except ValueError:
