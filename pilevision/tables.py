@@ -17,6 +17,25 @@ FRAME_COLUMNS = (
     "h_m_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg", "angle_err_deg",
     "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
     "H_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
+    *("area_cm2", "area_err_cm2", "Q_cm2_s", "Q_err_cm2_s", "mass_rate_g_s",
+      "mass_rate_err_g_s", "u_err_cm_s", "R_m_cm", "R_m_err_cm", "R_m_reason"),
+)
+
+#: the columns of ``FRAME_COLUMNS`` filled across frames by ``pilevision.growth.rates``
+#: (NaN in the batch's rows): the area of the profile above the floor and its pour rate
+#: Q = dA/dt (times the gap and the bulk density, the mass flow), u's error and the rolling
+#: layer's thickness R_m = h_m u / (v - u) (``R_m_reason``: why it is NaN, empty otherwise)
+RATE_COLUMNS = ("area_cm2", "area_err_cm2", "Q_cm2_s", "Q_err_cm2_s", "mass_rate_g_s",
+                "mass_rate_err_g_s", "u_err_cm_s", "R_m_cm", "R_m_err_cm", "R_m_reason")
+
+#: ``avalanches.csv``: one row per avalanche found across frames
+#: (``pilevision.growth.avalanches``); ``edges``: "ok", or which edge of the event lies
+#: between frames too far apart to bound it (``start``, ``end``, ``both``)
+AVALANCHE_COLUMNS = (
+    "source", "event_id", "start_frame", "end_frame", "start_time_s", "end_time_s",
+    "duration_s", "angle_before_deg", "angle_before_err_deg", "angle_after_deg",
+    "angle_after_err_deg", "drop_deg", "drop_err_deg", "area_moved_cm2",
+    "area_moved_err_cm2", "front_advance_cm", "waiting_time_s", "edges",
 )
 
 #: joins a frame's flags in its ``flags`` column (no flag contains it)

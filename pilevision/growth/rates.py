@@ -1,0 +1,254 @@
+"""Across frames: the pile's area, the pour rate Q = dA/dt and the rolling layer's
+thickness R_m.
+
+Everything here is pure: the frames table (``tables.FRAME_COLUMNS``) and the profiles
+table (``tables.PROFILE_COLUMNS``) in, columns out.
+
+Area
+    ``area_cm2`` is the integral of the measured profile above the floor (trapezoids over
+    the profile's points, the end heights carried flat to the cell's walls when the cell's
+    width is known). Its error is the larger of the points' scatter, ``sigma_h`` (1.4826
+    MAD of the second differences over sqrt(6), which a smooth surface does not feed)
+    times the root sum of squares of the trapezoid weights, and the areas' own scatter
+    about a smooth course in time (the same estimate on the series; errors correlated
+    along the profile, which the first misses).
+Pour rate
+    ``Q_cm2_s`` is the slope of a local weighted straight line of the area against time
+    over the same window of ok frames as the front velocity u; its error the slope's,
+    scaled up by sqrt(reduced chi-square) when the scatter exceeds the areas' errors.
+    Times the cell's gap and the bulk density it is the mass flow ``mass_rate_g_s``.
+Rolling layer
+    The paper's h_m = (v - u) R_m / u gives ``R_m_cm`` = h_m u / (v - u). Its error
+    propagates those of u (the front-velocity regression's standard error, ``u_err_cm_s``),
+    v (``v_err_cm_s``) and h_m (the fit's ``rms_residual_cm``). NaN with a reason in
+    ``R_m_reason`` where u or v is unknown, u <= 0 or v <= u.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .analysis import _flank_arrays, _groups, _num, _x_at, ok_mask
+
+__all__ = ["profile_area", "profile_areas", "local_slope", "front_velocity_error", "add_rate_columns"]
+
+
+def _noise(h: np.ndarray) -> float:
+    d2 = np.diff(h, 2)
+    if d2.size < 5:
+        return np.nan
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def profile_area(x, h, cell_w_cm: float | None = None) -> tuple[float, float]:
+    """(area, error) in cm^2 of one profile (points in any order, NaN dropped)."""
+    x = np.asarray(x, float)
+    h = np.asarray(h, float)
+    ok = np.isfinite(x) & np.isfinite(h)
+    x, h = x[ok], h[ok]
+    if x.size < 2:
+        return np.nan, np.nan
+    o = np.argsort(x, kind="stable")
+    x, h = x[o], np.clip(h[o], 0.0, None)
+    if cell_w_cm is not None and np.isfinite(cell_w_cm):
+        keep = (x >= 0) & (x <= cell_w_cm)
+        x, h = x[keep], h[keep]
+        if x.size < 2:
+            return np.nan, np.nan
+        x = np.concatenate([[0.0], x, [cell_w_cm]])
+        h = np.concatenate([[h[0]], h, [h[-1]]])
+    dx = np.diff(x)
+    w = np.zeros(x.size)
+    w[:-1] += dx / 2
+    w[1:] += dx / 2
+    area = float(np.sum(w * h))
+    return area, float(_noise(h) * np.sqrt(np.sum(w * w)))
+
+
+def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
+                  cell_w_cm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(area_cm2, area_err_cm2)`` aligned with ``frames_df`` rows, from the measured
+    heights ``h_cm`` of ``profiles_df``; NaN for frames that are not ok or have no
+    profile."""
+    n = len(frames_df)
+    area, err = np.full(n, np.nan), np.full(n, np.nan)
+    if profiles_df is None or len(profiles_df) == 0:
+        return area, err
+    src = (profiles_df["source"].astype(str) if "source" in profiles_df.columns
+           else pd.Series("", index=profiles_df.index))
+    fr = pd.to_numeric(profiles_df["frame"], errors="coerce")
+    x = pd.to_numeric(profiles_df["x_cm"], errors="coerce").to_numpy(float)
+    h = pd.to_numeric(profiles_df["h_cm"], errors="coerce").to_numpy(float)
+    pos = {}
+    for k, idx in pd.Series(np.arange(len(fr))).groupby([src.to_numpy(), fr.to_numpy()]):
+        pos[(str(k[0]), int(k[1]))] = idx.to_numpy()
+    ok = _ok(frames_df)
+    fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
+            else np.full(n, ""))
+    ffr = _num(frames_df, "frame")
+    for i in range(n):
+        if not ok[i] or not np.isfinite(ffr[i]):
+            continue
+        p = pos.get((fsrc[i], int(ffr[i])))
+        if p is not None:
+            area[i], err[i] = profile_area(x[p], h[p], cell_w_cm)
+    return area, err
+
+
+def _ok(frames_df):
+    return ok_mask(frames_df)
+
+
+def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
+                min_frames: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Slope of ``y`` against ``time_s`` and its error, per row: a weighted straight line
+    over ``window`` usable frames centred on each (shifted inwards at the ends; per
+    source), as :func:`pilevision.growth.analysis.front_velocity` takes u.
+
+    Weights 1/``y_err``^2 where given (else equal); the error is the slope's, scaled by
+    sqrt(reduced chi-square) when above 1 (always, without ``y_err``), NaN with fewer than
+    3 frames in the window.
+    """
+    y = np.asarray(y, float)
+    ye = np.full(y.shape, np.nan) if y_err is None else np.asarray(y_err, float)
+    t = _num(frames_df, "time_s")
+    usable = _ok(frames_df) & np.isfinite(t) & np.isfinite(y)
+    slope, err = np.full(y.size, np.nan), np.full(y.size, np.nan)
+    half = (window - 1) // 2
+    for idx in _groups(frames_df):
+        idx = idx[usable[idx]]
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        n = len(idx)
+        if n < min_frames:
+            continue
+        good_e = ye[idx][np.isfinite(ye[idx]) & (ye[idx] > 0)]
+        floor = float(np.median(good_e)) if good_e.size else np.nan
+        for k in range(n):
+            lo = min(max(k - half, 0), max(n - window, 0))
+            w = idx[lo:lo + window]
+            s, e = _wls_slope(t[w], y[w], ye[w], floor)
+            slope[idx[k]], err[idx[k]] = s, e
+    return slope, err
+
+
+def _wls_slope(t, y, ye, floor):
+    if np.ptp(t) <= 0:
+        return np.nan, np.nan
+    weighted = np.isfinite(floor)
+    sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.size)
+    wt = 1.0 / sig ** 2
+    tm = np.sum(wt * t) / np.sum(wt)
+    ym = np.sum(wt * y) / np.sum(wt)
+    stt = np.sum(wt * (t - tm) ** 2)
+    b = np.sum(wt * (t - tm) * (y - ym)) / stt
+    dof = t.size - 2
+    if dof < 1:
+        return float(b), np.nan
+    chi2 = float(np.sum(wt * (y - ym - b * (t - tm)) ** 2))
+    red = chi2 / dof
+    scale = max(red, 1.0) if weighted else red
+    return float(b), float(np.sqrt(scale / stt))
+
+
+def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int = 3,
+                         h_ref_cm: float | None = None, h_ref_fraction: float = 0.5,
+                         direction="auto") -> np.ndarray:
+    """Standard error (cm/s) of the front velocity u of
+    :func:`pilevision.growth.analysis.front_velocity` (same window and reference height),
+    from the scatter of the front positions about the window's straight line (NaN with
+    fewer than 3 frames)."""
+    good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
+    t = _num(frames_df, "time_s")
+    usable = good & np.isfinite(t)
+    err = np.full(len(frames_df), np.nan)
+    half = (window - 1) // 2
+    for idx in _groups(frames_df):
+        idx = idx[usable[idx]]
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        n = len(idx)
+        if n < min_frames:
+            continue
+        for k in range(n):
+            lo = min(max(k - half, 0), max(n - window, 0))
+            w = idx[lo:lo + window]
+            h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
+            x = d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
+            err[idx[k]] = _wls_slope(t[w], x, np.full(w.size, np.nan), np.nan)[1]
+    return err
+
+
+def _series_noise(frames_df, y) -> np.ndarray:
+    """Per row, the scatter of ``y`` about a smooth course in time (1.4826 MAD of its
+    second differences over sqrt(6), per source): what the points' scatter misses of
+    errors correlated along the profile."""
+    out = np.full(len(frames_df), np.nan)
+    t = _num(frames_df, "time_s")
+    usable = _ok(frames_df) & np.isfinite(t) & np.isfinite(y)
+    for idx in _groups(frames_df):
+        idx = idx[usable[idx]]
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        out[idx] = _noise(y[idx])
+    return out
+
+
+def _r_m(h_m, u, v, h_err, u_err, v_err):
+    """R_m = h_m u / (v - u), its error and the reason where it is NaN."""
+    n = h_m.size
+    r, re = np.full(n, np.nan), np.full(n, np.nan)
+    reason = np.full(n, "", dtype=object)
+    reason[~np.isfinite(u)] = "u unknown (too few frames in its window)"
+    reason[np.isfinite(u) & ~np.isfinite(v)] = "v unknown (no gamma or fit failed)"
+    known = np.isfinite(u) & np.isfinite(v) & np.isfinite(h_m)
+    reason[known & (u <= 0)] = "u <= 0: the front does not advance"
+    reason[known & (u > 0) & (v <= u)] = "v <= u: outside the relation's range"
+    good = known & (u > 0) & (v > u)
+    dvu = v[good] - u[good]
+    r[good] = h_m[good] * u[good] / dvu
+    he = np.nan_to_num(h_err[good], nan=0.0)
+    ue = np.nan_to_num(u_err[good], nan=0.0)
+    ve = np.nan_to_num(v_err[good], nan=0.0)
+    re[good] = np.sqrt((u[good] / dvu * he) ** 2 + (h_m[good] * v[good] / dvu ** 2 * ue) ** 2
+                       + (h_m[good] * u[good] / dvu ** 2 * ve) ** 2)
+    re[good & ~np.isfinite(u_err)] = np.nan
+    return r, re, reason
+
+
+def add_rate_columns(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = None, *,
+                     cell_w_cm: float | None = None, window: int = 5, min_frames: int = 3,
+                     h_ref_cm: float | None = None, direction="auto",
+                     gap_cm: float | None = None,
+                     bulk_density_g_cm3: float | None = None) -> pd.DataFrame:
+    """Copy of ``frames_df`` (with ``u_cm_s`` filled) with ``area_cm2``, ``area_err_cm2``,
+    ``Q_cm2_s``, ``Q_err_cm2_s``, ``mass_rate_g_s``, ``mass_rate_err_g_s``,
+    ``u_err_cm_s``, ``R_m_cm``, ``R_m_err_cm`` and ``R_m_reason`` filled.
+
+    The areas come from ``profiles_df`` (kept from ``frames_df`` when it is None);
+    ``mass_rate_g_s`` = Q * ``gap_cm`` * ``bulk_density_g_cm3`` (NaN unless both are
+    given). ``window``, ``min_frames``, ``h_ref_cm``, ``direction``: those of u.
+    """
+    out = frames_df.copy()
+    if profiles_df is not None:
+        area, area_err = profile_areas(out, profiles_df, cell_w_cm)
+        area_err = np.fmax(area_err, _series_noise(out, area))
+    else:
+        area, area_err = _num(out, "area_cm2"), _num(out, "area_err_cm2")
+    q, q_err = local_slope(out, area, area_err, window=window, min_frames=min_frames)
+    out["area_cm2"], out["area_err_cm2"] = area, area_err
+    out["Q_cm2_s"], out["Q_err_cm2_s"] = q, q_err
+    if gap_cm is not None and bulk_density_g_cm3 is not None:
+        k = float(gap_cm) * float(bulk_density_g_cm3)
+        out["mass_rate_g_s"], out["mass_rate_err_g_s"] = q * k, q_err * k
+    else:
+        out["mass_rate_g_s"], out["mass_rate_err_g_s"] = np.nan, np.nan
+    u_err = front_velocity_error(out, window=window, min_frames=min_frames,
+                                 h_ref_cm=h_ref_cm, direction=direction)
+    u = _num(out, "u_cm_s")
+    u_err[~np.isfinite(u)] = np.nan
+    out["u_err_cm_s"] = u_err
+    r, re, reason = _r_m(_num(out, "h_m_cm"), u, _num(out, "v_cm_s"),
+                         _num(out, "rms_residual_cm"), u_err, _num(out, "v_err_cm_s"))
+    reason[~_ok(out)] = "frame failed"
+    out["R_m_cm"], out["R_m_err_cm"], out["R_m_reason"] = r, re, reason
+    return out
+
