@@ -72,6 +72,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "makes them later)")
     r.add_argument("--frame-fn", type=_function, metavar="MODULE:FUNCTION",
                    help="per-frame function (default pilevision.pipeline.analyze_frame_row)")
+    r.add_argument("--gap-cm", type=_positive, default=None, metavar="CM",
+                   help="the cell's gap (cm): with --bulk-density-g-cm3, the report's mass "
+                        "flow Q x gap x density")
+    r.add_argument("--bulk-density-g-cm3", type=_positive, default=None, metavar="RHO",
+                   help="bulk density of the pile (g/cm^3), see --gap-cm")
     s = p.add_argument_group("frames")
     s.add_argument("--fps", type=_positive, metavar="F",
                    help="frames per second: time_s = frame / F (overrides the container's "
@@ -113,7 +118,12 @@ def run(args: argparse.Namespace) -> int:
             executor=args.executor, scheduler=args.scheduler, resume=args.resume,
             force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
             step=args.step, fps=args.fps, frame_fn=args.frame_fn,
-            recheck_every=args.recheck_every, report=args.report)
+            recheck_every=args.recheck_every,
+            report=args.report and args.gap_cm is None and args.bulk_density_g_cm3 is None)
+        if args.report and (args.gap_cm is not None or args.bulk_density_g_cm3 is not None):
+            from ..report.build import build_report
+            build_report(summary.out_dir, gap_cm=args.gap_cm,
+                         bulk_density_g_cm3=args.bulk_density_g_cm3)
     except ValueError as exc:
         print(f"pilevision batch: error: {exc}", file=sys.stderr)
         return 2

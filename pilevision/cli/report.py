@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from .app import add_common
-from .common import _nonneg_int
+from .common import _nonneg_int, _positive
 
 log = logging.getLogger("pilevision")
 
@@ -33,6 +33,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--h-ref", type=float, default=None, dest="h_ref_cm", metavar="CM",
                    help="fixed reference height (cm) for the front position "
                         "(default: half the lowest peak height in each window)")
+    p.add_argument("--gap-cm", type=_positive, default=None, metavar="CM",
+                   help="the cell's gap (cm): with --bulk-density-g-cm3, the mass flow "
+                        "Q x gap x density (default: the folder's last report's)")
+    p.add_argument("--bulk-density-g-cm3", type=_positive, default=None, metavar="RHO",
+                   help="bulk density of the pile (g/cm^3), see --gap-cm")
     add_common(p)
     p.set_defaults(func=run)
     return p
@@ -57,7 +62,8 @@ def run(args) -> int:
         raise PilevisionError(f"{args.dir / 'frames.csv'}: no rows: nothing to report")
     summary = build_report(args.dir, stages=args.stages, overlay=args.overlay,
                            window=args.u_window, min_frames=min(3, args.u_window),
-                           h_ref_cm=args.h_ref_cm)
+                           h_ref_cm=args.h_ref_cm, gap_cm=args.gap_cm,
+                           bulk_density_g_cm3=args.bulk_density_g_cm3)
     ef = summary["energy_fit"]
     if not args.quiet:
         if ef["success"]:

@@ -29,6 +29,7 @@ from ..errors import PilevisionError
 from ..flags import FLAGS, codes
 from ..growth import analysis as growth
 from ..tables import FLAG_SEPARATOR, FRAME_COLUMNS, PROFILE_COLUMNS, STATUS_OK, V_VS_H_COLUMNS
+from . import avalanches as _aval
 from . import plots
 
 __all__ = [
@@ -400,7 +401,7 @@ def _img(png: bytes, alt: str, caption: str) -> str:
 
 
 def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
-                frames: pd.DataFrame, title: str) -> str:
+                frames: pd.DataFrame, title: str, extra_html: str = "") -> str:
     """The self-contained report page: inline CSS, figures as base64 PNG, no external
     resources (no scripts, links or remote images)."""
     ef = summary.get("energy_fit", {})
@@ -492,6 +493,7 @@ weighted by δ(v²/2) = v·δv; errors scaled by the reduced χ². The F-test p-
 (H* is undefined under the straight line).</p>
 <h2>Figures</h2>
 {figs}
+{extra_html}
 <h2>Frames</h2>
 {counts}
 <h3>Failed frames</h3>
@@ -510,7 +512,8 @@ weighted by δ(v²/2) = v·δv; errors scaled by the reduced χ². The F-test p-
 
 def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5,
                  min_frames: int = 3, h_ref_cm: float | None = None,
-                 direction="auto") -> dict:
+                 direction="auto", gap_cm: float | None = None,
+                 bulk_density_g_cm3: float | None = None) -> dict:
     """Rebuild every report file of a run folder from its ``frames.csv``.
 
     Parameters
@@ -523,6 +526,9 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
         Frames whose measured contours are overlaid (needs ``profiles.csv``).
     window, min_frames, h_ref_cm, direction
         Front-velocity options, see :func:`pilevision.growth.analysis.front_velocity`.
+    gap_cm, bulk_density_g_cm3
+        The cell's gap and the bulk density, for the mass flow (default: those of the
+        folder's last report, else none); see :mod:`pilevision.report.avalanches`.
 
     Returns
     -------
@@ -555,7 +561,11 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
                  "; v = gamma a + u (bcre-growth)" if growth_model else "")
     profiles = _read_profiles(out_dir / "profiles.csv")
 
-    table = growth.v_vs_H_table(frames)
+    aval = _aval.analyse(out_dir, frames, run, window=window, min_frames=min_frames,
+                         h_ref_cm=h_ref_cm, direction=direction, gap_cm=gap_cm,
+                         bulk_density_g_cm3=bulk_density_g_cm3)
+    frames = aval.frames     # (v^2/2 against H: between avalanches when intermittent)
+    table = growth.v_vs_H_table(frames.loc[aval.between])
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
                                  groups=table["source"])
     if not fit.success:
@@ -573,13 +583,16 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     for k, name in FIGURE_NAMES.items():     # a figure not made this time: no stale copy
         if k not in figures:
             (fig_dir / name).unlink(missing_ok=True)
+    aval_pngs = _aval.figures(aval)
+    files += ["avalanches.csv", *_aval.write_figures(fig_dir, aval_pngs)]
     atomic_write_bytes(out_dir / "v_vs_H.csv", _csv_bytes(table.loc[:, list(V_VS_H_COLUMNS)]))
     front = _front_summary(frames, window, h_ref_cm)
     summary = _build_summary(frames, table, fit, run, front, files)
     summary["figure_stages"] = [{"source": s, "frame": f} for s, f in stage_keys]
+    summary["avalanches"], summary["pour_rate"] = aval.summary, aval.pour
     atomic_write_text(out_dir / "summary.json",
                       json.dumps(summary, indent=2, allow_nan=False) + "\n")
     title = f"pilevision report: {out_dir.resolve().name}"
-    atomic_write_text(out_dir / "report.html", render_html(summary, figures, table, frames,
-                                                           title))
+    atomic_write_text(out_dir / "report.html", render_html(
+        summary, figures, table, frames, title, _aval.html_section(aval, aval_pngs)))
     return summary
