@@ -81,7 +81,9 @@ def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
     for c in cols:
         a = old[c] if c in old.columns else pd.Series(np.nan, index=old.index)
         if c == "R_m_reason":
-            changed |= not a.fillna("").astype(str).equals(new[c].fillna("").astype(str))
+            txt = [a.astype(object).where(a.notna(), "").astype(str),
+                   new[c].astype(object).where(new[c].notna(), "").astype(str)]
+            changed |= not txt[0].reset_index(drop=True).equals(txt[1].reset_index(drop=True))
             continue
         x = pd.to_numeric(a, errors="coerce").to_numpy(float)
         y = new[c].to_numpy(float)
@@ -91,12 +93,10 @@ def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
         return False
     raw = pd.read_csv(path, dtype=str, keep_default_na=False)
     for c in cols:
-        vals = (new[c].fillna("").astype(str).tolist() if c == "R_m_reason" else
+        vals = (new[c].astype(object).where(new[c].notna(), "").astype(str).tolist()
+                if c == "R_m_reason" else
                 ["" if not np.isfinite(v) else repr(float(v)) for v in new[c]])
-        if c in raw.columns:
-            raw[c] = vals
-        else:
-            raw[c] = vals
+        raw[c] = vals
     order = [c for c in FRAME_COLUMNS if c in raw.columns]
     raw = raw[order + [c for c in raw.columns if c not in order]]
     atomic_write_bytes(path, raw.to_csv(index=False, lineterminator="\n").encode("utf-8"))

@@ -16,8 +16,9 @@ import pytest
 import pilevision.cli.app
 from pilevision.cli.app import main
 from pilevision.fit.models import h_of_s
+from pilevision.report.avalanches import FIGURES as AVALANCHE_FIGURES
 from pilevision.report.build import FIGURE_NAMES, build_report, choose_stages
-from pilevision.tables import FRAME_COLUMNS, PROFILE_COLUMNS, V_VS_H_COLUMNS
+from pilevision.tables import FRAME_COLUMNS, PROFILE_COLUMNS, RATE_COLUMNS, V_VS_H_COLUMNS
 
 C0, G_EFF, H_STAR, SIGMA_V, GAMMA = 30.0, 4.0, 8.0, 0.15, 20.0
 FAILED = (4, 11)
@@ -104,7 +105,7 @@ def test_build_report_writes_every_file_with_the_right_columns(built):
     # frames.csv: same columns and rows, u filled for ok rows, every other cell unchanged
     after = pd.read_csv(run_dir / "frames.csv", dtype=str, keep_default_na=False)
     assert tuple(after.columns) == FRAME_COLUMNS and len(after) == len(before)
-    others = [c for c in FRAME_COLUMNS if c not in ("u_cm_s", "u_over_v")]
+    others = [c for c in FRAME_COLUMNS if c not in ("u_cm_s", "u_over_v", *RATE_COLUMNS)]
     pd.testing.assert_frame_equal(after[others], before[others])
     u = pd.to_numeric(after["u_cm_s"], errors="coerce")
     ok = after["status"] == "ok"
@@ -138,7 +139,8 @@ def test_html_is_self_contained(built):
     run_dir = built[0]
     page = (run_dir / "report.html").read_text(encoding="utf-8")
     srcs = re.findall(r'src="([^"]*)"', page)
-    assert len(srcs) == len(FIGURE_NAMES)
+    n_aval = sum(f"figures/{n}" in built[2]["files"] for n in AVALANCHE_FIGURES.values())
+    assert len(srcs) == len(FIGURE_NAMES) + n_aval
     assert all(s.startswith("data:image/png;base64,") for s in srcs)
     assert not re.search(r"<(script|link|iframe)\b", page, re.I)
     text = re.sub(r"data:image/png;base64,[A-Za-z0-9+/=]+", "", page)
@@ -165,7 +167,8 @@ def test_missing_profiles_and_run_json_are_tolerated(tmp_path):
     assert (tmp_path / "figures" / FIGURE_NAMES["profiles"]).is_file()  # says "no profiles"
     assert not (tmp_path / "figures" / FIGURE_NAMES["contours"]).exists()
     page = (tmp_path / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == len(FIGURE_NAMES) - 1
+    n_aval = sum(f"figures/{n}" in summary["files"] for n in AVALANCHE_FIGURES.values())
+    assert page.count("data:image/png;base64,") == len(FIGURE_NAMES) - 1 + n_aval
 
 
 def test_all_failed_frames_still_give_a_report(tmp_path):
