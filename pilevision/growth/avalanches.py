@@ -23,8 +23,10 @@ Edges
     its edges are uncertain (``edges`` "both"); an event running into the first or last
     frame has that edge flagged ("start", "end"). Nothing is interpolated into a gap.
 Area moved, front advance
-    From the measured profiles of the start and end frames: the area the surface lost
-    (the integral of max(h_start - h_end, 0) over their common x), and the advance of the
+    From the measured profiles of the start and end frames (each with its peak, which the
+    stream hides), carried along their stick phases to ``t_s`` and ``t_e`` (linearly,
+    from the neighbouring frame outside the event): the area the surface lost (the
+    integral of max(h_start - h_end, 0) over their common x), and the advance of the
     fitted flank near its foot (a tenth of the lower peak height).
 """
 
@@ -38,6 +40,7 @@ import pandas as pd
 from .._json import json_clean
 from ..tables import AVALANCHE_COLUMNS
 from .analysis import _groups, _num, front_position, ok_mask
+from .rates import with_peak
 
 __all__ = ["AvalancheResult", "find_avalanches", "between_events_mask", "regime_summary"]
 
@@ -121,7 +124,7 @@ def _at(prof_of, key, key_next, frac, x):
     p = prof_of(key)
     h = np.interp(x, *p)
     q = prof_of(key_next) if key_next is not None and frac > 0 else None
-    if q is not None and q[0][0] <= x[0] and q[0][-1] >= x[-1]:
+    if q is not None:
         h = h + frac * (h - np.interp(x, *q))
     return h
 
@@ -145,12 +148,25 @@ def _area_moved(prof_of, key_a, key_b, ext_a=(None, 0.0), ext_b=(None, 0.0)):
     dx = np.gradient(x)
     err = float(sig * math.sqrt(np.sum((dx * (d > 0)) ** 2))) if math.isfinite(sig) else \
         math.nan
+    if ext_a[0] is not None or ext_b[0] is not None:   # the carry (linear, over at most a
+        d0 = np.interp(x, *pa) - np.interp(x, *pb)      # frame): a tenth of its change
+        err = math.hypot(err, 0.1 * abs(area - float(np.trapezoid(np.clip(d0, 0, None), x))))
     return area, err
 
 
-def _profile_lookup(profiles_df):
+def _profile_lookup(profiles_df, frames_df=None):
+    """key (source, frame) -> (x, h) sorted, with the frame's peak (``with_peak``) when
+    ``frames_df`` is given; None without a profile."""
     if profiles_df is None or len(profiles_df) == 0:
         return lambda key: None
+    peaks = {}
+    if frames_df is not None:
+        fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
+                else np.full(len(frames_df), ""))
+        for s_, f_, xp_, hm_ in zip(fsrc, _num(frames_df, "frame"),
+                                    _num(frames_df, "x_peak_cm"), _num(frames_df, "h_m_cm")):
+            if np.isfinite(f_):
+                peaks[(s_, int(f_))] = (xp_, hm_)
     src = (profiles_df["source"].astype(str).to_numpy() if "source" in profiles_df.columns
            else np.full(len(profiles_df), ""))
     fr = pd.to_numeric(profiles_df["frame"], errors="coerce").to_numpy()
@@ -162,10 +178,8 @@ def _profile_lookup(profiles_df):
         idx = groups.get(key)
         if idx is None:
             return None
-        xx, hh = x[idx], h[idx]
-        ok = np.isfinite(xx) & np.isfinite(hh)
-        o = np.argsort(xx[ok], kind="stable")
-        return (xx[ok][o], hh[ok][o]) if ok.sum() >= 2 else None
+        xx, hh = with_peak(x[idx], h[idx], *peaks.get(key, (np.nan, np.nan)))
+        return (xx, hh) if xx.size >= 2 else None
     return get
 
 
@@ -201,7 +215,7 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
     e_all, f_all = _num(frames_df, "angle_err_deg"), _num(frames_df, "frame")
     src_all = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
                else np.full(len(frames_df), ""))
-    prof_of = _profile_lookup(profiles_df)
+    prof_of = _profile_lookup(profiles_df, frames_df)
     unresolved = edge_events = 0
     for idx in _groups(frames_df):
         idx = idx[ok[idx] & np.isfinite(t_all[idx]) & np.isfinite(a_all[idx])]

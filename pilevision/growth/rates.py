@@ -6,8 +6,8 @@ table (``tables.PROFILE_COLUMNS``) in, columns out.
 
 Area
     ``area_cm2`` is the integral of the measured profile above the floor (trapezoids over
-    the profile's points, the end heights carried flat to the cell's walls when the cell's
-    width is known). Its error is the larger of the points' scatter, ``sigma_h`` (1.4826
+    the profile's points and the frame's peak ``(x_peak_cm, h_m_cm)``, the end heights
+    carried flat to the cell's walls when the cell's width is known). Its error is the larger of the points' scatter, ``sigma_h`` (1.4826
     MAD of the second differences over sqrt(6), which a smooth surface does not feed)
     times the root sum of squares of the trapezoid weights, and the areas' own scatter
     about a smooth course in time (the same estimate on the series; errors correlated
@@ -31,7 +31,7 @@ import pandas as pd
 
 from .analysis import _flank_arrays, _groups, _num, _x_at, ok_mask
 
-__all__ = ["profile_area", "profile_areas", "local_slope", "front_velocity_error", "add_rate_columns"]
+__all__ = ["with_peak", "profile_area", "profile_areas", "local_slope", "front_velocity_error", "add_rate_columns"]
 
 
 def _noise(h: np.ndarray) -> float:
@@ -39,6 +39,25 @@ def _noise(h: np.ndarray) -> float:
     if d2.size < 5:
         return np.nan
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def with_peak(x, h, x_peak=np.nan, h_m=np.nan) -> tuple[np.ndarray, np.ndarray]:
+    """The profile's finite points sorted by x, with the peak ``(x_peak, h_m)`` added
+    when finite and inside them (the stream hides the columns around the peak; the
+    profile stage takes the peak from the flanks there), and points within 2 columns of it
+    replaced."""
+    x = np.asarray(x, float)
+    h = np.asarray(h, float)
+    ok = np.isfinite(x) & np.isfinite(h)
+    x, h = x[ok], h[ok]
+    o = np.argsort(x, kind="stable")
+    x, h = x[o], h[o]
+    if x.size >= 2 and np.isfinite(x_peak) and np.isfinite(h_m) and x[0] < x_peak < x[-1]:
+        near = np.abs(x - x_peak) < 2.0 * float(np.median(np.diff(x)))
+        x, h = x[~near], h[~near]
+        k = int(np.searchsorted(x, x_peak))
+        x, h = np.insert(x, k, x_peak), np.insert(h, k, h_m)
+    return x, h
 
 
 def profile_area(x, h, cell_w_cm: float | None = None) -> tuple[float, float]:
@@ -87,12 +106,14 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
     fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
             else np.full(n, ""))
     ffr = _num(frames_df, "frame")
+    xp, hm = _num(frames_df, "x_peak_cm"), _num(frames_df, "h_m_cm")
     for i in range(n):
         if not ok[i] or not np.isfinite(ffr[i]):
             continue
         p = pos.get((fsrc[i], int(ffr[i])))
         if p is not None:
-            area[i], err[i] = profile_area(x[p], h[p], cell_w_cm)
+            area[i], err[i] = profile_area(*with_peak(x[p], h[p], xp[i], hm[i]),
+                                           cell_w_cm)
     return area, err
 
 

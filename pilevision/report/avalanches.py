@@ -217,12 +217,12 @@ def _angle_figure(frames, events, summary):
     return fig
 
 
-def _event_figure(events, profiles):
+def _event_figure(events, profiles, frames):
     fig, ax = _fig(8.0, 3.6)
     med = events["area_moved_cm2"].median()
     k = int((events["area_moved_cm2"] - med).abs().fillna(np.inf).to_numpy().argmin())
     e = events.iloc[k]
-    get = aval._profile_lookup(profiles)
+    get = aval._profile_lookup(profiles, frames)
     pa, pb = get((str(e.source), int(e.start_frame))), get((str(e.source), int(e.end_frame)))
     if pa is None or pb is None:
         ax.text(0.5, 0.5, "no profiles for this event", ha="center", transform=ax.transAxes)
@@ -277,7 +277,7 @@ def figures(rep: AvalancheReport) -> dict[str, bytes]:
     out = {"angle": _png(_angle_figure(rep.frames, rep.events, rep.summary)),
            "pour_rate": _png(_q_figure(rep.frames))}
     if len(rep.events):
-        out["event"] = _png(_event_figure(rep.events, rep.profiles))
+        out["event"] = _png(_event_figure(rep.events, rep.profiles, rep.frames))
         out["distributions"] = _png(_dist_figure(rep.events))
     return out
 
