@@ -1,4 +1,5 @@
-"""Stage 6: across frames: the front velocity u and v^2/2 against H."""
+"""Stage 6: across frames: the front velocity u, v^2/2 against H, the area, the pour rate
+Q, the rolling layer R_m and the avalanches."""
 
 from .analysis import (
     EnergyFit,
@@ -10,6 +11,8 @@ from .analysis import (
     ok_mask,
     v_vs_H_table,
 )
+from .avalanches import AvalancheResult, between_events_mask, find_avalanches, regime_summary
+from .rates import add_rate_columns, profile_areas
 
 __all__ = [
     "EnergyFit",
@@ -20,4 +23,10 @@ __all__ = [
     "ok_mask",
     "v_vs_H_table",
     "gammas_used",
+    "AvalancheResult",
+    "between_events_mask",
+    "find_avalanches",
+    "regime_summary",
+    "add_rate_columns",
+    "profile_areas",
 ]
