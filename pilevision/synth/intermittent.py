@@ -201,7 +201,24 @@ def stick_slip_states(base: Scene, cycle: StickSlip, *, h_m_start_cm: float,
     total = float(times[-1])
     a_start = cycle.theta_r_deg + cycle.theta_r_sd_deg * rng.standard_normal()
     area0 = pile_area_cm2(_scene(base, h_m_start_cm, a_start))
-    events = _draw_events(cycle, rng, total, base, area0, a_start, h_ref, hi)
+    try:
+        events = _draw_events(cycle, rng, total, base, area0, a_start, h_ref, hi)
+    except ValueError:
+        events = None
+    if events is None:
+        raise ValueError(f"the pile outgrows the {base.cell_w_cm:g} x {base.cell_h_cm:g} cm "
+                         f"cell within {total:g} s at {Q:g} cm^2/s: give fewer frames, a "
+                         "lower flux or a lower start")
+    try:
+        return _states(base, cycle, events, times, area0, a_start, h_ref, hi, fps)
+    except ValueError:
+        raise ValueError(f"the pile outgrows the {base.cell_w_cm:g} x {base.cell_h_cm:g} cm "
+                         f"cell within {total:g} s at {Q:g} cm^2/s: give fewer frames, a "
+                         "lower flux or a lower start") from None
+
+
+def _states(base, cycle, events, times, area0, a_start, h_ref, hi, fps):
+    Q = cycle.flux_cm2_s
     rows = []
     for i, t in enumerate(times):
         area = area0 + Q * t

@@ -190,3 +190,39 @@ def test_truth_states_conserve_area_through_avalanches():
     ev = pd.DataFrame(events)
     assert len(ev) >= 3 and ev.drop_deg.std() > 0.1 and ev.waiting_time_s.std() > 0.02
     assert (ev.front_advance_cm > 0).all()
+
+
+def _matched_stats(found, truth, sigma):
+    big = truth[truth.drop_deg >= 3 * sigma]
+    pairs = _match(found, truth)
+    recall = len({j for _, j in pairs} & set(big.index)) / max(len(big), 1)
+    precision = len(pairs) / max(len(found), 1)
+    return recall, precision, pairs
+
+
+@pytest.mark.slow
+def test_small_drops_near_the_threshold():
+    """Drops of 2-20 per-frame errors (the truth's angles with Gaussian noise of the stated
+    error): recall and precision >= 95 % over the drops >= 3 errors."""
+    cyc = StickSlip(theta_r_deg=33.0, theta_r_sd_deg=0.1, theta_max_deg=33.35,
+                    theta_max_sd_deg=0.15, min_drop_deg=0.06, flux_cm2_s=2.0)
+    sigma, found_all, n_big, hits, n_found, n_pairs = 0.03, 0, 0, 0, 0, 0
+    starts = []
+    for seed in range(3):
+        rows, events = stick_slip_states(BASE, cyc, h_m_start_cm=8.5, n_frames=450,
+                                         fps=15.0, seed=seed)
+        r, truth = pd.DataFrame(rows), pd.DataFrame(events)
+        truth = truth[truth.end_frame <= r.frame.max()]
+        rng = np.random.default_rng(seed + 10)
+        df = _table(r.angle_deg + rng.normal(0, sigma, len(r)), sigma, r.time_s)
+        found = find_avalanches(df).table
+        recall, precision, pairs = _matched_stats(found, truth, sigma)
+        big = truth[truth.drop_deg >= 3 * sigma]
+        n_big += len(big)
+        hits += len({j for _, j in pairs} & set(big.index))
+        n_found += len(found)
+        n_pairs += len(pairs)
+        starts += [abs(found.start_frame[i] - truth.start_frame[j]) for i, j in pairs]
+    assert n_big >= 60
+    assert hits / n_big >= 0.95 and n_pairs / n_found >= 0.95, (hits, n_big, n_pairs, n_found)
+    assert np.mean(np.array(starts) <= 1) >= 0.95
