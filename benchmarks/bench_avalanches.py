@@ -10,7 +10,7 @@ one run, all printed:
 2. the across-frames work on that run (``report.avalanches.analyse``: areas from
    profiles.csv, Q, u's error, R_m, the avalanches) in ms per frame.
 
-Run: ``python benchmarks/bench_avalanches.py`` (``--frames 120 --rounds 4``). On a shared
+Run: ``python benchmarks/bench_avalanches.py`` (``--frames 300 --rounds 6``). On a shared
 2-core host the rounds scatter by several per cent: read the ratio against that scatter.
 """
 
@@ -26,8 +26,8 @@ from pathlib import Path
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=120)
-    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--size", default="640x360")
     args = ap.parse_args()
 
@@ -60,8 +60,10 @@ def main() -> None:
             print(f"round {r}: {name:7s} rate columns: {rates[name][-1]:.2f} frames/s")
     tables.FRAME_COLUMNS = full
     a, b = statistics.median(rates["with"]), statistics.median(rates["without"])
-    print(f"median: with {a:.2f}, without {b:.2f} frames/s; ratio {a / b:.3f} "
-          f"(load average {os.getloadavg()[0]:.2f})")
+    paired = [x / y for x, y in zip(rates["with"], rates["without"])]
+    print(f"median: with {a:.2f}, without {b:.2f} frames/s; ratio of medians {a / b:.3f}; "
+          f"per-round ratios {', '.join(f'{p:.3f}' for p in paired)}, median "
+          f"{statistics.median(paired):.3f} (load average {os.getloadavg()[0]:.2f})")
     out = tmp / "with0"
     frames = read_frames(out / "frames.csv")
     t0 = time.perf_counter()
