@@ -36,14 +36,14 @@ def main() -> None:
     from pilevision.report import avalanches as aval
     from pilevision.report.build import read_frames
     from pilevision.synth import Camera, Scene
-    from pilevision.synth.intermittent import render_intermittent
+    from pilevision.synth.intermittent import StickSlip, render_intermittent
 
     w, h = (int(v) for v in args.size.split("x"))
     tmp = Path(tempfile.mkdtemp(prefix="bench_aval_"))
     video = tmp / "ss.mp4"
     render_intermittent(video, Scene(material="sand", angle_deg=33.0, gamma_per_s=20.0,
                                      v_cm_s=10.0), Camera(width=w, height=h),
-                        n_frames=args.frames, fps=12.0, seed=3)
+                        StickSlip(flux_cm2_s=3.0), n_frames=args.frames, fps=12.0, seed=3)
     full = tables.FRAME_COLUMNS
     old = tuple(c for c in full if c not in tables.RATE_COLUMNS)
     rates = {"with": [], "without": []}

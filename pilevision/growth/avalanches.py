@@ -33,6 +33,7 @@ Area moved, front advance
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -45,15 +46,16 @@ from .rates import with_peak
 __all__ = ["AvalancheResult", "find_avalanches", "between_events_mask", "regime_summary"]
 
 
+@dataclass
 class AvalancheResult:
     """Events (``table``, columns ``tables.AVALANCHE_COLUMNS``), the run-level notes
-    (``notes``: each said once) and the per-source noise and duration."""
+    (``notes``: each said once), per source the angle's noise (``noise``: stated and
+    measured, deg) and its span (``span``: first and last time, frames, largest gap)."""
 
-    def __init__(self, table, notes, noise, span):
-        self.table = table
-        self.notes = notes
-        self.noise = noise          # source -> (sigma_stated, sigma_measured)
-        self.span = span            # source -> (t_first, t_last, n_frames, max_dt)
+    table: pd.DataFrame
+    notes: list
+    noise: dict
+    span: dict
 
 
 def _robust_noise(y: np.ndarray) -> float:
@@ -183,6 +185,52 @@ def _profile_lookup(profiles_df, frames_df=None):
     return get
 
 
+def _fit_candidates(t, y, w, sigma, candidate_sigmas, min_drop_sigmas, min_z,
+                    context_frames):
+    """The kept events of one source, in time order: tuples (t_s, t_e, i_start, i_end,
+    before, after, drop, edges) (positions in ``t``; angles as (value, error)), and how
+    many fell between two frames."""
+    dt = np.diff(t)
+    cands = _candidates(y, candidate_sigmas * sigma)
+    prev_end = 0
+    kept = []
+    unresolved = 0
+    for c, (i0, i1) in enumerate(cands):
+        nxt = cands[c + 1][0] if c + 1 < len(cands) else y.size - 1
+        lo = max(prev_end, i0 - context_frames)
+        hi = min(nxt, i1 + context_frames)
+        sl = slice(lo, hi + 1)
+        step = float(np.median(dt))
+        ts_grid = np.arange(t[max(i0 - 2, lo)], t[min(i0 + 1, i1)] + 1e-12, step / 8)
+        te_grid = np.arange(t[max(i1 - 1, i0 + 1)], t[min(i1 + 2, hi)] + 1e-12, step / 8)
+        fit = _fit_event(t[sl], y[sl], w[sl], ts_grid, te_grid)
+        if fit is None:
+            continue
+        chi2, ts, te, beta, cov = fit
+        before = _value(beta, cov, np.array([1.0, 0.0, 0.0, 0.0]))
+        after = _value(beta, cov, np.array([1.0, te - ts, te - ts, 0.0]))
+        g = np.array([0.0, -(te - ts), -(te - ts), 0.0])
+        drop = _value(beta, cov, g)
+        if not (drop[0] >= min_drop_sigmas * sigma and drop[0] >= min_z * drop[1]):
+            continue
+        js = int(np.searchsorted(t, ts + 1e-9, side="right") - 1)
+        je = int(np.searchsorted(t, te - 1e-9, side="left"))
+        js, je = max(js, 0), min(je, y.size - 1)
+        inside = int(np.sum((t > ts + 1e-9) & (t < te - 1e-9)))
+        edge = []
+        if ts <= t[0] + 1e-9 or (js == 0 and i0 == 0):
+            edge.append("start")
+        if te >= t[-1] - 1e-9:
+            edge.append("end")
+        if inside == 0:
+            edge = ["start", "end"]
+            unresolved += 1
+        edges = "both" if len(edge) == 2 else (edge[0] if edge else "ok")
+        kept.append((ts, te, js, je, before, after, drop, edges))
+        prev_end = je
+    return kept, unresolved
+
+
 def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = None, *,
                     candidate_sigmas: float = 2.5, min_drop_sigmas: float = 2.0,
                     min_z: float = 4.0, context_frames: int = 20,
@@ -216,7 +264,7 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
     src_all = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
                else np.full(len(frames_df), ""))
     prof_of = _profile_lookup(profiles_df, frames_df)
-    unresolved = edge_events = 0
+    unresolved = 0
     for idx in _groups(frames_df):
         idx = idx[ok[idx] & np.isfinite(t_all[idx]) & np.isfinite(a_all[idx])]
         idx = idx[np.argsort(t_all[idx], kind="stable")]
@@ -240,43 +288,9 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
                                                            math.isfinite(s_meas) else 0),
                          sigma)
         w = 1.0 / sig_i ** 2
-        cands = _candidates(y, candidate_sigmas * sigma)
-        prev_end = 0
-        kept = []
-        for c, (i0, i1) in enumerate(cands):
-            nxt = cands[c + 1][0] if c + 1 < len(cands) else y.size - 1
-            lo = max(prev_end, i0 - context_frames)
-            hi = min(nxt, i1 + context_frames)
-            sl = slice(lo, hi + 1)
-            step = float(np.median(dt))
-            ts_grid = np.arange(t[max(i0 - 2, lo)], t[min(i0 + 1, i1)] + 1e-12, step / 8)
-            te_grid = np.arange(t[max(i1 - 1, i0 + 1)], t[min(i1 + 2, hi)] + 1e-12, step / 8)
-            fit = _fit_event(t[sl], y[sl], w[sl], ts_grid, te_grid)
-            if fit is None:
-                continue
-            chi2, ts, te, beta, cov = fit
-            before = _value(beta, cov, np.array([1.0, 0.0, 0.0, 0.0]))
-            after = _value(beta, cov, np.array([1.0, te - ts, te - ts, 0.0]))
-            g = np.array([0.0, -(te - ts), -(te - ts), 0.0])
-            drop = _value(beta, cov, g)
-            if not (drop[0] >= min_drop_sigmas * sigma and drop[0] >= min_z * drop[1]):
-                continue
-            js = int(np.searchsorted(t, ts + 1e-9, side="right") - 1)
-            je = int(np.searchsorted(t, te - 1e-9, side="left"))
-            js, je = max(js, 0), min(je, y.size - 1)
-            inside = int(np.sum((t > ts + 1e-9) & (t < te - 1e-9)))
-            edge = []
-            if ts <= t[0] + 1e-9 or js == 0 and i0 == 0:
-                edge.append("start")
-            if te >= t[-1] - 1e-9:
-                edge.append("end")
-            if inside == 0:
-                edge = ["start", "end"]
-                unresolved += 1
-            edges = "both" if len(edge) == 2 else (edge[0] if edge else "ok")
-            edge_events += edges != "ok"
-            kept.append((ts, te, js, je, before, after, drop, edges))
-            prev_end = je
+        kept, n_unres = _fit_candidates(t, y, w, sigma, candidate_sigmas, min_drop_sigmas,
+                                        min_z, context_frames)
+        unresolved += n_unres
         prev_t = math.nan
         for k, (ts, te, js, je, before, after, drop, edges) in enumerate(kept):
             fs, fe = int(f_all[idx[js]]), int(f_all[idx[je]])

@@ -7,9 +7,10 @@ table (``tables.PROFILE_COLUMNS``) in, columns out.
 Area
     ``area_cm2`` is the integral of the measured profile above the floor (trapezoids over
     the profile's points and the frame's peak ``(x_peak_cm, h_m_cm)``, the end heights
-    carried flat to the cell's walls when the cell's width is known). Its error is the larger of the points' scatter, ``sigma_h`` (1.4826
-    MAD of the second differences over sqrt(6), which a smooth surface does not feed)
-    times the root sum of squares of the trapezoid weights, and the areas' own scatter
+    carried flat to the cell's walls when the cell's width is known). Its error is the
+    larger of the points' scatter, ``sigma_h`` (1.4826 MAD of the second differences over
+    sqrt(6), which a smooth surface does not feed) times the root sum of squares of the
+    trapezoid weights, and the areas' own scatter
     about a smooth course in time (the same estimate on the series; errors correlated
     along the profile, which the first misses).
 Pour rate
@@ -31,7 +32,8 @@ import pandas as pd
 
 from .analysis import _flank_arrays, _groups, _num, _x_at, ok_mask
 
-__all__ = ["with_peak", "profile_area", "profile_areas", "local_slope", "front_velocity_error", "add_rate_columns"]
+__all__ = ["with_peak", "profile_area", "profile_areas", "local_slope",
+           "front_velocity_error", "add_rate_columns"]
 
 
 def _noise(h: np.ndarray) -> float:

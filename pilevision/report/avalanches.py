@@ -25,7 +25,7 @@ import pandas as pd
 from .._atomic import atomic_write_bytes
 from ..growth import avalanches as aval
 from ..growth import rates
-from ..growth.analysis import ok_mask
+from ..growth.analysis import _serial_factor, ok_mask
 from ..tables import AVALANCHE_COLUMNS, FRAME_COLUMNS, RATE_COLUMNS
 
 __all__ = ["AvalancheReport", "FIGURES", "analyse", "figures", "html_section",
@@ -126,15 +126,24 @@ def _pour_summary(frames: pd.DataFrame, opts: dict) -> dict:
         m = np.isfinite(t) & np.isfinite(a)
         if m.sum() < 3 or np.ptp(t[m]) <= 0:
             continue
-        (b, c), cov = np.polyfit(t[m], a[m], 1, cov=True)
-        per[src] = {"Q_cm2_s": float(b), "Q_err_cm2_s": float(math.sqrt(cov[0, 0])),
-                    "n_frames": int(m.sum())}
+        o = np.argsort(t[m], kind="stable")
+        tt, aa = t[m][o], a[m][o]
+        (b, c), cov = np.polyfit(tt, aa, 1, cov=True)
+        # errors correlated from frame to frame (the segmentation's, which change slowly)
+        # widen it by the AR(1) variance factor of the residuals
+        tau, _ = _serial_factor(aa - (b * tt + c), np.zeros(tt.size, dtype=np.int64), 2,
+                                float(np.sqrt(np.mean(aa ** 2))))
+        per[src] = {"Q_cm2_s": float(b), "Q_err_cm2_s": float(math.sqrt(cov[0, 0] * tau)),
+                    "n_frames": int(m.sum()), "serial_tau": float(tau)}
         if opts.get("gap_cm") and opts.get("bulk_density_g_cm3"):
             k = opts["gap_cm"] * opts["bulk_density_g_cm3"]
             per[src].update(mass_rate_g_s=float(b) * k,
-                            mass_rate_err_g_s=float(math.sqrt(cov[0, 0])) * k)
+                            mass_rate_err_g_s=per[src]["Q_err_cm2_s"] * k)
     out["per_source"] = per
-    out["note"] = ("Q: straight line of the area against time over the run's ok frames; "
+    out["note"] = ("Q: straight line of the area against time over the run's ok frames, its "
+                   "error statistical (the residuals' scatter, widened by serial_tau for "
+                   "their correlation in time): a height bias of the segmentation that grows "
+                   "with the surface's length is not in it (0.01-0.05 % of Q on renders); "
                    "Q_cm2_s per frame: over the front velocity's window")
     r = pd.to_numeric(frames["R_m_cm"], errors="coerce")
     out["median_R_m_cm"] = float(r.median()) if r.notna().any() else None

@@ -206,7 +206,7 @@ def test_small_drops_near_the_threshold():
     error): recall and precision >= 95 % over the drops >= 3 errors."""
     cyc = StickSlip(theta_r_deg=33.0, theta_r_sd_deg=0.1, theta_max_deg=33.35,
                     theta_max_sd_deg=0.15, min_drop_deg=0.06, flux_cm2_s=2.0)
-    sigma, found_all, n_big, hits, n_found, n_pairs = 0.03, 0, 0, 0, 0, 0
+    sigma, n_big, hits, n_found, n_pairs = 0.03, 0, 0, 0, 0
     starts = []
     for seed in range(3):
         rows, events = stick_slip_states(BASE, cyc, h_m_start_cm=8.5, n_frames=450,
@@ -216,7 +216,7 @@ def test_small_drops_near_the_threshold():
         rng = np.random.default_rng(seed + 10)
         df = _table(r.angle_deg + rng.normal(0, sigma, len(r)), sigma, r.time_s)
         found = find_avalanches(df).table
-        recall, precision, pairs = _matched_stats(found, truth, sigma)
+        pairs = _matched_stats(found, truth, sigma)[2]
         big = truth[truth.drop_deg >= 3 * sigma]
         n_big += len(big)
         hits += len({j for _, j in pairs} & set(big.index))
@@ -226,3 +226,49 @@ def test_small_drops_near_the_threshold():
     assert n_big >= 60
     assert hits / n_big >= 0.95 and n_pairs / n_found >= 0.95, (hits, n_big, n_pairs, n_found)
     assert np.mean(np.array(starts) <= 1) >= 0.95
+
+
+def test_area_Q_mass_rate_and_R_m_on_a_known_table():
+    """A wedge whose peak grows at fixed x_p: area, Q, mass flow and R_m from the profiles
+    and fitted columns against their closed forms; R_m NaN with a reason where v is
+    unknown."""
+    from pilevision.growth.analysis import add_growth_columns
+    from pilevision.growth.rates import add_rate_columns
+
+    n, t_r, x_p = 12, np.tan(np.radians(35.0)), 4.0
+    t = 0.1 * np.arange(n)
+    h_m = 8.0 + 0.5 * t
+    df = _table(np.full(n, 35.0), 0.02, t)
+    df["x_p_fit_cm"], df["x_peak_cm"], df["h_m_cm"], df["a_cm"] = x_p, x_p, h_m, 0.0
+    df["direction"], df["v_cm_s"], df["v_err_cm_s"] = 1, 10.0, 0.1
+    df.loc[n - 1, "v_cm_s"] = np.nan
+    x = np.linspace(0.0, 45.0, 901)
+    prof = pd.concat([pd.DataFrame({"source": "x", "frame": i, "x_cm": x,
+                                    "h_cm": np.clip(h - np.abs(x - x_p) * t_r, 0, None)})
+                      for i, h in enumerate(h_m)])
+    out = add_rate_columns(add_growth_columns(df), prof, cell_w_cm=45.0, gap_cm=0.5,
+                           bulk_density_g_cm3=1.6)
+    area_true = h_m ** 2 / t_r - (np.clip(h_m - x_p * t_r, 0, None) ** 2 / (2 * t_r))
+    np.testing.assert_allclose(out.area_cm2, area_true, rtol=2e-3)
+    q_true = np.gradient(area_true, t)
+    np.testing.assert_allclose(out.Q_cm2_s[2:-2], q_true[2:-2], rtol=1e-2)
+    np.testing.assert_allclose(out.mass_rate_g_s, out.Q_cm2_s * 0.8)
+    u = out.u_cm_s.to_numpy()
+    np.testing.assert_allclose(u[2:-2], 0.5 / t_r, rtol=1e-6)   # the foot's advance
+    r = out.R_m_cm.to_numpy()
+    np.testing.assert_allclose(r[:-1], (h_m * u / (10.0 - u))[:-1], rtol=1e-9)
+    assert np.isnan(r[-1]) and "v unknown" in out.R_m_reason.iloc[-1]
+    assert (out.R_m_reason.iloc[:-1] == "").all()
+
+
+@pytest.mark.video
+def test_cli_synth_intermittent_writes_truth(tmp_path):
+    out = tmp_path / "s.mp4"
+    assert main(["synth", str(out), "--video", "--intermittent", "--material", "sand",
+                 "--size", "320x180", "--frames", "30", "--fps", "12", "--h-m-start",
+                 "8.5", "-q"]) == 0
+    rows = pd.read_csv(tmp_path / "s_truth.csv")
+    ev = pd.read_csv(tmp_path / "s_events.csv")
+    assert len(rows) == 30 and {"angle_deg", "area_cm2", "phase"} <= set(rows.columns)
+    assert len(ev) >= 1 and (ev.drop_deg > 0).all()
+    assert main(["synth", str(tmp_path / "x.png"), "--intermittent", "-q"]) == 2
