@@ -7,7 +7,9 @@ one run, all printed:
 1. ``run_batch`` (serial executor, no report) over an intermittent render, with
    ``tables.FRAME_COLUMNS`` as it is and with the ten ``RATE_COLUMNS`` taken out, in
    alternating rounds; frames/s of each and their ratio (medians over the rounds);
-2. the across-frames work on that run (``report.avalanches.analyse``: areas from
+2. the time to format one row's cells with and without them (20000 rows), against a
+   frame's time from 1.;
+3. the across-frames work on that run (``report.avalanches.analyse``: areas from
    profiles.csv, Q, u's error, R_m, the avalanches) in ms per frame.
 
 Run: ``python benchmarks/bench_avalanches.py`` (``--frames 300 --rounds 6``). On a shared
@@ -64,6 +66,23 @@ def main() -> None:
     print(f"median: with {a:.2f}, without {b:.2f} frames/s; ratio of medians {a / b:.3f}; "
           f"per-round ratios {', '.join(f'{p:.3f}' for p in paired)}, median "
           f"{statistics.median(paired):.3f} (load average {os.getloadavg()[0]:.2f})")
+    # the per-row cost itself, without the scatter of whole runs: formatting a row's cells
+    from pilevision.batch.sinks import fmt_cell
+    from pilevision.pipeline import ROW_COLUMNS
+    row = {c: float("nan") for c in full}
+    row.update(source="x", frame=1, time_s=0.5, status="ok")
+    cost = {}
+    for name, cols in (("with", full), ("without", old)):
+        t0 = time.perf_counter()
+        for _ in range(20000):
+            [fmt_cell(row[c]) for c in cols]
+        cost[name] = (time.perf_counter() - t0) / 20000
+    per_frame = 1.0 / statistics.median(rates["without"])
+    extra = cost["with"] - cost["without"]
+    print(f"formatting a frames.csv row: {1e6 * cost['with']:.1f} us with, "
+          f"{1e6 * cost['without']:.1f} us without the rate columns: +{1e6 * extra:.1f} us, "
+          f"{100 * extra / per_frame:.3f} % of a frame's {1e3 * per_frame:.1f} ms "
+          f"({len(ROW_COLUMNS)} columns in a pipeline row)")
     out = tmp / "with0"
     frames = read_frames(out / "frames.csv")
     t0 = time.perf_counter()
