@@ -375,11 +375,16 @@ def regime_summary(result: AvalancheResult, frames_df: pd.DataFrame) -> dict:
         z = ev["drop_deg"] / ev["drop_err_deg"]
         s_frame = np.nanmax([v for ab in result.noise.values() for v in ab] or [math.nan])
         slip = float((ev["duration_s"]).sum() / duration) if duration > 0 else math.nan
+        moved = int(((ev["area_moved_cm2"] > 2 * ev["area_moved_err_cm2"])
+                     & (ev["front_advance_cm"] > 0)).sum())
         evidence = (f"{n} avalanche(s): drops {ev['drop_deg'].min():.3g}-"
                     f"{ev['drop_deg'].max():.3g} deg, each at least {z.min():.3g} times its "
                     f"error and {ev['drop_deg'].min() / s_frame:.3g} times the per-frame "
-                    f"angle error; {100 * slip:.2g} % of the time in avalanches")
+                    f"angle error; {moved} of them with material leaving the upper flank "
+                    f"(beyond 2 errors) and the front advancing in the profiles; "
+                    f"{100 * slip:.2g} % of the time in avalanches")
     else:
+        moved = 0
         a = _num(frames_df, "angle_deg")[ok_mask(frames_df)]
         a = a[np.isfinite(a)]
         evidence = ("no fall of the angle stands clear of its errors"
@@ -399,6 +404,7 @@ def regime_summary(result: AvalancheResult, frames_df: pd.DataFrame) -> dict:
         "waiting_time_s": _dist(ev["waiting_time_s"]),
         "duration_s": _dist(ev["duration_s"]),
         "uncertain_edges": int((ev["edges"] != "ok").sum()) if n else 0,
+        "events_seen_in_profiles": moved if n else 0,
         "notes": list(result.notes),
     }
     return json_clean(out)

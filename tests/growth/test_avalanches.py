@@ -89,6 +89,7 @@ def test_regime_and_statistics_in_summary(intermittent):
     assert abs(av["theta_max"]["mean_deg"] - inside.angle_before_deg.mean()) < 0.1
     assert abs(av["theta_r"]["mean_deg"] - inside.angle_after_deg.mean()) < 0.1
     assert av["waiting_time_s"]["n"] == av["n_events"] - 1
+    assert av["events_seen_in_profiles"] == av["n_events"]     # material moved down
     # v^2/2 against H on the frames between events only
     vh = pd.read_csv(d / "run" / "v_vs_H.csv")
     ev = pd.read_csv(d / "run" / "avalanches.csv")
