@@ -535,9 +535,10 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     dict
         The summary written to ``summary.json``.
 
-    Writes ``frames.csv`` (only when u_cm_s/u_over_v, or a bcre-growth run's v_cm_s,
-    change), ``v_vs_H.csv``,
-    ``summary.json``, ``figures/*.png`` and ``report.html``, each atomically.
+    Writes ``frames.csv`` (only when u_cm_s/u_over_v, a bcre-growth run's v_cm_s or the
+    rate columns of :mod:`pilevision.report.avalanches` change),
+    ``v_vs_H.csv``, ``avalanches.csv``, ``summary.json``, ``figures/*.png`` and
+    ``report.html``, each atomically.
 
     Raises
     ------
