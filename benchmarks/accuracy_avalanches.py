@@ -3,16 +3,18 @@
 Renders (or reuses, in ``--work``) the scenes of ``tests/growth/test_avalanches.py``, runs
 ``pilevision batch`` on them and prints:
 
-1. intermittent render (640x360, 12 frames/s, 220 frames): recall and precision of the
-   events with a drop >= 3 per-frame errors, the largest start/end frame offsets, the
-   median |error| of the angles before/after and of the area moved (relative);
+1. intermittent render (640x360 unless ``--size``, 12 frames/s, 220 frames): recall and
+   precision of the events with a drop >= 3 per-frame errors, the largest start/end frame
+   offsets, the median |error| of the angles before/after and of the area moved
+   (relative);
 2. the truth's angles with Gaussian noise of 0.03 deg (drops of 2-20 errors, 3 x 450
    frames at 15 frames/s): recall and precision;
 3. steady growth (640x360, 10 frames/s, 40 frames): Q's median against the truth over
    the centred windows, and the share of R_m within 1 and 2 stated errors where
    u >= 0.05 v.
 
-Run: ``python benchmarks/accuracy_avalanches.py --work /tmp/aval_acc``.
+Run: ``python benchmarks/accuracy_avalanches.py --work /tmp/aval_acc`` (``--size 1280x720``
+for 720p).
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "growth")
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", default="/tmp/aval_acc")
+    ap.add_argument("--size", default="640x360", help="render size WxH (both scenes)")
     args = ap.parse_args()
+    w, h = (int(v) for v in args.size.split("x"))
     import test_avalanches as T
 
     from pilevision.cli.app import main as cli
@@ -42,7 +46,7 @@ def main() -> None:
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     if not (work / "ss_events.csv").is_file():
-        render_intermittent(work / "ss.mp4", T.BASE, Camera(width=640, height=360),
+        render_intermittent(work / "ss.mp4", T.BASE, Camera(width=w, height=h),
                             StickSlip(), h_m_start_cm=8.5, n_frames=220, fps=12.0, seed=4)
     if not (work / "run" / "avalanches.csv").is_file():
         cli(["batch", str(work / "ss.mp4"), "--out", str(work / "run"), "--material",
@@ -89,7 +93,7 @@ def main() -> None:
 
     base = Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0, x_p_cm=4.0)
     if not (work / "g_truth.csv").is_file():
-        render_growth(work / "g.mp4", base, Camera(width=640, height=360), GrowthLaw(),
+        render_growth(work / "g.mp4", base, Camera(width=w, height=h), GrowthLaw(),
                       h_m_start_cm=6.0, h_m_end_cm=14.0, n_frames=40, fps=10.0, seed=2)
     if not (work / "grun" / "frames.csv").is_file():
         cli(["batch", str(work / "g.mp4"), "--out", str(work / "grun"), "--material",
