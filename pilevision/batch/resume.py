@@ -17,6 +17,7 @@ from pathlib import Path
 from ..errors import OutputExistsError, PilevisionError
 from ..io.video import Source
 from ..options import FrameOptions
+from .lock import LOCK_NAME
 
 __all__ = ["OUTPUTS", "check_resume", "input_identity", "normalized_options",
            "prepare_out_dir"]
@@ -117,7 +118,7 @@ def check_resume(out: Path, fingerprint: dict, sources=(), normalize=None) -> No
 def prepare_out_dir(out: Path, *, resume: bool, force: bool) -> None:
     if out.exists() and not out.is_dir():
         raise PilevisionError(f"{out}: exists and is not a folder")
-    if out.exists() and any(out.iterdir()) and not (resume or force):
+    if any(p.name != LOCK_NAME for p in out.iterdir()) and not (resume or force):
         raise OutputExistsError(f"{out}: output folder is not empty; use --force to overwrite "
                               "or --resume to continue")
     out.mkdir(parents=True, exist_ok=True)

@@ -34,6 +34,7 @@ from .._version import __version__
 from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
 from ..options import FrameOptions
+from .lock import OutputLock
 from .feed import RowWriter, RunStats, Selection, TaskFeed, expected_frames
 from .resume import check_resume, input_identity, normalized_options, prepare_out_dir
 from .sinks import (
@@ -314,62 +315,104 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, sel)
     out = Path(out_dir)
-    prepare_out_dir(out, resume=resume, force=force)
-    fingerprint = _fingerprint(record, sel, frame_fn, calibration, sources)
-    if resume:
-        check_resume(out, fingerprint, sources,
-                     normalize=normalized_options if frame_fn is None else None)
-    frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()
-    if outlet_assumed:                       # (said once the run is sure to start)
-        log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
-                    "edge (%g cm above the floor): give --funnel-outlet-cm",
-                    float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
-    write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
-                                         "pilevision_version": __version__})
-    calibrate_fn, need_cal = _calibrate_fn(calibrate_fn, calibration, recheck_every,
-                                           options)
-    done, profile_blocks = _working_files(out, resume)
-    stats = RunStats()
+    if out.exists() and not out.is_dir():
+        raise PilevisionError(f"{out}: exists and is not a folder")
+    with OutputLock(out, command="pilevision batch"):   # one writer, before any write
+        prepare_out_dir(out, resume=resume, force=force)
+        fingerprint = _fingerprint(record, sel, frame_fn, calibration, sources)
+        if resume:
+            check_resume(out, fingerprint, sources,
+                         normalize=normalized_options if frame_fn is None else None)
+        if outlet_assumed:                       # (said once the run is sure to start)
+            log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
+                        "edge (%g cm above the floor): give --funnel-outlet-cm",
+                        float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
+        job = _Job(out=out, inputs=inputs, sources=sources, sel=sel, options=options,
+                   record=record, calibration=calibration, fingerprint=fingerprint,
+                   frame_fn=frame_fn if frame_fn is not None else _default_frame_fn(),
+                   executor=executor, workers=workers, scheduler=scheduler,
+                   max_in_flight=max_in_flight, resume=resume, progress=progress,
+                   split_videos=split_videos, recheck_every=recheck_every,
+                   moved_tol_px=moved_tol_px)
+        write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
+                                             "pilevision_version": __version__})
+        stats = RunStats()
+        counts, n_rows, n_workers = _work(job, stats, calibrate_fn)
+        wall = time.perf_counter() - t_start
+        n = stats.processed
+        write_json_atomic(out / "run.json", _run_record(
+            fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
+            executor=executor, workers=n_workers, scheduler=scheduler, resume=resume))
+        built = False
+        if report:
+            from ..report import build as _report
+            t0 = time.perf_counter()
+            _report.build_report(out)
+            built = True
+            log.info("report built in %.1f s", time.perf_counter() - t0)
+    return BatchSummary(out_dir=out, counts=counts, n_processed=n, n_skipped=stats.skipped,
+                        wall_s=wall, frames_per_s=n / wall if wall > 0 else math.nan,
+                        executor=executor, workers=n_workers, report_built=built,
+                        cell_moved=tuple(stats.moved))
+
+
+@dataclass(frozen=True)
+class _Job:
+    """What a run does, once its arguments are checked and its folder is locked."""
+
+    out: Path
+    inputs: object
+    sources: list
+    sel: Selection
+    options: dict
+    record: dict
+    calibration: object
+    fingerprint: dict
+    frame_fn: Callable
+    executor: str
+    workers: int
+    scheduler: str | None
+    max_in_flight: int
+    resume: bool
+    progress: bool
+    split_videos: bool
+    recheck_every: int
+    moved_tol_px: float
+
+
+def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
+    """Every frame through the executor into the working tables, then the sorted final
+    tables: ``(rows by status, rows, workers used)``."""
+    out, sel = job.out, job.sel
+    calibrate_fn, need_cal = _calibrate_fn(calibrate_fn, job.calibration,
+                                           job.recheck_every, job.options)
+    done, profile_blocks = _working_files(out, job.resume)
     from tqdm.auto import tqdm
-    bar = tqdm(total=_progress_total(sources, sel, done) if progress else None,
-               unit="frame", disable=not progress, dynamic_ncols=True,
+    bar = tqdm(total=_progress_total(job.sources, sel, done) if job.progress else None,
+               unit="frame", disable=not job.progress, dynamic_ncols=True,
                desc="pilevision batch")
-    writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar, moved_tol_px,
-                       profile_blocks)
-    feed = TaskFeed(sources, sel, done=done, calibration=calibration,
+    writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar,
+                       job.moved_tol_px, profile_blocks)
+    feed = TaskFeed(job.sources, sel, done=done, calibration=job.calibration,
                     calibrate_fn=calibrate_fn, need_cal=need_cal,
-                    recheck_every=recheck_every, workers=workers,
-                    lazy=executor != "dask", split=split_videos and executor == "processes",
+                    recheck_every=job.recheck_every, workers=job.workers,
+                    lazy=job.executor != "dask",
+                    split=job.split_videos and job.executor == "processes",
                     writer=writer, stats=stats)
     try:
         from contextlib import nullcontext
 
         from tqdm.contrib.logging import logging_redirect_tqdm
-        with logging_redirect_tqdm() if progress else nullcontext():
-            n_workers = run_executor(executor, iter(feed), writer, frame_fn, calibrate_fn,
-                                     options, workers=1 if executor == "serial" else workers,
-                                     scheduler=scheduler, max_in_flight=max_in_flight)
+        with logging_redirect_tqdm() if job.progress else nullcontext():
+            n_workers = run_executor(
+                job.executor, iter(feed), writer, job.frame_fn, calibrate_fn, job.options,
+                workers=1 if job.executor == "serial" else job.workers,
+                scheduler=job.scheduler, max_in_flight=job.max_in_flight)
     finally:
         bar.close()
         writer.close()
-
-    counts, n_rows = _final_tables(out, sources, profile_blocks)
-    wall = time.perf_counter() - t_start
-    n = stats.processed
-    write_json_atomic(out / "run.json", _run_record(
-        fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
-        executor=executor, workers=n_workers, scheduler=scheduler, resume=resume))
-    built = False
-    if report:
-        from ..report import build as _report
-        t0 = time.perf_counter()
-        _report.build_report(out)
-        built = True
-        log.info("report built in %.1f s", time.perf_counter() - t0)
-    return BatchSummary(out_dir=out, counts=counts, n_processed=n, n_skipped=stats.skipped,
-                        wall_s=wall, frames_per_s=n / wall if wall > 0 else math.nan,
-                        executor=executor, workers=n_workers, report_built=built,
-                        cell_moved=tuple(stats.moved))
+    counts, n_rows = _final_tables(out, job.sources, profile_blocks)
+    return counts, n_rows, n_workers
 
 
 # --------------------------------------------------------------------------- steps

@@ -1,7 +1,8 @@
 """``pilevision report DIR``: rebuild the figures, v_vs_H.csv, summary.json and report.html
 of a batch run from its frames.csv (+ profiles.csv, run.json), without the video.
 
-Exit codes: 0 done, 1 user error (DIR or frames.csv missing or malformed), 2 bad usage.
+Exit codes: 0 done, 1 user error (DIR or frames.csv missing or malformed, or a batch run
+writing DIR now), 2 bad usage.
 The report's files are derived from frames.csv and always rebuilt (``--force`` is
 accepted for uniformity with the other commands and changes nothing).
 """
@@ -39,8 +40,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
+    from ..batch.lock import OutputLock
     from ..errors import PilevisionError
-    from ..report.build import build_report, read_frames
 
     if args.u_window < 2:
         print("pilevision report: error: --u-window must be >= 2", file=sys.stderr)
@@ -53,11 +54,13 @@ def run(args) -> int:
                               "frames.csv)")
     if not args.dir.is_dir():
         raise PilevisionError(f"{args.dir}: no such folder")
-    if read_frames(args.dir / "frames.csv").empty:
-        raise PilevisionError(f"{args.dir / 'frames.csv'}: no rows: nothing to report")
-    summary = build_report(args.dir, stages=args.stages, overlay=args.overlay,
-                           window=args.u_window, min_frames=min(3, args.u_window),
-                           h_ref_cm=args.h_ref_cm)
+    with OutputLock(args.dir, command="pilevision report"):   # not while a batch writes
+        from ..report.build import build_report, read_frames
+        if read_frames(args.dir / "frames.csv").empty:
+            raise PilevisionError(f"{args.dir / 'frames.csv'}: no rows: nothing to report")
+        summary = build_report(args.dir, stages=args.stages, overlay=args.overlay,
+                               window=args.u_window, min_frames=min(3, args.u_window),
+                               h_ref_cm=args.h_ref_cm)
     ef = summary["energy_fit"]
     if not args.quiet:
         if ef["success"]:

@@ -1,0 +1,46 @@
+"""Real processes against one output folder: concurrent runs, kills, Ctrl-C, then resume.
+
+A few tries of each kind (``benchmarks/bench_faults.py`` runs the full campaign)."""
+
+from __future__ import annotations
+
+import random
+
+import faults
+import pytest
+
+pytestmark = [pytest.mark.slow, pytest.mark.video]
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    d = tmp_path_factory.mktemp("faults")
+    media = faults.make_media(d / "media")
+    faults.reference(media, d / "ref")
+    return media, d / "ref"
+
+
+@pytest.mark.parametrize("i", range(2))
+def test_a_second_run_with_force_is_refused_and_the_first_completes(setup, tmp_path, i):
+    media, ref = setup
+    o = faults.try_concurrent_force(media, tmp_path / "out", ref)
+    assert o.ok, o.detail
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_two_resumes_started_together_one_refused(setup, tmp_path, seed):
+    media, ref = setup
+    o = faults.try_concurrent_resume(media, tmp_path / "out", ref, random.Random(seed))
+    assert o.ok, o.detail
+
+
+def test_report_is_refused_while_a_batch_writes(setup, tmp_path):
+    media, _ = setup
+    out = tmp_path / "out"
+    a = faults.start(faults.batch_argv([media["imgs"], media["video"]], out, "--force"),
+                     sleep_s=faults.SLOW_S)
+    assert faults.wait_rows(out, 2, a)
+    rc, err = faults.finish(faults.start(["report", str(out)]))
+    assert faults.finish(a)[0] == 0
+    lines = err.decode().strip().splitlines()
+    assert rc == 1 and len(lines) == 1 and f"pid {a.pid}" in lines[0], lines
