@@ -1,7 +1,7 @@
-"""A log handler that survives its stream closing: ``pilevision batch ... 2>&1 | head -1``
-must not stop the run when ``head`` exits. The first write that finds the pipe closed
-sends every later record to nowhere; the work goes on and its exit status still says how
-it went."""
+"""A log handler and a stream wrapper that survive their stream closing: ``pilevision
+batch ... 2>&1 | head -1`` must not stop the run when ``head`` exits. The first write
+that finds the pipe closed sends every later one to nowhere; the work goes on and its
+exit status still says how it went."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import errno
 import logging
 import os
 
-__all__ = ["PipeSafeHandler"]
+__all__ = ["PipeSafeHandler", "PipeSafeStream"]
 
 
 class PipeSafeHandler(logging.StreamHandler):
@@ -48,3 +48,53 @@ class PipeSafeHandler(logging.StreamHandler):
             self._went_away()
             return
         super().handleError(record)
+
+
+class PipeSafeStream:
+    """A text stream that goes quiet, instead of raising, once its reader has gone: every
+    write is flushed at once, and the first that finds the pipe closed points the stream's
+    file descriptor at ``os.devnull`` (so that neither a later write nor the interpreter's
+    flush at exit fails). Everything else is the wrapped stream's."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.closed_pipe = False
+
+    @property
+    def wrapped(self):
+        return self._stream
+
+    def _went_away(self) -> None:
+        self.closed_pipe = True
+        try:
+            fd = self._stream.fileno()
+            null = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(null, fd)
+            finally:
+                os.close(null)
+        except (OSError, ValueError, AttributeError):   # no file descriptor (a StringIO)
+            pass
+
+    def _guarded(self, call, *args):
+        if self.closed_pipe:
+            return None
+        try:
+            return call(*args)
+        except (BrokenPipeError, ValueError):
+            self._went_away()
+        except OSError as exc:
+            if exc.errno != errno.EPIPE:
+                raise
+            self._went_away()
+        return None
+
+    def write(self, text: str) -> int:
+        self._guarded(lambda: (self._stream.write(text), self._stream.flush()))
+        return len(text)
+
+    def flush(self) -> None:
+        self._guarded(self._stream.flush)
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)

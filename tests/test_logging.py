@@ -35,3 +35,19 @@ def test_an_open_stream_gets_every_line(tmp_path):
         log.removeHandler(h)
     assert path.read_text().splitlines() == ["one", "two"]
     assert not h.closed_pipe
+
+
+def test_a_stream_whose_reader_has_gone_swallows_writes_and_points_at_devnull():
+    from pilevision._logging import PipeSafeStream
+
+    r, w = os.pipe()
+    raw = os.fdopen(w, "w")
+    os.close(r)
+    s = PipeSafeStream(raw)
+    assert s.write("lost\n") == 5                 # no BrokenPipeError
+    assert s.closed_pipe
+    s.write("after\n")
+    s.flush()
+    raw.write("the interpreter's flush at exit\n")
+    raw.flush()                                   # fd now os.devnull: no error either
+    raw.close()

@@ -13,6 +13,7 @@ import importlib
 import logging
 import sys
 
+from .._logging import PipeSafeHandler, PipeSafeStream
 from .._version import __version__
 from ..errors import OutputExistsError, PilevisionError
 
@@ -62,7 +63,7 @@ def _setup_logging(args):
     elif getattr(args, "verbose", 0) == 1:
         level = logging.INFO
     saved = (log.level, log.propagate, list(log.handlers))
-    handler = logging.StreamHandler(sys.stderr)
+    handler = PipeSafeHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("pilevision: %(levelname)s: %(message)s"))
     log.handlers = [handler]
     log.setLevel(level)
@@ -75,7 +76,26 @@ def _setup_logging(args):
     return restore
 
 
+def _guard_streams():
+    """stdout and stderr that go quiet once their reader has gone (``... | head -1``), for
+    the command's life; returns the function that puts the originals back."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = PipeSafeStream(sys.stdout), PipeSafeStream(sys.stderr)
+
+    def restore():
+        sys.stdout, sys.stderr = saved
+    return restore
+
+
 def main(argv: list[str] | None = None) -> int:
+    restore_streams = _guard_streams()
+    try:
+        return _main(argv)
+    finally:
+        restore_streams()
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -96,9 +116,6 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # an invalid option value, raised up front by the library
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # output piped into head & co.
-        sys.stderr.close()
-        return 0
     except OSError as exc:  # a folder that cannot be made, a disk full: the path says which
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1

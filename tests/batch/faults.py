@@ -112,13 +112,14 @@ def batch_argv(inputs, out, *extra) -> list[str]:
             "--no-report", "-q", "--workers", "2", *extra]
 
 
-def start(argv, *, sleep_s: float = 0.05, stdout=subprocess.PIPE) -> subprocess.Popen:
+def start(argv, *, sleep_s: float = 0.05, stdout=subprocess.PIPE,
+          stderr=subprocess.PIPE) -> subprocess.Popen:
     """A process running :func:`cli` on ``argv``, in its own process group."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(HERE)]),
                PV_FAULT_SLEEP=str(sleep_s))
     code = "import sys, faults; sys.exit(faults.cli(sys.argv[1:]))"
     return subprocess.Popen([sys.executable, "-c", code, *argv], env=env, stdout=stdout,
-                            stderr=subprocess.PIPE, start_new_session=True)
+                            stderr=stderr, start_new_session=True)
 
 
 def finish(p: subprocess.Popen, timeout: float = 300) -> tuple[int, bytes]:

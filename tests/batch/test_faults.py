@@ -44,3 +44,32 @@ def test_report_is_refused_while_a_batch_writes(setup, tmp_path):
     assert faults.finish(a)[0] == 0
     lines = err.decode().strip().splitlines()
     assert rc == 1 and len(lines) == 1 and f"pid {a.pid}" in lines[0], lines
+
+
+def test_a_closed_pipe_neither_stops_the_run_nor_makes_it_a_success(setup, tmp_path):
+    """``batch ... -v 2>&1 | head -1``: the run does all its frames; its exit status is
+    the work's (0 here, as every frame is ok; 1 with failed frames)."""
+    import json
+    import subprocess
+
+    media, ref = setup
+    out = tmp_path / "out"
+    for fail, want in ((False, 0), (True, 1)):
+        argv = faults.batch_argv([media["imgs"], media["video"]], out, "--force")
+        argv = [a for a in argv if a != "-q"] + ["-v"]
+        if fail:             # a frame that cannot be read: a failed row, exit 1
+            (media["imgs"] / "zz_broken.png").write_bytes(b"not a picture")
+        try:
+            p = faults.start(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             sleep_s=0.0)
+            first = p.stdout.readline()
+            p.stdout.close()                          # head -1 has what it wanted
+            assert first
+            assert p.wait(300) == want
+        finally:
+            (media["imgs"] / "zz_broken.png").unlink(missing_ok=True)
+        assert json.loads((out / "run.json").read_text())["status"] == "done"
+        if not fail:
+            assert not faults.same_tables(out, ref)
+        else:
+            assert len(faults.rows(out / "frames.csv")) == 2 * faults.N_FRAMES + 1
