@@ -3,15 +3,26 @@
 Public API: the names below; the reference is in the docs (``docs/reference``).
 """
 
+import importlib
+
 from ._version import __version__
-from .calibrate.calibration import Calibration, find_cell, from_corners, from_scale
 from .errors import CalibrationError, ImageReadError, PilevisionError, SegmentationError
-from .fit.flank import FitResult, Param, fit_flank, fit_profile
-from .fit.materials import Material, get_material
-from .io.images import read_image, to_grey, to_linear
-from .pipeline import FrameResult, analyze_image
-from .profile.segment import Segmentation, segment_pile
-from .profile.surface import Profile, extract_profile
+
+#: where each public name lives; imported when first asked for, so that the command line
+#: starts (and handles Ctrl-C) before numpy, OpenCV and the compiled kernels load
+_LAZY = {
+    "Calibration": "calibrate.calibration", "find_cell": "calibrate.calibration",
+    "from_corners": "calibrate.calibration", "from_scale": "calibrate.calibration",
+    "FitResult": "fit.flank", "Param": "fit.flank", "fit_flank": "fit.flank",
+    "fit_profile": "fit.flank", "Material": "fit.materials", "get_material": "fit.materials",
+    "read_image": "io.images", "to_grey": "io.images", "to_linear": "io.images",
+    "FrameResult": "pipeline", "analyze_image": "pipeline",
+    "Segmentation": "profile.segment", "segment_pile": "profile.segment",
+    "Profile": "profile.surface", "extract_profile": "profile.surface",
+    "run_batch": "batch.run",
+}
+_SUBPACKAGES = ("batch", "calibrate", "cli", "fit", "growth", "io", "profile", "report",
+                "synth", "pipeline", "options", "tables", "flags", "errors")
 
 __all__ = [
     "__version__",
@@ -43,8 +54,14 @@ __all__ = [
 
 
 def __getattr__(name):
-    # the batch layer pulls in the executors; import it only when asked for
-    if name == "run_batch":
-        from .batch.run import run_batch
-        return run_batch
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    if name in _SUBPACKAGES:
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'pilevision' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

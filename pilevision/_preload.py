@@ -2,8 +2,12 @@
 per-frame stages and their compiled kernels are loaded there once, not in every worker;
 so is PyAV (about 0.1 s to import), which a worker decoding video segments needs at once."""
 
-from . import pipeline  # noqa: F401
-from ._numba import warm
+from .batch.tasks import quiet_child
+
+quiet_child()            # (in the fork server: Ctrl-C is the main process's to handle)
+
+from . import pipeline  # noqa: E402, F401
+from ._numba import warm  # noqa: E402
 
 try:
     import av  # noqa: F401

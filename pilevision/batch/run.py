@@ -50,6 +50,7 @@ from .tasks import (
     EXECUTORS,
     PROFILE_POINTS,
     decimate_profile,
+    one_line,
     process_frame,
     process_video_chunk,
     run_executor,
@@ -337,7 +338,11 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
                                              "pilevision_version": __version__})
         stats = RunStats()
-        counts, n_rows, n_workers = _work(job, stats, calibrate_fn)
+        try:
+            counts, n_rows, n_workers = _work(job, stats, calibrate_fn)
+        except BaseException as exc:         # the rows so far stay, for --resume
+            _record_early_end(out, fingerprint, stats, exc)
+            raise
         wall = time.perf_counter() - t_start
         n = stats.processed
         write_json_atomic(out / "run.json", _run_record(
@@ -416,6 +421,23 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
 
 
 # --------------------------------------------------------------------------- steps
+def _record_early_end(out: Path, fingerprint: dict, stats: RunStats,
+                      exc: BaseException) -> None:
+    """``run.json`` of a run that ended before its last frame: ``"interrupted"`` (Ctrl-C,
+    SIGTERM) or ``"failed"``, and why (not written if the disk is full: it then still
+    says ``"running"``, as true: the run did not finish)."""
+    interrupted = isinstance(exc, KeyboardInterrupt)
+    try:
+        write_json_atomic(out / "run.json", {
+            "status": "interrupted" if interrupted else "failed",
+            "error": "interrupted" if interrupted else one_line(exc),
+            "run": fingerprint, "pilevision_version": __version__,
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "n_processed": stats.processed, "n_skipped": stats.skipped})
+    except OSError as err:
+        log.debug("%s: run.json not updated: %s", out, err)
+
+
 def _run_record(fingerprint, inputs, sources, record, calibration, stats: RunStats,
                 counts: dict, n_rows: int, wall: float, **execution) -> dict:
     """``run.json`` of a finished run (``execution``: executor, workers, scheduler,

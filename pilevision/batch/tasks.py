@@ -8,9 +8,11 @@ are the same whichever ran them.
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import math
 import os
+import sys
 import time
 from collections.abc import Callable
 
@@ -250,7 +252,26 @@ def _keep_freed_memory() -> bool:
                 and mallopt(_M_TRIM_THRESHOLD, WORKER_TRIM_THRESHOLD))
 
 
+def quiet_child() -> None:
+    """In a worker process (or the fork server): ignore SIGINT and SIGTERM, which a
+    terminal's Ctrl-C and ``kill`` of the process group send to every process (the main
+    process stops the run and ends the workers itself), and die with the parent process
+    (Linux: ``PR_SET_PDEATHSIG``), so that none is left behind if it is killed."""
+    import signal
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PDEATHSIG
+        except (OSError, AttributeError):       # pragma: no cover
+            pass
+
+
 def _pool_init(frame_fn, calibrate_fn, options, main_pid=None) -> None:
+    quiet_child()
     _single_thread_opencv()
     _keep_freed_memory()
     _WORKER.update(frame_fn=frame_fn, calibrate_fn=calibrate_fn, options=options)
@@ -347,14 +368,27 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
 
     methods = mp.get_all_start_methods()
     ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
-    if ctx.get_start_method() == "forkserver":
-        ctx.set_forkserver_preload(["numpy", "cv2", "pilevision.batch.tasks",
-                                    "pilevision._preload"])
     pending: set = set()
+    pool = None
+    quiet = "ignore:resource_tracker:UserWarning"
+    if quiet not in sys.warnoptions:
+        # the resource tracker, which cleans up the semaphores of a run killed with -9,
+        # would say so on the terminal: a -W flag the helper processes inherit
+        sys.warnoptions.append(quiet)
     try:
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
-                                 initargs=(frame_fn, calibrate_fn, options,
-                                           os.getpid())) as pool:
+        from multiprocessing import resource_tracker
+
+        resource_tracker.ensure_running()     # (it unblocks the signals of its caller)
+        with _signals_held():     # the helper processes start deaf to Ctrl-C (see there)
+            if ctx.get_start_method() == "forkserver":
+                ctx.set_forkserver_preload(["pilevision._preload", "numpy", "cv2",
+                                            "pilevision.batch.tasks"])
+                from multiprocessing import forkserver
+                forkserver.ensure_running()
+            pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
+                                       initargs=(frame_fn, calibrate_fn, options,
+                                                 os.getpid()))
+        with pool:
             try:
                 for task in _chunked(tasks, CHUNK_FRAMES, workers):
                     pending.add(pool.submit(_pool_task, task))
@@ -366,14 +400,51 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
                     done, pending = wait(pending, return_when=FIRST_COMPLETED)
                     for f in done:
                         handle(f.result())
-            except BaseException:
+            except BaseException as exc:
                 for f in pending:
                     f.cancel()
+                if not isinstance(exc, Exception):     # Ctrl-C, SIGTERM: stop at once
+                    _end_workers(pool, ctx)
                 raise
     except BrokenProcessPool as exc:
         raise PilevisionError(f"a worker process died ({exc}); the rows written so far are "
                               "kept: run again with --resume") from None
     return workers
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM held back (blocked, not lost) in this thread while the block
+    runs: the fork server started meanwhile inherits the blocked mask, so that a Ctrl-C
+    while it loads its modules prints no traceback from it; this process gets the signal
+    when the block ends."""
+    import signal
+
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _end_workers(pool, ctx) -> None:
+    """Kill the pool's workers (they ignore SIGINT and SIGTERM) and the fork server if it
+    is still loading, so that nothing is left running when the run stops."""
+    for p in list(getattr(pool, "_processes", {}).values()):
+        try:
+            p.kill()
+        except (OSError, ValueError, AttributeError):
+            pass
+    pool.shutdown(wait=True, cancel_futures=True)
+    if ctx.get_start_method() == "forkserver":
+        from multiprocessing import forkserver
+        pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
+        if pid is not None:
+            import signal
+            try:
+                os.kill(pid, signal.SIGKILL)     # restarted by the next run that needs it
+            except OSError:
+                pass
 
 
 def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, scheduler,

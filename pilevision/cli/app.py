@@ -87,12 +87,61 @@ def _guard_streams():
     return restore
 
 
+class Stopped(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) or SIGTERM, raised in the main thread; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def _stop_on_signals():
+    """SIGINT and SIGTERM raise :class:`Stopped` in the main thread (the run then ends as
+    an interrupted one); later ones are ignored while it stops. Returns the function that
+    puts the handlers back (left ignored once a signal came: the process is ending)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    saved = {s: signal.getsignal(s) for s in sigs}
+    came = []
+
+    def stop(signum, frame):
+        for s in sigs:
+            signal.signal(s, signal.SIG_IGN)
+        came.append(signum)
+        raise Stopped(signum)
+
+    for s in sigs:
+        signal.signal(s, stop)
+
+    def restore():
+        if not came:
+            for s, h in saved.items():
+                signal.signal(s, h if h is not None else signal.SIG_DFL)
+    return restore
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run a command; returns its exit status (0 done, 1 failed or some frames failed,
+    2 usage, 130 interrupted by Ctrl-C, 143 by SIGTERM)."""
+    import signal
+
+    restore_signals = _stop_on_signals()
     restore_streams = _guard_streams()
     try:
         return _main(argv)
+    except KeyboardInterrupt as exc:
+        words = list(sys.argv[1:] if argv is None else argv)
+        command = next((w for w in words if not w.startswith("-")), None)
+        hint = ": resume with --resume" if command == "batch" else ""
+        print(f"pilevision: interrupted{hint}", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
     finally:
         restore_streams()
+        restore_signals()
 
 
 def _main(argv: list[str] | None) -> int:
@@ -119,9 +168,6 @@ def _main(argv: list[str] | None) -> int:
     except OSError as exc:  # a folder that cannot be made, a disk full: the path says which
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("pilevision: interrupted", file=sys.stderr)
-        return 130
     finally:
         restore_logging()
 

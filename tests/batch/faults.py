@@ -2,7 +2,7 @@
 ``tests/batch/test_faults.py``, a few tries, and ``benchmarks/bench_faults.py``, the full
 campaign).
 
-Each run is a real process: the command line's ``main`` with a per-frame function whose
+Each run is a real process: ``python -m pilevision`` with a per-frame function whose
 answer follows exactly from the frame (its index is written in its first two pixels, so a
 row that ends up with another frame's values is caught) and that takes a while
 (``PV_FAULT_SLEEP`` seconds a frame), and a stand-in cell finder. A process is started in
@@ -98,13 +98,12 @@ def slow_fn(image, calibration, **options):
             "profile": np.column_stack([x, cols, cols / 2])}
 
 
-def cli(argv) -> int:
-    """``pilevision`` with this module's cell finder (the process this module runs in)."""
-    import pilevision.batch.run as run
+if os.environ.get("PV_FAULT_CAL"):
+    # a run started by start(): ``--frame-fn faults:slow_fn`` imports this module, and the
+    # run then finds the stand-in cell (nothing changes in a process that did not ask)
+    import pilevision.batch.run as _run
 
-    run._default_calibrate_fn = _find_cal_factory
-    from pilevision.cli.app import main
-    return main(argv)
+    _run._default_calibrate_fn = _find_cal_factory
 
 
 def batch_argv(inputs, out, *extra) -> list[str]:
@@ -114,12 +113,12 @@ def batch_argv(inputs, out, *extra) -> list[str]:
 
 def start(argv, *, sleep_s: float = 0.05, stdout=subprocess.PIPE,
           stderr=subprocess.PIPE) -> subprocess.Popen:
-    """A process running :func:`cli` on ``argv``, in its own process group."""
+    """``pilevision ARGV`` (with :func:`find_cal` as the cell finder) in a process of its
+    own process group."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(HERE)]),
-               PV_FAULT_SLEEP=str(sleep_s))
-    code = "import sys, faults; sys.exit(faults.cli(sys.argv[1:]))"
-    return subprocess.Popen([sys.executable, "-c", code, *argv], env=env, stdout=stdout,
-                            stderr=stderr, start_new_session=True)
+               PV_FAULT_SLEEP=str(sleep_s), PV_FAULT_CAL="1")
+    return subprocess.Popen([sys.executable, "-m", "pilevision", *argv], env=env,
+                            stdout=stdout, stderr=stderr, start_new_session=True)
 
 
 def finish(p: subprocess.Popen, timeout: float = 300) -> tuple[int, bytes]:
@@ -283,8 +282,8 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
             problems.append(f"said {lines[-4:]}")
     if left:
         problems.append(f"{len(left)} processes left after 5 s")
-    if rc == want_rc and how != "SIGKILL":
-        import json
+    if rc == want_rc and how != "SIGKILL" and (out / "run.json").exists():
+        import json                           # (none if stopped before the run began)
         state = json.loads((out / "run.json").read_text()).get("status")
         if state != "interrupted":
             problems.append(f"run.json status {state!r}")

@@ -73,3 +73,18 @@ def test_a_closed_pipe_neither_stops_the_run_nor_makes_it_a_success(setup, tmp_p
             assert not faults.same_tables(out, ref)
         else:
             assert len(faults.rows(out / "frames.csv")) == 2 * faults.N_FRAMES + 1
+
+
+#: (signal, seconds after the start, executor): early (while the fork server loads),
+#: mid-run, and late; the full campaign draws 20 random moments of each
+KILL_TRIES = [("SIGINT", 0.3, "processes"), ("SIGINT", 4.0, "processes"),
+              ("SIGINT", 3.0, "serial"), ("SIGTERM", 1.5, "processes"),
+              ("SIGTERM", 5.0, "processes"), ("SIGKILL", 4.5, "processes")]
+
+
+@pytest.mark.parametrize("how,delay_s,executor", KILL_TRIES)
+def test_stopped_at_any_moment_then_resumed_equals_one_run(setup, tmp_path, how, delay_s,
+                                                           executor):
+    media, ref = setup
+    o = faults.try_kill_then_resume(media, tmp_path / "out", ref, how, delay_s, executor)
+    assert o.ok, o.detail
