@@ -86,8 +86,11 @@ class RowWriter:
     """
 
     def __init__(self, frames_path: Path, profiles_path: Path, stats: RunStats, bar,
-                 moved_tol_px: float, profile_blocks: dict):
+                 moved_tol_px: float, profile_blocks: dict, index_path: Path | None = None):
+        from .resume import ROWS_COLUMNS
         self.frames = CsvAppender(frames_path, tables.FRAME_COLUMNS)
+        # each frame's profile rows, written after them and before its frames.csv row
+        self.index = CsvAppender(index_path, ROWS_COLUMNS) if index_path else None
         self.profiles_path = profiles_path
         self.profiles = (CsvAppender(profiles_path, tables.PROFILE_COLUMNS)
                          if profiles_path.exists() else None)
@@ -102,12 +105,14 @@ class RowWriter:
             return
         row = res["row"]
         text = res.get("profile_csv")
+        k = (str(row["source"]), int(row["frame"]))
         if text:
             if self.profiles is None:
                 self.profiles = CsvAppender(self.profiles_path, tables.PROFILE_COLUMNS)
-            k = (str(row["source"]), int(row["frame"]))
             self.profile_blocks.pop(k, None)     # a frame written again: its last block
             self.profile_blocks[k] = self.profiles.write_text(text)
+        if self.index is not None:
+            self.index.write([[k[0], k[1], text.count("\n") if text else 0]])
         self.frames.write([[fmt_cell(row[c]) for c in tables.FRAME_COLUMNS]])
         if row["status"] == tables.STATUS_FAILED:
             log.warning("%s frame %d failed: %s", row["source"], row["frame"], row["error"])
@@ -126,6 +131,8 @@ class RowWriter:
 
     def close(self) -> None:
         self.frames.close()
+        if self.index is not None:
+            self.index.close()
         if self.profiles is not None:
             self.profiles.close()
 

@@ -36,7 +36,17 @@ from ..io.video import expand_inputs, iter_source
 from ..options import FrameOptions
 from .lock import OutputLock
 from .feed import RowWriter, RunStats, Selection, TaskFeed, expected_frames
-from .resume import check_resume, input_identity, normalized_options, prepare_out_dir
+from .resume import (
+    ROWS_INDEX,
+    check_resume,
+    expected_profile_rows,
+    input_identity,
+    normalized_options,
+    prepare_out_dir,
+    profile_rows_in,
+    profile_rows_json,
+    write_profile_rows,
+)
 from .sinks import (
     _jsonable,
     calibration_dict,
@@ -322,7 +332,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         prepare_out_dir(out, resume=resume, force=force)
         fingerprint = _fingerprint(record, sel, frame_fn, calibration, sources)
         if resume:
-            check_resume(out, fingerprint, sources,
+            check_resume(out, fingerprint,
                          normalize=normalized_options if frame_fn is None else None)
         if outlet_assumed:                       # (said once the run is sure to start)
             log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
@@ -335,6 +345,8 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
                    max_in_flight=max_in_flight, resume=resume, progress=progress,
                    split_videos=split_videos, recheck_every=recheck_every,
                    moved_tol_px=moved_tol_px)
+        if resume:          # the profile rows a finished run recorded: into the index
+            write_profile_rows(out, expected_profile_rows(out))
         write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
                                              "pilevision_version": __version__})
         stats = RunStats()
@@ -345,9 +357,13 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
             raise
         wall = time.perf_counter() - t_start
         n = stats.processed
-        write_json_atomic(out / "run.json", _run_record(
+        done_record = _run_record(
             fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
-            executor=executor, workers=n_workers, scheduler=scheduler, resume=resume))
+            executor=executor, workers=n_workers, scheduler=scheduler, resume=resume)
+        done_record["profile_rows"] = profile_rows_json(expected_profile_rows(out),
+                                                        _frame_keys(out))
+        write_json_atomic(out / "run.json", done_record)
+        (out / ROWS_INDEX).unlink(missing_ok=True)     # (run.json holds the counts now)
         built = False
         if report:
             from ..report import build as _report
@@ -397,7 +413,7 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
                unit="frame", disable=not job.progress, dynamic_ncols=True,
                desc="pilevision batch")
     writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar,
-                       job.moved_tol_px, profile_blocks)
+                       job.moved_tol_px, profile_blocks, out / ROWS_INDEX)
     feed = TaskFeed(job.sources, sel, done=done, calibration=job.calibration,
                     calibrate_fn=calibrate_fn, need_cal=need_cal,
                     recheck_every=job.recheck_every, workers=job.workers,
@@ -530,21 +546,44 @@ def _calibrate_fn(calibrate_fn, calibration, recheck_every, options):
 
 def _working_files(out: Path, resume: bool) -> tuple[set, dict]:
     """``(frames done, their profile blocks)``: the rows a resumed run keeps (ok or
-    failed; a torn last line dropped), or none after removing the working tables."""
+    failed, with every profile row the run wrote for them; a torn last line dropped),
+    or none after removing the working tables. A frame whose profile rows are not all
+    in profiles.csv (the file cut short or removed) is done again."""
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
     if not resume:
-        for path in (frames_path, profiles_path):
+        for path in (frames_path, profiles_path, out / ROWS_INDEX):
             path.unlink(missing_ok=True)
         return set(), {}
-    kept = [r for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS)
-            if r[3] in _DONE_STATUSES]
+    expected = expected_profile_rows(out)
+    have = profile_rows_in(profiles_path) if any(expected.values()) else {}
+
+    def whole(k) -> bool:
+        n = expected.get(k)
+        return n is None or have.get(k, 0) == n      # (None: a run of an earlier version)
+
+    kept, redo = [], 0
+    for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS):
+        if r[3] in _DONE_STATUSES:
+            if whole((r[0], int(r[1]))):
+                kept.append(r)
+            else:
+                redo += 1
+    if redo:
+        log.warning("%s: %d frames done again: their rows in profiles.csv are missing or "
+                    "cut short", out, redo)
     done = {(r[0], int(r[1])) for r in kept}
     write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
+    write_profile_rows(out, {k: n for k, n in expected.items() if k in done})
     blocks: dict = {}
     if profiles_path.exists():
         blocks = sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS, None,
                                  keep=lambda src, frame: (src, frame) in done)
     return done, blocks
+
+
+def _frame_keys(out: Path) -> list:
+    """``(source, frame)`` of every row of frames.csv, in its order."""
+    return [(r[0], int(r[1])) for r in read_csv_rows(out / "frames.csv", tables.FRAME_COLUMNS)]
 
 
 def _progress_total(sources, sel: Selection, done: set) -> int | None:

@@ -209,6 +209,8 @@ def test_torn_last_line_is_dropped_on_resume(media, tmp_path):
     lines = ref.splitlines(keepends=True)
     # header + 6 rows, then half of the 7th row as a killed writer leaves it
     (out / "frames.csv").write_text("".join(lines[:7]) + lines[7][: len(lines[7]) // 2])
+    run_json = json.loads((tmp_path / "ref" / "run.json").read_text())
+    (out / "run.json").write_text(json.dumps({"status": "running", "run": run_json["run"]}))
     s = run(d / "imgs", out, resume=True, calibrate_fn=find_cal_late)
     assert s.n_skipped == 6
     assert (out / "frames.csv").read_text() == ref
@@ -448,6 +450,9 @@ def test_video_chunks_decoded_in_workers_give_the_same_rows(tmp_path):
     out = tmp_path / "resumed"
     out.mkdir()
     (out / "frames.csv").write_text("".join(lines[:9]) + lines[9][:20])
+    (out / "run.json").write_text(json.dumps(
+        {"status": "running",
+         "run": json.loads((tmp_path / "serial" / "run.json").read_text())["run"]}))
     s = run(video, out, executor="processes", workers=2, resume=True, **kw)
     assert (s.n_skipped, s.n_processed) == (8, 12)
     assert (out / "frames.csv").read_text() == ref
@@ -747,13 +752,13 @@ def test_resume_refuses_another_take_under_the_same_name(media, tmp_path):
 
     d, frames = media
     vid = tmp_path / "take.mkv"
-    shutil.copy(d / "ok.mkv", vid)
+    shutil.copy2(d / "ok.mkv", vid)
     with pytest.raises(KeyboardInterrupt):
         run(vid, tmp_path / "o", frame_fn=interrupt_at_4)
     write_video(vid, [255 - f for f in frames])             # another take, same name
-    with pytest.raises(OutputExistsError, match="take.mkv: not the file"):
+    with pytest.raises(OutputExistsError, match="take.mkv: another contents"):
         run(vid, tmp_path / "o", resume=True)
-    shutil.copy(d / "ok.mkv", vid)                           # the first take again
+    shutil.copy2(d / "ok.mkv", vid)           # the first take again (its time kept)
     assert run(vid, tmp_path / "o", resume=True).n_skipped == 4
 
     imgs = tmp_path / "imgs"
