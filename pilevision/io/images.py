@@ -17,10 +17,54 @@ import numpy as np
 from ..errors import ImageReadError
 from .response import decode, decode_lut, resolve
 
-__all__ = ["read_image", "check_array", "to_grey", "to_linear", "MIN_IMAGE_SIDE_PX"]
+__all__ = ["read_image", "check_array", "to_grey", "to_linear", "MIN_IMAGE_SIDE_PX",
+           "MAX_IMAGE_PIXELS", "max_image_pixels"]
 
 #: images with a side shorter than this cannot hold a measurable cell
 MIN_IMAGE_SIDE_PX = 32
+
+#: the largest image read, in pixels (a 250 Mpx frame takes 750 MB as RGB), unless the
+#: environment variable ``PILEVISION_MAX_PIXELS`` says otherwise: a file whose header
+#: claims more (a "decompression bomb", 60000 x 60000 in a few kB) is refused before
+#: anything is decoded
+MAX_IMAGE_PIXELS = 250_000_000
+MAX_PIXELS_ENV = "PILEVISION_MAX_PIXELS"
+
+
+def max_image_pixels() -> int:
+    """The pixel limit in force: ``PILEVISION_MAX_PIXELS`` if set (a positive integer),
+    else :data:`MAX_IMAGE_PIXELS`."""
+    text = os.environ.get(MAX_PIXELS_ENV, "").strip().replace("_", "")
+    if text:
+        try:
+            value = int(float(text))
+        except ValueError:
+            value = 0
+        if value > 0:
+            return value
+        raise ImageReadError(f"{MAX_PIXELS_ENV}={os.environ[MAX_PIXELS_ENV]!r}: not a "
+                             "positive number of pixels")
+    return MAX_IMAGE_PIXELS
+
+
+def _open_checked(Image, p: Path, name: str):
+    """``Image.open`` with Pillow's own bomb check (a warning above 89 Mpx, an error
+    above 179 Mpx) replaced by :func:`max_image_pixels`."""
+    limit = max_image_pixels()
+    saved = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None
+    try:
+        im = Image.open(p)
+    finally:
+        Image.MAX_IMAGE_PIXELS = saved
+    w, h = im.size
+    if w * h > limit:
+        im.close()
+        raise ImageReadError(
+            f"cannot read {name}: its header claims {w}x{h} px, more than the limit of "
+            f"{limit:,} pixels (a damaged or hostile file?); to read it anyway, set "
+            f"{MAX_PIXELS_ENV}={w * h}")
+    return im
 
 # Rec. 709 luma weights (the sRGB primaries), applied as OpenCV does with RGB2GRAY weights
 _LUMA = np.array([0.2126, 0.7152, 0.0722], np.float32)
@@ -57,7 +101,8 @@ def read_image(path) -> np.ndarray:
     if p.stat().st_size == 0:
         raise ImageReadError(f"cannot read {name}: the file is empty (0 bytes)")
     try:
-        with Image.open(p) as im:
+        with _open_checked(Image, p, name) as im, warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
             im.load()  # decodes everything: truncated files fail here
             if _is_16_bit_colour(im, p):
                 # Pillow keeps only 8 bits of 16-bit colour: OpenCV reads all 16
