@@ -13,7 +13,11 @@ task function on the same inputs, so they give the same rows.
 Fault tolerance: a frame that cannot be decoded, calibrated or fitted becomes a row with
 ``status="failed"`` and ``error``; rows are appended to ``frames.csv`` and flushed as they
 arrive (a kill loses at most the frames in flight); ``resume=True`` skips the frames
-already there; the final, sorted tables replace the working files atomically.
+already there (those whose profile rows are all in ``profiles.csv``), after checking that
+the inputs and settings are those of the rows written; the final, sorted tables replace
+the working files atomically. The output folder is locked for the whole run
+(:mod:`pilevision.batch.lock`); a run that ends early leaves ``run.json`` saying
+``"interrupted"`` or ``"failed"``. The docs' guarantees page lists what holds when.
 """
 
 from __future__ import annotations
@@ -252,7 +256,9 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         Address of a running ``dask.distributed`` scheduler (``tcp://host:8786``).
     resume : bool
         Keep the rows of an earlier run in ``out_dir`` and skip their frames (status ok or
-        failed); a torn last line from a killed run is dropped.
+        failed, with all their profile rows); a torn last line from a killed run is
+        dropped. Refused when ``run.json`` is missing or unreadable, or records other
+        inputs or settings.
     force : bool
         Write into a non-empty ``out_dir`` (the earlier tables are removed unless resuming).
     progress : bool
@@ -299,7 +305,12 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         Invalid arguments (named).
     PilevisionError
         Inputs that do not exist, a non-empty ``out_dir`` without ``force``/``resume``,
-        a worker process that died (the rows so far are kept: resume).
+        a resume that does not match, ``out_dir`` held by another live run
+        (:class:`~pilevision.batch.lock.OutputBusyError`), a worker process that died
+        (the rows so far are kept: resume).
+    KeyboardInterrupt
+        Ctrl-C (or SIGTERM, as the command line raises it): the workers are ended,
+        ``run.json`` says ``"interrupted"``, the rows so far are kept.
 
     Notes
     -----

@@ -30,7 +30,8 @@ examples:
   pilevision batch growing.mp4 --out run1 --material sand --funnel-outlet-cm 20 --resume
                                         # after a kill: the same options, then --resume
 
-exit status: 0 all frames ok, 1 some frames failed (see the error column), 2 usage.
+exit status: 0 all frames ok, 1 some frames failed (see the error column) or an error,
+2 usage, 130 interrupted (Ctrl-C), 143 stopped by SIGTERM; either way --resume continues.
 """
 
 
