@@ -121,3 +121,67 @@ def test_the_command_line_says_what_differs_in_one_line(folders, tmp_path, capsy
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "run.json: damaged" in err[0]
+
+
+def test_run_json_says_how_a_run_ended_early(folders, tmp_path):
+    a, _, _, ref = folders
+    with pytest.raises(KeyboardInterrupt):
+        run(a, tmp_path / "i", frame_fn=interrupt_at_4)
+    rec = json.loads((tmp_path / "i" / "run.json").read_text())
+    assert rec["status"] == "interrupted" and rec["n_processed"] == 4
+
+    def broken_writer(*args, **kw):
+        raise OSError(28, "No space left on device", str(tmp_path / "f" / "frames.csv"))
+
+    import pilevision.batch.run as batch_run
+    orig = batch_run._final_tables
+    batch_run._final_tables = broken_writer
+    try:
+        with pytest.raises(OSError):
+            run(a, tmp_path / "f")
+    finally:
+        batch_run._final_tables = orig
+    rec = json.loads((tmp_path / "f" / "run.json").read_text())
+    assert rec["status"] == "failed" and "No space left" in rec["error"]
+    s = run(a, tmp_path / "f", resume=True)                 # everything so far kept
+    assert s.n_skipped == 10 and tables(tmp_path / "f") == tables(ref)
+
+
+def sigterm_at_4(image, calibration, **options):
+    import os
+    import signal
+
+    from test_batch import bar_length
+
+    if bar_length(image) // 4 - 1 == 4:
+        os.kill(os.getpid(), signal.SIGTERM)
+    return dummy_fn(image, calibration)
+
+
+def test_sigterm_on_the_command_line_is_143_and_one_line(folders, tmp_path, capsys):
+    import signal
+
+    from pilevision.cli.app import main
+
+    a, _, _, ref = folders
+    out = tmp_path / "o"
+    argv = ["batch", str(a), "--out", str(out), "--frame-fn",
+            "test_resume_state:sigterm_at_4", "--no-report", "-q", "--executor", "serial"]
+    import pilevision.batch.run as batch_run
+    orig = batch_run._default_calibrate_fn
+    batch_run._default_calibrate_fn = lambda options: find_cal
+    try:
+        assert main(argv) == 143
+        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN   # while it ends
+    finally:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        batch_run._default_calibrate_fn = orig
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["pilevision: interrupted: resume with --resume"]
+    assert json.loads((out / "run.json").read_text())["status"] == "interrupted"
+    assert len(read_rows(out / "frames.csv")) == 4
+
+
+def read_rows(path):
+    return path.read_text().splitlines()[1:]
