@@ -95,10 +95,12 @@ class Stopped(KeyboardInterrupt):
         self.signum = signum
 
 
-def _stop_on_signals():
+def _stop_on_signals(process_ends: bool):
     """SIGINT and SIGTERM raise :class:`Stopped` in the main thread (the run then ends as
     an interrupted one); later ones are ignored while it stops. Returns the function that
-    puts the handlers back (left ignored once a signal came: the process is ending)."""
+    puts the handlers back (left ignored once a signal came if ``process_ends``: the
+    command line's process is ending, and a second Ctrl-C then must not print a
+    traceback from the interpreter's shutdown)."""
     import signal
     import threading
 
@@ -118,7 +120,7 @@ def _stop_on_signals():
         signal.signal(s, stop)
 
     def restore():
-        if not came:
+        if not (came and process_ends):
             for s, h in saved.items():
                 signal.signal(s, h if h is not None else signal.SIG_DFL)
     return restore
@@ -129,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     2 usage, 130 interrupted by Ctrl-C, 143 by SIGTERM)."""
     import signal
 
-    restore_signals = _stop_on_signals()
+    restore_signals = _stop_on_signals(process_ends=argv is None)
     restore_streams = _guard_streams()
     try:
         return _main(argv)

@@ -172,7 +172,7 @@ def test_sigterm_on_the_command_line_is_143_and_one_line(folders, tmp_path, caps
     batch_run._default_calibrate_fn = lambda options: find_cal
     try:
         assert main(argv) == 143
-        assert signal.getsignal(signal.SIGTERM) == signal.SIG_IGN   # while it ends
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL   # (called in-process)
     finally:
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
