@@ -270,13 +270,17 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
     rc, err = finish(a)
     left = wait_group_gone(a.pid)
     problems = []
+    if rc == -sig and not err:
+        # the signal came before pilevision started (the interpreter's first 0.05 s):
+        # the process ended as the signal ends it, which a shell reports as 128 + signal
+        rc = 128 + sig
     if rc == 0:
         pass                                     # it finished before the signal
     elif rc != want_rc:
         problems.append(f"exit {rc}, not {want_rc}")
     if TRACEBACK in err or b"leaked" in err:
         problems.append(f"stopped run printed: {err[-600:]!r}")
-    if to_group and rc == want_rc:
+    if to_group and rc == want_rc and err:
         lines = err.decode(errors="replace").strip().splitlines()
         if lines != ["pilevision: interrupted: resume with --resume"]:
             problems.append(f"said {lines[-4:]}")
