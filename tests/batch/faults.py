@@ -270,7 +270,8 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
     rc, err = finish(a)
     left = wait_group_gone(a.pid)
     problems = []
-    if rc == -sig and not err:
+    early = rc == -sig and not err
+    if early:
         # the signal came before pilevision started (the interpreter's first 0.05 s):
         # the process ended as the signal ends it, which a shell reports as 128 + signal
         rc = 128 + sig
@@ -280,7 +281,7 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
         problems.append(f"exit {rc}, not {want_rc}")
     if TRACEBACK in err or b"leaked" in err:
         problems.append(f"stopped run printed: {err[-600:]!r}")
-    if to_group and rc == want_rc and err:
+    if to_group and rc == want_rc and not early:
         lines = err.decode(errors="replace").strip().splitlines()
         if lines != ["pilevision: interrupted: resume with --resume"]:
             problems.append(f"said {lines[-4:]}")
