@@ -270,7 +270,7 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
     rc, err = finish(a)
     left = wait_group_gone(a.pid)
     problems = []
-    early = rc == -sig and not err
+    early = to_group and rc == -sig and not err
     if early:
         # the signal came before pilevision started (the interpreter's first 0.05 s):
         # the process ended as the signal ends it, which a shell reports as 128 + signal
