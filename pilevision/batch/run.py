@@ -13,7 +13,11 @@ task function on the same inputs, so they give the same rows.
 Fault tolerance: a frame that cannot be decoded, calibrated or fitted becomes a row with
 ``status="failed"`` and ``error``; rows are appended to ``frames.csv`` and flushed as they
 arrive (a kill loses at most the frames in flight); ``resume=True`` skips the frames
-already there; the final, sorted tables replace the working files atomically.
+already there (those whose profile rows are all in ``profiles.csv``), after checking that
+the inputs and settings are those of the rows written; the final, sorted tables replace
+the working files atomically. The output folder is locked for the whole run
+(:mod:`pilevision.batch.lock`); a run that ends early leaves ``run.json`` saying
+``"interrupted"`` or ``"failed"``. The docs' guarantees page lists what holds when.
 """
 
 from __future__ import annotations
@@ -35,8 +39,19 @@ from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
 from ..options import FrameOptions
 from . import profile_store
+from .lock import OutputLock
 from .feed import RowWriter, RunStats, Selection, TaskFeed, expected_frames
-from .resume import check_resume, input_identity, normalized_options, prepare_out_dir
+from .resume import (
+    ROWS_INDEX,
+    check_resume,
+    expected_profile_rows,
+    input_identity,
+    normalized_options,
+    prepare_out_dir,
+    profile_rows_in,
+    profile_rows_json,
+    write_profile_rows,
+)
 from .sinks import (
     _jsonable,
     calibration_dict,
@@ -52,6 +67,7 @@ from .tasks import (
     EXECUTORS,
     PROFILE_POINTS,
     decimate_profile,
+    one_line,
     process_frame,
     process_video_chunk,
     run_executor,
@@ -243,7 +259,9 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         Address of a running ``dask.distributed`` scheduler (``tcp://host:8786``).
     resume : bool
         Keep the rows of an earlier run in ``out_dir`` and skip their frames (status ok or
-        failed); a torn last line from a killed run is dropped.
+        failed, with all their profile rows); a torn last line from a killed run is
+        dropped. Refused when ``run.json`` is missing or unreadable, or records other
+        inputs or settings.
     force : bool
         Write into a non-empty ``out_dir`` (the earlier tables are removed unless resuming).
     progress : bool
@@ -294,7 +312,12 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         Invalid arguments (named).
     PilevisionError
         Inputs that do not exist, a non-empty ``out_dir`` without ``force``/``resume``,
-        a worker process that died (the rows so far are kept: resume).
+        a resume that does not match, ``out_dir`` held by another live run
+        (:class:`~pilevision.batch.lock.OutputBusyError`), a worker process that died
+        (the rows so far are kept: resume).
+    KeyboardInterrupt
+        Ctrl-C (or SIGTERM, as the command line raises it): the workers are ended,
+        ``run.json`` says ``"interrupted"``, the rows so far are kept.
 
     Notes
     -----
@@ -322,72 +345,143 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, sel)
     out = Path(out_dir)
-    prepare_out_dir(out, resume=resume, force=force)
-    fingerprint = _fingerprint(record, sel, frame_fn, calibration, sources)
-    if resume:
-        check_resume(out, fingerprint, sources,
-                     normalize=normalized_options if frame_fn is None else None)
-        profile_store.check_resume_format(out, profiles_format)
-    frame_fn = frame_fn if frame_fn is not None else _default_frame_fn()
-    if outlet_assumed:                       # (said once the run is sure to start)
-        log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
-                    "edge (%g cm above the floor): give --funnel-outlet-cm",
-                    float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
-    write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
-                                         "profiles_format": profiles_format,
-                                         "pilevision_version": __version__})
-    calibrate_fn, need_cal = _calibrate_fn(calibrate_fn, calibration, recheck_every,
-                                           options)
-    done, profile_blocks = _working_files(out, resume)
-    store, done = profile_store.open_for_run(out, profiles_format, resume, done)
-    stats = RunStats()
-    from tqdm.auto import tqdm
-    bar = tqdm(total=_progress_total(sources, sel, done) if progress else None,
-               unit="frame", disable=not progress, dynamic_ncols=True,
-               desc="pilevision batch")
-    if executor != "dask" or scheduler is None:      # (a cluster's workers: pilevision compile)
-        from .._compile import prepare
-        prepare("batch", bar=bar)
-    writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar, moved_tol_px,
-                       profile_blocks, store)
-    feed = TaskFeed(sources, sel, done=done, calibration=calibration,
-                    calibrate_fn=calibrate_fn, need_cal=need_cal,
-                    recheck_every=recheck_every, workers=workers,
-                    lazy=executor != "dask", split=split_videos and executor == "processes",
-                    writer=writer, stats=stats)
-    try:
-        from contextlib import nullcontext
-
-        from tqdm.contrib.logging import logging_redirect_tqdm
-        with logging_redirect_tqdm() if progress else nullcontext():
-            n_workers = run_executor(executor, iter(feed), writer, frame_fn, calibrate_fn,
-                                     options, workers=1 if executor == "serial" else workers,
-                                     scheduler=scheduler, max_in_flight=max_in_flight)
-    finally:
-        bar.close()
-        writer.close()
-
-    counts, n_rows = _final_tables(out, sources, profile_blocks)
-    wall = time.perf_counter() - t_start
-    n = stats.processed
-    write_json_atomic(out / "run.json", _run_record(
-        fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
-        executor=executor, workers=n_workers, scheduler=scheduler, resume=resume,
-        profiles_format=profiles_format))
-    built = False
-    if report:
-        from ..report import build as _report
-        t0 = time.perf_counter()
-        _report.build_report(out)
-        built = True
-        log.info("report built in %.1f s", time.perf_counter() - t0)
+    if out.exists() and not out.is_dir():
+        raise PilevisionError(f"{out}: exists and is not a folder")
+    with OutputLock(out, command="pilevision batch"):   # one writer, before any write
+        prepare_out_dir(out, resume=resume, force=force)
+        fingerprint = _fingerprint(record, sel, frame_fn, calibration, sources)
+        if resume:
+            check_resume(out, fingerprint,
+                         normalize=normalized_options if frame_fn is None else None)
+            profile_store.check_resume_format(out, profiles_format)
+        if outlet_assumed:                       # (said once the run is sure to start)
+            log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
+                        "edge (%g cm above the floor): give --funnel-outlet-cm",
+                        float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
+        job = _Job(out=out, inputs=inputs, sources=sources, sel=sel, options=options,
+                   record=record, calibration=calibration, fingerprint=fingerprint,
+                   frame_fn=frame_fn if frame_fn is not None else _default_frame_fn(),
+                   executor=executor, workers=workers, scheduler=scheduler,
+                   max_in_flight=max_in_flight, resume=resume, progress=progress,
+                   split_videos=split_videos, recheck_every=recheck_every,
+                   moved_tol_px=moved_tol_px, profiles_format=profiles_format)
+        if resume:          # the profile rows a finished run recorded: into the index
+            write_profile_rows(out, expected_profile_rows(out))
+        write_json_atomic(out / "run.json", {"status": "running", "run": fingerprint,
+                                             "profiles_format": profiles_format,
+                                             "pilevision_version": __version__})
+        stats = RunStats()
+        try:
+            counts, n_rows, n_workers = _work(job, stats, calibrate_fn)
+        except BaseException as exc:         # the rows so far stay, for --resume
+            _record_early_end(out, fingerprint, stats, exc)
+            raise
+        wall = time.perf_counter() - t_start
+        n = stats.processed
+        done_record = _run_record(
+            fingerprint, inputs, sources, record, calibration, stats, counts, n_rows, wall,
+            executor=executor, workers=n_workers, scheduler=scheduler, resume=resume,
+            profiles_format=profiles_format)
+        done_record["profile_rows"] = profile_rows_json(expected_profile_rows(out),
+                                                        _frame_keys(out))
+        write_json_atomic(out / "run.json", done_record)
+        (out / ROWS_INDEX).unlink(missing_ok=True)     # (run.json holds the counts now)
+        built = False
+        if report:
+            from ..report import build as _report
+            t0 = time.perf_counter()
+            _report.build_report(out)
+            built = True
+            log.info("report built in %.1f s", time.perf_counter() - t0)
     return BatchSummary(out_dir=out, counts=counts, n_processed=n, n_skipped=stats.skipped,
                         wall_s=wall, frames_per_s=n / wall if wall > 0 else math.nan,
                         executor=executor, workers=n_workers, report_built=built,
                         cell_moved=tuple(stats.moved))
 
 
+@dataclass(frozen=True)
+class _Job:
+    """What a run does, once its arguments are checked and its folder is locked."""
+
+    out: Path
+    inputs: object
+    sources: list
+    sel: Selection
+    options: dict
+    record: dict
+    calibration: object
+    fingerprint: dict
+    frame_fn: Callable
+    executor: str
+    workers: int
+    scheduler: str | None
+    max_in_flight: int
+    resume: bool
+    progress: bool
+    split_videos: bool
+    recheck_every: int
+    moved_tol_px: float
+    profiles_format: str = "parquet"
+
+
+def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
+    """Every frame through the executor into the working tables, then the sorted final
+    tables: ``(rows by status, rows, workers used)``."""
+    out, sel = job.out, job.sel
+    calibrate_fn, need_cal = _calibrate_fn(calibrate_fn, job.calibration,
+                                           job.recheck_every, job.options)
+    done, profile_blocks = _working_files(out, job.resume)
+    store, done = profile_store.open_for_run(out, job.profiles_format, job.resume, done)
+    from tqdm.auto import tqdm
+    bar = tqdm(total=_progress_total(job.sources, sel, done) if job.progress else None,
+               unit="frame", disable=not job.progress, dynamic_ncols=True,
+               desc="pilevision batch")
+    if job.executor != "dask" or job.scheduler is None:   # (a cluster's: pilevision compile)
+        from .._compile import prepare
+        prepare("batch", bar=bar)
+    writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar,
+                       job.moved_tol_px, profile_blocks, store=store,
+                       index_path=out / ROWS_INDEX if store is None else None)
+    feed = TaskFeed(job.sources, sel, done=done, calibration=job.calibration,
+                    calibrate_fn=calibrate_fn, need_cal=need_cal,
+                    recheck_every=job.recheck_every, workers=job.workers,
+                    lazy=job.executor != "dask",
+                    split=job.split_videos and job.executor == "processes",
+                    writer=writer, stats=stats)
+    try:
+        from contextlib import nullcontext
+
+        from tqdm.contrib.logging import logging_redirect_tqdm
+        with logging_redirect_tqdm() if job.progress else nullcontext():
+            n_workers = run_executor(
+                job.executor, iter(feed), writer, job.frame_fn, calibrate_fn, job.options,
+                workers=1 if job.executor == "serial" else job.workers,
+                scheduler=job.scheduler, max_in_flight=job.max_in_flight)
+    finally:
+        bar.close()
+        writer.close()
+    counts, n_rows = _final_tables(out, job.sources, profile_blocks)
+    return counts, n_rows, n_workers
+
+
 # --------------------------------------------------------------------------- steps
+def _record_early_end(out: Path, fingerprint: dict, stats: RunStats,
+                      exc: BaseException) -> None:
+    """``run.json`` of a run that ended before its last frame: ``"interrupted"`` (Ctrl-C,
+    SIGTERM) or ``"failed"``, and why (not written if the disk is full: it then still
+    says ``"running"``, as true: the run did not finish)."""
+    interrupted = isinstance(exc, KeyboardInterrupt)
+    try:
+        write_json_atomic(out / "run.json", {
+            "status": "interrupted" if interrupted else "failed",
+            "error": "interrupted" if interrupted else one_line(exc),
+            "run": fingerprint, "pilevision_version": __version__,
+            "ended_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "n_processed": stats.processed, "n_skipped": stats.skipped})
+    except OSError as err:
+        log.debug("%s: run.json not updated: %s", out, err)
+
+
 def _run_record(fingerprint, inputs, sources, record, calibration, stats: RunStats,
                 counts: dict, n_rows: int, wall: float, **execution) -> dict:
     """``run.json`` of a finished run (``execution``: executor, workers, scheduler,
@@ -481,21 +575,44 @@ def _calibrate_fn(calibrate_fn, calibration, recheck_every, options):
 
 def _working_files(out: Path, resume: bool) -> tuple[set, dict]:
     """``(frames done, their profile blocks)``: the rows a resumed run keeps (ok or
-    failed; a torn last line dropped), or none after removing the working tables."""
+    failed, with every profile row the run wrote for them; a torn last line dropped),
+    or none after removing the working tables. A frame whose profile rows are not all
+    in profiles.csv (the file cut short or removed) is done again."""
     frames_path, profiles_path = out / "frames.csv", out / "profiles.csv"
     if not resume:
-        for path in (frames_path, profiles_path):
+        for path in (frames_path, profiles_path, out / ROWS_INDEX):
             path.unlink(missing_ok=True)
         return set(), {}
-    kept = [r for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS)
-            if r[3] in _DONE_STATUSES]
+    expected = expected_profile_rows(out)
+    have = profile_rows_in(profiles_path) if any(expected.values()) else {}
+
+    def whole(k) -> bool:
+        n = expected.get(k)
+        return n is None or have.get(k, 0) == n      # (None: a run of an earlier version)
+
+    kept, redo = [], 0
+    for r in read_csv_rows(frames_path, tables.FRAME_COLUMNS):
+        if r[3] in _DONE_STATUSES:
+            if whole((r[0], int(r[1]))):
+                kept.append(r)
+            else:
+                redo += 1
+    if redo:
+        log.warning("%s: %d frames done again: their rows in profiles.csv are missing or "
+                    "cut short", out, redo)
     done = {(r[0], int(r[1])) for r in kept}
     write_csv_atomic(frames_path, tables.FRAME_COLUMNS, kept)
+    write_profile_rows(out, {k: n for k, n in expected.items() if k in done})
     blocks: dict = {}
     if profiles_path.exists():
         blocks = sort_csv_blocks(profiles_path, tables.PROFILE_COLUMNS, None,
                                  keep=lambda src, frame: (src, frame) in done)
     return done, blocks
+
+
+def _frame_keys(out: Path) -> list:
+    """``(source, frame)`` of every row of frames.csv, in its order."""
+    return [(r[0], int(r[1])) for r in read_csv_rows(out / "frames.csv", tables.FRAME_COLUMNS)]
 
 
 def _progress_total(sources, sel: Selection, done: set) -> int | None:

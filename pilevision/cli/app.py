@@ -13,6 +13,7 @@ import importlib
 import logging
 import sys
 
+from .._logging import PipeSafeHandler, PipeSafeStream
 from .._version import __version__
 from ..errors import OutputExistsError, PilevisionError
 
@@ -62,7 +63,7 @@ def _setup_logging(args):
     elif getattr(args, "verbose", 0) == 1:
         level = logging.INFO
     saved = (log.level, log.propagate, list(log.handlers))
-    handler = logging.StreamHandler(sys.stderr)
+    handler = PipeSafeHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("pilevision: %(levelname)s: %(message)s"))
     log.handlers = [handler]
     log.setLevel(level)
@@ -75,7 +76,77 @@ def _setup_logging(args):
     return restore
 
 
+def _guard_streams():
+    """stdout and stderr that go quiet once their reader has gone (``... | head -1``), for
+    the command's life; returns the function that puts the originals back."""
+    saved = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = PipeSafeStream(sys.stdout), PipeSafeStream(sys.stderr)
+
+    def restore():
+        sys.stdout, sys.stderr = saved
+    return restore
+
+
+class Stopped(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) or SIGTERM, raised in the main thread; ``signum`` says which."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = signum
+
+
+def _stop_on_signals(process_ends: bool):
+    """SIGINT and SIGTERM raise :class:`Stopped` in the main thread (the run then ends as
+    an interrupted one); later ones are ignored while it stops. Returns the function that
+    puts the handlers back (left ignored once a signal came if ``process_ends``: the
+    command line's process is ending, and a second Ctrl-C then must not print a
+    traceback from the interpreter's shutdown)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    saved = {s: signal.getsignal(s) for s in sigs}
+    came = []
+
+    def stop(signum, frame):
+        for s in sigs:
+            signal.signal(s, signal.SIG_IGN)
+        came.append(signum)
+        raise Stopped(signum)
+
+    for s in sigs:
+        signal.signal(s, stop)
+
+    def restore():
+        if not (came and process_ends):
+            for s, h in saved.items():
+                signal.signal(s, h if h is not None else signal.SIG_DFL)
+    return restore
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run a command; returns its exit status (0 done, 1 failed or some frames failed,
+    2 usage, 130 interrupted by Ctrl-C, 143 by SIGTERM)."""
+    import signal
+
+    restore_signals = _stop_on_signals(process_ends=argv is None)
+    restore_streams = _guard_streams()
+    try:
+        return _main(argv)
+    except KeyboardInterrupt as exc:
+        words = list(sys.argv[1:] if argv is None else argv)
+        command = next((w for w in words if not w.startswith("-")), None)
+        hint = ": resume with --resume" if command == "batch" else ""
+        print(f"pilevision: interrupted{hint}", file=sys.stderr)
+        return 128 + int(getattr(exc, "signum", signal.SIGINT))
+    finally:
+        restore_streams()
+        restore_signals()
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -96,15 +167,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:  # an invalid option value, raised up front by the library
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # output piped into head & co.
-        sys.stderr.close()
-        return 0
     except OSError as exc:  # a folder that cannot be made, a disk full: the path says which
         print(f"pilevision: error: {exc}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("pilevision: interrupted", file=sys.stderr)
-        return 130
     finally:
         restore_logging()
 
