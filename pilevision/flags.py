@@ -70,6 +70,12 @@ _SPECS = (
              "the stream, or a long tail over the floor); it is in every error bar.",
              "calibration uncertain: corners to +-{px:.2f} px (an edge of the cell largely "
              "hidden or crossed by the stream, or a long tail over the floor)"),
+    FlagSpec("corner_inferred", "calibrate",
+             "Bottom corners hidden by the pile were inferred from the walls, the top edge "
+             "and the cell's size (a camera with square pixels, roughly square-on); their "
+             "uncertainty is in every error bar.",
+             "corner inferred: {which} hidden by the pile, placed from the walls, the top "
+             "edge and the cell's size (to +-{px:.2f} px)"),
     # ---- segment
     FlagSpec("backlight_banded", "segment",
              "The backlight varies in bands from row to row (a PWM-dimmed LED panel filmed "

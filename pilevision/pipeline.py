@@ -358,6 +358,13 @@ def _calibration_flags(calibration, cell_size_cm) -> list:
     if unc_px > CALIBRATION_UNCERTAIN_PX:
         # (its effect on the heights is in the fit's errors; this says where they come from)
         flags.append(flag("calibration_uncertain", px=unc_px))
+    inferred = [n for n, i in zip(("TL", "TR", "BR", "BL"),
+                                  getattr(calibration, "corners_inferred", ())) if i]
+    if inferred:
+        err = np.asarray(calibration.corners_err_px)[[n in inferred for n in
+                                                     ("TL", "TR", "BR", "BL")]]
+        flags.append(flag("corner_inferred", which=" and ".join(inferred),
+                          px=float(np.hypot(err[:, 0], err[:, 1]).max())))
     return flags
 
 

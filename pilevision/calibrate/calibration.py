@@ -216,6 +216,13 @@ class Calibration:
     dist_coeffs : ndarray (5,) or None
         OpenCV's ``k1, k2, p1, p2, k3`` (fewer are padded with zeros), with
         ``camera_matrix``.
+    corners_err_px : ndarray (4, 2) or None
+        1-sigma uncertainty of each corner's u and v (px, TL, TR, BR, BL); None: each
+        coordinate ``uncertainty_cm`` (converted) where that is known.
+    corners_inferred : tuple of 4 bool
+        Which corners were inferred rather than seen: bottom corners the pile hides, placed
+        from the walls, the top edge and the cell's size
+        (:mod:`pilevision.calibrate.hidden`).
     source : str or None
         The image the calibration was made from.
     response : str or None
@@ -239,6 +246,8 @@ class Calibration:
     response: str | None = None
     camera_matrix: np.ndarray | None = None
     dist_coeffs: np.ndarray | None = None
+    corners_err_px: np.ndarray | None = None
+    corners_inferred: tuple = (False, False, False, False)
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -285,6 +294,17 @@ class Calibration:
             raise ValueError(f"k1 must be finite, and needs image_size when not 0, got {k1!r}")
         object.__setattr__(self, "k1", k1)
         self._check_cv_lens()
+        if self.corners_err_px is not None:
+            e = np.array(self.corners_err_px, dtype=float)
+            if e.shape != (4, 2) or not np.all(np.isfinite(e)) or np.any(e < 0):
+                raise ValueError(f"corners_err_px must be a finite, non-negative (4, 2) "
+                                 f"array, got {e.tolist()}")
+            e.setflags(write=False)
+            object.__setattr__(self, "corners_err_px", e)
+        inf = tuple(bool(x) for x in self.corners_inferred)
+        if len(inf) != 4:
+            raise ValueError(f"corners_inferred must be 4 booleans, got {inf}")
+        object.__setattr__(self, "corners_inferred", inf)
 
     def _check_cv_lens(self):
         """``camera_matrix`` and ``dist_coeffs`` validated and stored read-only."""
@@ -377,16 +397,22 @@ class Calibration:
 
     @functools.cached_property
     def _corner_moved_inverses(self) -> np.ndarray | None:
-        """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty;
-        None when the uncertainty is unknown or zero. Computed once per calibration."""
-        sig_px = float(self.uncertainty_cm) * self.px_per_cm
-        if not (math.isfinite(sig_px) and sig_px > 0):
+        """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty
+        (``corners_err_px``, else ``uncertainty_cm`` for each); None when the uncertainty
+        is unknown or zero. Computed once per calibration."""
+        err = self.corners_err_px
+        if err is None:
+            sig_px = float(self.uncertainty_cm) * self.px_per_cm
+            if not (math.isfinite(sig_px) and sig_px > 0):
+                return None
+            err = np.full((4, 2), sig_px)
+        elif not np.any(err > 0):
             return None
         out = []
         for k in range(4):
             for j in range(2):
                 c = np.array(self.corners_px, float)
-                c[k, j] += sig_px
+                c[k, j] += err[k, j]
                 out.append(np.linalg.inv(_homography(c, self.cell_w_cm, self.cell_h_cm)))
         inv = np.ascontiguousarray(np.stack(out))
         inv.setflags(write=False)
@@ -518,6 +544,9 @@ class Calibration:
              "source": self.source,
              "response": self.response,
              "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
+        d["corners_err_px"] = (None if self.corners_err_px is None
+                               else self.corners_err_px.tolist())
+        d["corners_inferred"] = list(self.corners_inferred)
         if self.camera_matrix is not None:     # (only then: other calibrations unchanged)
             d["camera_matrix"] = self.camera_matrix.tolist()
             d["dist_coeffs"] = self.dist_coeffs.tolist()
@@ -536,6 +565,8 @@ class Calibration:
                 kw[k] = math.nan
         if kw.get("k1") is None:
             kw["k1"] = 0.0
+        if kw.get("corners_inferred") is None:
+            kw.pop("corners_inferred", None)
         if kw.get("image_size") is not None:
             kw["image_size"] = tuple(kw["image_size"])
         return cls(**kw)

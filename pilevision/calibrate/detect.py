@@ -47,6 +47,12 @@ TAIL_MARGINS_CM = (5.0, 2.5)
 LIFT_MODEL_ERROR = 0.06
 #: the least of the floor edge (a fraction of its length) a floor line is fitted to
 MIN_FLOOR_FRACTION = 0.1
+#: a floor edge seen over less than this share of its length is not fitted as a line of
+#: its own: the bottom corners are inferred from the walls, the top edge and the cell's
+#: size, with those floor points (:mod:`pilevision.calibrate.hidden`); a short floor line
+#: extrapolated to a hidden corner put it 2.6 px off at 1280x720 (a pile over 80 % of
+#: the floor)
+INFER_BELOW_FLOOR_FRACTION = 0.2
 #: the found quadrilateral's aspect (in cm, from its px/cm along and across) may differ
 #: from the cell's by this factor at most
 ASPECT_TOLERANCE = 1.07
@@ -102,21 +108,68 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     fits = _EdgeFits()
     edge_pts: dict = {}          # edge -> (t, s, span, min_extent), image px
     cover = None                 # t range where the pile covers the floor edge
+    floor_seen = None            # the floor's points when the bottom corners are inferred
     for name in coarse:
-        tt, ss, span, min_extent, cover_e = _edge_points(lin, name, coarse, f, cell_size_cm,
-                                                         source)
+        try:
+            tt, ss, span, min_extent, cover_e = _edge_points(lin, name, coarse, f,
+                                                             cell_size_cm, source)
+        except CalibrationError:
+            if name != "bottom":
+                raise
+            floor_seen = (np.zeros(0), np.zeros(0))
+            continue
         if name == "bottom":
+            if tt.size < 20 or tt.max() - tt.min() < INFER_BELOW_FLOOR_FRACTION * span:
+                floor_seen = (tt, ss)         # too little floor for a line of its own
+                continue
             cover = cover_e
         edge_pts[name] = (tt, ss, span, min_extent)
         _fit_edge(fits, name, tt, ss, cover, span, min_extent, cell_size_cm, source)
     fits, k1, bow_found, bow_after = _correct_lens(fits, edge_pts, cover, (cols, rows),
                                                    cell_size_cm, source)
-    cal, sigma_px, rms_all = _cell_from_lines(fits, (cols, rows), cell_size_cm, size_order,
-                                              source)
+    inferred = None
+    if floor_seen is not None:
+        inferred = _inferred_bottom(fits, floor_seen, k1, (cols, rows), cell_size_cm,
+                                    size_order)
+    cal, sigma_px, rms_all, err_px = _cell_from_lines(fits, (cols, rows), cell_size_cm,
+                                                      size_order, source, inferred)
     return dataclasses.replace(cal, uncertainty_cm=sigma_px / cal.px_per_cm,
                                residual_px=rms_all, bow_px=bow_found, k1=k1,
                                bow_after_px=bow_after, H_cm2px=cal.H_cm2px,
-                               response=str(response))
+                               response=str(response), corners_err_px=err_px,
+                               corners_inferred=(False, False) + (inferred is not None,) * 2)
+
+
+def _inferred_bottom(fits, floor_seen, k1, image_size, cell_size_cm, size_order):
+    """The bottom corners from the walls, the top edge, the cell's size and what floor is
+    seen (:func:`pilevision.calibrate.hidden.infer_bottom_corners`): ``(corners, cov)``."""
+    from .hidden import infer_bottom_corners
+
+    lines = fits.lines
+    tl = np.array(_intersect(lines["left"], lines["top"]))
+    tr = np.array(_intersect(lines["right"], lines["top"]))
+    top_px = float(np.hypot(*(tr - tl)))
+    lo, hi = sorted(float(v) for v in cell_size_cm)
+    if size_order == "given":
+        w_cm, h_cm = (float(v) for v in cell_size_cm)
+    else:
+        # the walls seen above the pile longer than a wide cell's would be: a tall cell
+        seen = max(fits.extent.get("left", 0.0), fits.extent.get("right", 0.0))
+        w_cm, h_cm = (hi, lo) if seen < 1.05 * top_px * lo / hi else (lo, hi)
+    ft, fs = floor_seen
+    rms, rho = math.nan, 0.0
+    if ft.size >= 20:
+        if k1:
+            ft, fs = _undistorted_edge(k1, image_size, ft, fs, False)
+        a, b, keep, rms = _trimmed_line(ft, fs)
+        ft, fs = ft[keep], fs[keep]
+        r = fs - (a + b * ft)
+        if r.size > 3:
+            rho = float(np.corrcoef(r[1:], r[:-1])[0, 1])
+            rho = rho if math.isfinite(rho) else 0.0
+    corners, cov, _ = infer_bottom_corners(lines, fits.covs, (w_cm, h_cm), image_size,
+                                           floor=(ft, fs), floor_rms=rms, floor_rho=rho)
+    return corners, cov, (w_cm, h_cm)
 
 
 @dataclass
@@ -127,10 +180,12 @@ class _EdgeFits:
     stats: dict = field(default_factory=dict)    # edge -> (var_at(t0), rms px)
     bows: dict = field(default_factory=dict)     # edge -> (sagitta, stderr) px
     kept: dict = field(default_factory=dict)     # edge -> the line's points (mask)
+    covs: dict = field(default_factory=dict)     # edge -> (a, b) covariance (plain lines)
+    extent: dict = field(default_factory=dict)   # edge -> the line's points' extent (px)
 
     def copy(self) -> _EdgeFits:
         return _EdgeFits(dict(self.lines), dict(self.stats), dict(self.bows),
-                         dict(self.kept))
+                         dict(self.kept), dict(self.covs), dict(self.extent))
 
 
 def _bright_region(lin, f, source) -> np.ndarray:
@@ -282,11 +337,8 @@ def _floor_clear_of_tail(good, bad, span, cell_size_cm, source):
         pick = next((c for c in fars
                      if c.sum() >= max(20, MIN_FLOOR_FRACTION * span)), None)
         min_extent = MIN_FLOOR_FRACTION * span
-    if pick is None:
-        _fail(source, f"the pile covers nearly all of the floor edge (less than "
-                      f"{MIN_FLOOR_FRACTION:.0%} of it is clear of the pile's "
-                      f"tail by {min(TAIL_MARGINS_CM):g} cm): calibrate on a "
-                      "frame with a smaller pile, or give the corners")
+    if pick is None:        # what is left: the bottom corners are inferred
+        pick = next((c for c in fars if c.sum() >= 20), fars[-1])
     run = _longest_run(bad, bridge=int(round(2.0 * span / max(cell_size_cm))))
     return pick, min_extent, run
 
@@ -317,6 +369,9 @@ def _fit_edge(fits, name, tt, ss, cover, span, min_extent, cell_size_cm, source)
     fits.lines[name] = (a2, b2)
     fits.stats[name] = (var_at, rms)
     fits.kept[name] = keep
+    X = np.column_stack([np.ones(int(keep.sum())), tt[keep]])
+    fits.covs[name] = rms ** 2 * np.linalg.pinv(X.T @ X)
+    fits.extent[name] = float(np.ptp(tt[keep]))
 
 
 def _correct_lens(fits, edge_pts, cover, image_size, cell_size_cm, source):
@@ -334,7 +389,8 @@ def _correct_lens(fits, edge_pts, cover, image_size, cell_size_cm, source):
     if not k1:
         return fits, k1, bow_found, bow_after
     first = fits.copy()
-    args = (fits, first.lines["bottom"], edge_pts, cover, image_size, cell_size_cm, source)
+    args = (fits, first.lines.get("bottom"), edge_pts, cover, image_size, cell_size_cm,
+            source)
     _straighten(k1, *args)
     # the first estimate saw only the points a straight line through the bowed edge kept
     # (its 3-sigma trimming drops the bow's ends: k1 2-3 % low at a bow of 3 px); once
@@ -366,21 +422,29 @@ def _straighten(k1, fits, bottom_line, edge_pts, cover, image_size, cell_size_cm
         _fit_edge(fits, name, t2, s2, cov2, span_e, min_ext, cell_size_cm, source)
 
 
-def _cell_from_lines(fits, image_size, cell_size_cm, size_order, source):
-    """The corners as intersections of adjacent edge lines, checked for the cell's aspect.
+def _cell_from_lines(fits, image_size, cell_size_cm, size_order, source, inferred=None):
+    """The corners as intersections of adjacent edge lines (the bottom ones from
+    ``inferred``, ``(corners, cov, (w_cm, h_cm))``, when the floor is hidden), checked
+    for the cell's aspect.
 
-    Returns ``(cal, sigma_px, rms_px)``: the calibration (``method="auto"``), the largest
-    corner's 1-sigma uncertainty from the two lines through it, and the RMS of the lines'
-    residuals.
+    Returns ``(cal, sigma_px, rms_px, err_px)``: the calibration (``method="auto"``), the
+    largest corner's 1-sigma uncertainty (the root sum of its two coordinates'), the RMS
+    of the lines' residuals, and each corner's 1-sigma per coordinate ``(4, 2)``.
     """
     lines = fits.lines
-    tl = _intersect(lines["left"], lines["top"], True)
-    tr = _intersect(lines["right"], lines["top"], True)
-    br = _intersect(lines["right"], lines["bottom"], True)
-    bl = _intersect(lines["left"], lines["bottom"], True)
-    corners = np.array([tl, tr, br, bl])
+    if inferred is None:
+        tl = _intersect(lines["left"], lines["top"], True)
+        tr = _intersect(lines["right"], lines["top"], True)
+        br = _intersect(lines["right"], lines["bottom"], True)
+        bl = _intersect(lines["left"], lines["bottom"], True)
+        corners = np.array([tl, tr, br, bl])
+    else:
+        corners = inferred[0]
     try:
-        w_cm, h_cm = _ordered_size(corners, cell_size_cm, size_order)
+        if inferred is None:
+            w_cm, h_cm = _ordered_size(corners, cell_size_cm, size_order)
+        else:
+            w_cm, h_cm = inferred[2]
         cal = Calibration(corners, w_cm, h_cm, image_size=image_size, method="auto",
                           source=None if source is None else str(source))
     except ValueError as exc:
@@ -389,23 +453,28 @@ def _cell_from_lines(fits, image_size, cell_size_cm, size_order, source):
     aspect_cell = cal.cell_w_cm / cal.cell_h_cm
     # square pixels: the cell's two scales agree within ~1 % even under strong keystone;
     # the frame's outer edge (a translucent or overexposed frame) is off by ~10 %
-    if not 1 / ASPECT_TOLERANCE < aspect_img / aspect_cell < ASPECT_TOLERANCE:
+    if inferred is None and not 1 / ASPECT_TOLERANCE < aspect_img / aspect_cell \
+            < ASPECT_TOLERANCE:
         _fail(source, f"the bright quadrilateral has aspect {aspect_img:.2f}, but the cell is "
                       f"{cal.cell_w_cm:g} x {cal.cell_h_cm:g} cm ({aspect_cell:.2f}): a pile "
                       "hiding the floor edge, a frame nearly as bright as the backlight, or "
                       "another cell size (pass cell_size_cm); "
                       "calibrate on a frame with a smaller pile, or give the corners")
-    sig_c = []
+    err = np.zeros((4, 2))
     pairs = {0: ("left", "top"), 1: ("right", "top"), 2: ("right", "bottom"),
              3: ("left", "bottom")}
     for i, (l1, l2) in pairs.items():
-        var = 0.0
-        for ln in (l1, l2):
-            t0 = corners[i][1] if ln in ("left", "right") else corners[i][0]
-            var += fits.stats[ln][0](t0)
-        sig_c.append(math.sqrt(var))
+        if inferred is not None and i >= 2:
+            continue
+        # the wall's line fixes the corner's u, the top's or floor's its v
+        err[i, 0] = math.sqrt(fits.stats[l1][0](corners[i][1]))
+        err[i, 1] = math.sqrt(fits.stats[l2][0](corners[i][0]))
+    if inferred is not None:
+        cov = inferred[1]
+        err[2:] = np.sqrt(np.maximum(np.diag(cov)[4:], 0.0)).reshape(2, 2)
+    sig_c = np.hypot(err[:, 0], err[:, 1])
     rms_all = float(np.sqrt(np.mean([fits.stats[k][1] ** 2 for k in fits.stats])))
-    return cal, max(sig_c), rms_all
+    return cal, float(sig_c.max()), rms_all, err
 
 
 # ----------------------------------------------------------------------------- helpers

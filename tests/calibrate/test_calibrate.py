@@ -203,7 +203,8 @@ def test_pile_covering_most_of_the_floor():
     to the tail. Keeping the floor points away from it (a shorter baseline rather than the
     tail's points) took the BR corner from 2.26 to 0.19 px (v from -7 % to +1 %), and the
     calibration's uncertainty, larger on a short baseline, reaches v's error. A pile that
-    leaves less than MIN_FLOOR_FRACTION of the floor clear: refused, saying why."""
+    leaves less than MIN_FLOOR_FRACTION of the floor clear: its bottom corners are
+    inferred (tests/calibrate/test_hidden.py), within their stated errors."""
     from pilevision.fit.flank import fit_profile
     from pilevision.profile.surface import extract_profile
 
@@ -215,8 +216,10 @@ def test_pile_covering_most_of_the_floor():
                       gamma_per_s=23.0)
     assert abs(fit.v_cm_s - 11.5) < max(3 * fit.v_err_cm_s, 0.02 * 11.5)
     big = render(Scene(x_p_cm=22.5, h_m_cm=18.0), Camera(width=1280, height=720), seed=0)
-    with pytest.raises(CalibrationError, match="covers nearly all of the floor"):
-        find_cell(big.image, response="srgb")
+    cal = find_cell(big.image, response="srgb")        # the bottom corners inferred
+    assert cal.corners_inferred == (False, False, True, True)
+    d = cal.corners_px - big.truth.corners_px
+    assert np.all(np.abs(d) < 2 * cal.corners_err_px + 0.05), (d, cal.corners_err_px)
 
 
 def test_a_frame_nearly_as_bright_as_the_backlight_is_not_taken_for_the_cell():
