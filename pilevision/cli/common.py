@@ -173,6 +173,37 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
+def _scale(text: str):
+    from ..calibrate.scale import parse_scale
+    try:
+        return parse_scale(text)
+    except ValueError as exc:
+        raise _type_error(exc) from None
+
+
+def _scale_calibration(args: argparse.Namespace, image=None, source=None):
+    """``--scale``: the calibration from the scale and the floor line of ``image`` (else
+    of the first frame of the inputs); None without the flag."""
+    scale = getattr(args, "scale", None)
+    if scale is None:
+        return None
+    if getattr(args, "calibration", None) or getattr(args, "corners", None):
+        raise ValueError("--scale with --calibration or --corners: give one of them")
+    from ..calibrate.scale import from_scale_points
+    if image is None:
+        from ..io.sources import iter_frames
+        inputs = getattr(args, "images", None) or getattr(args, "inputs", None) or []
+        item = next(iter(iter_frames(inputs, stop=1)), None)
+        if item is None or item.image is None:
+            raise ValueError("--scale: no frame to find the floor line in"
+                             + (f" ({item.error})" if item is not None and item.error
+                                else ""))
+        image, source = item.image, item.source
+    return from_scale_points(image, scale, cell_size_cm=tuple(args.cell_size_cm),
+                             response=getattr(args, "response", "auto"),
+                             source=None if source is None else str(source))
+
+
 def add_calibration_options(parser: argparse.ArgumentParser) -> None:
     """Register ``--cell-size``, ``--corners`` and ``--response`` (what finding the cell
     needs; ``pilevision calibrate`` uses only these)."""
@@ -181,6 +212,10 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
                    dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
     c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
                    help="inner cell corners in px, TL;TR;BR;BL (default: found)")
+    c.add_argument("--scale", type=_scale, metavar='"x1,y1;x2,y2=CM"',
+                   help="a camera square-on to the cell: two image points CM apart in the "
+                        "cell plane give px/cm, the floor line found gives the level (the "
+                        "first image's, for every image)")
     c.add_argument("--response", type=parse_response, default="auto",
                    metavar="{auto,linear,srgb,bt709,GAMMA}",
                    help="camera tone curve undone before edges are located; auto (the "
@@ -245,7 +280,8 @@ def frame_options_from_args(args: argparse.Namespace):
 
 
 def calibration_file_from_args(args: argparse.Namespace):
-    """The Calibration saved in ``--calibration FILE`` (None without the flag).
+    """The Calibration saved in ``--calibration FILE``, or made from ``--scale`` and the
+    first frame's floor line (None without either flag).
 
     Raises
     ------
@@ -253,6 +289,8 @@ def calibration_file_from_args(args: argparse.Namespace):
         The file cannot be read.
     """
     path = getattr(args, "calibration", None)
+    if getattr(args, "scale", None) is not None:
+        return _scale_calibration(args)
     if not path:
         return None
     from ..calibrate.calibration import Calibration
@@ -262,8 +300,8 @@ def calibration_file_from_args(args: argparse.Namespace):
 def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     """The calibration the options ask for.
 
-    ``--calibration FILE`` if given, else ``--corners`` (with ``--cell-size``), else the
-    cell found in ``image`` (with ``--cell-size`` and ``--response``), else None.
+    ``--scale`` (with the floor line of ``image``) if given, else ``--calibration FILE``,
+    else ``--corners`` (with ``--cell-size``), else the cell found in ``image`` (with ``--cell-size`` and ``--response``), else None.
 
     Raises
     ------
@@ -278,6 +316,8 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     if path and corners:
         raise ValueError("--calibration and --corners: give one of them, not both")
     size = tuple(getattr(args, "cell_size_cm", (45.0, 22.0)))
+    if getattr(args, "scale", None) is not None and image is not None:
+        return _scale_calibration(args, image, source)
     if path:
         from ..calibrate.calibration import Calibration
         return Calibration.from_json(path)
