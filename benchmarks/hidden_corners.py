@@ -49,6 +49,9 @@ def main():
                   f"bottom corners off {np.round(d, 2).tolist()} px, stated "
                   f"{np.round(e, 2).tolist()}; v {f.v_cm_s:.2f}+-{f.v_err_cm_s:.2f} "
                   f"(true {t.v_cm_s:g})")
+        zz = np.abs(np.asarray(zs)).reshape(-1, 7)
+        print("  share |z| < 2 per quantity (BR u, BR v, BL u, BL v, angle, v, L):",
+              " ".join(f"{np.mean(c < 2):.0%}" for c in zz.T))
         zs = np.abs(np.asarray(zs))
         allz += list(zs)
         print(f"{frac:.0%} of the floor: {failed} of {n} failed; |z| < 2 for "

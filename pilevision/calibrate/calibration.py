@@ -398,15 +398,20 @@ class Calibration:
     @functools.cached_property
     def _corner_moved_inverses(self) -> np.ndarray | None:
         """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty
-        (``corners_err_px``, else ``uncertainty_cm`` for each); None when the uncertainty
-        is unknown or zero. Computed once per calibration."""
-        err = self.corners_err_px
-        if err is None:
+        (each by ``uncertainty_cm``, converted; inferred corners by their own
+        ``corners_err_px``, which is larger); None when the uncertainty is unknown or zero.
+        Computed once per calibration."""
+        seen = [not i for i in self.corners_inferred]
+        err = None
+        if self.corners_err_px is not None and not all(seen):
+            e = self.corners_err_px
+            sig_seen = float(np.hypot(e[seen, 0], e[seen, 1]).max()) if any(seen) else 0.0
+            err = np.where(np.array(seen)[:, None], sig_seen, e)
+        else:
             sig_px = float(self.uncertainty_cm) * self.px_per_cm
-            if not (math.isfinite(sig_px) and sig_px > 0):
-                return None
-            err = np.full((4, 2), sig_px)
-        elif not np.any(err > 0):
+            if math.isfinite(sig_px) and sig_px > 0:
+                err = np.full((4, 2), sig_px)
+        if err is None or not np.any(err > 0):
             return None
         out = []
         for k in range(4):

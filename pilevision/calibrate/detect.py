@@ -53,6 +53,10 @@ MIN_FLOOR_FRACTION = 0.1
 #: extrapolated to a hidden corner put it 2.6 px off at 1280x720 (a pile over 80 % of
 #: the floor)
 INFER_BELOW_FLOOR_FRACTION = 0.2
+#: the least 1-sigma of a corner's coordinate in ``corners_err_px`` (px): the edges'
+#: location errors common along an edge (on renders the seen corners are 0.01-0.05 px off
+#: with statistical errors of 0.005)
+CORNER_ERR_FLOOR_PX = 0.03
 #: the found quadrilateral's aspect (in cm, from its px/cm along and across) may differ
 #: from the cell's by this factor at most
 ASPECT_TOLERANCE = 1.07
@@ -473,6 +477,9 @@ def _cell_from_lines(fits, image_size, cell_size_cm, size_order, source, inferre
         cov = inferred[1]
         err[2:] = np.sqrt(np.maximum(np.diag(cov)[4:], 0.0)).reshape(2, 2)
     sig_c = np.hypot(err[:, 0], err[:, 1])
+    # (the lines' statistical errors miss what is common along an edge: each coordinate
+    # is given at least CORNER_ERR_FLOOR_PX; the largest corner's sigma is as fitted)
+    err = np.hypot(err, CORNER_ERR_FLOOR_PX)
     rms_all = float(np.sqrt(np.mean([fits.stats[k][1] ** 2 for k in fits.stats])))
     return cal, float(sig_c.max()), rms_all, err
 

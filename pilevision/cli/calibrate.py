@@ -151,7 +151,14 @@ def run(args) -> int:
         for p in (out, plot):
             if p is not None and p.exists():
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
-    image = read_image(args.image)
+    if args.board is not None:
+        from ..errors import ImageReadError
+        try:
+            image = read_image(args.image)
+        except ImageReadError as exc:     # the board photo is what --board reads
+            raise ValueError(f"--board: {exc}") from None
+    else:
+        image = read_image(args.image)
     if args.board is not None:
         if args.corners or getattr(args, "calibration", None):
             raise ValueError("--board and --corners: give one of them, not both")

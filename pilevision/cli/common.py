@@ -294,7 +294,30 @@ def calibration_file_from_args(args: argparse.Namespace):
     if not path:
         return None
     from ..calibrate.calibration import Calibration
-    return Calibration.from_json(path)
+    cal = Calibration.from_json(path)
+    _check_calibration_size(cal, path, args)
+    return cal
+
+
+def _check_calibration_size(cal, path, args) -> None:
+    """``ValueError`` naming ``--calibration`` when the first input's frames are not of the
+    size the calibration was made for."""
+    if cal.image_size is None:
+        return
+    inputs = getattr(args, "images", None) or getattr(args, "inputs", None) or []
+    from ..io.sources import iter_frames
+    try:
+        item = next(iter(iter_frames(inputs[:1], stop=1)), None)
+    except Exception:       # an input that cannot be read: the run says so, frame by frame
+        return
+    if item is None or item.image is None:
+        return
+    h, w = item.image.shape[:2]
+    if (w, h) != tuple(cal.image_size):
+        cw, ch = cal.image_size
+        raise ValueError(f"--calibration {path}: made for {cw}x{ch} px images, but "
+                         f"{inputs[0]} is {w}x{h} px: calibrate on a frame of this camera "
+                         "set-up (pilevision calibrate FRAME --out calib.json)")
 
 
 def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
