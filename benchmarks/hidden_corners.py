@@ -18,13 +18,18 @@ from pilevision.synth import Camera, floor_covering_scene, render
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--width", type=int, default=1280)
     args = ap.parse_args()
     w = args.width
     cams = [Camera(width=w, height=w * 9 // 16),
             Camera(width=w, height=w * 9 // 16, keystone=(-0.04, 0.02), rotation_deg=-2.0),
-            Camera(width=w, height=w * 9 // 16, keystone=(0.0, 0.0), rotation_deg=0.5)]
+            Camera(width=w, height=w * 9 // 16, keystone=(0.0, 0.0), rotation_deg=0.5),
+            # the cell off the image's centre: the isocentre is not where the prior puts it
+            Camera(width=w, height=w * 9 // 16, offset_px=(0.04 * w, -0.02 * w),
+                   fill=0.85),
+            Camera(width=w, height=w * 9 // 16, keystone=(0.05, 0.03), rotation_deg=3.0,
+                   offset_px=(-0.05 * w, 0.01 * w), fill=0.85)]
     allz = []
     for frac in (0.6, 0.8, 1.0):
         zs, failed, n = [], 0, 0

@@ -73,6 +73,9 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
               size_order="longer") -> Calibration:
     """Find the backlit cell's four inner corners and calibrate px -> cm.
 
+    Without a lit cell inside a darker frame, the cell is looked for as a transparent box
+    whose inner edges are thin lines (:func:`pilevision.calibrate.thin.find_box`).
+
     Parameters
     ----------
     image : ndarray
@@ -108,7 +111,16 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     lin = to_linear(image, response)
     rows, cols = lin.shape
     f = max(1, int(round(max(rows, cols) / 640)))
-    coarse = _coarse_edges(_bright_region(lin, f, source), source)
+    try:
+        coarse = _coarse_edges(_bright_region(lin, f, source), source)
+    except CalibrationError as exc:
+        # no lit cell in a dark frame: a transparent box, its inner edges thin lines?
+        from .thin import find_box
+        try:
+            return find_box(image, cell_size_cm=cell_size_cm, source=source,
+                            response=response, size_order=size_order)
+        except CalibrationError:
+            raise exc from None
     fits = _EdgeFits()
     edge_pts: dict = {}          # edge -> (t, s, span, min_extent), image px
     cover = None                 # t range where the pile covers the floor edge

@@ -1,0 +1,262 @@
+"""Finding a transparent box: its inner edges seen as thin lines (:func:`find_box`).
+
+An acrylic box, or one framed by thin profiles, has no dark frame around a lit interior:
+its inner edges are thin lines, darker or brighter than what stands behind them (a lit
+panel, a wall, the room). The steps: a ridge filter (the second derivative of the
+log-intensity across near-horizontal and near-vertical directions, so that a line's
+contrast counts relative to its surroundings) on a reduced copy; the strongest straight
+ridges of each direction by a projection over a range of angles; the four that make a
+quadrilateral of the cell's aspect; each refined at full resolution (the centroid of the
+line's dip, or peak, on profiles across it, against a straight baseline) and fitted with
+the robust lines of :mod:`pilevision.calibrate.lines`; the corners as for the framed cell
+(:func:`pilevision.calibrate.detect.find_cell`), hidden bottom corners inferred.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+
+import cv2
+import numpy as np
+
+from ..errors import CalibrationError
+from ..io.images import to_linear
+from ..io.response import resolve
+from . import detect
+from .lines import _intersect
+
+__all__ = ["find_box"]
+
+#: the angles (deg) searched for the edges' directions, about the image's axes
+MAX_TILT_DEG = 8.0
+#: a profile counts when the levels on the line's two sides differ by less than this share
+#: of the line's depth (log intensity): where the pile meets the line, what shows through
+#: the line differs across it and moves its centre (0.3-0.6 px on front-lit renders)
+SIDE_STEP_MAX = 0.12
+#: the found quadrilateral's aspect may differ from the cell's by this factor
+BOX_ASPECT_TOLERANCE = 1.10
+
+
+def _fail(source, what):
+    detect._fail(source, what)
+
+
+def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
+             size_order="longer", line_width_px=None):
+    """The transparent box's four inner corners (the thin lines' centre lines) and the
+    calibration px -> cm.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey or RGB.
+    cell_size_cm, source, response, size_order
+        As :func:`pilevision.calibrate.detect.find_cell`.
+    line_width_px : float, optional
+        The lines' width in the image (px); default searched (1.5 to 12 px).
+
+    Returns
+    -------
+    Calibration
+        ``method="auto"``.
+
+    Raises
+    ------
+    CalibrationError
+        When no four straight lines of the cell's aspect are found.
+    """
+    image = np.asarray(image)
+    response = resolve(response, image)
+    lin = to_linear(image, response)
+    rows, cols = lin.shape
+    logi = np.log(np.maximum(lin, 1e-3)).astype(np.float32)
+    f = max(1, int(round(max(rows, cols) / 640)))
+    small = cv2.resize(logi, (cols // f, rows // f), interpolation=cv2.INTER_AREA) \
+        if f > 1 else logi
+    widths = [line_width_px / f] if line_width_px else [1.0, 2.0, 4.0]
+    best = None
+    for w in widths:
+        for sign in (1.0, -1.0):                  # dark lines, then bright ones
+            found = _coarse_lines(small, max(w / 2.0, 0.8), sign, cell_size_cm)
+            if found is not None and (best is None or found[0] > best[0]):
+                best = found + (w * f, sign)
+    if best is None:
+        _fail(source, "no four straight thin lines of the cell's aspect (a transparent "
+                      "box's inner edges) and no dark frame around a lit cell")
+    _, coarse_small, w_px, sign = best
+    coarse = {k: (a, b) for k, (a, b) in coarse_small.items()}
+    fits = detect._EdgeFits()
+    floor = None
+    for name in ("left", "right", "top", "bottom"):
+        tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign)
+        if name == "bottom" and (tt.size < 20 or np.ptp(tt) <
+                                 detect.INFER_BELOW_FLOOR_FRACTION * span):
+            floor = (tt, ss)
+            continue
+        if tt.size < 20:
+            _fail(source, f"the {name} inner edge's line is not visible")
+        detect._fit_edge(fits, name, tt, ss, None, span, 0.2 * span, cell_size_cm, source)
+    inferred = None
+    if floor is not None:
+        inferred = detect._inferred_bottom(fits, floor, 0.0, (cols, rows), cell_size_cm,
+                                           size_order)
+    cal, sigma_px, rms, err = detect._cell_from_lines(fits, (cols, rows), cell_size_cm,
+                                                      size_order, source, inferred)
+    return dataclasses.replace(cal, uncertainty_cm=sigma_px / cal.px_per_cm,
+                               residual_px=rms, H_cm2px=cal.H_cm2px, response=str(response),
+                               corners_err_px=err,
+                               corners_inferred=(False, False) + (inferred is not None,) * 2)
+
+
+def _ridge(small, sigma, sign, axis):
+    """Line strength across ``axis`` (0: horizontal lines, across rows; 1: vertical):
+    ``sign`` times the second derivative of the smoothed log image, positive part."""
+    g = cv2.GaussianBlur(small, (0, 0), sigma)
+    d2 = np.diff(g, 2, axis=axis)
+    d2 = np.pad(d2, [(1, 1), (0, 0)] if axis == 0 else [(0, 0), (1, 1)])
+    return np.clip(sign * d2, 0, None) * sigma ** 2
+
+
+def _projections(R, axis, n_ang=33):
+    """Straight ridges of one direction: for each angle, the ridge summed along the lines
+    ``s = a + tan(angle) t``; returns candidate lines ``(strength, a, b)`` (image px of
+    the reduced copy), the strongest first."""
+    rows, cols = R.shape
+    t_len = cols if axis == 0 else rows
+    tt = np.arange(t_len, dtype=float)
+    out = []
+    for ang in np.linspace(-MAX_TILT_DEG, MAX_TILT_DEG, n_ang):
+        b = math.tan(math.radians(ang))
+        if axis == 0:
+            ss, ti = np.mgrid[0:rows, 0:cols]
+        else:
+            ti, ss = np.mgrid[0:rows, 0:cols]
+        a = ss - b * ti
+        lo = int(math.floor(a.min()))
+        idx = np.round(a - lo).astype(int).ravel()
+        prof = np.bincount(idx, weights=R.ravel(), minlength=int(idx.max()) + 1)
+        out.append((b, lo, prof / t_len))
+    # best angle per offset, then peaks
+    cands = []
+    for b, lo, prof in out:
+        p = cv2.GaussianBlur(prof.reshape(1, -1).astype(np.float32), (0, 0), 0.7).ravel()
+        peaks = np.flatnonzero((p[1:-1] > p[:-2]) & (p[1:-1] >= p[2:])) + 1
+        for k in peaks:
+            cands.append((float(p[k]), float(k + lo), b))
+    cands.sort(reverse=True)
+    kept = []
+    for c in cands:                          # one candidate per line (suppress near ones)
+        if all(abs(c[1] + c[2] * t_len / 2 - (k[1] + k[2] * t_len / 2)) > 4 for k in kept):
+            kept.append(c)
+        if len(kept) >= 8:
+            break
+    del tt
+    return kept
+
+
+def _coarse_lines(small, sigma, sign, cell_size_cm):
+    """The four lines of the cell (strongest combination of the cell's aspect):
+    ``(score, {edge: (a, b)})`` in reduced px, or None."""
+    hor = _projections(_ridge(small, sigma, sign, 0), 0)
+    ver = _projections(_ridge(small, sigma, sign, 1), 1)
+    lo, hi = sorted(float(v) for v in cell_size_cm)
+    rows, cols = small.shape
+    best = None
+    for (h1, h2), (v1, v2) in itertools.product(itertools.combinations(hor, 2),
+                                                itertools.combinations(ver, 2)):
+        top, bot = sorted((h1, h2), key=lambda c: c[1] + c[2] * cols / 2)
+        left, right = sorted((v1, v2), key=lambda c: c[1] + c[2] * rows / 2)
+        lines = {"left": (left[1], left[2]), "right": (right[1], right[2]),
+                 "top": (top[1], top[2]), "bottom": (bot[1], bot[2])}
+        c = [_intersect(lines[a], lines[b]) for a, b in
+             (("left", "top"), ("right", "top"), ("right", "bottom"), ("left", "bottom"))]
+        c = np.array(c)
+        wide = 0.5 * (np.hypot(*(c[1] - c[0])) + np.hypot(*(c[2] - c[3])))
+        tall = 0.5 * (np.hypot(*(c[3] - c[0])) + np.hypot(*(c[2] - c[1])))
+        if min(wide, tall) < 0.15 * min(rows, cols):
+            continue
+        ratio = max(wide, tall) / min(wide, tall) / (hi / lo)
+        if not 1 / BOX_ASPECT_TOLERANCE < ratio < BOX_ASPECT_TOLERANCE:
+            continue
+        # the weakest of the four counts: every edge must be a line
+        score = min(top[0], bot[0], left[0], right[0])
+        if best is None or score > best[0]:
+            best = (score, lines)
+    if best is None or not best[0] > 0:
+        return None
+    return best
+
+
+def _line_points(logi, name, coarse_small, f, w_px, sign):
+    """The edge's line centre at full resolution on profiles across it: ``(t, s, span)``
+    (t along the edge, s across; image px; span its length between the coarse corners)."""
+    rows, cols = logi.shape
+
+    def to_full(p):
+        return (p + 0.5) * f - 0.5
+
+    vert = name in ("left", "right")
+    a, b = coarse_small[name]
+    if vert:
+        t_lo = _intersect(coarse_small[name], coarse_small["top"])[1]
+        t_hi = _intersect(coarse_small[name], coarse_small["bottom"])[1]
+    else:
+        t_lo = _intersect(coarse_small["left"], coarse_small[name])[0]
+        t_hi = _intersect(coarse_small["right"], coarse_small[name])[0]
+    t_lo, t_hi = to_full(t_lo), to_full(t_hi)
+    span = t_hi - t_lo
+    margin = 0.02 * span + 2 * w_px + 3
+    t = np.arange(math.ceil(t_lo + margin), math.floor(t_hi - margin) + 1)
+    s_c = to_full(a + b * ((t + 0.5) / f - 0.5))
+    half = int(math.ceil(1.5 * w_px + 2 * f + 4))
+    lim_t, lim_s = (rows, cols) if vert else (cols, rows)
+    ok = (t >= 0) & (t < lim_t) & (s_c - half >= 0) & (s_c + half < lim_s - 1)
+    t, s_c = t[ok], s_c[ok]
+    base = np.round(s_c).astype(int)
+    idx = base[:, None] + np.arange(-half, half + 1)[None, :]
+    prof = logi[t[:, None], idx] if vert else logi[idx, t[:, None]]
+    pos = _line_centre(prof, w_px, sign)
+    good = np.isfinite(pos)
+    return t[good].astype(float), (base - half + pos)[good], span
+
+
+def _line_centre(prof, w_px, sign):
+    """Centre (index units) of the line in each profile: the midpoint of its two edges,
+    each the 50 % crossing between the line's core and the level on its own side (a step
+    between the two sides, such as a reflection ending at the edge, then moves neither);
+    NaN where the line is weak, too wide or not alone."""
+    p = sign * prof                       # the line a dip of p whichever its sign
+    n = p.shape[1]
+    k = max(2, n // 6)
+    x = np.arange(n)
+    rows = np.arange(p.shape[0])
+    yl = np.median(p[:, :k], axis=1)
+    yr = np.median(p[:, -k:], axis=1)
+    core_j = np.argmin(np.where((x >= k) & (x < n - k), p, np.inf), axis=1)
+    core = p[rows, core_j]
+    lvl_l, lvl_r = 0.5 * (yl + core), 0.5 * (yr + core)
+    # left edge: the last point at or above its level left of the core
+    left = (x[None, :] < core_j[:, None]) & (p >= lvl_l[:, None])
+    il = np.where(left.any(axis=1), n - 1 - np.argmax(left[:, ::-1], axis=1), -1)
+    right = (x[None, :] > core_j[:, None]) & (p >= lvl_r[:, None])
+    ir = np.where(right.any(axis=1), np.argmax(right, axis=1), -1)
+    okc = (il >= 0) & (ir >= 0)
+    il_c, ir_c = np.clip(il, 0, n - 2), np.clip(ir, 1, n - 1)
+    p0, p1 = p[rows, il_c], p[rows, il_c + 1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        fl = np.clip((p0 - lvl_l) / (p0 - p1), 0, 1)
+        q0, q1 = p[rows, ir_c - 1], p[rows, ir_c]
+        fr = np.clip((lvl_r - q0) / (q1 - q0), 0, 1)
+    pos_l = il_c + fl
+    pos_r = ir_c - 1 + fr
+    depth = np.minimum(yl, yr) - core
+    noise_l = 1.4826 * np.median(np.abs(np.diff(p[:, :k], axis=1)), axis=1) + 1e-3
+    noise_r = 1.4826 * np.median(np.abs(np.diff(p[:, -k:], axis=1)), axis=1) + 1e-3
+    noise = np.maximum(noise_l, noise_r)
+    width = pos_r - pos_l
+    ok = okc & (depth > 6 * noise) & (width <= 2.5 * w_px + 4) & (width > 0.3) \
+        & (np.abs(yr - yl) < SIDE_STEP_MAX * depth) \
+        & (noise < 2.5 * np.minimum(noise_l, noise_r))     # (grains on one side only)
+    return np.where(ok, 0.5 * (pos_l + pos_r), np.nan)

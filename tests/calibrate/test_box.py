@@ -1,0 +1,48 @@
+"""Transparent boxes: the inner edges thin lines against a lit panel, a wall or the room
+(:func:`pilevision.synth.box.render_box`), found by :func:`pilevision.calibrate.thin.find_box`
+(and by ``find_cell``, which falls back to it without a dark frame)."""
+
+import functools
+
+import numpy as np
+import pytest
+
+from pilevision.calibrate import find_cell
+from pilevision.synth import Camera, FrontLight, Scene
+from pilevision.synth.box import Box, render_box
+
+CAMERA = Camera(width=1280, height=720, fill=0.8)
+CASES = {
+    "back-lit panel, dark acrylic edges": (Scene(), Box()),
+    "front-lit grey wall, dark profiles": (
+        Scene(lighting="front", front=FrontLight(background="grey wall", albedo=0.15)),
+        Box(line_level=0.3, line_width_cm=0.4)),
+    "front-lit room, bright plate edges": (
+        Scene(lighting="front", front=FrontLight(background="room", albedo=0.15)),
+        Box(line_level=2.5)),
+}
+
+
+@functools.cache
+def _render(name, seed=1):
+    scene, box = CASES[name]
+    return render_box(scene, CAMERA, box, seed=seed)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_box_corners_within_a_third_of_a_pixel(name):
+    r = _render(name)
+    cal = find_cell(r.image, response="srgb", source="box.jpg")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert np.median(err) < 0.3 and err.max() < 0.5, err
+    t = r.truth
+    x, h = cal.px_to_cm(*t.cm_to_px(np.array([10.0, 30.0]), np.array([5.0, 15.0])))
+    np.testing.assert_allclose(np.r_[x, h], [10, 30, 5, 15], atol=0.5 / cal.px_per_cm)
+
+
+def test_a_frame_without_lines_still_fails_with_the_frames_reason():
+    from pilevision.errors import CalibrationError
+
+    img = np.full((360, 640), 200, np.uint8)
+    with pytest.raises(CalibrationError, match="uniform"):
+        find_cell(img)
