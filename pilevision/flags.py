@@ -76,6 +76,16 @@ _SPECS = (
              "uncertainty is in every error bar.",
              "corner inferred: {which} hidden by the pile, placed from the walls, the top "
              "edge and the cell's size (to +-{px:.2f} px)"),
+    FlagSpec("outlet_measured", "calibrate",
+             "The funnel's outlet was found in the image (where its spout ends above the "
+             "pile) and H = outlet - h_m uses it.",
+             "outlet measured: the funnel's outlet found at {h:.2f} +- {err:.2f} cm above "
+             "the floor (H uses it; --funnel-outlet-cm overrides)"),
+    FlagSpec("outlet_assumed", "calibrate",
+             "No funnel outlet was seen in the lit part of the image and none was given: H "
+             "takes the outlet at the cell's top edge.",
+             "outlet assumed at the top edge ({h:g} cm): no funnel outlet seen in the "
+             "image; give --funnel-outlet-cm for H"),
     # ---- segment
     FlagSpec("backlight_banded", "segment",
              "The backlight varies in bands from row to row (a PWM-dimmed LED panel filmed "

@@ -55,7 +55,7 @@ class FrameResult:
     funnel_outlet_cm : float
         Outlet height used for H (cm).
     funnel_outlet_assumed : bool
-        True when the outlet was taken at the cell's top edge (no value given).
+        True when the outlet was taken at the cell's top edge (none given, none seen).
     gamma_per_s : float
         gamma used for v (NaN when unknown: then v is NaN, a and the tail length are not).
     material : str or None
@@ -183,8 +183,10 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         Which flank to fit: "away" runs towards the farther wall (away from the pour
         point, which is near the other wall), "toward" towards the nearer one.
     funnel_outlet_cm : float, optional
-        Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default the
-        cell's top edge (``funnel_outlet_assumed`` says so).
+        Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default
+        found in the image (:func:`pilevision.calibrate.funnel.find_outlet`, flag
+        ``outlet_measured``), else the cell's top edge (``funnel_outlet_assumed``, flag
+        ``outlet_assumed``).
     response : {"auto", "linear", "srgb", "bt709"} or float
         The camera's tone curve, undone before edges are located. Most 8-bit JPEGs and
         videos from cameras and phones are "srgb" (video that follows Rec. 709: "bt709");
@@ -272,9 +274,16 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     if not (math.isfinite(float(profile.h_m_cm)) and np.any(profile.valid)):
         why = "; ".join(profile.flags) or "no surface point measured"
         return failed("profile", f"no pile surface measured ({why})")
-    partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = (cal_flags + list(getattr(profile, "flags", ()))
              + _calibration_flags(calibration, cell_size_cm))
+    if funnel_outlet_cm is None:       # the funnel's outlet, where the image shows it
+        from .calibrate.funnel import outlet_flag
+        outlet, found, text = outlet_flag(image, calibration, float(profile.h_m_cm),
+                                          response)
+        partial["funnel_outlet_assumed"] = not found
+        partial["funnel_outlet_cm"] = outlet
+        flags.append(text)
+    partial["H_cm"] = outlet - float(profile.h_m_cm)
 
     # --- fit
     t0 = time.perf_counter()

@@ -35,8 +35,13 @@ MAX_TILT_DEG = 8.0
 #: of the line's depth (log intensity): where the pile meets the line, what shows through
 #: the line differs across it and moves its centre (0.3-0.6 px on front-lit renders)
 SIDE_STEP_MAX = 0.12
-#: the found quadrilateral's aspect may differ from the cell's by this factor
-BOX_ASPECT_TOLERANCE = 1.10
+#: the found quadrilateral's aspect may differ from the cell's by this factor (square
+#: pixels: a cell's two scales agree within ~1 % even under a strong keystone; a funnel's
+#: tube next to a wall made a quadrilateral 9 % off)
+BOX_ASPECT_TOLERANCE = 1.04
+#: combinations whose weakest line is within this share of the best one's are told apart
+#: by their area (the cell's inner edges enclose the funnel's tube, the stream)
+SCORE_TIE = 0.7
 
 
 def _fail(source, what):
@@ -163,7 +168,7 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
     ver = _projections(_ridge(small, sigma, sign, 1), 1)
     lo, hi = sorted(float(v) for v in cell_size_cm)
     rows, cols = small.shape
-    best = None
+    found = []
     for (h1, h2), (v1, v2) in itertools.product(itertools.combinations(hor, 2),
                                                 itertools.combinations(ver, 2)):
         top, bot = sorted((h1, h2), key=lambda c: c[1] + c[2] * cols / 2)
@@ -182,11 +187,15 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
             continue
         # the weakest of the four counts: every edge must be a line
         score = min(top[0], bot[0], left[0], right[0])
-        if best is None or score > best[0]:
-            best = (score, lines)
-    if best is None or not best[0] > 0:
+        found.append((score, wide * tall, lines))
+    if not found:
         return None
-    return best
+    top_score = max(f[0] for f in found)
+    if not top_score > 0:
+        return None
+    score, _, lines = max((f for f in found if f[0] >= SCORE_TIE * top_score),
+                          key=lambda f: f[1])
+    return score, lines
 
 
 def _line_points(logi, name, coarse_small, f, w_px, sign):

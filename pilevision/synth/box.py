@@ -90,9 +90,9 @@ def _lines(x, h, gx_inv, gh_inv, W, C, box):
 
 def _funnel(scene, H, camera):
     """The funnel's coverage (as :func:`pilevision.synth.scenes._linear_scene` draws it)."""
-    fx, C, outlet = scene.x_p_cm, scene.cell_h_cm, scene.outlet_h_cm
-    poly_cm = np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.45, outlet + 2.2],
-                        [fx + 0.35, outlet], [fx - 0.35, outlet], [fx - 0.45, outlet + 2.2]])
+    from .scenes import funnel_polygon_cm
+
+    poly_cm = funnel_polygon_cm(scene)
     pu, pv = apply_h(H, poly_cm[:, 0], poly_cm[:, 1])
     m = np.zeros((camera.height, camera.width), np.uint8)
     cv2.fillPoly(m, [np.round(np.c_[pu, pv] * 16).astype(np.int32)], 255, cv2.LINE_AA, 4)

@@ -220,9 +220,9 @@ def front_linear(scene, camera, rng) -> np.ndarray:
         spot = fl.specular_level * np.exp(-0.5 * (((uu - su) / sa) ** 2 + ((vv - sv) / sb) ** 2))
         out += (spot * inner)[..., None]
     # the funnel: a dark cone above the cell
-    fx = scene.x_p_cm
-    poly_cm = np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.45, outlet + 2.2],
-                        [fx + 0.35, outlet], [fx - 0.35, outlet], [fx - 0.45, outlet + 2.2]])
+    from .scenes import funnel_polygon_cm
+
+    poly_cm = funnel_polygon_cm(scene)
     pu, pv = _map(g["H"], poly_cm[:, 0], poly_cm[:, 1])
     funnel = np.zeros((h_img, w_img), np.uint8)
     cv2.fillPoly(funnel, [np.round(np.c_[pu, pv] * 16).astype(np.int32)], 255,

@@ -44,6 +44,7 @@ from .front import FrontLight, front_linear
 
 __all__ = ["Scene", "Camera", "Truth", "Render", "render", "homography", "pile_height",
            "GrowthLaw", "growth_states", "render_growth", "floor_covering_scene",
+           "funnel_polygon_cm", "FUNNEL_SHAPES",
            "MATERIAL_LOOKS"]
 
 #: per-material look of the pile: linear transmittance tint (R, G, B) and grain size (mm)
@@ -55,6 +56,24 @@ MATERIAL_LOOKS = {
     "glass-nonspherical": {"tint": (0.045, 0.060, 0.055), "grain_mm": 1.25},
     "pmma": {"tint": (0.050, 0.050, 0.060), "grain_mm": 0.5},
 }
+
+
+#: the funnels :class:`Scene` draws (``funnel_shape``)
+FUNNEL_SHAPES = ("spout", "cone", "tube")
+
+
+def funnel_polygon_cm(scene) -> np.ndarray:
+    """The funnel's outline in cell-plane cm (its lowest edge at the outlet)."""
+    fx, C, o = scene.x_p_cm, scene.cell_h_cm, scene.outlet_h_cm
+    shape = getattr(scene, "funnel_shape", "spout")
+    if shape == "cone":
+        return np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.4, o],
+                         [fx - 0.4, o]])
+    if shape == "tube":
+        return np.array([[fx - 0.3, C + 9.0], [fx + 0.3, C + 9.0], [fx + 0.3, o],
+                         [fx - 0.3, o]])
+    return np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.45, o + 2.2],
+                     [fx + 0.35, o], [fx - 0.35, o], [fx - 0.45, o + 2.2]])
 
 
 @dataclass(frozen=True)
@@ -96,6 +115,10 @@ class Scene:
     front : FrontLight
         The look of a front-lit scene (grains, background, reflections); unused when
         backlit.
+    funnel_shape : str
+        One of :data:`FUNNEL_SHAPES`: "spout" (a cone ending in a short spout 0.7 cm
+        wide), "cone" (a cone narrowing straight to its 0.8 cm outlet), "tube" (a straight
+        tube 0.6 cm wide).
     """
 
     material: str = "sugar"
@@ -118,10 +141,14 @@ class Scene:
     glare: bool = False
     lighting: str = "back"
     front: FrontLight = FrontLight()
+    funnel_shape: str = "spout"
 
     def __post_init__(self):
         if isinstance(self.front, dict):    # (as read back from a truth's JSON)
             object.__setattr__(self, "front", FrontLight(**self.front))
+        if self.funnel_shape not in FUNNEL_SHAPES:
+            raise ValueError(f"funnel_shape must be one of {FUNNEL_SHAPES}, got "
+                             f"{self.funnel_shape!r}")
         if self.lighting not in ("back", "front"):
             raise ValueError(f"lighting must be 'back' or 'front', got {self.lighting!r}")
         if self.model not in MODEL_NAMES:
@@ -550,9 +577,7 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     occl *= inner
 
     # --- the funnel: a dark cone above the cell's top-left, its spout ending at the outlet
-    fx = scene.x_p_cm
-    poly_cm = np.array([[fx - 3.5, C + 9.0], [fx + 3.5, C + 9.0], [fx + 0.45, outlet + 2.2],
-                        [fx + 0.35, outlet], [fx - 0.35, outlet], [fx - 0.45, outlet + 2.2]])
+    poly_cm = funnel_polygon_cm(scene)
     pu, pv = apply_h(H, poly_cm[:, 0], poly_cm[:, 1])
     funnel = np.zeros((h_img, w_img), np.uint8)
     cv2.fillPoly(funnel, [np.round(np.c_[pu, pv] * 16).astype(np.int32)], 255,
