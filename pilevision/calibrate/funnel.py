@@ -12,6 +12,7 @@ outlet is where it crosses midway between the two, interpolated between rows.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import cv2
@@ -57,6 +58,12 @@ def find_outlet(image, calibration, h_m_cm, *, response="auto") -> Outlet | None
     """
     if not math.isfinite(h_m_cm):
         return None
+    with warnings.catch_warnings():      # (rows outside the image are all NaN)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _find_outlet(image, calibration, h_m_cm, response)
+
+
+def _find_outlet(image, calibration, h_m_cm, response):
     lin = to_linear(np.asarray(image), response)
     rows, cols = lin.shape
     cal = calibration

@@ -35,6 +35,9 @@ MAX_TILT_DEG = 8.0
 #: of the line's depth (log intensity): where the pile meets the line, what shows through
 #: the line differs across it and moves its centre (0.3-0.6 px on front-lit renders)
 SIDE_STEP_MAX = 0.12
+#: ... plus this much (log intensity: 3 %), for lines that saturate (a glinting edge on a
+#: bright background has little depth left) and the sides' noise on smooth backgrounds
+SIDE_STEP_FLOOR = 0.03
 #: the found quadrilateral's aspect may differ from the cell's by this factor (square
 #: pixels: a cell's two scales agree within ~1 % even under a strong keystone; a funnel's
 #: tube next to a wall made a quadrilateral 9 % off)
@@ -266,6 +269,6 @@ def _line_centre(prof, w_px, sign):
     noise = np.maximum(noise_l, noise_r)
     width = pos_r - pos_l
     ok = okc & (depth > 6 * noise) & (width <= 2.5 * w_px + 4) & (width > 0.3) \
-        & (np.abs(yr - yl) < SIDE_STEP_MAX * depth) \
-        & (noise < 2.5 * np.minimum(noise_l, noise_r))     # (grains on one side only)
+        & (np.abs(yr - yl) < SIDE_STEP_MAX * depth + SIDE_STEP_FLOOR) \
+        & (noise < 2.5 * np.minimum(noise_l, noise_r) + SIDE_STEP_FLOOR)  # (grains: one side)
     return np.where(ok, 0.5 * (pos_l + pos_r), np.nan)
