@@ -7,6 +7,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from .._atomic import atomic_savefig, atomic_write_text
 from .._format import pm
 from .._json import dumps, json_clean
@@ -20,7 +22,8 @@ JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", 
              "tail_length_cm", "tail_length_err_cm", "a_cm", "a_err_cm", "v_cm_s",
              "v_err_cm_s", "uncertainty", "H_cm", "funnel_outlet_cm", "funnel_outlet_assumed",
              "rms_residual_cm", "n_points", "has_tail", "delta_aic_tail", "px_per_cm",
-             "calibration_method", "flags", "pilevision_version")
+             "calibration_method", "corners_px", "corners_err_px", "corners_inferred",
+             "flags", "pilevision_version")
 
 
 def add_parser(sub) -> None:
@@ -74,6 +77,12 @@ def result_json(res) -> dict:
          "uncertainty": getattr(fit, "uncertainty", None) if fit is not None else None,
          "calibration_method": res.calibration.method if res.calibration else None,
          "flags": list(res.flags)}
+    cal = res.calibration
+    if cal is not None:          # the corners (TL, TR, BR, BL), their 1-sigma, which inferred
+        err = getattr(cal, "corners_err_px", None)
+        d["corners_px"] = np.asarray(cal.corners_px).tolist()
+        d["corners_err_px"] = None if err is None else np.asarray(err).tolist()
+        d["corners_inferred"] = list(getattr(cal, "corners_inferred", ()))
     from .._version import __version__
     d["pilevision_version"] = __version__
     return {k: json_clean(d.get(k)) for k in JSON_KEYS}
