@@ -38,6 +38,8 @@ SIDE_STEP_MAX = 0.12
 #: ... plus this much (log intensity: 3 %), for lines that saturate (a glinting edge on a
 #: bright background has little depth left) and the sides' noise on smooth backgrounds
 SIDE_STEP_FLOOR = 0.03
+#: the tolerance (px) of the consensus on each edge's line centres (:func:`_consensus`)
+CONSENSUS_PX = 0.2
 #: the found quadrilateral's aspect may differ from the cell's by this factor (square
 #: pixels: a cell's two scales agree within ~1 % even under a strong keystone; a funnel's
 #: tube next to a wall made a quadrilateral 9 % off)
@@ -99,12 +101,15 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     floor = None
     for name in ("left", "right", "top", "bottom"):
         tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign)
+        if tt.size >= 20:
+            tt, ss = _consensus(tt, ss)
         if name == "bottom" and (tt.size < 20 or np.ptp(tt) <
                                  detect.INFER_BELOW_FLOOR_FRACTION * span):
             floor = (tt, ss)
             continue
         if tt.size < 20:
             _fail(source, f"the {name} inner edge's line is not visible")
+        tt, ss = _consensus(tt, ss)
         detect._fit_edge(fits, name, tt, ss, None, span, 0.2 * span, cell_size_cm, source)
     inferred = None
     if floor is not None:
@@ -116,6 +121,19 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
                                residual_px=rms, H_cm2px=cal.H_cm2px, response=str(response),
                                corners_err_px=err,
                                corners_inferred=(False, False) + (inferred is not None,) * 2)
+
+
+def _consensus(tt, ss):
+    """The points of the line most of them agree on within :data:`CONSENSUS_PX` (RANSAC):
+    sections where the pile or a shape behind moves the line's centre by a pixel are
+    left out before the trimmed fit (which a fifth of such points would tilt)."""
+    from .lines import _ransac_line
+
+    res = _ransac_line(tt, ss, 0.2, CONSENSUS_PX, np.random.default_rng(0), n_iter=400)
+    if res is None or res[2].sum() < max(20, 0.3 * tt.size):
+        return tt, ss
+    keep = res[2]
+    return tt[keep], ss[keep]
 
 
 def _ridge(small, sigma, sign, axis):

@@ -2,6 +2,7 @@
 
 from .front import BACKGROUNDS, FrontLight
 from .scenes import (
+    FUNNEL_SHAPES,
     MATERIAL_LOOKS,
     Camera,
     GrowthLaw,
@@ -29,6 +30,7 @@ __all__ = [
     "render_growth",
     "floor_covering_scene",
     "MATERIAL_LOOKS",
+    "FUNNEL_SHAPES",
     "FrontLight",
     "BACKGROUNDS",
 ]
