@@ -32,7 +32,7 @@ def main():
                    offset_px=(-0.05 * w, 0.01 * w), fill=0.85)]
     allz = []
     for frac in (0.6, 0.8, 1.0):
-        zs, failed, n = [], 0, 0
+        zs, zh, failed, n = [], [], 0, 0
         for seed in range(args.seeds):
             cam = cams[seed % len(cams)]
             r = render(floor_covering_scene(frac), cam, seed=seed)
@@ -50,6 +50,7 @@ def main():
                                (f.v_cm_s - t.v_cm_s) / f.v_err_cm_s,
                                (f.tail_length_cm - t.tail_length_cm) / f.tail_length_err_cm]
             zs += z
+            zh.append((res.profile.h_m_cm - t.h_m_cm) / res.h_m_err_cm)
             print(f"  {frac:.0%} seed {seed}: inferred {any(cal.corners_inferred)}, "
                   f"bottom corners off {np.round(d, 2).tolist()} px, stated "
                   f"{np.round(e, 2).tolist()}; v {f.v_cm_s:.2f}+-{f.v_err_cm_s:.2f} "
@@ -57,6 +58,8 @@ def main():
         zz = np.abs(np.asarray(zs)).reshape(-1, 7)
         print("  share |z| < 2 per quantity (BR u, BR v, BL u, BL v, angle, v, L):",
               " ".join(f"{np.mean(c < 2):.0%}" for c in zz.T))
+        print(f"  h_m: |z| < 2 for {np.mean(np.abs(zh) < 2):.0%} of {len(zh)} (h_m_err_cm "
+              "from the calibration and the tracer's systematic only)")
         zs = np.abs(np.asarray(zs))
         allz += list(zs)
         print(f"{frac:.0%} of the floor: {failed} of {n} failed; |z| < 2 for "

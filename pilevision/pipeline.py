@@ -56,6 +56,11 @@ class FrameResult:
         Outlet height used for H (cm).
     funnel_outlet_assumed : bool
         True when the outlet was taken at the cell's top edge (none given, none seen).
+    h_m_err_cm, H_err_cm : float
+        1-sigma of h_m and H from the calibration (the corners' errors, inferred corners'
+        included, and the edge tracer's systematic) and the measured outlet's own error
+        (:func:`pilevision.calibrate.funnel.height_errors`); an outlet given or assumed
+        counts as exact.
     gamma_per_s : float
         gamma used for v (NaN when unknown: then v is NaN, a and the tail length are not).
     material : str or None
@@ -77,6 +82,8 @@ class FrameResult:
     H_cm: float = _NAN
     funnel_outlet_cm: float = _NAN
     funnel_outlet_assumed: bool = True
+    h_m_err_cm: float = _NAN
+    H_err_cm: float = _NAN
     gamma_per_s: float = _NAN
     material: str | None = None
     model: str = "bcre"
@@ -119,6 +126,7 @@ class FrameResult:
              "model": self.model, "material": self.material,
              "gamma_per_s": self.gamma_per_s, "funnel_outlet_cm": self.funnel_outlet_cm,
              "funnel_outlet_assumed": self.funnel_outlet_assumed,
+             "h_m_err_cm": self.h_m_err_cm, "H_err_cm": self.H_err_cm,
              "flags": list(self.flags), "flag_codes": list(codes(self.flags)),
              "timings_s": self.timings_s,
              "options": self.options, "pilevision_version": __version__}
@@ -276,14 +284,17 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return failed("profile", f"no pile surface measured ({why})")
     flags = (cal_flags + list(getattr(profile, "flags", ()))
              + _calibration_flags(calibration, cell_size_cm))
+    from .calibrate.funnel import height_errors, outlet_flag
+    found = None
     if funnel_outlet_cm is None:       # the funnel's outlet, where the image shows it
-        from .calibrate.funnel import outlet_flag
-        outlet, found, text = outlet_flag(image, calibration, float(profile.h_m_cm),
-                                          response)
-        partial["funnel_outlet_assumed"] = not found
+        outlet, seen, text, found = outlet_flag(image, calibration, float(profile.h_m_cm),
+                                                response)
+        partial["funnel_outlet_assumed"] = not seen
         partial["funnel_outlet_cm"] = outlet
         flags.append(text)
     partial["H_cm"] = outlet - float(profile.h_m_cm)
+    partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
+        calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
 
     # --- fit
     t0 = time.perf_counter()

@@ -395,6 +395,20 @@ class Calibration:
         # (compiled: two points through nine small maps, every frame)
         return math.degrees(segment_angle_spread(self.H_cm2px, moved, x0, h0, x1, h1))
 
+    def corner_height_deltas_cm(self, x_cm, h_cm) -> np.ndarray:
+        """How the heights of cell-plane points move when each corner coordinate moves by
+        its 1-sigma (the maps of :meth:`slope_angle_error_deg`): ``(8, n)`` cm, one row
+        per corner coordinate (zeros when the uncertainty is unknown). The root sum of
+        squares of a row's combination is the 1-sigma of that combination of heights
+        (a height: one column; a difference of heights: the difference of two)."""
+        x = np.atleast_1d(np.asarray(x_cm, float))
+        h = np.atleast_1d(np.asarray(h_cm, float))
+        moved = self._corner_moved_inverses
+        if moved is None:
+            return np.zeros((8, x.size))
+        u, v = apply_h(self.H_cm2px, x, h)
+        return np.stack([apply_h(inv, u, v)[1] - h for inv in moved])
+
     @functools.cached_property
     def _corner_moved_inverses(self) -> np.ndarray | None:
         """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..io.images import to_linear
 
-__all__ = ["Outlet", "find_outlet", "outlet_flag"]
+__all__ = ["Outlet", "find_outlet", "outlet_flag", "height_errors"]
 
 #: half-width (cm) of the window around the funnel's column the dark width is summed over
 WINDOW_CM = 1.5
@@ -149,8 +149,9 @@ def _find_outlet(image, calibration, h_m_cm, response):
 
 
 def outlet_flag(image, calibration, h_m_cm, response="auto"):
-    """``(outlet_cm, found, flag)``: the outlet found (:func:`find_outlet`) and the flag
-    ``outlet_measured``, else the cell's top edge and ``outlet_assumed``."""
+    """``(outlet_cm, found, flag, outlet)``: the outlet's height found (:func:`find_outlet`,
+    the :class:`Outlet` last) and the flag ``outlet_measured``, else the cell's top edge,
+    ``outlet_assumed`` and None."""
     from ..flags import flag
 
     try:
@@ -159,5 +160,25 @@ def outlet_flag(image, calibration, h_m_cm, response="auto"):
         o = None
     if o is None:
         top = float(calibration.cell_h_cm)
-        return top, False, flag("outlet_assumed", h=top)
-    return o.h_cm, True, flag("outlet_measured", h=o.h_cm, err=o.h_err_cm)
+        return top, False, flag("outlet_assumed", h=top), None
+    return o.h_cm, True, flag("outlet_measured", h=o.h_cm, err=o.h_err_cm), o
+
+
+def height_errors(calibration, x_peak_cm, h_m_cm, outlet=None, edge_px=0.05):
+    """1-sigma (cm) of h_m and of H = outlet - h_m from the calibration: the corners'
+    errors (:meth:`Calibration.corner_height_deltas_cm`; for H the difference of the
+    outlet's and the peak's moves, which share the floor line) and an edge tracer's
+    systematic of ``edge_px``; for a measured ``outlet`` (:class:`Outlet`) its own error
+    too. An outlet given or assumed counts as exact (then H's error is h_m's)."""
+    if not (math.isfinite(x_peak_cm) and math.isfinite(h_m_cm)):
+        return math.nan, math.nan
+    edge = edge_px / float(calibration.px_per_cm_h)
+    if outlet is None:
+        d = calibration.corner_height_deltas_cm([x_peak_cm], [h_m_cm])[:, 0]
+        err = math.hypot(float(np.sqrt(np.sum(d ** 2))), edge)
+        return err, err
+    d = calibration.corner_height_deltas_cm([x_peak_cm, outlet.x_cm], [h_m_cm, outlet.h_cm])
+    h_err = math.hypot(float(np.sqrt(np.sum(d[:, 0] ** 2))), edge)
+    H_err = math.sqrt(float(np.sum((d[:, 1] - d[:, 0]) ** 2)) + 2 * edge ** 2
+                      + outlet.h_err_cm ** 2)
+    return h_err, H_err

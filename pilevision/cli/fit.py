@@ -20,7 +20,8 @@ log = logging.getLogger("pilevision")
 JSON_KEYS = ("source", "status", "message", "model", "material", "gamma_per_s", "h_m_cm",
              "x_peak_cm", "x_p_fit_cm", "angle_deg", "angle_err_deg", "angle_fixed",
              "tail_length_cm", "tail_length_err_cm", "a_cm", "a_err_cm", "v_cm_s",
-             "v_err_cm_s", "uncertainty", "H_cm", "funnel_outlet_cm", "funnel_outlet_assumed",
+             "v_err_cm_s", "uncertainty", "h_m_err_cm", "H_cm", "H_err_cm", "funnel_outlet_cm",
+             "funnel_outlet_assumed",
              "rms_residual_cm", "n_points", "has_tail", "delta_aic_tail", "px_per_cm",
              "calibration_method", "corners_px", "corners_err_px", "corners_inferred",
              "flags", "pilevision_version")
@@ -71,6 +72,8 @@ def result_json(res) -> dict:
                                     "px_per_cm")},
          "funnel_outlet_cm": res.funnel_outlet_cm,
          "funnel_outlet_assumed": res.funnel_outlet_assumed,
+         "h_m_err_cm": getattr(res, "h_m_err_cm", math.nan),
+         "H_err_cm": getattr(res, "H_err_cm", math.nan),
          "angle_fixed": res.options.get("angle_deg") is not None,
          "a_err_cm": getattr(fit, "a_err_cm", math.nan) if fit is not None else math.nan,
          "delta_aic_tail": getattr(fit, "delta_aic_tail", math.nan) if fit else math.nan,

@@ -66,3 +66,14 @@ def test_the_calibration_file_gives_the_corners_errors_and_which_were_inferred()
     back = Calibration.from_dict(d)
     np.testing.assert_array_equal(back.corners_err_px, cal.corners_err_px)
     assert back.corners_inferred == cal.corners_inferred
+
+
+def test_h_m_and_H_errors_carry_the_inferred_corners():
+    r = _render(1.0, 3)
+    t = r.truth
+    res = analyze_image(r.image, response="srgb", gamma_per_s=20.0, funnel_outlet_cm=22.0)
+    seen = analyze_image(_render(0.6, 1).image, response="srgb", gamma_per_s=20.0)
+    # pixels of corner doubt: millimetres of h_m doubt, against hundredths seen
+    assert res.h_m_err_cm > 5 * seen.h_m_err_cm
+    assert abs(res.profile.h_m_cm - t.h_m_cm) < 2 * res.h_m_err_cm
+    assert res.H_err_cm == res.h_m_err_cm          # the outlet given: exact
