@@ -173,6 +173,8 @@ def run(args) -> int:
               f" {cal.px_per_cm_h:.3f} px/cm along h; "
               + (f"corner uncertainty {cal.uncertainty_cm * 10:.3f} mm; "
                  if math.isfinite(cal.uncertainty_cm) else "")
+              + ("bottom corners hidden by the pile, inferred from the walls, the top edge "
+                 "and the cell's size; " if any(cal.corners_inferred) else "")
               + f"wrote {out}")
     if plot is not None:
         import cv2
