@@ -284,17 +284,7 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return failed("profile", f"no pile surface measured ({why})")
     flags = (cal_flags + list(getattr(profile, "flags", ()))
              + _calibration_flags(calibration, cell_size_cm))
-    from .calibrate.funnel import height_errors, outlet_flag
-    found = None
-    if funnel_outlet_cm is None:       # the funnel's outlet, where the image shows it
-        outlet, seen, text, found = outlet_flag(image, calibration, float(profile.h_m_cm),
-                                                response)
-        partial["funnel_outlet_assumed"] = not seen
-        partial["funnel_outlet_cm"] = outlet
-        flags.append(text)
-    partial["H_cm"] = outlet - float(profile.h_m_cm)
-    partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
-        calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
+    _outlet(image, calibration, profile, funnel_outlet_cm, response, partial, flags)
 
     # --- fit
     t0 = time.perf_counter()
@@ -310,6 +300,25 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return FrameResult(status=STATUS_FAILED, message=f"fit: {name}: {fit.message}",
                            fit=fit, **partial)
     return FrameResult(status=STATUS_OK, message="", fit=fit, **partial)
+
+
+def _outlet(image, calibration, profile, given_cm, response, partial, flags) -> None:
+    """H and the errors of h_m and H into ``partial``: the outlet given, else found in the
+    image (:func:`pilevision.calibrate.funnel.outlet_flag`, its flag into ``flags``),
+    else the cell's top edge."""
+    from .calibrate.funnel import height_errors, outlet_flag
+
+    found = None
+    outlet = partial["funnel_outlet_cm"]
+    if given_cm is None:
+        outlet, seen, text, found = outlet_flag(image, calibration, float(profile.h_m_cm),
+                                                response)
+        partial["funnel_outlet_assumed"] = not seen
+        partial["funnel_outlet_cm"] = outlet
+        flags.append(text)
+    partial["H_cm"] = outlet - float(profile.h_m_cm)
+    partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
+        calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
 
 
 def _material_start(material, gamma) -> tuple[float | None, float]:

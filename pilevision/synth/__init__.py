@@ -1,5 +1,6 @@
 """Synthetic scenes with known truth: what a camera in front of a cell sees."""
 
+from .covering import floor_covering_scene
 from .front import BACKGROUNDS, FrontLight
 from .scenes import (
     FUNNEL_SHAPES,
@@ -9,7 +10,6 @@ from .scenes import (
     Render,
     Scene,
     Truth,
-    floor_covering_scene,
     growth_states,
     homography,
     pile_height,

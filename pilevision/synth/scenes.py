@@ -43,8 +43,8 @@ from ..io import response as _response
 from .front import FrontLight, front_linear
 
 __all__ = ["Scene", "Camera", "Truth", "Render", "render", "homography", "pile_height",
-           "GrowthLaw", "growth_states", "render_growth", "floor_covering_scene",
-           "funnel_polygon_cm", "FUNNEL_SHAPES",
+           "GrowthLaw", "growth_states", "render_growth", "funnel_polygon_cm",
+           "FUNNEL_SHAPES",
            "MATERIAL_LOOKS"]
 
 #: per-material look of the pile: linear transmittance tint (R, G, B) and grain size (mm)
@@ -277,24 +277,6 @@ def homography(scene: Scene, camera: Camera) -> np.ndarray:
                   [0, 0, 1.0]])
     H = T @ P @ R @ A
     return H / H[2, 2]
-
-
-#: floor-covering piles (:func:`floor_covering_scene`): share of the floor -> peak
-#: position, height and angle (sand, v 15 cm/s, gamma 20/s): the straight flank's foot at
-#: 56 %, 72 % and beyond the far wall, the tail beyond it
-_COVERING = {0.6: (8.0, 12.0, 35.0), 0.8: (10.0, 14.0, 32.0), 1.0: (15.0, 15.0, 30.0)}
-
-
-def floor_covering_scene(fraction: float, **kw) -> Scene:
-    """A pile covering ``fraction`` (0.6, 0.8 or 1.0) of the floor edge with its visible
-    part: at 1.0 it reaches the far wall and no floor is seen. ``kw`` changes the
-    :class:`Scene` (the defaults: sand, v 15 cm/s, gamma 20/s)."""
-    if fraction not in _COVERING:
-        raise ValueError(f"fraction must be one of {sorted(_COVERING)}, got {fraction!r}")
-    x_p, h_m, ang = _COVERING[fraction]
-    base = dict(material="sand", gamma_per_s=20.0, v_cm_s=15.0, x_p_cm=x_p, h_m_cm=h_m,
-                angle_deg=ang)
-    return Scene(**{**base, **kw})
 
 
 def pile_height(x_cm, scene: Scene) -> np.ndarray:
