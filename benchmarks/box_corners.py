@@ -29,6 +29,10 @@ CASES = {
 }
 
 
+def q(a, p):
+    return float(np.percentile(a, p)) if len(a) else float("nan")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=4)
@@ -64,7 +68,6 @@ def main():
                   f"{np.round(e, 3).tolist()} px; v {dv[-1]:.1%}, angle {da[-1]:.3f} deg, "
                   f"h_m {10 * dh[-1]:.2f} mm")
         all_err += errs
-        q = (lambda a, p: float(np.percentile(a, p)) if len(a) else float("nan"))
         print(f"{name}: corners median {q(errs, 50):.3f} px, p90 {q(errs, 90):.3f} px; "
               f"v median {q(dv, 50):.1%} p90 {q(dv, 90):.1%}; angle median {q(da, 50):.3f} "
               f"deg; h_m p90 {10 * q(dh, 90):.2f} mm; {failed} failed")

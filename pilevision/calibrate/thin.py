@@ -21,7 +21,6 @@ import math
 import cv2
 import numpy as np
 
-from ..errors import CalibrationError
 from ..io.images import to_linear
 from ..io.response import resolve
 from . import detect

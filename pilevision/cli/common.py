@@ -324,7 +324,8 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     """The calibration the options ask for.
 
     ``--scale`` (with the floor line of ``image``) if given, else ``--calibration FILE``,
-    else ``--corners`` (with ``--cell-size``), else the cell found in ``image`` (with ``--cell-size`` and ``--response``), else None.
+    else ``--corners`` (with ``--cell-size``), else the cell found in ``image`` (with
+    ``--cell-size`` and ``--response``), else None.
 
     Raises
     ------
