@@ -100,6 +100,10 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     floor = None
     for name in ("left", "right", "top", "bottom"):
         tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign)
+        if name != "bottom" and (tt.size < 20 or np.ptp(tt) < 0.2 * span):
+            # a wall along an edge of what stands behind it (the sides differ all along):
+            # its profiles taken whatever their sides, the consensus keeps the straight part
+            tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign, strict=False)
         if tt.size >= 20:
             tt, ss = _consensus(tt, ss)
         if name == "bottom" and (tt.size < 20 or np.ptp(tt) <
@@ -218,7 +222,7 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
     return score, lines
 
 
-def _line_points(logi, name, coarse_small, f, w_px, sign):
+def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True):
     """The edge's line centre at full resolution on profiles across it: ``(t, s, span)``
     (t along the edge, s across; image px; span its length between the coarse corners)."""
     rows, cols = logi.shape
@@ -246,16 +250,17 @@ def _line_points(logi, name, coarse_small, f, w_px, sign):
     base = np.round(s_c).astype(int)
     idx = base[:, None] + np.arange(-half, half + 1)[None, :]
     prof = logi[t[:, None], idx] if vert else logi[idx, t[:, None]]
-    pos = _line_centre(prof, w_px, sign)
+    pos = _line_centre(prof, w_px, sign, strict)
     good = np.isfinite(pos)
     return t[good].astype(float), (base - half + pos)[good], span
 
 
-def _line_centre(prof, w_px, sign):
+def _line_centre(prof, w_px, sign, strict=True):
     """Centre (index units) of the line in each profile: the midpoint of its two edges,
     each the 50 % crossing between the line's core and the level on its own side (a step
     between the two sides, such as a reflection ending at the edge, then moves neither);
-    NaN where the line is weak, too wide or not alone."""
+    NaN where the line is weak, too wide or not alone, and (``strict``) where its two
+    sides differ (:data:`SIDE_STEP_MAX`) or one side is grainy."""
     p = sign * prof                       # the line a dip of p whichever its sign
     n = p.shape[1]
     k = max(2, n // 6)
@@ -285,7 +290,8 @@ def _line_centre(prof, w_px, sign):
     noise_r = 1.4826 * np.median(np.abs(np.diff(p[:, -k:], axis=1)), axis=1) + 1e-3
     noise = np.maximum(noise_l, noise_r)
     width = pos_r - pos_l
-    ok = okc & (depth > 6 * noise) & (width <= 2.5 * w_px + 4) & (width > 0.3) \
-        & (np.abs(yr - yl) < SIDE_STEP_MAX * depth + SIDE_STEP_FLOOR) \
-        & (noise < 2.5 * np.minimum(noise_l, noise_r) + SIDE_STEP_FLOOR)  # (grains: one side)
+    ok = okc & (depth > 6 * noise) & (width <= 2.5 * w_px + 4) & (width > 0.3)
+    if strict:
+        ok &= (np.abs(yr - yl) < SIDE_STEP_MAX * depth + SIDE_STEP_FLOOR) \
+            & (noise < 2.5 * np.minimum(noise_l, noise_r) + SIDE_STEP_FLOOR)  # (grains)
     return np.where(ok, 0.5 * (pos_l + pos_r), np.nan)
