@@ -55,7 +55,12 @@ class FrameResult:
     funnel_outlet_cm : float
         Outlet height used for H (cm).
     funnel_outlet_assumed : bool
-        True when the outlet was taken at the cell's top edge (no value given).
+        True when the outlet was taken at the cell's top edge (none given, none seen).
+    h_m_err_cm, H_err_cm : float
+        1-sigma of h_m and H from the calibration (the corners' errors, inferred corners'
+        included, and the edge tracer's systematic) and the measured outlet's own error
+        (:func:`pilevision.calibrate.funnel.height_errors`); an outlet given or assumed
+        counts as exact.
     gamma_per_s : float
         gamma used for v (NaN when unknown: then v is NaN, a and the tail length are not).
     material : str or None
@@ -77,6 +82,8 @@ class FrameResult:
     H_cm: float = _NAN
     funnel_outlet_cm: float = _NAN
     funnel_outlet_assumed: bool = True
+    h_m_err_cm: float = _NAN
+    H_err_cm: float = _NAN
     gamma_per_s: float = _NAN
     material: str | None = None
     model: str = "bcre"
@@ -120,6 +127,7 @@ class FrameResult:
              "model": self.model, "material": self.material,
              "gamma_per_s": self.gamma_per_s, "funnel_outlet_cm": self.funnel_outlet_cm,
              "funnel_outlet_assumed": self.funnel_outlet_assumed,
+             "h_m_err_cm": self.h_m_err_cm, "H_err_cm": self.H_err_cm,
              "flags": list(self.flags), "flag_codes": list(codes(self.flags)),
              "timings_s": self.timings_s,
              "options": self.options, "pilevision_version": __version__}
@@ -184,8 +192,10 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         Which flank to fit: "away" runs towards the farther wall (away from the pour
         point, which is near the other wall), "toward" towards the nearer one.
     funnel_outlet_cm : float, optional
-        Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default the
-        cell's top edge (``funnel_outlet_assumed`` says so).
+        Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default
+        found in the image (:func:`pilevision.calibrate.funnel.find_outlet`, flag
+        ``outlet_measured``), else the cell's top edge (``funnel_outlet_assumed``, flag
+        ``outlet_assumed``).
     response : {"auto", "linear", "srgb", "bt709"} or float
         The camera's tone curve, undone before edges are located. Most 8-bit JPEGs and
         videos from cameras and phones are "srgb" (video that follows Rec. 709: "bt709");
@@ -289,9 +299,9 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     if not (math.isfinite(float(profile.h_m_cm)) and np.any(profile.valid)):
         return failed("profile", _no_pile_message(profile, segs[0] if segs else None,
                                                   opts.lighting))
-    partial["H_cm"] = outlet - float(profile.h_m_cm)
     flags = (cal_flags + list(getattr(profile, "flags", ()))
              + _calibration_flags(calibration, cell_size_cm))
+    _outlet(image, calibration, profile, funnel_outlet_cm, response, partial, flags)
 
     # --- fit
     t0 = time.perf_counter()
@@ -307,6 +317,25 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
         return FrameResult(status=STATUS_FAILED, message=f"fit: {name}: {fit.message}",
                            fit=fit, **partial)
     return FrameResult(status=STATUS_OK, message="", fit=fit, **partial)
+
+
+def _outlet(image, calibration, profile, given_cm, response, partial, flags) -> None:
+    """H and the errors of h_m and H into ``partial``: the outlet given, else found in the
+    image (:func:`pilevision.calibrate.funnel.outlet_flag`, its flag into ``flags``),
+    else the cell's top edge."""
+    from .calibrate.funnel import height_errors, outlet_flag
+
+    found = None
+    outlet = partial["funnel_outlet_cm"]
+    if given_cm is None:
+        outlet, seen, text, found = outlet_flag(image, calibration, float(profile.h_m_cm),
+                                                response)
+        partial["funnel_outlet_assumed"] = not seen
+        partial["funnel_outlet_cm"] = outlet
+        flags.append(text)
+    partial["H_cm"] = outlet - float(profile.h_m_cm)
+    partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
+        calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
 
 
 def _material_start(material, gamma) -> tuple[float | None, float]:
@@ -428,6 +457,13 @@ def _calibration_flags(calibration, cell_size_cm) -> list:
     if unc_px > CALIBRATION_UNCERTAIN_PX:
         # (its effect on the heights is in the fit's errors; this says where they come from)
         flags.append(flag("calibration_uncertain", px=unc_px))
+    inferred = [n for n, i in zip(("TL", "TR", "BR", "BL"),
+                                  getattr(calibration, "corners_inferred", ())) if i]
+    if inferred:
+        err = np.asarray(calibration.corners_err_px)[[n in inferred for n in
+                                                     ("TL", "TR", "BR", "BL")]]
+        flags.append(flag("corner_inferred", which=" and ".join(inferred),
+                          px=float(np.hypot(err[:, 0], err[:, 1]).max())))
     return flags
 
 

@@ -216,6 +216,13 @@ class Calibration:
     dist_coeffs : ndarray (5,) or None
         OpenCV's ``k1, k2, p1, p2, k3`` (fewer are padded with zeros), with
         ``camera_matrix``.
+    corners_err_px : ndarray (4, 2) or None
+        1-sigma uncertainty of each corner's u and v (px, TL, TR, BR, BL); None: each
+        coordinate ``uncertainty_cm`` (converted) where that is known.
+    corners_inferred : tuple of 4 bool
+        Which corners were inferred rather than seen: bottom corners the pile hides, placed
+        from the walls, the top edge and the cell's size
+        (:mod:`pilevision.calibrate.hidden`).
     source : str or None
         The image the calibration was made from.
     response : str or None
@@ -245,6 +252,8 @@ class Calibration:
     camera_matrix: np.ndarray | None = None
     dist_coeffs: np.ndarray | None = None
     exclusions: tuple = ()
+    corners_err_px: np.ndarray | None = None
+    corners_inferred: tuple = (False, False, False, False)
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -293,6 +302,17 @@ class Calibration:
         from ..profile.exclude import check_rects  # (the exclusions: x0 < x1, y0 < y1)
         object.__setattr__(self, "exclusions", check_rects(self.exclusions, "exclusions"))
         self._check_cv_lens()
+        if self.corners_err_px is not None:
+            e = np.array(self.corners_err_px, dtype=float)
+            if e.shape != (4, 2) or not np.all(np.isfinite(e)) or np.any(e < 0):
+                raise ValueError(f"corners_err_px must be a finite, non-negative (4, 2) "
+                                 f"array, got {e.tolist()}")
+            e.setflags(write=False)
+            object.__setattr__(self, "corners_err_px", e)
+        inf = tuple(bool(x) for x in self.corners_inferred)
+        if len(inf) != 4:
+            raise ValueError(f"corners_inferred must be 4 booleans, got {inf}")
+        object.__setattr__(self, "corners_inferred", inf)
 
     def _check_cv_lens(self):
         """``camera_matrix`` and ``dist_coeffs`` validated and stored read-only."""
@@ -383,18 +403,43 @@ class Calibration:
         # (compiled: two points through nine small maps, every frame)
         return math.degrees(segment_angle_spread(self.H_cm2px, moved, x0, h0, x1, h1))
 
+    def corner_height_deltas_cm(self, x_cm, h_cm) -> np.ndarray:
+        """How the heights of cell-plane points move when each corner coordinate moves by
+        its 1-sigma (the maps of :meth:`slope_angle_error_deg`): ``(8, n)`` cm, one row
+        per corner coordinate (zeros when the uncertainty is unknown). The root sum of
+        squares of a row's combination is the 1-sigma of that combination of heights
+        (a height: one column; a difference of heights: the difference of two)."""
+        x = np.atleast_1d(np.asarray(x_cm, float))
+        h = np.atleast_1d(np.asarray(h_cm, float))
+        moved = self._corner_moved_inverses
+        if moved is None:
+            return np.zeros((8, x.size))
+        u, v = apply_h(self.H_cm2px, x, h)
+        return np.stack([apply_h(inv, u, v)[1] - h for inv in moved])
+
     @functools.cached_property
     def _corner_moved_inverses(self) -> np.ndarray | None:
-        """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty;
-        None when the uncertainty is unknown or zero. Computed once per calibration."""
-        sig_px = float(self.uncertainty_cm) * self.px_per_cm
-        if not (math.isfinite(sig_px) and sig_px > 0):
+        """px -> cm maps ``(8, 3, 3)`` with one corner coordinate moved by its uncertainty
+        (each by ``uncertainty_cm``, converted; inferred corners by their own
+        ``corners_err_px``, which is larger); None when the uncertainty is unknown or zero.
+        Computed once per calibration."""
+        seen = [not i for i in self.corners_inferred]
+        err = None
+        if self.corners_err_px is not None and not all(seen):
+            e = self.corners_err_px
+            sig_seen = float(np.hypot(e[seen, 0], e[seen, 1]).max()) if any(seen) else 0.0
+            err = np.where(np.array(seen)[:, None], sig_seen, e)
+        else:
+            sig_px = float(self.uncertainty_cm) * self.px_per_cm
+            if math.isfinite(sig_px) and sig_px > 0:
+                err = np.full((4, 2), sig_px)
+        if err is None or not np.any(err > 0):
             return None
         out = []
         for k in range(4):
             for j in range(2):
                 c = np.array(self.corners_px, float)
-                c[k, j] += sig_px
+                c[k, j] += err[k, j]
                 out.append(np.linalg.inv(_homography(c, self.cell_w_cm, self.cell_h_cm)))
         inv = np.ascontiguousarray(np.stack(out))
         inv.setflags(write=False)
@@ -526,6 +571,9 @@ class Calibration:
              "source": self.source,
              "response": self.response,
              "px_per_cm_x": self.px_per_cm_x, "px_per_cm_h": self.px_per_cm_h}
+        d["corners_err_px"] = (None if self.corners_err_px is None
+                               else self.corners_err_px.tolist())
+        d["corners_inferred"] = list(self.corners_inferred)
         if self.camera_matrix is not None:     # (only then: other calibrations unchanged)
             d["camera_matrix"] = self.camera_matrix.tolist()
             d["dist_coeffs"] = self.dist_coeffs.tolist()
@@ -546,6 +594,8 @@ class Calibration:
                 kw[k] = math.nan
         if kw.get("k1") is None:
             kw["k1"] = 0.0
+        if kw.get("corners_inferred") is None:
+            kw.pop("corners_inferred", None)
         if kw.get("image_size") is not None:
             kw["image_size"] = tuple(kw["image_size"])
         if "exclusions" not in kw and d.get("exclude_px"):   # a --pick page's JSON

@@ -151,7 +151,14 @@ def run(args) -> int:
         for p in (out, plot):
             if p is not None and p.exists():
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
-    image = read_image(args.image)
+    if args.board is not None:
+        from ..errors import ImageReadError
+        try:
+            image = read_image(args.image)
+        except ImageReadError as exc:     # the board photo is what --board reads
+            raise ValueError(f"--board: {exc}") from None
+    else:
+        image = read_image(args.image)
     if args.board is not None:
         if args.corners or getattr(args, "calibration", None):
             raise ValueError("--board and --corners: give one of them, not both")
@@ -166,6 +173,8 @@ def run(args) -> int:
               f" {cal.px_per_cm_h:.3f} px/cm along h; "
               + (f"corner uncertainty {cal.uncertainty_cm * 10:.3f} mm; "
                  if math.isfinite(cal.uncertainty_cm) else "")
+              + ("bottom corners hidden by the pile, inferred from the walls, the top edge "
+                 "and the cell's size; " if any(cal.corners_inferred) else "")
               + f"wrote {out}")
     if plot is not None:
         import cv2

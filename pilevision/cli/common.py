@@ -193,6 +193,37 @@ def parse_rect(text: str) -> tuple[float, float, float, float]:
         raise _type_error(exc) from None
 
 
+def _scale(text: str):
+    from ..calibrate.scale import parse_scale
+    try:
+        return parse_scale(text)
+    except ValueError as exc:
+        raise _type_error(exc) from None
+
+
+def _scale_calibration(args: argparse.Namespace, image=None, source=None):
+    """``--scale``: the calibration from the scale and the floor line of ``image`` (else
+    of the first frame of the inputs); None without the flag."""
+    scale = getattr(args, "scale", None)
+    if scale is None:
+        return None
+    if getattr(args, "calibration", None) or getattr(args, "corners", None):
+        raise ValueError("--scale with --calibration or --corners: give one of them")
+    from ..calibrate.scale import from_scale_points
+    if image is None:
+        from ..io.sources import iter_frames
+        inputs = getattr(args, "images", None) or getattr(args, "inputs", None) or []
+        item = next(iter(iter_frames(inputs, stop=1)), None)
+        if item is None or item.image is None:
+            raise ValueError("--scale: no frame to find the floor line in"
+                             + (f" ({item.error})" if item is not None and item.error
+                                else ""))
+        image, source = item.image, item.source
+    return from_scale_points(image, scale, cell_size_cm=tuple(args.cell_size_cm),
+                             response=getattr(args, "response", "auto"),
+                             source=None if source is None else str(source))
+
+
 def add_calibration_options(parser: argparse.ArgumentParser) -> None:
     """Register ``--cell-size``, ``--corners``, ``--response``, ``--exclude`` and
     ``--mask`` (what finding the cell needs; ``pilevision calibrate`` uses only these)."""
@@ -201,6 +232,10 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
                    dest="cell_size_cm", metavar="WxH", help="inner cell size in cm (45x22)")
     c.add_argument("--corners", type=parse_corners, metavar='"x,y;x,y;x,y;x,y"',
                    help="inner cell corners in px, TL;TR;BR;BL (default: found)")
+    c.add_argument("--scale", type=_scale, metavar='"x1,y1;x2,y2=CM"',
+                   help="a camera square-on to the cell: two image points CM apart in the "
+                        "cell plane give px/cm, the floor line found gives the level (the "
+                        "first image's, for every image)")
     c.add_argument("--response", type=parse_response, default="auto",
                    metavar="{auto,linear,srgb,bt709,GAMMA}",
                    help="camera tone curve undone before edges are located; auto (the "
@@ -291,7 +326,8 @@ def check_exclusions_fit(options, inputs) -> None:
 
 
 def calibration_file_from_args(args: argparse.Namespace):
-    """The Calibration saved in ``--calibration FILE`` (None without the flag).
+    """The Calibration saved in ``--calibration FILE``, or made from ``--scale`` and the
+    first frame's floor line (None without either flag).
 
     Raises
     ------
@@ -299,17 +335,43 @@ def calibration_file_from_args(args: argparse.Namespace):
         The file cannot be read.
     """
     path = getattr(args, "calibration", None)
+    if getattr(args, "scale", None) is not None:
+        return _scale_calibration(args)
     if not path:
         return None
     from ..calibrate.calibration import Calibration
-    return Calibration.from_json(path)
+    cal = Calibration.from_json(path)
+    _check_calibration_size(cal, path, args)
+    return cal
+
+
+def _check_calibration_size(cal, path, args) -> None:
+    """``ValueError`` naming ``--calibration`` when the first input's frames are not of the
+    size the calibration was made for."""
+    if cal.image_size is None:
+        return
+    inputs = getattr(args, "images", None) or getattr(args, "inputs", None) or []
+    from ..io.sources import iter_frames
+    try:
+        item = next(iter(iter_frames(inputs[:1], stop=1)), None)
+    except Exception:       # an input that cannot be read: the run says so, frame by frame
+        return
+    if item is None or item.image is None:
+        return
+    h, w = item.image.shape[:2]
+    if (w, h) != tuple(cal.image_size):
+        cw, ch = cal.image_size
+        raise ValueError(f"--calibration {path}: made for {cw}x{ch} px images, but "
+                         f"{inputs[0]} is {w}x{h} px: calibrate on a frame of this camera "
+                         "set-up (pilevision calibrate FRAME --out calib.json)")
 
 
 def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     """The calibration the options ask for.
 
-    ``--calibration FILE`` if given, else ``--corners`` (with ``--cell-size``), else the
-    cell found in ``image`` (with ``--cell-size`` and ``--response``), else None.
+    ``--scale`` (with the floor line of ``image``) if given, else ``--calibration FILE``,
+    else ``--corners`` (with ``--cell-size``), else the cell found in ``image`` (with
+    ``--cell-size`` and ``--response``), else None.
 
     Raises
     ------
@@ -325,6 +387,8 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
         raise ValueError("--calibration and --corners: give one of them, not both")
     size = tuple(getattr(args, "cell_size_cm", (45.0, 22.0)))
     rects, ignored = _exclusions_from_args(args, image)
+    if getattr(args, "scale", None) is not None and image is not None:
+        return _with_exclusions(_scale_calibration(args, image, source), rects)
     if path:
         from ..calibrate.calibration import Calibration
         return _with_exclusions(Calibration.from_json(path), rects)

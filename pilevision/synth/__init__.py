@@ -13,7 +13,9 @@ __all__ = [
     "GrowthLaw",
     "growth_states",
     "render_growth",
+    "floor_covering_scene",
     "MATERIAL_LOOKS",
+    "FUNNEL_SHAPES",
     "FrontLight",
     "BACKGROUNDS",
     "Overlaid",
@@ -53,5 +55,7 @@ _NAMES = {
     "render_shaped": ".shapes",
     "mirror": ".shapes",
     "mirror_x": ".shapes",
+    "floor_covering_scene": ".covering",
+    "FUNNEL_SHAPES": ".scenes",
 }
 __getattr__, __dir__ = attributes(__name__, _NAMES)
