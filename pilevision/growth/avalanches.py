@@ -287,7 +287,7 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
         sig_i = np.where(np.isfinite(e) & (e > 0), np.maximum(e, s_meas if
                                                            math.isfinite(s_meas) else 0),
                          sigma)
-        w = 1.0 / sig_i ** 2
+        w = 1.0 / np.maximum(sig_i, 1e-9) ** 2     # (a noise-free series: equal weights)
         kept, n_unres = _fit_candidates(t, y, w, sigma, candidate_sigmas, min_drop_sigmas,
                                         min_z, context_frames)
         unresolved += n_unres

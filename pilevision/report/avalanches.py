@@ -74,6 +74,60 @@ def load_profiles(path) -> pd.DataFrame | None:
     return prof
 
 
+#: frames whose profiles are read from the store at a time, for their areas
+AREA_BLOCK_FRAMES = 2000
+
+
+def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
+    """``frames`` with ``area_cm2`` and ``area_err_cm2`` from the run's profiles: from
+    the Parquet store a block of frames at a time (memory: one block), from a
+    profiles.csv at once; the columns as they are when the run has neither."""
+    from ..batch.profile_store import read_profiles, store_path
+
+    out = frames.copy()
+    if store_path(out_dir).is_dir():
+        n = len(out)
+        area, err = np.full(n, np.nan), np.full(n, np.nan)
+        ok = np.flatnonzero(ok_mask(out))
+        src = out["source"].astype(str).to_numpy()
+        fr = pd.to_numeric(out["frame"], errors="coerce").to_numpy()
+        for i in range(0, ok.size, AREA_BLOCK_FRAMES):
+            rows = ok[i:i + AREA_BLOCK_FRAMES]
+            prof = read_profiles(out_dir, frames=[(src[r], int(fr[r])) for r in rows],
+                                 columns=["x_cm", "h_cm"])
+            a, e = rates.profile_areas(out.iloc[rows], prof, cell_w)
+            area[rows], err[rows] = a, e
+    else:
+        prof = load_profiles(out_dir / "profiles.csv")
+        if prof is None:
+            return out
+        area, err = rates.profile_areas(out, prof, cell_w)
+    out["area_cm2"] = area
+    out["area_err_cm2"] = np.fmax(err, rates._series_noise(out, area))
+    return out
+
+
+def _event_profiles(out_dir: Path, frames: pd.DataFrame, events: pd.DataFrame):
+    """The profiles an event's area moved needs (its first and last frames and the ok
+    frame on either side), None when the run has none."""
+    from ..batch.profile_store import read_profiles
+
+    if not len(events):
+        return None
+    ok = frames.loc[ok_mask(frames)]
+    want = []
+    for src, ev in events.groupby(events["source"].astype(str)):
+        sub = ok.loc[ok["source"].astype(str) == src]
+        t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+        f = sub["frame"].astype(int).to_numpy()
+        f = f[np.argsort(np.where(np.isfinite(t), t, f), kind="stable")]
+        pos = {int(x): i for i, x in enumerate(f)}
+        for a, b in zip(ev["start_frame"].astype(int), ev["end_frame"].astype(int)):
+            lo, hi = pos.get(a, 0), pos.get(b, f.size - 1)
+            want += [(src, int(x)) for x in f[max(lo - 1, 0):hi + 2]]
+    return read_profiles(out_dir, frames=sorted(set(want)), columns=["x_cm", "h_cm"])
+
+
 def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
     """Write ``cols`` of ``new`` into ``path`` (other cells byte for byte) if they
     changed; True when written."""
@@ -156,17 +210,20 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
     """Fill the rate columns (rewriting ``frames.csv`` when they change), find the
     avalanches and write ``avalanches.csv``."""
     out_dir = Path(out_dir)
-    profiles = load_profiles(out_dir / "profiles.csv")
     cell = (run.get("options") or {}).get("cell_size_cm") if isinstance(run, dict) else None
     cell_w = float(cell[0]) if isinstance(cell, (list, tuple)) and cell else None
     opts = _pour_options(out_dir, gap_cm, bulk_density_g_cm3)
-    new = rates.add_rate_columns(frames, profiles, cell_w_cm=cell_w, window=window,
+    with_area = _with_areas(out_dir, frames, cell_w)
+    new = rates.add_rate_columns(with_area, None, cell_w_cm=cell_w, window=window,
                                  min_frames=min_frames, h_ref_cm=h_ref_cm,
                                  direction=direction, gap_cm=opts["gap_cm"],
                                  bulk_density_g_cm3=opts["bulk_density_g_cm3"])
     if _rewrite(out_dir / "frames.csv", frames, new, RATE_COLUMNS):
         log.info("%s: area, Q and R_m filled", out_dir / "frames.csv")
-    res = aval.find_avalanches(new, profiles)
+    res = aval.find_avalanches(new, None)
+    profiles = _event_profiles(out_dir, new, res.table)
+    if profiles is not None and len(res.table):
+        res = aval.find_avalanches(new, profiles)      # (with the area moved)
     for note in res.notes:
         log.warning("%s", note)
     events = res.table

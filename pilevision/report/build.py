@@ -68,7 +68,7 @@ def _csv_bytes(df: pd.DataFrame) -> bytes:
 
 #: the columns of ``frames.csv`` the report uses (the others are not read)
 REPORT_FRAME_COLUMNS = tuple(c for c in FRAME_COLUMNS if c not in (
-    "angle_err_deg", "tail_length_cm", "tail_length_err_cm", "rms_residual_cm", "n_points",
+    "tail_length_cm", "tail_length_err_cm", "rms_residual_cm", "n_points",
     "has_tail", "px_per_cm"))
 
 

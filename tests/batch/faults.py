@@ -176,8 +176,15 @@ def wait_rows(out: Path, n: int, p: subprocess.Popen, timeout: float = 120) -> b
 def same_tables(out: Path, ref: Path) -> list[str]:
     """What differs between the tables of ``out`` and those of ``ref`` (empty: none)."""
     diffs = []
+    if (ref / "profiles.parquet").is_dir():          # the store (the default format)
+        from pilevision.batch.profile_store import read_profiles
+        pa, pb = read_profiles(out), read_profiles(ref)
+        if pa is None or not pa.equals(pb):
+            diffs.append("profiles differ" if pa is not None else "profiles missing")
     for name in ("frames.csv", "profiles.csv"):
         a, b = out / name, ref / name
+        if name == "profiles.csv" and not b.exists() and not a.exists():
+            continue
         if not a.exists():
             diffs.append(f"{name} missing")
         elif a.read_bytes() != b.read_bytes():
