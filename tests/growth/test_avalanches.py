@@ -107,7 +107,8 @@ def test_regime_and_statistics_in_summary(intermittent):
 @pytest.mark.video
 def test_frames_too_far_apart_flag_edges_and_invent_nothing(intermittent):
     d, rows, truth, frames = intermittent
-    prof = pd.read_csv(d / "run" / "profiles.csv")
+    from pilevision.batch import read_profiles
+    prof = read_profiles(d / "run")
     sparse = frames[frames.frame % 6 == 0].reset_index(drop=True)      # 2 frames/s
     res = find_avalanches(sparse, prof)
     ev = res.table
