@@ -41,9 +41,11 @@ print(json.dumps({"import_s": w1 - w0, "import_cpu_s": c1 - c0,
 
 
 def tile_run(src: Path, dst: Path, n: int) -> None:
-    """``src``'s frames.csv and profiles.csv repeated to ``n`` frames in ``dst``."""
+    """``src``'s frames.csv and profiles repeated to ``n`` frames in ``dst``."""
+    from pilevision.batch.profile_store import ProfileStore, read_profiles
+
     frames = pd.read_csv(src / "frames.csv", keep_default_na=False, na_values=[""])
-    prof = pd.read_csv(src / "profiles.csv")
+    prof = read_profiles(src)
     m = len(frames)
     dt = float(np.nanmedian(np.diff(frames["time_s"].to_numpy(float)))) or 0.04
     reps = -(-n // m)
@@ -53,14 +55,13 @@ def tile_run(src: Path, dst: Path, n: int) -> None:
     big["time_s"] = np.arange(n) * dt
     dst.mkdir(parents=True, exist_ok=True)
     big.to_csv(dst / "frames.csv", index=False)
-    by_frame = {f: g for f, g in prof.groupby("frame")}
-    parts = []
+    by_frame = {f: g[["x_cm", "h_cm", "h_fit_cm"]].to_numpy()
+                for f, g in prof.groupby("frame")}
+    store = ProfileStore(dst)                 # (as the batch writes it: the Parquet store)
+    src_name = str(big["source"].iloc[0])
     for new, f in zip(range(n), old):
-        g = by_frame.get(f)
-        if g is not None:
-            parts.append(g.assign(frame=new))
-    pd.concat(parts, ignore_index=True).to_csv(dst / "profiles.csv", index=False,
-                                               float_format="%.6f")
+        store.add(src_name, new, by_frame.get(f))
+    store.close()
     run = json.loads((src / "run.json").read_text())
     run["n_frames"] = n
     (dst / "run.json").write_text(json.dumps(run))

@@ -89,31 +89,31 @@ def _candidates(y: np.ndarray, thr: float) -> list[tuple[int, int]]:
     return out
 
 
-def _design(t, ts, te):
-    return np.column_stack([np.ones_like(t), t - ts, np.maximum(t - ts, 0.0),
-                            np.maximum(t - te, 0.0)])
-
-
 def _fit_event(t, y, w, ts_grid, te_grid):
-    """Best (chi2, ts, te, beta, cov) of the continuous two-knot line."""
-    best = None
-    sw = np.sqrt(w)
-    for ts in ts_grid:
-        for te in te_grid:
-            if te <= ts:
-                continue
-            X = _design(t, ts, te)
-            beta, *_ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
-            chi2 = float(np.sum(w * (y - X @ beta) ** 2))
-            if best is None or chi2 < best[0]:
-                best = (chi2, ts, te, beta, X)
-    if best is None:
+    """Best (chi2, ts, te, beta, cov) of the continuous two-knot line over the grid of
+    knots (every pair at once: the weighted normal equations, solved by pseudo-inverse,
+    as a least-squares solver would for a knot with no frame beyond it)."""
+    ts, te = np.meshgrid(np.asarray(ts_grid, float), np.asarray(te_grid, float),
+                         indexing="ij")
+    keep = te > ts
+    if not keep.any():
         return None
-    chi2, ts, te, beta, X = best
-    cov = np.linalg.pinv((X * w[:, None]).T @ X)
+    ts, te = ts[keep], te[keep]
+    X = np.empty((ts.size, t.size, 4))
+    X[..., 0] = 1.0
+    X[..., 1] = t[None, :] - ts[:, None]
+    X[..., 2] = np.maximum(X[..., 1], 0.0)
+    X[..., 3] = np.maximum(t[None, :] - te[:, None], 0.0)
+    Xw = X * w[None, :, None]
+    A = np.einsum("pni,pnj->pij", Xw, X)
+    beta = np.einsum("pij,pj->pi", np.linalg.pinv(A), np.einsum("pni,n->pi", Xw, y))
+    r = y[None, :] - np.einsum("pni,pi->pn", X, beta)
+    chi2 = np.sum(w[None, :] * r * r, axis=1)
+    k = int(np.argmin(chi2))
+    cov = np.linalg.pinv(A[k])
     dof = max(t.size - 6, 1)
-    cov = cov * max(chi2 / dof, 1.0)
-    return chi2, ts, te, beta, cov
+    cov = cov * max(float(chi2[k]) / dof, 1.0)
+    return float(chi2[k]), float(ts[k]), float(te[k]), beta[k], cov
 
 
 def _value(beta, cov, g):
