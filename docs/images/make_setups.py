@@ -19,7 +19,7 @@ from pilevision.synth import Camera, FrontLight, Scene, floor_covering_scene, re
 from pilevision.synth.box import render_box  # noqa: E402
 from pilevision.synth.overlays import letterbox, timestamp  # noqa: E402
 
-CAM = Camera(width=960, height=540)
+CAM = Camera(width=1280, height=720)
 
 
 def cases():
@@ -40,9 +40,9 @@ def cases():
     r = render_box(sc, CAM, seed=5)
     yield ("front-lit box, grey wall", "--lighting front (or auto)", r.image, r.truth,
            {"lighting": "front"})
-    sc = Scene(**sand, lighting="front", front=FrontLight())
-    r = render(sc, CAM, seed=6)
-    yield ("front-lit, no visible edges", "--lighting front --corners ... (or --pick)",
+    sc = Scene(**sand, lighting="front", front=FrontLight(albedo=0.9, background="room"))
+    r = render(sc, CAM, seed=1)
+    yield ("front-lit beads, the room behind", "--lighting front --corners ... (or --pick)",
            r.image, r.truth, {"lighting": "front", "corners": r.truth.corners_px})
 
 
