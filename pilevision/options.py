@@ -209,7 +209,7 @@ class FrameOptions:
             except ValueError as exc:
                 raise ValueError(f"--material: {exc}") from None
         if self.model is not None:
-            from .fit.models import MODEL_NAMES
+            from .fit.names import MODEL_NAMES
             if self.model not in MODEL_NAMES:
                 raise ValueError(f"--model must be one of {', '.join(MODEL_NAMES)} "
                                  f"(got {self.model!r})")

@@ -256,7 +256,7 @@ def add_calibration_options(parser: argparse.ArgumentParser) -> None:
 def add_frame_options(parser: argparse.ArgumentParser) -> None:
     """Register the per-frame fit options and the calibration options on ``parser``
     (the calibration options of :func:`add_calibration_options` plus ``--calibration``)."""
-    from ..fit.models import MODEL_NAMES
+    from ..fit.names import MODEL_NAMES
 
     g = parser.add_argument_group("per-frame options (the same in fit and batch)")
     g.add_argument("--material", metavar="NAME",

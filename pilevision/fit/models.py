@@ -45,7 +45,7 @@ __all__ = [
     "h_of_x", "x_of_h", "slope_of_x", "guess_shape",
 ]
 
-MODEL_NAMES = ("wedge", "alonso-herrmann", "bcre", "bcre-growth")
+from .names import MODEL_NAMES  # noqa: E402  (one list, light to import)
 
 
 def shape_length(model: str, *, t_r: float, l_e: float = 0.0, v: float = 0.0,
