@@ -180,10 +180,23 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
         raise ValueError(f"h_ref_cm must be a positive number, got {h_ref_cm!r}")
     if not 0 < h_ref_fraction <= 1:
         raise ValueError(f"h_ref_fraction must be in (0, 1], got {h_ref_fraction!r}")
+    u = np.full(len(frames_df), np.nan)
+    for row, tw, x in front_windows(frames_df, window=window, min_frames=min_frames,
+                                    h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
+                                    direction=direction):
+        if np.ptp(tw) > 0:
+            u[row] = np.polyfit(tw, x, 1)[0]
+    return pd.Series(u, index=frames_df.index, name="u_cm_s")
+
+
+def front_windows(frames_df: pd.DataFrame, *, window: int, min_frames: int, h_ref_cm,
+                  h_ref_fraction: float, direction):
+    """``(row, times, front positions)`` of each usable frame's window, as
+    :func:`front_velocity` fits them (positions ``x`` at the window's reference height,
+    signed so that the flank's advance is positive)."""
     good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
     t = _num(frames_df, "time_s")
     usable = good & np.isfinite(t)
-    u = np.full(len(frames_df), np.nan)
     half = (window - 1) // 2
     for idx in _groups(frames_df):
         idx = idx[usable[idx]]
@@ -195,12 +208,7 @@ def front_velocity(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int 
             lo = min(max(k - half, 0), max(n - window, 0))
             w = idx[lo:lo + window]
             h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
-            x = d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
-            tw = t[w]
-            if np.ptp(tw) <= 0:
-                continue
-            u[idx[k]] = np.polyfit(tw, x, 1)[0]
-    return pd.Series(u, index=frames_df.index, name="u_cm_s")
+            yield idx[k], t[w], d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
 
 
 def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,

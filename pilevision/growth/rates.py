@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .analysis import _flank_arrays, _groups, _num, _x_at, ok_mask
+from .analysis import _groups, _num, front_windows, ok_mask
 
 __all__ = ["with_peak", "profile_area", "profile_areas", "local_slope",
            "front_velocity_error", "add_rate_columns"]
@@ -181,23 +181,11 @@ def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames
     :func:`pilevision.growth.analysis.front_velocity` (same window and reference height),
     from the scatter of the front positions about the window's straight line (NaN with
     fewer than 3 frames)."""
-    good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
-    t = _num(frames_df, "time_s")
-    usable = good & np.isfinite(t)
     err = np.full(len(frames_df), np.nan)
-    half = (window - 1) // 2
-    for idx in _groups(frames_df):
-        idx = idx[usable[idx]]
-        idx = idx[np.argsort(t[idx], kind="stable")]
-        n = len(idx)
-        if n < min_frames:
-            continue
-        for k in range(n):
-            lo = min(max(k - half, 0), max(n - window, 0))
-            w = idx[lo:lo + window]
-            h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
-            x = d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
-            err[idx[k]] = _wls_slope(t[w], x, np.full(w.size, np.nan), np.nan)[1]
+    for row, tw, x in front_windows(frames_df, window=window, min_frames=min_frames,
+                                    h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
+                                    direction=direction):
+        err[row] = _wls_slope(tw, x, np.full(tw.size, np.nan), np.nan)[1]
     return err
 
 
