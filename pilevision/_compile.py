@@ -132,7 +132,9 @@ def compile_kernels(modules: Iterable[str] | None = None, *, jobs: int | None = 
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
     code = "import sys; from pilevision._numba import warm; warm(sys.argv[1:])"
-    procs = [subprocess.Popen([sys.executable, "-c", code, *g], env=env,
+    # (in the package's own folder: ``-c`` puts the working folder first on sys.path, and
+    # a source checkout there is another package than the one installed)
+    procs = [subprocess.Popen([sys.executable, "-c", code, *g], env=env, cwd=root,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for g in _groups(todo, jobs or default_jobs())]
     while any(p.poll() is None for p in procs):

@@ -339,10 +339,21 @@ def calibration_file_from_args(args: argparse.Namespace):
         return _scale_calibration(args)
     if not path:
         return None
-    from ..calibrate.calibration import Calibration
-    cal = Calibration.from_json(path)
+    cal = _read_calibration(path)
     _check_calibration_size(cal, path, args)
     return cal
+
+
+def _read_calibration(path):
+    """The Calibration in ``path``; a file that cannot be read is a usage error
+    (``ValueError`` naming ``--calibration``)."""
+    from ..calibrate.calibration import Calibration
+    from ..errors import CalibrationError
+    try:
+        return Calibration.from_json(path)
+    except CalibrationError as exc:
+        raise ValueError(f"--calibration: {exc} (make one with pilevision calibrate "
+                         f"IMAGE --out FILE.json)") from None
 
 
 def _check_calibration_size(cal, path, args) -> None:
@@ -390,8 +401,7 @@ def calibration_from_args(args: argparse.Namespace, image=None, *, source=None):
     if getattr(args, "scale", None) is not None and image is not None:
         return _with_exclusions(_scale_calibration(args, image, source), rects)
     if path:
-        from ..calibrate.calibration import Calibration
-        return _with_exclusions(Calibration.from_json(path), rects)
+        return _with_exclusions(_read_calibration(path), rects)
     image_size = None if image is None else (image.shape[1], image.shape[0])
     if corners:
         from ..calibrate.calibration import from_corners

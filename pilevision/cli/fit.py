@@ -109,7 +109,10 @@ def _table(res) -> str:
                   f"; the {res.material} preset has none)" if res.material else
                   " or --material)"))
     h_note = ("(outlet assumed at the cell's top edge; set --funnel-outlet-cm)"
-              if res.funnel_outlet_assumed else f"(outlet at {res.funnel_outlet_cm:g} cm)")
+              if res.funnel_outlet_assumed else
+              f"(outlet found in the image at {res.funnel_outlet_cm:.2f} cm)"
+              if any(getattr(f, "code", None) == "outlet_measured" for f in res.flags) else
+              f"(outlet at {res.funnel_outlet_cm:g} cm)")
     tail = r["has_tail"]
     tail_s = "n/a" if not isinstance(tail, bool) else ("yes" if tail else "no")
     dA = getattr(res.fit, "delta_aic_tail", math.nan)
@@ -136,8 +139,10 @@ def _table(res) -> str:
                                            if math.isfinite(dA) else ""),
         f"  scale             {r['px_per_cm']:.2f} px/cm",
     ]
-    if res.flags:
-        lines.append(f"  flags             {', '.join(res.flags)}")
+    shown = [f for f in res.flags                 # (the H line says where the outlet is)
+             if getattr(f, "code", None) not in ("outlet_assumed", "outlet_measured")]
+    if shown:
+        lines.append(f"  flags             {', '.join(shown)}")
     return "\n".join(lines)
 
 
