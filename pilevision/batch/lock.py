@@ -88,6 +88,11 @@ class OutputLock:
         if not _try_lock(fd):
             os.close(fd)
             h = holder(self.out_dir)
+            for _ in range(20):        # (the holder writes its name just after locking)
+                if h:
+                    break
+                time.sleep(0.025)
+                h = holder(self.out_dir)
             who = (f"pid {h.get('pid')} on {h.get('host')}, {h.get('command', 'a run')} "
                    f"started {h.get('started_utc')}" if h else "another process")
             raise OutputBusyError(f"{self.out_dir}: another run writes this folder ({who}); "

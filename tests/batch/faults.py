@@ -297,7 +297,9 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
     if rc == want_rc and how != "SIGKILL" and (out / "run.json").exists():
         import json                           # (none if stopped before the run began)
         state = json.loads((out / "run.json").read_text()).get("status")
-        if state != "interrupted":
+        # ("done": the signal came after the run's last write; the resume then has nothing
+        # to do, and its tables are compared below like every other)
+        if state not in ("interrupted", "done"):
             problems.append(f"run.json status {state!r}")
     rc2, err2 = finish(start(batch_argv(inputs, out, "--resume", "--executor", executor),
                              sleep_s=0.0))

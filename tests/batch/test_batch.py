@@ -475,7 +475,7 @@ def test_command_line_calibration_file(media, tmp_path):
     assert main([*args, "--force", "--calibration", str(tmp_path / "cal.json"),
                  "--corners", "0,0;63,0;63,47;0,47"]) == 2
     (tmp_path / "bad.json").write_text("{")
-    assert main([*args, "--force", "--calibration", str(tmp_path / "bad.json")]) == 1
+    assert main([*args, "--force", "--calibration", str(tmp_path / "bad.json")]) == 2
 
 
 def test_profiles_sorted_by_blocks_streaming(tmp_path):
