@@ -196,7 +196,18 @@ def front_windows(frames_df: pd.DataFrame, *, window: int, min_frames: int, h_re
     signed so that the flank's advance is positive)."""
     good, d, x_p, h_m, t_r, a = _flank_arrays(frames_df, direction)
     t = _num(frames_df, "time_s")
-    usable = good & np.isfinite(t)
+    for _, windows in time_windows(frames_df, good & np.isfinite(t), window, min_frames):
+        for row, w in windows:
+            h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
+            yield row, t[w], d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
+
+
+def time_windows(frames_df: pd.DataFrame, usable, window: int, min_frames: int):
+    """Per source, ``(rows, windows)``: its ``usable`` rows in time order and, for each,
+    ``(row, the positions of the window of window rows centred on it)`` (shifted inwards
+    at the ends of the run); sources with fewer than ``min_frames`` usable rows are left
+    out. What :func:`front_velocity` and the rates' slopes fit their lines over."""
+    t = _num(frames_df, "time_s")
     half = (window - 1) // 2
     for idx in _groups(frames_df):
         idx = idx[usable[idx]]
@@ -204,11 +215,8 @@ def front_windows(frames_df: pd.DataFrame, *, window: int, min_frames: int, h_re
         n = len(idx)
         if n < min_frames:
             continue
-        for k in range(n):
-            lo = min(max(k - half, 0), max(n - window, 0))
-            w = idx[lo:lo + window]
-            h_ref = h_ref_cm if h_ref_cm is not None else h_ref_fraction * h_m[w].min()
-            yield idx[k], t[w], d[w] * _x_at(h_ref, x_p[w], h_m[w], t_r[w], a[w], d[w])
+        yield idx, [(idx[k], idx[min(max(k - half, 0), max(n - window, 0)):][:window])
+                    for k in range(n)]
 
 
 def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,

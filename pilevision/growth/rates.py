@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from .analysis import _groups, _num, front_windows, ok_mask
+from .analysis import _groups, _num, front_windows, ok_mask, time_windows
 
 __all__ = ["with_peak", "profile_area", "profile_areas", "local_slope",
            "front_velocity_error", "add_rate_columns"]
@@ -104,7 +104,7 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
     pos = {}
     for k, idx in pd.Series(np.arange(len(fr))).groupby([src.to_numpy(), fr.to_numpy()]):
         pos[(str(k[0]), int(k[1]))] = idx.to_numpy()
-    ok = _ok(frames_df)
+    ok = ok_mask(frames_df)
     fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
             else np.full(n, ""))
     ffr = _num(frames_df, "frame")
@@ -117,10 +117,6 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
             area[i], err[i] = profile_area(*with_peak(x[p], h[p], xp[i], hm[i]),
                                            cell_w_cm)
     return area, err
-
-
-def _ok(frames_df):
-    return ok_mask(frames_df)
 
 
 def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
@@ -136,22 +132,13 @@ def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
     y = np.asarray(y, float)
     ye = np.full(y.shape, np.nan) if y_err is None else np.asarray(y_err, float)
     t = _num(frames_df, "time_s")
-    usable = _ok(frames_df) & np.isfinite(t) & np.isfinite(y)
+    usable = ok_mask(frames_df) & np.isfinite(t) & np.isfinite(y)
     slope, err = np.full(y.size, np.nan), np.full(y.size, np.nan)
-    half = (window - 1) // 2
-    for idx in _groups(frames_df):
-        idx = idx[usable[idx]]
-        idx = idx[np.argsort(t[idx], kind="stable")]
-        n = len(idx)
-        if n < min_frames:
-            continue
+    for idx, windows in time_windows(frames_df, usable, window, min_frames):
         good_e = ye[idx][np.isfinite(ye[idx]) & (ye[idx] > 0)]
         floor = float(np.median(good_e)) if good_e.size else np.nan
-        for k in range(n):
-            lo = min(max(k - half, 0), max(n - window, 0))
-            w = idx[lo:lo + window]
-            s, e = _wls_slope(t[w], y[w], ye[w], floor)
-            slope[idx[k]], err[idx[k]] = s, e
+        for row, w in windows:
+            slope[row], err[row] = _wls_slope(t[w], y[w], ye[w], floor)
     return slope, err
 
 
@@ -195,7 +182,7 @@ def _series_noise(frames_df, y) -> np.ndarray:
     errors correlated along the profile."""
     out = np.full(len(frames_df), np.nan)
     t = _num(frames_df, "time_s")
-    usable = _ok(frames_df) & np.isfinite(t) & np.isfinite(y)
+    usable = ok_mask(frames_df) & np.isfinite(t) & np.isfinite(y)
     for idx in _groups(frames_df):
         idx = idx[usable[idx]]
         idx = idx[np.argsort(t[idx], kind="stable")]
@@ -259,7 +246,7 @@ def add_rate_columns(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None =
     out["u_err_cm_s"] = u_err
     r, re, reason = _r_m(_num(out, "h_m_cm"), u, _num(out, "v_cm_s"),
                          _num(out, "rms_residual_cm"), u_err, _num(out, "v_err_cm_s"))
-    reason[~_ok(out)] = "frame failed"
+    reason[~ok_mask(out)] = "frame failed"
     out["R_m_cm"], out["R_m_err_cm"], out["R_m_reason"] = r, re, reason
     return out
 
