@@ -37,7 +37,7 @@ from scipy.optimize import brentq
 
 from .._version import __version__
 from ..fit.models import s_of_h
-from .scenes import Camera, Scene, pile_height, render
+from .scenes import Camera, Scene, encode_video, pile_height
 
 __all__ = ["StickSlip", "EVENT_TRUTH_COLUMNS", "stick_slip_states", "area_moved_cm2",
            "pile_area_cm2", "render_intermittent"]
@@ -277,7 +277,6 @@ def render_intermittent(out_video, base: Scene | None = None, camera: Camera | N
     -------
     rows, events : lists of dict
     """
-    import av
     import pandas as pd
 
     base = base or Scene(material="sand", angle_deg=33.0, gamma_per_s=20.0, v_cm_s=10.0)
@@ -288,28 +287,9 @@ def render_intermittent(out_video, base: Scene | None = None, camera: Camera | N
     rows, events = stick_slip_states(base, cycle, h_m_start_cm=h_m_start_cm,
                                      n_frames=n_frames, fps=fps, seed=seed)
     out_video = Path(out_video)
-    out_video.parent.mkdir(parents=True, exist_ok=True)
-    if frames_dir is not None:
-        frames_dir = Path(frames_dir)
-        frames_dir.mkdir(parents=True, exist_ok=True)
-    cam = dataclasses.replace(camera, fmt="jpeg", colour=True, bit_depth=8)
-    with av.open(str(out_video), mode="w") as container:
-        vs = container.add_stream("libx264", rate=int(round(fps)) if float(fps).is_integer()
-                                  else fps)
-        vs.width, vs.height, vs.pix_fmt = camera.width, camera.height, "yuv420p"
-        vs.options = {"crf": str(crf), "preset": "medium"}
-        vs.codec_context.thread_count = 1
-        for r in rows:
-            rend = render(_scene(base, r["h_m_cm"], r["angle_deg"]), cam,
-                          seed=seed * 100003 + r["frame"])
-            if frames_dir is not None:
-                (frames_dir / f"frame_{r['frame']:04d}.jpg").write_bytes(rend.encoded)
-            img = rend.image if rend.image.ndim == 3 else np.repeat(rend.image[..., None], 3, 2)
-            for packet in vs.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(img),
-                                                               format="rgb24")):
-                container.mux(packet)
-        for packet in vs.encode():
-            container.mux(packet)
+    encode_video(out_video, camera,
+                 ((r["frame"], _scene(base, r["h_m_cm"], r["angle_deg"])) for r in rows),
+                 fps=fps, seed=seed, crf=crf, frames_dir=frames_dir)
     stem = out_video.with_suffix("")
     pd.DataFrame(rows).to_csv(f"{stem}_truth.csv", index=False, float_format="%.9g")
     pd.DataFrame(events, columns=list(EVENT_TRUTH_COLUMNS)).to_csv(

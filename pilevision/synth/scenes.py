@@ -727,6 +727,41 @@ def growth_states(base: Scene, law: GrowthLaw, *, h_m_start_cm: float, h_m_end_c
     return rows
 
 
+def encode_video(out_video, camera: Camera, frames, *, fps: float, seed: int, crf: int,
+                 frames_dir=None):
+    """Render ``frames`` (``(frame number, Scene)`` pairs, in order) through JPEG (q 90,
+    kept in ``frames_dir`` when given) into an H.264 MP4 at ``out_video``; each frame's
+    seed is ``seed * 100003 + frame``. Returns the first frame's truth (None if none)."""
+    import av
+
+    out_video = Path(out_video)
+    out_video.parent.mkdir(parents=True, exist_ok=True)
+    if frames_dir is not None:
+        frames_dir = Path(frames_dir)
+        frames_dir.mkdir(parents=True, exist_ok=True)
+    cam_jpeg = dataclasses.replace(camera, fmt="jpeg", colour=True, bit_depth=8)
+    first_truth = None
+    with av.open(str(out_video), mode="w") as container:
+        vs = container.add_stream("libx264", rate=int(round(fps)) if float(fps).is_integer()
+                                  else fps)
+        vs.width, vs.height, vs.pix_fmt = camera.width, camera.height, "yuv420p"
+        vs.options = {"crf": str(crf), "preset": "medium"}
+        vs.codec_context.thread_count = 1
+        for number, sc in frames:
+            rend = render(sc, cam_jpeg, seed=seed * 100003 + number)
+            if first_truth is None:
+                first_truth = rend.truth
+            if frames_dir is not None:
+                (frames_dir / f"frame_{number:04d}.jpg").write_bytes(rend.encoded)
+            img = rend.image if rend.image.ndim == 3 else np.repeat(rend.image[..., None], 3, 2)
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+            for packet in vs.encode(frame):
+                container.mux(packet)
+        for packet in vs.encode():
+            container.mux(packet)
+    return first_truth
+
+
 def render_growth(out_video, base: Scene | None = None, camera: Camera | None = None,
                   law: GrowthLaw | None = None, *, h_m_start_cm: float = 5.0,
                   h_m_end_cm: float = 15.0, n_frames: int = 30, fps: float = 5.0,
@@ -745,7 +780,6 @@ def render_growth(out_video, base: Scene | None = None, camera: Camera | None = 
     v = a gamma + u, about u above the truth's v. Each video frame passes through JPEG (q
     90) before H.264.
     """
-    import av
     import pandas as pd
 
     base = base or Scene(material="sand", angle_deg=39.0, gamma_per_s=20.0)
@@ -756,31 +790,11 @@ def render_growth(out_video, base: Scene | None = None, camera: Camera | None = 
     rows = growth_states(base, law, h_m_start_cm=h_m_start_cm, h_m_end_cm=h_m_end_cm,
                          n_frames=n_frames, fps=fps)
     out_video = Path(out_video)
-    out_video.parent.mkdir(parents=True, exist_ok=True)
-    if frames_dir is not None:
-        frames_dir = Path(frames_dir)
-        frames_dir.mkdir(parents=True, exist_ok=True)
-    cam_jpeg = dataclasses.replace(camera, fmt="jpeg", colour=True, bit_depth=8)
-    first_truth = None
-    with av.open(str(out_video), mode="w") as container:
-        vs = container.add_stream("libx264", rate=int(round(fps)) if float(fps).is_integer()
-                                  else fps)
-        vs.width, vs.height, vs.pix_fmt = camera.width, camera.height, "yuv420p"
-        vs.options = {"crf": str(crf), "preset": "medium"}
-        vs.codec_context.thread_count = 1
-        for r in rows:
-            sc = dataclasses.replace(base, h_m_cm=r["h_m_cm"], v_cm_s=r["v_cm_s"])
-            rend = render(sc, cam_jpeg, seed=seed * 100003 + r["frame"])
-            if first_truth is None:
-                first_truth = rend.truth
-            if frames_dir is not None:
-                (frames_dir / f"frame_{r['frame']:04d}.jpg").write_bytes(rend.encoded)
-            img = rend.image if rend.image.ndim == 3 else np.repeat(rend.image[..., None], 3, 2)
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
-            for packet in vs.encode(frame):
-                container.mux(packet)
-        for packet in vs.encode():
-            container.mux(packet)
+    first_truth = encode_video(
+        out_video, camera, ((r["frame"], dataclasses.replace(base, h_m_cm=r["h_m_cm"],
+                                                             v_cm_s=r["v_cm_s"]))
+                            for r in rows),
+        fps=fps, seed=seed, crf=crf, frames_dir=frames_dir)
     stem = out_video.with_suffix("")
     pd.DataFrame(rows).to_csv(f"{stem}_truth.csv", index=False, float_format="%.9g")
     meta = {"scene": dataclasses.asdict(base), "camera": dataclasses.asdict(camera),
