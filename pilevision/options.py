@@ -2,10 +2,11 @@
 
 :class:`FrameOptions` holds what ``pilevision fit`` and ``pilevision batch`` ask of every
 frame (material, model, flank, gamma, fixed angle, bootstrap, camera response, funnel
-outlet, cell size, clicked corners, lighting, regions to ignore). It is validated once, when made: an invalid value
-raises ``ValueError`` with one line that names the option as the command line spells it
-(``--gamma``), and the keyword as Python spells it where the two differ. ``to_dict`` /
-``from_dict`` give the JSON form that ``run.json`` records and ``--resume`` compares.
+outlet, cell size, clicked corners, lighting, regions to ignore). It is validated once,
+when made: an invalid value raises ``ValueError`` with one line that names the option as
+the command line spells it (``--gamma``), and the keyword as Python spells it where the
+two differ. ``to_dict`` / ``from_dict`` give the JSON form that ``run.json`` records and
+``--resume`` compares.
 
 The checks of cell sizes, corners and responses are also used on their own by the
 command-line parsers (:func:`check_cell_size`, :func:`check_corners`,

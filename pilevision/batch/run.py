@@ -39,8 +39,8 @@ from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
 from ..options import FrameOptions
 from . import profile_store
-from .lock import OutputLock
 from .feed import RowWriter, RunStats, Selection, TaskFeed, expected_frames
+from .lock import OutputLock
 from .resume import (
     ROWS_INDEX,
     check_resume,

@@ -295,7 +295,7 @@ def try_kill_then_resume(media: dict, out: Path, ref: Path, how: str, delay_s: f
     if left:
         problems.append(f"{len(left)} processes left after 5 s")
     if rc == want_rc and how != "SIGKILL" and (out / "run.json").exists():
-        import json                           # (none if stopped before the run began)
+        import json  # (none if stopped before the run began)
         state = json.loads((out / "run.json").read_text()).get("status")
         # ("done": the signal came after the run's last write; the resume then has nothing
         # to do, and its tables are compared below like every other)

@@ -20,7 +20,7 @@ def run(inputs, out, **kw):
     kw.setdefault("report", False)
     kw.setdefault("frame_fn", dummy_fn)
     kw.setdefault("calibrate_fn", find_cal)
-    kw.setdefault("profiles_format", "csv")      # (the CSV's repair; the store's: test_profile_store)
+    kw.setdefault("profiles_format", "csv")  # (the CSV's repair; the store's: test_profile_store)
     return run_batch(inputs, out, **kw)
 
 

@@ -13,7 +13,6 @@ import pytest
 from PIL import Image
 
 from pilevision.errors import ImageReadError
-
 from pilevision.io.images import MAX_IMAGE_PIXELS, read_image
 
 
