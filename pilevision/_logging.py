@@ -12,6 +12,13 @@ import os
 __all__ = ["PipeSafeHandler", "PipeSafeStream"]
 
 
+def _reader_gone(exc) -> bool:
+    """Whether ``exc`` says the stream's reader has gone (a closed pipe, or a stream
+    already closed)."""
+    return isinstance(exc, (BrokenPipeError, ValueError)) or (
+        isinstance(exc, OSError) and exc.errno == errno.EPIPE)
+
+
 class PipeSafeHandler(logging.StreamHandler):
     """A :class:`logging.StreamHandler` that goes quiet, instead of raising, once its
     stream's reader has gone (``BrokenPipeError``, ``EPIPE``, or a closed stream)."""
@@ -31,10 +38,8 @@ class PipeSafeHandler(logging.StreamHandler):
         try:
             super().emit(record)
             self.flush()
-        except (BrokenPipeError, ValueError):
-            self._went_away()
-        except OSError as exc:
-            if exc.errno != errno.EPIPE:
+        except (OSError, ValueError) as exc:
+            if not _reader_gone(exc):
                 raise
             self._went_away()
 
@@ -42,9 +47,7 @@ class PipeSafeHandler(logging.StreamHandler):
         # StreamHandler.emit reports its own failures here; a closed pipe is not one
         import sys
 
-        exc = sys.exc_info()[1]
-        if isinstance(exc, (BrokenPipeError, ValueError)) or (
-                isinstance(exc, OSError) and exc.errno == errno.EPIPE):
+        if _reader_gone(sys.exc_info()[1]):
             self._went_away()
             return
         super().handleError(record)
@@ -81,10 +84,8 @@ class PipeSafeStream:
             return None
         try:
             return call(*args)
-        except (BrokenPipeError, ValueError):
-            self._went_away()
-        except OSError as exc:
-            if exc.errno != errno.EPIPE:
+        except (OSError, ValueError) as exc:
+            if not _reader_gone(exc):
                 raise
             self._went_away()
         return None
