@@ -26,6 +26,7 @@ from .scenes import (
     _coverage,
     _linear_scene,
     _plain,
+    _rect_coverage,
     homography,
     pile_height,
 )
@@ -120,14 +121,8 @@ def render_box(scene: Scene | None = None, camera: Camera | None = None,
         lin = front_linear(scene, camera, rng)       # frame_cm 0: the background around
     else:
         lin = _linear_scene(scene, camera, rng)
-        inner = np.ones_like(x)
-        for g, gi in ((x, gx_inv), (W - x, gx_inv), (h, gh_inv), (C - h, gh_inv)):
-            inner *= _coverage(g * gi)
-        m = box.panel_margin_cm
-        panel = np.ones_like(x)
-        for g, gi in ((x + m, gx_inv), (W + m - x, gx_inv), (h + m, gh_inv),
-                      (C + m - h, gh_inv)):
-            panel *= _coverage(g * gi)
+        inner = _rect_coverage(x, h, W, C, 0.0, gx_inv, gh_inv)
+        panel = _rect_coverage(x, h, W, C, box.panel_margin_cm, gx_inv, gh_inv)
         xn, hn = x / W - 0.5, h / C - 0.5
         light = 0.82 * (1 + camera.gradient * (0.5 * xn - 0.35 * hn)) \
             * (1 - 0.12 * (xn ** 2 + hn ** 2))

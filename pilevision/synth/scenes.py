@@ -445,6 +445,16 @@ def _coverage(d_px):
     return np.clip(0.5 + d_px, 0.0, 1.0)
 
 
+def _rect_coverage(x, h, W, C, margin, gx_inv, gh_inv):
+    """Per pixel, the anti-aliased coverage of the cell-plane rectangle [-margin, W +
+    margin] x [-margin, C + margin] (cm): the product of its four half-plane coverages."""
+    out = np.ones_like(x)
+    for g, gi in ((x + margin, gx_inv), (W + margin - x, gx_inv), (h + margin, gh_inv),
+                  (C + margin - h, gh_inv)):
+        out *= _coverage(g * gi)
+    return out
+
+
 def _signed_distance_px(g):
     """First-order distance (px) to the zero level of the smooth field ``g``."""
     gy, gx = np.gradient(g)
@@ -489,13 +499,8 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
     small = _smooth_noise(rng, (max(h_img // 16, 2), max(w_img // 16, 2)), 2.5)
     room = 0.06 + 0.01 * cv2.resize(small, (w_img, h_img), interpolation=cv2.INTER_LINEAR)
     frame_level = 0.16
-    inner = np.ones_like(x)
-    for g, gi in ((x, gx_inv), (W - x, gx_inv), (h, gh_inv), (C - h, gh_inv)):
-        inner *= _coverage(g * gi)  # product of four half-plane coverages
-    outer = np.ones_like(x)
-    for g, gi in ((x + fr, gx_inv), (W + fr - x, gx_inv), (h + fr, gh_inv),
-                  (C + fr - h, gh_inv)):
-        outer *= _coverage(g * gi)
+    inner = _rect_coverage(x, h, W, C, 0.0, gx_inv, gh_inv)
+    outer = _rect_coverage(x, h, W, C, fr, gx_inv, gh_inv)
     xn, hn = x / W - 0.5, h / C - 0.5
     backlight = 0.82 * (1 + camera.gradient * (0.5 * xn - 0.35 * hn)) \
         * (1 - 0.12 * (xn ** 2 + hn ** 2))
