@@ -50,12 +50,14 @@ __all__ = ["AvalancheResult", "find_avalanches", "between_events_mask", "regime_
 class AvalancheResult:
     """Events (``table``, columns ``tables.AVALANCHE_COLUMNS``), the run-level notes
     (``notes``: each said once), per source the angle's noise (``noise``: stated and
-    measured, deg) and its span (``span``: first and last time, frames, largest gap)."""
+    measured, deg), its span (``span``: first and last time, frames, largest gap) and the
+    profiles the areas moved were measured on (``profiles``; None without)."""
 
     table: pd.DataFrame
     notes: list
     noise: dict
     span: dict
+    profiles: pd.DataFrame | None = None
 
 
 def _robust_noise(y: np.ndarray) -> float:
@@ -232,8 +234,9 @@ def _fit_candidates(t, y, w, sigma, candidate_sigmas, min_drop_sigmas, min_z,
 
 
 def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = None, *,
-                    candidate_sigmas: float = 2.5, min_drop_sigmas: float = 2.0,
-                    min_z: float = 4.0, context_frames: int = 20,
+                    load_profiles=None, candidate_sigmas: float = 2.5,
+                    min_drop_sigmas: float = 2.0, min_z: float = 4.0,
+                    context_frames: int = 20,
                     front_h_ref_cm: float | None = None) -> AvalancheResult:
     """The avalanches of every source of a frames table (see the module's notes).
 
@@ -244,6 +247,10 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
         (and ``x_p_fit_cm``, ``h_m_cm``, ``a_cm``, ``direction`` for the front advance).
     profiles_df : DataFrame, optional
         Measured profiles (``source``, ``frame``, ``x_cm``, ``h_cm``) for the area moved.
+    load_profiles : callable, optional
+        Instead of ``profiles_df``: called once, with the sorted ``(source, frame)`` keys
+        the events' areas need (each event's first and last frames and the frame on
+        either side), it returns their profiles as ``profiles_df`` would hold them.
     candidate_sigmas, min_drop_sigmas, min_z : float
         Thresholds (see the module's notes).
     context_frames : int
@@ -263,8 +270,8 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
     e_all, f_all = _num(frames_df, "angle_err_deg"), _num(frames_df, "frame")
     src_all = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
                else np.full(len(frames_df), ""))
-    prof_of = _profile_lookup(profiles_df, frames_df)
     unresolved = 0
+    moved = []                   # per row: the keys and carries of its area moved
     for idx in _groups(frames_df):
         idx = idx[ok[idx] & np.isfinite(t_all[idx]) & np.isfinite(a_all[idx])]
         idx = idx[np.argsort(t_all[idx], kind="stable")]
@@ -302,7 +309,7 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
                 if lo_ok else (None, 0.0)
             ext_b = ((src, int(f_all[idx[je + 1]])), (t[je] - te) / (t[je + 1] - t[je])) \
                 if hi_ok else (None, 0.0)
-            area, area_err = _area_moved(prof_of, (src, fs), (src, fe), ext_a, ext_b)
+            moved.append(((src, fs), (src, fe), ext_a, ext_b))
             sub = frames_df.iloc[[idx[js], idx[je]]]
             hm = _num(sub, "h_m_cm")
             h_ref = (front_h_ref_cm if front_h_ref_cm is not None else
@@ -316,7 +323,7 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
                          "angle_before_deg": before[0], "angle_before_err_deg": before[1],
                          "angle_after_deg": after[0], "angle_after_err_deg": after[1],
                          "drop_deg": drop[0], "drop_err_deg": drop[1],
-                         "area_moved_cm2": area, "area_moved_err_cm2": area_err,
+                         "area_moved_cm2": math.nan, "area_moved_err_cm2": math.nan,
                          "front_advance_cm": float(d * (xf[1] - xf[0])),
                          "waiting_time_s": ts - prev_t, "edges": edges})
             prev_t = te
@@ -324,8 +331,16 @@ def find_avalanches(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None = 
         notes.append(f"{unresolved} avalanche(s) fell between two frames: their course is not "
                      "resolved (frames too far apart), start and end uncertain by a frame "
                      "interval; film faster to time them")
+    if moved and (profiles_df is not None or load_profiles is not None):
+        if profiles_df is None:
+            keys = {k for a, b, ea, eb in moved for k in (a, b, ea[0], eb[0]) if k}
+            profiles_df = load_profiles(sorted(keys))
+        prof_of = _profile_lookup(profiles_df, frames_df)
+        for row, (a, b, ea, eb) in zip(rows, moved):
+            row["area_moved_cm2"], row["area_moved_err_cm2"] = _area_moved(prof_of, a, b,
+                                                                           ea, eb)
     table = pd.DataFrame(rows, columns=list(AVALANCHE_COLUMNS))
-    return AvalancheResult(table, notes, noise, span)
+    return AvalancheResult(table, notes, noise, span, profiles_df)
 
 
 def between_events_mask(frames_df: pd.DataFrame, events: pd.DataFrame) -> np.ndarray:

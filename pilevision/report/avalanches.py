@@ -107,27 +107,6 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
     return out
 
 
-def _event_profiles(out_dir: Path, frames: pd.DataFrame, events: pd.DataFrame):
-    """The profiles an event's area moved needs (its first and last frames and the ok
-    frame on either side), None when the run has none."""
-    from ..batch.profile_store import read_profiles
-
-    if not len(events):
-        return None
-    ok = frames.loc[ok_mask(frames)]
-    want = []
-    for src, ev in events.groupby(events["source"].astype(str)):
-        sub = ok.loc[ok["source"].astype(str) == src]
-        t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
-        f = sub["frame"].astype(int).to_numpy()
-        f = f[np.argsort(np.where(np.isfinite(t), t, f), kind="stable")]
-        pos = {int(x): i for i, x in enumerate(f)}
-        for a, b in zip(ev["start_frame"].astype(int), ev["end_frame"].astype(int)):
-            lo, hi = pos.get(a, 0), pos.get(b, f.size - 1)
-            want += [(src, int(x)) for x in f[max(lo - 1, 0):hi + 2]]
-    return read_profiles(out_dir, frames=sorted(set(want)), columns=["x_cm", "h_cm"])
-
-
 def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
     """Write ``cols`` of ``new`` into ``path`` (other cells byte for byte) if they
     changed; True when written."""
@@ -220,10 +199,10 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
                                  bulk_density_g_cm3=opts["bulk_density_g_cm3"])
     if _rewrite(out_dir / "frames.csv", frames, new, RATE_COLUMNS):
         log.info("%s: area, Q and R_m filled", out_dir / "frames.csv")
-    res = aval.find_avalanches(new, None)
-    profiles = _event_profiles(out_dir, new, res.table)
-    if profiles is not None and len(res.table):
-        res = aval.find_avalanches(new, profiles)      # (with the area moved)
+    from ..batch.profile_store import read_profiles
+    res = aval.find_avalanches(new, load_profiles=lambda keys: read_profiles(
+        out_dir, frames=keys, columns=["x_cm", "h_cm"]))
+    profiles = res.profiles
     for note in res.notes:
         log.warning("%s", note)
     events = res.table
