@@ -234,7 +234,8 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
               frame_fn: Callable | None = None, calibrate_fn: Callable | None | bool = None,
               recheck_every: int = 50, moved_tol_px: float = 2.0,
               max_in_flight: int | None = None, split_videos: bool = True,
-              report: bool = True, profiles_format: str = "parquet") -> BatchSummary:
+              report: bool = True, report_kw: dict | None = None,
+              profiles_format: str = "parquet") -> BatchSummary:
     """Process every frame of the inputs and write the tables into ``out_dir``.
 
     Parameters
@@ -296,7 +297,10 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         chunk's rows arrive together (a kill loses the chunks in flight). False:
         decode in this process and ship the grey frames.
     report : bool
-        Afterwards call ``pilevision.report.build.build_report(out_dir)``.
+        Afterwards call ``pilevision.report.build.build_report(out_dir, **report_kw)``
+        (while the run still holds its folder).
+    report_kw : dict, optional
+        Keyword arguments of the report (``gap_cm``, ``bulk_density_g_cm3``, ...).
     profiles_format : {"parquet", "csv"}
         How the profiles are stored: the ``profiles.parquet/`` store (read it with
         :func:`pilevision.batch.read_profiles`) or ``profiles.csv``. Recorded in
@@ -390,7 +394,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         if report:
             from ..report import build as _report
             t0 = time.perf_counter()
-            _report.build_report(out)
+            _report.build_report(out, **(report_kw or {}))
             built = True
             log.info("report built in %.1f s", time.perf_counter() - t0)
     return BatchSummary(out_dir=out, counts=counts, n_processed=n, n_skipped=stats.skipped,

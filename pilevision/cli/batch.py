@@ -126,12 +126,8 @@ def run(args: argparse.Namespace) -> int:
             force=args.force, progress=not args.quiet, start=args.start, stop=args.stop,
             step=args.step, fps=args.fps, frame_fn=args.frame_fn,
             recheck_every=args.recheck_every,
-            report=args.report and args.gap_cm is None and args.bulk_density_g_cm3 is None,
-            profiles_format=args.profiles_format)
-        if args.report and (args.gap_cm is not None or args.bulk_density_g_cm3 is not None):
-            from ..report.build import build_report
-            build_report(summary.out_dir, gap_cm=args.gap_cm,
-                         bulk_density_g_cm3=args.bulk_density_g_cm3)
+            report=args.report, profiles_format=args.profiles_format,
+            report_kw={"gap_cm": args.gap_cm, "bulk_density_g_cm3": args.bulk_density_g_cm3})
     except ValueError as exc:
         print(f"pilevision batch: error: {exc}", file=sys.stderr)
         return 2

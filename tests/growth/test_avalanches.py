@@ -274,3 +274,21 @@ def test_cli_synth_intermittent_writes_truth(tmp_path):
     assert len(rows) == 30 and {"angle_deg", "area_cm2", "phase"} <= set(rows.columns)
     assert len(ev) >= 1 and (ev.drop_deg > 0).all()
     assert main(["synth", str(tmp_path / "x.png"), "--intermittent", "-q"]) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.video
+def test_batch_gap_and_density_give_the_mass_rate(intermittent):
+    """``batch --gap-cm --bulk-density-g-cm3``: frames.csv's mass rate is Q x gap x
+    density (the run's own report writes it), Q as without them."""
+    d, rows, truth, frames = intermittent
+    out = d / "run_mass"
+    assert main(["batch", str(d / "ss.mp4"), "--out", str(out), "--material", "sand",
+                 "--workers", "2", "-q", "--gap-cm", "0.5",
+                 "--bulk-density-g-cm3", "1.6"]) == 0
+    df = pd.read_csv(out / "frames.csv")
+    q, m = df["Q_cm2_s"].to_numpy(float), df["mass_rate_g_s"].to_numpy(float)
+    ok = np.isfinite(q)
+    assert ok.sum() > 100
+    np.testing.assert_allclose(m[ok], q[ok] * 0.5 * 1.6, rtol=1e-6)
+    np.testing.assert_allclose(q[ok], frames["Q_cm2_s"].to_numpy(float)[ok], rtol=1e-9)
