@@ -63,6 +63,18 @@ def find_outlet(image, calibration, h_m_cm, *, response="auto") -> Outlet | None
         return _find_outlet(image, calibration, h_m_cm, response)
 
 
+def _row_nanmedian(a: np.ndarray) -> np.ndarray:
+    """``np.nanmedian(a, axis=1)`` of a 2-D array, by one sort (numpy's goes row by row in
+    Python: 20 ms of a 1080p frame's outlet search); NaN for a row of NaN alone."""
+    s = np.sort(a, axis=1)                               # (NaN sorts last)
+    n = (~np.isnan(a)).sum(axis=1)
+    out = np.full(a.shape[0], np.nan, dtype=np.result_type(a.dtype, np.float32))
+    r = np.flatnonzero(n > 0)
+    lo, hi = (n[r] - 1) // 2, n[r] // 2
+    out[r] = (s[r, lo] + s[r, hi]) / 2
+    return out
+
+
 def _find_outlet(image, calibration, h_m_cm, response):
     lin = to_linear(np.asarray(image), response)
     rows, cols = lin.shape
@@ -81,7 +93,7 @@ def _find_outlet(image, calibration, h_m_cm, response):
     mv = np.where(inside, v, -1).reshape(X.shape).astype(np.float32)
     R = cv2.remap(lin.astype(np.float32), mu, mv, cv2.INTER_LINEAR,
                   borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
-    B = np.nanmedian(R, axis=1)                       # each row's background
+    B = _row_nanmedian(R)                             # each row's background
     lit = np.isfinite(B) & (B > 0.5 * np.nanmedian(B[np.isfinite(B)]))
     lit &= np.isfinite(R).mean(axis=1) > 0.9
     if lit.sum() < 10:
@@ -101,8 +113,8 @@ def _find_outlet(image, calibration, h_m_cm, response):
     # the background across the window: a straight line between its two ends (the
     # backlight's gradient and the vignetting are not darkness)
     e = max(int(round(0.3 / step)), 2)
-    bl = np.nanmedian(win_r[:, :e], axis=1)
-    br = np.nanmedian(win_r[:, -e:], axis=1)
+    bl = _row_nanmedian(win_r[:, :e])
+    br = _row_nanmedian(win_r[:, -e:])
     xw = np.arange(win_r.shape[1], dtype=float)
     bg = bl[:, None] + (br - bl)[:, None] * (xw[None, :] - (e - 1) / 2) \
         / max(win_r.shape[1] - 1 - (e - 1), 1)
