@@ -385,7 +385,8 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
                 ctx.set_forkserver_preload(["pilevision._preload", "numpy", "cv2",
                                             "pilevision.batch.tasks"])
                 from multiprocessing import forkserver
-                forkserver.ensure_running()
+                with _safe_path():
+                    forkserver.ensure_running()
             pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
                                        initargs=(frame_fn, calibrate_fn, options,
                                                  os.getpid()))
@@ -411,6 +412,24 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
         raise PilevisionError(f"a worker process died ({exc}); the rows written so far are "
                               "kept: run again with --resume") from None
     return workers
+
+
+@contextlib.contextmanager
+def _safe_path():
+    """The fork server starts as ``python -c ...``, which puts the working folder first on
+    its sys.path, and it imports pilevision before it takes the parent's path: from a
+    source checkout's top folder it would load the checkout, not the package installed
+    (and compile its kernels again). ``PYTHONSAFEPATH`` (Python 3.11+) leaves the working
+    folder out, for the processes started meanwhile."""
+    saved = os.environ.get("PYTHONSAFEPATH")
+    os.environ["PYTHONSAFEPATH"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ["PYTHONSAFEPATH"]
+        else:
+            os.environ["PYTHONSAFEPATH"] = saved
 
 
 @contextlib.contextmanager
