@@ -103,6 +103,8 @@ class FrameResult:
         row["flags"] = FLAG_SEPARATOR.join(self.flags)
         row["flag_codes"] = " ".join(codes(self.flags))
         row["H_cm"] = self.H_cm
+        row["h_m_err_cm"] = float(self.h_m_err_cm)
+        row["H_err_cm"] = float(self.H_err_cm)
         row["gamma_per_s"] = float(self.gamma_per_s)
         if self.calibration is not None:
             row["px_per_cm"] = float(self.calibration.px_per_cm)
@@ -127,7 +129,6 @@ class FrameResult:
              "model": self.model, "material": self.material,
              "gamma_per_s": self.gamma_per_s, "funnel_outlet_cm": self.funnel_outlet_cm,
              "funnel_outlet_assumed": self.funnel_outlet_assumed,
-             "h_m_err_cm": self.h_m_err_cm, "H_err_cm": self.H_err_cm,
              "flags": list(self.flags), "flag_codes": list(codes(self.flags)),
              "timings_s": self.timings_s,
              "options": self.options, "pilevision_version": __version__}

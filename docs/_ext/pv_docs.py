@@ -49,6 +49,8 @@ COLUMN_DOCS = {
     "flag_codes": "the same flags' registry codes, joined by spaces",
     "h_m_cm": "the pile's peak height, measured from the profile (the flanks' "
               "intersection where the stream hides the apex)",
+    "h_m_err_cm": "its 1-sigma error from the calibration: the corners' errors (inferred "
+                  "corners' included) and the edge tracer's systematic",
     "x_peak_cm": "the measured peak's position",
     "x_p_fit_cm": "the fitted curve's offset x_p (one flank cannot fix both h_m and x_p: "
                   "h_m is measured, x_p fitted)",
@@ -70,6 +72,9 @@ COLUMN_DOCS = {
                   "uncertainty included)",
     "gamma_per_s": "the gamma v was computed with (v scales with it)",
     "H_cm": "the funnel drop height: the outlet's height above the floor minus h_m",
+    "H_err_cm": "its 1-sigma error: h_m's and, for an outlet found in the image (flag "
+                "``outlet_measured``), the outlet's own; an outlet given or assumed counts "
+                "as exact",
     "u_cm_s": "the front velocity: how fast the fitted flank advances, from a linear fit "
               "of its position against time over 5 frames",
     "u_over_v": "u / v, the check of the quasi-static assumption (u << v)",
