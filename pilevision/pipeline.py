@@ -9,6 +9,7 @@ gamma) raise ``ValueError`` up front. The batch layer calls it once per frame.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field, fields
@@ -25,7 +26,7 @@ from .options import FrameOptions
 from .tables import FLAG_SEPARATOR, FRAME_COLUMNS, STATUS_FAILED, STATUS_OK
 
 __all__ = ["FrameOptions", "FrameResult", "analyze_image", "analyze_frame_row", "check_options",
-           "frame_options", "ROW_COLUMNS"]
+           "frame_options", "with_outlet", "calibrate_frame", "ROW_COLUMNS"]
 
 #: the columns of :meth:`FrameResult.to_row` (the batch layer adds source, frame, time_s and
 #: the across-frame u_cm_s, u_over_v)
@@ -195,8 +196,9 @@ def analyze_image(image_or_path, options: FrameOptions | None = None, *, calibra
     funnel_outlet_cm : float, optional
         Height of the funnel outlet above the floor (cm), for H = outlet - h_m; default
         found in the image (:func:`pilevision.calibrate.funnel.find_outlet`, flag
-        ``outlet_measured``), else the cell's top edge (``funnel_outlet_assumed``, flag
-        ``outlet_assumed``).
+        ``outlet_measured``; the calibration's ``funnel_outlet`` when it was looked for
+        once, :func:`with_outlet`), else the cell's top edge (``funnel_outlet_assumed``,
+        flag ``outlet_assumed``).
     response : {"auto", "linear", "srgb", "bt709"} or float
         The camera's tone curve, undone before edges are located. Most 8-bit JPEGs and
         videos from cameras and phones are "srgb" (video that follows Rec. 709: "bt709");
@@ -337,6 +339,57 @@ def _outlet(image, calibration, profile, given_cm, response, partial, flags) -> 
     partial["H_cm"] = outlet - float(profile.h_m_cm)
     partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
         calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
+
+
+def with_outlet(image, calibration, *, response="auto", lighting="auto", ignore=None,
+                source=None):
+    """``calibration`` with the funnel's outlet looked for once in ``image``
+    (``Calibration.funnel_outlet``, which every frame it serves then reuses: the search
+    costs 17 ms of a 1080p frame): above the pile's peak, found by extracting the
+    profile. Unchanged when no pile is measured in ``image`` (each frame then looks).
+
+    Parameters
+    ----------
+    image : ndarray
+        A frame the calibration fits (a source's first, or the calibration's own image).
+    calibration : Calibration
+    response, lighting, ignore, source
+        As :func:`analyze_image` (``ignore``: a boolean mask of the pixels to ignore).
+    """
+    from .calibrate.funnel import find_outlet, outlet_tuple
+    from .profile.surface import extract_profile
+
+    image = np.asarray(image)
+    response = _response.resolve(response, image)
+    try:
+        profile = extract_profile(image, calibration, response=response,
+                                  source=source or "<array>", lighting=lighting,
+                                  ignore=ignore)
+    except PilevisionError:
+        return calibration
+    h_m = float(profile.h_m_cm)
+    if not (math.isfinite(h_m) and np.any(profile.valid)):
+        return calibration
+    try:
+        found = find_outlet(image, calibration, h_m, response=response)
+    except ValueError:
+        found = None
+    return dataclasses.replace(calibration, H_cm2px=calibration.H_cm2px,
+                               funnel_outlet=outlet_tuple(found))
+
+
+def calibrate_frame(image, *, cell_size_cm=(45.0, 22.0), response="auto", lighting="auto",
+                    funnel_outlet_cm=None, source=None, **_):
+    """The calibration a batch finds on a source's first frame: the cell
+    (:func:`pilevision.calibrate.detect.find_cell`) and, unless ``funnel_outlet_cm`` is
+    given, the funnel's outlet (:func:`with_outlet`), for all the source's frames.
+    Other keywords (the rest of the frame options) are ignored."""
+    from .calibrate.detect import find_cell
+
+    cal = find_cell(image, cell_size_cm=cell_size_cm, source=source, response=response)
+    if funnel_outlet_cm is None:
+        cal = with_outlet(image, cal, response=response, lighting=lighting, source=source)
+    return cal
 
 
 def _material_start(material, gamma) -> tuple[float | None, float]:

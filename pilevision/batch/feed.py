@@ -219,6 +219,11 @@ class TaskFeed:
             return None
         self.stats.calibrations[src.name] = state["cal"]
         log.info("%s: cell found on frame %d", src.name, item.frame)
+        outlet = getattr(state["cal"], "funnel_outlet", None)
+        if outlet is not None and outlet[1] != outlet[1]:     # looked for there, not seen
+            log.warning("%s: H = funnel outlet - h_m with the outlet assumed at the cell's "
+                        "top edge (%g cm above the floor): not seen on frame %d, give "
+                        "--funnel-outlet-cm", src.name, state["cal"].cell_h_cm, item.frame)
         return image
 
     def _frame_tasks(self, src: Source, items, state: dict, until_calibrated: bool):

@@ -152,9 +152,15 @@ def _default_frame_fn():
 
 
 def _default_calibrate_fn(options: dict):
-    """``find_cell`` with the run's cell size and camera response (picklable partial)."""
-    from ..calibrate.calibration import find_cell
+    """``find_cell`` with the run's cell size and camera response (picklable partial); for
+    the pipeline's options, ``calibrate_frame``: the funnel's outlet too, looked for once
+    for the source's frames (unless the options give it)."""
     kw = {k: options[k] for k in ("cell_size_cm", "response") if options.get(k) is not None}
+    if "funnel_outlet_cm" in options and "lighting" in options:   # (FrameOptions' fields)
+        from ..pipeline import calibrate_frame
+        return functools.partial(calibrate_frame, lighting=options["lighting"],
+                                 funnel_outlet_cm=options["funnel_outlet_cm"], **kw)
+    from ..calibrate.calibration import find_cell
     return functools.partial(find_cell, **kw)
 
 
@@ -283,7 +289,9 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         Dask executors (a module-level function).
     calibrate_fn : callable or False, optional
         ``calibrate_fn(grey_image) -> calibration``; default
-        ``pilevision.calibrate.calibration.find_cell``. ``False``: no calibration, ``frame_fn`` gets
+        ``pilevision.calibrate.calibration.find_cell`` (for the pipeline's ``frame_fn``,
+        ``pilevision.pipeline.calibrate_frame``, which also looks for the funnel's outlet
+        once for the source's frames). ``False``: no calibration, ``frame_fn`` gets
         ``None``.
     recheck_every : int
         Every this many frames of a source, the worker runs ``calibrate_fn`` again and a
@@ -344,7 +352,6 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     sel = Selection(start, stop, step, fps)
     profile_store.check_format(profiles_format)
     options, record, calibration = _run_options(options, frame_fn, calibration)
-    outlet_assumed = frame_fn is None and options.get("funnel_outlet_cm") is None
     sources = expand_inputs(inputs)          # raises for missing inputs before any writing
     if calibration is not None:
         _check_given_calibration(calibration, sources, options, sel)
@@ -358,10 +365,6 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
             check_resume(out, fingerprint,
                          normalize=normalized_options if frame_fn is None else None)
             profile_store.check_resume_format(out, profiles_format)
-        if outlet_assumed:                       # (said once the run is sure to start)
-            log.warning("H = funnel outlet - h_m with the outlet assumed at the cell's top "
-                        "edge (%g cm above the floor): give --funnel-outlet-cm",
-                        float(tuple(options.get("cell_size_cm", (45.0, 22.0)))[1]))
         job = _Job(out=out, inputs=inputs, sources=sources, sel=sel, options=options,
                    record=record, calibration=calibration, fingerprint=fingerprint,
                    frame_fn=frame_fn if frame_fn is not None else _default_frame_fn(),

@@ -233,6 +233,12 @@ class Calibration:
         frame measured with this calibration ignores: a burned-in timestamp, letterbox
         bands, a label (``calibrate --exclude/--mask``, or the ``--pick`` page's
         ``exclude_px``).
+    funnel_outlet : tuple (x_cm, h_cm, h_err_cm) or None
+        The funnel's outlet found once for the frames this calibration serves
+        (:func:`pilevision.pipeline.with_outlet` on the image it was made from, or a
+        source's first frame in a batch), which they reuse instead of looking again; all
+        three NaN when it was looked for and not seen (the frames take the top edge,
+        flag ``outlet_assumed``). None: not looked for, each frame looks.
     """
 
     corners_px: np.ndarray
@@ -254,6 +260,7 @@ class Calibration:
     exclusions: tuple = ()
     corners_err_px: np.ndarray | None = None
     corners_inferred: tuple = (False, False, False, False)
+    funnel_outlet: tuple | None = None
 
     def __post_init__(self):
         c = np.array(self.corners_px, dtype=float)
@@ -313,6 +320,11 @@ class Calibration:
         if len(inf) != 4:
             raise ValueError(f"corners_inferred must be 4 booleans, got {inf}")
         object.__setattr__(self, "corners_inferred", inf)
+        if self.funnel_outlet is not None:
+            o = tuple(math.nan if v is None else float(v) for v in self.funnel_outlet)
+            if len(o) != 3:
+                raise ValueError(f"funnel_outlet must be (x_cm, h_cm, h_err_cm), got {o}")
+            object.__setattr__(self, "funnel_outlet", o)
 
     def _check_cv_lens(self):
         """``camera_matrix`` and ``dist_coeffs`` validated and stored read-only."""
@@ -579,6 +591,9 @@ class Calibration:
             d["dist_coeffs"] = self.dist_coeffs.tolist()
         if self.exclusions:
             d["exclusions"] = [list(r) for r in self.exclusions]
+        if self.funnel_outlet is not None:     # (only when looked for)
+            d["funnel_outlet"] = dict(zip(("x_cm", "h_cm", "h_err_cm"),
+                                          map(num, self.funnel_outlet)))
         return d
 
     @classmethod
@@ -598,6 +613,9 @@ class Calibration:
             kw.pop("corners_inferred", None)
         if kw.get("image_size") is not None:
             kw["image_size"] = tuple(kw["image_size"])
+        if isinstance(kw.get("funnel_outlet"), dict):
+            o = kw["funnel_outlet"]
+            kw["funnel_outlet"] = tuple(o.get(k) for k in ("x_cm", "h_cm", "h_err_cm"))
         if "exclusions" not in kw and d.get("exclude_px"):   # a --pick page's JSON
             kw["exclusions"] = d["exclude_px"]
         return cls(**kw)

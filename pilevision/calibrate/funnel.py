@@ -20,7 +20,7 @@ import numpy as np
 
 from ..io.images import to_linear
 
-__all__ = ["Outlet", "find_outlet", "outlet_flag", "height_errors"]
+__all__ = ["Outlet", "find_outlet", "outlet_flag", "outlet_tuple", "height_errors"]
 
 #: half-width (cm) of the window around the funnel's column the dark width is summed over
 WINDOW_CM = 1.5
@@ -161,19 +161,32 @@ def _find_outlet(image, calibration, h_m_cm, response):
 
 
 def outlet_flag(image, calibration, h_m_cm, response="auto"):
-    """``(outlet_cm, found, flag, outlet)``: the outlet's height found (:func:`find_outlet`,
+    """``(outlet_cm, found, flag, outlet)``: the outlet's height found (the calibration's
+    ``funnel_outlet`` when it was looked for once, else :func:`find_outlet` on ``image``;
     the :class:`Outlet` last) and the flag ``outlet_measured``, else the cell's top edge,
     ``outlet_assumed`` and None."""
     from ..flags import flag
 
-    try:
-        o = find_outlet(image, calibration, h_m_cm, response=response)
-    except (ValueError, cv2.error):
-        o = None
+    stored = getattr(calibration, "funnel_outlet", None)
+    if stored is not None:
+        o = Outlet(*stored) if math.isfinite(stored[1]) else None
+    else:
+        try:
+            o = find_outlet(image, calibration, h_m_cm, response=response)
+        except (ValueError, cv2.error):
+            o = None
     if o is None:
         top = float(calibration.cell_h_cm)
         return top, False, flag("outlet_assumed", h=top), None
     return o.h_cm, True, flag("outlet_measured", h=o.h_cm, err=o.h_err_cm), o
+
+
+def outlet_tuple(outlet: Outlet | None) -> tuple:
+    """``Calibration.funnel_outlet`` for a search's result: ``(x_cm, h_cm, h_err_cm)``,
+    all NaN for None (looked for, not seen)."""
+    if outlet is None:
+        return (math.nan,) * 3
+    return (float(outlet.x_cm), float(outlet.h_cm), float(outlet.h_err_cm))
 
 
 def height_errors(calibration, x_peak_cm, h_m_cm, outlet=None, edge_px=0.05):

@@ -137,6 +137,16 @@ def draw_calibration(image, cal):
     return img
 
 
+def _outlet_words(cal) -> str:
+    """What the calibration file says of the funnel's outlet, for the summary line."""
+    o = cal.funnel_outlet
+    if o is None:
+        return ""
+    if not math.isfinite(o[1]):
+        return "funnel outlet not seen (H takes the top edge: give --funnel-outlet-cm); "
+    return f"funnel outlet at {o[1]:.2f} +- {o[2]:.2f} cm; "
+
+
 def run(args) -> int:
     from ..io.images import read_image
     from .common import IMAGE_SUFFIXES, calibration_from_args, check_suffix
@@ -166,7 +176,11 @@ def run(args) -> int:
         cal = from_board(image, args.board, cell_size_cm=args.cell_size_cm,
                          origin_cm=args.board_origin, source=args.image)
     else:
+        from ..pipeline import with_outlet
         cal = calibration_from_args(args, image, source=args.image)
+        # the funnel's outlet looked for once, for every frame measured with the file
+        cal = with_outlet(image, cal, response=getattr(args, "response", "auto"),
+                          source=args.image)
     atomic_write_text(out, cal.to_json())
     if not args.quiet:
         print(f"{args.image}: cell found ({cal.method}); {cal.px_per_cm_x:.3f} px/cm along x,"
@@ -175,7 +189,7 @@ def run(args) -> int:
                  if math.isfinite(cal.uncertainty_cm) else "")
               + ("bottom corners hidden by the pile, inferred from the walls, the top edge "
                  "and the cell's size; " if any(cal.corners_inferred) else "")
-              + f"wrote {out}")
+              + _outlet_words(cal) + f"wrote {out}")
     if plot is not None:
         import cv2
         img = draw_calibration(image, cal)
