@@ -366,6 +366,21 @@ def _gamma_note(table) -> str:
     return " (gamma = " + ", ".join(f"{v:g}" for v in vals) + " /s; v scales with it)"
 
 
+def _outlet_summary(given_cm, by_flag: dict) -> dict:
+    """``funnel_outlet_assumed`` and the words for the outlet H was measured from: given,
+    else as the frames' flags say (found in the image, ``outlet_measured``, or assumed at
+    the top edge, ``outlet_assumed``)."""
+    if given_cm is not None:
+        return {"funnel_outlet_assumed": False, "funnel_outlet": "given"}
+    n_meas, n_ass = by_flag.get("outlet_measured", 0), by_flag.get("outlet_assumed", 0)
+    if n_meas and not n_ass:
+        return {"funnel_outlet_assumed": False, "funnel_outlet": "measured in the image"}
+    words = "assumed at the cell's top edge: give --funnel-outlet-cm"
+    if n_meas:
+        words = f"measured in the image on {n_meas} frames, on {n_ass} {words}"
+    return {"funnel_outlet_assumed": True, "funnel_outlet": words}
+
+
 def _build_summary(frames, table, fit, run, front, files) -> dict:
     counts = frames["status"].replace("", "unknown").value_counts()
     summary = dict(run)  # run options, inputs, calibration, version, counts, timings
@@ -381,7 +396,7 @@ def _build_summary(frames, table, fit, run, front, files) -> dict:
     opts = _run_options(run)
     if "funnel_outlet_cm" in opts or run.get("frame_fn") == "pilevision.pipeline." \
             "analyze_frame_row":        # (the pipeline's options: H = outlet - h_m)
-        summary["funnel_outlet_assumed"] = opts.get("funnel_outlet_cm") is None
+        summary.update(_outlet_summary(opts.get("funnel_outlet_cm"), flag_counts(frames)))
     summary.update({
         "pilevision_version": __version__,
         "version": __version__,
@@ -505,10 +520,8 @@ def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
         ("frames left out as outliers",
          ", ".join(str(r["frame"]) for r in ef.get("rejected_frames") or []) or "none"),
         ("median front velocity u (cm/s)", fv.get("median_u_cm_s")),
-        *([("funnel outlet (for H = outlet − h_m)",
-            "assumed at the cell's top edge: give --funnel-outlet-cm"
-            if summary["funnel_outlet_assumed"] else "given")]
-          if "funnel_outlet_assumed" in summary else []),
+        *([("funnel outlet (for H = outlet − h_m)", summary["funnel_outlet"])]
+          if "funnel_outlet" in summary else []),
         ("max |u/v| (quasi-static if ≪ 1)", fv.get("max_abs_u_over_v")),
     ])
     counts = _kv_html([("total frames", fc.get("total"))]
