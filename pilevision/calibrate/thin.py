@@ -5,8 +5,10 @@ its inner edges are thin lines, darker or brighter than what stands behind them 
 panel, a wall, the room). The steps: a ridge filter (the second derivative of the
 log-intensity across near-horizontal and near-vertical directions, so that a line's
 contrast counts relative to its surroundings) on a reduced copy; the strongest straight
-ridges of each direction by a projection over a range of angles; the four that make a
-quadrilateral of the cell's aspect; each refined at full resolution (the centroid of the
+ridges of each direction by a projection over a range of angles (the ridge sheared by
+each); the four that make a quadrilateral of the cell's aspect, at each line width and
+sign searched, the one whose lines are seen as thin lines at full resolution taken; each
+refined at full resolution (the centroid of the
 line's dip, or peak, on profiles across it, against a straight baseline) and fitted with
 the robust lines of :mod:`pilevision.calibrate.lines`; the corners as for the framed cell
 (:func:`pilevision.calibrate.detect.find_cell`), hidden bottom corners inferred.
@@ -15,12 +17,12 @@ the robust lines of :mod:`pilevision.calibrate.lines`; the corners as for the fr
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import math
 
 import cv2
 import numpy as np
 
+from ..errors import CalibrationError
 from ..io.images import to_linear
 from ..io.response import resolve
 from . import detect
@@ -30,6 +32,10 @@ __all__ = ["find_box"]
 
 #: the angles (deg) searched for the edges' directions, about the image's axes
 MAX_TILT_DEG = 8.0
+#: the ridge is averaged over blocks of this many px along the lines before their search
+ALONG_BLOCK = 4
+#: the strongest peaks of each angle's projection kept as candidate lines
+PEAKS_PER_ANGLE = 48
 #: a profile counts when the levels on the line's two sides differ by less than this share
 #: of the line's depth (log intensity): where the pile meets the line, what shows through
 #: the line differs across it and moves its centre (0.3-0.6 px on front-lit renders)
@@ -43,6 +49,11 @@ CONSENSUS_PX = 0.2
 #: pixels: a cell's two scales agree within ~1 % even under a strong keystone; a funnel's
 #: tube next to a wall made a quadrilateral 9 % off)
 BOX_ASPECT_TOLERANCE = 1.04
+#: coarse quadrilaterals whose lines are seen as thin lines on less than this share of the
+#: best seen one's profiles are passed over (:func:`_best_seen`)
+SEEN_SHARE = 0.5
+#: ... and a box whose lines are seen on less than this share of their length is none
+MIN_SEEN_SHARE = 0.1
 #: combinations whose weakest line is within this share of the best one's are told apart
 #: by their area (the cell's inner edges enclose the funnel's tube, the stream)
 SCORE_TIE = 0.7
@@ -85,17 +96,29 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     small = cv2.resize(logi, (cols // f, rows // f), interpolation=cv2.INTER_AREA) \
         if f > 1 else logi
     widths = [line_width_px / f] if line_width_px else [1.0, 2.0, 4.0]
-    best = None
+    found = []
     for w in widths:
         for sign in (1.0, -1.0):                  # dark lines, then bright ones
-            found = _coarse_lines(small, max(w / 2.0, 0.8), sign, cell_size_cm)
-            if found is not None and (best is None or found[0] > best[0]):
-                best = found + (w * f, sign)
-    if best is None:
+            got = _coarse_lines(small, max(w / 2.0, 0.8), sign, cell_size_cm)
+            if got is not None:
+                found.append(got + (w * f, sign))
+    order = _best_seen(found, logi, f) if found else []
+    if not order:
         _fail(source, "no four straight thin lines of the cell's aspect (a transparent "
                       "box's inner edges) and no dark frame around a lit cell")
-    _, coarse_small, w_px, sign = best
-    coarse = {k: (a, b) for k, (a, b) in coarse_small.items()}
+    first = None
+    for _, coarse, w_px, sign in order:     # the next one where one's lines do not fit
+        try:
+            return _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order,
+                            response)
+        except CalibrationError as exc:
+            first = first or exc
+    raise first
+
+
+def _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order, response):
+    """The calibration from the coarse lines (reduced px) refined at full resolution."""
+    rows, cols = logi.shape
     fits = detect._EdgeFits()
     floor = None
     for name in ("left", "right", "top", "bottom"):
@@ -126,6 +149,30 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
                                corners_inferred=(False, False) + (inferred is not None,) * 2)
 
 
+def _best_seen(found, logi, f):
+    """The coarse quadrilaterals ``(score, lines, w_px, sign)`` found at each line width
+    and sign, in the order they are tried: the strongest first of those whose left, right
+    and top lines are seen as thin lines at full resolution (the median of the three's
+    shares of profiles with a line centre) on at least :data:`SEEN_SHARE` of the best seen
+    one's share, then the others seen on :data:`MIN_SEEN_SHARE` (none: steps, no lines,
+    as a frame nearly as bright as the cell). The ridge's strength alone does not tell: scale-normalised, a step (the pile's
+    flank, the panel's border) grows with the width searched and beat the cell's thin
+    lines at some image sizes (960x540, 640x360)."""
+    shares = []
+    for _, lines, w_px, sign in found:
+        share = []
+        for name in ("left", "right", "top"):
+            tt, _, span = _line_points(logi, name, lines, f, w_px, sign)
+            share.append(tt.size / max(span, 1.0))
+        shares.append(float(np.median(share)))    # (one may run along a background edge)
+    if max(shares) < MIN_SEEN_SHARE:
+        return []
+    top = max(shares)
+    keep = [c for c, sh in zip(found, shares) if sh >= SEEN_SHARE * top]
+    rest = [c for c, sh in zip(found, shares) if MIN_SEEN_SHARE <= sh < SEEN_SHARE * top]
+    return sorted(keep, key=lambda c: -c[0]) + sorted(rest, key=lambda c: -c[0])
+
+
 def _consensus(tt, ss):
     """The points of the line most of them agree on within :data:`CONSENSUS_PX` (RANSAC):
     sections where the pile or a shape behind moves the line's centre by a pixel are
@@ -150,39 +197,53 @@ def _ridge(small, sigma, sign, axis):
 
 def _projections(R, axis, n_ang=33):
     """Straight ridges of one direction: for each angle, the ridge summed along the lines
-    ``s = a + tan(angle) t``; returns candidate lines ``(strength, a, b)`` (image px of
-    the reduced copy), the strongest first."""
-    rows, cols = R.shape
-    t_len = cols if axis == 0 else rows
-    tt = np.arange(t_len, dtype=float)
-    out = []
+    ``s = a + tan(angle) t`` (the ridge sheared by the angle, :func:`cv2.warpAffine`, and
+    summed along t); returns candidate lines ``(strength, a, b)`` (image px of the reduced
+    copy), the strongest first."""
+    A = np.ascontiguousarray(R if axis == 0 else R.T, dtype=np.float32)   # rows: s
+    n_s, t_len = A.shape
+    # averaged over blocks of ALONG_BLOCK px along the lines first (a line tilted by the
+    # largest angle moves across a block by 0.6 px): block j's centre at t = c0 + k j
+    k = ALONG_BLOCK if t_len >= 16 * ALONG_BLOCK else 1
+    if k > 1:
+        A = cv2.resize(A[:, :t_len // k * k], (t_len // k, n_s), interpolation=cv2.INTER_AREA)
+    n_t, c0 = A.shape[1], 0.5 * (k - 1)
+    cands = []
     for ang in np.linspace(-MAX_TILT_DEG, MAX_TILT_DEG, n_ang):
         b = math.tan(math.radians(ang))
-        if axis == 0:
-            ss, ti = np.mgrid[0:rows, 0:cols]
-        else:
-            ti, ss = np.mgrid[0:rows, 0:cols]
-        a = ss - b * ti
-        lo = int(math.floor(a.min()))
-        idx = np.round(a - lo).astype(int).ravel()
-        prof = np.bincount(idx, weights=R.ravel(), minlength=int(idx.max()) + 1)
-        out.append((b, lo, prof / t_len))
-    # best angle per offset, then peaks
-    cands = []
-    for b, lo, prof in out:
+        shift = -b * k * (n_t - 1)
+        lo = int(math.floor(min(0.0, shift)))
+        n = int(math.ceil(n_s - 1 + max(0.0, shift))) - lo + 1
+        # row i of the sheared copy: the line s = i + lo + b (t - c0) (bilinear: a pixel's
+        # weight shared by the two offsets it lies between)
+        M = np.array([[1.0, 0.0, 0.0], [b * k, 1.0, float(lo)]])
+        sheared = cv2.warpAffine(A, M, (n_t, n),
+                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        prof = cv2.reduce(sheared, 1, cv2.REDUCE_SUM, dtype=cv2.CV_64F).ravel() / n_t
         p = cv2.GaussianBlur(prof.reshape(1, -1).astype(np.float32), (0, 0), 0.7).ravel()
         peaks = np.flatnonzero((p[1:-1] > p[:-2]) & (p[1:-1] >= p[2:])) + 1
-        for k in peaks:
-            cands.append((float(p[k]), float(k + lo), b))
-    cands.sort(reverse=True)
+        if peaks.size > PEAKS_PER_ANGLE:      # (the weaker are left to noise)
+            peaks = peaks[np.argpartition(-p[peaks], PEAKS_PER_ANGLE)[:PEAKS_PER_ANGLE]]
+        cands.append(np.c_[p[peaks], peaks + lo - b * c0, np.full(peaks.size, b)])
+    c = np.concatenate(cands)
+    cands = c[np.lexsort((c[:, 2], c[:, 1], c[:, 0]))[::-1]].tolist()   # strongest first
     kept = []
     for c in cands:                          # one candidate per line (suppress near ones)
         if all(abs(c[1] + c[2] * t_len / 2 - (k[1] + k[2] * t_len / 2)) > 4 for k in kept):
             kept.append(c)
         if len(kept) >= 8:
             break
-    del tt
     return kept
+
+
+def _pairs(lines, mid):
+    """Every pair of candidate lines ``(strength, a, b)``, ordered by their offset at
+    ``mid`` (the first the smaller): two ``(m, 3)`` arrays."""
+    c = np.array(lines, float).reshape(-1, 3)
+    i, j = np.triu_indices(len(c), 1)
+    first = (c[i, 1] + c[i, 2] * mid) <= (c[j, 1] + c[j, 2] * mid)
+    return np.where(first[:, None], c[i], c[j]), np.where(first[:, None], c[j], c[i])
 
 
 def _coarse_lines(small, sigma, sign, cell_size_cm):
@@ -190,36 +251,45 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
     ``(score, {edge: (a, b)})`` in reduced px, or None."""
     hor = _projections(_ridge(small, sigma, sign, 0), 0)
     ver = _projections(_ridge(small, sigma, sign, 1), 1)
+    if len(hor) < 2 or len(ver) < 2:
+        return None
     lo, hi = sorted(float(v) for v in cell_size_cm)
     rows, cols = small.shape
-    found = []
-    for (h1, h2), (v1, v2) in itertools.product(itertools.combinations(hor, 2),
-                                                itertools.combinations(ver, 2)):
-        top, bot = sorted((h1, h2), key=lambda c: c[1] + c[2] * cols / 2)
-        left, right = sorted((v1, v2), key=lambda c: c[1] + c[2] * rows / 2)
-        lines = {"left": (left[1], left[2]), "right": (right[1], right[2]),
-                 "top": (top[1], top[2]), "bottom": (bot[1], bot[2])}
-        c = [_intersect(lines[a], lines[b]) for a, b in
-             (("left", "top"), ("right", "top"), ("right", "bottom"), ("left", "bottom"))]
-        c = np.array(c)
-        wide = 0.5 * (np.hypot(*(c[1] - c[0])) + np.hypot(*(c[2] - c[3])))
-        tall = 0.5 * (np.hypot(*(c[3] - c[0])) + np.hypot(*(c[2] - c[1])))
-        if min(wide, tall) < 0.15 * min(rows, cols):
-            continue
-        ratio = max(wide, tall) / min(wide, tall) / (hi / lo)
-        if not 1 / BOX_ASPECT_TOLERANCE < ratio < BOX_ASPECT_TOLERANCE:
-            continue
-        # the weakest of the four counts: every edge must be a line
-        score = min(top[0], bot[0], left[0], right[0])
-        found.append((score, wide * tall, lines))
-    if not found:
+    top, bot = _pairs(hor, cols / 2)
+    left, right = _pairs(ver, rows / 2)
+    # every combination: horizontal pairs outer, vertical pairs inner
+    nh, nv = len(top), len(left)
+    top, bot = np.repeat(top, nv, axis=0), np.repeat(bot, nv, axis=0)
+    left, right = np.tile(left, (nh, 1)), np.tile(right, (nh, 1))
+
+    def corner(v, h):                      # u = a + b v meets v = c + d u
+        u = (v[:, 1] + v[:, 2] * h[:, 1]) / (1 - v[:, 2] * h[:, 2])
+        return np.c_[u, h[:, 1] + h[:, 2] * u]
+
+    tl, tr, br, bl = corner(left, top), corner(right, top), corner(right, bot), \
+        corner(left, bot)
+
+    def dist(p, q):
+        return np.hypot(*(p - q).T)
+
+    wide = 0.5 * (dist(tr, tl) + dist(br, bl))
+    tall = 0.5 * (dist(bl, tl) + dist(br, tr))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.maximum(wide, tall) / np.minimum(wide, tall) / (hi / lo)
+    ok = (np.minimum(wide, tall) >= 0.15 * min(rows, cols)) \
+        & (1 / BOX_ASPECT_TOLERANCE < ratio) & (ratio < BOX_ASPECT_TOLERANCE)
+    if not ok.any():
         return None
-    top_score = max(f[0] for f in found)
+    # the weakest of the four counts: every edge must be a line
+    score = np.min(np.c_[top[:, 0], bot[:, 0], left[:, 0], right[:, 0]], axis=1)
+    top_score = score[ok].max()
     if not top_score > 0:
         return None
-    score, _, lines = max((f for f in found if f[0] >= SCORE_TIE * top_score),
-                          key=lambda f: f[1])
-    return score, lines
+    pick = ok & (score >= SCORE_TIE * top_score)
+    k = int(np.argmax(np.where(pick, wide * tall, -np.inf)))
+    lines = {"left": (left[k, 1], left[k, 2]), "right": (right[k, 1], right[k, 2]),
+             "top": (top[k, 1], top[k, 2]), "bottom": (bot[k, 1], bot[k, 2])}
+    return float(score[k]), {e: (float(a), float(b)) for e, (a, b) in lines.items()}
 
 
 def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True):
