@@ -113,14 +113,21 @@ def find_cell(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
     f = max(1, int(round(max(rows, cols) / 640)))
     try:
         coarse = _coarse_edges(_bright_region(lin, f, source), source)
+        return _framed_cell(lin, coarse, f, cell_size_cm, source, response, size_order)
     except CalibrationError as exc:
-        # no lit cell in a dark frame: a transparent box, its inner edges thin lines?
+        # no lit cell in a dark frame (or what looked like one is not a cell: a box's lit
+        # panel behind it): a transparent box, its inner edges thin lines?
         from .thin import find_box
         try:
             return find_box(image, cell_size_cm=cell_size_cm, source=source,
                             response=response, size_order=size_order)
         except CalibrationError:
             raise exc from None
+
+
+def _framed_cell(lin, coarse, f, cell_size_cm, source, response, size_order):
+    """The lit cell inside its dark frame from its coarse edges (:func:`find_cell`)."""
+    rows, cols = lin.shape
     fits = _EdgeFits()
     edge_pts: dict = {}          # edge -> (t, s, span, min_extent), image px
     cover = None                 # t range where the pile covers the floor edge

@@ -46,3 +46,25 @@ def test_a_frame_without_lines_still_fails_with_the_frames_reason():
     img = np.full((360, 640), 200, np.uint8)
     with pytest.raises(CalibrationError, match="uniform"):
         find_cell(img)
+
+
+@pytest.mark.parametrize("width, height, seed", [(640, 360, 0), (640, 360, 1), (960, 540, 0),
+                                                 (960, 540, 1)])
+def test_small_images_of_a_box_are_found_to_a_third_of_a_pixel(width, height, seed):
+    """At these sizes a step (the pile's flank, the panel's border) out-scored the thin
+    lines at the widest line width searched, and the cell was refused; the lines seen at
+    full resolution decide now (``thin._best_seen``)."""
+    r = render_box(Scene(), Camera(width=width, height=height, fill=0.8), Box(), seed=seed)
+    cal = find_cell(r.image, response="srgb", source="box.jpg")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert np.median(err) < 0.3 and err.max() < 0.5, err
+
+
+def test_a_room_behind_a_small_box_is_no_dark_frame():
+    """A room whose dark wall frames the lit plate looked like a framed cell of the wrong
+    aspect at 640x360 and stopped the search; the thin lines are looked for then too."""
+    scene, box = CASES["front-lit room, bright plate edges"]
+    r = render_box(scene, Camera(width=640, height=360, fill=0.8), box, seed=1)
+    cal = find_cell(r.image, response="srgb", source="box.jpg")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert np.median(err) < 0.3, err
