@@ -155,9 +155,9 @@ def _best_seen(found, logi, f):
     and top lines are seen as thin lines at full resolution (the median of the three's
     shares of profiles with a line centre) on at least :data:`SEEN_SHARE` of the best seen
     one's share, then the others seen on :data:`MIN_SEEN_SHARE` (none: steps, no lines,
-    as a frame nearly as bright as the cell). The ridge's strength alone does not tell: scale-normalised, a step (the pile's
-    flank, the panel's border) grows with the width searched and beat the cell's thin
-    lines at some image sizes (960x540, 640x360)."""
+    as a frame nearly as bright as the cell). The ridge's strength alone does not tell:
+    scale-normalised, a step (the pile's flank, the panel's border) grows with the width
+    searched and beat the cell's thin lines at some image sizes (960x540, 640x360)."""
     shares = []
     for _, lines, w_px, sign in found:
         share = []

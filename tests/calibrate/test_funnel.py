@@ -84,7 +84,8 @@ def test_the_outlet_is_found_once_with_the_calibration_and_reused(monkeypatch):
         [f for f in each.flags if f.startswith("outlet")]
     given = analyze_image(r.image, calibration=back, response="srgb", material="sugar",
                           funnel_outlet_cm=25.0)                  # the option overrides
-    assert given.funnel_outlet_cm == 25.0 and given.H_cm == pytest.approx(25.0 - given.profile.h_m_cm)
+    assert given.funnel_outlet_cm == 25.0
+    assert given.H_cm == pytest.approx(25.0 - given.profile.h_m_cm)
 
 
 def test_an_outlet_not_seen_at_calibration_is_assumed_on_every_frame(monkeypatch):
