@@ -18,10 +18,11 @@ failed frames carry NaN values, ``status`` and ``error``.
 #: corners' errors, inferred corners' included) and a measured outlet's own error.
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error", "flags", "flag_codes",
-    "h_m_cm", "h_m_err_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg", "angle_err_deg",
-    "wedge_angle_deg", "wedge_angle_err_deg",
+    "h_m_cm", "h_m_err_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg",
+    "angle_err_deg", "wedge_angle_deg", "wedge_angle_err_deg",
     "tail_length_cm", "tail_length_err_cm", "a_cm", "v_cm_s", "v_err_cm_s", "gamma_per_s",
-    "H_cm", "H_err_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail", "px_per_cm",
+    "H_cm", "H_err_cm", "u_cm_s", "u_over_v", "rms_residual_cm", "n_points", "has_tail",
+    "px_per_cm",
     *("area_cm2", "area_err_cm2", "Q_cm2_s", "Q_err_cm2_s", "mass_rate_g_s",
       "mass_rate_err_g_s", "u_err_cm_s", "R_m_cm", "R_m_err_cm", "R_m_reason"),
 )
