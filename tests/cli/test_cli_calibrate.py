@@ -47,3 +47,20 @@ def test_a_cell_not_found_points_to_the_pick_page(tmp_path, capsys):
     cv2.imwrite(str(img), np.full((240, 320), 128, np.uint8))
     assert main(["calibrate", str(img), "--out", str(tmp_path / "c.json")]) == 1
     assert "--pick" in capsys.readouterr().err
+
+
+def test_the_calibration_file_keeps_the_funnel_outlet_found_on_its_image(tmp_path, capsys):
+    r = render(Scene(funnel_shape="cone", funnel_outlet_h_cm=20.5, h_m_cm=12.0),
+               Camera(width=1280, height=720), seed=2)
+    img = tmp_path / "pile.png"
+    cv2.imwrite(str(img), cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR))
+    out = tmp_path / "calib.json"
+    assert main(["calibrate", str(img), "--out", str(out), "--response", "srgb"]) == 0
+    o = json.loads(out.read_text())["funnel_outlet"]
+    assert abs(o["h_cm"] - 20.5) < 0.2 and abs(o["x_cm"] - r.truth.funnel_outlet_cm[0]) < 0.3
+    assert f"funnel outlet at {o['h_cm']:.2f}" in capsys.readouterr().out
+    assert main(["fit", str(img), "--calibration", str(out), "--response", "srgb",
+                 "--material", "sugar", "--json"]) == 0
+    rec = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert rec["funnel_outlet_cm"] == o["h_cm"] and not rec["funnel_outlet_assumed"]
+    assert any(f.startswith("outlet measured") for f in rec["flags"])
