@@ -25,7 +25,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
+__all__ = ["front_normalised", "front_band", "detect_lighting", "separating_weights",
+           "PILE_LEVEL"]
 
 #: the pile's level in the normalised image (the background's is 1)
 PILE_LEVEL = 0.1
@@ -130,34 +131,9 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     return P_s, B_s
 
 
-def front_normalised(small, geo):
-    """The normalised image ``J`` of a front-lit working image (see the module notes).
-
-    The working image is first smoothed at the grain's scale (Gaussian, sigma one working
-    pixel), so that ``J`` of a pile of bright grains with dark gaps between them is the
-    pile's mean level, not its texture; the smoothing is symmetric, so the 50 % crossing
-    of an edge stays where it is. The pile is the run of granular texture
-    (:func:`_granularity`, above Otsu's threshold over the interior) resting on the floor.
-
-    Parameters
-    ----------
-    small : ndarray (rows, cols), float32
-        Working image, linear grey.
-    geo : dict
-        :func:`pilevision.profile.segment._geometry`'s.
-
-    Returns
-    -------
-    tuple or None
-        ``(J, dark, levels)``: the normalised image (float32), the pile candidates (the
-        textured run on the floor, and J below :data:`FRONT_THRESHOLD` next to texture)
-        and ``(P, B)``, the pile and background levels per working column; None when
-        nothing textured rests on the floor.
-    """
-    inner, floor_r = geo["inner"], geo["floor_r"]
-    rows, cols = small.shape
-    sm = cv2.GaussianBlur(small, (5, 5), 1.0)
-    tex = _granularity(small, sm)
+def _textured(tex, inner):
+    """The textured pixels (above Otsu's threshold of the log texture over the interior,
+    cleaned) and that threshold; None when the interior is too small."""
     vals = tex[::2, ::2][inner[::2, ::2]]
     if vals.size < 20:
         return None
@@ -168,7 +144,14 @@ def front_normalised(small, geo):
     textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3)
     # a smoother patch of grains a few rows tall does not break the pile
     textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, np.ones((7, 1), np.uint8))
-    textured = textured.astype(bool) & inner
+    return textured.astype(bool) & inner, thr_t
+
+
+def _trace(sm, tex, thr_t, textured, geo):
+    """``(J, dark, (P, B), top)`` of the working image ``sm`` (smoothed at the grain's
+    scale) given the texture: see :func:`front_normalised`; None without a pile."""
+    inner, floor_r = geo["inner"], geo["floor_r"]
+    rows, cols = sm.shape
     top = _run_tops(textured, floor_r)
     pile_col = (floor_r - top + 1) >= 4
     if pile_col.sum() < 3:
@@ -209,7 +192,158 @@ def front_normalised(small, geo):
     dark = ((r >= top[None, :] + 3) | ((J < FRONT_THRESHOLD) & near)) & inner
     # away from texture it is background, whatever its level (a room's shapes)
     J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
-    return J, dark, (P_s, B_s)
+    return J, dark, (P_s, B_s), top
+
+
+#: the colour projection is used when it separates pile and background this many times
+#: better than the grey (contrast over the spread within pile and background)
+COLOUR_GAIN = 1.5
+#: ... and the grey does not: the difference of its levels under their spread
+GREY_SEPARATES = 1.0
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def separating_weights(colour, grey, top, textured, geo):
+    """The channel weights that best tell the pile from its background in a colour
+    working image (Fisher's discriminant of the pile just below the traced top and the
+    background just above it), scaled and offset to the grey's noise and background
+    level: ``(weights, offset)``; None where the grey separates them
+    (:data:`GREY_SEPARATES`) or the colour does not do :data:`COLOUR_GAIN` times better
+    (a grey pile before a grey wall: nothing to gain; tan sand before a grey wall at its
+    own brightness: blue against red)."""
+    inner, floor_r = geo["inner"], geo["floor_r"]
+    rows = grey.shape[0]
+    r = np.arange(rows)[:, None]
+    has = (floor_r >= 0)[None, :]
+    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
+    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
+    if pile.sum() < 30 or back.sum() < 30:
+        return None
+    cp, cb = colour[pile].astype(float), colour[back].astype(float)
+    delta = cb.mean(axis=0) - cp.mean(axis=0)
+    S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
+    S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
+    lda = np.linalg.solve(S, delta)
+    lda = lda * np.sign(lda @ delta)
+
+    def cnr(v):
+        return abs(float(v @ delta)) / np.sqrt(max(float(v @ S @ v), 1e-18))
+
+    # (only where the grey's levels overlap, their difference under their spread: a
+    # difference of channels weighs each pixel's own noise, which the working grid
+    # averages away, more than the grey does)
+    w = lda
+    if cnr(_LUMA) >= GREY_SEPARATES or cnr(w) < COLOUR_GAIN * cnr(_LUMA):
+        return None
+    # the grey's noise, the grey background's level
+    w = w * np.sqrt(float(_LUMA @ S @ _LUMA) / max(float(w @ S @ w), 1e-18))
+    if float(w @ delta) * float(_LUMA @ delta) < 0:
+        w = -w
+    offset = float(grey[back].mean()) - float(cb.mean(axis=0) @ w)
+    return w.astype(np.float32), offset
+
+
+def front_normalised(small, geo, colour=None):
+    """The normalised image ``J`` of a front-lit working image (see the module notes).
+
+    The working image is first smoothed at the grain's scale (Gaussian, sigma one working
+    pixel), so that ``J`` of a pile of bright grains with dark gaps between them is the
+    pile's mean level, not its texture; the smoothing is symmetric, so the 50 % crossing
+    of an edge stays where it is. The pile is the run of granular texture
+    (:func:`_granularity`, above Otsu's threshold over the interior) resting on the floor.
+    With ``colour`` (the working image's linear R, G, B), the levels are those of the
+    channels' combination that best separates that pile from the background above it
+    (:func:`separating_weights`), where it separates them clearly better than the grey.
+
+    Parameters
+    ----------
+    small : ndarray (rows, cols), float32
+        Working image, linear grey.
+    geo : dict
+        :func:`pilevision.profile.segment._geometry`'s.
+    colour : ndarray (rows, cols, 3), float32, optional
+        The working image in linear R, G, B.
+
+    Returns
+    -------
+    tuple or None
+        ``(J, dark, levels, weights)``: the normalised image (float32), the pile
+        candidates (the textured run on the floor, and J below :data:`FRONT_THRESHOLD`
+        next to texture), ``(P, B)``, the pile and background levels per working column,
+        and ``(weights, offset)`` of the colour combination used (None: the grey); None
+        when no pile rests on the floor.
+    """
+    sm = cv2.GaussianBlur(small, (5, 5), 1.0)
+    tex = _granularity(small, sm)
+    got = _textured(tex, geo["inner"])
+    if got is None:
+        return None
+    textured, thr_t = got
+    first = _trace(sm, tex, thr_t, textured, geo)
+    if first is None:
+        # no texture at the working scale (grains finer than it): the contrast
+        textured = _contrast_run(sm, colour, geo)
+        if textured is None:
+            return None
+        tex, thr_t = textured.astype(np.float32), 0.5
+        first = _trace(sm, tex, thr_t, textured, geo)
+        if first is None:
+            return None
+    if colour is not None:
+        wts = separating_weights(colour, small, first[3], textured, geo)
+        if wts is not None:
+            y = (colour.reshape(-1, 3) @ wts[0]).reshape(small.shape) + np.float32(wts[1])
+            sy = cv2.GaussianBlur(y.astype(np.float32), (5, 5), 1.0)
+            second = _trace(sy, tex, thr_t, textured, geo)
+            if second is not None:
+                return second[:3] + (wts,)
+    return first[:3] + (None,)
+
+
+def _otsu_split(values, bins=128):
+    """Otsu's threshold of ``values`` and the share of their variance it explains."""
+    thr = _otsu(values, bins)
+    lo, hi = values <= thr, values > thr
+    if not lo.any() or not hi.any():
+        return thr, 0.0
+    total = float(values.var())
+    between = lo.mean() * hi.mean() * (float(values[hi].mean()) - float(values[lo].mean())) ** 2
+    return thr, between / max(total, 1e-18)
+
+
+def _contrast_run(sm, colour, geo):
+    """Pile candidates by contrast alone, for grains too fine to show a texture at the
+    working scale: of the grey and (with ``colour``) each channel, the one that Otsu's
+    threshold over the interior splits best; the side of that threshold that fills more
+    of the interior's bottom rows than of its top rows (the pile rests on the floor, the
+    background stands above it). None when no side does."""
+    inner, floor_r, top_r = geo["inner"], geo["floor_r"], geo["top_r"]
+    chans = [sm]
+    if colour is not None:
+        chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c]), (5, 5), 1.0)
+                  for c in range(3)]
+    best = None
+    for ch in chans:
+        vals = ch[::2, ::2][inner[::2, ::2]]
+        if vals.size < 20:
+            return None
+        thr, eta = _otsu_split(vals.astype(float))
+        if best is None or eta > best[0]:
+            best = (eta, ch, thr)
+    _, ch, thr = best
+    rows = sm.shape[0]
+    r = np.arange(rows)[:, None]
+    height = np.maximum(floor_r - top_r, 1)[None, :]
+    bottom = inner & (r > floor_r[None, :] - 0.15 * height)
+    upper = inner & (r < top_r[None, :] + 0.3 * height)
+    above = ch > thr
+    for side in (above, ~above):
+        if side[bottom].mean() > side[upper].mean() + 0.2:
+            m = cv2.morphologyEx((side & inner).astype(np.uint8), cv2.MORPH_OPEN,
+                                 np.ones((3, 3), np.uint8))
+            return m.astype(bool) & inner
+    return None
 
 
 def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):

@@ -92,6 +92,9 @@ class Segmentation:
         at 1, :mod:`pilevision.profile.front`).
     front_levels : tuple of ndarray or None
         Front light: the pile and background levels ``(P, B)`` per working column.
+    front_weights : tuple or None
+        Front light: ``(weights, offset)`` of the colour channels' combination the levels
+        are of (:func:`pilevision.profile.front.separating_weights`); None: the grey.
     excluded : ndarray of bool (cols_w,) or None
         Columns whose surface lies in a region to ignore (:mod:`pilevision.profile.exclude`):
         their ``surface_v_px`` is NaN, they are never traced. None: no region ignored.
@@ -113,6 +116,7 @@ class Segmentation:
     flags: tuple = ()
     lighting: str = "back"
     front_levels: tuple | None = None
+    front_weights: tuple | None = None
     excluded: np.ndarray | None = None
 
     @property
@@ -231,20 +235,21 @@ def _backlit_dark(small, geo, name):
     return bl, norm, thr, dark, flags
 
 
-def _front_dark(small, geo, name):
+def _front_dark(small, geo, name, colour=None):
     """:func:`_backlit_dark` for a front-lit working image
-    (:func:`pilevision.profile.front.front_normalised`): the levels per column instead of
-    a backlight model."""
-    got = front_normalised(small, geo)
+    (:func:`pilevision.profile.front.front_normalised`, with the working image's colour
+    when given): the levels per column instead of a
+    backlight model, and the colour weights used (None: the grey)."""
+    got = front_normalised(small, geo, colour)
     if got is None:
         J = np.ones_like(small)
-        return J, J, FRONT_THRESHOLD, np.zeros(small.shape, bool), [], None
-    J, dark, levels = got
-    return np.ones_like(small), J, FRONT_THRESHOLD, dark, [], levels
+        return J, J, FRONT_THRESHOLD, np.zeros(small.shape, bool), [], None, None
+    J, dark, levels, weights = got
+    return np.ones_like(small), J, FRONT_THRESHOLD, dark, [], levels, weights
 
 
 def _segment_working(small, calibration, origin, step, source=None,
-                     lighting="back", ignored=None) -> Segmentation:
+                     lighting="back", ignored=None, colour=None) -> Segmentation:
     """Segmentation of a working-resolution linear grey crop (see module notes).
 
     ``ignored``: the working pixels of regions to ignore (``small`` already filled there,
@@ -258,11 +263,11 @@ def _segment_working(small, calibration, origin, step, source=None,
     if geo["n_interior"] < 50:
         raise SegmentationError(f"cannot segment {name}: the cell is too small in the "
                                 "image (fewer than 50 working pixels)")
-    levels = None
+    levels = weights = None
     if lighting == "auto":
         lighting = detect_lighting(small, geo)
     if lighting == "front":
-        bl, norm, thr, dark, flags, levels = _front_dark(small, geo, name)
+        bl, norm, thr, dark, flags, levels, weights = _front_dark(small, geo, name, colour)
         flags.append(flag("lighting_front"))
     else:
         bl, norm, thr, dark, flags = _backlit_dark(small, geo, name)
@@ -302,7 +307,7 @@ def _segment_working(small, calibration, origin, step, source=None,
                         surface_v_px=surface_v, obstructed=obstructed, threshold=thr,
                         pile_level=pile_level, backlight_level=backlight_level,
                         pile_fraction=pile_fraction, flags=tuple(flags), lighting=lighting,
-                        front_levels=levels, excluded=excluded)
+                        front_levels=levels, front_weights=weights, excluded=excluded)
 
 
 #: working pixels above and below a column's coarse surface that must not be ignored for

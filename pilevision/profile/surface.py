@@ -161,6 +161,15 @@ class Profile:
                              "valid": self.valid, "on_floor": on_floor})
 
 
+def _linearise_channels(raw, response):
+    """Camera values -> float32 linear values, channel by channel."""
+    if raw.dtype == np.uint8:
+        return cv2.LUT(raw, _lut(response, 8)).astype(np.float32)
+    if raw.dtype == np.uint16:
+        return _lut(response, 16)[raw].astype(np.float32)
+    return np.asarray(decode(raw, response), dtype=np.float32)
+
+
 def _linearise(raw, response):
     """Camera values (``(..., 3)`` colour or grey) -> float32 linear grey."""
     colour = raw.ndim == 3 and raw.shape[-1] == 3
@@ -196,6 +205,19 @@ def _working_image(crop, step, response):
     if small.dtype == np.uint8:
         return cv2.LUT(small, _lut(response, 8))
     return _linearise(small, response)
+
+
+def _working_colour(crop, step, response, shape):
+    """The working image's linear R, G, B ``(rows, cols, 3)``, float32: the crop reduced
+    as :func:`_working_image` reduces it, each channel linearised."""
+    rows, cols = shape
+    c = crop if crop.dtype in (np.uint8, np.uint16) else crop.astype(np.float32)
+    small = cv2.resize(c, (cols, rows), interpolation=cv2.INTER_LINEAR) if step > 1 else c
+    if small.dtype == np.uint8:
+        return cv2.LUT(small, _lut32(response))
+    if small.dtype == np.uint16:
+        return _lut(response, 16)[small].astype(np.float32)
+    return np.asarray(decode(small, response), dtype=np.float32)
 
 
 def _trimmed_line(x, y):
@@ -415,12 +437,17 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
         raise SegmentationError(f"cannot measure {source or 'the image'}: the cell is only "
                                 f"{u1 - u0}x{v1 - v0} px in the image")
     small = _working_image(img[v0:v1, u0:u1], step, response)
+    # front light in colour: the working image's channels too (the pile told from its
+    # background by colour where the grey cannot, pilevision.profile.front)
+    colour = (_working_colour(img[v0:v1, u0:u1], step, response, small.shape)
+              if lighting != "back" and img.ndim == 3 else None)
     ignored = _ignored(img.shape, cal, ignore)
     ignored_w = None
     if ignored is not None:
         ignored_w = _working_ignored(ignored[v0:v1, u0:u1], step, small.shape)
         small = fill_columns(small, ignored_w)
-    seg = _segment_working(small, cal, (u0, v0), step, source, lighting, ignored_w)
+        colour = None if colour is None else fill_columns(colour, ignored_w)
+    seg = _segment_working(small, cal, (u0, v0), step, source, lighting, ignored_w, colour)
     if segmentation_out is not None:
         segmentation_out.append(seg)
     return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast,
@@ -484,13 +511,14 @@ def _lut32(response):
 
 
 def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_cm=0.15,
-                  img=None, base=None, w=None):
+                  img=None, base=None, w=None, weights=None):
     """The bands of a front-lit image in linear grey, each averaged over the columns
     within ``along_cm`` of its own along the coarse surface ``v_c`` (each neighbour's rows
     shifted by the surface's slope, to the nearest pixel) and smoothed along the surface
     (sigma 1.5 px): the grains' texture is damped, a straight edge's 50 % crossing stays
     where it is and its step is not widened. (One gather of all the columns, linearised
-    at once.)"""
+    at once.) With ``weights`` (``(weights, offset)`` of the segmentation's colour
+    combination) a colour image's channels are combined by them instead of the luma."""
     # (at most a third of the band's half-height: the coarse surface's slope, by which
     # the neighbours are shifted, is not exact, and the step must stay inside the band)
     k = max(1, int(round(along_cm * cal.px_per_cm_x)))
@@ -501,9 +529,13 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
     if img is not None and img.dtype == np.uint8 and v_c is not None:
         im3 = img if img.ndim == 3 else img[:, :, None]
         luma = _LUMA if im3.shape[2] == 3 else np.ones(1, np.float32)
+        if weights is not None and im3.shape[2] == 3:
+            luma = np.ascontiguousarray(weights[0], dtype=np.float32)
         slope = np.gradient(v_c) if v_c.size > 1 else np.zeros_like(v_c)
         lin = front_band_gather(im3, base, u, np.ascontiguousarray(slope, dtype=float), w,
                                 k, stride, _lut32(response).reshape(256), luma)
+        if weights is not None and im3.shape[2] == 3:
+            lin += np.float32(weights[1])
         return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
     d = np.arange(-k, k + 1, stride, dtype=np.int32)
     dd = np.clip(d[None, :], -u[:, None], cols - 1 - u[:, None]).astype(np.int32)
@@ -521,10 +553,16 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
         # linear light per sample, luma, the mean over the columns (OpenCV: no threads)
         vals = cv2.LUT(raw, _lut32(response))
         if raw.ndim == 3:
-            vals = cv2.transform(vals, _LUMA[None, :])
+            wt = _LUMA if weights is None else np.asarray(weights[0], np.float32)
+            vals = cv2.transform(vals, wt[None, :])
         lin = cv2.reduce(vals.reshape(n * m, d.size), 1, cv2.REDUCE_AVG).reshape(n, m)
+    elif raw.ndim == 3 and weights is not None:
+        lin = (_linearise_channels(raw, response) @ np.asarray(weights[0], np.float32)
+               ).reshape(n, m, d.size).mean(axis=2, dtype=np.float32)
     else:
         lin = _linearise(raw, response).reshape(n, m, d.size).mean(axis=2, dtype=np.float32)
+    if raw.ndim == 3 and weights is not None:
+        lin = lin + np.float32(weights[1])
     return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
 
 
@@ -586,7 +624,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
         if seg.lighting == "front":
             lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
-                                img, base, w)
+                                img, base, w, seg.front_weights)
         else:
             lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
