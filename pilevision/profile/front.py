@@ -355,7 +355,8 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     With ``first_row`` (the image row of each band's first sample) and ``v_floor`` (the
     floor line's v per column), the samples more than half a pixel below the floor (the
     frame, of any level against a front-lit background) are set to the pile's level just
-    below its surface (the bands' bottom samples where they are inside the pile, a running
+    below its surface, and the frame's share of the rows above the floor that the optics'
+    blur gives them is replaced by that level (:func:`_frame_to_pile`) (the bands' bottom samples where they are inside the pile, a running
     median over 31 columns, the nearest where none): a thin layer on the floor is then
     traced against its own level, and a bare floor is an edge at the floor line. (The
     working image's level ``P`` is lower than that of a textured pile: it is reduced in
@@ -373,11 +374,57 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
         ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
         level = _smooth_cols(bottom.astype(float), ok, size=31)
         level = np.full(n, PILE_LEVEL) if level is None else level
-        J = np.where(rows > vf[:, None] + 0.5, level[:, None].astype(np.float32), J)
+        J = _frame_to_pile(J, rows - vf[:, None], level)
     top = J[:, :4].mean(axis=1)
     from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
     return np.ascontiguousarray(J, dtype=np.float32), np.clip(b_model, 0.3, 3.0)
+
+
+def _frame_blur(J, dv, frame):
+    """The blur (Gaussian sigma, px) of the floor's edge, from the bands of the bare floor
+    (the background down to the floor line, the frame below it): the sigma of
+    ``J = B + (F - B) Phi(dv / sigma)`` that fits them best; 1 px where fewer than 20
+    columns are bare."""
+    from scipy.special import ndtr
+
+    sel = (dv > -6.5) & (dv < -3.5)
+    cnt = sel.sum(axis=1)
+    B = np.where(cnt > 0, (J * sel).sum(axis=1) / np.maximum(cnt, 1), np.nan)
+    with np.errstate(invalid="ignore"):
+        bare = (cnt > 0) & (np.abs(B - 1.0) < 0.15) & (np.abs(frame - B) > 0.3)
+    if bare.sum() < 20:
+        return 1.0
+    # the bare columns' edge only, its step scaled to 0-1
+    near = (dv[bare] > -4) & (dv[bare] < 4)
+    phi = (J[bare] - B[bare, None]) / (frame[bare, None] - B[bare, None])
+    x, y = dv[bare][near], phi[near]
+    sig = np.linspace(0.4, 3.0, 27)
+    cost = [float(np.mean((ndtr(x / s_) - y) ** 2)) for s_ in sig]
+    return float(sig[int(np.argmin(cost))])
+
+
+def _frame_to_pile(J, dv, level):
+    """The bands ``J`` with the frame below the floor seen as the pile (``level`` per
+    column): the rows more than half a pixel below the floor line (``dv`` rows from it)
+    at that level, and in the rows above it the frame's share (its blurred step
+    ``Phi(dv / sigma)``, :func:`_frame_blur`) moved from the frame's level (rows 2-4
+    below the floor) to the pile's. A bare floor is then an edge at the floor line and a
+    thin layer on it an edge at its own surface, whatever the frame's level, as in a
+    backlit cell whose frame is as dark as its pile."""
+    from scipy.special import ndtr
+
+    sel = (dv >= 2) & (dv <= 4)
+    cnt = sel.sum(axis=1)
+    frame = np.where(cnt > 0, (J * sel).sum(axis=1) / np.maximum(cnt, 1), np.nan)
+    lv = level[:, None].astype(np.float32)
+    if not np.isfinite(frame).any():
+        return np.where(dv > 0.5, lv, J).astype(np.float32)
+    frame = np.where(np.isfinite(frame), frame, np.median(frame[np.isfinite(frame)]))
+    sigma = _frame_blur(J, dv, frame)
+    phi = np.where(dv < -3 * sigma, 0.0, ndtr(dv / sigma)).astype(np.float32)
+    J = J + (lv - frame[:, None].astype(np.float32)) * phi
+    return np.where(dv > 0.5, lv, J).astype(np.float32)
 
 
 def detect_lighting(small, geo) -> str:
