@@ -220,6 +220,11 @@ def separating_weights(colour, grey, top, textured, geo):
     back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
     if pile.sum() < 30 or back.sum() < 30:
         return None
+    gp, gb = grey[pile], grey[back]
+    if abs(float(gb.mean()) - float(gp.mean())) \
+            >= GREY_SEPARATES * np.sqrt(float(gp.var()) + float(gb.var())):
+        return None
+    colour = colour() if callable(colour) else colour
     cp, cb = colour[pile].astype(float), colour[back].astype(float)
     delta = cb.mean(axis=0) - cp.mean(axis=0)
     S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
@@ -234,13 +239,13 @@ def separating_weights(colour, grey, top, textured, geo):
     # difference of channels weighs each pixel's own noise, which the working grid
     # averages away, more than the grey does)
     w = lda
-    if cnr(_LUMA) >= GREY_SEPARATES or cnr(w) < COLOUR_GAIN * cnr(_LUMA):
+    if cnr(w) < COLOUR_GAIN * cnr(_LUMA):
         return None
     # the grey's noise, the grey background's level
     w = w * np.sqrt(float(_LUMA @ S @ _LUMA) / max(float(w @ S @ w), 1e-18))
     if float(w @ delta) * float(_LUMA @ delta) < 0:
         w = -w
-    offset = float(grey[back].mean()) - float(cb.mean(axis=0) @ w)
+    offset = float(gb.mean()) - float(cb.mean(axis=0) @ w)
     return w.astype(np.float32), offset
 
 
@@ -262,8 +267,8 @@ def front_normalised(small, geo, colour=None):
         Working image, linear grey.
     geo : dict
         :func:`pilevision.profile.segment._geometry`'s.
-    colour : ndarray (rows, cols, 3), float32, optional
-        The working image in linear R, G, B.
+    colour : ndarray (rows, cols, 3), float32, or a function returning one, optional
+        The working image in linear R, G, B (a function: made only when it is needed).
 
     Returns
     -------
@@ -293,6 +298,7 @@ def front_normalised(small, geo, colour=None):
     if colour is not None:
         wts = separating_weights(colour, small, first[3], textured, geo)
         if wts is not None:
+            colour = colour() if callable(colour) else colour
             y = (colour.reshape(-1, 3) @ wts[0]).reshape(small.shape) + np.float32(wts[1])
             sy = cv2.GaussianBlur(y.astype(np.float32), (5, 5), 1.0)
             second = _trace(sy, tex, thr_t, textured, geo)
@@ -320,6 +326,7 @@ def _contrast_run(sm, colour, geo):
     background stands above it). None when no side does."""
     inner, floor_r, top_r = geo["inner"], geo["floor_r"], geo["top_r"]
     chans = [sm]
+    colour = colour() if callable(colour) else colour
     if colour is not None:
         chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c]), (5, 5), 1.0)
                   for c in range(3)]
@@ -393,12 +400,14 @@ def _frame_blur(J, dv, frame):
     B = np.where(cnt > 0, (J * sel).sum(axis=1) / np.maximum(cnt, 1), np.nan)
     with np.errstate(invalid="ignore"):
         bare = (cnt > 0) & (np.abs(B - 1.0) < 0.15) & (np.abs(frame - B) > 0.3)
-    if bare.sum() < 20:
+    b = np.flatnonzero(bare)
+    if b.size < 20:
         return 1.0
+    b = b[::max(1, b.size // 100)]       # (a hundred columns are enough)
     # the bare columns' edge only, its step scaled to 0-1
-    near = (dv[bare] > -4) & (dv[bare] < 4)
-    phi = (J[bare] - B[bare, None]) / (frame[bare, None] - B[bare, None])
-    x, y = dv[bare][near], phi[near]
+    near = (dv[b] > -4) & (dv[b] < 4)
+    phi = (J[b] - B[b, None]) / (frame[b, None] - B[b, None])
+    x, y = dv[b][near], phi[near]
     sig = np.linspace(0.4, 3.0, 27)
     cost = [float(np.mean((ndtr(x / s_) - y) ** 2)) for s_ in sig]
     return float(sig[int(np.argmin(cost))])
@@ -414,17 +423,21 @@ def _frame_to_pile(J, dv, level):
     backlit cell whose frame is as dark as its pile."""
     from scipy.special import ndtr
 
-    sel = (dv >= 2) & (dv <= 4)
-    cnt = sel.sum(axis=1)
-    frame = np.where(cnt > 0, (J * sel).sum(axis=1) / np.maximum(cnt, 1), np.nan)
     lv = level[:, None].astype(np.float32)
-    if not np.isfinite(frame).any():
-        return np.where(dv > 0.5, lv, J).astype(np.float32)
-    frame = np.where(np.isfinite(frame), frame, np.median(frame[np.isfinite(frame)]))
-    sigma = _frame_blur(J, dv, frame)
-    phi = np.where(dv < -3 * sigma, 0.0, ndtr(dv / sigma)).astype(np.float32)
-    J = J + (lv - frame[:, None].astype(np.float32)) * phi
-    return np.where(dv > 0.5, lv, J).astype(np.float32)
+    out = np.where(dv > 0.5, lv, J).astype(np.float32)
+    # (only the bands that reach the frame)
+    c = np.flatnonzero(dv[:, -1] >= 2)
+    if c.size == 0:
+        return out
+    Jc, dc = J[c], dv[c]
+    sel = (dc >= 2) & (dc <= 4)
+    frame = (Jc * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
+    sigma = _frame_blur(Jc, dc, frame)
+    near = (dc > -3 * sigma) & (dc <= 0.5)
+    rr, kk = np.nonzero(near)
+    phi = ndtr(dc[rr, kk] / sigma).astype(np.float32)
+    out[c[rr], kk] += (lv[c[rr], 0] - frame[rr].astype(np.float32)) * phi
+    return out
 
 
 def detect_lighting(small, geo) -> str:

@@ -439,15 +439,18 @@ def extract_profile(image, calibration: Calibration, *, response="auto", source=
     small = _working_image(img[v0:v1, u0:u1], step, response)
     # front light in colour: the working image's channels too (the pile told from its
     # background by colour where the grey cannot, pilevision.profile.front)
-    colour = (_working_colour(img[v0:v1, u0:u1], step, response, small.shape)
-              if lighting != "back" and img.ndim == 3 else None)
     ignored = _ignored(img.shape, cal, ignore)
     ignored_w = None
     if ignored is not None:
         ignored_w = _working_ignored(ignored[v0:v1, u0:u1], step, small.shape)
         small = fill_columns(small, ignored_w)
-        colour = None if colour is None else fill_columns(colour, ignored_w)
-    seg = _segment_working(small, cal, (u0, v0), step, source, lighting, ignored_w, colour)
+
+    def colour():      # (made only when the front path needs it)
+        c = _working_colour(img[v0:v1, u0:u1], step, response, small.shape)
+        return c if ignored_w is None else fill_columns(c, ignored_w)
+
+    seg = _segment_working(small, cal, (u0, v0), step, source, lighting, ignored_w,
+                           colour if img.ndim == 3 else None)
     if segmentation_out is not None:
         segmentation_out.append(seg)
     return _profile_from(img, cal, seg, response, band_px, level_columns, min_contrast,
