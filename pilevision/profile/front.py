@@ -131,6 +131,10 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     return P_s, B_s
 
 
+#: textured patches smaller than this share of the largest are specks, not a pile
+SPECK_SHARE = 0.02
+
+
 def _textured(tex, inner):
     """The textured pixels (above Otsu's threshold of the log texture over the interior,
     cleaned) and that threshold; None when the interior is too small."""
@@ -144,7 +148,16 @@ def _textured(tex, inner):
     textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3)
     # a smoother patch of grains a few rows tall does not break the pile
     textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, np.ones((7, 1), np.uint8))
-    return textured.astype(bool) & inner, thr_t
+    textured &= inner.astype(np.uint8)
+    # a pile's texture covers an area; the corners of what stands behind the cell (a
+    # shelf's, a box's: they vary in two directions too) are specks: the patches under
+    # SPECK_SHARE of the largest go
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8)
+    if n > 2:
+        area = stats[1:, cv2.CC_STAT_AREA]
+        keep = np.r_[False, area >= SPECK_SHARE * area.max()]
+        textured = keep[lab].astype(np.uint8)
+    return textured.astype(bool), thr_t
 
 
 def _trace(sm, tex, thr_t, textured, geo):
