@@ -216,6 +216,28 @@ GREY_SEPARATES = 1.0
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
+def _seeds(top, textured, geo):
+    """The pile just below the traced ``top`` (the textured run, 3 rows down to 2 above
+    the floor) and the background just above it (3-20 rows, away from texture); None
+    with under 30 pixels of either."""
+    inner, floor_r = geo["inner"], geo["floor_r"]
+    r = np.arange(inner.shape[0])[:, None]
+    has = (floor_r >= 0)[None, :]
+    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
+    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
+    if pile.sum() < 30 or back.sum() < 30:
+        return None
+    return pile, back
+
+
+def _separation(img, pile, back):
+    """The difference of the mean levels of ``pile`` and ``back`` over their spread."""
+    gp, gb = img[pile], img[back]
+    return abs(float(gb.mean()) - float(gp.mean())) / np.sqrt(
+        max(float(gp.var()) + float(gb.var()), 1e-18))
+
+
 def separating_weights(colour, grey, top, textured, geo):
     """The channel weights that best tell the pile from its background in a colour
     working image (Fisher's discriminant of the pile just below the traced top and the
@@ -224,18 +246,12 @@ def separating_weights(colour, grey, top, textured, geo):
     (:data:`GREY_SEPARATES`) or the colour does not do :data:`COLOUR_GAIN` times better
     (a grey pile before a grey wall: nothing to gain; tan sand before a grey wall at its
     own brightness: blue against red)."""
-    inner, floor_r = geo["inner"], geo["floor_r"]
-    rows = grey.shape[0]
-    r = np.arange(rows)[:, None]
-    has = (floor_r >= 0)[None, :]
-    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
-    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
-    if pile.sum() < 30 or back.sum() < 30:
+    got = _seeds(top, textured, geo)
+    if got is None:
         return None
+    pile, back = got
     gp, gb = grey[pile], grey[back]
-    if abs(float(gb.mean()) - float(gp.mean())) \
-            >= GREY_SEPARATES * np.sqrt(float(gp.var()) + float(gb.var())):
+    if _separation(grey, pile, back) >= GREY_SEPARATES:
         return None
     colour = colour() if callable(colour) else colour
     cp, cb = colour[pile].astype(float), colour[back].astype(float)
@@ -260,6 +276,20 @@ def separating_weights(colour, grey, top, textured, geo):
         w = -w
     offset = float(gb.mean()) - float(cb.mean(axis=0) @ w)
     return w.astype(np.float32), offset
+
+
+def _trace_separation(sm, traced, textured, geo, colour=None):
+    """:func:`_separation` of the levels below and above a trace's top (0 without), the
+    best of the grey's and (with ``colour``) each channel's."""
+    if traced is None:
+        return 0.0
+    got = _seeds(traced[3], textured, geo)
+    if got is None:
+        return 0.0
+    seps = [_separation(sm, *got)]
+    if colour is not None:
+        seps += [_separation(colour[..., c], *got) for c in range(3)]
+    return max(seps)
 
 
 def front_normalised(small, geo, colour=None):
@@ -299,15 +329,22 @@ def front_normalised(small, geo, colour=None):
         return None
     textured, thr_t = got
     first = _trace(sm, tex, thr_t, textured, geo)
+    sep = _trace_separation(sm, first, textured, geo)
+    if sep < GREY_SEPARATES and colour is not None:
+        colour = colour() if callable(colour) else colour
+        sep = _trace_separation(sm, first, textured, geo, colour)
+    if sep < GREY_SEPARATES:
+        # no texture at the working scale (grains finer than it, the camera's noise
+        # stronger): the texture's run has no step of level at its top, in the grey nor
+        # in a channel; the contrast's run, when its top is a clearer step
+        run = _contrast_run(sm, colour, geo)
+        if run is not None:
+            ctex = run.astype(np.float32)
+            other = _trace(sm, ctex, 0.5, run, geo)
+            if other is not None and _trace_separation(sm, other, run, geo, colour) > sep:
+                first, textured, tex, thr_t = other, run, ctex, 0.5
     if first is None:
-        # no texture at the working scale (grains finer than it): the contrast
-        textured = _contrast_run(sm, colour, geo)
-        if textured is None:
-            return None
-        tex, thr_t = textured.astype(np.float32), 0.5
-        first = _trace(sm, tex, thr_t, textured, geo)
-        if first is None:
-            return None
+        return None
     if colour is not None:
         wts = separating_weights(colour, small, first[3], textured, geo)
         if wts is not None:
