@@ -2,6 +2,7 @@
 path's per-frame cost against the backlit path's (issue 18's targets).
 
     python benchmarks/accuracy_front.py [--seeds 1,2,3] [--size 1280x720] [--repeat 15]
+                                        [--cases] [--no-accuracy]
 
 For every background (:data:`pilevision.synth.front.BACKGROUNDS`) and grain kind (bright
 white beads, tan sand of middle albedo, dark grains) a render per seed is traced with the
@@ -9,7 +10,11 @@ true calibration and ``lighting="front"``: the median |h error| (mm, valid point
 h_m error (mm) and, through the BCRE fit with the true gamma, the angle (deg) and v (%)
 errors. Per group the median and the 90th percentile over the seeds are printed, then the
 same over all cases with the targets (v within 3 % median and 5 % p90, angle within
-0.2 deg median, h_m within 1 mm p90, no failed frame).
+0.2 deg median, h_m within 1 mm p90, no failed frame). Then the scenes that are not of
+that grid: the default front-lit sand scene (``Scene(material="sand",
+lighting="front")``: white 0.3 mm grains, finer than the working grid, on a dark board)
+and tan 1 mm sand before a grey wall at its own grey level (told apart by colour only).
+``--cases`` prints every render's errors.
 
 The cost: :func:`pilevision.profile.extract_profile` on a front-lit render and on a backlit
 render of the same size and scene, timed alternately in one run (one core; the minimum over
@@ -41,9 +46,10 @@ GRAINS = {
 }
 
 
-def measure(fl, camera, seed):
+def measure(fl, camera, seed, scene=None):
     """(median |h err| mm, h_m err mm, angle err deg, v err %) of one render, or None."""
-    r = render(Scene(lighting="front", front=fl, **SCENE), camera, seed=seed)
+    scene = scene or Scene(lighting="front", front=fl, **SCENE)
+    r = render(scene, camera, seed=seed)
     t = r.truth
     cal = from_corners(t.corners_px, image_size=t.image_size)
     try:
@@ -68,7 +74,30 @@ def _summary(label, rows, failed):
           f"{med[2]:6.3f} {p90[2]:6.3f} {med[3]:6.2f} {p90[3]:6.2f} {failed:4d}")
 
 
-def accuracy(camera, seeds):
+#: tan sand's grey level (its albedo times the luma of its colour)
+TAN_GREY = 0.35 * (0.2126 + 0.7152 * 0.85 + 0.0722 * 0.6)
+#: the scenes beside the grid
+EXTRA = {
+    "sand scene (0.3 mm, dark board)": Scene(material="sand", lighting="front"),
+    "tan sand / wall at its grey": Scene(lighting="front", front=FrontLight(
+        albedo=0.35, colour=(1.0, 0.85, 0.6), background="grey wall",
+        background_level=TAN_GREY, grain_mm=1.0), **SCENE),
+}
+
+
+def _group(label, fl, camera, seeds, scene=None, cases=False):
+    rows = [measure(fl, camera, s, scene) for s in seeds]
+    if cases:
+        for s, r in zip(seeds, rows):
+            print(f"   seed {s}: " + ("failed" if r is None else
+                                      " ".join(f"{x:8.3f}" for x in r)))
+    failed = sum(r is None for r in rows)
+    rows = [r for r in rows if r is not None]
+    _summary(label, rows, failed)
+    return rows, failed
+
+
+def accuracy(camera, seeds, cases=False):
     print(f"{'group':34s} {'|h| mm':>13s} {'|h_m| mm':>13s} {'|angle| deg':>13s} "
           f"{'|v| %':>13s} {'fail':>4s}")
     print(f"{'':34s} " + " ".join(f"{'med':>6s} {'p90':>6s}" for _ in range(4)))
@@ -78,13 +107,12 @@ def accuracy(camera, seeds):
             level = 0.6 if (bg == "grey wall" and albedo < 0.2) else None
             fl = FrontLight(albedo=albedo, colour=colour, background=bg,
                             background_level=level, grain_mm=grain_mm)
-            rows = [measure(fl, camera, s) for s in seeds]
-            failed = sum(r is None for r in rows)
-            rows = [r for r in rows if r is not None]
+            rows, failed = _group(f"{bg} / {kind}", fl, camera, seeds, cases=cases)
             every += rows
             n_failed += failed
-            _summary(f"{bg} / {kind}", rows, failed)
     _summary("all", every, n_failed)
+    for label, scene in EXTRA.items():
+        _group(label, None, camera, seeds, scene, cases)
     print("targets: |v| med < 3 %, p90 < 5 %; |angle| med < 0.2 deg; |h_m| p90 < 1 mm; "
           "no failed frame")
 
@@ -121,11 +149,12 @@ def main(argv=None):
     ap.add_argument("--size", default="1280x720")
     ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--no-accuracy", action="store_true")
+    ap.add_argument("--cases", action="store_true", help="every render's errors")
     args = ap.parse_args(argv)
     w, h = (int(v) for v in args.size.split("x"))
     camera = Camera(width=w, height=h)
     if not args.no_accuracy:
-        accuracy(camera, [int(s) for s in args.seeds.split(",")])
+        accuracy(camera, [int(s) for s in args.seeds.split(",")], args.cases)
     cost(camera, args.repeat)
 
 

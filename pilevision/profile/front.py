@@ -280,16 +280,21 @@ def separating_weights(colour, grey, top, textured, geo):
 
 def _trace_separation(sm, traced, textured, geo, colour=None):
     """:func:`_separation` of the levels below and above a trace's top (0 without), the
-    best of the grey's and (with ``colour``) each channel's."""
+    better of the grey's and (with ``colour``) the best combination of the channels'."""
     if traced is None:
         return 0.0
     got = _seeds(traced[3], textured, geo)
     if got is None:
         return 0.0
-    seps = [_separation(sm, *got)]
+    sep = _separation(sm, *got)
     if colour is not None:
-        seps += [_separation(colour[..., c], *got) for c in range(3)]
-    return max(seps)
+        # (Fisher's: the best of every combination of the channels)
+        cp, cb = colour[got[0]].astype(float), colour[got[1]].astype(float)
+        delta = cb.mean(axis=0) - cp.mean(axis=0)
+        S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
+        S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
+        sep = max(sep, float(np.sqrt(max(delta @ np.linalg.solve(S, delta), 0.0))))
+    return sep
 
 
 def front_normalised(small, geo, colour=None):

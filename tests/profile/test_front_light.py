@@ -127,3 +127,79 @@ def test_front_band_gather_matches_numpy(colour):
     fast = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, img, base, w)
     slow = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, None, base, w)
     np.testing.assert_allclose(fast, slow, rtol=1e-5, atol=1e-6)
+
+
+#: tan sand's grey level (its albedo times the luma of its colour): before a wall of that
+#: level only its colour tells it apart
+TAN_GREY = 0.35 * (0.2126 + 0.7152 * 0.85 + 0.0722 * 0.6)
+TAN_ON_WALL = FrontLight(albedo=0.35, colour=(1.0, 0.85, 0.6), background="grey wall",
+                         background_level=TAN_GREY, grain_mm=1.0)
+
+
+def _trace(scene, camera, seed):
+    r = render(scene, camera, seed=seed)
+    t = r.truth
+    segs = []
+    p = extract_profile(r.image, from_corners(t.corners_px, image_size=t.image_size),
+                        lighting="front", segmentation_out=segs)
+    return p, t, segs[0]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_colour_tells_tan_sand_from_a_wall_at_its_grey(seed):
+    cam = Camera(width=960, height=540)
+    p, t, seg = _trace(Scene(lighting="front", front=TAN_ON_WALL, **SCENE), cam, seed)
+    assert seg.front_weights is not None          # the colour was needed and used
+    err = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid]))
+    assert np.median(err) < 0.02, np.median(err)  # cm
+    assert abs(p.h_m_cm - t.h_m_cm) < 0.1
+    f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    assert abs(f.angle_deg - t.angle_deg) < 0.2
+    # the same scene in grey: nothing to combine
+    grey = Camera(width=960, height=540, colour=False)
+    _, _, seg_g = _trace(Scene(lighting="front", front=TAN_ON_WALL, **SCENE), grey, seed)
+    assert seg_g.front_weights is None
+
+
+@pytest.mark.parametrize("size,seed", [((960, 540), 1), ((960, 540), 2), ((640, 360), 1)])
+def test_grains_finer_than_the_working_grid(size, seed):
+    """The default front-lit sand scene (white 0.3 mm grains on a dark board): no texture
+    at the working scale, the pile told by its contrast."""
+    p, t, _ = _trace(Scene(material="sand", lighting="front"), Camera(*size), seed)
+    assert p.valid.sum() > 0.5 * p.valid.size
+    err = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid]))
+    assert np.median(err) < 0.02, np.median(err)
+    assert abs(p.h_m_cm - t.h_m_cm) < 0.1
+    f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    assert abs(f.angle_deg - t.angle_deg) < 0.2
+    assert abs(f.v_cm_s / t.v_cm_s - 1) < 0.03
+
+
+@pytest.mark.parametrize("fl", [BRIGHTER["white-on-room"], DARKER["brown-on-grey-wall"],
+                                FrontLight(albedo=0.35, colour=(1.0, 0.85, 0.6),
+                                           background="grey wall", grain_mm=1.0)])
+def test_bare_floor_on_the_floor_line(fl):
+    """Beyond the foot the floor is traced on the floor line, whatever the frame's level
+    against the background (the frame below the floor is seen as the pile)."""
+    p, t, _ = _trace(Scene(lighting="front", front=fl, **SCENE), Camera(width=960,
+                                                                        height=540), 1)
+    bare = p.valid & (p.x_cm > 30)
+    assert bare.sum() > 100
+    assert np.all(t.h_at(p.x_cm[bare]) < 1e-4)                      # (cm: bare)
+    assert np.median(np.abs(p.h_cm[bare])) < 0.01, np.median(np.abs(p.h_cm[bare]))  # cm
+
+
+def test_texture_specks_are_not_pile():
+    """The corners of what stands behind the cell vary in two directions, as grains do:
+    a small patch of such texture is not taken for pile."""
+    from pilevision.profile.front import _textured
+
+    rng = np.random.default_rng(0)
+    tex = np.full((80, 120), 0.01, np.float32)
+    tex[40:, 10:70] = 0.2 * (1 + 0.1 * rng.random((40, 60)))      # the pile
+    tex[70:75, 100:105] = 0.2                                       # a corner's speck
+    inner = np.zeros_like(tex, bool)
+    inner[2:-2, 2:-2] = True
+    textured, _ = _textured(tex, inner)
+    assert textured[50:75, 15:65].all()
+    assert not textured[65:78, 95:110].any()
