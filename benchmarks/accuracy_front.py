@@ -13,7 +13,9 @@ same over all cases with the targets (v within 3 % median and 5 % p90, angle wit
 0.2 deg median, h_m within 1 mm p90, no failed frame). Then the scenes that are not of
 that grid: the default front-lit sand scene (``Scene(material="sand",
 lighting="front")``: white 0.3 mm grains, finer than the working grid, on a dark board)
-and tan 1 mm sand before a grey wall at its own grey level (told apart by colour only).
+tan 1 mm sand before a grey wall at its own grey level (told apart by colour only), and
+white beads before a room with the laboratory behind the camera reflected by the front
+plate (``FrontLight.reflection``).
 ``--cases`` prints every render's errors.
 
 The cost: :func:`pilevision.profile.extract_profile` on a front-lit render and on a backlit
@@ -82,6 +84,8 @@ EXTRA = {
     "tan sand / wall at its grey": Scene(lighting="front", front=FrontLight(
         albedo=0.35, colour=(1.0, 0.85, 0.6), background="grey wall",
         background_level=TAN_GREY, grain_mm=1.0), **SCENE),
+    "white beads / room, lab reflected": Scene(lighting="front", front=FrontLight(
+        albedo=0.8, background="room", grain_mm=3.0, reflection=0.06), **SCENE),
 }
 
 

@@ -231,6 +231,19 @@ def _seeds(top, textured, geo):
     return pile, back
 
 
+def _blocks(pile, back, n=6):
+    """Masks of ``n`` stretches of the columns that hold pile seeds, each with at least
+    30 pixels of both ``pile`` and ``back``."""
+    cols = np.flatnonzero(pile.any(axis=0))
+    out = []
+    for chunk in np.array_split(cols, n) if cols.size >= n else ():
+        m = np.zeros(pile.shape, bool)
+        m[:, chunk[0]:chunk[-1] + 1] = True
+        if (pile & m).sum() >= 30 and (back & m).sum() >= 30:
+            out.append(m)
+    return out
+
+
 def _separation(img, pile, back):
     """The difference of the mean levels of ``pile`` and ``back`` over their spread."""
     gp, gb = img[pile], img[back]
@@ -243,7 +256,8 @@ def separating_weights(colour, grey, top, textured, geo):
     working image (Fisher's discriminant of the pile just below the traced top and the
     background just above it), scaled and offset to the grey's noise and background
     level: ``(weights, offset)``; None where the grey separates them
-    (:data:`GREY_SEPARATES`) or the colour does not do :data:`COLOUR_GAIN` times better
+    (:data:`GREY_SEPARATES`, all along the surface: over each sixth of its columns) or
+    the colour does not do :data:`COLOUR_GAIN` times better where the grey is weakest
     (a grey pile before a grey wall: nothing to gain; tan sand before a grey wall at its
     own brightness: blue against red)."""
     got = _seeds(top, textured, geo)
@@ -251,7 +265,16 @@ def separating_weights(colour, grey, top, textured, geo):
         return None
     pile, back = got
     gp, gb = grey[pile], grey[back]
-    if _separation(grey, pile, back) >= GREY_SEPARATES:
+    # (only where the grey's levels overlap, their difference under their spread, along
+    # some stretch of the surface (a background that darkens towards a corner): a
+    # difference of channels weighs each pixel's own noise, which the working grid
+    # averages away, more than the grey does)
+    weakest, sep = None, _separation(grey, pile, back)
+    for blk in _blocks(pile, back):
+        s_blk = _separation(grey, pile & blk, back & blk)
+        if s_blk < sep:
+            weakest, sep = blk, s_blk
+    if sep >= GREY_SEPARATES:
         return None
     colour = colour() if callable(colour) else colour
     cp, cb = colour[pile].astype(float), colour[back].astype(float)
@@ -259,15 +282,16 @@ def separating_weights(colour, grey, top, textured, geo):
     S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
     S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
     lda = np.linalg.solve(S, delta)
-    lda = lda * np.sign(lda @ delta)
+    w = lda * np.sign(lda @ delta)
+    if weakest is not None:
+        # the gain where the grey is weakest
+        cp, cb = colour[pile & weakest].astype(float), colour[back & weakest].astype(float)
+    d_w = cb.mean(axis=0) - cp.mean(axis=0)
+    S_w = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
 
     def cnr(v):
-        return abs(float(v @ delta)) / np.sqrt(max(float(v @ S @ v), 1e-18))
+        return abs(float(v @ d_w)) / np.sqrt(max(float(v @ S_w @ v), 1e-18))
 
-    # (only where the grey's levels overlap, their difference under their spread: a
-    # difference of channels weighs each pixel's own noise, which the working grid
-    # averages away, more than the grey does)
-    w = lda
     if cnr(w) < COLOUR_GAIN * cnr(_LUMA):
         return None
     # the grey's noise, the grey background's level

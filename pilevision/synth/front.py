@@ -53,6 +53,11 @@ class FrontLight:
         Peak linear level added by a reflection.
     falloff : float
         Relative drop of the illumination from the lamp's hotspot to the image corners.
+    reflection : float
+        Level of the laboratory behind the camera reflected by the front plate, over the
+        whole cell, the pile too (relative to a lit white: 0.04-0.08 for acrylic, 0 none):
+        large soft shapes of many levels and colours, further out of focus than the room
+        behind the cell.
     """
 
     albedo: float = 0.8
@@ -64,6 +69,7 @@ class FrontLight:
     speculars: int = 2
     specular_level: float = 0.12
     falloff: float = 0.3
+    reflection: float = 0.0
 
     def __post_init__(self):
         if self.background not in BACKGROUNDS:
@@ -74,6 +80,8 @@ class FrontLight:
         if len(self.colour) != 3:
             raise ValueError(f"colour must be (R, G, B), got {self.colour!r}")
         object.__setattr__(self, "colour", tuple(float(c) for c in self.colour))
+        if not 0 <= self.reflection < 1:
+            raise ValueError(f"reflection must be in [0, 1), got {self.reflection}")
 
     @property
     def level(self) -> float:
@@ -219,6 +227,15 @@ def front_linear(scene, camera, rng) -> np.ndarray:
         sa, sb = rng.uniform(0.04, 0.12) * w_img, rng.uniform(0.04, 0.15) * h_img
         spot = fl.specular_level * np.exp(-0.5 * (((uu - su) / sa) ** 2 + ((vv - sv) / sb) ** 2))
         out += (spot * inner)[..., None]
+    if fl.reflection > 0:
+        # the laboratory behind the camera, reflected by the front plate (twice as far
+        # as the room behind the cell: further out of focus)
+        from dataclasses import replace
+
+        lab = _background(replace(fl, background="room", background_level=1.0),
+                          (h_img, w_img), rng, colour)
+        lab = cv2.GaussianBlur(lab, (0, 0), max(2.0, 0.012 * w_img))
+        out += (fl.reflection * lab * inner[..., None]).astype(np.float32)
     # the funnel: a dark cone above the cell
     from .scenes import funnel_polygon_cm
 
@@ -229,4 +246,7 @@ def front_linear(scene, camera, rng) -> np.ndarray:
                  cv2.LINE_AA, 4)
     funnel = funnel.astype(np.float32)[..., None] / 255.0
     out = out * (1 - funnel) + 0.03 * funnel
+    # the lens's vignetting (as the backlit renderer's)
+    r2 = ((uu - w_img / 2) ** 2 + (vv - h_img / 2) ** 2) / ((w_img / 2) ** 2 + (h_img / 2) ** 2)
+    out *= (1 - camera.vignetting * r2)[..., None].astype(np.float32)
     return np.clip(out, 0.0, None).astype(np.float32)
