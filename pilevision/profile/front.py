@@ -399,7 +399,8 @@ def _otsu_split(values, bins=128):
 
 def _contrast_run(sm, colour, geo):
     """Pile candidates by contrast alone, for grains too fine to show a texture at the
-    working scale: of the grey and (with ``colour``) each channel, the one that Otsu's
+    working scale: of the grey and (with ``colour``) each channel and the red and blue
+    chromaticities, the one that Otsu's
     threshold over the interior splits best; the side of that threshold that fills more
     of the interior's bottom rows than of its top rows (the pile rests on the floor, the
     background stands above it). None when no side does."""
@@ -409,6 +410,10 @@ def _contrast_run(sm, colour, geo):
     if colour is not None:
         chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c]), (5, 5), 1.0)
                   for c in range(3)]
+        # the chromaticities, which the light's falloff and the lens's vignetting leave
+        total = np.maximum(colour.sum(axis=2), 1e-4)
+        chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c] / total), (5, 5),
+                                   1.0) for c in (0, 2)]
     best = None
     for ch in chans:
         vals = ch[::2, ::2][inner[::2, ::2]]
