@@ -231,17 +231,35 @@ def _seeds(top, textured, geo):
     return pile, back
 
 
-def _blocks(pile, back, n=6):
-    """Masks of ``n`` stretches of the columns that hold pile seeds, each with at least
-    30 pixels of both ``pile`` and ``back``."""
+def _weakest_stretch(img, pile, back, n=6):
+    """The separation (:func:`_separation`) of ``pile`` and ``back`` over all their
+    columns and the least over ``n`` stretches of the columns that hold pile seeds (each
+    with 30 pixels of both at least), and that stretch's columns ``(c0, c1)`` (None: the
+    whole). From the columns' sums, one pass."""
+    sums = []
+    for m in (pile, back):
+        v = np.where(m, img, 0).astype(float)
+        sums.append(np.cumsum(np.c_[m.sum(axis=0), v.sum(axis=0), (v * v).sum(axis=0)].T,
+                              axis=1))
+
+    def sep(c0, c1):            # columns c0 .. c1 - 1
+        st = []
+        for cs in sums:
+            tot = cs[:, c1 - 1] - (cs[:, c0 - 1] if c0 > 0 else 0)
+            k = max(tot[0], 1.0)
+            st.append((tot[0], tot[1] / k, max(tot[2] / k - (tot[1] / k) ** 2, 0.0)))
+        (n_p, m_p, v_p), (n_b, m_b, v_b) = st
+        if n_p < 30 or n_b < 30:
+            return np.inf
+        return abs(m_b - m_p) / np.sqrt(max(v_p + v_b, 1e-18))
+
+    best, where = sep(0, img.shape[1]), None
     cols = np.flatnonzero(pile.any(axis=0))
-    out = []
     for chunk in np.array_split(cols, n) if cols.size >= n else ():
-        m = np.zeros(pile.shape, bool)
-        m[:, chunk[0]:chunk[-1] + 1] = True
-        if (pile & m).sum() >= 30 and (back & m).sum() >= 30:
-            out.append(m)
-    return out
+        s_c = sep(int(chunk[0]), int(chunk[-1]) + 1)
+        if s_c < best:
+            best, where = s_c, (int(chunk[0]), int(chunk[-1]) + 1)
+    return best, where
 
 
 def _separation(img, pile, back):
@@ -251,7 +269,7 @@ def _separation(img, pile, back):
         max(float(gp.var()) + float(gb.var()), 1e-18))
 
 
-def separating_weights(colour, grey, top, textured, geo):
+def separating_weights(colour, grey, seeds):
     """The channel weights that best tell the pile from its background in a colour
     working image (Fisher's discriminant of the pile just below the traced top and the
     background just above it), scaled and offset to the grey's noise and background
@@ -259,33 +277,29 @@ def separating_weights(colour, grey, top, textured, geo):
     (:data:`GREY_SEPARATES`, all along the surface: over each sixth of its columns) or
     the colour does not do :data:`COLOUR_GAIN` times better where the grey is weakest
     (a grey pile before a grey wall: nothing to gain; tan sand before a grey wall at its
-    own brightness: blue against red)."""
-    got = _seeds(top, textured, geo)
-    if got is None:
-        return None
-    pile, back = got
-    gp, gb = grey[pile], grey[back]
+    own brightness: blue against red). ``seeds``: :func:`_seeds` of the trace."""
+    pile, back = seeds
     # (only where the grey's levels overlap, their difference under their spread, along
     # some stretch of the surface (a background that darkens towards a corner): a
     # difference of channels weighs each pixel's own noise, which the working grid
     # averages away, more than the grey does)
-    weakest, sep = None, _separation(grey, pile, back)
-    for blk in _blocks(pile, back):
-        s_blk = _separation(grey, pile & blk, back & blk)
-        if s_blk < sep:
-            weakest, sep = blk, s_blk
+    sep, weakest = _weakest_stretch(grey, pile, back)
     if sep >= GREY_SEPARATES:
         return None
+    gb = grey[back]
     colour = colour() if callable(colour) else colour
     cp, cb = colour[pile].astype(float), colour[back].astype(float)
-    delta = cb.mean(axis=0) - cp.mean(axis=0)
+    cb_mean = cb.mean(axis=0)
+    delta = cb_mean - cp.mean(axis=0)
     S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
     S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
     lda = np.linalg.solve(S, delta)
     w = lda * np.sign(lda @ delta)
     if weakest is not None:
         # the gain where the grey is weakest
-        cp, cb = colour[pile & weakest].astype(float), colour[back & weakest].astype(float)
+        c0, c1 = weakest
+        cp = colour[:, c0:c1][pile[:, c0:c1]].astype(float)
+        cb = colour[:, c0:c1][back[:, c0:c1]].astype(float)
     d_w = cb.mean(axis=0) - cp.mean(axis=0)
     S_w = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
 
@@ -298,16 +312,14 @@ def separating_weights(colour, grey, top, textured, geo):
     w = w * np.sqrt(float(_LUMA @ S @ _LUMA) / max(float(w @ S @ w), 1e-18))
     if float(w @ delta) * float(_LUMA @ delta) < 0:
         w = -w
-    offset = float(gb.mean()) - float(cb.mean(axis=0) @ w)
+    offset = float(gb.mean()) - float(cb_mean @ w)
     return w.astype(np.float32), offset
 
 
-def _trace_separation(sm, traced, textured, geo, colour=None):
-    """:func:`_separation` of the levels below and above a trace's top (0 without), the
-    better of the grey's and (with ``colour``) the best combination of the channels'."""
-    if traced is None:
-        return 0.0
-    got = _seeds(traced[3], textured, geo)
+def _trace_separation(sm, got, colour=None):
+    """:func:`_separation` of the levels below and above a trace's top (``got``, its
+    :func:`_seeds`; 0 without), the better of the grey's and (with ``colour``) the best
+    combination of the channels'."""
     if got is None:
         return 0.0
     sep = _separation(sm, *got)
@@ -358,10 +370,11 @@ def front_normalised(small, geo, colour=None):
         return None
     textured, thr_t = got
     first = _trace(sm, tex, thr_t, textured, geo)
-    sep = _trace_separation(sm, first, textured, geo)
+    seeds = None if first is None else _seeds(first[3], textured, geo)
+    sep = _trace_separation(sm, seeds)
     if sep < GREY_SEPARATES and colour is not None:
         colour = colour() if callable(colour) else colour
-        sep = _trace_separation(sm, first, textured, geo, colour)
+        sep = _trace_separation(sm, seeds, colour)
     if sep < GREY_SEPARATES:
         # no texture at the working scale (grains finer than it, the camera's noise
         # stronger): the texture's run has no step of level at its top, in the grey nor
@@ -370,12 +383,13 @@ def front_normalised(small, geo, colour=None):
         if run is not None:
             ctex = run.astype(np.float32)
             other = _trace(sm, ctex, 0.5, run, geo)
-            if other is not None and _trace_separation(sm, other, run, geo, colour) > sep:
-                first, textured, tex, thr_t = other, run, ctex, 0.5
+            o_seeds = None if other is None else _seeds(other[3], run, geo)
+            if _trace_separation(sm, o_seeds, colour) > sep:
+                first, textured, tex, thr_t, seeds = other, run, ctex, 0.5, o_seeds
     if first is None:
         return None
-    if colour is not None:
-        wts = separating_weights(colour, small, first[3], textured, geo)
+    if colour is not None and seeds is not None:
+        wts = separating_weights(colour, small, seeds)
         if wts is not None:
             colour = colour() if callable(colour) else colour
             y = (colour.reshape(-1, 3) @ wts[0]).reshape(small.shape) + np.float32(wts[1])

@@ -3,11 +3,14 @@
 Targets (issue 18): median |h error| and h_m within 1 mm (90th percentile over the cases);
 through the BCRE fit the angle within 0.2 deg (median) and v within 3 % (median; 5 % at the
 90th percentile). The darker-grain cases meet them. The brighter-grain cases (white beads
-of 3-4 mm at 1280x720) meet the h_m and angle targets but not v's: 3.2 % at the median,
-7 % at the 90th percentile (one of the four 8.8 % high, white beads against a room; the
-others within 3.5 %), so that test is an expected failure
-with the measured numbers, not a loosened tolerance. The wider sweep (three backgrounds by
-three grain kinds by three seeds) is ``benchmarks/accuracy_front.py``.
+of 3-4 mm at 1280x720) meet the h_m, angle and median v targets but not v's 90th
+percentile: 2.7 % at the median, 7.2 % at the 90th percentile (white beads against a room
+9.1 % high; the others within 3 %). On such renders v is limited by the grains: the texture
+of the top layer of beads moves the edge by a fraction of a pixel, correlated over a
+bead's width, and the same scene drawn with other bead textures alone gives v from -5 % to
++8 %. That test is an expected failure with the measured numbers, not a loosened tolerance.
+The wider sweep (three backgrounds by three grain kinds by three seeds, and the scenes
+beside them) is ``benchmarks/accuracy_front.py``.
 """
 
 from __future__ import annotations
@@ -63,9 +66,9 @@ def test_front_light_darker_grains():
     _check([_measure(fl, seed) for fl in DARKER.values() for seed in (1,)])
 
 
-@pytest.mark.xfail(reason="bright grains: v 3.2 % off at the median and 7 % at the 90th "
-                   "percentile (one case of four 8.8 % high, white beads against a room; "
-                   "targets 3 % and 5 %); h_m and the angle meet theirs; at 1280x720",
+@pytest.mark.xfail(reason="bright grains: v 2.7 % off at the median but 7.2 % at the 90th "
+                   "percentile (white beads against a room 9.1 % high; target 5 %): the "
+                   "beads' texture at the edge; h_m and the angle meet theirs; at 1280x720",
                    strict=False)
 def test_front_light_brighter_grains():
     _check([_measure(fl, seed) for fl in BRIGHTER.values() for seed in (1, 2)])
