@@ -460,10 +460,11 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     With ``first_row`` (the image row of each band's first sample) and ``v_floor`` (the
     floor line's v per column), the samples more than half a pixel below the floor (the
     frame, of any level against a front-lit background) are set to the pile's level just
-    below its surface, and the frame's share of the rows above the floor that the optics'
-    blur gives them is replaced by that level (:func:`_frame_to_pile`) (the bands' bottom samples where they are inside the pile, a running
-    median over 31 columns, the nearest where none): a thin layer on the floor is then
-    traced against its own level, and a bare floor is an edge at the floor line. (The
+    below its surface (the bands' bottom samples where they are inside the pile, a
+    running median over 31 columns, the nearest where none), and the frame's share of
+    the rows above the floor that the optics' blur gives them is replaced by that level
+    (:func:`_frame_to_pile`): a thin layer on the floor is then traced against its own
+    level, and a bare floor is an edge at the floor line. (The
     working image's level ``P`` is lower than that of a textured pile: it is reduced in
     camera values, and the mean of a tone curve is not the tone curve of the mean.)"""
     P, B = levels
