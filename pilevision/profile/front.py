@@ -7,7 +7,11 @@ uniform, and the pile may be brighter or darker than it. What separates them loc
 * the pile's granular texture (the relative local spread of the working image) against a
   background that is smooth at the working scale (out of focus, or plain);
 * the contrast of the pile just below its surface against the background just above it,
-  column by column.
+  column by column (alone, where the grains are finer than the working grid and show no
+  texture there);
+* colour, where the image has it and the grey does not separate them: the combination of
+  the channels that best tells the pile below the traced top from the background above it
+  (tan sand before a grey wall of its own brightness).
 
 :func:`front_normalised` finds the textured region resting on the floor, measures per
 working column the pile level ``P`` just below its top and the background level ``B`` just
