@@ -7,7 +7,11 @@ uniform, and the pile may be brighter or darker than it. What separates them loc
 * the pile's granular texture (the relative local spread of the working image) against a
   background that is smooth at the working scale (out of focus, or plain);
 * the contrast of the pile just below its surface against the background just above it,
-  column by column.
+  column by column (alone, where the grains are finer than the working grid and show no
+  texture there);
+* colour, where the image has it and the grey does not separate them: the combination of
+  the channels that best tells the pile below the traced top from the background above it
+  (tan sand before a grey wall of its own brightness).
 
 :func:`front_normalised` finds the textured region resting on the floor, measures per
 working column the pile level ``P`` just below its top and the background level ``B`` just
@@ -25,7 +29,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["front_normalised", "front_band", "detect_lighting", "PILE_LEVEL"]
+__all__ = ["front_normalised", "front_band", "detect_lighting", "separating_weights",
+           "PILE_LEVEL"]
 
 #: the pile's level in the normalised image (the background's is 1)
 PILE_LEVEL = 0.1
@@ -130,34 +135,13 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     return P_s, B_s
 
 
-def front_normalised(small, geo):
-    """The normalised image ``J`` of a front-lit working image (see the module notes).
+#: textured patches smaller than this share of the largest are specks, not a pile
+SPECK_SHARE = 0.02
 
-    The working image is first smoothed at the grain's scale (Gaussian, sigma one working
-    pixel), so that ``J`` of a pile of bright grains with dark gaps between them is the
-    pile's mean level, not its texture; the smoothing is symmetric, so the 50 % crossing
-    of an edge stays where it is. The pile is the run of granular texture
-    (:func:`_granularity`, above Otsu's threshold over the interior) resting on the floor.
 
-    Parameters
-    ----------
-    small : ndarray (rows, cols), float32
-        Working image, linear grey.
-    geo : dict
-        :func:`pilevision.profile.segment._geometry`'s.
-
-    Returns
-    -------
-    tuple or None
-        ``(J, dark, levels)``: the normalised image (float32), the pile candidates (the
-        textured run on the floor, and J below :data:`FRONT_THRESHOLD` next to texture)
-        and ``(P, B)``, the pile and background levels per working column; None when
-        nothing textured rests on the floor.
-    """
-    inner, floor_r = geo["inner"], geo["floor_r"]
-    rows, cols = small.shape
-    sm = cv2.GaussianBlur(small, (5, 5), 1.0)
-    tex = _granularity(small, sm)
+def _textured(tex, inner):
+    """The textured pixels (above Otsu's threshold of the log texture over the interior,
+    cleaned) and that threshold; None when the interior is too small."""
     vals = tex[::2, ::2][inner[::2, ::2]]
     if vals.size < 20:
         return None
@@ -168,7 +152,23 @@ def front_normalised(small, geo):
     textured = cv2.morphologyEx(textured, cv2.MORPH_OPEN, k3)
     # a smoother patch of grains a few rows tall does not break the pile
     textured = cv2.morphologyEx(textured, cv2.MORPH_CLOSE, np.ones((7, 1), np.uint8))
-    textured = textured.astype(bool) & inner
+    textured &= inner.astype(np.uint8)
+    # a pile's texture covers an area; the corners of what stands behind the cell (a
+    # shelf's, a box's: they vary in two directions too) are specks: the patches under
+    # SPECK_SHARE of the largest go
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8)
+    if n > 2:
+        area = stats[1:, cv2.CC_STAT_AREA]
+        keep = np.r_[False, area >= SPECK_SHARE * area.max()]
+        textured = keep[lab].astype(np.uint8)
+    return textured.astype(bool), thr_t
+
+
+def _trace(sm, tex, thr_t, textured, geo):
+    """``(J, dark, (P, B), top)`` of the working image ``sm`` (smoothed at the grain's
+    scale) given the texture: see :func:`front_normalised`; None without a pile."""
+    inner, floor_r = geo["inner"], geo["floor_r"]
+    rows, cols = sm.shape
     top = _run_tops(textured, floor_r)
     pile_col = (floor_r - top + 1) >= 4
     if pile_col.sum() < 3:
@@ -209,7 +209,250 @@ def front_normalised(small, geo):
     dark = ((r >= top[None, :] + 3) | ((J < FRONT_THRESHOLD) & near)) & inner
     # away from texture it is background, whatever its level (a room's shapes)
     J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
-    return J, dark, (P_s, B_s)
+    return J, dark, (P_s, B_s), top
+
+
+#: the colour projection is used when it separates pile and background this many times
+#: better than the grey (contrast over the spread within pile and background)
+COLOUR_GAIN = 1.5
+#: ... and the grey does not: the difference of its levels under their spread
+GREY_SEPARATES = 1.0
+_LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+
+def _seeds(top, textured, geo):
+    """The pile just below the traced ``top`` (the textured run, 3 rows down to 2 above
+    the floor) and the background just above it (3-20 rows, away from texture); None
+    with under 30 pixels of either."""
+    inner, floor_r = geo["inner"], geo["floor_r"]
+    r = np.arange(inner.shape[0])[:, None]
+    has = (floor_r >= 0)[None, :]
+    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
+    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
+    if pile.sum() < 30 or back.sum() < 30:
+        return None
+    return pile, back
+
+
+def _weakest_stretch(img, pile, back, n=6):
+    """The separation (:func:`_separation`) of ``pile`` and ``back`` over all their
+    columns and the least over ``n`` stretches of the columns that hold pile seeds (each
+    with 30 pixels of both at least), and that stretch's columns ``(c0, c1)`` (None: the
+    whole). From the columns' sums, one pass."""
+    sums = []
+    for m in (pile, back):
+        v = np.where(m, img, 0).astype(float)
+        sums.append(np.cumsum(np.c_[m.sum(axis=0), v.sum(axis=0), (v * v).sum(axis=0)].T,
+                              axis=1))
+
+    def sep(c0, c1):            # columns c0 .. c1 - 1
+        st = []
+        for cs in sums:
+            tot = cs[:, c1 - 1] - (cs[:, c0 - 1] if c0 > 0 else 0)
+            k = max(tot[0], 1.0)
+            st.append((tot[0], tot[1] / k, max(tot[2] / k - (tot[1] / k) ** 2, 0.0)))
+        (n_p, m_p, v_p), (n_b, m_b, v_b) = st
+        if n_p < 30 or n_b < 30:
+            return np.inf
+        return abs(m_b - m_p) / np.sqrt(max(v_p + v_b, 1e-18))
+
+    best, where = sep(0, img.shape[1]), None
+    cols = np.flatnonzero(pile.any(axis=0))
+    for chunk in np.array_split(cols, n) if cols.size >= n else ():
+        s_c = sep(int(chunk[0]), int(chunk[-1]) + 1)
+        if s_c < best:
+            best, where = s_c, (int(chunk[0]), int(chunk[-1]) + 1)
+    return best, where
+
+
+def _separation(img, pile, back):
+    """The difference of the mean levels of ``pile`` and ``back`` over their spread."""
+    gp, gb = img[pile], img[back]
+    return abs(float(gb.mean()) - float(gp.mean())) / np.sqrt(
+        max(float(gp.var()) + float(gb.var()), 1e-18))
+
+
+def separating_weights(colour, grey, seeds):
+    """The channel weights that best tell the pile from its background in a colour
+    working image (Fisher's discriminant of the pile just below the traced top and the
+    background just above it), scaled and offset to the grey's noise and background
+    level: ``(weights, offset)``; None where the grey separates them
+    (:data:`GREY_SEPARATES`, all along the surface: over each sixth of its columns) or
+    the colour does not do :data:`COLOUR_GAIN` times better where the grey is weakest
+    (a grey pile before a grey wall: nothing to gain; tan sand before a grey wall at its
+    own brightness: blue against red). ``seeds``: :func:`_seeds` of the trace."""
+    pile, back = seeds
+    # (only where the grey's levels overlap, their difference under their spread, along
+    # some stretch of the surface (a background that darkens towards a corner): a
+    # difference of channels weighs each pixel's own noise, which the working grid
+    # averages away, more than the grey does)
+    sep, weakest = _weakest_stretch(grey, pile, back)
+    if sep >= GREY_SEPARATES:
+        return None
+    gb = grey[back]
+    colour = colour() if callable(colour) else colour
+    cp, cb = colour[pile].astype(float), colour[back].astype(float)
+    cb_mean = cb.mean(axis=0)
+    delta = cb_mean - cp.mean(axis=0)
+    S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
+    S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
+    lda = np.linalg.solve(S, delta)
+    w = lda * np.sign(lda @ delta)
+    if weakest is not None:
+        # the gain where the grey is weakest
+        c0, c1 = weakest
+        cp = colour[:, c0:c1][pile[:, c0:c1]].astype(float)
+        cb = colour[:, c0:c1][back[:, c0:c1]].astype(float)
+    d_w = cb.mean(axis=0) - cp.mean(axis=0)
+    S_w = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
+
+    def cnr(v):
+        return abs(float(v @ d_w)) / np.sqrt(max(float(v @ S_w @ v), 1e-18))
+
+    if cnr(w) < COLOUR_GAIN * cnr(_LUMA):
+        return None
+    # the grey's noise, the grey background's level
+    w = w * np.sqrt(float(_LUMA @ S @ _LUMA) / max(float(w @ S @ w), 1e-18))
+    if float(w @ delta) * float(_LUMA @ delta) < 0:
+        w = -w
+    offset = float(gb.mean()) - float(cb_mean @ w)
+    return w.astype(np.float32), offset
+
+
+def _trace_separation(sm, got, colour=None):
+    """:func:`_separation` of the levels below and above a trace's top (``got``, its
+    :func:`_seeds`; 0 without), the better of the grey's and (with ``colour``) the best
+    combination of the channels'."""
+    if got is None:
+        return 0.0
+    sep = _separation(sm, *got)
+    if colour is not None:
+        # (Fisher's: the best of every combination of the channels)
+        cp, cb = colour[got[0]].astype(float), colour[got[1]].astype(float)
+        delta = cb.mean(axis=0) - cp.mean(axis=0)
+        S = np.cov(cp, rowvar=False) + np.cov(cb, rowvar=False)
+        S += np.eye(3) * (1e-6 + 1e-3 * np.trace(S) / 3)
+        sep = max(sep, float(np.sqrt(max(delta @ np.linalg.solve(S, delta), 0.0))))
+    return sep
+
+
+def front_normalised(small, geo, colour=None):
+    """The normalised image ``J`` of a front-lit working image (see the module notes).
+
+    The working image is first smoothed at the grain's scale (Gaussian, sigma one working
+    pixel), so that ``J`` of a pile of bright grains with dark gaps between them is the
+    pile's mean level, not its texture; the smoothing is symmetric, so the 50 % crossing
+    of an edge stays where it is. The pile is the run of granular texture
+    (:func:`_granularity`, above Otsu's threshold over the interior) resting on the floor.
+    With ``colour`` (the working image's linear R, G, B), the levels are those of the
+    channels' combination that best separates that pile from the background above it
+    (:func:`separating_weights`), where it separates them clearly better than the grey.
+
+    Parameters
+    ----------
+    small : ndarray (rows, cols), float32
+        Working image, linear grey.
+    geo : dict
+        :func:`pilevision.profile.segment._geometry`'s.
+    colour : ndarray (rows, cols, 3), float32, or a function returning one, optional
+        The working image in linear R, G, B (a function: made only when it is needed).
+
+    Returns
+    -------
+    tuple or None
+        ``(J, dark, levels, weights)``: the normalised image (float32), the pile
+        candidates (the textured run on the floor, and J below :data:`FRONT_THRESHOLD`
+        next to texture), ``(P, B)``, the pile and background levels per working column,
+        and ``(weights, offset)`` of the colour combination used (None: the grey); None
+        when no pile rests on the floor.
+    """
+    sm = cv2.GaussianBlur(small, (5, 5), 1.0)
+    tex = _granularity(small, sm)
+    got = _textured(tex, geo["inner"])
+    if got is None:
+        return None
+    textured, thr_t = got
+    first = _trace(sm, tex, thr_t, textured, geo)
+    seeds = None if first is None else _seeds(first[3], textured, geo)
+    sep = _trace_separation(sm, seeds)
+    if sep < GREY_SEPARATES and colour is not None:
+        colour = colour() if callable(colour) else colour
+        sep = _trace_separation(sm, seeds, colour)
+    if sep < GREY_SEPARATES:
+        # no texture at the working scale (grains finer than it, the camera's noise
+        # stronger): the texture's run has no step of level at its top, in the grey nor
+        # in a channel; the contrast's run, when its top is a clearer step
+        run = _contrast_run(sm, colour, geo)
+        if run is not None:
+            ctex = run.astype(np.float32)
+            other = _trace(sm, ctex, 0.5, run, geo)
+            o_seeds = None if other is None else _seeds(other[3], run, geo)
+            if _trace_separation(sm, o_seeds, colour) > sep:
+                first, textured, tex, thr_t, seeds = other, run, ctex, 0.5, o_seeds
+    if first is None:
+        return None
+    if colour is not None and seeds is not None:
+        wts = separating_weights(colour, small, seeds)
+        if wts is not None:
+            colour = colour() if callable(colour) else colour
+            y = (colour.reshape(-1, 3) @ wts[0]).reshape(small.shape) + np.float32(wts[1])
+            sy = cv2.GaussianBlur(y.astype(np.float32), (5, 5), 1.0)
+            second = _trace(sy, tex, thr_t, textured, geo)
+            if second is not None:
+                return second[:3] + (wts,)
+    return first[:3] + (None,)
+
+
+def _otsu_split(values, bins=128):
+    """Otsu's threshold of ``values`` and the share of their variance it explains."""
+    thr = _otsu(values, bins)
+    lo, hi = values <= thr, values > thr
+    if not lo.any() or not hi.any():
+        return thr, 0.0
+    total = float(values.var())
+    between = lo.mean() * hi.mean() * (float(values[hi].mean()) - float(values[lo].mean())) ** 2
+    return thr, between / max(total, 1e-18)
+
+
+def _contrast_run(sm, colour, geo):
+    """Pile candidates by contrast alone, for grains too fine to show a texture at the
+    working scale: of the grey and (with ``colour``) each channel and the red and blue
+    chromaticities, the one that Otsu's
+    threshold over the interior splits best; the side of that threshold that fills more
+    of the interior's bottom rows than of its top rows (the pile rests on the floor, the
+    background stands above it). None when no side does."""
+    inner, floor_r, top_r = geo["inner"], geo["floor_r"], geo["top_r"]
+    chans = [sm]
+    colour = colour() if callable(colour) else colour
+    if colour is not None:
+        chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c]), (5, 5), 1.0)
+                  for c in range(3)]
+        # the chromaticities, which the light's falloff and the lens's vignetting leave
+        total = np.maximum(colour.sum(axis=2), 1e-4)
+        chans += [cv2.GaussianBlur(np.ascontiguousarray(colour[..., c] / total), (5, 5),
+                                   1.0) for c in (0, 2)]
+    best = None
+    for ch in chans:
+        vals = ch[::2, ::2][inner[::2, ::2]]
+        if vals.size < 20:
+            return None
+        thr, eta = _otsu_split(vals.astype(float))
+        if best is None or eta > best[0]:
+            best = (eta, ch, thr)
+    _, ch, thr = best
+    rows = sm.shape[0]
+    r = np.arange(rows)[:, None]
+    height = np.maximum(floor_r - top_r, 1)[None, :]
+    bottom = inner & (r > floor_r[None, :] - 0.15 * height)
+    upper = inner & (r < top_r[None, :] + 0.3 * height)
+    above = ch > thr
+    for side in (above, ~above):
+        if side[bottom].mean() > side[upper].mean() + 0.2:
+            m = cv2.morphologyEx((side & inner).astype(np.uint8), cv2.MORPH_OPEN,
+                                 np.ones((3, 3), np.uint8))
+            return m.astype(bool) & inner
+    return None
 
 
 def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
@@ -221,9 +464,11 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     With ``first_row`` (the image row of each band's first sample) and ``v_floor`` (the
     floor line's v per column), the samples more than half a pixel below the floor (the
     frame, of any level against a front-lit background) are set to the pile's level just
-    below its surface (the bands' bottom samples where they are inside the pile, a running
-    median over 31 columns, the nearest where none): a thin layer on the floor is then
-    traced against its own level, and a bare floor is an edge at the floor line. (The
+    below its surface (the bands' bottom samples where they are inside the pile, a
+    running median over 31 columns, the nearest where none), and the frame's share of
+    the rows above the floor that the optics' blur gives them is replaced by that level
+    (:func:`_frame_to_pile`): a thin layer on the floor is then traced against its own
+    level, and a bare floor is an edge at the floor line. (The
     working image's level ``P`` is lower than that of a textured pile: it is reduced in
     camera values, and the mean of a tone curve is not the tone curve of the mean.)"""
     P, B = levels
@@ -239,11 +484,63 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
         ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
         level = _smooth_cols(bottom.astype(float), ok, size=31)
         level = np.full(n, PILE_LEVEL) if level is None else level
-        J = np.where(rows > vf[:, None] + 0.5, level[:, None].astype(np.float32), J)
+        J = _frame_to_pile(J, rows - vf[:, None], level)
     top = J[:, :4].mean(axis=1)
     from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
     return np.ascontiguousarray(J, dtype=np.float32), np.clip(b_model, 0.3, 3.0)
+
+
+def _frame_blur(J, dv, frame):
+    """The blur (Gaussian sigma, px) of the floor's edge, from the bands of the bare floor
+    (the background down to the floor line, the frame below it): the sigma of
+    ``J = B + (F - B) Phi(dv / sigma)`` that fits them best; 1 px where fewer than 20
+    columns are bare."""
+    from scipy.special import ndtr
+
+    sel = (dv > -6.5) & (dv < -3.5)
+    cnt = sel.sum(axis=1)
+    B = np.where(cnt > 0, (J * sel).sum(axis=1) / np.maximum(cnt, 1), np.nan)
+    with np.errstate(invalid="ignore"):
+        bare = (cnt > 0) & (np.abs(B - 1.0) < 0.15) & (np.abs(frame - B) > 0.3)
+    b = np.flatnonzero(bare)
+    if b.size < 20:
+        return 1.0
+    b = b[::max(1, b.size // 100)]       # (a hundred columns are enough)
+    # the bare columns' edge only, its step scaled to 0-1
+    near = (dv[b] > -4) & (dv[b] < 4)
+    phi = (J[b] - B[b, None]) / (frame[b, None] - B[b, None])
+    x, y = dv[b][near], phi[near]
+    sig = np.linspace(0.4, 3.0, 27)
+    cost = [float(np.mean((ndtr(x / s_) - y) ** 2)) for s_ in sig]
+    return float(sig[int(np.argmin(cost))])
+
+
+def _frame_to_pile(J, dv, level):
+    """The bands ``J`` with the frame below the floor seen as the pile (``level`` per
+    column): the rows more than half a pixel below the floor line (``dv`` rows from it)
+    at that level, and in the rows above it the frame's share (its blurred step
+    ``Phi(dv / sigma)``, :func:`_frame_blur`) moved from the frame's level (rows 2-4
+    below the floor) to the pile's. A bare floor is then an edge at the floor line and a
+    thin layer on it an edge at its own surface, whatever the frame's level, as in a
+    backlit cell whose frame is as dark as its pile."""
+    from scipy.special import ndtr
+
+    lv = level[:, None].astype(np.float32)
+    out = np.where(dv > 0.5, lv, J).astype(np.float32)
+    # (only the bands that reach the frame)
+    c = np.flatnonzero(dv[:, -1] >= 2)
+    if c.size == 0:
+        return out
+    Jc, dc = J[c], dv[c]
+    sel = (dc >= 2) & (dc <= 4)
+    frame = (Jc * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
+    sigma = _frame_blur(Jc, dc, frame)
+    near = (dc > -3 * sigma) & (dc <= 0.5)
+    rr, kk = np.nonzero(near)
+    phi = ndtr(dc[rr, kk] / sigma).astype(np.float32)
+    out[c[rr], kk] += (lv[c[rr], 0] - frame[rr].astype(np.float32)) * phi
+    return out
 
 
 def detect_lighting(small, geo) -> str:

@@ -3,11 +3,14 @@
 Targets (issue 18): median |h error| and h_m within 1 mm (90th percentile over the cases);
 through the BCRE fit the angle within 0.2 deg (median) and v within 3 % (median; 5 % at the
 90th percentile). The darker-grain cases meet them. The brighter-grain cases (white beads
-of 3-4 mm at 1280x720) meet the h_m and angle targets but not v's: 3.2 % at the median,
-7 % at the 90th percentile (one of the four 8.8 % high, white beads against a room; the
-others within 3.5 %), so that test is an expected failure
-with the measured numbers, not a loosened tolerance. The wider sweep (three backgrounds by
-three grain kinds by three seeds) is ``benchmarks/accuracy_front.py``.
+of 3-4 mm at 1280x720) meet the h_m, angle and median v targets but not v's 90th
+percentile: 2.7 % at the median, 7.2 % at the 90th percentile (white beads against a room
+9.1 % high; the others within 3 %). On such renders v is limited by the grains: the texture
+of the top layer of beads moves the edge by a fraction of a pixel, correlated over a
+bead's width, and the same scene drawn with other bead textures alone gives v from -5 % to
++8 %. That test is an expected failure with the measured numbers, not a loosened tolerance.
+The wider sweep (three backgrounds by three grain kinds by three seeds, and the scenes
+beside them) is ``benchmarks/accuracy_front.py``.
 """
 
 from __future__ import annotations
@@ -63,9 +66,9 @@ def test_front_light_darker_grains():
     _check([_measure(fl, seed) for fl in DARKER.values() for seed in (1,)])
 
 
-@pytest.mark.xfail(reason="bright grains: v 3.2 % off at the median and 7 % at the 90th "
-                   "percentile (one case of four 8.8 % high, white beads against a room; "
-                   "targets 3 % and 5 %); h_m and the angle meet theirs; at 1280x720",
+@pytest.mark.xfail(reason="bright grains: v 2.7 % off at the median but 7.2 % at the 90th "
+                   "percentile (white beads against a room 9.1 % high; target 5 %): the "
+                   "beads' texture at the edge; h_m and the angle meet theirs; at 1280x720",
                    strict=False)
 def test_front_light_brighter_grains():
     _check([_measure(fl, seed) for fl in BRIGHTER.values() for seed in (1, 2)])
@@ -127,3 +130,79 @@ def test_front_band_gather_matches_numpy(colour):
     fast = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, img, base, w)
     slow = _front_gather(flat, idx, u, cols, "srgb", Cal, v_c, rows, 0.15, None, base, w)
     np.testing.assert_allclose(fast, slow, rtol=1e-5, atol=1e-6)
+
+
+#: tan sand's grey level (its albedo times the luma of its colour): before a wall of that
+#: level only its colour tells it apart
+TAN_GREY = 0.35 * (0.2126 + 0.7152 * 0.85 + 0.0722 * 0.6)
+TAN_ON_WALL = FrontLight(albedo=0.35, colour=(1.0, 0.85, 0.6), background="grey wall",
+                         background_level=TAN_GREY, grain_mm=1.0)
+
+
+def _trace(scene, camera, seed):
+    r = render(scene, camera, seed=seed)
+    t = r.truth
+    segs = []
+    p = extract_profile(r.image, from_corners(t.corners_px, image_size=t.image_size),
+                        lighting="front", segmentation_out=segs)
+    return p, t, segs[0]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_colour_tells_tan_sand_from_a_wall_at_its_grey(seed):
+    cam = Camera(width=960, height=540)
+    p, t, seg = _trace(Scene(lighting="front", front=TAN_ON_WALL, **SCENE), cam, seed)
+    assert seg.front_weights is not None          # the colour was needed and used
+    err = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid]))
+    assert np.median(err) < 0.02, np.median(err)  # cm
+    assert abs(p.h_m_cm - t.h_m_cm) < 0.1
+    f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    assert abs(f.angle_deg - t.angle_deg) < 0.2
+    # the same scene in grey: nothing to combine
+    grey = Camera(width=960, height=540, colour=False)
+    _, _, seg_g = _trace(Scene(lighting="front", front=TAN_ON_WALL, **SCENE), grey, seed)
+    assert seg_g.front_weights is None
+
+
+@pytest.mark.parametrize("size,seed", [((960, 540), 1), ((960, 540), 2), ((640, 360), 1)])
+def test_grains_finer_than_the_working_grid(size, seed):
+    """The default front-lit sand scene (white 0.3 mm grains on a dark board): no texture
+    at the working scale, the pile told by its contrast."""
+    p, t, _ = _trace(Scene(material="sand", lighting="front"), Camera(*size), seed)
+    assert p.valid.sum() > 0.5 * p.valid.size
+    err = np.abs(p.h_cm[p.valid] - t.h_at(p.x_cm[p.valid]))
+    assert np.median(err) < 0.02, np.median(err)
+    assert abs(p.h_m_cm - t.h_m_cm) < 0.1
+    f = fit_profile(p, model="bcre", gamma_per_s=t.gamma_per_s)
+    assert abs(f.angle_deg - t.angle_deg) < 0.2
+    assert abs(f.v_cm_s / t.v_cm_s - 1) < 0.03
+
+
+@pytest.mark.parametrize("fl", [BRIGHTER["white-on-room"], DARKER["brown-on-grey-wall"],
+                                FrontLight(albedo=0.35, colour=(1.0, 0.85, 0.6),
+                                           background="grey wall", grain_mm=1.0)])
+def test_bare_floor_on_the_floor_line(fl):
+    """Beyond the foot the floor is traced on the floor line, whatever the frame's level
+    against the background (the frame below the floor is seen as the pile)."""
+    p, t, _ = _trace(Scene(lighting="front", front=fl, **SCENE), Camera(width=960,
+                                                                        height=540), 1)
+    bare = p.valid & (p.x_cm > 30)
+    assert bare.sum() > 100
+    assert np.all(t.h_at(p.x_cm[bare]) < 1e-4)                      # (cm: bare)
+    assert np.median(np.abs(p.h_cm[bare])) < 0.01, np.median(np.abs(p.h_cm[bare]))  # cm
+
+
+def test_texture_specks_are_not_pile():
+    """The corners of what stands behind the cell vary in two directions, as grains do:
+    a small patch of such texture is not taken for pile."""
+    from pilevision.profile.front import _textured
+
+    rng = np.random.default_rng(0)
+    tex = np.full((80, 120), 0.01, np.float32)
+    tex[40:, 10:70] = 0.2 * (1 + 0.1 * rng.random((40, 60)))      # the pile
+    tex[70:75, 100:105] = 0.2                                       # a corner's speck
+    inner = np.zeros_like(tex, bool)
+    inner[2:-2, 2:-2] = True
+    textured, _ = _textured(tex, inner)
+    assert textured[50:75, 15:65].all()
+    assert not textured[65:78, 95:110].any()
