@@ -28,6 +28,8 @@ __all__ = [
     "render_shaped",
     "mirror",
     "mirror_x",
+    "Grains",
+    "TEXTURES",
 ]
 
 #: where each public name lives (imported on first use)
@@ -57,5 +59,7 @@ _NAMES = {
     "mirror_x": ".shapes",
     "floor_covering_scene": ".covering",
     "FUNNEL_SHAPES": ".scenes",
+    "Grains": ".grains",
+    "TEXTURES": ".grains",
 }
 __getattr__, __dir__ = attributes(__name__, _NAMES)

@@ -41,6 +41,7 @@ from ..calibrate.calibration import apply_h
 from ..fit.models import MODEL_NAMES, h_of_s, shape_length
 from ..io import response as _response
 from .front import FrontLight, front_linear
+from .grains import Grains, grain_opacity, splash_grains
 
 __all__ = ["Scene", "Camera", "Truth", "Render", "render", "homography", "pile_height",
            "GrowthLaw", "growth_states", "render_growth", "funnel_polygon_cm",
@@ -119,6 +120,11 @@ class Scene:
         One of :data:`FUNNEL_SHAPES`: "spout" (a cone ending in a short spout 0.7 cm
         wide), "cone" (a cone narrowing straight to its 0.8 cm outlet), "tube" (a straight
         tube 0.6 cm wide).
+    grains : Grains or None
+        Backlit: draw the pile grain by grain with this look (size distribution, shape,
+        colour, packing, translucency; :mod:`pilevision.synth.grains`, whose notes say
+        where the surface of a packing is); None: a smooth silhouette with a speckle of
+        the material's grain size.
     """
 
     material: str = "sugar"
@@ -142,10 +148,13 @@ class Scene:
     lighting: str = "back"
     front: FrontLight = FrontLight()
     funnel_shape: str = "spout"
+    grains: Grains | None = None
 
     def __post_init__(self):
         if isinstance(self.front, dict):    # (as read back from a truth's JSON)
             object.__setattr__(self, "front", FrontLight(**self.front))
+        if isinstance(self.grains, dict):
+            object.__setattr__(self, "grains", Grains(**self.grains))
         if self.funnel_shape not in FUNNEL_SHAPES:
             raise ValueError(f"funnel_shape must be one of {FUNNEL_SHAPES}, got "
                              f"{self.funnel_shape!r}")
@@ -517,12 +526,22 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
                    0.0, None)
     pile_cov = np.minimum(band, inner)
     pile_frac = pile_cov / np.maximum(inner, 1e-6)
-    tex = _smooth_noise(rng, (h_img, w_img), grain_px / 2)
-    pile_t = np.exp(0.35 * tex)  # grain speckle
+    grains = scene.grains
+    if grains is not None:
+        # grain by grain: the opacity of the pile (the floor's frame hides what is below)
+        opac, _ = grain_opacity(
+            grains, lambda xq: pile_height(xq, scene),
+            lambda xq, hq: apply_h(H, xq, hq), scale, (h_img, w_img), g_pile, rng, W,
+            (x > 0) & (x < W) & (h > 0))
+        opac *= (1 - _coverage(-h * gh_inv)).astype(np.float32)
+        pile_t = None
+    else:
+        tex = _smooth_noise(rng, (h_img, w_img), grain_px / 2)
+        pile_t = np.exp(0.35 * tex)  # grain speckle
     # glints: a few bright grains well inside the pile
     n_glints = int(0.002 * pile_cov.sum() / max(grain_px, 1) ** 2) + 3
     inside = np.flatnonzero(g_pile.ravel() * scale > 6 * grain_px + 6)
-    if inside.size:
+    if inside.size and pile_t is not None:
         pick = rng.choice(inside, size=min(n_glints, inside.size), replace=False)
         gl = np.zeros(h_img * w_img, np.float32)
         gl[pick] = 1.0
@@ -555,6 +574,13 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
         cu, cv_ = apply_h(H, np.r_[ax, bx], np.r_[ah, bh])
         r = rng.uniform(0.4, 0.7, cu.size) * grain_px
         occl = np.maximum(occl, 0.9 * _draw_dots((h_img, w_img), zip(cu, cv_), r))
+    if grains is not None and grains.splash:
+        # loose grains at the apex, on the surface or just above it: not pile
+        sx, sh, sr = splash_grains(grains, lambda xq: pile_height(xq, scene), scene.x_p_cm,
+                                   rng)
+        cu, cv_ = apply_h(H, sx, sh)
+        occl = np.maximum(occl, grains.opacity * _draw_dots((h_img, w_img), zip(cu, cv_),
+                                                            sr * scale))
     if scene.stray_grains:
         k = scene.stray_grains
         sx = rng.uniform(1.0, W - 1.0, 4 * k)
@@ -576,9 +602,17 @@ def _linear_scene(scene: Scene, camera: Camera, rng: np.random.Generator) -> np.
 
     out = np.empty((h_img, w_img, 3), np.float32)
     tint = look["tint"] if camera.colour else (float(np.mean(look["tint"])),) * 3
+    if grains is not None:
+        col = np.asarray(grains.colour, float)
+        col = col if camera.colour else np.full(3, col.mean())
+        ambient = grains.albedo * 0.82 * inner
     for c in range(3):
-        t_c = tint[c] * pile_t
-        img = dark + lit * (1 - pile_frac * (1 - t_c))
+        if grains is None:
+            t_c = tint[c] * pile_t
+            img = dark + lit * (1 - pile_frac * (1 - t_c))
+        else:
+            o_c = np.clip(opac * col[c], 0.0, 1.0)
+            img = dark + lit * (1 - o_c) + ambient * o_c
         img = img * (1 - occl * (1 - 0.5 * tint[c]))
         img = img * (1 - funnel) + 0.09 * funnel
         out[..., c] = img
