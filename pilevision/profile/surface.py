@@ -58,6 +58,7 @@ from .segment import (
     working_crop,
     working_step,
 )
+from .texture import ROUGH_PX, edge_roughness_px, surface_average, surface_course
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -341,6 +342,70 @@ def _plateau_edge(x, h, valid, x_p, h_m, noise, cal):
     return None
 
 
+def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
+    """Least-squares line through ``(x, y)``, first through the points ``start`` only, then
+    refitted without the points more than ``k_up`` robust sigmas (at least ``floor_cm``)
+    above it or ``k_down`` below, ``rounds`` times; ``(slope, intercept, kept)``, NaN
+    with fewer than 6 points kept."""
+    keep = np.asarray(start, bool).copy()
+    m = c = math.nan
+    for _ in range(rounds):
+        if keep.sum() < 6:
+            return math.nan, math.nan, keep
+        m, c = np.polyfit(x[keep], y[keep], 1)
+        r = y - (m * x + c)
+        sd = max(1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))), floor_cm)
+        new = (r < k_up * sd) & (r > -k_down * sd)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return float(m), float(c), keep
+
+
+def _peak_clear_of_landing(x, h, valid, x_p, h_m, gap_cm, noise, cal, window_cm=1.5,
+                           reach=2.0):
+    """The flanks' intersection with what lies above the flanks' lines left out.
+
+    The stream lands on the apex and loose grains bounce and rest there: a mound above
+    the two straight flanks that is not the pile, and that the lines fitted within
+    ``window_cm`` of the apex lean towards (h_m read 4.6 mm high with 60 loose 1 mm grains
+    at the apex). Each flank's line is fitted again on its valid points from ``gap_cm`` to
+    ``reach`` windows from the apex: first on the outer half of them, then on all, leaving
+    out, round by round, the points more than 2.5 robust sigmas (at least a pixel, or
+    three times the profile's noise) above it; the lines are intersected. ``(x_p, h_m)``
+    unchanged when fewer points within the window than a tenth of its columns (at least 6)
+    lie above those lines (nothing lands there: the window's lines are nearer the apex,
+    and the flank bends farther out), when a flank has fewer than 12 points there, the
+    lines do not rise towards the apex, or the intersection moves by more than half a
+    window.
+    """
+    if not (math.isfinite(x_p) and math.isfinite(h_m)):
+        return x_p, h_m
+    floor = max(1.0 / cal.px_per_cm_h, 3 * noise if math.isfinite(noise) else 0.0)
+    lines = []
+    n_above = 0
+    for side in (-1, 1):
+        d = side * (x - x_p)
+        sel = valid & (d > gap_cm) & (d <= reach * window_cm)
+        if sel.sum() < 12:
+            return x_p, h_m
+        # (first through the outer half, clear of what lands on the apex)
+        m_, c_, kept = _upper_trimmed_line(x[sel], h[sel], floor,
+                                           d[sel] > 0.5 * reach * window_cm)
+        above = ~kept & (h[sel] > m_ * x[sel] + c_) & (d[sel] <= window_cm)
+        n_above += int(above.sum())
+        lines.append((m_, c_))
+    if n_above < max(6, 0.1 * window_cm * cal.px_per_cm_x):
+        return x_p, h_m         # nothing on the apex: the lines within the window stand
+    (mL, cL), (mR, cR) = lines
+    if not (mL > 0.05 and mR < -0.05):
+        return x_p, h_m
+    xp = (cR - cL) / (mL - mR)
+    if not abs(xp - x_p) <= window_cm / 2:
+        return x_p, h_m
+    return float(xp), float(mL * xp + cL)
+
+
 def _peak_in_window(xv, hv, gap_cm, window_cm):
     """Apex from the highest point: the flanks' lines within the window intersected, twice
     (:func:`pilevision.profile._kernels.peak_in_window`); ``(x_p, h_m, flags)``."""
@@ -528,6 +593,47 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
     return np.ascontiguousarray(cv2.GaussianBlur(lin, (0, 0), sigmaX=1e-3, sigmaY=1.5))
 
 
+def _back_gather(img, base, u, w, response, inside):
+    """The search band of a backlit image in linear grey: column ``u[r]``, image rows
+    ``base[r] - w`` to ``base[r] + w`` (clipped to the image unless ``inside``)."""
+    rows, cols = img.shape[:2]
+    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
+        # grey camera values: gathered and linearised in one compiled pass
+        return band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
+    if inside:
+        idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
+    else:
+        offs = np.arange(-w, w + 1)
+        idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
+    # np.take on the flat pixel array: several times faster than 2-D fancy indexing
+    flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
+    return np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+
+
+def _mean_occupancy_pass(img, lin, base, u, w, response, inside, obstructed, args,
+                         first):
+    """The backlit edge where the mean occupancy along the surface is half the bulk's
+    (:mod:`pilevision.profile.texture`): from the first, column-by-column edges ``first``
+    (``(valid, v_edge, quality)`` of :func:`band_surface` with ``args``), the band
+    centred again on the surface's course through them, averaged along it over a few grains
+    (as many columns either side as the band's half-height), traced again. Returns the new
+    ``(valid, v_edge, quality, base)``, or ``first`` and ``base`` where there is no course
+    to follow."""
+    valid, v_edge, quality = first
+    ref = surface_course(v_edge, valid, w)
+    if ref is None or not edge_roughness_px(v_edge, valid, ref) >= ROUGH_PX:
+        return valid, v_edge, quality, base
+    rows = img.shape[0]
+    nb = np.rint(ref).astype(np.int64)
+    nb = np.where(obstructed, base, nb)
+    nb = np.clip(nb, w, rows - 1 - w) if inside else np.clip(nb, 0, rows - 1)
+    if not np.array_equal(nb, base):
+        lin = _back_gather(img, nb, u, w, response, inside)
+    mean = surface_average(lin, nb, obstructed, ref, w)
+    valid, v_edge, quality = band_surface(mean, nb, w, *args)
+    return valid, v_edge, quality, nb
+
+
 def _empty(cal, flags, lighting="back"):
     e = np.empty(0)
     return Profile(e, e, e, np.empty(0, bool), math.nan, math.nan, 1, math.nan, math.nan,
@@ -572,11 +678,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             stream = obstructed & ~seg.excluded[c_w]
         n_excluded = int(hit.sum())
         obstructed = obstructed | hit
-    if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16) \
-            and seg.lighting == "back":
-        # grey camera values: gathered and linearised in one compiled pass
-        lin = band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
-    else:
+    if seg.lighting == "front":
         if inside:
             idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
         else:
@@ -584,11 +686,10 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
         # np.take on the flat pixel array: several times faster than 2-D fancy indexing
         flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-        if seg.lighting == "front":
-            lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
-                                img, base, w)
-        else:
-            lin = np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+        lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
+                            img, base, w)
+    else:
+        lin = _back_gather(img, base, u, w, response, inside)
     # Backlight level: the segmentation's smooth backlight model at the surface, scaled to
     # this band's top rows by one robust factor (grains above the surface cannot bias it).
     # Near the floor the band's bottom rows reach the (brighter) frame below the floor:
@@ -602,9 +703,14 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     if seg.lighting == "front":
         lin, b_model = front_band(lin, u, cu, seg.front_levels, int(level_columns),
                                   base - w, v_floor)
-    valid, v_edge, quality = band_surface(
-        lin, base, w, b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
-        max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
+    args = (b_model, obstructed, np.ascontiguousarray(v_floor, dtype=float),
+            max(1, int(level_columns)), float(min_contrast), FLOOR_MARGIN_PX)
+    valid, v_edge, quality = band_surface(lin, base, w, *args)
+    if seg.lighting == "back":
+        # grains: the surface is where the mean occupancy along it is half the bulk's
+        valid, v_edge, quality, base = _mean_occupancy_pass(
+            img, lin, base, u, w, response, inside, obstructed, args,
+            (valid, v_edge, quality))
     if seg.lighting == "front":
         # bare floor: the segmentation found no pile in the column and, with a frame as
         # dark as the background, there is no edge to trace: the surface is the floor
@@ -637,6 +743,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     x_p, h_m, pflags = _peak(x, h, valid, gap)
+    if seg.lighting == "back" and not pflags:
+        x_p, h_m = _peak_clear_of_landing(x, h, valid, x_p, h_m, gap, noise, cal)
     if FLAG_ONE_FLANK in pflags:
         under = _peak_under_stream(x, h, valid, stream[order], x_p, h_m, cal.cell_w_cm)
         if under is not None:
