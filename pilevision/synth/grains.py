@@ -21,8 +21,11 @@ then the mean occupancy at a height d below the surface is the bulk value times 
 grains' vertical profile convolved with a step at d = 0, which is symmetric about d = 0.
 Vacancies (``packing``) are drawn independently of depth; the rolling layer (``fuzz``)
 lifts grains from a depth d to the same height d above the surface, which keeps the
-transition symmetric. The thin tail keeps it too: grains whose centres lie below the floor
-are hidden by the frame, not moved. Loose grains bouncing at the apex (``splash``) are not
+transition symmetric. Grains rest on the floor: one that would reach below it sits on it
+instead, kept with the chance of the share of it that lay above the floor, so that where
+the tail is thinner than a grain it is a sparse layer of whole grains on the floor whose
+area per length is, on average, the surface's height times the bulk occupancy (the
+equal-area surface, which is the truth's there too). Loose grains bouncing at the apex (``splash``) are not
 part of the pile: they are drawn in front of it, and the truth is unchanged.
 
 Deeper than a few grains (5 grains and at least 40 px) the pile is drawn at the grains'
@@ -214,6 +217,16 @@ def grain_list(grains: Grains, surface, rng, *, x_range, depth_cm):
     x, y, f = x[keep], y[keep], f[keep]
     n = x.size
     r = 0.5 * grains.size_mm / 10 * f
+    # grains rest on the floor: one that would reach below it sits on it instead, kept with
+    # the chance of the share of it that was above the floor (the grains' area above the
+    # floor, the pile's mass, is the same on average)
+    low = y < r
+    yc = np.clip(y / np.maximum(r, 1e-12), -1.0, 1.0)
+    share = (np.arccos(-yc) + yc * np.sqrt(1 - yc ** 2)) / np.pi
+    stay = ~low | (rng.uniform(size=n) < share)
+    y = np.where(low, r, y)
+    x, y, r, f = x[stay], y[stay], r[stay], f[stay]
+    n = x.size
     if grains.fuzz > 0:
         d = surface(x) - y
         lift = (d < grains.fuzz_depth * grains.size_mm / 10) & (rng.uniform(size=n)
