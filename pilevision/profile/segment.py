@@ -277,7 +277,8 @@ def _segment_working(small, calibration, origin, step, source=None,
     # surface, interpolated across obstructed columns; columns at the walls (crossed by a
     # slanted wall) take the nearest measured height. One compiled pass (segment_columns).
     any_in, top_r = geo["any_in"], geo["top_r"]
-    reach = max(3, int(round(1.0 * calibration.px_per_cm / step)))
+    # (1 cm above the surface in a 45 cm cell: a share of the cell's width)
+    reach = max(3, int(round(calibration.cell_w_cm / 45.0 * calibration.px_per_cm / step)))
     margin = max(1, int(math.ceil(0.2 * calibration.px_per_cm / step)))
     surface_v, obstructed, rest, pile_fraction, empty, pile_level, backlight_level = \
         segment_columns(small, norm, dark, interior, inner, any_in, top_r, geo["floor_r"],

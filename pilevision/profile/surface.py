@@ -17,7 +17,9 @@ clean step, a grain hanging just above the surface, or hidden by the stream are 
 invalid (``h_cm`` NaN), never guessed.
 
 The peak (x_p, h_m) is the intersection of straight lines fitted to the two flanks within
-1.5 cm of the apex, which is robust to the stream landing on the peak; the *away* flank is
+a thirtieth of the cell's width of the apex (1.5 cm in a 45 cm cell), which is robust to
+the stream landing on the peak (backlit, what lands on the apex above the flanks' lines,
+loose grains, is left out: :func:`_peak_clear_of_landing`); the *away* flank is
 the one towards the farther wall (running away from the pour point near the other: the
 right flank when the peak is left of the cell's middle), its *foot* the first point where
 the surface meets the floor within the noise. A peak right of the middle makes the left
@@ -206,6 +208,16 @@ def _trimmed_line(x, y):
     times with another sigma floor through ``np.polyfit``: other floats, kept apart)."""
     return trimmed_line(np.ascontiguousarray(x, dtype=float),
                         np.ascontiguousarray(y, dtype=float))
+
+
+#: the peak's flank lines are fitted within this share of the cell's width of the apex
+#: (1.5 cm in a 45 cm cell)
+PEAK_WINDOW_CELL = 1.5 / 45.0
+
+
+def peak_window_cm(cal) -> float:
+    """The peak window (cm): :data:`PEAK_WINDOW_CELL` of the cell's width."""
+    return PEAK_WINDOW_CELL * float(cal.cell_w_cm)
 
 
 def _peak(x, h, valid, gap_cm, window_cm=1.5):
@@ -742,11 +754,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     noise = float(noise)
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
-    x_p, h_m, pflags = _peak(x, h, valid, gap)
+    win = peak_window_cm(cal)
+    x_p, h_m, pflags = _peak(x, h, valid, gap, win)
     if seg.lighting == "back" and not pflags:
-        x_p, h_m = _peak_clear_of_landing(x, h, valid, x_p, h_m, gap, noise, cal)
+        x_p, h_m = _peak_clear_of_landing(x, h, valid, x_p, h_m, gap, noise, cal, win)
     if FLAG_ONE_FLANK in pflags:
-        under = _peak_under_stream(x, h, valid, stream[order], x_p, h_m, cal.cell_w_cm)
+        under = _peak_under_stream(x, h, valid, stream[order], x_p, h_m, cal.cell_w_cm,
+                                   win, 2 * win)
         if under is not None:
             x_p, h_m, pflags = under
     edge = _plateau_edge(x, h, valid, x_p, h_m, noise, cal)
