@@ -25,8 +25,9 @@ transition symmetric. Grains rest on the floor: one that would reach below it si
 instead, kept with the chance of the share of it that lay above the floor, so that where
 the tail is thinner than a grain it is a sparse layer of whole grains on the floor whose
 area per length is, on average, the surface's height times the bulk occupancy (the
-equal-area surface, which is the truth's there too). Loose grains bouncing at the apex (``splash``) are not
-part of the pile: they are drawn in front of it, and the truth is unchanged.
+equal-area surface, which is the truth's there too). Loose grains bouncing at the apex
+(``splash``) are not part of the pile: they are drawn in front of it, and the truth is
+unchanged.
 
 Deeper than a few grains (5 grains and at least 40 px) the pile is drawn at the grains'
 measured mean opacity with a faint speckle (the texture there is never measured), which
