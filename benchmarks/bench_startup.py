@@ -57,7 +57,7 @@ def timed(*a, **k):
     return r
 P.analyze_image = timed
 from pilevision.cli.app import main
-rc = main(sys.argv[1:])
+rc = main()       # (the command line's process: argv from sys.argv, as ``pilevision`` runs)
 print(json.dumps({"rc": rc, "frames_s": spent}), file=sys.stderr)
 """
 

@@ -34,6 +34,7 @@ from pathlib import Path
 
 from .. import tables
 from .._json import dumps
+from .._startup import settle_gc
 from .._version import __version__
 from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
@@ -380,6 +381,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         except BaseException as exc:         # the rows so far stay, for --resume
             _record_early_end(out, fingerprint, stats, exc)
             raise
+        settle_gc()     # (the command line's process: its start-up's objects, frozen)
         wall = time.perf_counter() - t_start
         n = stats.processed
         done_record = _run_record(

@@ -9,15 +9,20 @@ line on stderr and a non-zero exit code, never a traceback.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import logging
 import sys
 
+from .. import _startup
 from .._logging import PipeSafeHandler, PipeSafeStream
 from .._version import __version__
 from ..errors import OutputExistsError, PilevisionError
 
 COMMANDS = ("fit", "calibrate", "batch", "report", "synth", "compile")
+#: the commands that run compiled kernels in this process: their start-up is that of numba
+#: and of the kernels (:mod:`pilevision._startup`)
+KERNEL_COMMANDS = ("fit", "calibrate", "batch")
 
 log = logging.getLogger("pilevision")
 
@@ -131,10 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     2 usage, 130 interrupted by Ctrl-C, 143 by SIGTERM)."""
     import signal
 
-    restore_signals = _stop_on_signals(process_ends=argv is None)
+    process_ends = argv is None
+    if process_ends:          # this process is the command's: its start-up kept short
+        _startup.hold_gc()
+    restore_signals = _stop_on_signals(process_ends=process_ends)
     restore_streams = _guard_streams()
     try:
-        return _main(argv)
+        return _main(argv, process_ends)
     except KeyboardInterrupt as exc:
         words = list(sys.argv[1:] if argv is None else argv)
         command = next((w for w in words if not w.startswith("-")), None)
@@ -144,9 +152,13 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         restore_streams()
         restore_signals()
+        if process_ends:
+            _startup.settle_gc()
+            gc.collect()         # (what the command left: the start-up's objects frozen)
+            gc.freeze()          # the interpreter's exit then walks none of them
 
 
-def _main(argv: list[str] | None) -> int:
+def _main(argv: list[str] | None, process_ends: bool = False) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -156,6 +168,11 @@ def _main(argv: list[str] | None) -> int:
         parser.print_help(sys.stderr)
         return 2
     restore_logging = _setup_logging(args)
+    if process_ends:        # (the collector held only for the commands that run kernels)
+        if args.command in KERNEL_COMMANDS:
+            _startup.preload_blas()
+        else:
+            _startup.settle_gc()
     try:
         return int(args.func(args) or 0)
     except OutputExistsError as exc:  # a usage error: nothing was run

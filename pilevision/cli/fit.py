@@ -178,10 +178,12 @@ def run(args) -> int:
             if p.exists():
                 raise OutputExistsError(f"{p} exists: use --force to overwrite")
     from .._compile import prepare
+    from .._startup import settle_gc
     prepare("fit")                  # a new install: say so and compile, in parallel
     n_failed = 0
     for src in args.images:
         res = analyze_image(src, options, calibration=calibration)
+        settle_gc()                 # (the start-up's objects: made by the first frame)
         if not res.ok:
             n_failed += 1
             print(f"pilevision: error: {cli_words(res.message)}", file=sys.stderr)
