@@ -110,6 +110,23 @@ class ProfileStore:
         self._buf: dict = {}            # (source, frame) -> (m, 3) float32 or None
         self._t0 = None
 
+    @staticmethod
+    def prefetch() -> None:
+        """Import the libraries :meth:`flush` writes with (pyarrow, which imports pandas:
+        about 0.45 s of one core) on a thread now, while this process waits (for the
+        workers of the process executor to start), rather than after the last frame."""
+        import importlib
+        import threading
+
+        def load():
+            for name in ("pyarrow.parquet", "pandas"):
+                try:
+                    importlib.import_module(name)
+                except Exception:         # (said where they are used, if they are)
+                    return
+
+        threading.Thread(target=load, name="pilevision-prefetch").start()
+
     def add(self, source: str, frame: int, profile) -> None:
         """Buffer one frame's profile (``(m, 3)``: x_cm, h_cm, h_fit_cm; None: none)."""
         if profile is not None:

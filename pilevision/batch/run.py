@@ -342,6 +342,9 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     t_start = time.perf_counter()
     executor, workers, max_in_flight = _check_execution(
         executor, scheduler, workers, recheck_every, max_in_flight, fps)
+    if executor == "processes":    # its fork server loads the stages while this checks,
+        from . import _server      # locks and calibrates
+        _server.start()
     sel = Selection(start, stop, step, fps)
     profile_store.check_format(profiles_format)
     options, record, calibration = _run_options(options, frame_fn, calibration)
@@ -459,8 +462,11 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
 
         from tqdm.contrib.logging import logging_redirect_tqdm
         with logging_redirect_tqdm() if job.progress else nullcontext():
+            tasks = iter(feed)
+            if store is not None and job.executor == "processes":
+                tasks = _after_first(tasks, store.prefetch)
             n_workers = run_executor(
-                job.executor, iter(feed), writer, job.frame_fn, calibrate_fn, job.options,
+                job.executor, tasks, writer, job.frame_fn, calibrate_fn, job.options,
                 workers=1 if job.executor == "serial" else job.workers,
                 scheduler=job.scheduler, max_in_flight=job.max_in_flight)
     finally:
@@ -471,6 +477,16 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
 
 
 # --------------------------------------------------------------------------- steps
+def _after_first(tasks, fn: Callable):
+    """``tasks``, calling ``fn()`` once the first is made (a source's cell found: then the
+    run waits for its workers)."""
+    for task in tasks:
+        fn()
+        yield task
+        break
+    yield from tasks
+
+
 def _record_early_end(out: Path, fingerprint: dict, stats: RunStats,
                       exc: BaseException) -> None:
     """``run.json`` of a run that ended before its last frame: ``"interrupted"`` (Ctrl-C,

@@ -8,7 +8,6 @@ are the same whichever ran them.
 from __future__ import annotations
 
 import collections
-import contextlib
 import logging
 import math
 import os
@@ -21,6 +20,7 @@ import numpy as np
 from .. import tables
 from ..errors import PilevisionError
 from ..io.video import FrameItem, iter_chunk
+from ._server import quiet_child
 from .sinks import profile_csv_text
 
 __all__ = ["PROFILE_POINTS", "EXECUTORS", "decimate_profile", "complete_row", "one_line",
@@ -253,24 +253,6 @@ def _keep_freed_memory() -> bool:
                 and mallopt(_M_TRIM_THRESHOLD, WORKER_TRIM_THRESHOLD))
 
 
-def quiet_child() -> None:
-    """In a worker process (or the fork server): ignore SIGINT and SIGTERM, which a
-    terminal's Ctrl-C and ``kill`` of the process group send to every process (the main
-    process stops the run and ends the workers itself), and die with the parent process
-    (Linux: ``PR_SET_PDEATHSIG``), so that none is left behind if it is killed."""
-    import signal
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_IGN)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PDEATHSIG
-        except (OSError, AttributeError):       # pragma: no cover
-            pass
-
-
 def _pool_init(frame_fn, calibrate_fn, options, main_pid=None) -> None:
     quiet_child()
     _single_thread_opencv()
@@ -363,30 +345,16 @@ def _run_serial(tasks, handle, frame_fn, calibrate_fn, options, **_) -> int:
 
 def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
                    max_in_flight, **_) -> int:
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    from . import _server
+
     pending: set = set()
     pool = None
-    quiet = "ignore:resource_tracker:UserWarning"
-    if quiet not in sys.warnoptions:
-        # the resource tracker, which cleans up the semaphores of a run killed with -9,
-        # would say so on the terminal: a -W flag the helper processes inherit
-        sys.warnoptions.append(quiet)
     try:
-        from multiprocessing import resource_tracker
-
-        resource_tracker.ensure_running()     # (it unblocks the signals of its caller)
-        with _signals_held():     # the helper processes start deaf to Ctrl-C (see there)
-            if ctx.get_start_method() == "forkserver":
-                ctx.set_forkserver_preload(["pilevision._preload", "numpy", "cv2",
-                                            "pilevision.batch.tasks"])
-                from multiprocessing import forkserver
-                with _safe_path():
-                    forkserver.ensure_running()
+        ctx = _server.start()       # (already running when the run started it early)
+        with _server.signals_held():
             pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
                                        initargs=(frame_fn, calibrate_fn, options,
                                                  os.getpid()))
@@ -414,39 +382,6 @@ def _run_processes(tasks, handle, frame_fn, calibrate_fn, options, *, workers,
     return workers
 
 
-@contextlib.contextmanager
-def _safe_path():
-    """The fork server starts as ``python -c ...``, which puts the working folder first on
-    its sys.path, and it imports pilevision before it takes the parent's path: from a
-    source checkout's top folder it would load the checkout, not the package installed
-    (and compile its kernels again). ``PYTHONSAFEPATH`` (Python 3.11+) leaves the working
-    folder out, for the processes started meanwhile."""
-    saved = os.environ.get("PYTHONSAFEPATH")
-    os.environ["PYTHONSAFEPATH"] = "1"
-    try:
-        yield
-    finally:
-        if saved is None:
-            del os.environ["PYTHONSAFEPATH"]
-        else:
-            os.environ["PYTHONSAFEPATH"] = saved
-
-
-@contextlib.contextmanager
-def _signals_held():
-    """SIGINT and SIGTERM held back (blocked, not lost) in this thread while the block
-    runs: the fork server started meanwhile inherits the blocked mask, so that a Ctrl-C
-    while it loads its modules prints no traceback from it; this process gets the signal
-    when the block ends."""
-    import signal
-
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-
-
 def _end_workers(pool, ctx) -> None:
     """Kill the pool's workers (they ignore SIGINT and SIGTERM) and the fork server if it
     is still loading, so that nothing is left running when the run stops."""
@@ -457,14 +392,8 @@ def _end_workers(pool, ctx) -> None:
             pass
     pool.shutdown(wait=True, cancel_futures=True)
     if ctx.get_start_method() == "forkserver":
-        from multiprocessing import forkserver
-        pid = getattr(getattr(forkserver, "_forkserver", None), "_forkserver_pid", None)
-        if pid is not None:
-            import signal
-            try:
-                os.kill(pid, signal.SIGKILL)     # restarted by the next run that needs it
-            except OSError:
-                pass
+        from . import _server
+        _server.stop()                          # restarted by the next run that needs it
 
 
 def _run_dask(tasks, handle, frame_fn, calibrate_fn, options, *, workers, scheduler,

@@ -113,12 +113,15 @@ def _check_workers(workers, force: bool) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the batch; 0 all ok, 1 some frames failed, 2 bad arguments."""
-    from ..batch.run import run_batch
-
     try:
         options = frame_options_from_args(args)
         check_exclusions_fit(options, args.inputs)
         _check_workers(args.workers, args.force)
+        if args.executor == "processes" and not args.scheduler:
+            from ..batch import _server
+            _server.start()      # (its workers' stages load while this imports the rest)
+        from ..batch.run import run_batch
+
         summary = run_batch(
             args.inputs, args.out, options=options,
             calibration=calibration_file_from_args(args), workers=args.workers,
