@@ -1,6 +1,9 @@
 """Start-up to the first frame with warm caches (the kernels compiled, the files in the
 page cache): what a command costs beyond its per-frame work.
 
+Warm: ``pilevision compile`` has run and pilevision's bytecode is compiled (``compileall``,
+as ``pip install`` does).
+
 1. ``import pilevision`` and ``import pilevision.pipeline``: wall time (best of
    ``--rounds``) and which heavy libraries they load (none for ``import pilevision``;
    numpy, OpenCV and numba for the pipeline; matplotlib, dask, PyAV and pandas never
@@ -121,6 +124,10 @@ def main(argv=None) -> int:
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     subprocess.run([sys.executable, "-m", "pilevision", "compile", "-q"], env=_env(),
                    check=True)
+    # pilevision's bytecode, as ``pip install`` compiles it (a checkout run with
+    # PYTHONDONTWRITEBYTECODE=1 would compile every module from source on every start)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "pilevision")],
+                   env=_env(), check=True, stdout=subprocess.DEVNULL)
     for mod in ("pilevision", "pilevision.pipeline", "pilevision.cli.app"):
         res = import_time(mod, args.rounds)
         print(f"import {mod:22s} {res['s']:.3f} s  loads: {', '.join(res['heavy']) or '-'}")

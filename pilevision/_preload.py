@@ -8,9 +8,13 @@ are not compiled yet are left alone (the run's own process compiles them, in par
 while this loads: a worker then loads them from the cache when it first runs one).
 """
 
-from .batch._server import quiet_child
+import os
+
+from .batch._server import parent_gone, quiet_child
 
 quiet_child()            # (first: Ctrl-C is the main process's to handle; dies with it)
+if parent_gone():
+    os._exit(0)
 
 from ._startup import hold_gc, preload_blas, settle_gc  # noqa: E402
 

@@ -46,9 +46,21 @@ def start(ctx=None):
         if ctx.get_start_method() == "forkserver":
             ctx.set_forkserver_preload(PRELOAD)
             from multiprocessing import forkserver
-            with safe_path():
+            with safe_path(), _env(_PARENT, str(os.getpid())):
                 forkserver.ensure_running()
     return ctx
+
+
+#: the fork server's environment: the process that started it
+_PARENT = "PILEVISION_FORK_PARENT"
+
+
+def parent_gone() -> bool:
+    """In the fork server: whether the process that started it has ended already (then
+    ``PR_SET_PDEATHSIG``, set after it, never comes: a run that stopped on a usage error
+    while the server started)."""
+    want = os.environ.get(_PARENT)
+    return want is not None and str(os.getppid()) != want
 
 
 def pid() -> int | None:
@@ -86,21 +98,28 @@ def quiet_child() -> None:
 
 
 @contextlib.contextmanager
+def _env(name: str, value: str):
+    """``os.environ[name] = value`` while the block runs (for the processes it starts)."""
+    saved = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ[name]
+        else:
+            os.environ[name] = saved
+
+
+@contextlib.contextmanager
 def safe_path():
     """The fork server starts as ``python -c ...``, which puts the working folder first on
     its sys.path, and it imports pilevision before it takes the parent's path: from a
     source checkout's top folder it would load the checkout, not the package installed
     (and compile its kernels again). ``PYTHONSAFEPATH`` (Python 3.11+) leaves the working
     folder out, for the processes started meanwhile."""
-    saved = os.environ.get("PYTHONSAFEPATH")
-    os.environ["PYTHONSAFEPATH"] = "1"
-    try:
+    with _env("PYTHONSAFEPATH", "1"):
         yield
-    finally:
-        if saved is None:
-            del os.environ["PYTHONSAFEPATH"]
-        else:
-            os.environ["PYTHONSAFEPATH"] = saved
 
 
 @contextlib.contextmanager
