@@ -32,7 +32,8 @@ The process executor decodes videos in the workers, in keyframe segments (the te
 has a keyframe a second, 25 frames), and reads image files in the workers.
 
 Run: ``python benchmarks/bench_batch.py`` (``--frames 100 --long-frames 1000``);
-``--quick`` for a smoke run (8 frames, 200-frame long video, one round).
+``--quick`` for a smoke run (8 frames, 200-frame long video, one round); ``--whole-only``
+for 1b alone (``--frames 240 --whole-only``).
 """
 
 from __future__ import annotations
@@ -270,9 +271,13 @@ def main(argv=None) -> int:
                     help="rounds of the workers comparison (the host's speed drifts)")
     ap.add_argument("--quick", action="store_true", help="8 frames, 200-frame long video")
     ap.add_argument("--keep", metavar="DIR", help="work in DIR and keep the media")
+    ap.add_argument("--whole-only", action="store_true",
+                    help="only 1b, the whole command against decode-only (no long video)")
     args = ap.parse_args(argv)
     if args.quick:
         args.frames, args.long_frames, args.distinct, args.rounds = 8, 200, 4, 1
+    if args.whole_only:
+        args.long_frames = 0
     name = args.frame_fn
     if name == "auto":
         try:
@@ -305,10 +310,11 @@ def main(argv=None) -> int:
         print(f"first frame of this process (loads the compiled kernels): "
               f"{time.perf_counter() - t1:.2f} s, once")
     print(f"per-frame function: {fn.__name__} ({name}); calibration found once per input\n")
-
-    print("1. decode-only vs full per-frame function, serial executor (one process; OpenCV"
-          " and FFmpeg may use their own threads)")
-    for label, inp in (("JPEG folder", folder), ("H.264 video", mp4)):
+    if not args.whole_only:
+        print("1. decode-only vs full per-frame function, serial executor (one process; "
+              "OpenCV and FFmpeg may use their own threads)")
+    for label, inp in () if args.whole_only else (("JPEG folder", folder),
+                                                   ("H.264 video", mp4)):
         dec, n = decode_only(inp)
         noop, _ = batch_rate(inp, work / "o_noop", noop_frame_fn, None, executor="serial",
                              options={})
@@ -338,6 +344,11 @@ def main(argv=None) -> int:
               f"decode before/after {dec1:.1f}/{dec2:.1f} fr/s   "
               f"(load {os.getloadavg()[0]:.1f})")
 
+    if args.whole_only:
+        if not args.keep:
+            import shutil
+            shutil.rmtree(work, ignore_errors=True)
+        return 0
     print("\n2. process executor: --workers 2 vs --workers 1 (full per-frame function)")
     # start the forkserver once, so that its one-off start-up is not charged to a run, and
     # run the per-frame function in its workers once (the first such run after the kernels
