@@ -342,9 +342,10 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     t_start = time.perf_counter()
     executor, workers, max_in_flight = _check_execution(
         executor, scheduler, workers, recheck_every, max_in_flight, fps)
-    if executor == "processes":    # its fork server loads the stages while this checks,
-        from . import _server      # locks and calibrates
-        _server.start()
+    if executor == "processes":
+        from . import _server
+
+        _server.start()    # its fork server loads the stages while this checks, locks, ...
     sel = Selection(start, stop, step, fps)
     profile_store.check_format(profiles_format)
     options, record, calibration = _run_options(options, frame_fn, calibration)

@@ -11,7 +11,6 @@ import collections
 import logging
 import math
 import os
-import sys
 import time
 from collections.abc import Callable
 
