@@ -34,6 +34,7 @@ from pathlib import Path
 
 from .. import tables
 from .._json import dumps
+from .._startup import settle_gc
 from .._version import __version__
 from ..errors import PilevisionError
 from ..io.video import expand_inputs, iter_source
@@ -349,6 +350,10 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
     t_start = time.perf_counter()
     executor, workers, max_in_flight = _check_execution(
         executor, scheduler, workers, recheck_every, max_in_flight, fps)
+    if executor == "processes":
+        from . import _server
+
+        _server.start()    # its fork server loads the stages while this checks, locks, ...
     sel = Selection(start, stop, step, fps)
     profile_store.check_format(profiles_format)
     options, record, calibration = _run_options(options, frame_fn, calibration)
@@ -383,6 +388,7 @@ def run_batch(inputs, out_dir, *, options: FrameOptions | dict | None = None,
         except BaseException as exc:         # the rows so far stay, for --resume
             _record_early_end(out, fingerprint, stats, exc)
             raise
+        settle_gc()     # (the command line's process: its start-up's objects, frozen)
         wall = time.perf_counter() - t_start
         n = stats.processed
         done_record = _run_record(
@@ -460,8 +466,11 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
 
         from tqdm.contrib.logging import logging_redirect_tqdm
         with logging_redirect_tqdm() if job.progress else nullcontext():
+            tasks = iter(feed)
+            if store is not None and job.executor == "processes":
+                tasks = _after_first(tasks, store.prefetch)
             n_workers = run_executor(
-                job.executor, iter(feed), writer, job.frame_fn, calibrate_fn, job.options,
+                job.executor, tasks, writer, job.frame_fn, calibrate_fn, job.options,
                 workers=1 if job.executor == "serial" else job.workers,
                 scheduler=job.scheduler, max_in_flight=job.max_in_flight)
     finally:
@@ -472,6 +481,16 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
 
 
 # --------------------------------------------------------------------------- steps
+def _after_first(tasks, fn: Callable):
+    """``tasks``, calling ``fn()`` once the first is made (a source's cell found: then the
+    run waits for its workers)."""
+    for task in tasks:
+        fn()
+        yield task
+        break
+    yield from tasks
+
+
 def _record_early_end(out: Path, fingerprint: dict, stats: RunStats,
                       exc: BaseException) -> None:
     """``run.json`` of a run that ended before its last frame: ``"interrupted"`` (Ctrl-C,
