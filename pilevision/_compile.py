@@ -15,11 +15,17 @@ from collections.abc import Callable, Iterable
 
 from ._numba import _PYTHON, KERNEL_MODULES, REGISTRY
 
+#: the modules compiled only ahead of time (``pilevision compile``): the fit's solver
+#: compiled whole, which the fit runs when it is in the cache and otherwise replaces by
+#: its Python loop over the small kernels, to the bit (:func:`pilevision.fit._lsq.solver_engine`)
+AHEAD_OF_TIME = ("pilevision.fit._solver_kernels",)
+
 #: the kernel modules each command runs (a stage's kernels are compiled when it first runs)
 COMMAND_MODULES = {
     "calibrate": ("pilevision._numba", "pilevision.calibrate._kernels"),
-    "fit": KERNEL_MODULES[:-1],
-    "batch": KERNEL_MODULES,
+    "fit": tuple(m for m in KERNEL_MODULES
+                 if m not in AHEAD_OF_TIME and m != "pilevision.batch._kernels"),
+    "batch": tuple(m for m in KERNEL_MODULES if m not in AHEAD_OF_TIME),
 }
 
 #: about how long each module's kernels take to compile, in seconds of one core of a
@@ -33,6 +39,7 @@ COMPILE_S = {
     "pilevision.fit._kernels": 18.5,
     "pilevision.fit._cov_kernels": 5.5,
     "pilevision.batch._kernels": 0.6,
+    "pilevision.fit._solver_kernels": 20.0,
 }
 
 NOTICE = "compiling pilevision's kernels for this machine, once: about {s} s"

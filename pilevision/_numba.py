@@ -4,8 +4,9 @@ their warm-up arguments, the engine switch, and the few primitives every stage u
 Each stage keeps its compiled loops beside it, in its own ``_kernels.py``
 (:mod:`pilevision.calibrate._kernels`, :mod:`pilevision.profile._kernels`,
 :mod:`pilevision.fit._kernels`, :mod:`pilevision.fit._cov_kernels`,
-:mod:`pilevision.batch._kernels`). numba caches machine code per source file
-(``cache=True``, keyed on the file's time stamp and size), so an edit to one stage's
+:mod:`pilevision.batch._kernels`; the fit's solver compiled whole,
+:mod:`pilevision.fit._solver_kernels`, only ahead of time). numba caches machine code per
+source file (``cache=True``, keyed on the file's time stamp and size), so an edit to one stage's
 kernels recompiles that stage's only. A kernel compiled into another (a callee) is not part
 of the caller's cache key: after editing a primitive of this module, clear the cache
 (``pilevision compile --force``) so that the stages' kernels are compiled against it again.
@@ -41,6 +42,7 @@ KERNEL_MODULES = (
     "pilevision.fit._kernels",
     "pilevision.fit._cov_kernels",
     "pilevision.batch._kernels",
+    "pilevision.fit._solver_kernels",
 )
 
 #: (module, kernel, warm-up) for every kernel declared with ``warm=``

@@ -1,5 +1,6 @@
 """Compiled loops of the fit's uncertainties: the residuals' autocorrelation along the
-contour and the robust sandwich covariance with the correlated-noise meat.
+contour, the correlated-noise meat and the sandwich covariance's small algebra (its
+compiled whole, :func:`pilevision.fit._solver_kernels.sandwich_cov`, is apart).
 
 The k x k algebra (k <= 6: the peak per flank, the slope, the tail) and the sort along the
 flanks are hand loops (:func:`_abs_eig_range`, :func:`_gauss_jordan_inv`,
@@ -14,98 +15,6 @@ import math
 import numpy as np
 
 from .._numba import jit
-
-
-@jit(warm=lambda: [(np.ones((8, 3)), _x(), _x(), _x(), np.ones(3, np.bool_), _x(), _i8(8), 1)])
-def sandwich_cov(J_all, r, rho1, dpsi, free, xa, sa, K):
-    """:func:`pilevision.fit._covariance._sandwich_py` in one call: ``(ok, C)``, the robust sandwich
-    covariance of the free parameters with the residuals' correlation along each flank
-    (``xa``, ``sa``: the active points' x and flank index)."""
-    idx = _free_indices(free)
-    k = idx.size
-    n = r.size
-    C = np.zeros((k, k))
-    if n <= k:
-        return False, C
-    J = np.empty((n, k))
-    for i in range(n):
-        for a in range(k):
-            J[i, a] = J_all[i, idx[a]]
-    A = np.zeros((k, k))
-    for i in range(n):
-        for a in range(k):
-            ja = J[i, a] * dpsi[i]
-            for b in range(k):
-                A[a, b] += ja * J[i, b]
-    psi = np.empty(n)
-    for i in range(n):
-        psi[i] = rho1[i] * r[i]
-    ordered = K == 1
-    if ordered:
-        for i in range(1, n):
-            if xa[i] < xa[i - 1]:
-                ordered = False
-                break
-    if not ordered:       # along each flank: by flank, then x (stable, as np.lexsort)
-        order = _flank_order(sa, xa)
-        Js = np.empty((n, k))
-        ps = np.empty(n)
-        ss = np.empty(n, np.int64)
-        for i in range(n):
-            for a in range(k):
-                Js[i, a] = J[order[i], a]
-            ps[i] = psi[order[i]]
-            ss[i] = sa[order[i]]
-        J, psi, s_sorted = Js, ps, ss
-    else:
-        s_sorted = sa
-    n_runs = 1
-    for i in range(1, n):
-        if s_sorted[i] != s_sorted[i - 1]:
-            n_runs += 1
-    starts = np.empty(n_runs, np.int64)
-    stops = np.empty(n_runs, np.int64)
-    starts[0] = 0
-    q = 0
-    for i in range(1, n):
-        if s_sorted[i] != s_sorted[i - 1]:
-            stops[q] = i
-            q += 1
-            starts[q] = i
-    stops[n_runs - 1] = n
-    maxlag = max(2, min(200, n // 8))
-    rho, delta = noise_correlation(residual_acf(psi, starts, stops, maxlag), n, k)
-    B = np.zeros((k, k))
-    s2 = 0.0
-    for i in range(n):
-        s2 += psi[i] * psi[i]
-        for a in range(k):
-            ga = J[i, a] * psi[i]
-            for b in range(k):
-                B[a, b] += ga * J[i, b] * psi[i]
-    s2 /= n
-    L = lagged_meat(J, starts, stops, rho)
-    for a in range(k):
-        for b in range(k):
-            B[a, b] = (B[a, b] + s2 * L[a, b]) / (1.0 - delta)
-    for a in range(k):
-        for b in range(k):
-            if not math.isfinite(A[a, b]):
-                return False, C
-    ev_min, ev_max = _abs_eig_range(A)
-    if not (ev_min > 0 and ev_max <= 1e13 * ev_min):
-        return False, C
-    ok, Ai = _gauss_jordan_inv(A)
-    if not ok:
-        return False, C
-    C = _sandwich_product(Ai, B)
-    for a in range(k):
-        if not C[a, a] >= 0:
-            return False, C
-        for b in range(k):
-            if not math.isfinite(C[a, b]):
-                return False, C
-    return True, C
 
 
 # ----------------------------------------------------------------------------- covariance

@@ -6,7 +6,10 @@ from __future__ import annotations
 import numpy as np
 
 from .._stats import median
-from ._cov_kernels import lagged_meat, noise_correlation, residual_acf, sandwich_cov
+from . import _cov_kernels as _ck
+from ._cov_kernels import lagged_meat, noise_correlation, residual_acf
+from ._lsq import solver_engine
+from ._solver_kernels import sandwich_cov
 
 _NAN = float("nan")
 
@@ -68,9 +71,17 @@ def _residual_correlation(psi, runs, n: int, k: int):
 
 
 def _sandwich(prob, st, free):
-    """Robust sandwich covariance of the free parameters (None if singular): that of
-    :func:`_sandwich_py` in one compiled call (:func:`pilevision.fit._cov_kernels.sandwich_cov`;
-    the same sums in another order, to about 1e-13)."""
+    """Robust sandwich covariance of the free parameters (None if singular):
+    :func:`_sandwich_compiled` or :func:`_sandwich_py` (the same to the bit), by
+    :func:`pilevision.fit._lsq.solver_engine`."""
+    if solver_engine() == "python":
+        return _sandwich_py(prob, st, free)
+    return _sandwich_compiled(prob, st, free)
+
+
+def _sandwich_compiled(prob, st, free):
+    """:func:`_sandwich_py` in one compiled call
+    (:func:`pilevision.fit._solver_kernels.sandwich_cov`)."""
     act = st["active"]
     f64 = np.ascontiguousarray
     ok, C = sandwich_cov(f64(st["J"], dtype=float), f64(st["r"], dtype=float),
@@ -78,6 +89,10 @@ def _sandwich(prob, st, free):
                          f64(free, dtype=bool), f64(prob.x[act], dtype=float),
                          f64(prob.seg[act], dtype=np.int64), int(prob.K))
     return C if ok else None
+
+
+def _py(kernel):
+    return getattr(kernel, "py_func", kernel)
 
 
 def _sandwich_py(prob, st, free):
@@ -93,26 +108,33 @@ def _sandwich_py(prob, st, free):
     makes a Newey-West estimate shrink as its bandwidth grows). For independent noise
     ``rho`` is about zero and this is the ordinary sandwich with the ``n / (n - k)``
     correction.
+
+    The sums run point by point in order (``cumsum``, not numpy's pairwise sums or BLAS)
+    and the k x k algebra is the compiled kernel's (:mod:`pilevision.fit._cov_kernels`,
+    its plain-Python version), so that the result is :func:`_sandwich_compiled`'s to the
+    bit.
     """
     r, J = st["r"], st["J"][:, free]
     n, k = J.shape
     if n <= k:
         return None
     rho1, dpsi = st["rho1"], st["dpsi"]     # the loss's weights at r (from weigh)
-    A = J.T @ (dpsi[:, None] * J)
+    A = np.cumsum((J * dpsi[:, None])[:, :, None] * J[:, None, :], axis=0)[-1]
     J, psi, runs = _along_flanks(prob, st, J, rho1 * r)
     rho, delta = _residual_correlation(psi, runs, n, k)
     g = J * psi[:, None]
-    s2 = float(psi @ psi) / n
-    B = (g.T @ g + s2 * _lagged_meat(J, runs, rho)) / (1.0 - delta)
-    try:
-        ev = np.abs(np.linalg.eigvalsh(A))  # A is symmetric: condition from eigenvalues
-        if not (ev.min() > 0 and ev.max() <= 1e13 * ev.min()):
-            return None
-        Ai = np.linalg.inv(A)
-    except np.linalg.LinAlgError:
+    B = np.cumsum(g[:, :, None] * J[:, None, :] * psi[:, None, None], axis=0)[-1]
+    s2 = float(np.cumsum(psi * psi)[-1]) / n
+    B = (B + s2 * _lagged_meat(J, runs, rho)) / (1.0 - delta)
+    if not np.all(np.isfinite(A)):
         return None
-    C = Ai @ B @ Ai
+    ev_min, ev_max = _py(_ck._abs_eig_range)(A)
+    if not (ev_min > 0 and ev_max <= 1e13 * ev_min):
+        return None
+    ok, Ai = _py(_ck._gauss_jordan_inv)(A)
+    if not ok:
+        return None
+    C = _py(_ck._sandwich_product)(Ai, B)
     return C if np.all(np.isfinite(C)) and np.all(np.diag(C) >= 0) else None
 
 

@@ -9,20 +9,13 @@ its exact gradient and the Gauss-Newton Hessian including the loss's second-orde
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 
-from ._kernels import (
-    LOSS_CODES,
-    LMParams,
-    LMProblem,
-    LMSettings,
-    assemble,
-    lm_solve,
-    lm_trial,
-    normal_equations,
-    weigh,
-)
+from .._numba import _PYTHON
+from ._kernels import LOSS_CODES, assemble, lm_trial, normal_equations, weigh
+from ._solver_kernels import LMParams, LMProblem, LMSettings, lm_solve, sandwich_cov
 from .models import _h_derivatives_omega, h_derivatives
 
 F_SCALE_SIGMA = 2.5     # robust loss scale in noise levels
@@ -31,6 +24,36 @@ _NO_WEIGHTS = np.zeros(0)
 _NO_INDEX = np.zeros(0, dtype=np.int64)
 _NO_MASK = np.zeros(0, dtype=bool)
 _LAM0, _LAM_DOWN, _LAM_UP = 1e-3, 5.0, 4.0   # Marquardt damping: start, on success, on failure
+SOLVER_ENGINES = ("auto", "compiled", "python")
+_ENGINE: list[str] = []     # this process's choice, once made
+
+
+def solver_engine() -> str:
+    """The fit's solver in this process: ``"compiled"`` (the iteration and the covariance
+    each in one compiled call, :mod:`pilevision.fit._solver_kernels`) or ``"python"``
+    (Python loops over the small kernels: :func:`_lm_py`,
+    :func:`pilevision.fit._covariance._sandwich_py`). The two give the same results to the
+    bit; the compiled one takes about a third of the time per fit (about 1 ms of a frame's
+    fits) but 20 s of one core to compile, once.
+
+    ``PILEVISION_FIT_SOLVER``: ``auto`` (the default: compiled when numba's cache holds
+    its machine code for this machine, i.e. after ``pilevision compile``, else python;
+    nothing is compiled for it on the way), ``compiled`` or ``python``. Under the python
+    kernel engine (``PILEVISION_ENGINE=python``): python.
+    """
+    if not _ENGINE:
+        name = os.environ.get("PILEVISION_FIT_SOLVER", "auto").strip().lower() or "auto"
+        if name not in SOLVER_ENGINES:
+            raise ValueError(f"PILEVISION_FIT_SOLVER={name!r}: expected one of "
+                             f"{', '.join(SOLVER_ENGINES)}")
+        if _PYTHON:
+            name = "python"
+        elif name == "auto":
+            from .._compile import _cached
+            name = "compiled" if _cached(lm_solve) and _cached(sandwich_cov) else "python"
+        _ENGINE.append(name)
+    return _ENGINE[0]
+
 
 # ----------------------------------------------------------------------------- core
 class _Problem:
@@ -128,14 +151,19 @@ class _Problem:
 
 
 def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
-    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info).
-
-    The iteration of :func:`_lm_py`, compiled whole (:func:`pilevision.fit._kernels.lm_solve`):
-    the same steps, states and warm starts of omega, a few times faster (the Python loop
-    spent most of its time calling the small kernels). Omega where not warm-started comes
-    from :func:`pilevision.fit._kernels.omega1` (scipy's ``wrightomega`` in :func:`_lm_py`;
-    they agree to a few ulp), so the fits agree to about 1e-12, not bit for bit.
+    """Projected, iteratively reweighted Levenberg-Marquardt. Returns (p, state, info):
+    :func:`_lm_compiled` or :func:`_lm_py` (the same to the bit), by :func:`solver_engine`.
     """
+    if solver_engine() == "python":
+        return _lm_py(prob, p0, free, lo, hi, max_iter, xtol, ftol)
+    return _lm_compiled(prob, p0, free, lo, hi, max_iter, xtol, ftol)
+
+
+def _lm_compiled(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
+    """The iteration of :func:`_lm_py` compiled whole
+    (:func:`pilevision.fit._solver_kernels.lm_solve`): the same steps, states and warm
+    starts of omega, to the bit, a few times faster (the Python loop spends most of its
+    time calling the small kernels)."""
     fixed = prob.fixed
     warm = fixed is not None and prob._omega is not None and prob._omega[0] is fixed
     f64 = np.ascontiguousarray
@@ -167,7 +195,7 @@ def _lm(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
 
 def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
     """The Levenberg-Marquardt of :func:`_lm` as a Python loop over the small kernels
-    (kept as its reference: the tests compare the two)."""
+    (nothing of it to compile but them)."""
     p = p0.copy()
     st = prob.state(p)
     lam, it, converged = _LAM0, 0, False
@@ -218,4 +246,4 @@ def _lm_py(prob, p0, free, lo, hi, max_iter=60, xtol=1e-10, ftol=1e-13):
         if not accepted or converged:
             converged = converged or (not accepted and np.linalg.norm(g) <= 1e-8 * (1 + st["cost"]))
             break
-    return p, st, {"iterations": it, "converged": converged}
+    return p, st, {"iterations": int(it), "converged": bool(converged)}

@@ -129,7 +129,8 @@ def _h_derivatives_omega(s, h_m, t_r, a, w0=None):
 
     ``w0``: omega at nearby parameters (same points), refined by Fritsch's iteration when it
     is close enough (:func:`pilevision.fit._kernels.omega_refine`, a few times cheaper, as the
-    fit's iterations move it little); else scipy's ``wrightomega``.
+    fit's iterations move it little); else :func:`pilevision.fit._kernels.omega_array` (the
+    compiled fit's omega, to the bit; scipy's ``wrightomega`` to a few ulp).
     """
     s = np.asarray(s, dtype=float)
     shape = s.shape
@@ -140,8 +141,7 @@ def _h_derivatives_omega(s, h_m, t_r, a, w0=None):
     if w0 is not None and w0.shape == z.shape:
         ok, w = omega_refine(z, w0)
     if not ok:
-        from scipy.special import wrightomega  # (0.6 s to import: only when needed)
-        w = wrightomega(z)
+        w = omega_array(z)
     out = omega_derivatives(s, z, w, lnq, a, t_r)
     return (*(v.reshape(shape) for v in out), w)
 

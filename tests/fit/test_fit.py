@@ -715,25 +715,26 @@ def test_a_flat_layer_gives_a_failed_fit_not_an_exception(model):
         assert not r.success and "bad_input" in r.flags, (which, r.message)
 
 
-def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
-    """The compiled Levenberg-Marquardt (``_lm``) against its Python reference (``_lm_py``)
-    on every problem the fits hand it: each model and direction, noise given and
-    estimated, flank "both" (two offsets, a straight toward flank), the wedge-versus-tail
+def test_compiled_solver_takes_the_python_loops_steps_to_the_bit(monkeypatch):
+    """The compiled Levenberg-Marquardt (``_lm_compiled``) against its Python loop
+    (``_lm_py``) on every problem the fits hand it: each model and direction, noise given
+    and estimated, flank "both" (two offsets, a straight toward flank), the wedge-versus-tail
     comparison's fixed points with the wedge clipped at the floor, vertical residuals, the
-    linear loss and bootstrap refits. The same iterations and convergence, parameters and
-    state to 1e-9 (omega's start differs in the last bits: scipy's there); and the
-    compiled sandwich covariance at each optimum as its Python reference's."""
+    linear loss and bootstrap refits. The same iterations, convergence, parameters and
+    state, to the bit; and the compiled sandwich covariance at each optimum, to the bit, as
+    the Python one's (either runs, by what numba's cache holds: the results must not
+    depend on it)."""
     import copy
 
     import pilevision.fit._bootstrap as B
     import pilevision.fit._core as C
-    from pilevision.fit._covariance import _sandwich, _sandwich_py
-    from pilevision.fit._lsq import _lm, _lm_py
+    from pilevision.fit._covariance import _sandwich_compiled, _sandwich_py
+    from pilevision.fit._lsq import _lm_compiled, _lm_py
     calls = []
 
     def recording(prob, p0, free, lo, hi, **kw):
         calls.append((copy.deepcopy(prob), p0.copy(), free.copy(), lo.copy(), hi.copy(), kw))
-        return _lm(prob, p0, free, lo, hi, **kw)
+        return _lm_compiled(prob, p0, free, lo, hi, **kw)
 
     monkeypatch.setattr(C, "_lm", recording)    # the main and auxiliary fits
     monkeypatch.setattr(B, "_lm", recording)    # the bootstrap's refits
@@ -757,23 +758,45 @@ def test_compiled_lm_takes_the_python_loops_steps(monkeypatch):
             (1, True, False, False, False, False)} <= kinds, kinds
     n_cov = 0
     for prob, p0, free, lo, hi, kw in calls:
-        pa, sa, ia = _lm(copy.deepcopy(prob), p0, free, lo, hi, **kw)
-        pb, sb, ib = _lm_py(copy.deepcopy(prob), p0, free, lo, hi, **kw)
+        qa, qb = copy.deepcopy(prob), copy.deepcopy(prob)
+        pa, sa, ia = _lm_compiled(qa, p0, free, lo, hi, **kw)
+        pb, sb, ib = _lm_py(qb, p0, free, lo, hi, **kw)
         assert ia == ib
-        np.testing.assert_allclose(pa, pb, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(pa, pb)
         np.testing.assert_array_equal(sa["active"], sb["active"])
         for k in ("r", "J", "wts", "rho1", "dpsi", "dh", "m"):
-            np.testing.assert_allclose(sa[k], sb[k], rtol=1e-7, atol=1e-12, err_msg=k)
-        assert sa["cost"] == pytest.approx(sb["cost"], rel=1e-9)
+            np.testing.assert_array_equal(sa[k], sb[k], err_msg=k)
+        assert sa["cost"] == sb["cost"]
+        # the warm start the next fit of the problem takes
+        assert (qa._omega is None) == (qb._omega is None)
+        if qa._omega is not None:
+            np.testing.assert_array_equal(qa._omega[1], qb._omega[1])
         for fr in (free, free & (np.arange(free.size) != prob.K + 1)):
             if not fr.any():
                 continue
-            ca, cb = _sandwich(prob, sa, fr), _sandwich_py(prob, sa, fr)
+            ca, cb = _sandwich_compiled(prob, sa, fr), _sandwich_py(prob, sa, fr)
             assert (ca is None) == (cb is None)
             if ca is not None:
-                np.testing.assert_allclose(ca, cb, rtol=1e-9, atol=1e-30)
+                np.testing.assert_array_equal(ca, cb)
                 n_cov += 1
     assert n_cov > 40
+
+
+@pytest.mark.parametrize("i", [0, 3, 6, 9, 12, 15])
+def test_fit_results_do_not_depend_on_the_solver_engine(monkeypatch, i):
+    """A whole fit (its refits with the noise estimated, the model comparison, the
+    covariance) gives the same result to the bit with the compiled solver and with the
+    Python one."""
+    from pilevision.fit import _lsq
+
+    _, x, h, kw, _, _ = _case(i)
+    out = []
+    for name in ("compiled", "python"):
+        monkeypatch.setattr(_lsq, "_ENGINE", [name])
+        out.append(fit_flank(x, h, **kw))
+    a, b = (json.dumps(r.summary(), sort_keys=True) for r in out)
+    assert out[0].success
+    assert a == b       # (floats written to the last bit)
 
 
 def test_omega_matches_scipys_wright_omega():
