@@ -2,7 +2,8 @@
 one process with an empty numba cache (a fresh temporary ``NUMBA_CACHE_DIR``), timed
 through numba's compile events.
 
-Per kernel and signature: the time of its own compilation (``self``: its type inference,
+Per kernel and signature: the CPU time (of the compiling thread: steady on a shared
+machine) of its own compilation (``self``: its type inference,
 lowering and LLVM optimisation, without the kernels it calls, which are timed as their own
 rows) and with them (``total``). A kernel listed with several signatures compiles once per
 argument type combination; ``inner`` kernels compile with every caller's types.
@@ -36,15 +37,16 @@ rows, stack = [], []
 
 class L(ev.Listener):
     def on_start(self, event):
-        stack.append([time.perf_counter(), 0.0])
+        stack.append([time.thread_time(), 0.0])
     def on_end(self, event):
         t0, inner = stack.pop()
-        dt = time.perf_counter() - t0
+        dt = time.thread_time() - t0
         if stack:
             stack[-1][1] += dt
         d = event.data["dispatcher"]
         rows.append({"kernel": d.py_func.__module__.replace("pilevision.", "") + "."
                      + d.py_func.__qualname__,
+                     "name": d.py_func.__module__ + ":" + d.py_func.__name__,
                      "sig": ", ".join(str(a) for a in event.data["args"]),
                      "total": dt, "self": dt - inner})
 
@@ -102,7 +104,7 @@ def main(argv=None) -> int:
     print(f"{len(per)} kernels, {len(rows)} signatures compiled: {total_self:.1f} s "
           f"compiling; process {res['wall']:.1f} s wall, {res['cpu']:.1f} s CPU "
           f"(load average {load:.1f} before, {os.getloadavg()[0]:.1f} after)")
-    print(f"{'kernel':48s} {'sigs':>4s} {'self s':>7s} {'total s':>8s}")
+    print(f"{'kernel':48s} {'sigs':>4s} {'self s':>7s} {'total s':>8s}  (CPU seconds)")
     ranked = sorted(per.items(), key=lambda kv: -sum(r["self"] for r in kv[1]))
     for name, rs in ranked[:args.top]:
         print(f"{name:48s} {len(rs):4d} {sum(r['self'] for r in rs):7.2f} "

@@ -28,19 +28,56 @@ COMMAND_MODULES = {
     "batch": tuple(m for m in KERNEL_MODULES if m not in AHEAD_OF_TIME),
 }
 
-#: about how long each module's kernels take to compile, in seconds of one core of a
-#: 2-core machine (``benchmarks/bench_compile.py``): for the notice and the split between
+#: about how long each kernel takes to compile (with the kernels it calls, where it is the
+#: first to call them), in CPU seconds of one core of a 2-core machine
+#: (``benchmarks/bench_compile_kernels.py``): for the notice and the split between
 #: compiling processes
-COMPILE_S = {
-    "pilevision._numba": 2.0,
-    "pilevision.calibrate._kernels": 1.0,
-    "pilevision.profile._segment_kernels": 9.5,
-    "pilevision.profile._kernels": 8.0,
-    "pilevision.fit._kernels": 18.5,
-    "pilevision.fit._cov_kernels": 5.5,
-    "pilevision.batch._kernels": 0.6,
-    "pilevision.fit._solver_kernels": 20.0,
+KERNEL_S = {
+    "pilevision._numba:gauss_solve": 0.7,
+    "pilevision._numba:mad": 0.6,
+    "pilevision.batch._kernels:fixed6_rows": 0.5,
+    "pilevision.batch._kernels:on_grid6": 0.1,
+    "pilevision.calibrate._kernels:apply_homography": 0.5,
+    "pilevision.calibrate._kernels:segment_angle_spread": 0.3,
+    "pilevision.fit._cov_kernels:lagged_meat": 0.6,
+    "pilevision.fit._cov_kernels:noise_correlation": 0.5,
+    "pilevision.fit._cov_kernels:residual_acf": 0.2,
+    "pilevision.fit._kernels:weigh": 1.4,
+    "pilevision.fit._kernels:wedge_line": 1.4,
+    "pilevision.fit._kernels:shape_irls": 0.9,
+    "pilevision.fit._kernels:edge_shift": 0.9,
+    "pilevision.fit._kernels:lm_trial": 0.9,
+    "pilevision.fit._kernels:shape_guess": 0.8,
+    "pilevision.fit._kernels:normal_equations": 0.5,
+    "pilevision.fit._kernels:omega_array": 0.3,
+    "pilevision.fit._kernels:assemble": 0.2,
+    "pilevision.fit._kernels:omega_derivatives": 0.2,
+    "pilevision.fit._kernels:omega_refine": 0.2,
+    "pilevision.fit._solver_kernels:lm_solve": 10.6,
+    "pilevision.fit._solver_kernels:sandwich_cov": 4.3,
+    "pilevision.profile._kernels:band_surface": 2.1,
+    "pilevision.profile._kernels:surface_finish": 1.4,
+    "pilevision.profile._kernels:front_band_gather": 0.6,
+    "pilevision.profile._kernels:peak_in_window": 0.6,
+    "pilevision.profile._kernels:trimmed_line": 0.6,
+    "pilevision.profile._kernels:band_end_means": 0.6,
+    "pilevision.profile._kernels:band_edges": 0.4,
+    "pilevision.profile._kernels:band_gather": 0.3,
+    "pilevision.profile._kernels:band_prelude": 0.3,
+    "pilevision.profile._kernels:working_grey8": 0.3,
+    "pilevision.profile._kernels:box_nanmean": 0.2,
+    "pilevision.profile._kernels:running_median7": 0.2,
+    "pilevision.profile._segment_kernels:segment_columns": 3.3,
+    "pilevision.profile._segment_kernels:backlight_model": 2.2,
+    "pilevision.profile._segment_kernels:line_sums": 0.8,
+    "pilevision.profile._segment_kernels:column_scan": 0.7,
+    "pilevision.profile._segment_kernels:line_profile_rms": 0.7,
+    "pilevision.profile._segment_kernels:otsu_threshold": 0.4,
 }
+
+#: the same per kernel module
+COMPILE_S = {m: round(sum(v for k, v in KERNEL_S.items() if k.split(":")[0] == m), 1)
+             for m in KERNEL_MODULES}
 
 NOTICE = "compiling pilevision's kernels for this machine, once: about {s} s"
 
@@ -69,15 +106,50 @@ def uncompiled(modules: Iterable[str] | None = None) -> list[str]:
             if not all(_cached(k) for mod, k, _ in REGISTRY if mod == name)]
 
 
-def _groups(modules: list[str], jobs: int) -> list[list[str]]:
-    """``modules`` split into at most ``jobs`` groups of about equal compile time."""
-    groups: list[list[str]] = [[] for _ in range(max(1, min(jobs, len(modules))))]
+def _cost(name: str) -> float:
+    """About how long ``name`` (a kernel module, or one kernel ``"module:kernel"``) takes to
+    compile, in seconds of one core."""
+    if ":" in name:
+        return KERNEL_S.get(name, 0.3)
+    return COMPILE_S.get(name, 1.0)
+
+
+def _groups(names: list[str], jobs: int) -> list[list[str]]:
+    """``names`` (kernel modules or kernels) split into at most ``jobs`` groups of about
+    equal compile time."""
+    groups: list[list[str]] = [[] for _ in range(max(1, min(jobs, len(names))))]
     load = [0.0] * len(groups)
-    for name in sorted(modules, key=lambda m: -COMPILE_S.get(m, 1.0)):
+    for name in sorted(names, key=lambda m: -_cost(m)):
         i = load.index(min(load))
         groups[i].append(name)
-        load[i] += COMPILE_S.get(name, 1.0)
+        load[i] += _cost(name)
     return groups
+
+
+def _key(module: str, kernel) -> str:
+    return f"{module}:{kernel.__name__}"
+
+
+def uncompiled_kernels(modules: Iterable[str] | None = None) -> list[str]:
+    """The kernels (``"module:kernel"``) of ``modules`` (default: all) without machine code
+    in numba's cache for this machine."""
+    names = set(uncompiled(modules))
+    return [_key(mod, k) for mod, k, _ in REGISTRY if mod in names and not _cached(k)]
+
+
+def warm_kernels(keys: Iterable[str]) -> int:
+    """:func:`pilevision._numba.warm` of the kernels ``keys`` (``"module:kernel"``) only.
+    Returns the number of kernel signatures loaded."""
+    keys = set(keys)
+    for name in {k.split(":")[0] for k in keys}:
+        importlib.import_module(name)
+    n = 0
+    for mod, kernel, args in list(REGISTRY):
+        if _key(mod, kernel) in keys:
+            for a in args():
+                kernel(*a)
+                n += 1
+    return n
 
 
 def default_jobs() -> int:
@@ -90,10 +162,10 @@ def default_jobs() -> int:
 
 
 def compile_estimate_s(modules: Iterable[str], jobs: int | None = None) -> int:
-    """About how many seconds compiling ``modules`` takes in ``jobs`` processes (rounded
-    up to 5 s)."""
+    """About how many seconds compiling ``modules`` (kernel modules or kernels) takes in
+    ``jobs`` processes (rounded up to 5 s)."""
     groups = _groups(list(modules), jobs or default_jobs())
-    s = max((sum(COMPILE_S.get(m, 1.0) for m in g) for g in groups), default=0.0)
+    s = max((sum(_cost(m) for m in g) for g in groups), default=0.0)
     return int(5 * math.ceil(s / 5))
 
 
@@ -119,9 +191,10 @@ def compile_kernels(modules: Iterable[str] | None = None, *, jobs: int | None = 
                     tick: Callable[[], None] | None = None) -> list[str]:
     """Compile the kernels of ``modules`` (default: all) that numba's cache lacks, in
     ``jobs`` processes at once (default :func:`default_jobs`), each warming a group of
-    modules; this process loads nothing (each stage loads its kernels from the cache when
-    it runs). ``tick`` is called about twice a second while they work (a progress bar's
-    refresh). Returns the modules compiled.
+    kernels of about equal compile time (:data:`KERNEL_S`); this process loads nothing
+    (each stage loads its kernels from the cache when it runs). ``tick`` is called about
+    twice a second while they work (a progress bar's refresh). Returns the modules
+    compiled.
 
     Raises
     ------
@@ -135,15 +208,16 @@ def compile_kernels(modules: Iterable[str] | None = None, *, jobs: int | None = 
     todo = uncompiled(modules)
     if not todo:
         return []
+    kernels = uncompiled_kernels(todo)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
-    code = "import sys; from pilevision._numba import warm; warm(sys.argv[1:])"
+    code = "import sys; from pilevision._compile import warm_kernels; warm_kernels(sys.argv[1:])"
     # (in the package's own folder: ``-c`` puts the working folder first on sys.path, and
     # a source checkout there is another package than the one installed)
     procs = [subprocess.Popen([sys.executable, "-c", code, *g], env=env, cwd=root,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-             for g in _groups(todo, jobs or default_jobs())]
+             for g in _groups(kernels, jobs or default_jobs())]
     while any(p.poll() is None for p in procs):
         if tick is not None:
             tick()
@@ -167,7 +241,7 @@ def prepare(command: str, bar=None) -> list[str]:
     todo = uncompiled(COMMAND_MODULES[command])
     if not todo:
         return []
-    msg = "pilevision: " + NOTICE.format(s=compile_estimate_s(todo))
+    msg = "pilevision: " + NOTICE.format(s=compile_estimate_s(uncompiled_kernels(todo)))
     if bar is None or getattr(bar, "disable", True):
         print(msg, file=sys.stderr, flush=True)
         return compile_kernels(todo)

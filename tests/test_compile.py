@@ -3,6 +3,8 @@ and ``pilevision compile``."""
 
 from __future__ import annotations
 
+import importlib
+
 import pytest
 
 from pilevision import _compile, _numba
@@ -34,13 +36,34 @@ def test_cached_kernels_need_nothing():
 
 
 def test_prepare_says_so_once(monkeypatch, capsys):
-    todo = ["pilevision.fit._kernels"]
-    monkeypatch.setattr(_compile, "uncompiled", lambda modules=None: list(todo))
+    monkeypatch.setattr(_compile, "_cached", lambda kernel: False)     # a new install
     monkeypatch.setattr(_compile, "compile_kernels", lambda m, **kw: list(m))
+    todo = list(_compile.COMMAND_MODULES["fit"])
     assert _compile.prepare("fit") == todo
+    kernels = _compile.uncompiled_kernels(todo)
+    assert "pilevision.fit._kernels:wedge_line" in kernels
+    assert not any(k.startswith(_compile.AHEAD_OF_TIME) for k in kernels)
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["pilevision: compiling pilevision's kernels for this machine, once: "
-                   f"about {_compile.compile_estimate_s(todo)} s"]
+                   f"about {_compile.compile_estimate_s(kernels)} s"]
+
+
+def test_kernel_groups_balance():
+    """The compiling processes each take kernels of about equal compile time: the fit's
+    kernels split in two within the slowest kernel of each other."""
+    kernels = [k for k in _compile.KERNEL_S
+               if k.split(":")[0] in _compile.COMMAND_MODULES["fit"]]
+    groups = _compile._groups(kernels, 2)
+    assert sorted(k for g in groups for k in g) == sorted(kernels)
+    loads = [sum(_compile.KERNEL_S[k] for k in g) for g in groups]
+    assert max(loads) - min(loads) <= max(_compile.KERNEL_S[k] for k in kernels)
+
+
+def test_every_kernel_has_a_compile_time():
+    for mod in _numba.KERNEL_MODULES:
+        importlib.import_module(mod)
+    keys = {_compile._key(m, k) for m, k, _ in _numba.REGISTRY}
+    assert keys == set(_compile.KERNEL_S)
 
 
 @pytest.mark.parametrize("argv", [["compile"], ["compile", "--jobs", "1"]])

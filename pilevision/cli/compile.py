@@ -48,7 +48,8 @@ def run(args) -> int:
         return 0
     if not args.quiet:
         print("pilevision: " + _compile.NOTICE.format(
-            s=_compile.compile_estimate_s(todo, args.jobs)), file=sys.stderr, flush=True)
+            s=_compile.compile_estimate_s(_compile.uncompiled_kernels(todo), args.jobs)),
+            file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     try:
         _compile.compile_kernels(todo, jobs=args.jobs)
