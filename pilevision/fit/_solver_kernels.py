@@ -5,7 +5,8 @@ They take the same steps as their Python loops over the small kernels
 (:func:`pilevision.fit._lsq._lm_py`, :func:`pilevision.fit._covariance._sandwich_py`), to
 the bit, a few times faster per call; compiling them costs about 20 s of one core, so they
 are compiled only ahead of time (``pilevision compile``) and run when numba's cache holds
-them (:func:`pilevision.fit._lsq.solver_engine`). Apart from :mod:`pilevision.fit._kernels`
+them (:func:`pilevision.fit._lsq.solver_engine`). Flags passed as ``np.bool_``: a constant
+would compile a copy of the callee per value. Apart from :mod:`pilevision.fit._kernels`
 so that the commands compile the small kernels without these.
 """
 
@@ -180,7 +181,7 @@ def _lm_weigh(prob, J0, dh, m, wts, fresh):
 def _lm_state(prob, p, act, w_prev, warm):
     """The state at ``p`` on ``act`` with fresh slope weights: ``(LMState, w, has_w)``."""
     J0, dh, m, w, has_w = _lm_curve(prob, p, act, w_prev, warm)
-    return _lm_weigh(prob, J0, dh, m, np.empty(0), True), w, has_w
+    return _lm_weigh(prob, J0, dh, m, np.empty(0), np.bool_(True)), w, has_w
 
 
 @jit(inner=True)
@@ -216,8 +217,8 @@ def _lm_moved(prob, it, p, act, J0, dh, m, w, w_ok):
         new_act = _lm_active(prob, p)
         same = _lm_same(new_act, act)
     if same:
-        return act, _lm_weigh(prob, J0, dh, m, np.empty(0), True), True, w, w_ok
-    st, w_new, has_w = _lm_state(prob, p, new_act, np.empty(0), False)
+        return act, _lm_weigh(prob, J0, dh, m, np.empty(0), np.bool_(True)), True, w, w_ok
+    st, w_new, has_w = _lm_state(prob, p, new_act, np.empty(0), np.bool_(False))
     if has_w:
         w = w_new
     return new_act, st, False, w, has_w
@@ -242,7 +243,7 @@ def _lm_step(prob, par, cfg, it, cur):
         if chas:
             w = cw
             w_ok = True
-        cand = _lm_weigh(prob, cJ0, cdh, cm, st.wts, False)
+        cand = _lm_weigh(prob, cJ0, cdh, cm, st.wts, np.bool_(False))
         if math.isfinite(cand.cost) and cand.cost <= st.cost:
             small = _lm_within(trial, p, trial, cfg.xtol)
             dcost = st.cost - cand.cost

@@ -243,7 +243,7 @@ def band_surface(band, base, w, b_model, obstructed, v_floor, ncol, min_contrast
     """
     n, m = band.shape
     h = ncol // 2
-    top, bottom = band_end_means(band, 4)
+    top, bottom = band_end_means(band, np.int64(4))     # (int64: the warmed signature)
     ratio = np.empty(n)
     k = 0
     for i in range(n):

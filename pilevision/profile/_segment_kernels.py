@@ -286,20 +286,21 @@ def _interp_int(n, xp, fp):
 
 
 @jit(inner=True)
-def _strided_median(img, mask, every, also, use_also):
-    """Median of the finite values of ``img[::every, ::every]`` where ``mask`` (and
-    ``also``, with ``use_also``) is True there; NaN where none is."""
+def _strided_median(img, mask, every):
+    """Median of the finite values of ``img[::every, ::every]`` where ``mask`` is True
+    there; NaN where none is. (The callers pass ``every`` as ``np.int64``: a constant
+    would compile a copy per value.)"""
     rows, cols = img.shape
     n = 0
     for r in range(0, rows, every):
         for c in range(0, cols, every):
-            if mask[r, c] and (not use_also or also[r, c]) and math.isfinite(img[r, c]):
+            if mask[r, c] and math.isfinite(img[r, c]):
                 n += 1
     v = np.empty(n)
     n = 0
     for r in range(0, rows, every):
         for c in range(0, cols, every):
-            if mask[r, c] and (not use_also or also[r, c]) and math.isfinite(img[r, c]):
+            if mask[r, c] and math.isfinite(img[r, c]):
                 v[n] = img[r, c]
                 n += 1
     return _median(v)
@@ -320,7 +321,7 @@ def segment_columns(small, norm, dark, interior, inner, any_in, top_r, floor_r, 
     columns 2 working px tall (then ``rest`` is all False, ``pile_fraction`` 0)."""
     rows, cols = norm.shape
     lowest, n_above, sum_above, dark_above = column_scan(inner, dark, norm, top_r, reach)
-    p_med = _strided_median(norm, dark, 3, dark, False)
+    p_med = _strided_median(norm, dark, np.int64(3))
     p_norm = 0.1 if math.isnan(p_med) else min(0.3, p_med)
     level32 = np.float32(0.5 * (1.0 + p_norm))
     surf_r = np.empty(cols)
@@ -384,12 +385,12 @@ def segment_columns(small, norm, dark, interior, inner, any_in, top_r, floor_r, 
     if empty:
         rest[:, :] = False
         pile_fraction = 0.0
-    pile_level = _strided_median(small, rest, 5, rest, False)
-    lit = np.empty((rows, cols), np.bool_)
+    pile_level = _strided_median(small, rest, np.int64(5))
+    lit = np.empty((rows, cols), np.bool_)      # (read on the 5-pixel grid only)
     for r in range(0, rows, 5):
         for c in range(0, cols, 5):
-            lit[r, c] = norm[r, c] > thr
-    backlight_level = _strided_median(small, inner, 5, lit, True)
+            lit[r, c] = inner[r, c] and norm[r, c] > thr
+    backlight_level = _strided_median(small, lit, np.int64(5))
     return surface_v, obstructed, rest, pile_fraction, empty, pile_level, backlight_level
 
 
