@@ -116,13 +116,31 @@ def _cost(name: str) -> float:
 
 def _groups(names: list[str], jobs: int) -> list[list[str]]:
     """``names`` (kernel modules or kernels) split into at most ``jobs`` groups of about
-    equal compile time."""
-    groups: list[list[str]] = [[] for _ in range(max(1, min(jobs, len(names))))]
-    load = [0.0] * len(groups)
-    for name in sorted(names, key=lambda m: -_cost(m)):
-        i = load.index(min(load))
-        groups[i].append(name)
-        load[i] += _cost(name)
+    equal compile time, each a run of consecutive names in the order of
+    :data:`~pilevision._numba.KERNEL_MODULES` (the kernels of a module and the modules that
+    share callees stay together: a callee is compiled again in every process whose kernels
+    call it)."""
+    rank = {m: i for i, m in enumerate(KERNEL_MODULES)}
+    order = {k: i for i, k in enumerate(KERNEL_S)}
+    names = sorted(names, key=lambda n: (rank.get(n.split(":")[0], len(rank)),
+                                         order.get(n, 0), n))
+    n_groups = max(1, min(jobs, len(names)))
+    left = sum(_cost(n) for n in names)
+    groups: list[list[str]] = [[]]
+    load = 0.0
+    for i, name in enumerate(names):
+        target = left / (n_groups - len(groups) + 1)
+        c = _cost(name)
+        rest = len(names) - i
+        if (groups[-1] and len(groups) < n_groups
+                and (abs(load + c - target) > abs(load - target)
+                     or rest <= n_groups - len(groups))):
+            left -= load
+            groups.append([])
+            load = 0.0
+            target = left / (n_groups - len(groups) + 1)
+        groups[-1].append(name)
+        load += c
     return groups
 
 

@@ -33,8 +33,9 @@ def solver_engine() -> str:
     each in one compiled call, :mod:`pilevision.fit._solver_kernels`) or ``"python"``
     (Python loops over the small kernels: :func:`_lm_py`,
     :func:`pilevision.fit._covariance._sandwich_py`). The two give the same results to the
-    bit; the compiled one takes about a third of the time per fit (about 1 ms of a frame's
-    fits) but 20 s of one core to compile, once.
+    bit; a whole flank fit takes about 3.0 ms of CPU compiled and 4.3 ms in Python (the
+    test suite's 16 fit cases), but the compiled solver costs about 15 s of one core to
+    compile, once.
 
     ``PILEVISION_FIT_SOLVER``: ``auto`` (the default: compiled when numba's cache holds
     its machine code for this machine, i.e. after ``pilevision compile``, else python;
