@@ -9,7 +9,7 @@ nothing). Printed per command: wall time, the CPU time of the command and its ch
 CPU time is the steadier figure, and CPU / wall says how much of the two cores the run
 had), the notice line the command wrote, and the load average before and after.
 
-    python benchmarks/bench_first_run.py [--skip-batch]
+    python benchmarks/bench_first_run.py [--skip-batch | --skip-fit]
 
 Targets (2-core machine): fit <= 15 s, quick-start batch <= 20 s, both cold.
 """
@@ -61,6 +61,7 @@ def show(name: str, cold: dict, warm: dict, target: float) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skip-batch", action="store_true")
+    ap.add_argument("--skip-fit", action="store_true")
     args = ap.parse_args(argv)
     print(f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -70,8 +71,9 @@ def main(argv=None) -> int:
                         ignore=shutil.ignore_patterns("__pycache__"))
         fit = ["fit", str(SAMPLES / "sugar.jpg"), "--material", "sugar", "--response",
                "srgb", "--json"]
-        cold = run(fit, tmp / "cache_fit", src)
-        show("pilevision fit sugar.jpg", cold, run(fit, tmp / "cache_fit", src), 15.0)
+        if not args.skip_fit:
+            cold = run(fit, tmp / "cache_fit", src)
+            show("pilevision fit sugar.jpg", cold, run(fit, tmp / "cache_fit", src), 15.0)
         if not args.skip_batch:
             def batch(out):
                 return ["batch", str(SAMPLES / "growing_sand.mp4"), "--out", str(out),

@@ -20,6 +20,10 @@ from ._numba import _PYTHON, KERNEL_MODULES, REGISTRY
 #: its Python loop over the small kernels, to the bit (:func:`pilevision.fit._lsq.solver_engine`)
 AHEAD_OF_TIME = ("pilevision.fit._solver_kernels",)
 
+#: a run of this many frames or more compiles :data:`AHEAD_OF_TIME` too: the compiled
+#: solver saves more than its compile time (about 15 s of one core; a few ms per frame)
+LONG_RUN_FRAMES = 5000
+
 #: the kernel modules each command runs (a stage's kernels are compiled when it first runs)
 COMMAND_MODULES = {
     "calibrate": ("pilevision._numba", "pilevision.calibrate._kernels"),
@@ -27,6 +31,14 @@ COMMAND_MODULES = {
                  if m not in AHEAD_OF_TIME and m != "pilevision.batch._kernels"),
     "batch": tuple(m for m in KERNEL_MODULES if m not in AHEAD_OF_TIME),
 }
+
+def loaded_modules(command: str) -> list[str]:
+    """The kernel modules a process running ``command`` loads before its first frame:
+    those it compiles (:data:`COMMAND_MODULES`) and those compiled ahead of time that
+    numba's cache holds."""
+    mods = list(COMMAND_MODULES[command])
+    return mods + [m for m in AHEAD_OF_TIME if not uncompiled([m])]
+
 
 #: about how long each kernel takes to compile (with the kernels it calls, where it is the
 #: first to call them), in CPU seconds of one core of a 2-core machine
@@ -249,14 +261,19 @@ def compile_kernels(modules: Iterable[str] | None = None, *, jobs: int | None = 
     return todo
 
 
-def prepare(command: str, bar=None) -> list[str]:
+def prepare(command: str, bar=None, frames: int | None = None) -> list[str]:
     """Before ``command`` (a key of :data:`COMMAND_MODULES`) runs its first frame: when
     some of its kernels are not compiled for this machine, say so once on stderr (with
     ``bar``, a tqdm bar: in its description too) and compile them in parallel
-    (:func:`compile_kernels`). Returns the modules compiled (none: nothing said)."""
+    (:func:`compile_kernels`). A run of at least :data:`LONG_RUN_FRAMES` ``frames``
+    compiles the modules compiled ahead of time too (the fit's solver pays for itself
+    there). Returns the modules compiled (none: nothing said)."""
     import sys
 
-    todo = uncompiled(COMMAND_MODULES[command])
+    modules = COMMAND_MODULES[command]
+    if frames is not None and frames >= LONG_RUN_FRAMES:
+        modules = (*modules, *AHEAD_OF_TIME)
+    todo = uncompiled(modules)
     if not todo:
         return []
     msg = "pilevision: " + NOTICE.format(s=compile_estimate_s(uncompiled_kernels(todo)))

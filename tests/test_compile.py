@@ -75,3 +75,17 @@ def test_compile_command_when_compiled(argv, capsys):
 def test_compile_command_bad_jobs(capsys):
     assert main(["compile", "--jobs", "0"]) == 2
     assert "--jobs" in capsys.readouterr().err
+
+
+def test_the_solver_is_compiled_ahead_of_time_or_for_long_runs(monkeypatch):
+    """A new install: the commands compile the fit's solver only for a long run; the
+    fork server loads it only when it is cached."""
+    monkeypatch.setattr(_compile, "_cached", lambda kernel: False)
+    monkeypatch.setattr(_compile, "compile_kernels", lambda m, **kw: list(m))
+    solver = _compile.AHEAD_OF_TIME[0]
+    assert solver not in _compile.prepare("fit")
+    assert solver not in _compile.prepare("batch", frames=36)
+    assert solver not in _compile.loaded_modules("batch")
+    assert solver in _compile.prepare("batch", frames=_compile.LONG_RUN_FRAMES)
+    monkeypatch.setattr(_compile, "_cached", lambda kernel: True)
+    assert solver in _compile.loaded_modules("batch")

@@ -437,12 +437,13 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
     done, profile_blocks = _working_files(out, job.resume)
     store, done = profile_store.open_for_run(out, job.profiles_format, job.resume, done)
     from tqdm.auto import tqdm
-    bar = tqdm(total=_progress_total(job.sources, sel, done) if job.progress else None,
+    total = _progress_total(job.sources, sel, done)
+    bar = tqdm(total=total if job.progress else None,
                unit="frame", disable=not job.progress, dynamic_ncols=True,
                desc="pilevision batch")
     if job.executor != "dask" or job.scheduler is None:   # (a cluster's: pilevision compile)
         from .._compile import prepare
-        prepare("batch", bar=bar)
+        prepare("batch", bar=bar, frames=total)
     writer = RowWriter(out / "frames.csv", out / "profiles.csv", stats, bar,
                        job.moved_tol_px, profile_blocks, store=store,
                        index_path=out / ROWS_INDEX if store is None else None)
