@@ -45,47 +45,51 @@ def loaded_modules(command: str) -> list[str]:
 #: (``benchmarks/bench_compile_kernels.py``): for the notice and the split between
 #: compiling processes
 KERNEL_S = {
-    "pilevision._numba:gauss_solve": 0.7,
-    "pilevision._numba:mad": 0.6,
-    "pilevision.batch._kernels:fixed6_rows": 0.5,
-    "pilevision.batch._kernels:on_grid6": 0.1,
-    "pilevision.calibrate._kernels:apply_homography": 0.5,
-    "pilevision.calibrate._kernels:segment_angle_spread": 0.3,
-    "pilevision.fit._cov_kernels:lagged_meat": 0.6,
-    "pilevision.fit._cov_kernels:noise_correlation": 0.5,
-    "pilevision.fit._cov_kernels:residual_acf": 0.2,
-    "pilevision.fit._kernels:weigh": 1.4,
-    "pilevision.fit._kernels:wedge_line": 1.4,
-    "pilevision.fit._kernels:shape_irls": 0.9,
-    "pilevision.fit._kernels:edge_shift": 0.9,
-    "pilevision.fit._kernels:lm_trial": 0.9,
-    "pilevision.fit._kernels:shape_guess": 0.8,
-    "pilevision.fit._kernels:normal_equations": 0.5,
-    "pilevision.fit._kernels:omega_array": 0.3,
-    "pilevision.fit._kernels:assemble": 0.2,
-    "pilevision.fit._kernels:omega_derivatives": 0.2,
-    "pilevision.fit._kernels:omega_refine": 0.2,
-    "pilevision.fit._solver_kernels:lm_solve": 10.6,
-    "pilevision.fit._solver_kernels:sandwich_cov": 4.3,
-    "pilevision.profile._kernels:band_surface": 2.1,
-    "pilevision.profile._kernels:surface_finish": 1.4,
-    "pilevision.profile._kernels:front_band_gather": 0.6,
-    "pilevision.profile._kernels:peak_in_window": 0.6,
-    "pilevision.profile._kernels:trimmed_line": 0.6,
-    "pilevision.profile._kernels:band_end_means": 0.6,
-    "pilevision.profile._kernels:band_edges": 0.4,
-    "pilevision.profile._kernels:band_gather": 0.3,
-    "pilevision.profile._kernels:band_prelude": 0.3,
+    "pilevision._numba:gauss_solve": 1.0,
+    "pilevision._numba:mad": 0.7,
+    "pilevision.calibrate._kernels:apply_homography": 0.6,
+    "pilevision.calibrate._kernels:segment_angle_spread": 0.4,
+    "pilevision.profile._segment_kernels:segment_columns": 2.8,
+    "pilevision.profile._segment_kernels:backlight_model": 2.4,
+    "pilevision.profile._segment_kernels:line_sums": 0.9,
+    "pilevision.profile._segment_kernels:column_scan": 0.8,
+    "pilevision.profile._segment_kernels:line_profile_rms": 0.8,
+    "pilevision.profile._segment_kernels:otsu_threshold": 0.5,
+    "pilevision.profile._kernels:band_surface": 2.3,
+    "pilevision.profile._kernels:surface_finish": 1.5,
+    "pilevision.profile._kernels:trimmed_line": 0.8,
+    "pilevision.profile._kernels:front_band_gather": 0.8,
+    "pilevision.profile._kernels:peak_in_window": 0.7,
+    "pilevision.profile._kernels:band_gather": 0.6,
+    "pilevision.profile._kernels:band_prelude": 0.5,
+    "pilevision.profile._kernels:band_edges": 0.5,
     "pilevision.profile._kernels:working_grey8": 0.3,
-    "pilevision.profile._kernels:box_nanmean": 0.2,
-    "pilevision.profile._kernels:running_median7": 0.2,
-    "pilevision.profile._segment_kernels:segment_columns": 3.3,
-    "pilevision.profile._segment_kernels:backlight_model": 2.2,
-    "pilevision.profile._segment_kernels:line_sums": 0.8,
-    "pilevision.profile._segment_kernels:column_scan": 0.7,
-    "pilevision.profile._segment_kernels:line_profile_rms": 0.7,
-    "pilevision.profile._segment_kernels:otsu_threshold": 0.4,
+    "pilevision.profile._kernels:box_nanmean": 0.3,
+    "pilevision.profile._kernels:band_end_means": 0.3,
+    "pilevision.profile._kernels:running_median7": 0.3,
+    "pilevision.fit._kernels:wedge_line": 1.4,
+    "pilevision.fit._kernels:lm_trial": 1.1,
+    "pilevision.fit._kernels:edge_shift": 1.1,
+    "pilevision.fit._kernels:shape_guess": 0.9,
+    "pilevision.fit._kernels:shape_irls": 0.8,
+    "pilevision.fit._kernels:weigh": 0.4,
+    "pilevision.fit._kernels:normal_equations": 0.4,
+    "pilevision.fit._kernels:omega_refine": 0.4,
+    "pilevision.fit._kernels:omega_array": 0.3,
+    "pilevision.fit._kernels:assemble": 0.3,
+    "pilevision.fit._kernels:omega_derivatives": 0.2,
+    "pilevision.fit._cov_kernels:lagged_meat": 0.8,
+    "pilevision.fit._cov_kernels:noise_correlation": 0.3,
+    "pilevision.fit._cov_kernels:residual_acf": 0.3,
+    "pilevision.batch._kernels:fixed6_rows": 0.6,
+    "pilevision.batch._kernels:on_grid6": 0.1,
+    "pilevision.fit._solver_kernels:lm_solve": 8.6,
+    "pilevision.fit._solver_kernels:sandwich_cov": 5.0,
 }
+
+#: what a compiling process adds to its kernels' times, in CPU seconds: its start (numba's
+#: import) and what every process compiles again (numba's own overloads, shared callees)
+PROCESS_S = 3.0
 
 #: the same per kernel module
 COMPILE_S = {m: round(sum(v for k, v in KERNEL_S.items() if k.split(":")[0] == m), 1)
@@ -195,7 +199,7 @@ def compile_estimate_s(modules: Iterable[str], jobs: int | None = None) -> int:
     """About how many seconds compiling ``modules`` (kernel modules or kernels) takes in
     ``jobs`` processes (rounded up to 5 s)."""
     groups = _groups(list(modules), jobs or default_jobs())
-    s = max((sum(_cost(m) for m in g) for g in groups), default=0.0)
+    s = max((PROCESS_S + sum(_cost(m) for m in g) for g in groups), default=0.0)
     return int(5 * math.ceil(s / 5))
 
 
