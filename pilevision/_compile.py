@@ -21,7 +21,8 @@ from ._numba import _PYTHON, KERNEL_MODULES, REGISTRY
 AHEAD_OF_TIME = ("pilevision.fit._solver_kernels",)
 
 #: a run of this many frames or more compiles :data:`AHEAD_OF_TIME` too: the compiled
-#: solver saves more than its compile time (about 15 s of one core; a few ms per frame)
+#: solver saves more than its compile time there (about 15 s of one core against about
+#: 2-3 ms of CPU per frame, 1.3 ms per flank fit)
 LONG_RUN_FRAMES = 5000
 
 #: the kernel modules each command runs (a stage's kernels are compiled when it first runs)
