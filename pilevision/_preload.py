@@ -1,5 +1,6 @@
 """Imported by the process executor's fork server before it forks the workers: the
-per-frame stages and their compiled kernels are loaded there once, not in every worker;
+per-frame stages and their compiled kernels are loaded there once, not in every worker
+(the fit's solver compiled whole only when it is cached: it is compiled ahead of time);
 so is PyAV (about 0.1 s to import), which a worker decoding video segments needs at once.
 
 The collector is held while they load and the objects they made are frozen after
@@ -22,7 +23,7 @@ hold_gc()
 preload_blas()
 
 from . import pipeline  # noqa: E402, F401
-from ._compile import uncompiled  # noqa: E402
+from ._compile import loaded_modules, uncompiled  # noqa: E402
 from ._numba import warm  # noqa: E402
 from .batch import tasks  # noqa: E402, F401
 
@@ -32,6 +33,7 @@ try:
 except ImportError:          # pragma: no cover (a base dependency; OpenCV reads without it)
     pass
 
-if not uncompiled():
-    warm()
+_modules = loaded_modules("batch")
+if not uncompiled(_modules):
+    warm(_modules)
 settle_gc()
