@@ -34,10 +34,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from .._json import json_clean
-from ..fit._covariance import _residual_acf, _segments
 from ..tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
@@ -458,12 +457,15 @@ def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int,
     tau 17 from the k / n term alone; one frame per source, no pair at all, 1.9) or
     residuals at round-off against ``scale`` (exact data read tau 5-39)."""
     n = int(psi.size)
-    runs = _segments(labels)
-    pairs = sum(b - a - 1 for a, b in runs)
-    rms = float(np.sqrt(np.mean(psi * psi))) if n else 0.0
+    psi = np.asarray(psi, dtype=float)
+    labels = np.asarray(labels)
+    same = labels[1:] == labels[:-1]          # consecutive pairs within one run of labels
+    pairs = int(same.sum())
+    c0 = float(np.dot(psi, psi)) if n else 0.0
+    rms = math.sqrt(c0 / n) if n else 0.0
     if n <= k + 2 or pairs < SERIAL_MIN_PAIRS or not rms > 1e-9 * scale:
         return 1.0, math.nan
-    r1 = float(_residual_acf(np.ascontiguousarray(psi, dtype=float), runs, 1)[0])
+    r1 = float(np.dot(psi[1:][same], psi[:-1][same])) / c0
     rho = min(max(r1 + k / n, 0.0), 0.95)
     return (1.0 + rho) / (1.0 - rho), rho
 
@@ -694,7 +696,8 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid,
     d_aic = line["aic_line"] - aic_h
     f_stat = (max(chi2_l - chi2_h, 0.0) / (chi2_h / dof_h) / tau if chi2_h > 0
               else math.inf)
-    f_p = float(stats.f.sf(f_stat, 1, dof_h)) if math.isfinite(f_stat) else 0.0
+    # the F(1, dof_h) distribution's survival function (scipy.stats.f.sf's own routine)
+    f_p = float(special.fdtrc(1, dof_h, f_stat)) if math.isfinite(f_stat) else 0.0
     levels = bool(f_p < alpha and d_aic > 2 and n_below >= min_below)
     if best_hs <= lo:
         flags.append("H_star_at_lower_bound")
