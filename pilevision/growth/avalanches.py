@@ -91,10 +91,15 @@ def _candidates(y: np.ndarray, thr: float) -> list[tuple[int, int]]:
     return out
 
 
+#: smallest eigenvalue ratio of the normal equations solved by LU in :func:`_fit_event`
+_COND_LU = 1e-8
+
+
 def _fit_event(t, y, w, ts_grid, te_grid):
     """Best (chi2, ts, te, beta, cov) of the continuous two-knot line over the grid of
-    knots (every pair at once: the weighted normal equations, solved by pseudo-inverse,
-    as a least-squares solver would for a knot with no frame beyond it)."""
+    knots (every pair at once: the weighted normal equations, solved by LU where they are
+    well conditioned and by pseudo-inverse where nearly singular, as a least-squares
+    solver would for a knot with no frame beyond it)."""
     ts, te = np.meshgrid(np.asarray(ts_grid, float), np.asarray(te_grid, float),
                          indexing="ij")
     keep = te > ts
@@ -107,9 +112,18 @@ def _fit_event(t, y, w, ts_grid, te_grid):
     X[..., 2] = np.maximum(X[..., 1], 0.0)
     X[..., 3] = np.maximum(t[None, :] - te[:, None], 0.0)
     Xw = X * w[None, :, None]
-    A = np.einsum("pni,pnj->pij", Xw, X)
-    beta = np.einsum("pij,pj->pi", np.linalg.pinv(A), np.einsum("pni,n->pi", Xw, y))
-    r = y[None, :] - np.einsum("pni,pi->pn", X, beta)
+    A = np.matmul(Xw.transpose(0, 2, 1), X)
+    b = y @ Xw
+    # well-conditioned systems by LU (what the pseudo-inverse gives them, to round-off),
+    # the nearly singular ones (a knot with no frame beyond it) by pseudo-inverse
+    ev = np.linalg.eigvalsh(A)
+    good = ev[:, 0] > _COND_LU * ev[:, -1]
+    beta = np.empty_like(b)
+    if good.any():
+        beta[good] = np.linalg.solve(A[good], b[good][..., None])[..., 0]
+    if not good.all():
+        beta[~good] = (np.linalg.pinv(A[~good]) @ b[~good][..., None])[..., 0]
+    r = y[None, :] - (X @ beta[..., None])[..., 0]
     chi2 = np.sum(w[None, :] * r * r, axis=1)
     k = int(np.argmin(chi2))
     cov = np.linalg.pinv(A[k])
