@@ -221,14 +221,16 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    # zlib level 1: the same pixels, a fifth of the encoding time, files ~20 % larger
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": 1})
     return buf.getvalue()
 
 
 def _fig(w=8.0, h=4.0, n=1):
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(w, h), layout="constrained")
-    return fig, fig.subplots(1, n)
+    from .plots import new_axes
+
+    axes = new_axes((w, h), 1, n, margins=(0.6 if n > 1 else 0.8, 0.5, 0.1, 0.3))
+    return (axes[0] if n > 1 else axes).figure, axes
 
 
 def _main_source(frames, events) -> str:

@@ -26,10 +26,24 @@ __all__ = [
 ]
 
 
-def new_axes(figsize=(7.0, 4.5), nrows: int = 1, ncols: int = 1, **kw):
-    """A new Agg-backed Figure and its axes (``Figure.subplots`` arguments)."""
-    fig = Figure(figsize=figsize, layout="constrained")
+#: the figures' margins in inches (left, bottom, right, top): room for the tick labels,
+#: the axis labels and a title; fixed, so that saving a figure runs no layout pass
+MARGINS_IN = (0.8, 0.5, 0.1, 0.3)
+
+
+def new_axes(figsize=(7.0, 4.5), nrows: int = 1, ncols: int = 1, *, margins=MARGINS_IN,
+             hgap: float = 0.6, wgap: float = 0.7, **kw):
+    """A new Agg-backed Figure and its axes (``Figure.subplots`` arguments), laid out on
+    fixed margins: ``margins`` (left, bottom, right, top) and the gaps between rows
+    (``hgap``) and columns (``wgap``), in inches."""
+    w, h = figsize
+    left, bottom, right, top = margins
+    fig = Figure(figsize=figsize)
     FigureCanvasAgg(fig)
+    ax_h = (h - bottom - top - (nrows - 1) * hgap) / nrows
+    ax_w = (w - left - right - (ncols - 1) * wgap) / ncols
+    fig.subplots_adjust(left=left / w, bottom=bottom / h, right=1 - right / w, top=1 - top / h,
+                        hspace=hgap / ax_h, wspace=wgap / ax_w)
     return fig.subplots(nrows, ncols, **kw)
 
 
@@ -269,7 +283,7 @@ def plot_contours(profiles_df: pd.DataFrame, frames, frames_df=None, *, ax=None,
         For the times of the colour scale; else the frame index.
     """
     if ax is None:
-        ax = new_axes((8.0, 3.7))
+        ax = new_axes((8.0, 3.7), margins=(0.8, 0.5, 1.0, 0.3))   # (right: the colour bar)
     keys = _keys(frames, profiles_df) if profiles_df is not None else []
     if not keys:
         return _no_data(ax, "no profiles (profiles.csv missing or no ok frames)")
