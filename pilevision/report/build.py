@@ -120,11 +120,16 @@ def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
     ``flag_codes`` column, or from the texts of ``flags`` for a frames.csv without it),
     most frequent first."""
     counts: dict[str, int] = {}
-    has_codes = "flag_codes" in frames.columns
-    for i, text in enumerate(frames["flags"]):
-        got = str(frames["flag_codes"].iat[i]).split() if has_codes else []
+    texts = frames["flags"].tolist()
+    cells = (frames["flag_codes"].tolist() if "flag_codes" in frames.columns
+             else [""] * len(texts))
+    for text, cell in zip(texts, cells):
+        got = str(cell).split()
         if not got or got == ["nan"]:
-            got = codes(f for f in str(text).split(FLAG_SEPARATOR) if f.strip())
+            text = str(text)
+            if not text.strip():
+                continue
+            got = codes(f for f in text.split(FLAG_SEPARATOR) if f.strip())
         for code in set(got):
             counts[code] = counts.get(code, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
@@ -318,7 +323,7 @@ def _figures(frames, table, fit, profiles, stages, overlay) -> dict[str, bytes]:
     out = {}
     out["energy_vs_H"] = _png(plots.plot_energy_vs_H(table, fit))
     out["profiles"] = _png(plots.plot_profiles(profiles, stages, frames))
-    axes = plots.new_axes((8.0, 9.0), nrows=4, ncols=1, sharex=True)
+    axes = plots.new_axes((8.0, 9.0), nrows=4, ncols=1, sharex=True, hgap=0.15)
     plots.plot_vs_time(frames, "h_m_cm", ylabel="h_m: peak height (cm)", ax=axes[0])
     plots.plot_vs_time(frames, "H_cm", ylabel="H: drop height (cm)", ax=axes[1],
                        legend=False)
