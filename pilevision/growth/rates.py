@@ -36,11 +36,27 @@ __all__ = ["with_peak", "profile_area", "profile_areas", "local_slope",
            "front_velocity_error", "add_rate_columns"]
 
 
+def _median(a: np.ndarray) -> float:
+    """:func:`numpy.median` of a non-empty array of finite values, by partition (the
+    same value, without numpy.median's dispatch: these run once a frame)."""
+    k = a.size // 2
+    if a.size % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, (k - 1, k))
+    return 0.5 * (float(part[k - 1]) + float(part[k]))
+
+
 def _noise(h: np.ndarray) -> float:
     d2 = np.diff(h, 2)
     if d2.size < 5:
         return np.nan
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+    if not np.isfinite(d2).all():
+        return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+    return float(1.4826 * _median(np.abs(d2 - _median(d2))) / np.sqrt(6.0))
+
+
+def _sorted(x: np.ndarray) -> bool:
+    return bool(np.all(x[1:] >= x[:-1]))
 
 
 def with_peak(x, h, x_peak=np.nan, h_m=np.nan) -> tuple[np.ndarray, np.ndarray]:
@@ -52,13 +68,15 @@ def with_peak(x, h, x_peak=np.nan, h_m=np.nan) -> tuple[np.ndarray, np.ndarray]:
     h = np.asarray(h, float)
     ok = np.isfinite(x) & np.isfinite(h)
     x, h = x[ok], h[ok]
-    o = np.argsort(x, kind="stable")
-    x, h = x[o], h[o]
+    if not _sorted(x):
+        o = np.argsort(x, kind="stable")
+        x, h = x[o], h[o]
     if x.size >= 2 and np.isfinite(x_peak) and np.isfinite(h_m) and x[0] < x_peak < x[-1]:
-        near = np.abs(x - x_peak) < 2.0 * float(np.median(np.diff(x)))
+        near = np.abs(x - x_peak) < 2.0 * _median(np.diff(x))
         x, h = x[~near], h[~near]
         k = int(np.searchsorted(x, x_peak))
-        x, h = np.insert(x, k, x_peak), np.insert(h, k, h_m)
+        x = np.concatenate((x[:k], [x_peak], x[k:]))
+        h = np.concatenate((h[:k], [h_m], h[k:]))
     return x, h
 
 
@@ -70,8 +88,10 @@ def profile_area(x, h, cell_w_cm: float | None = None) -> tuple[float, float]:
     x, h = x[ok], h[ok]
     if x.size < 2:
         return np.nan, np.nan
-    o = np.argsort(x, kind="stable")
-    x, h = x[o], np.clip(h[o], 0.0, None)
+    if not _sorted(x):
+        o = np.argsort(x, kind="stable")
+        x, h = x[o], h[o]
+    h = np.clip(h, 0.0, None)
     if cell_w_cm is not None and np.isfinite(cell_w_cm):
         keep = (x >= 0) & (x <= cell_w_cm)
         x, h = x[keep], h[keep]
@@ -85,6 +105,20 @@ def profile_area(x, h, cell_w_cm: float | None = None) -> tuple[float, float]:
     w[1:] += dx / 2
     area = float(np.sum(w * h))
     return area, float(_noise(h) * np.sqrt(np.sum(w * w)))
+
+
+def _rows_by_key(src: np.ndarray, fr: np.ndarray) -> dict:
+    """``(source, frame)`` -> positions of its rows (in table order); NaN frames left
+    out."""
+    real = np.flatnonzero(np.isfinite(fr))
+    if not real.size:
+        return {}
+    s_codes = pd.factorize(src[real])[0]
+    order = real[np.lexsort((fr[real], s_codes))]      # (stable: table order kept)
+    ks, kf = src[order], fr[order]
+    cut = np.flatnonzero((ks[1:] != ks[:-1]) | (kf[1:] != kf[:-1])) + 1
+    starts, ends = np.concatenate(([0], cut)), np.concatenate((cut, [order.size]))
+    return {(str(ks[a]), int(kf[a])): order[a:b] for a, b in zip(starts, ends)}
 
 
 def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
@@ -101,9 +135,7 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
     fr = pd.to_numeric(profiles_df["frame"], errors="coerce")
     x = pd.to_numeric(profiles_df["x_cm"], errors="coerce").to_numpy(float)
     h = pd.to_numeric(profiles_df["h_cm"], errors="coerce").to_numpy(float)
-    pos = {}
-    for k, idx in pd.Series(np.arange(len(fr))).groupby([src.to_numpy(), fr.to_numpy()]):
-        pos[(str(k[0]), int(k[1]))] = idx.to_numpy()
+    pos = _rows_by_key(src.to_numpy(), fr.to_numpy(float))
     ok = ok_mask(frames_df)
     fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
             else np.full(n, ""))
@@ -143,19 +175,20 @@ def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
 
 
 def _wls_slope(t, y, ye, floor):
-    if np.ptp(t) <= 0:
+    if t.max() - t.min() <= 0:
         return np.nan, np.nan
     weighted = np.isfinite(floor)
     sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.size)
     wt = 1.0 / sig ** 2
-    tm = np.sum(wt * t) / np.sum(wt)
-    ym = np.sum(wt * y) / np.sum(wt)
-    stt = np.sum(wt * (t - tm) ** 2)
-    b = np.sum(wt * (t - tm) * (y - ym)) / stt
+    sw = wt.sum()
+    tm = (wt * t).sum() / sw
+    ym = (wt * y).sum() / sw
+    stt = (wt * (t - tm) ** 2).sum()
+    b = (wt * (t - tm) * (y - ym)).sum() / stt
     dof = t.size - 2
     if dof < 1:
         return float(b), np.nan
-    chi2 = float(np.sum(wt * (y - ym - b * (t - tm)) ** 2))
+    chi2 = float((wt * (y - ym - b * (t - tm)) ** 2).sum())
     red = chi2 / dof
     scale = max(red, 1.0) if weighted else red
     return float(b), float(np.sqrt(scale / stt))
