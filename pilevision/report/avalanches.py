@@ -26,7 +26,7 @@ from .._atomic import atomic_write_bytes
 from ..growth import avalanches as aval
 from ..growth import rates
 from ..growth.analysis import _serial_factor, ok_mask
-from ..tables import AVALANCHE_COLUMNS, FRAME_COLUMNS, RATE_COLUMNS
+from ..tables import AVALANCHE_COLUMNS, RATE_COLUMNS
 
 __all__ = ["AvalancheReport", "FIGURES", "analyse", "figures", "html_section",
            "load_profiles"]
@@ -75,7 +75,7 @@ def load_profiles(path) -> pd.DataFrame | None:
 
 
 #: frames whose profiles are read from the store at a time, for their areas
-AREA_BLOCK_FRAMES = 2000
+AREA_BLOCK_FRAMES = 512
 
 
 def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
@@ -124,15 +124,11 @@ def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
             np.nan_to_num(x), np.nan_to_num(y), rtol=1e-9, atol=1e-12))
     if not changed:
         return False
-    raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-    for c in cols:
-        vals = (new[c].astype(object).where(new[c].notna(), "").astype(str).tolist()
-                if c == "R_m_reason" else
-                ["" if not np.isfinite(v) else repr(float(v)) for v in new[c]])
-        raw[c] = vals
-    order = [c for c in FRAME_COLUMNS if c in raw.columns]
-    raw = raw[order + [c for c in raw.columns if c not in order]]
-    atomic_write_bytes(path, raw.to_csv(index=False, lineterminator="\n").encode("utf-8"))
+    from .build import _rewrite_columns
+
+    _rewrite_columns(path, {c: (new[c].astype(object).where(new[c].notna(), "").astype(str)
+                                .to_numpy(object) if c == "R_m_reason"
+                                else new[c].to_numpy(float)) for c in cols})
     return True
 
 

@@ -214,9 +214,10 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = Fa
 
 
 def _rewrite_columns(path: Path, values: dict) -> None:
-    """Rewrite the CSV ``path`` with the columns ``values`` (one float a row; NaN empty)
-    replaced, or inserted at their place in :data:`FRAME_COLUMNS`, every other cell as it
-    was; streamed row by row (memory: the new columns, not the table), atomically."""
+    """Rewrite the CSV ``path`` with the columns ``values`` (one float a row, NaN empty;
+    or, for an object array, one text a row) replaced, or inserted at their place in
+    :data:`FRAME_COLUMNS`, every other cell as it was; streamed row by row (memory: the
+    new columns, not the table), atomically."""
     import csv
 
     from .._atomic import atomic_open
@@ -231,7 +232,7 @@ def _rewrite_columns(path: Path, values: dict) -> None:
                 before = [k for k in FRAME_COLUMNS[:pos] if k in cols]
                 cols.insert(cols.index(before[-1]) + 1 if before else len(cols), c)
         src_of = [header.index(c) if c in header else None for c in cols]
-        new_of = {cols.index(c): v for c, v in values.items()}
+        new_of = {cols.index(c): _cells(v) for c, v in values.items()}
         with atomic_open(path, "w", newline="", encoding="utf-8",
                          errors="surrogateescape") as fh:
             w = csv.writer(fh, lineterminator="\n")
@@ -239,9 +240,17 @@ def _rewrite_columns(path: Path, values: dict) -> None:
             for i, row in enumerate(reader):
                 out = [row[j] if j is not None and j < len(row) else "" for j in src_of]
                 for k, v in new_of.items():
-                    x = float(v[i])
-                    out[k] = repr(x) if math.isfinite(x) else ""
+                    out[k] = v[i]
                 w.writerow(out)
+
+
+def _cells(v) -> list[str]:
+    """The CSV cells of one column: floats as ``repr`` (NaN empty), texts as they are."""
+    v = np.asarray(v)
+    if v.dtype == object:
+        return ["" if x is None or (isinstance(x, float) and math.isnan(x)) else str(x)
+                for x in v]
+    return [repr(x) if math.isfinite(x) else "" for x in v.astype(float).tolist()]
 
 
 # --------------------------------------------------------------------------- choosing
