@@ -84,7 +84,7 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
     profiles.csv at once; the columns as they are when the run has neither."""
     from ..batch.profile_store import read_profiles, store_path
 
-    out = frames.copy()
+    out = frames.copy(deep=False)        # (the columns set below replace, not write into)
     if store_path(out_dir).is_dir():
         n = len(out)
         area, err = np.full(n, np.nan), np.full(n, np.nan)
@@ -236,13 +236,16 @@ def _main_source(frames, events) -> str:
 
 
 def _angle_figure(frames, events, summary):
+    from .plots import thin
+
     fig, ax = _fig(8.0, 3.6)
     src = _main_source(frames, events)
     sub = frames.loc[ok_mask(frames) & (frames["source"].astype(str) == src)]
-    t = pd.to_numeric(sub["time_s"], errors="coerce")
-    ax.errorbar(t, sub["angle_deg"], yerr=pd.to_numeric(sub["angle_err_deg"],
-                                                         errors="coerce"),
-                fmt=".-", ms=3, lw=0.6, color="k", label="angle (fit)")
+    t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+    y = pd.to_numeric(sub["angle_deg"], errors="coerce").to_numpy(float)
+    e = pd.to_numeric(sub["angle_err_deg"], errors="coerce").to_numpy(float)
+    k = thin(ax, t, y, e)
+    ax.errorbar(t[k], y[k], yerr=e[k], fmt=".-", ms=3, lw=0.6, color="k", label="angle (fit)")
     ev = events.loc[events["source"].astype(str) == src]
     for i, e in enumerate(ev.itertuples(index=False)):
         ax.axvspan(e.start_time_s, e.end_time_s, color="tab:red", alpha=0.25,
@@ -302,13 +305,16 @@ def _dist_figure(events):
 
 
 def _q_figure(frames):
+    from .plots import thin
+
     fig, ax = _fig(8.0, 3.2)
     ok = ok_mask(frames)
     for src, sub in frames.loc[ok].groupby(frames.loc[ok, "source"].astype(str)):
-        t = pd.to_numeric(sub["time_s"], errors="coerce")
-        ax.errorbar(t, pd.to_numeric(sub["Q_cm2_s"], errors="coerce"),
-                    yerr=pd.to_numeric(sub["Q_err_cm2_s"], errors="coerce"), fmt=".",
-                    ms=3, lw=0.6, label=src or None)
+        t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+        q = pd.to_numeric(sub["Q_cm2_s"], errors="coerce").to_numpy(float)
+        e = pd.to_numeric(sub["Q_err_cm2_s"], errors="coerce").to_numpy(float)
+        k = thin(ax, t, q, e)
+        ax.errorbar(t[k], q[k], yerr=e[k], fmt=".", ms=3, lw=0.6, label=src or None)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("Q = dA/dt (cm²/s)")
     ax.set_title("Pour rate against time")

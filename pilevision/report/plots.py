@@ -19,6 +19,7 @@ from ..tables import STATUS_OK
 
 __all__ = [
     "new_axes",
+    "thin",
     "plot_contours",
     "plot_energy_vs_H",
     "plot_profiles",
@@ -47,22 +48,64 @@ def new_axes(figsize=(7.0, 4.5), nrows: int = 1, ncols: int = 1, *, margins=MARG
     return fig.subplots(nrows, ncols, **kw)
 
 
+#: series longer than this are thinned for drawing (:func:`thin`)
+THIN_ABOVE = 5000
+
+
+def thin(ax, x, y, err=None, *, cell_px: float = 2.0, above: int | None = None) -> np.ndarray:
+    """Positions of the points of a long series worth drawing on ``ax``: all of them up
+    to ``above`` points (default :data:`THIN_ABOVE`); beyond, one point per cell of ``cell_px`` x ``cell_px`` pixels
+    of the axes (the one with the largest ``err``, whose error bar covers the others'),
+    in their order, and the points at the ends of x and of y -/+ err (the axes' limits
+    stay those of every point). Markers (3 pt: 4-5 pixels) and lines through them cover
+    the same pixels as those of every point; non-finite points are kept (a line's gaps).
+    """
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    n = x.size
+    if n <= (THIN_ABOVE if above is None else above):
+        return np.arange(n)
+    e = np.zeros(n) if err is None else np.where(np.isfinite(err), np.abs(err), 0.0)
+    fin = np.isfinite(x) & np.isfinite(y)
+    if not fin.any():
+        return np.arange(n)
+    box = ax.get_window_extent()
+    nx, ny = max(int(box.width / cell_px), 1), max(int(box.height / cell_px), 1)
+    xf, yf = x[fin], y[fin]
+    x0, x1 = float(xf.min()), float(xf.max())
+    y0, y1 = float(np.min(yf - e[fin])), float(np.max(yf + e[fin]))
+    ix = np.clip(((xf - x0) / ((x1 - x0) or 1.0) * nx).astype(np.int64), 0, nx - 1)
+    iy = np.clip(((yf - y0) / ((y1 - y0) or 1.0) * ny).astype(np.int64), 0, ny - 1)
+    cell = ix * ny + iy
+    order = np.lexsort((-e[fin], cell))            # per cell, the largest error first
+    first = np.ones(order.size, bool)
+    first[1:] = cell[order][1:] != cell[order][:-1]
+    lo, hi = yf - e[fin], yf + e[fin]
+    ends = [np.argmin(xf), np.argmax(xf), np.argmin(lo), np.argmax(hi)]   # (the same limits)
+    keep = np.flatnonzero(fin)[np.concatenate((order[first], ends))]
+    return np.unique(np.concatenate((keep, np.flatnonzero(~fin))))
+
+
 def _no_data(ax, text="no data"):
     ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes,
             color="0.4", fontsize=12)
     return ax
 
 
-def _frame_info(frames_df) -> dict:
-    """(source, frame) -> (time_s, v_cm_s) from the frames table."""
+def _frame_info(frames_df, keys=None) -> dict:
+    """(source, frame) -> (time_s, v_cm_s) from the frames table (only the frames of
+    ``keys`` when given)."""
     if frames_df is None or len(frames_df) == 0 or "frame" not in frames_df.columns:
         return {}
+    fr = pd.to_numeric(frames_df["frame"], errors="coerce")
+    if keys is not None:
+        frames_df = frames_df.loc[fr.isin({int(f) for _, f in keys}).to_numpy()]
+        fr = fr.loc[frames_df.index]
     src = (frames_df["source"].astype(str) if "source" in frames_df.columns
            else pd.Series([""] * len(frames_df), index=frames_df.index))
     nan = pd.Series(np.nan, index=frames_df.index)
     t = pd.to_numeric(frames_df.get("time_s", nan), errors="coerce")
     v = pd.to_numeric(frames_df.get("v_cm_s", nan), errors="coerce")
-    fr = pd.to_numeric(frames_df["frame"], errors="coerce")
     return {(s, int(f)): (float(tt), float(vv))
             for s, f, tt, vv in zip(src, fr, t, v) if np.isfinite(f)}
 
@@ -75,18 +118,25 @@ def _stage_label(key, info) -> str:
     return label
 
 
-def _select(profiles_df, key):
-    src, frame = key
-    m = (pd.to_numeric(profiles_df["frame"], errors="coerce") == frame)
-    if "source" in profiles_df.columns:
-        m &= profiles_df["source"].astype(str) == src
-    sub = profiles_df.loc[m]
-    x = pd.to_numeric(sub["x_cm"], errors="coerce").to_numpy(float)
-    order = np.argsort(x, kind="stable")
-    h = pd.to_numeric(sub["h_cm"], errors="coerce").to_numpy(float)[order]
-    hf = (pd.to_numeric(sub["h_fit_cm"], errors="coerce").to_numpy(float)[order]
-          if "h_fit_cm" in sub.columns else np.full(len(sub), np.nan))
-    return x[order], h, hf
+def _profile_arrays(profiles_df, keys) -> dict:
+    """(source, frame) -> (x, h, h_fit) of each of ``keys`` in ``profiles_df``, sorted by
+    x (empty arrays for a key without rows)."""
+    fr = pd.to_numeric(profiles_df["frame"], errors="coerce").to_numpy(float)
+    src = (profiles_df["source"].astype(str).to_numpy() if "source" in profiles_df.columns
+           else None)
+    x_all = pd.to_numeric(profiles_df["x_cm"], errors="coerce").to_numpy(float)
+    h_all = pd.to_numeric(profiles_df["h_cm"], errors="coerce").to_numpy(float)
+    hf_all = (pd.to_numeric(profiles_df["h_fit_cm"], errors="coerce").to_numpy(float)
+              if "h_fit_cm" in profiles_df.columns else np.full(len(profiles_df), np.nan))
+    out = {}
+    for key in keys:
+        m = fr == key[1]
+        if src is not None:
+            m &= src == key[0]
+        x = x_all[m]
+        order = np.argsort(x, kind="stable")
+        out[key] = (x[order], h_all[m][order], hf_all[m][order])
+    return out
 
 
 def _keys(stages, profiles_df):
@@ -125,10 +175,11 @@ def plot_profiles(profiles_df: pd.DataFrame, stages, frames_df=None, *, ax=None,
                "no frames chosen" if not len(stages) else
                "none of the chosen frames in profiles.csv, or no ok frames")
         return _no_data(ax, f"no profiles ({why})")
-    info = _frame_info(frames_df)
+    info = _frame_info(frames_df, keys)
+    arrays = _profile_arrays(profiles_df, keys)
     colours = colormaps[cmap](np.linspace(0.0, 0.85, max(len(keys), 2)))
     for key, col in zip(keys, colours):
-        x, h, hf = _select(profiles_df, key)
+        x, h, hf = arrays[key]
         meas = np.isfinite(x) & np.isfinite(h)
         step = max(1, int(np.ceil(meas.sum() / max_points)))
         xm, hm = x[meas][::step], h[meas][::step]
@@ -179,7 +230,9 @@ def plot_energy_vs_H(table: pd.DataFrame, fit=None, *, ax=None):
         if fit is not None:
             rej = [i for i in getattr(fit, "rejected_index", ()) if 0 <= i < H.size]
             out[rej] = True
-        ax.errorbar(H[~out], y[~out], yerr=err[~out], fmt="o", ms=4, color="k", ecolor="0.5",
+        k = np.flatnonzero(~out)
+        k = k[thin(ax, H[k], y[k], err[k])]
+        ax.errorbar(H[k], y[k], yerr=err[k], fmt="o", ms=4, color="k", ecolor="0.5",
                     elinewidth=0.8, capsize=2, label="frames (error bar: v·δv)", zorder=3)
         if out.any():
             ax.plot(H[out], y[out], "s", ms=7, mfc="none", mec="tab:red", mew=1.2,
@@ -249,12 +302,14 @@ def plot_vs_time(frames_df: pd.DataFrame, column: str, *, err_column: str | None
         m = ok & (src == name) & np.isfinite(y) & np.isfinite(t)
         order = np.argsort(t[m], kind="stable")
         lbl = name if len(names) > 1 else None
-        if e is not None:
-            ee = np.where(np.isfinite(e[m]), e[m], 0.0)[order]
-            ax.errorbar(t[m][order], y[m][order], yerr=ee, fmt="o-", ms=3, lw=0.8,
+        tt, yy = t[m][order], y[m][order]
+        ee = None if e is None else np.where(np.isfinite(e[m]), e[m], 0.0)[order]
+        k = thin(ax, tt, yy, ee)
+        if ee is not None:
+            ax.errorbar(tt[k], yy[k], yerr=ee[k], fmt="o-", ms=3, lw=0.8,
                         elinewidth=0.7, capsize=1.5, label=lbl)
         else:
-            ax.plot(t[m][order], y[m][order], "o-", ms=3, lw=0.8, label=lbl)
+            ax.plot(tt[k], yy[k], "o-", ms=3, lw=0.8, label=lbl)
     if show_failed:
         bad = ~ok & np.isfinite(t)
         if bad.any():
@@ -287,14 +342,15 @@ def plot_contours(profiles_df: pd.DataFrame, frames, frames_df=None, *, ax=None,
     keys = _keys(frames, profiles_df) if profiles_df is not None else []
     if not keys:
         return _no_data(ax, "no profiles (profiles.csv missing or no ok frames)")
-    info = _frame_info(frames_df)
+    info = _frame_info(frames_df, keys)
+    arrays = _profile_arrays(profiles_df, keys)
     tv = np.array([info.get(k, (np.nan, np.nan))[0] for k in keys])
     use_t = np.isfinite(tv).all()
     c = tv if use_t else np.array([k[1] for k in keys], dtype=float)
     norm = Normalize(vmin=np.min(c), vmax=max(np.max(c), np.min(c) + 1e-9))
     cm = colormaps[cmap]
     for key, cc in zip(keys, c):
-        x, h, _ = _select(profiles_df, key)
+        x, h, _ = arrays[key]
         m = np.isfinite(x) & np.isfinite(h)
         x, h = _break_gaps(x[m], h[m])
         ax.plot(x, h, "-", lw=1.2, color=cm(norm(cc)))

@@ -321,3 +321,34 @@ def test_energy_fit_pairs_residuals_within_each_source(tmp_path):
     assert ef["serial_rho1"] != pytest.approx(as_one.serial_rho1, abs=1e-6)
     assert ef["serial_tau"] >= 1.0
     assert "frame-to-frame correlation" in (tmp_path / "report.html").read_text()
+
+
+def test_thin_keeps_a_point_within_a_cell_of_every_point_and_the_limits():
+    from pilevision.report.plots import new_axes, thin
+
+    rng = np.random.default_rng(3)
+    n = 40_000
+    t = np.sort(rng.uniform(0, 100, n))
+    y = np.sin(t / 7) + rng.normal(0, 0.3, n)
+    e = rng.uniform(0.01, 0.2, n)
+    y[::997] = np.nan
+    ax = new_axes((8.0, 3.0))
+    assert np.array_equal(thin(ax, t[:3000], y[:3000], e[:3000]), np.arange(3000))
+    k = thin(ax, t, y, e, cell_px=2.0)
+    assert 1000 < k.size < n // 3
+    assert np.all(np.diff(k) > 0)                        # in their order, each once
+    assert set(np.flatnonzero(np.isnan(y))) <= set(k)     # the gaps stay
+    fin = np.isfinite(y)
+    kf = k[fin[k]]
+    assert t[kf].min() == t[fin].min() and t[kf].max() == t[fin].max()
+    assert (y - e)[kf].min() == (y - e)[fin].min() and (y + e)[kf].max() == (y + e)[fin].max()
+    # in pixels of the axes, every point has a kept one within one cell (2 px) each way
+    box = ax.get_window_extent()
+    sx = box.width / (t[fin].max() - t[fin].min())
+    sy = box.height / ((y + e)[fin].max() - (y - e)[fin].min())
+    tk, yk = t[kf] * sx, y[kf] * sy
+    order = np.argsort(tk)
+    for i in rng.choice(np.flatnonzero(fin), 300, replace=False):
+        lo, hi = np.searchsorted(tk[order], [t[i] * sx - 2.0, t[i] * sx + 2.0])
+        near = order[lo:hi]
+        assert near.size and np.min(np.abs(yk[near] - y[i] * sy)) <= 2.0
