@@ -227,7 +227,7 @@ def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,
     ``gamma_per_s`` (so that refilling adds u once); frames without a measured u keep
     gamma a. Other keyword arguments go to :func:`front_velocity`.
     """
-    out = frames_df.copy()
+    out = frames_df.copy(deep=False)     # (the columns set below replace, not write into)
     u = front_velocity(out, **kw).to_numpy()
     v = _num(out, "v_cm_s")
     if growth_model:

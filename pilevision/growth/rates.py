@@ -258,7 +258,7 @@ def add_rate_columns(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None =
     ``mass_rate_g_s`` = Q * ``gap_cm`` * ``bulk_density_g_cm3`` (NaN unless both are
     given). ``window``, ``min_frames``, ``h_ref_cm``, ``direction``: those of u.
     """
-    out = frames_df.copy()
+    out = frames_df.copy(deep=False)     # (the columns set below replace, not write into)
     if profiles_df is not None:
         area, area_err = profile_areas(out, profiles_df, cell_w_cm)
         area_err = np.fmax(area_err, _series_noise(out, area))

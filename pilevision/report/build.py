@@ -232,7 +232,7 @@ def _rewrite_columns(path: Path, values: dict) -> None:
                 before = [k for k in FRAME_COLUMNS[:pos] if k in cols]
                 cols.insert(cols.index(before[-1]) + 1 if before else len(cols), c)
         src_of = [header.index(c) if c in header else None for c in cols]
-        new_of = {cols.index(c): _cells(v) for c, v in values.items()}
+        new_of = {cols.index(c): _column_cells(v) for c, v in values.items()}
         with atomic_open(path, "w", newline="", encoding="utf-8",
                          errors="surrogateescape") as fh:
             w = csv.writer(fh, lineterminator="\n")
@@ -244,13 +244,21 @@ def _rewrite_columns(path: Path, values: dict) -> None:
                 w.writerow(out)
 
 
-def _cells(v) -> list[str]:
-    """The CSV cells of one column: floats as ``repr`` (NaN empty), texts as they are."""
-    v = np.asarray(v)
-    if v.dtype == object:
-        return ["" if x is None or (isinstance(x, float) and math.isnan(x)) else str(x)
-                for x in v]
-    return [repr(x) if math.isfinite(x) else "" for x in v.astype(float).tolist()]
+class _column_cells:
+    """The CSV cells of one column, made a row at a time: floats as ``repr`` (NaN
+    empty), texts (an object array) as they are."""
+
+    def __init__(self, v):
+        v = np.asarray(v)
+        self.text = v.dtype == object
+        self.v = v if self.text else v.astype(float)
+
+    def __getitem__(self, i: int) -> str:
+        x = self.v[i]
+        if self.text:
+            return "" if x is None or (isinstance(x, float) and math.isnan(x)) else str(x)
+        x = float(x)
+        return repr(x) if math.isfinite(x) else ""
 
 
 # --------------------------------------------------------------------------- choosing
@@ -474,6 +482,10 @@ def _img(png: bytes, alt: str, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
+#: rows of the v-against-H table written into report.html (all of them in v_vs_H.csv)
+HTML_TABLE_ROWS = 1000
+
+
 def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
                 frames: pd.DataFrame, title: str, extra_html: str = "") -> str:
     """The self-contained report page: inline CSS, figures as base64 PNG, no external
@@ -573,7 +585,7 @@ weighted by δ(v²/2) = v·δv; errors scaled by the reduced χ². The F-test p-
 <h3>Failed frames</h3>
 {failed_html}
 <details><summary>v against H table ({len(table)} rows, also in v_vs_H.csv)</summary>
-{_table_html(table)}
+{_table_html(table, max_rows=HTML_TABLE_ROWS)}
 </details>
 <details><summary>Run options, calibration and timings (run.json)</summary>
 <pre>{html.escape(json.dumps(run_keys, indent=2) if run_keys else "(no run.json)")}</pre>
