@@ -107,18 +107,21 @@ def profile_area(x, h, cell_w_cm: float | None = None) -> tuple[float, float]:
     return area, float(_noise(h) * np.sqrt(np.sum(w * w)))
 
 
-def _rows_by_key(src: np.ndarray, fr: np.ndarray) -> dict:
+def _rows_by_key(src, fr: np.ndarray) -> dict:
     """``(source, frame)`` -> positions of its rows (in table order); NaN frames left
-    out."""
+    out. ``src``: the sources, coded once (no text object a row)."""
     real = np.flatnonzero(np.isfinite(fr))
     if not real.size:
         return {}
-    s_codes = pd.factorize(src[real])[0]
-    order = real[np.lexsort((fr[real], s_codes))]      # (stable: table order kept)
-    ks, kf = src[order], fr[order]
-    cut = np.flatnonzero((ks[1:] != ks[:-1]) | (kf[1:] != kf[:-1])) + 1
+    codes, names = pd.factorize(pd.Series(src).iloc[real])
+    codes = np.asarray(codes)
+    names = [str(x) for x in names]
+    order = np.lexsort((fr[real], codes))              # (stable: table order kept)
+    kc, kf = codes[order], fr[real][order]
+    cut = np.flatnonzero((kc[1:] != kc[:-1]) | (kf[1:] != kf[:-1])) + 1
     starts, ends = np.concatenate(([0], cut)), np.concatenate((cut, [order.size]))
-    return {(str(ks[a]), int(kf[a])): order[a:b] for a, b in zip(starts, ends)}
+    rows = real[order]
+    return {(names[kc[a]], int(kf[a])): rows[a:b] for a, b in zip(starts, ends)}
 
 
 def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
@@ -135,7 +138,7 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
     fr = pd.to_numeric(profiles_df["frame"], errors="coerce")
     x = pd.to_numeric(profiles_df["x_cm"], errors="coerce").to_numpy(float)
     h = pd.to_numeric(profiles_df["h_cm"], errors="coerce").to_numpy(float)
-    pos = _rows_by_key(src.to_numpy(), fr.to_numpy(float))
+    pos = _rows_by_key(src, fr.to_numpy(float))
     ok = ok_mask(frames_df)
     fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
             else np.full(n, ""))

@@ -78,6 +78,14 @@ def load_profiles(path) -> pd.DataFrame | None:
 AREA_BLOCK_FRAMES = 512
 
 
+def _release_arrow_memory() -> None:
+    """Hand the memory pyarrow's pool keeps from freed blocks back to the system (its
+    allocator holds it otherwise: some 30 MB over a long run's blocks)."""
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()
+
+
 def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
     """``frames`` with ``area_cm2`` and ``area_err_cm2`` from the run's profiles: from
     the Parquet store a block of frames at a time (memory: one block), from a
@@ -97,6 +105,8 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
                                  columns=["x_cm", "h_cm"])
             a, e = rates.profile_areas(out.iloc[rows], prof, cell_w)
             area[rows], err[rows] = a, e
+            del prof
+            _release_arrow_memory()
     else:
         prof = load_profiles(out_dir / "profiles.csv")
         if prof is None:
@@ -149,7 +159,8 @@ def _pour_summary(frames: pd.DataFrame, opts: dict) -> dict:
     out = dict(opts)
     per = {}
     ok = ok_mask(frames)
-    for src, sub in frames.loc[ok].groupby(frames.loc[ok, "source"].astype(str)):
+    cols = frames.loc[ok, ["source", "time_s", "area_cm2"]]   # (not every column)
+    for src, sub in cols.groupby(cols["source"].astype(str)):
         t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
         a = pd.to_numeric(sub["area_cm2"], errors="coerce").to_numpy(float)
         m = np.isfinite(t) & np.isfinite(a)
@@ -240,7 +251,8 @@ def _angle_figure(frames, events, summary):
 
     fig, ax = _fig(8.0, 3.6)
     src = _main_source(frames, events)
-    sub = frames.loc[ok_mask(frames) & (frames["source"].astype(str) == src)]
+    sub = frames.loc[ok_mask(frames) & (frames["source"].astype(str) == src).to_numpy(),
+                     ["time_s", "angle_deg", "angle_err_deg"]]
     t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
     y = pd.to_numeric(sub["angle_deg"], errors="coerce").to_numpy(float)
     e = pd.to_numeric(sub["angle_err_deg"], errors="coerce").to_numpy(float)
@@ -309,7 +321,8 @@ def _q_figure(frames):
 
     fig, ax = _fig(8.0, 3.2)
     ok = ok_mask(frames)
-    for src, sub in frames.loc[ok].groupby(frames.loc[ok, "source"].astype(str)):
+    cols = frames.loc[ok, ["source", "time_s", "Q_cm2_s", "Q_err_cm2_s"]]
+    for src, sub in cols.groupby(cols["source"].astype(str)):
         t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
         q = pd.to_numeric(sub["Q_cm2_s"], errors="coerce").to_numpy(float)
         e = pd.to_numeric(sub["Q_err_cm2_s"], errors="coerce").to_numpy(float)
