@@ -247,6 +247,11 @@ def gammas_used(table: pd.DataFrame) -> list[float]:
     return sorted({float(g) for g in _num(table, "gamma_per_s") if np.isfinite(g)})
 
 
+#: the frames-table columns :func:`v_vs_H_table` reads
+V_VS_H_INPUTS = ("source", "frame", "time_s", "status", "H_cm", "v_cm_s", "v_err_cm_s",
+                 "gamma_per_s")
+
+
 def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
     """The table behind the paper's Fig. 3b (columns ``tables.V_VS_H_COLUMNS``).
 
@@ -256,7 +261,7 @@ def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
     H = _num(frames_df, "H_cm")
     v = _num(frames_df, "v_cm_s")
     keep = ok_mask(frames_df) & np.isfinite(H) & np.isfinite(v)
-    sub = frames_df.loc[keep]
+    sub = frames_df.loc[keep, [c for c in V_VS_H_INPUTS if c in frames_df.columns]]
     if "source" in sub.columns:
         sub = sub.assign(_src=sub["source"].astype(str),
                          _t=_num(sub, "time_s")).sort_values(["_src", "_t"], kind="stable")

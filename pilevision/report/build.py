@@ -271,7 +271,7 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
     """
     if profiles_df is None or len(profiles_df) == 0 or n < 1:
         return []
-    ok = frames_df.loc[growth.ok_mask(frames_df)]
+    ok = frames_df.loc[growth.ok_mask(frames_df), ["source", "frame", "time_s"]]
     has = _has_profile(ok, profiles_df, exclude)
     if not has.any():
         return []
@@ -316,7 +316,7 @@ def _has_profile(ok: pd.DataFrame, profiles_df: pd.DataFrame, exclude=()) -> np.
 def _rejected_keys(frames, table, fit) -> set:
     """(source, frame) of the ok frames the energy fit left out as outliers."""
     keys = set()
-    ok = frames.loc[growth.ok_mask(frames)]
+    ok = frames.loc[growth.ok_mask(frames), ["source", "frame", "time_s"]]
     t_ok = pd.to_numeric(ok["time_s"], errors="coerce").to_numpy(float)
     f_ok = pd.to_numeric(ok["frame"], errors="coerce").to_numpy(float)
     for i in fit.rejected_index:
@@ -652,7 +652,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
                          h_ref_cm=h_ref_cm, direction=direction, gap_cm=gap_cm,
                          bulk_density_g_cm3=bulk_density_g_cm3)
     frames = aval.frames     # (v^2/2 against H: between avalanches when intermittent)
-    table = growth.v_vs_H_table(frames.loc[aval.between])
+    table = growth.v_vs_H_table(frames.loc[aval.between, [
+        c for c in growth.V_VS_H_INPUTS if c in frames.columns]])
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
                                  groups=table["source"])
     if not fit.success:
