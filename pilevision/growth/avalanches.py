@@ -178,7 +178,9 @@ def _profile_lookup(profiles_df, frames_df=None):
     if profiles_df is None or len(profiles_df) == 0:
         return lambda key: None
     peaks = {}
-    if frames_df is not None:
+    fr = pd.to_numeric(profiles_df["frame"], errors="coerce").to_numpy()
+    if frames_df is not None:       # (the peaks of the frames with a profile alone)
+        frames_df = frames_df.loc[np.isin(_num(frames_df, "frame"), fr)]
         fsrc = (frames_df["source"].astype(str).to_numpy() if "source" in frames_df.columns
                 else np.full(len(frames_df), ""))
         for s_, f_, xp_, hm_ in zip(fsrc, _num(frames_df, "frame"),
@@ -187,7 +189,6 @@ def _profile_lookup(profiles_df, frames_df=None):
                 peaks[(s_, int(f_))] = (xp_, hm_)
     src = (profiles_df["source"].astype(str).to_numpy() if "source" in profiles_df.columns
            else np.full(len(profiles_df), ""))
-    fr = pd.to_numeric(profiles_df["frame"], errors="coerce").to_numpy()
     x = pd.to_numeric(profiles_df["x_cm"], errors="coerce").to_numpy(float)
     h = pd.to_numeric(profiles_df["h_cm"], errors="coerce").to_numpy(float)
     groups = pd.Series(np.arange(len(fr))).groupby([src, fr]).indices
