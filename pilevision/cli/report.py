@@ -60,8 +60,9 @@ def run(args) -> int:
     if not args.dir.is_dir():
         raise PilevisionError(f"{args.dir}: no such folder")
     with OutputLock(args.dir, command="pilevision report"):   # not while a batch writes
-        from ..report.build import build_report, read_frames
-        if read_frames(args.dir / "frames.csv").empty:
+        from ..report.build import REQUIRED_FRAME_COLUMNS, build_report, read_frames
+        if read_frames(args.dir / "frames.csv",             # (the check reads few columns)
+                       (*REQUIRED_FRAME_COLUMNS, "source", "error", "flags")).empty:
             raise PilevisionError(f"{args.dir / 'frames.csv'}: no rows: nothing to report")
         summary = build_report(args.dir, stages=args.stages, overlay=args.overlay,
                                window=args.u_window, min_frames=min(3, args.u_window),
