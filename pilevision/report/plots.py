@@ -53,12 +53,14 @@ THIN_ABOVE = 5000
 
 
 def thin(ax, x, y, err=None, *, cell_px: float = 2.0, above: int | None = None) -> np.ndarray:
-    """Positions of the points of a long series worth drawing on ``ax``: all of them up
-    to ``above`` points (default :data:`THIN_ABOVE`); beyond, one point per cell of ``cell_px`` x ``cell_px`` pixels
-    of the axes (the one with the largest ``err``, whose error bar covers the others'),
-    in their order, and the points at the ends of x and of y -/+ err (the axes' limits
-    stay those of every point). Markers (3 pt: 4-5 pixels) and lines through them cover
-    the same pixels as those of every point; non-finite points are kept (a line's gaps).
+    """Positions of the points of a long series worth drawing on ``ax``, in order.
+
+    All of them up to ``above`` points (default :data:`THIN_ABOVE`); beyond, one point
+    per cell of ``cell_px`` x ``cell_px`` pixels of the axes (the one with the largest
+    ``err``, whose error bar covers the others'), and the points at the ends of x and of
+    y -/+ err (the axes' limits stay those of every point). Markers (3 pt: 4-5 pixels)
+    and lines through them cover the same pixels as those of every point; non-finite
+    points are kept (a line's gaps).
     """
     x = np.asarray(x, float)
     y = np.asarray(y, float)
