@@ -34,10 +34,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
-from scipy import optimize, stats
+from scipy import optimize, special
 
 from .._json import json_clean
-from ..fit._covariance import _residual_acf, _segments
 from ..tables import STATUS_OK, V_VS_H_COLUMNS
 
 __all__ = [
@@ -228,7 +227,7 @@ def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,
     ``gamma_per_s`` (so that refilling adds u once); frames without a measured u keep
     gamma a. Other keyword arguments go to :func:`front_velocity`.
     """
-    out = frames_df.copy()
+    out = frames_df.copy(deep=False)     # (the columns set below replace, not write into)
     u = front_velocity(out, **kw).to_numpy()
     v = _num(out, "v_cm_s")
     if growth_model:
@@ -248,6 +247,11 @@ def gammas_used(table: pd.DataFrame) -> list[float]:
     return sorted({float(g) for g in _num(table, "gamma_per_s") if np.isfinite(g)})
 
 
+#: the frames-table columns :func:`v_vs_H_table` reads
+V_VS_H_INPUTS = ("source", "frame", "time_s", "status", "H_cm", "v_cm_s", "v_err_cm_s",
+                 "gamma_per_s")
+
+
 def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
     """The table behind the paper's Fig. 3b (columns ``tables.V_VS_H_COLUMNS``).
 
@@ -257,7 +261,7 @@ def v_vs_H_table(frames_df: pd.DataFrame) -> pd.DataFrame:
     H = _num(frames_df, "H_cm")
     v = _num(frames_df, "v_cm_s")
     keep = ok_mask(frames_df) & np.isfinite(H) & np.isfinite(v)
-    sub = frames_df.loc[keep]
+    sub = frames_df.loc[keep, [c for c in V_VS_H_INPUTS if c in frames_df.columns]]
     if "source" in sub.columns:
         sub = sub.assign(_src=sub["source"].astype(str),
                          _t=_num(sub, "time_s")).sort_values(["_src", "_t"], kind="stable")
@@ -458,12 +462,15 @@ def _serial_factor(psi: np.ndarray, labels: np.ndarray, k: int,
     tau 17 from the k / n term alone; one frame per source, no pair at all, 1.9) or
     residuals at round-off against ``scale`` (exact data read tau 5-39)."""
     n = int(psi.size)
-    runs = _segments(labels)
-    pairs = sum(b - a - 1 for a, b in runs)
-    rms = float(np.sqrt(np.mean(psi * psi))) if n else 0.0
+    psi = np.asarray(psi, dtype=float)
+    labels = np.asarray(labels)
+    same = labels[1:] == labels[:-1]          # consecutive pairs within one run of labels
+    pairs = int(same.sum())
+    c0 = float(np.dot(psi, psi)) if n else 0.0
+    rms = math.sqrt(c0 / n) if n else 0.0
     if n <= k + 2 or pairs < SERIAL_MIN_PAIRS or not rms > 1e-9 * scale:
         return 1.0, math.nan
-    r1 = float(_residual_acf(np.ascontiguousarray(psi, dtype=float), runs, 1)[0])
+    r1 = float(np.dot(psi[1:][same], psi[:-1][same])) / c0
     rho = min(max(r1 + k / n, 0.0), 0.95)
     return (1.0 + rho) / (1.0 - rho), rho
 
@@ -694,7 +701,8 @@ def _fit_sorted(H, y, w, flags, weighted, alpha, min_below, n_grid,
     d_aic = line["aic_line"] - aic_h
     f_stat = (max(chi2_l - chi2_h, 0.0) / (chi2_h / dof_h) / tau if chi2_h > 0
               else math.inf)
-    f_p = float(stats.f.sf(f_stat, 1, dof_h)) if math.isfinite(f_stat) else 0.0
+    # the F(1, dof_h) distribution's survival function (scipy.stats.f.sf's own routine)
+    f_p = float(special.fdtrc(1, dof_h, f_stat)) if math.isfinite(f_stat) else 0.0
     levels = bool(f_p < alpha and d_aic > 2 and n_below >= min_below)
     if best_hs <= lo:
         flags.append("H_star_at_lower_bound")

@@ -26,7 +26,7 @@ from .._atomic import atomic_write_bytes
 from ..growth import avalanches as aval
 from ..growth import rates
 from ..growth.analysis import _serial_factor, ok_mask
-from ..tables import AVALANCHE_COLUMNS, FRAME_COLUMNS, RATE_COLUMNS
+from ..tables import AVALANCHE_COLUMNS, RATE_COLUMNS
 
 __all__ = ["AvalancheReport", "FIGURES", "analyse", "figures", "html_section",
            "load_profiles"]
@@ -75,7 +75,15 @@ def load_profiles(path) -> pd.DataFrame | None:
 
 
 #: frames whose profiles are read from the store at a time, for their areas
-AREA_BLOCK_FRAMES = 2000
+AREA_BLOCK_FRAMES = 512
+
+
+def _release_arrow_memory() -> None:
+    """Hand the memory pyarrow's pool keeps from freed blocks back to the system (its
+    allocator holds it otherwise: some 30 MB over a long run's blocks)."""
+    import pyarrow as pa
+
+    pa.default_memory_pool().release_unused()
 
 
 def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
@@ -84,7 +92,7 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
     profiles.csv at once; the columns as they are when the run has neither."""
     from ..batch.profile_store import read_profiles, store_path
 
-    out = frames.copy()
+    out = frames.copy(deep=False)        # (the columns set below replace, not write into)
     if store_path(out_dir).is_dir():
         n = len(out)
         area, err = np.full(n, np.nan), np.full(n, np.nan)
@@ -97,6 +105,8 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
                                  columns=["x_cm", "h_cm"])
             a, e = rates.profile_areas(out.iloc[rows], prof, cell_w)
             area[rows], err[rows] = a, e
+            del prof
+            _release_arrow_memory()
     else:
         prof = load_profiles(out_dir / "profiles.csv")
         if prof is None:
@@ -124,15 +134,11 @@ def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
             np.nan_to_num(x), np.nan_to_num(y), rtol=1e-9, atol=1e-12))
     if not changed:
         return False
-    raw = pd.read_csv(path, dtype=str, keep_default_na=False)
-    for c in cols:
-        vals = (new[c].astype(object).where(new[c].notna(), "").astype(str).tolist()
-                if c == "R_m_reason" else
-                ["" if not np.isfinite(v) else repr(float(v)) for v in new[c]])
-        raw[c] = vals
-    order = [c for c in FRAME_COLUMNS if c in raw.columns]
-    raw = raw[order + [c for c in raw.columns if c not in order]]
-    atomic_write_bytes(path, raw.to_csv(index=False, lineterminator="\n").encode("utf-8"))
+    from .build import _rewrite_columns
+
+    _rewrite_columns(path, {c: (new[c].astype(object).where(new[c].notna(), "").astype(str)
+                                .to_numpy(object) if c == "R_m_reason"
+                                else new[c].to_numpy(float)) for c in cols})
     return True
 
 
@@ -153,7 +159,8 @@ def _pour_summary(frames: pd.DataFrame, opts: dict) -> dict:
     out = dict(opts)
     per = {}
     ok = ok_mask(frames)
-    for src, sub in frames.loc[ok].groupby(frames.loc[ok, "source"].astype(str)):
+    cols = frames.loc[ok, ["source", "time_s", "area_cm2"]]   # (not every column)
+    for src, sub in cols.groupby(cols["source"].astype(str)):
         t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
         a = pd.to_numeric(sub["area_cm2"], errors="coerce").to_numpy(float)
         m = np.isfinite(t) & np.isfinite(a)
@@ -221,14 +228,16 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
 
 def _png(fig) -> bytes:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    # zlib level 1: the same pixels, a fifth of the encoding time, files ~20 % larger
+    fig.savefig(buf, format="png", dpi=100, pil_kwargs={"compress_level": 1})
     return buf.getvalue()
 
 
 def _fig(w=8.0, h=4.0, n=1):
-    from matplotlib.figure import Figure
-    fig = Figure(figsize=(w, h), layout="constrained")
-    return fig, fig.subplots(1, n)
+    from .plots import new_axes
+
+    axes = new_axes((w, h), 1, n, margins=(0.6 if n > 1 else 0.8, 0.5, 0.1, 0.3))
+    return (axes[0] if n > 1 else axes).figure, axes
 
 
 def _main_source(frames, events) -> str:
@@ -238,13 +247,17 @@ def _main_source(frames, events) -> str:
 
 
 def _angle_figure(frames, events, summary):
+    from .plots import thin
+
     fig, ax = _fig(8.0, 3.6)
     src = _main_source(frames, events)
-    sub = frames.loc[ok_mask(frames) & (frames["source"].astype(str) == src)]
-    t = pd.to_numeric(sub["time_s"], errors="coerce")
-    ax.errorbar(t, sub["angle_deg"], yerr=pd.to_numeric(sub["angle_err_deg"],
-                                                         errors="coerce"),
-                fmt=".-", ms=3, lw=0.6, color="k", label="angle (fit)")
+    sub = frames.loc[ok_mask(frames) & (frames["source"].astype(str) == src).to_numpy(),
+                     ["time_s", "angle_deg", "angle_err_deg"]]
+    t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+    y = pd.to_numeric(sub["angle_deg"], errors="coerce").to_numpy(float)
+    e = pd.to_numeric(sub["angle_err_deg"], errors="coerce").to_numpy(float)
+    k = thin(ax, t, y, e)
+    ax.errorbar(t[k], y[k], yerr=e[k], fmt=".-", ms=3, lw=0.6, color="k", label="angle (fit)")
     ev = events.loc[events["source"].astype(str) == src]
     for i, e in enumerate(ev.itertuples(index=False)):
         ax.axvspan(e.start_time_s, e.end_time_s, color="tab:red", alpha=0.25,
@@ -304,13 +317,17 @@ def _dist_figure(events):
 
 
 def _q_figure(frames):
+    from .plots import thin
+
     fig, ax = _fig(8.0, 3.2)
     ok = ok_mask(frames)
-    for src, sub in frames.loc[ok].groupby(frames.loc[ok, "source"].astype(str)):
-        t = pd.to_numeric(sub["time_s"], errors="coerce")
-        ax.errorbar(t, pd.to_numeric(sub["Q_cm2_s"], errors="coerce"),
-                    yerr=pd.to_numeric(sub["Q_err_cm2_s"], errors="coerce"), fmt=".",
-                    ms=3, lw=0.6, label=src or None)
+    cols = frames.loc[ok, ["source", "time_s", "Q_cm2_s", "Q_err_cm2_s"]]
+    for src, sub in cols.groupby(cols["source"].astype(str)):
+        t = pd.to_numeric(sub["time_s"], errors="coerce").to_numpy(float)
+        q = pd.to_numeric(sub["Q_cm2_s"], errors="coerce").to_numpy(float)
+        e = pd.to_numeric(sub["Q_err_cm2_s"], errors="coerce").to_numpy(float)
+        k = thin(ax, t, q, e)
+        ax.errorbar(t[k], q[k], yerr=e[k], fmt=".", ms=3, lw=0.6, label=src or None)
     ax.set_xlabel("time (s)")
     ax.set_ylabel("Q = dA/dt (cm²/s)")
     ax.set_title("Pour rate against time")

@@ -120,11 +120,16 @@ def flag_counts(frames: pd.DataFrame) -> dict[str, int]:
     ``flag_codes`` column, or from the texts of ``flags`` for a frames.csv without it),
     most frequent first."""
     counts: dict[str, int] = {}
-    has_codes = "flag_codes" in frames.columns
-    for i, text in enumerate(frames["flags"]):
-        got = str(frames["flag_codes"].iat[i]).split() if has_codes else []
+    texts = frames["flags"].tolist()
+    cells = (frames["flag_codes"].tolist() if "flag_codes" in frames.columns
+             else [""] * len(texts))
+    for text, cell in zip(texts, cells):
+        got = str(cell).split()
         if not got or got == ["nan"]:
-            got = codes(f for f in str(text).split(FLAG_SEPARATOR) if f.strip())
+            text = str(text)
+            if not text.strip():
+                continue
+            got = codes(f for f in text.split(FLAG_SEPARATOR) if f.strip())
         for code in set(got):
             counts[code] = counts.get(code, 0) + 1
     return dict(sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
@@ -209,9 +214,10 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = Fa
 
 
 def _rewrite_columns(path: Path, values: dict) -> None:
-    """Rewrite the CSV ``path`` with the columns ``values`` (one float a row; NaN empty)
-    replaced, or inserted at their place in :data:`FRAME_COLUMNS`, every other cell as it
-    was; streamed row by row (memory: the new columns, not the table), atomically."""
+    """Rewrite the CSV ``path`` with the columns ``values`` (one float a row, NaN empty;
+    or, for an object array, one text a row) replaced, or inserted at their place in
+    :data:`FRAME_COLUMNS`, every other cell as it was; streamed row by row (memory: the
+    new columns, not the table), atomically."""
     import csv
 
     from .._atomic import atomic_open
@@ -226,7 +232,7 @@ def _rewrite_columns(path: Path, values: dict) -> None:
                 before = [k for k in FRAME_COLUMNS[:pos] if k in cols]
                 cols.insert(cols.index(before[-1]) + 1 if before else len(cols), c)
         src_of = [header.index(c) if c in header else None for c in cols]
-        new_of = {cols.index(c): v for c, v in values.items()}
+        new_of = {cols.index(c): _column_cells(v) for c, v in values.items()}
         with atomic_open(path, "w", newline="", encoding="utf-8",
                          errors="surrogateescape") as fh:
             w = csv.writer(fh, lineterminator="\n")
@@ -234,9 +240,25 @@ def _rewrite_columns(path: Path, values: dict) -> None:
             for i, row in enumerate(reader):
                 out = [row[j] if j is not None and j < len(row) else "" for j in src_of]
                 for k, v in new_of.items():
-                    x = float(v[i])
-                    out[k] = repr(x) if math.isfinite(x) else ""
+                    out[k] = v[i]
                 w.writerow(out)
+
+
+class _column_cells:
+    """The CSV cells of one column, made a row at a time: floats as ``repr`` (NaN
+    empty), texts (an object array) as they are."""
+
+    def __init__(self, v):
+        v = np.asarray(v)
+        self.text = v.dtype == object
+        self.v = v if self.text else v.astype(float)
+
+    def __getitem__(self, i: int) -> str:
+        x = self.v[i]
+        if self.text:
+            return "" if x is None or (isinstance(x, float) and math.isnan(x)) else str(x)
+        x = float(x)
+        return repr(x) if math.isfinite(x) else ""
 
 
 # --------------------------------------------------------------------------- choosing
@@ -249,7 +271,7 @@ def choose_stages(frames_df: pd.DataFrame, profiles_df, n: int = 5,
     """
     if profiles_df is None or len(profiles_df) == 0 or n < 1:
         return []
-    ok = frames_df.loc[growth.ok_mask(frames_df)]
+    ok = frames_df.loc[growth.ok_mask(frames_df), ["source", "frame", "time_s"]]
     has = _has_profile(ok, profiles_df, exclude)
     if not has.any():
         return []
@@ -294,7 +316,7 @@ def _has_profile(ok: pd.DataFrame, profiles_df: pd.DataFrame, exclude=()) -> np.
 def _rejected_keys(frames, table, fit) -> set:
     """(source, frame) of the ok frames the energy fit left out as outliers."""
     keys = set()
-    ok = frames.loc[growth.ok_mask(frames)]
+    ok = frames.loc[growth.ok_mask(frames), ["source", "frame", "time_s"]]
     t_ok = pd.to_numeric(ok["time_s"], errors="coerce").to_numpy(float)
     f_ok = pd.to_numeric(ok["frame"], errors="coerce").to_numpy(float)
     for i in fit.rejected_index:
@@ -318,7 +340,7 @@ def _figures(frames, table, fit, profiles, stages, overlay) -> dict[str, bytes]:
     out = {}
     out["energy_vs_H"] = _png(plots.plot_energy_vs_H(table, fit))
     out["profiles"] = _png(plots.plot_profiles(profiles, stages, frames))
-    axes = plots.new_axes((8.0, 9.0), nrows=4, ncols=1, sharex=True)
+    axes = plots.new_axes((8.0, 9.0), nrows=4, ncols=1, sharex=True, hgap=0.15)
     plots.plot_vs_time(frames, "h_m_cm", ylabel="h_m: peak height (cm)", ax=axes[0])
     plots.plot_vs_time(frames, "H_cm", ylabel="H: drop height (cm)", ax=axes[1],
                        legend=False)
@@ -475,6 +497,10 @@ def _img(png: bytes, alt: str, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
+#: rows of the v-against-H table written into report.html (all of them in v_vs_H.csv)
+HTML_TABLE_ROWS = 1000
+
+
 def render_html(summary: dict, figures: dict[str, bytes], table: pd.DataFrame,
                 frames: pd.DataFrame, title: str, extra_html: str = "") -> str:
     """The self-contained report page: inline CSS, figures as base64 PNG, no external
@@ -572,7 +598,7 @@ weighted by δ(v²/2) = v·δv; errors scaled by the reduced χ². The F-test p-
 <h3>Failed frames</h3>
 {failed_html}
 <details><summary>v against H table ({len(table)} rows, also in v_vs_H.csv)</summary>
-{_table_html(table)}
+{_table_html(table, max_rows=HTML_TABLE_ROWS)}
 </details>
 <details><summary>Run options, calibration and timings (run.json)</summary>
 <pre>{html.escape(json.dumps(run_keys, indent=2) if run_keys else "(no run.json)")}</pre>
@@ -639,7 +665,8 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
                          h_ref_cm=h_ref_cm, direction=direction, gap_cm=gap_cm,
                          bulk_density_g_cm3=bulk_density_g_cm3)
     frames = aval.frames     # (v^2/2 against H: between avalanches when intermittent)
-    table = growth.v_vs_H_table(frames.loc[aval.between])
+    table = growth.v_vs_H_table(frames.loc[aval.between, [
+        c for c in growth.V_VS_H_INPUTS if c in frames.columns]])
     fit = growth.fit_energy_vs_H(table["H_cm"], table["v_cm_s"], table["v_err_cm_s"],
                                  groups=table["source"])
     if not fit.success:
