@@ -84,11 +84,29 @@ def _granularity(small, sm):
 def _run_tops(mask, floor_r):
     """Per column, the top row of the run of ``mask`` resting on row ``floor_r`` (the
     lowest row at or above the floor not in ``mask``, plus one; ``floor_r + 1`` when
-    the floor's own row is not in it)."""
-    rows = mask.shape[0]
-    r = np.arange(rows, dtype=np.int32)[:, None]
-    gap = np.where(~mask & (r <= floor_r[None, :]), r, -1).max(axis=0)
-    return gap + 1
+    the floor's own row is not in it). (Each row's rank, one more than its index, kept
+    per floor line, zeroed in ``mask``, the column's largest: one pass of cv2.reduce.)"""
+    rank = _floor_rank(mask.shape[0], floor_r)
+    return cv2.reduce(rank * ~mask, 0, cv2.REDUCE_MAX)[0].astype(np.int64)
+
+
+_RANK: dict = {}
+
+
+def _floor_rank(rows, floor_r):
+    """Per pixel of the working grid its row's index plus one at or above ``floor_r``,
+    0 below it (uint8, uint16 beyond 254 rows); kept for the last few floor lines."""
+    key = (rows, floor_r.tobytes())
+    got = _RANK.get(key)
+    if got is None:
+        dt = np.uint8 if rows < 255 else np.uint16
+        r = np.arange(rows)[:, None]
+        got = np.where(r <= floor_r[None, :], r + 1, 0).astype(dt)
+        got.setflags(write=False)
+        if len(_RANK) >= 8:
+            _RANK.clear()
+        _RANK[key] = got
+    return got
 
 
 def _smooth_cols(values, ok, size=7):
@@ -121,7 +139,7 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     # climbed the stream, or the texture of what is behind the cell)
     fin = np.isfinite(P)
     if fin.sum() >= 3 and np.isfinite(B).any():
-        p_med, b_med = np.median(P[fin]), np.nanmedian(B)
+        p_med, b_med = np.median(P[fin]), np.median(B[np.isfinite(B)])
         P = np.where(np.abs(P - p_med) > 0.5 * abs(b_med - p_med), np.nan, P)
     P_s = _smooth_cols(P, np.isfinite(P))
     B_s = _smooth_cols(B, np.isfinite(B))
@@ -158,15 +176,18 @@ def _textured(tex, inner):
     # SPECK_SHARE of the largest go
     n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8)
     if n > 2:
-        area = stats[1:, cv2.CC_STAT_AREA]
-        keep = np.r_[False, area >= SPECK_SHARE * area.max()]
-        textured = keep[lab].astype(np.uint8)
+        area = stats[:, cv2.CC_STAT_AREA]
+        keep = area >= SPECK_SHARE * area[1:].max()
+        keep[0] = False
+        if not keep[1:].all():
+            return np.take(keep, lab), thr_t
     return textured.astype(bool), thr_t
 
 
 def _trace(sm, tex, thr_t, textured, geo):
-    """``(J, dark, (P, B), top)`` of the working image ``sm`` (smoothed at the grain's
-    scale) given the texture: see :func:`front_normalised`; None without a pile."""
+    """``(J, dark, (P, B), top, near)`` of the working image ``sm`` (smoothed at the
+    grain's scale) given the texture (``near``: within two pixels of it): see
+    :func:`front_normalised`; None without a pile."""
     inner, floor_r = geo["inner"], geo["floor_r"]
     rows, cols = sm.shape
     top = _run_tops(textured, floor_r)
@@ -187,9 +208,12 @@ def _trace(sm, tex, thr_t, textured, geo):
         d = B_s - P_s
     d = sign * np.maximum(sign * d, 0.05 * np.maximum(np.abs(P_s), np.abs(B_s)) + 1e-4)
     B_s = P_s + d
-    J = PILE_LEVEL + (1 - PILE_LEVEL) * (sm - P_s[None, :]) / d[None, :]
-    J = np.clip(J, -1.0, 3.0).astype(np.float32)
-    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    # (float32, as the working image)
+    J = sm - P_s.astype(np.float32)[None, :]
+    J *= ((1 - PILE_LEVEL) / d).astype(np.float32)[None, :]
+    J += np.float32(PILE_LEVEL)
+    np.clip(J, -1.0, 3.0, out=J)
+    near = _near_texture(textured)
     # the run on the floor stops where two rows are smooth and at the background's level:
     # the gap between the apex and the grains falling above it
     bg = ((J > 0.9) & (tex < thr_t)).astype(np.uint8)
@@ -200,16 +224,23 @@ def _trace(sm, tex, thr_t, textured, geo):
     top = np.maximum(top, _run_tops(run, floor_r))
     # ... and its height profile is opened over 7 columns (a peak narrower than that is
     # the stream or grains falling, not the pile's apex, which J still keeps in the pile)
-    from scipy.ndimage import grey_opening
-    hgt = grey_opening(np.where(floor_r >= 0, floor_r - top, 0), size=7, mode="nearest")
+    hgt = np.where(floor_r >= 0, floor_r - top, 0).astype(np.float32)[None, :]
+    k7 = np.ones((1, 7), np.uint8)
+    hgt = cv2.dilate(cv2.erode(hgt, k7, borderType=cv2.BORDER_REPLICATE), k7,
+                     borderType=cv2.BORDER_REPLICATE)[0].astype(np.int64)
     top = np.where(floor_r >= 0, floor_r - hgt, top)
     r = np.arange(rows)[:, None]
     # the pile: what is at its level next to texture (with the stream above the apex), and
     # the textured run on the floor below its top rows (the gaps between bright grains)
     dark = ((r >= top[None, :] + 3) | ((J < FRONT_THRESHOLD) & near)) & inner
     # away from texture it is background, whatever its level (a room's shapes)
-    J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
-    return J, dark, (P_s, B_s), top
+    np.maximum(J, 1.0, out=J, where=~near)
+    return J, dark, (P_s, B_s), top, near
+
+
+def _near_texture(textured):
+    """The pixels within two (5x5) of a textured one."""
+    return cv2.dilate(textured.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
 
 
 #: the colour projection is used when it separates pile and background this many times
@@ -220,7 +251,7 @@ GREY_SEPARATES = 1.0
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _seeds(top, textured, geo):
+def _seeds(top, textured, geo, near=None):
     """The pile just below the traced ``top`` (the textured run, 3 rows down to 2 above
     the floor) and the background just above it (3-20 rows, away from texture); None
     with under 30 pixels of either."""
@@ -228,7 +259,7 @@ def _seeds(top, textured, geo):
     r = np.arange(inner.shape[0])[:, None]
     has = (floor_r >= 0)[None, :]
     pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
-    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    near = _near_texture(textured) if near is None else near
     back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
     if pile.sum() < 30 or back.sum() < 30:
         return None
@@ -241,10 +272,11 @@ def _weakest_stretch(img, pile, back, n=6):
     with 30 pixels of both at least), and that stretch's columns ``(c0, c1)`` (None: the
     whole). From the columns' sums, one pass."""
     sums = []
+    g = img.astype(float)
     for m in (pile, back):
-        v = np.where(m, img, 0).astype(float)
-        sums.append(np.cumsum(np.c_[m.sum(axis=0), v.sum(axis=0), (v * v).sum(axis=0)].T,
-                              axis=1))
+        v = np.where(m, g, 0.0)
+        sums.append(np.cumsum(np.stack([np.count_nonzero(m, axis=0), v.sum(axis=0),
+                                        (v * v).sum(axis=0)]), axis=1))
 
     def sep(c0, c1):            # columns c0 .. c1 - 1
         st = []
@@ -374,7 +406,7 @@ def front_normalised(small, geo, colour=None):
         return None
     textured, thr_t = got
     first = _trace(sm, tex, thr_t, textured, geo)
-    seeds = None if first is None else _seeds(first[3], textured, geo)
+    seeds = None if first is None else _seeds(first[3], textured, geo, first[4])
     sep = _trace_separation(sm, seeds)
     if sep < GREY_SEPARATES and colour is not None:
         colour = colour() if callable(colour) else colour
@@ -387,7 +419,7 @@ def front_normalised(small, geo, colour=None):
         if run is not None:
             ctex = run.astype(np.float32)
             other = _trace(sm, ctex, 0.5, run, geo)
-            o_seeds = None if other is None else _seeds(other[3], run, geo)
+            o_seeds = None if other is None else _seeds(other[3], run, geo, other[4])
             if _trace_separation(sm, o_seeds, colour) > sep:
                 first, textured, tex, thr_t, seeds = other, run, ctex, 0.5, o_seeds
     if first is None:
@@ -472,19 +504,22 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     working image's level ``P`` is lower than that of a textured pile: it is reduced in
     camera values, and the mean of a tone curve is not the tone curve of the mean.)"""
     P, B = levels
-    p = np.interp(u, column_u, P)[:, None]
-    b = np.interp(u, column_u, B)[:, None]
-    J = (PILE_LEVEL + (1 - PILE_LEVEL) * (lin - p) / (b - p)).astype(np.float32)
+    p = np.interp(u, column_u, P)
+    b = np.interp(u, column_u, B)
+    # (float32, as the bands)
+    J = lin - p.astype(np.float32)[:, None]
+    J *= ((1 - PILE_LEVEL) / (b - p)).astype(np.float32)[:, None]
+    J += np.float32(PILE_LEVEL)
     if v_floor is not None:
         n, m = J.shape
-        rows = np.asarray(first_row)[:, None] + np.arange(m)[None, :]
         vf = np.asarray(v_floor, dtype=float)
-        clear = rows[:, -1] < vf - 2.5          # the band's bottom inside the pile
+        first = np.asarray(first_row)
+        clear = first + (m - 1) < vf - 2.5          # the band's bottom inside the pile
         bottom = J[:, -4:].mean(axis=1)
         ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
         level = _smooth_cols(bottom.astype(float), ok, size=31)
         level = np.full(n, PILE_LEVEL) if level is None else level
-        J = _frame_to_pile(J, rows - vf[:, None], level)
+        J = _frame_to_pile(J, (first[:, None] + np.arange(m)[None, :]) - vf[:, None], level)
     top = J[:, :4].mean(axis=1)
     from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
