@@ -27,6 +27,8 @@ column as it always was.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 __all__ = ["surface_course", "surface_average", "edge_roughness_px", "ROUGH_PX"]
@@ -44,7 +46,6 @@ def surface_course(v_edge, valid, half):
     ``2 half + 1`` columns, then a local quadratic over as many (a curved tail is followed,
     the grains' bumps are not); None with fewer than two valid edges."""
     from scipy.ndimage import median_filter
-    from scipy.signal import savgol_filter
 
     idx = np.arange(v_edge.size)
     vv = np.flatnonzero(valid & np.isfinite(v_edge))
@@ -54,8 +55,37 @@ def surface_course(v_edge, valid, half):
     win = 2 * half + 1
     v = median_filter(v, size=win, mode="nearest")
     if win >= 5 and v.size > win:
-        v = savgol_filter(v, win, 2, mode="interp")
+        v = _quadratic_smooth(v, win)
     return v
+
+
+@functools.lru_cache(maxsize=16)
+def _quadratic_weights(win):
+    """The Savitzky-Golay weights of a local quadratic over ``win`` samples, and the
+    matrix that evaluates the quadratic fitted to the first ``win`` samples at the first
+    ``win // 2`` (read-only)."""
+    from scipy.signal import savgol_coeffs
+
+    t = np.arange(win, dtype=float)
+    V = np.vander(t, 3)
+    edge = V[:win // 2] @ np.linalg.pinv(V)
+    coeffs = savgol_coeffs(win, 2)
+    for a in (coeffs, edge):
+        a.setflags(write=False)
+    return coeffs, edge
+
+
+def _quadratic_smooth(v, win):
+    """``scipy.signal.savgol_filter(v, win, 2, mode="interp")`` (to rounding), with its
+    weights and edge fits made once per window."""
+    from scipy.ndimage import convolve1d
+
+    coeffs, edge = _quadratic_weights(win)
+    half = win // 2
+    y = convolve1d(v, coeffs, mode="constant")
+    y[:half] = edge @ v[:win]
+    y[-half:] = (edge @ v[-win:][::-1])[::-1]
+    return y
 
 
 def edge_roughness_px(v_edge, valid, ref):
