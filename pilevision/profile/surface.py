@@ -376,6 +376,22 @@ def _plateau_edge(x, h, valid, x_p, h_m, noise, cal):
     return None
 
 
+def _line(x, y):
+    """The least-squares line ``(slope, intercept)`` through ``(x, y)`` (``np.polyfit``'s
+    to rounding, in closed form about the means)."""
+    xm, ym = float(x.mean()), float(y.mean())
+    dx = x - xm
+    m = float(dx @ (y - ym)) / max(float(dx @ dx), 1e-300)
+    return m, ym - m * xm
+
+
+def _median(a):
+    """``np.median`` of a 1-D float array, by one partition."""
+    n = a.size
+    p = np.partition(a, ((n - 1) // 2, n // 2))
+    return 0.5 * (float(p[(n - 1) // 2]) + float(p[n // 2]))
+
+
 def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
     """Least-squares line through ``(x, y)``, first through the points ``start`` only, then
     refitted without the points more than ``k_up`` robust sigmas (at least ``floor_cm``)
@@ -384,11 +400,12 @@ def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
     keep = np.asarray(start, bool).copy()
     m = c = math.nan
     for _ in range(rounds):
-        if keep.sum() < 6:
+        if np.count_nonzero(keep) < 6:
             return math.nan, math.nan, keep
-        m, c = np.polyfit(x[keep], y[keep], 1)
+        m, c = _line(x[keep], y[keep])
         r = y - (m * x + c)
-        sd = max(1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))), floor_cm)
+        rk = r[keep]
+        sd = max(1.4826 * _median(np.abs(rk - _median(rk))), floor_cm)
         new = (r < k_up * sd) & (r > -k_down * sd)
         if np.array_equal(new, keep):
             break
@@ -731,7 +748,11 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             stream = obstructed & ~seg.excluded[c_w]
         n_excluded = int(hit.sum())
         obstructed = obstructed | hit
-    if seg.lighting == "front":
+    if seg.lighting == "front" and img.dtype == np.uint8:
+        # (gathered by one compiled pass from the image itself)
+        lin = _front_gather(None, None, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
+                            img, base, w, seg.front_weights)
+    elif seg.lighting == "front":
         if inside:
             idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
         else:
