@@ -71,14 +71,15 @@ def _granularity(small, sm):
     mean ``sm``. A grain texture varies in every direction and scores high; a smooth
     background and the straight edges of what stands behind the cell (a shelf, a box, the
     pile's own surface) vary in one direction only and score near 0."""
+    # (OpenCV's element-wise operations: one pass each over the float32 image)
     gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
-    jxx = cv2.blur(gx * gx, (5, 5))
-    jyy = cv2.blur(gy * gy, (5, 5))
-    jxy = cv2.blur(gx * gy, (5, 5))
-    half = 0.5 * (jxx - jyy)
-    l2 = 0.5 * (jxx + jyy) - np.sqrt(half * half + jxy * jxy)
-    return np.sqrt(np.clip(l2, 0, None)) / (8.0 * np.maximum(sm, 1e-4))
+    jxx = cv2.blur(cv2.multiply(gx, gx), (5, 5))
+    jyy = cv2.blur(cv2.multiply(gy, gy), (5, 5))
+    jxy = cv2.blur(cv2.multiply(gx, gy), (5, 5))
+    half = cv2.addWeighted(jxx, 0.5, jyy, -0.5, 0.0)
+    l2 = cv2.subtract(cv2.addWeighted(jxx, 0.5, jyy, 0.5, 0.0), cv2.magnitude(half, jxy))
+    return cv2.divide(cv2.sqrt(cv2.max(l2, 0.0)), cv2.max(sm, 1e-4), scale=1.0 / 8.0)
 
 
 def _run_tops(mask, floor_r):
@@ -174,7 +175,8 @@ def _textured(tex, inner):
     # a pile's texture covers an area; the corners of what stands behind the cell (a
     # shelf's, a box's: they vary in two directions too) are specks: the patches under
     # SPECK_SHARE of the largest go
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8,
+                                                        ltype=cv2.CV_16U)
     if n > 2:
         area = stats[:, cv2.CC_STAT_AREA]
         keep = area >= SPECK_SHARE * area[1:].max()
@@ -257,13 +259,37 @@ def _seeds(top, textured, geo, near=None):
     with under 30 pixels of either."""
     inner, floor_r = geo["inner"], geo["floor_r"]
     r = np.arange(inner.shape[0])[:, None]
-    has = (floor_r >= 0)[None, :]
-    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
+    inside, above_floor = _seed_region(inner, floor_r)
+    pile = textured & above_floor & (r >= top[None, :] + 3)
     near = _near_texture(textured) if near is None else near
-    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
-    if pile.sum() < 30 or back.sum() < 30:
+    back = inside & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
+    if np.count_nonzero(pile) < 30 or np.count_nonzero(back) < 30:
         return None
     return pile, back
+
+
+_SEED_REGION: dict = {}
+
+
+def _seed_region(inner, floor_r):
+    """The interior over the columns with a floor, and that interior 2 rows above the
+    floor and higher (:func:`_seeds`); kept for the last few geometries (read-only
+    arrays, :func:`pilevision.profile.segment._geometry`'s)."""
+    # (the geometry's arrays are kept with it, so their ids name them while kept)
+    key = (id(inner), id(floor_r))
+    got = _SEED_REGION.get(key)
+    if got is None or got[0] is not inner or got[1] is not floor_r:
+        r = np.arange(inner.shape[0])[:, None]
+        inside = inner & (floor_r >= 0)[None, :]
+        got = (inner, floor_r, inside, inside & (r <= floor_r[None, :] - 2))
+        if inner.flags.writeable or floor_r.flags.writeable:
+            return got[2:]          # (not the geometry's: not kept)
+        for g in got[2:]:
+            g.setflags(write=False)
+        if len(_SEED_REGION) >= 8:
+            _SEED_REGION.clear()
+        _SEED_REGION[key] = got
+    return got[2:]
 
 
 def _weakest_stretch(img, pile, back, n=6):
@@ -562,7 +588,11 @@ def _frame_to_pile(J, dv, level):
     from scipy.special import ndtr
 
     lv = level[:, None].astype(np.float32)
-    out = np.where(dv > 0.5, lv, J).astype(np.float32)
+    out = np.array(J, dtype=np.float32)
+    # (only the bands whose bottom is below the floor line: dv grows along each band)
+    a = np.flatnonzero(dv[:, -1] > 0.5)
+    if a.size:
+        out[a] = np.where(dv[a] > 0.5, lv[a], out[a])
     # (only the bands that reach the frame)
     c = np.flatnonzero(dv[:, -1] >= 2)
     if c.size == 0:
