@@ -29,6 +29,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .._stats import median as _median
+
 __all__ = ["front_normalised", "front_band", "detect_lighting", "separating_weights",
            "PILE_LEVEL"]
 
@@ -140,7 +142,7 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     # climbed the stream, or the texture of what is behind the cell)
     fin = np.isfinite(P)
     if fin.sum() >= 3 and np.isfinite(B).any():
-        p_med, b_med = np.median(P[fin]), np.median(B[np.isfinite(B)])
+        p_med, b_med = _median(P[fin]), _median(B[np.isfinite(B)])
         P = np.where(np.abs(P - p_med) > 0.5 * abs(b_med - p_med), np.nan, P)
     P_s = _smooth_cols(P, np.isfinite(P))
     B_s = _smooth_cols(B, np.isfinite(B))
@@ -201,10 +203,11 @@ def _trace(sm, tex, thr_t, textured, geo):
         return None
     P_s, B_s = got
     d = B_s - P_s
-    sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
+    med = _median(d[pile_col])
+    sign = 1.0 if med >= 0 else -1.0
     # a column whose background is nearly at the pile's level (a dark strip of the room
     # behind dark grains) takes the background of its neighbours
-    weak = sign * d < 0.5 * np.median(sign * d[pile_col])
+    weak = sign * d < 0.5 * (sign * med)
     if weak.any() and not weak.all():
         B_s = np.interp(np.arange(cols), np.flatnonzero(~weak), B_s[~weak])
         d = B_s - P_s
@@ -218,11 +221,11 @@ def _trace(sm, tex, thr_t, textured, geo):
     near = _near_texture(textured)
     # the run on the floor stops where two rows are smooth and at the background's level:
     # the gap between the apex and the grains falling above it
-    bg = ((J > 0.9) & (tex < thr_t)).astype(np.uint8)
-    bg = cv2.erode(bg, np.ones((2, 1), np.uint8), anchor=(0, 0)).astype(bool)
+    bg = ((J > 0.9) & (tex < thr_t)).view(np.uint8)
+    bg = cv2.erode(bg, np.ones((2, 1), np.uint8), anchor=(0, 0)).view(bool)
     # ... and where it is under three columns wide (a chain of grains falling)
-    run = cv2.morphologyEx((textured & ~bg).astype(np.uint8), cv2.MORPH_OPEN,
-                           np.ones((1, 3), np.uint8)).astype(bool)
+    run = cv2.morphologyEx((textured & ~bg).view(np.uint8), cv2.MORPH_OPEN,
+                           np.ones((1, 3), np.uint8)).view(bool)
     top = np.maximum(top, _run_tops(run, floor_r))
     # ... and its height profile is opened over 7 columns (a peak narrower than that is
     # the stream or grains falling, not the pile's apex, which J still keeps in the pile)
@@ -300,7 +303,10 @@ def _weakest_stretch(img, pile, back, n=6):
     sums = []
     g = img.astype(float)
     for m in (pile, back):
-        v = np.where(m, g, 0.0)
+        # (the rows that hold any: the others add nothing to the columns' sums)
+        rr = np.flatnonzero(m.any(axis=1))
+        r0, r1 = (rr[0], rr[-1] + 1) if rr.size else (0, 0)
+        v = np.where(m[r0:r1], g[r0:r1], 0.0)
         sums.append(np.cumsum(np.stack([np.count_nonzero(m, axis=0), v.sum(axis=0),
                                         (v * v).sum(axis=0)]), axis=1))
 
@@ -545,7 +551,7 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
         ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
         level = _smooth_cols(bottom.astype(float), ok, size=31)
         level = np.full(n, PILE_LEVEL) if level is None else level
-        J = _frame_to_pile(J, (first[:, None] + np.arange(m)[None, :]) - vf[:, None], level)
+        J = _frame_to_pile(J, first, vf, level)
     top = J[:, :4].mean(axis=1)
     from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
@@ -577,27 +583,33 @@ def _frame_blur(J, dv, frame):
     return float(sig[int(np.argmin(cost))])
 
 
-def _frame_to_pile(J, dv, level):
+def _frame_to_pile(J, first, vf, level):
     """The bands ``J`` with the frame below the floor seen as the pile (``level`` per
-    column): the rows more than half a pixel below the floor line (``dv`` rows from it)
-    at that level, and in the rows above it the frame's share (its blurred step
-    ``Phi(dv / sigma)``, :func:`_frame_blur`) moved from the frame's level (rows 2-4
-    below the floor) to the pile's. A bare floor is then an edge at the floor line and a
+    column): the rows more than half a pixel below the floor line (``dv`` rows from it:
+    the bands start at image rows ``first``, the floor line is at ``vf``) at that level,
+    and in the rows above it the frame's share (its blurred step ``Phi(dv / sigma)``,
+    :func:`_frame_blur`) moved from the frame's level (rows 2-4 below the floor) to the
+    pile's. A bare floor is then an edge at the floor line and a
     thin layer on it an edge at its own surface, whatever the frame's level, as in a
     backlit cell whose frame is as dark as its pile."""
     from scipy.special import ndtr
 
     lv = level[:, None].astype(np.float32)
     out = np.array(J, dtype=np.float32)
+    m = J.shape[1]
     # (only the bands whose bottom is below the floor line: dv grows along each band)
-    a = np.flatnonzero(dv[:, -1] > 0.5)
-    if a.size:
-        out[a] = np.where(dv[a] > 0.5, lv[a], out[a])
-    # (only the bands that reach the frame)
-    c = np.flatnonzero(dv[:, -1] >= 2)
-    if c.size == 0:
+    bottom = (first + (m - 1)) - vf
+    a = np.flatnonzero(bottom > 0.5)
+    if a.size == 0:
         return out
-    Jc, dc = J[c], dv[c]
+    dv = (first[a, None] + np.arange(m)[None, :]) - vf[a, None]
+    out[a] = np.where(dv > 0.5, lv[a], out[a])
+    # (only the bands that reach the frame)
+    ca = np.flatnonzero(bottom[a] >= 2)
+    if ca.size == 0:
+        return out
+    c = a[ca]
+    Jc, dc = J[c], dv[ca]
     sel = (dc >= 2) & (dc <= 4)
     frame = (Jc * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
     sigma = _frame_blur(Jc, dc, frame)

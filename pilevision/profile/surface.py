@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from .._stats import median as _median
 from .._stats import true_runs
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
@@ -383,13 +384,6 @@ def _line(x, y):
     dx = x - xm
     m = float(dx @ (y - ym)) / max(float(dx @ dx), 1e-300)
     return m, ym - m * xm
-
-
-def _median(a):
-    """``np.median`` of a 1-D float array, by one partition."""
-    n = a.size
-    p = np.partition(a, ((n - 1) // 2, n // 2))
-    return 0.5 * (float(p[(n - 1) // 2]) + float(p[n // 2]))
 
 
 def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):

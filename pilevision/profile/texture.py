@@ -31,6 +31,8 @@ import functools
 
 import numpy as np
 
+from .._stats import median
+
 __all__ = ["surface_course", "surface_average", "edge_roughness_px", "ROUGH_PX"]
 
 #: the column-by-column edge is averaged along the surface where it strays from its own
@@ -95,7 +97,7 @@ def edge_roughness_px(v_edge, valid, ref):
     if ok.sum() < 20:
         return float("nan")
     r = v_edge[ok] - ref[ok]
-    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+    return float(1.4826 * median(np.abs(r - median(r))))
 
 
 def surface_average(band, base, obstructed, ref, half):
