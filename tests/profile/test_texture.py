@@ -113,3 +113,21 @@ def test_coarse_grains_keep_v_and_h_m_near_the_truth(name):
         dh.append(prof.h_m_cm - t.h_m_cm)
     assert abs(np.mean(dh)) < 0.06
     assert abs(np.mean(dv)) < 0.05
+
+
+@pytest.mark.parametrize("win", [5, 19, 31])
+def test_course_quadratic_is_savitzky_golay(win):
+    """The course's local quadratic is scipy's Savitzky-Golay filter (mode "interp", its
+    ends fitted by a quadratic over the last window), to rounding, on a curved course with
+    noise; and the landing-clear peak's line is np.polyfit's."""
+    from scipy.signal import savgol_filter
+
+    from pilevision.profile.texture import _quadratic_smooth
+
+    rng = np.random.default_rng(win)
+    x = np.arange(400.0)
+    v = 50 + 0.3 * x + 2e-3 * (x - 150) ** 2 + rng.normal(0, 0.5, x.size)
+    want = savgol_filter(v, win, 2, mode="interp")
+    np.testing.assert_allclose(_quadratic_smooth(v, win), want, rtol=0, atol=1e-9)
+    m, c = S._line(x[:win], v[:win])
+    np.testing.assert_allclose((m, c), np.polyfit(x[:win], v[:win], 1), rtol=1e-9)
