@@ -36,6 +36,15 @@ def nanmedian(a) -> float:
     return median(a[np.isfinite(a)])
 
 
+def line_fit(x, y) -> tuple[float, float]:
+    """The least-squares line ``(slope, intercept)`` through ``(x, y)``, 1-D float arrays
+    (``np.polyfit(x, y, 1)``'s to rounding, in closed form about the means)."""
+    xm, ym = float(x.mean()), float(y.mean())
+    dx = x - xm
+    m = float(dx @ (y - ym)) / max(float(dx @ dx), 1e-300)
+    return m, ym - m * xm
+
+
 def solve_small(A, b, damping=0.0):
     """Solve ``(A + damping diag(A)) x = b`` for a small (k <= 16 or so) system by
     Gaussian elimination with partial pivoting (a compiled loop: numpy's and LAPACK's

@@ -35,8 +35,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from .._stats import line_fit, true_runs
 from .._stats import median as _median
-from .._stats import true_runs
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
 from ..flags import codes, flag
@@ -377,15 +377,6 @@ def _plateau_edge(x, h, valid, x_p, h_m, noise, cal):
     return None
 
 
-def _line(x, y):
-    """The least-squares line ``(slope, intercept)`` through ``(x, y)`` (``np.polyfit``'s
-    to rounding, in closed form about the means)."""
-    xm, ym = float(x.mean()), float(y.mean())
-    dx = x - xm
-    m = float(dx @ (y - ym)) / max(float(dx @ dx), 1e-300)
-    return m, ym - m * xm
-
-
 def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
     """Least-squares line through ``(x, y)``, first through the points ``start`` only, then
     refitted without the points more than ``k_up`` robust sigmas (at least ``floor_cm``)
@@ -396,7 +387,7 @@ def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
     for _ in range(rounds):
         if np.count_nonzero(keep) < 6:
             return math.nan, math.nan, keep
-        m, c = _line(x[keep], y[keep])
+        m, c = line_fit(x[keep], y[keep])
         r = y - (m * x + c)
         rk = r[keep]
         sd = max(1.4826 * _median(np.abs(rk - _median(rk))), floor_cm)

@@ -122,6 +122,7 @@ def test_course_quadratic_is_savitzky_golay(win):
     noise; and the landing-clear peak's line is np.polyfit's."""
     from scipy.signal import savgol_filter
 
+    from pilevision._stats import line_fit
     from pilevision.profile.texture import _quadratic_smooth
 
     rng = np.random.default_rng(win)
@@ -129,5 +130,5 @@ def test_course_quadratic_is_savitzky_golay(win):
     v = 50 + 0.3 * x + 2e-3 * (x - 150) ** 2 + rng.normal(0, 0.5, x.size)
     want = savgol_filter(v, win, 2, mode="interp")
     np.testing.assert_allclose(_quadratic_smooth(v, win), want, rtol=0, atol=1e-9)
-    m, c = S._line(x[:win], v[:win])
+    m, c = line_fit(x[:win], v[:win])
     np.testing.assert_allclose((m, c), np.polyfit(x[:win], v[:win], 1), rtol=1e-9)
