@@ -29,6 +29,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .._stats import median as _median
+
 __all__ = ["front_normalised", "front_band", "detect_lighting", "separating_weights",
            "PILE_LEVEL"]
 
@@ -71,24 +73,43 @@ def _granularity(small, sm):
     mean ``sm``. A grain texture varies in every direction and scores high; a smooth
     background and the straight edges of what stands behind the cell (a shelf, a box, the
     pile's own surface) vary in one direction only and score near 0."""
+    # (OpenCV's element-wise operations: one pass each over the float32 image)
     gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
-    jxx = cv2.blur(gx * gx, (5, 5))
-    jyy = cv2.blur(gy * gy, (5, 5))
-    jxy = cv2.blur(gx * gy, (5, 5))
-    half = 0.5 * (jxx - jyy)
-    l2 = 0.5 * (jxx + jyy) - np.sqrt(half * half + jxy * jxy)
-    return np.sqrt(np.clip(l2, 0, None)) / (8.0 * np.maximum(sm, 1e-4))
+    jxx = cv2.blur(cv2.multiply(gx, gx), (5, 5))
+    jyy = cv2.blur(cv2.multiply(gy, gy), (5, 5))
+    jxy = cv2.blur(cv2.multiply(gx, gy), (5, 5))
+    half = cv2.addWeighted(jxx, 0.5, jyy, -0.5, 0.0)
+    l2 = cv2.subtract(cv2.addWeighted(jxx, 0.5, jyy, 0.5, 0.0), cv2.magnitude(half, jxy))
+    return cv2.divide(cv2.sqrt(cv2.max(l2, 0.0)), cv2.max(sm, 1e-4), scale=1.0 / 8.0)
 
 
 def _run_tops(mask, floor_r):
     """Per column, the top row of the run of ``mask`` resting on row ``floor_r`` (the
     lowest row at or above the floor not in ``mask``, plus one; ``floor_r + 1`` when
-    the floor's own row is not in it)."""
-    rows = mask.shape[0]
-    r = np.arange(rows, dtype=np.int32)[:, None]
-    gap = np.where(~mask & (r <= floor_r[None, :]), r, -1).max(axis=0)
-    return gap + 1
+    the floor's own row is not in it). (Each row's rank, one more than its index, kept
+    per floor line, zeroed in ``mask``, the column's largest: one pass of cv2.reduce.)"""
+    rank = _floor_rank(mask.shape[0], floor_r)
+    return cv2.reduce(rank * ~mask, 0, cv2.REDUCE_MAX)[0].astype(np.int64)
+
+
+_RANK: dict = {}
+
+
+def _floor_rank(rows, floor_r):
+    """Per pixel of the working grid its row's index plus one at or above ``floor_r``,
+    0 below it (uint8, uint16 beyond 254 rows); kept for the last few floor lines."""
+    key = (rows, floor_r.tobytes())
+    got = _RANK.get(key)
+    if got is None:
+        dt = np.uint8 if rows < 255 else np.uint16
+        r = np.arange(rows)[:, None]
+        got = np.where(r <= floor_r[None, :], r + 1, 0).astype(dt)
+        got.setflags(write=False)
+        if len(_RANK) >= 8:
+            _RANK.clear()
+        _RANK[key] = got
+    return got
 
 
 def _smooth_cols(values, ok, size=7):
@@ -121,7 +142,7 @@ def _levels(sm, top, floor_r, top_r, pile_col):
     # climbed the stream, or the texture of what is behind the cell)
     fin = np.isfinite(P)
     if fin.sum() >= 3 and np.isfinite(B).any():
-        p_med, b_med = np.median(P[fin]), np.nanmedian(B)
+        p_med, b_med = _median(P[fin]), _median(B[np.isfinite(B)])
         P = np.where(np.abs(P - p_med) > 0.5 * abs(b_med - p_med), np.nan, P)
     P_s = _smooth_cols(P, np.isfinite(P))
     B_s = _smooth_cols(B, np.isfinite(B))
@@ -156,17 +177,21 @@ def _textured(tex, inner):
     # a pile's texture covers an area; the corners of what stands behind the cell (a
     # shelf's, a box's: they vary in two directions too) are specks: the patches under
     # SPECK_SHARE of the largest go
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(textured, connectivity=8,
+                                                        ltype=cv2.CV_16U)
     if n > 2:
-        area = stats[1:, cv2.CC_STAT_AREA]
-        keep = np.r_[False, area >= SPECK_SHARE * area.max()]
-        textured = keep[lab].astype(np.uint8)
+        area = stats[:, cv2.CC_STAT_AREA]
+        keep = area >= SPECK_SHARE * area[1:].max()
+        keep[0] = False
+        if not keep[1:].all():
+            return np.take(keep, lab), thr_t
     return textured.astype(bool), thr_t
 
 
 def _trace(sm, tex, thr_t, textured, geo):
-    """``(J, dark, (P, B), top)`` of the working image ``sm`` (smoothed at the grain's
-    scale) given the texture: see :func:`front_normalised`; None without a pile."""
+    """``(J, dark, (P, B), top, near)`` of the working image ``sm`` (smoothed at the
+    grain's scale) given the texture (``near``: within two pixels of it): see
+    :func:`front_normalised`; None without a pile."""
     inner, floor_r = geo["inner"], geo["floor_r"]
     rows, cols = sm.shape
     top = _run_tops(textured, floor_r)
@@ -178,38 +203,49 @@ def _trace(sm, tex, thr_t, textured, geo):
         return None
     P_s, B_s = got
     d = B_s - P_s
-    sign = 1.0 if np.median(d[pile_col]) >= 0 else -1.0
+    med = _median(d[pile_col])
+    sign = 1.0 if med >= 0 else -1.0
     # a column whose background is nearly at the pile's level (a dark strip of the room
     # behind dark grains) takes the background of its neighbours
-    weak = sign * d < 0.5 * np.median(sign * d[pile_col])
+    weak = sign * d < 0.5 * (sign * med)
     if weak.any() and not weak.all():
         B_s = np.interp(np.arange(cols), np.flatnonzero(~weak), B_s[~weak])
         d = B_s - P_s
     d = sign * np.maximum(sign * d, 0.05 * np.maximum(np.abs(P_s), np.abs(B_s)) + 1e-4)
     B_s = P_s + d
-    J = PILE_LEVEL + (1 - PILE_LEVEL) * (sm - P_s[None, :]) / d[None, :]
-    J = np.clip(J, -1.0, 3.0).astype(np.float32)
-    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    # (float32, as the working image)
+    J = sm - P_s.astype(np.float32)[None, :]
+    J *= ((1 - PILE_LEVEL) / d).astype(np.float32)[None, :]
+    J += np.float32(PILE_LEVEL)
+    np.clip(J, -1.0, 3.0, out=J)
+    near = _near_texture(textured)
     # the run on the floor stops where two rows are smooth and at the background's level:
     # the gap between the apex and the grains falling above it
-    bg = ((J > 0.9) & (tex < thr_t)).astype(np.uint8)
-    bg = cv2.erode(bg, np.ones((2, 1), np.uint8), anchor=(0, 0)).astype(bool)
+    bg = ((J > 0.9) & (tex < thr_t)).view(np.uint8)
+    bg = cv2.erode(bg, np.ones((2, 1), np.uint8), anchor=(0, 0)).view(bool)
     # ... and where it is under three columns wide (a chain of grains falling)
-    run = cv2.morphologyEx((textured & ~bg).astype(np.uint8), cv2.MORPH_OPEN,
-                           np.ones((1, 3), np.uint8)).astype(bool)
+    run = cv2.morphologyEx((textured & ~bg).view(np.uint8), cv2.MORPH_OPEN,
+                           np.ones((1, 3), np.uint8)).view(bool)
     top = np.maximum(top, _run_tops(run, floor_r))
     # ... and its height profile is opened over 7 columns (a peak narrower than that is
     # the stream or grains falling, not the pile's apex, which J still keeps in the pile)
-    from scipy.ndimage import grey_opening
-    hgt = grey_opening(np.where(floor_r >= 0, floor_r - top, 0), size=7, mode="nearest")
+    hgt = np.where(floor_r >= 0, floor_r - top, 0).astype(np.float32)[None, :]
+    k7 = np.ones((1, 7), np.uint8)
+    hgt = cv2.dilate(cv2.erode(hgt, k7, borderType=cv2.BORDER_REPLICATE), k7,
+                     borderType=cv2.BORDER_REPLICATE)[0].astype(np.int64)
     top = np.where(floor_r >= 0, floor_r - hgt, top)
     r = np.arange(rows)[:, None]
     # the pile: what is at its level next to texture (with the stream above the apex), and
     # the textured run on the floor below its top rows (the gaps between bright grains)
     dark = ((r >= top[None, :] + 3) | ((J < FRONT_THRESHOLD) & near)) & inner
     # away from texture it is background, whatever its level (a room's shapes)
-    J = np.where(near, J, np.maximum(J, 1.0)).astype(np.float32)
-    return J, dark, (P_s, B_s), top
+    np.maximum(J, 1.0, out=J, where=~near)
+    return J, dark, (P_s, B_s), top, near
+
+
+def _near_texture(textured):
+    """The pixels within two (5x5) of a textured one."""
+    return cv2.dilate(textured.view(np.uint8), np.ones((5, 5), np.uint8)).view(bool)
 
 
 #: the colour projection is used when it separates pile and background this many times
@@ -220,19 +256,43 @@ GREY_SEPARATES = 1.0
 _LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _seeds(top, textured, geo):
+def _seeds(top, textured, geo, near=None):
     """The pile just below the traced ``top`` (the textured run, 3 rows down to 2 above
     the floor) and the background just above it (3-20 rows, away from texture); None
     with under 30 pixels of either."""
     inner, floor_r = geo["inner"], geo["floor_r"]
     r = np.arange(inner.shape[0])[:, None]
-    has = (floor_r >= 0)[None, :]
-    pile = textured & inner & has & (r >= top[None, :] + 3) & (r <= floor_r[None, :] - 2)
-    near = cv2.dilate(textured.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-    back = inner & has & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
-    if pile.sum() < 30 or back.sum() < 30:
+    inside, above_floor = _seed_region(inner, floor_r)
+    pile = textured & above_floor & (r >= top[None, :] + 3)
+    near = _near_texture(textured) if near is None else near
+    back = inside & ~near & (r <= top[None, :] - 3) & (r >= top[None, :] - 20)
+    if np.count_nonzero(pile) < 30 or np.count_nonzero(back) < 30:
         return None
     return pile, back
+
+
+_SEED_REGION: dict = {}
+
+
+def _seed_region(inner, floor_r):
+    """The interior over the columns with a floor, and that interior 2 rows above the
+    floor and higher (:func:`_seeds`); kept for the last few geometries (read-only
+    arrays, :func:`pilevision.profile.segment._geometry`'s)."""
+    # (the geometry's arrays are kept with it, so their ids name them while kept)
+    key = (id(inner), id(floor_r))
+    got = _SEED_REGION.get(key)
+    if got is None or got[0] is not inner or got[1] is not floor_r:
+        r = np.arange(inner.shape[0])[:, None]
+        inside = inner & (floor_r >= 0)[None, :]
+        got = (inner, floor_r, inside, inside & (r <= floor_r[None, :] - 2))
+        if inner.flags.writeable or floor_r.flags.writeable:
+            return got[2:]          # (not the geometry's: not kept)
+        for g in got[2:]:
+            g.setflags(write=False)
+        if len(_SEED_REGION) >= 8:
+            _SEED_REGION.clear()
+        _SEED_REGION[key] = got
+    return got[2:]
 
 
 def _weakest_stretch(img, pile, back, n=6):
@@ -241,10 +301,14 @@ def _weakest_stretch(img, pile, back, n=6):
     with 30 pixels of both at least), and that stretch's columns ``(c0, c1)`` (None: the
     whole). From the columns' sums, one pass."""
     sums = []
+    g = img.astype(float)
     for m in (pile, back):
-        v = np.where(m, img, 0).astype(float)
-        sums.append(np.cumsum(np.c_[m.sum(axis=0), v.sum(axis=0), (v * v).sum(axis=0)].T,
-                              axis=1))
+        # (the rows that hold any: the others add nothing to the columns' sums)
+        rr = np.flatnonzero(m.any(axis=1))
+        r0, r1 = (rr[0], rr[-1] + 1) if rr.size else (0, 0)
+        v = np.where(m[r0:r1], g[r0:r1], 0.0)
+        sums.append(np.cumsum(np.stack([np.count_nonzero(m, axis=0), v.sum(axis=0),
+                                        (v * v).sum(axis=0)]), axis=1))
 
     def sep(c0, c1):            # columns c0 .. c1 - 1
         st = []
@@ -374,7 +438,7 @@ def front_normalised(small, geo, colour=None):
         return None
     textured, thr_t = got
     first = _trace(sm, tex, thr_t, textured, geo)
-    seeds = None if first is None else _seeds(first[3], textured, geo)
+    seeds = None if first is None else _seeds(first[3], textured, geo, first[4])
     sep = _trace_separation(sm, seeds)
     if sep < GREY_SEPARATES and colour is not None:
         colour = colour() if callable(colour) else colour
@@ -387,7 +451,7 @@ def front_normalised(small, geo, colour=None):
         if run is not None:
             ctex = run.astype(np.float32)
             other = _trace(sm, ctex, 0.5, run, geo)
-            o_seeds = None if other is None else _seeds(other[3], run, geo)
+            o_seeds = None if other is None else _seeds(other[3], run, geo, other[4])
             if _trace_separation(sm, o_seeds, colour) > sep:
                 first, textured, tex, thr_t, seeds = other, run, ctex, 0.5, o_seeds
     if first is None:
@@ -472,19 +536,22 @@ def front_band(lin, u, column_u, levels, ncol, first_row=None, v_floor=None):
     working image's level ``P`` is lower than that of a textured pile: it is reduced in
     camera values, and the mean of a tone curve is not the tone curve of the mean.)"""
     P, B = levels
-    p = np.interp(u, column_u, P)[:, None]
-    b = np.interp(u, column_u, B)[:, None]
-    J = (PILE_LEVEL + (1 - PILE_LEVEL) * (lin - p) / (b - p)).astype(np.float32)
+    p = np.interp(u, column_u, P)
+    b = np.interp(u, column_u, B)
+    # (float32, as the bands)
+    J = lin - p.astype(np.float32)[:, None]
+    J *= ((1 - PILE_LEVEL) / (b - p)).astype(np.float32)[:, None]
+    J += np.float32(PILE_LEVEL)
     if v_floor is not None:
         n, m = J.shape
-        rows = np.asarray(first_row)[:, None] + np.arange(m)[None, :]
         vf = np.asarray(v_floor, dtype=float)
-        clear = rows[:, -1] < vf - 2.5          # the band's bottom inside the pile
+        first = np.asarray(first_row)
+        clear = first + (m - 1) < vf - 2.5          # the band's bottom inside the pile
         bottom = J[:, -4:].mean(axis=1)
         ok = clear & (bottom < 0.5 * (1 + PILE_LEVEL))
         level = _smooth_cols(bottom.astype(float), ok, size=31)
         level = np.full(n, PILE_LEVEL) if level is None else level
-        J = _frame_to_pile(J, rows - vf[:, None], level)
+        J = _frame_to_pile(J, first, vf, level)
     top = J[:, :4].mean(axis=1)
     from scipy.ndimage import median_filter
     b_model = median_filter(top.astype(float), size=max(3, ncol), mode="nearest")
@@ -516,23 +583,33 @@ def _frame_blur(J, dv, frame):
     return float(sig[int(np.argmin(cost))])
 
 
-def _frame_to_pile(J, dv, level):
+def _frame_to_pile(J, first, vf, level):
     """The bands ``J`` with the frame below the floor seen as the pile (``level`` per
-    column): the rows more than half a pixel below the floor line (``dv`` rows from it)
-    at that level, and in the rows above it the frame's share (its blurred step
-    ``Phi(dv / sigma)``, :func:`_frame_blur`) moved from the frame's level (rows 2-4
-    below the floor) to the pile's. A bare floor is then an edge at the floor line and a
+    column): the rows more than half a pixel below the floor line (``dv`` rows from it:
+    the bands start at image rows ``first``, the floor line is at ``vf``) at that level,
+    and in the rows above it the frame's share (its blurred step ``Phi(dv / sigma)``,
+    :func:`_frame_blur`) moved from the frame's level (rows 2-4 below the floor) to the
+    pile's. A bare floor is then an edge at the floor line and a
     thin layer on it an edge at its own surface, whatever the frame's level, as in a
     backlit cell whose frame is as dark as its pile."""
     from scipy.special import ndtr
 
     lv = level[:, None].astype(np.float32)
-    out = np.where(dv > 0.5, lv, J).astype(np.float32)
-    # (only the bands that reach the frame)
-    c = np.flatnonzero(dv[:, -1] >= 2)
-    if c.size == 0:
+    out = np.array(J, dtype=np.float32)
+    m = J.shape[1]
+    # (only the bands whose bottom is below the floor line: dv grows along each band)
+    bottom = (first + (m - 1)) - vf
+    a = np.flatnonzero(bottom > 0.5)
+    if a.size == 0:
         return out
-    Jc, dc = J[c], dv[c]
+    dv = (first[a, None] + np.arange(m)[None, :]) - vf[a, None]
+    out[a] = np.where(dv > 0.5, lv[a], out[a])
+    # (only the bands that reach the frame)
+    ca = np.flatnonzero(bottom[a] >= 2)
+    if ca.size == 0:
+        return out
+    c = a[ca]
+    Jc, dc = J[c], dv[ca]
     sel = (dc >= 2) & (dc <= 4)
     frame = (Jc * sel).sum(axis=1) / np.maximum(sel.sum(axis=1), 1)
     sigma = _frame_blur(Jc, dc, frame)

@@ -35,7 +35,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from .._stats import true_runs
+from .._stats import line_fit, true_runs
+from .._stats import median as _median
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
 from ..flags import codes, flag
@@ -384,11 +385,12 @@ def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
     keep = np.asarray(start, bool).copy()
     m = c = math.nan
     for _ in range(rounds):
-        if keep.sum() < 6:
+        if np.count_nonzero(keep) < 6:
             return math.nan, math.nan, keep
-        m, c = np.polyfit(x[keep], y[keep], 1)
+        m, c = line_fit(x[keep], y[keep])
         r = y - (m * x + c)
-        sd = max(1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep])))), floor_cm)
+        rk = r[keep]
+        sd = max(1.4826 * _median(np.abs(rk - _median(rk))), floor_cm)
         new = (r < k_up * sd) & (r > -k_down * sd)
         if np.array_equal(new, keep):
             break
@@ -731,7 +733,11 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             stream = obstructed & ~seg.excluded[c_w]
         n_excluded = int(hit.sum())
         obstructed = obstructed | hit
-    if seg.lighting == "front":
+    if seg.lighting == "front" and img.dtype == np.uint8:
+        # (gathered by one compiled pass from the image itself)
+        lin = _front_gather(None, None, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
+                            img, base, w, seg.front_weights)
+    elif seg.lighting == "front":
         if inside:
             idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
         else:
