@@ -269,6 +269,7 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
         if math.isfinite(cal_cm) and cal_cm > 0:
             sys_cm = math.hypot(sys_cm, cal_cm)
         kw.setdefault("edge_systematic_cm", sys_cm)
+    kw.setdefault("rough_edge", True)
     kw.pop("direction", None)
     away = int(profile.away)
     which = ("away", "toward") if flank == "both" else (flank,)
@@ -312,6 +313,27 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
                 "angle (values kept for diagnosis)")
         res = _replace(res, **changes)
     return res
+
+
+def _edge_roughness(main, x, h, seg) -> float:
+    """The rough layer's thickness (cm): the residuals' robust spread about the fitted
+    curve beyond the point-to-point noise (:func:`_noise_from_data`, second differences,
+    blind to what is correlated over a grain), ``sqrt(max(0, s_res^2 - s_white^2))``.
+
+    A surface of grains is a layer as thick as its roughness, and the traced edge lies
+    somewhere in it (the grains' tops, their mean occupancy, a rolling layer's fringe):
+    where the surface the model describes sits in that layer is not told by the data and
+    is common to the whole flank. It moves every height, h_m and the tail together, so it
+    enters as the edge systematic's rank-one term. Zero on a smooth edge, whose residuals
+    are its point noise."""
+    r = main["state"]["dh"]      # vertical residuals, as the heights' noise
+    if r.size < MIN_POINTS:
+        return 0.0
+    s_res = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    s_white = _noise_from_data(x, h, seg)
+    if not (math.isfinite(s_res) and math.isfinite(s_white)):
+        return 0.0
+    return math.sqrt(max(0.0, s_res * s_res - s_white * s_white))
 
 
 def _ends_at_wall(profile, x_toward) -> bool:
@@ -370,9 +392,10 @@ def _straighter_toward(main, x, h, seg, dirs, h_m, t_fixed, t_start, est_noise, 
 def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
          angle_guess_deg=None, u_cm_s=0.0, noise_cm=None, loss="soft_l1", bootstrap=0,
          seed=None, residual="orthogonal", compare_tail=True, flank="away",
-         edge_systematic_cm=0.0, straight=()):
+         edge_systematic_cm=0.0, straight=(), rough_edge=False):
     # straight: flank indices fitted straight, or "choose" (the toward flank's shape by
-    # the data: _straighter_toward)
+    # the data: _straighter_toward); rough_edge: the edge's place in a rough layer of
+    # grains is part of the systematic (:func:`_edge_roughness`, image profiles only)
     mdl = _check_args(model, gamma_per_s, angle_deg, angle_guess_deg, u_cm_s, noise_cm, loss,
                       bootstrap, flanks[0][2])
     if residual not in ("orthogonal", "vertical"):
@@ -432,6 +455,9 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
     if int(main["state"]["active"].size) < MIN_POINTS:
         return _failed(mdl, "fewer than MIN_POINTS points above the noise floor after the fit",
                        flags | {"few_points"}, **common)
+    if rough_edge:
+        edge_systematic_cm = math.hypot(edge_systematic_cm or 0.0,
+                                        _edge_roughness(main, x, h, seg))
     if edge_systematic_cm and edge_systematic_cm > 0:
         _add_edge_systematic(main, float(edge_systematic_cm))
     result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common,
