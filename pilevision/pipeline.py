@@ -59,8 +59,9 @@ class FrameResult:
         True when the outlet was taken at the cell's top edge (none given, none seen).
     h_m_err_cm, H_err_cm : float
         1-sigma of h_m and H from the calibration (the corners' errors, inferred corners'
-        included, and the edge tracer's systematic) and the measured outlet's own error
-        (:func:`pilevision.calibrate.funnel.height_errors`); an outlet given or assumed
+        included, and the edge tracer's systematic), the measured outlet's own error
+        (:func:`pilevision.calibrate.funnel.height_errors`) and the surface's own
+        (``Profile.h_m_err_cm``: the apex read off the flanks); an outlet given or assumed
         counts as exact.
     gamma_per_s : float
         gamma used for v (NaN when unknown: then v is NaN, a and the tail length are not).
@@ -337,8 +338,13 @@ def _outlet(image, calibration, profile, given_cm, response, partial, flags) -> 
         partial["funnel_outlet_cm"] = outlet
         flags.append(text)
     partial["H_cm"] = outlet - float(profile.h_m_cm)
-    partial["h_m_err_cm"], partial["H_err_cm"] = height_errors(
-        calibration, float(profile.x_peak_cm), float(profile.h_m_cm), found)
+    h_err, H_err = height_errors(calibration, float(profile.x_peak_cm),
+                                 float(profile.h_m_cm), found)
+    # the surface's own share (the apex read off rough flanks), which H shares with h_m
+    own = float(getattr(profile, "h_m_err_cm", math.nan))
+    if math.isfinite(own):
+        h_err, H_err = math.hypot(h_err, own), math.hypot(H_err, own)
+    partial["h_m_err_cm"], partial["H_err_cm"] = h_err, H_err
 
 
 def with_outlet(image, calibration, *, response="auto", lighting="auto", ignore=None,

@@ -15,7 +15,8 @@ failed frames carry NaN values, ``status`` and ``error``.
 #: wedge's angle on the same flank, beside the tail model's ``angle_deg`` (the two are one
 #: where the wedge is the model, or where the tail model did not fit: flag ``model_misfit``);
 #: ``h_m_err_cm`` and ``H_err_cm`` the 1-sigma of h_m and H from the calibration (the
-#: corners' errors, inferred corners' included) and a measured outlet's own error.
+#: corners' errors, inferred corners' included), a measured outlet's own error and the
+#: apex's own, read off the surface (``Profile.h_m_err_cm``).
 FRAME_COLUMNS = (
     "source", "frame", "time_s", "status", "error", "flags", "flag_codes",
     "h_m_cm", "h_m_err_cm", "x_peak_cm", "x_p_fit_cm", "direction", "angle_deg",

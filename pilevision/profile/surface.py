@@ -51,6 +51,7 @@ from ._kernels import (
     trimmed_line,
     working_grey8,
 )
+from .apex import apex_error
 from .exclude import fill_columns, ignore_mask
 from .front import front_band
 from .segment import (
@@ -114,6 +115,11 @@ class Profile:
         carry no usable height; :meth:`flank` leaves them out.
     lighting : str
         "back" or "front": how the cell was lit (what ``lighting="auto"`` found).
+    h_m_err_cm : float
+        1-sigma of ``h_m_cm`` from the surface itself
+        (:func:`pilevision.profile.apex.apex_error`: the flanks' lines at the apex, the
+        rough layer's thickness, the apex's other readings); the calibration's share is
+        :func:`pilevision.calibrate.funnel.height_errors`'. NaN when not measured.
     """
 
     x_cm: np.ndarray
@@ -131,6 +137,7 @@ class Profile:
     v_px: np.ndarray | None = None
     on_floor: np.ndarray | None = None
     lighting: str = "back"
+    h_m_err_cm: float = math.nan
 
     @property
     def x_p_cm(self) -> float:
@@ -797,6 +804,9 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     win = peak_window_cm(cal)
     x_p, h_m, pflags = _peak(x, h, valid, gap, win)
+    readings = [h_m]        # the apex's other readings: its error covers them
+    if not pflags:
+        readings.append(_peak_in_window(x[valid], h[valid], gap, 2 * win)[1])
     if seg.lighting == "back" and not pflags:
         x_p, h_m = _peak_clear_of_landing(x, h, valid, x_p, h_m, gap, noise, cal, win)
     if FLAG_ONE_FLANK in pflags:
@@ -827,7 +837,8 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
             foot = float(xs[low[0]])
         elif xs.size:
             flags.append(FLAG_TAIL_CUT if away > 0 else FLAG_TAIL_CUT_LEFT)
+    h_m_err = apex_error(x, h, valid, float(x_p), float(h_m), gap, win, noise, readings)
     return Profile(x_cm=x, h_cm=h, quality=quality, valid=valid, x_peak_cm=float(x_p),
                    h_m_cm=float(h_m), away=away, foot_x_cm=foot, noise_cm=noise,
                    flags=tuple(flags), calibration=cal, u_px=uo, v_px=vo, on_floor=on_floor,
-                   lighting=seg.lighting)
+                   lighting=seg.lighting, h_m_err_cm=float(h_m_err))
