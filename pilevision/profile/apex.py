@@ -43,13 +43,27 @@ def _side(x, h, x_p):
     return float(m), s2 * _tau(r) * (1.0 / n + ub * ub / sxx), math.sqrt(s2)
 
 
+def _one_flank_error(x, valid, x_p, sides, gap_cm):
+    """1-sigma of an apex seen on one flank only (its height the highest measured
+    point): the true apex lies somewhere above the hidden stretch on the other side, up
+    to the measured flank's slope times that stretch (from ``x_p`` to the nearest valid
+    point beyond it, or to the profile's end); half that rise."""
+    k = 0 if sides[0] is None else 1
+    side = -1 if k == 0 else 1
+    d = side * (x - x_p)
+    beyond = d[valid & (d > gap_cm)]
+    reach = float(beyond.min()) if beyond.size else float(max(d.max(), 0.0))
+    return 0.5 * abs(sides[1 - k][0]) * reach
+
+
 def apex_error(x, h, valid, x_p, h_m, gap_cm, window_cm, noise_cm, readings=()):
     """1-sigma (cm) of the peak height ``h_m`` at ``x_p`` (NaN when it cannot be said).
 
     Three parts in quadrature:
 
     - the statistical error of the flanks' lines where they meet: a line through each
-      flank's valid points from ``gap_cm`` to two windows from the apex, its value at
+      flank's valid points from ``gap_cm`` to ``window_cm`` from the apex (where the
+      peak's lines are fitted; widened up to three times for six points), its value at
       ``x_p`` uncertain by its residuals' spread with their autocorrelation time
       (:func:`_tau`), the two combined as the intersection weighs them (by the other
       flank's slope);
@@ -57,18 +71,28 @@ def apex_error(x, h, valid, x_p, h_m, gap_cm, window_cm, noise_cm, readings=()):
       ``noise_cm`` (second differences do not see noise correlated over a grain): a
       surface of grains is a layer that thick, and which height in it is the pile's is
       not told by the data (the same term as in the fit's edge systematic);
-    - the largest distance of ``readings`` (other reasonable readings of the apex: other
-      windows, with or without what lands on the apex) from ``h_m``.
+    - the largest distance of ``readings`` (other reasonable readings of the apex: with
+      or without what lands on it) from ``h_m``.
+
+    An apex seen on one flank only is uncertain by what the hidden side may hold
+    (:func:`_one_flank_error`).
     """
     if not (math.isfinite(x_p) and math.isfinite(h_m)):
         return math.nan
     sides = []
     for side in (-1, 1):
         d = side * (x - x_p)
-        sel = valid & (d > gap_cm) & (d <= 2.0 * window_cm)
-        sides.append(_side(x[sel], h[sel], x_p))
-    if sides[0] is None or sides[1] is None:
+        fit = None
+        for k in (1, 2, 3):        # widened where the stream hides the apex's side
+            sel = valid & (d > gap_cm) & (d <= k * window_cm)
+            fit = _side(x[sel], h[sel], x_p)
+            if fit is not None:
+                break
+        sides.append(fit)
+    if sides[0] is None and sides[1] is None:
         return math.nan
+    if sides[0] is None or sides[1] is None:
+        return _one_flank_error(x, valid, x_p, sides, gap_cm)
     (mL, vL, sL), (mR, vR, sR) = sides
     wsum = abs(mL) + abs(mR)
     if not wsum > 0:

@@ -804,9 +804,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     win = peak_window_cm(cal)
     x_p, h_m, pflags = _peak(x, h, valid, gap, win)
-    readings = [h_m]        # the apex's other readings: its error covers them
-    if not pflags:
-        readings.append(_peak_in_window(x[valid], h[valid], gap, 2 * win)[1])
+    readings = [h_m]        # the apex's other reading (with what lands on it): covered
     if seg.lighting == "back" and not pflags:
         x_p, h_m = _peak_clear_of_landing(x, h, valid, x_p, h_m, gap, noise, cal, win)
     if FLAG_ONE_FLANK in pflags:
