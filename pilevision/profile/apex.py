@@ -28,19 +28,23 @@ def _tau(r: np.ndarray) -> float:
 
 def _side(x, h, x_p):
     """``(slope, variance of the line at x_p, residuals' spread)`` of one flank's points,
-    the variance inflated by the residuals' autocorrelation time; None if too few."""
+    the variance inflated by the residuals' autocorrelation time ``tau`` and the spread
+    taken over ``n - 2 tau`` degrees of freedom (correlated residuals lose more of their
+    spread to the line than independent ones); None if too few."""
     if x.size < 6:
         return None
     u = x - x_p
     m, c = np.polyfit(u, h, 1)
     r = h - (m * u + c)
     n = x.size
-    s2 = float(r @ r) / (n - 2)
+    tau = _tau(r)
+    # the line's two parameters take about 2 tau points' worth of correlated residuals
+    s2 = float(r @ r) / max(n - 2.0 * tau, 2.0)
     ub = float(u.mean())
     sxx = float(((u - ub) ** 2).sum())
     if not sxx > 0:
         return None
-    return float(m), s2 * _tau(r) * (1.0 / n + ub * ub / sxx), math.sqrt(s2)
+    return float(m), s2 * tau * (1.0 / n + ub * ub / sxx), math.sqrt(s2)
 
 
 def _one_flank_error(x, valid, x_p, sides, gap_cm):
