@@ -144,14 +144,57 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
             else np.full(n, ""))
     ffr = _num(frames_df, "frame")
     xp, hm = _num(frames_df, "x_peak_cm"), _num(frames_df, "h_m_cm")
+    rows, prof = [], []
     for i in range(n):
         if not ok[i] or not np.isfinite(ffr[i]):
             continue
         p = pos.get((fsrc[i], int(ffr[i])))
         if p is not None:
-            area[i], err[i] = profile_area(*with_peak(x[p], h[p], xp[i], hm[i]),
-                                           cell_w_cm)
+            rows.append(i)
+            prof.append(with_peak(x[p], h[p], xp[i], hm[i]))
+    if rows:
+        area[rows], err[rows] = _areas_sorted(prof, cell_w_cm)
     return area, err
+
+
+def _areas_sorted(profiles: list, cell_w_cm: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`profile_area` of many profiles (finite points sorted by x, as
+    :func:`with_peak` gives them), the profiles of one length at a time as the rows of an
+    array (row sums and medians are those of the rows alone, to the bit)."""
+    area, err = np.full(len(profiles), np.nan), np.full(len(profiles), np.nan)
+    wall = cell_w_cm is not None and np.isfinite(cell_w_cm)
+    by_len: dict[int, list] = {}
+    for i, (x, h) in enumerate(profiles):
+        if x.size < 2:
+            continue
+        h = np.clip(h, 0.0, None)
+        if wall:
+            keep = (x >= 0) & (x <= cell_w_cm)
+            x, h = x[keep], h[keep]
+            if x.size < 2:
+                continue
+            x = np.concatenate([[0.0], x, [cell_w_cm]])
+            h = np.concatenate([[h[0]], h, [h[-1]]])
+        by_len.setdefault(x.size, []).append((i, x, h))
+    for group in by_len.values():
+        idx = np.array([g[0] for g in group])
+        xs, hs = np.stack([g[1] for g in group]), np.stack([g[2] for g in group])
+        dx = np.diff(xs, axis=1)
+        w = np.zeros(xs.shape)
+        w[:, :-1] += dx / 2
+        w[:, 1:] += dx / 2
+        area[idx] = np.sum(w * hs, axis=1)
+        err[idx] = _noise_rows(hs) * np.sqrt(np.sum(w * w, axis=1))
+    return area, err
+
+
+def _noise_rows(hs: np.ndarray) -> np.ndarray:
+    """:func:`_noise` of each row of ``hs``."""
+    d2 = np.diff(hs, 2, axis=1)
+    if d2.shape[1] < 5:
+        return np.full(hs.shape[0], np.nan)
+    med = np.median(d2, axis=1, keepdims=True)
+    return 1.4826 * np.median(np.abs(d2 - med), axis=1) / np.sqrt(6.0)
 
 
 def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
