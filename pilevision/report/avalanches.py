@@ -117,9 +117,11 @@ def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
     return out
 
 
-def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
+def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols,
+             pending: dict | None = None) -> bool:
     """Write ``cols`` of ``new`` into ``path`` (other cells byte for byte) if they
-    changed; True when written."""
+    changed, with the columns ``pending`` (name -> values) in the same pass; True when
+    ``cols`` were written."""
     changed = False
     for c in cols:
         a = old[c] if c in old.columns else pd.Series(np.nan, index=old.index)
@@ -132,14 +134,16 @@ def _rewrite(path: Path, old: pd.DataFrame, new: pd.DataFrame, cols) -> bool:
         y = new[c].to_numpy(float)
         changed |= not (np.array_equal(np.isnan(x), np.isnan(y)) and np.allclose(
             np.nan_to_num(x), np.nan_to_num(y), rtol=1e-9, atol=1e-12))
-    if not changed:
-        return False
-    from .build import _rewrite_columns
+    values = dict(pending or {})
+    if changed:
+        values.update({c: (new[c].astype(object).where(new[c].notna(), "").astype(str)
+                           .to_numpy(object) if c == "R_m_reason"
+                           else new[c].to_numpy(float)) for c in cols})
+    if values:
+        from .build import _rewrite_columns
 
-    _rewrite_columns(path, {c: (new[c].astype(object).where(new[c].notna(), "").astype(str)
-                                .to_numpy(object) if c == "R_m_reason"
-                                else new[c].to_numpy(float)) for c in cols})
-    return True
+        _rewrite_columns(path, values)
+    return changed
 
 
 def _pour_options(out_dir: Path, gap_cm, bulk) -> dict:
@@ -192,9 +196,10 @@ def _pour_summary(frames: pd.DataFrame, opts: dict) -> dict:
 
 def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
             min_frames: int = 3, h_ref_cm=None, direction="auto", gap_cm=None,
-            bulk_density_g_cm3=None) -> AvalancheReport:
-    """Fill the rate columns (rewriting ``frames.csv`` when they change), find the
-    avalanches and write ``avalanches.csv``."""
+            bulk_density_g_cm3=None, pending: dict | None = None) -> AvalancheReport:
+    """Fill the rate columns (rewriting ``frames.csv`` when they change, with the
+    columns ``pending``, name -> values, in the same pass), find the avalanches and write
+    ``avalanches.csv``."""
     out_dir = Path(out_dir)
     cell = (run.get("options") or {}).get("cell_size_cm") if isinstance(run, dict) else None
     cell_w = float(cell[0]) if isinstance(cell, (list, tuple)) and cell else None
@@ -204,7 +209,7 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
                                  min_frames=min_frames, h_ref_cm=h_ref_cm,
                                  direction=direction, gap_cm=opts["gap_cm"],
                                  bulk_density_g_cm3=opts["bulk_density_g_cm3"])
-    if _rewrite(out_dir / "frames.csv", frames, new, RATE_COLUMNS):
+    if _rewrite(out_dir / "frames.csv", frames, new, RATE_COLUMNS, pending):
         log.info("%s: area, Q and R_m filled", out_dir / "frames.csv")
     from ..batch.profile_store import read_profiles
     res = aval.find_avalanches(new, load_profiles=lambda keys: read_profiles(

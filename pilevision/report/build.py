@@ -191,9 +191,10 @@ def _run_options(run: dict) -> dict:
     return opts if isinstance(opts, dict) else {}
 
 
-def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = False,
-                    **kw) -> tuple[pd.DataFrame, bool]:
-    """Fill u_cm_s/u_over_v; rewrite ``path`` atomically when they change.
+def _fill_u_columns(frames: pd.DataFrame, *, growth_model: bool = False,
+                    **kw) -> tuple[pd.DataFrame, dict]:
+    """Fill u_cm_s/u_over_v: the frames with them, and the columns of ``frames.csv`` to
+    write (name -> values; empty when none changed).
 
     ``growth_model`` (a run with ``--model bcre-growth``): v_cm_s too, as gamma a + u
     (:func:`pilevision.growth.analysis.add_growth_columns`). v_err stays the fit's (u's own error,
@@ -208,9 +209,7 @@ def _fill_u_columns(path: Path, frames: pd.DataFrame, *, growth_model: bool = Fa
         same = np.array_equal(np.isnan(old), np.isnan(nv)) and np.allclose(
             np.nan_to_num(old), np.nan_to_num(nv), rtol=1e-9, atol=1e-12)
         changed |= not same
-    if changed:
-        _rewrite_columns(path, {c: new[c].to_numpy(float) for c in cols})
-    return new, changed
+    return new, ({c: new[c].to_numpy(float) for c in cols} if changed else {})
 
 
 def _rewrite_columns(path: Path, values: dict) -> None:
@@ -653,17 +652,17 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     frames = read_frames(frames_path, REPORT_FRAME_COLUMNS)
     run = _read_run(out_dir / "run.json")
     growth_model = _run_options(run).get("model") == "bcre-growth"
-    frames, rewrote = _fill_u_columns(frames_path, frames, window=window,
-                                      min_frames=min_frames, h_ref_cm=h_ref_cm,
-                                      direction=direction, growth_model=growth_model)
-    if rewrote:
+    frames, u_cols = _fill_u_columns(frames, window=window, min_frames=min_frames,
+                                     h_ref_cm=h_ref_cm, direction=direction,
+                                     growth_model=growth_model)
+    if u_cols:
         log.info("%s: u_cm_s and u_over_v filled%s", frames_path,
                  "; v = gamma a + u (bcre-growth)" if growth_model else "")
     have = _profile_index(out_dir)       # (source, frame) pairs: what the choice needs
 
     aval = _aval.analyse(out_dir, frames, run, window=window, min_frames=min_frames,
                          h_ref_cm=h_ref_cm, direction=direction, gap_cm=gap_cm,
-                         bulk_density_g_cm3=bulk_density_g_cm3)
+                         bulk_density_g_cm3=bulk_density_g_cm3, pending=u_cols)
     frames = aval.frames     # (v^2/2 against H: between avalanches when intermittent)
     table = growth.v_vs_H_table(frames.loc[aval.between, [
         c for c in growth.V_VS_H_INPUTS if c in frames.columns]])
