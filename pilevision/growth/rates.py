@@ -215,29 +215,55 @@ def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
     for idx, windows in time_windows(frames_df, usable, window, min_frames):
         good_e = ye[idx][np.isfinite(ye[idx]) & (ye[idx] > 0)]
         floor = float(np.median(good_e)) if good_e.size else np.nan
-        for row, w in windows:
-            slope[row], err[row] = _wls_slope(t[w], y[w], ye[w], floor)
+        _wls_windows([row for row, _ in windows], [t[w] for _, w in windows],
+                     [y[w] for _, w in windows], [ye[w] for _, w in windows], floor,
+                     slope, err)
     return slope, err
 
 
-def _wls_slope(t, y, ye, floor):
-    if t.max() - t.min() <= 0:
-        return np.nan, np.nan
+def _wls_windows(rows, ts, ys, yes, floor, slope, err) -> None:
+    """:func:`_wls_rows` of each window (``ts[i]``, ``ys[i]``, ``yes[i]``) into
+    ``slope[rows[i]]``, ``err[rows[i]]``; the windows of one length at a time, as the rows
+    of an array (row sums are those of each window alone, to the bit)."""
+    by_len: dict[int, list] = {}
+    for i, tw in enumerate(ts):
+        by_len.setdefault(tw.size, []).append(i)
+    rows = np.asarray(rows, dtype=np.intp)
+    for idx in by_len.values():
+        b, e = _wls_rows(np.stack([ts[i] for i in idx]), np.stack([ys[i] for i in idx]),
+                         np.stack([yes[i] for i in idx]), floor)
+        slope[rows[idx]], err[rows[idx]] = b, e
+
+
+def _wls_rows(t, y, ye, floor):
+    """(slopes, errors) of the weighted straight lines of each row of ``y`` on that of
+    ``t`` (``(m, k)`` arrays): weights 1/``ye``^2, ``floor`` where ``ye`` is missing or
+    not positive, equal weights when ``floor`` is NaN; the error is the slope's, scaled by
+    sqrt(reduced chi-square) (at least 1 when weighted). NaN slope where ``t`` has no
+    spread, NaN error with fewer than 3 points."""
+    m, k = t.shape
+    b, e = np.full(m, np.nan), np.full(m, np.nan)
+    spread = (t.max(axis=1) - t.min(axis=1)) > 0
+    if not spread.any():
+        return b, e
+    t, y, ye = t[spread], y[spread], ye[spread]
     weighted = np.isfinite(floor)
-    sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.size)
+    sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.shape)
     wt = 1.0 / sig ** 2
-    sw = wt.sum()
-    tm = (wt * t).sum() / sw
-    ym = (wt * y).sum() / sw
-    stt = (wt * (t - tm) ** 2).sum()
-    b = (wt * (t - tm) * (y - ym)).sum() / stt
-    dof = t.size - 2
+    sw = wt.sum(axis=1)
+    tm = ((wt * t).sum(axis=1) / sw)[:, None]
+    ym = ((wt * y).sum(axis=1) / sw)[:, None]
+    stt = (wt * (t - tm) ** 2).sum(axis=1)
+    bb = (wt * (t - tm) * (y - ym)).sum(axis=1) / stt
+    b[spread] = bb
+    dof = k - 2
     if dof < 1:
-        return float(b), np.nan
-    chi2 = float((wt * (y - ym - b * (t - tm)) ** 2).sum())
+        return b, e
+    chi2 = (wt * (y - ym - bb[:, None] * (t - tm)) ** 2).sum(axis=1)
     red = chi2 / dof
-    scale = max(red, 1.0) if weighted else red
-    return float(b), float(np.sqrt(scale / stt))
+    scale = np.maximum(red, 1.0) if weighted else red
+    e[spread] = np.sqrt(scale / stt)
+    return b, e
 
 
 def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int = 3,
@@ -248,10 +274,13 @@ def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames
     from the scatter of the front positions about the window's straight line (NaN with
     fewer than 3 frames)."""
     err = np.full(len(frames_df), np.nan)
-    for row, tw, x in front_windows(frames_df, window=window, min_frames=min_frames,
-                                    h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
-                                    direction=direction):
-        err[row] = _wls_slope(tw, x, np.full(tw.size, np.nan), np.nan)[1]
+    wins = list(front_windows(frames_df, window=window, min_frames=min_frames,
+                              h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
+                              direction=direction))
+    if wins:
+        rows, ts, xs = zip(*wins)
+        _wls_windows(rows, ts, xs, [np.full(tw.size, np.nan) for tw in ts], np.nan,
+                     np.full(len(frames_df), np.nan), err)
     return err
 
 
