@@ -144,41 +144,91 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
             else np.full(n, ""))
     ffr = _num(frames_df, "frame")
     xp, hm = _num(frames_df, "x_peak_cm"), _num(frames_df, "h_m_cm")
-    rows, prof = [], []
+    rows, segs = [], []
     for i in range(n):
         if not ok[i] or not np.isfinite(ffr[i]):
             continue
         p = pos.get((fsrc[i], int(ffr[i])))
         if p is not None:
             rows.append(i)
-            prof.append(with_peak(x[p], h[p], xp[i], hm[i]))
+            segs.append(p)
     if rows:
-        area[rows], err[rows] = _areas_sorted(prof, cell_w_cm)
+        rows = np.asarray(rows, dtype=np.intp)
+        flat = np.concatenate(segs)
+        seg = np.repeat(np.arange(rows.size), [p.size for p in segs])
+        xs, hs = x[flat], h[flat]
+        fin = np.isfinite(xs) & np.isfinite(hs)
+        xs, hs, seg = xs[fin], hs[fin], seg[fin]
+        if ((seg[1:] == seg[:-1]) & (xs[1:] < xs[:-1])).any():
+            o = np.lexsort((xs, seg))          # (stable: each profile's argsort by x)
+            xs, hs, seg = xs[o], hs[o], seg[o]
+        xs, hs, seg = _with_peaks(xs, hs, seg, rows.size, xp[rows], hm[rows])
+        area[rows], err[rows] = _areas_flat(xs, hs, seg, rows.size, cell_w_cm)
     return area, err
 
 
-def _areas_sorted(profiles: list, cell_w_cm: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`profile_area` of many profiles (finite points sorted by x, as
-    :func:`with_peak` gives them), the profiles of one length at a time as the rows of an
-    array (row sums and medians are those of the rows alone, to the bit)."""
-    area, err = np.full(len(profiles), np.nan), np.full(len(profiles), np.nan)
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.intp)
+
+
+def _with_peaks(x, h, seg, m, x_peak, h_m):
+    """:func:`with_peak` of ``m`` profiles at once, in flat arrays: ``x``, ``h`` their
+    finite points, sorted by x within each profile, ``seg`` the profile of each point
+    (ascending); the same three with the peaks."""
+    n = np.bincount(seg, minlength=m)
+    start = _offsets(n)
+    has = (n >= 2) & np.isfinite(x_peak) & np.isfinite(h_m)
+    on = np.flatnonzero(has)
+    has[on] = (x[start[on]] < x_peak[on]) & (x_peak[on] < x[start[on] + n[on] - 1])
+    on = np.flatnonzero(has)
+    if not on.size:
+        return x, h, seg
+    within = seg[1:] == seg[:-1]              # the spacings, each profile's sorted
+    d, dseg = np.diff(x)[within], seg[1:][within]
+    pick = has[dseg]
+    d, dseg = d[pick], dseg[pick]
+    d = d[np.lexsort((d, dseg))]
+    nd = np.bincount(dseg, minlength=m)
+    mid = _offsets(nd)[on] + nd[on] // 2
+    med = np.full(m, np.nan)
+    med[on] = np.where(nd[on] % 2 == 1, d[mid], 0.5 * (d[mid - 1] + d[mid]))
+    with np.errstate(invalid="ignore"):
+        near = has[seg] & (np.abs(x - x_peak[seg]) < 2.0 * med[seg])
+        x, h, seg = x[~near], h[~near], seg[~near]
+        below = x < x_peak[seg]
+    n2 = np.bincount(seg, minlength=m)
+    rank = np.arange(x.size) - _offsets(n2)[seg]
+    k = np.bincount(seg[below], minlength=m)   # (searchsorted: the points below the peak)
+    start3 = _offsets(n2 + has)
+    at = start3[seg] + rank + (has[seg] & (rank >= k[seg]))
+    peak_at = start3[on] + k[on]
+    size = x.size + on.size
+    x3, h3, seg3 = np.empty(size), np.empty(size), np.empty(size, dtype=seg.dtype)
+    x3[at], h3[at], seg3[at] = x, h, seg
+    x3[peak_at], h3[peak_at], seg3[peak_at] = x_peak[on], h_m[on], on
+    return x3, h3, seg3
+
+
+def _areas_flat(x, h, seg, m, cell_w_cm) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`profile_area` of ``m`` profiles in flat arrays (as :func:`_with_peaks`
+    gives them), the profiles of one length at a time as the rows of an array (row sums
+    and medians are those of each row alone, to the bit)."""
+    area, err = np.full(m, np.nan), np.full(m, np.nan)
+    h = np.clip(h, 0.0, None)
     wall = cell_w_cm is not None and np.isfinite(cell_w_cm)
-    by_len: dict[int, list] = {}
-    for i, (x, h) in enumerate(profiles):
-        if x.size < 2:
-            continue
-        h = np.clip(h, 0.0, None)
+    if wall:
+        keep = (x >= 0) & (x <= cell_w_cm)
+        x, h, seg = x[keep], h[keep], seg[keep]
+    n = np.bincount(seg, minlength=m)
+    start = _offsets(n)
+    for size in np.unique(n[n >= 2]):
+        idx = np.flatnonzero(n == size)
+        at = start[idx][:, None] + np.arange(size)
+        xs, hs = x[at], h[at]
         if wall:
-            keep = (x >= 0) & (x <= cell_w_cm)
-            x, h = x[keep], h[keep]
-            if x.size < 2:
-                continue
-            x = np.concatenate([[0.0], x, [cell_w_cm]])
-            h = np.concatenate([[h[0]], h, [h[-1]]])
-        by_len.setdefault(x.size, []).append((i, x, h))
-    for group in by_len.values():
-        idx = np.array([g[0] for g in group])
-        xs, hs = np.stack([g[1] for g in group]), np.stack([g[2] for g in group])
+            xs = np.concatenate([np.zeros((idx.size, 1)), xs,
+                                 np.full((idx.size, 1), float(cell_w_cm))], axis=1)
+            hs = np.concatenate([hs[:, :1], hs, hs[:, -1:]], axis=1)
         dx = np.diff(xs, axis=1)
         w = np.zeros(xs.shape)
         w[:, :-1] += dx / 2
