@@ -144,14 +144,107 @@ def profile_areas(frames_df: pd.DataFrame, profiles_df: pd.DataFrame | None,
             else np.full(n, ""))
     ffr = _num(frames_df, "frame")
     xp, hm = _num(frames_df, "x_peak_cm"), _num(frames_df, "h_m_cm")
+    rows, segs = [], []
     for i in range(n):
         if not ok[i] or not np.isfinite(ffr[i]):
             continue
         p = pos.get((fsrc[i], int(ffr[i])))
         if p is not None:
-            area[i], err[i] = profile_area(*with_peak(x[p], h[p], xp[i], hm[i]),
-                                           cell_w_cm)
+            rows.append(i)
+            segs.append(p)
+    if rows:
+        rows = np.asarray(rows, dtype=np.intp)
+        flat = np.concatenate(segs)
+        seg = np.repeat(np.arange(rows.size), [p.size for p in segs])
+        xs, hs = x[flat], h[flat]
+        fin = np.isfinite(xs) & np.isfinite(hs)
+        xs, hs, seg = xs[fin], hs[fin], seg[fin]
+        if ((seg[1:] == seg[:-1]) & (xs[1:] < xs[:-1])).any():
+            o = np.lexsort((xs, seg))          # (stable: each profile's argsort by x)
+            xs, hs, seg = xs[o], hs[o], seg[o]
+        xs, hs, seg = _with_peaks(xs, hs, seg, rows.size, xp[rows], hm[rows])
+        area[rows], err[rows] = _areas_flat(xs, hs, seg, rows.size, cell_w_cm)
     return area, err
+
+
+def _offsets(counts: np.ndarray) -> np.ndarray:
+    return np.concatenate(([0], np.cumsum(counts)[:-1])).astype(np.intp)
+
+
+def _with_peaks(x, h, seg, m, x_peak, h_m):
+    """:func:`with_peak` of ``m`` profiles at once, in flat arrays: ``x``, ``h`` their
+    finite points, sorted by x within each profile, ``seg`` the profile of each point
+    (ascending); the same three with the peaks."""
+    n = np.bincount(seg, minlength=m)
+    start = _offsets(n)
+    has = (n >= 2) & np.isfinite(x_peak) & np.isfinite(h_m)
+    on = np.flatnonzero(has)
+    has[on] = (x[start[on]] < x_peak[on]) & (x_peak[on] < x[start[on] + n[on] - 1])
+    on = np.flatnonzero(has)
+    if not on.size:
+        return x, h, seg
+    within = seg[1:] == seg[:-1]              # the spacings, each profile's sorted
+    d, dseg = np.diff(x)[within], seg[1:][within]
+    pick = has[dseg]
+    d, dseg = d[pick], dseg[pick]
+    d = d[np.lexsort((d, dseg))]
+    nd = np.bincount(dseg, minlength=m)
+    mid = _offsets(nd)[on] + nd[on] // 2
+    med = np.full(m, np.nan)
+    med[on] = np.where(nd[on] % 2 == 1, d[mid], 0.5 * (d[mid - 1] + d[mid]))
+    with np.errstate(invalid="ignore"):
+        near = has[seg] & (np.abs(x - x_peak[seg]) < 2.0 * med[seg])
+        x, h, seg = x[~near], h[~near], seg[~near]
+        below = x < x_peak[seg]
+    n2 = np.bincount(seg, minlength=m)
+    rank = np.arange(x.size) - _offsets(n2)[seg]
+    k = np.bincount(seg[below], minlength=m)   # (searchsorted: the points below the peak)
+    start3 = _offsets(n2 + has)
+    at = start3[seg] + rank + (has[seg] & (rank >= k[seg]))
+    peak_at = start3[on] + k[on]
+    size = x.size + on.size
+    x3, h3, seg3 = np.empty(size), np.empty(size), np.empty(size, dtype=seg.dtype)
+    x3[at], h3[at], seg3[at] = x, h, seg
+    x3[peak_at], h3[peak_at], seg3[peak_at] = x_peak[on], h_m[on], on
+    return x3, h3, seg3
+
+
+def _areas_flat(x, h, seg, m, cell_w_cm) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`profile_area` of ``m`` profiles in flat arrays (as :func:`_with_peaks`
+    gives them), the profiles of one length at a time as the rows of an array (row sums
+    and medians are those of each row alone, to the bit)."""
+    area, err = np.full(m, np.nan), np.full(m, np.nan)
+    h = np.clip(h, 0.0, None)
+    wall = cell_w_cm is not None and np.isfinite(cell_w_cm)
+    if wall:
+        keep = (x >= 0) & (x <= cell_w_cm)
+        x, h, seg = x[keep], h[keep], seg[keep]
+    n = np.bincount(seg, minlength=m)
+    start = _offsets(n)
+    for size in np.unique(n[n >= 2]):
+        idx = np.flatnonzero(n == size)
+        at = start[idx][:, None] + np.arange(size)
+        xs, hs = x[at], h[at]
+        if wall:
+            xs = np.concatenate([np.zeros((idx.size, 1)), xs,
+                                 np.full((idx.size, 1), float(cell_w_cm))], axis=1)
+            hs = np.concatenate([hs[:, :1], hs, hs[:, -1:]], axis=1)
+        dx = np.diff(xs, axis=1)
+        w = np.zeros(xs.shape)
+        w[:, :-1] += dx / 2
+        w[:, 1:] += dx / 2
+        area[idx] = np.sum(w * hs, axis=1)
+        err[idx] = _noise_rows(hs) * np.sqrt(np.sum(w * w, axis=1))
+    return area, err
+
+
+def _noise_rows(hs: np.ndarray) -> np.ndarray:
+    """:func:`_noise` of each row of ``hs``."""
+    d2 = np.diff(hs, 2, axis=1)
+    if d2.shape[1] < 5:
+        return np.full(hs.shape[0], np.nan)
+    med = np.median(d2, axis=1, keepdims=True)
+    return 1.4826 * np.median(np.abs(d2 - med), axis=1) / np.sqrt(6.0)
 
 
 def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
@@ -172,29 +265,55 @@ def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
     for idx, windows in time_windows(frames_df, usable, window, min_frames):
         good_e = ye[idx][np.isfinite(ye[idx]) & (ye[idx] > 0)]
         floor = float(np.median(good_e)) if good_e.size else np.nan
-        for row, w in windows:
-            slope[row], err[row] = _wls_slope(t[w], y[w], ye[w], floor)
+        _wls_windows([row for row, _ in windows], [t[w] for _, w in windows],
+                     [y[w] for _, w in windows], [ye[w] for _, w in windows], floor,
+                     slope, err)
     return slope, err
 
 
-def _wls_slope(t, y, ye, floor):
-    if t.max() - t.min() <= 0:
-        return np.nan, np.nan
+def _wls_windows(rows, ts, ys, yes, floor, slope, err) -> None:
+    """:func:`_wls_rows` of each window (``ts[i]``, ``ys[i]``, ``yes[i]``) into
+    ``slope[rows[i]]``, ``err[rows[i]]``; the windows of one length at a time, as the rows
+    of an array (row sums are those of each window alone, to the bit)."""
+    by_len: dict[int, list] = {}
+    for i, tw in enumerate(ts):
+        by_len.setdefault(tw.size, []).append(i)
+    rows = np.asarray(rows, dtype=np.intp)
+    for idx in by_len.values():
+        b, e = _wls_rows(np.stack([ts[i] for i in idx]), np.stack([ys[i] for i in idx]),
+                         np.stack([yes[i] for i in idx]), floor)
+        slope[rows[idx]], err[rows[idx]] = b, e
+
+
+def _wls_rows(t, y, ye, floor):
+    """(slopes, errors) of the weighted straight lines of each row of ``y`` on that of
+    ``t`` (``(m, k)`` arrays): weights 1/``ye``^2, ``floor`` where ``ye`` is missing or
+    not positive, equal weights when ``floor`` is NaN; the error is the slope's, scaled by
+    sqrt(reduced chi-square) (at least 1 when weighted). NaN slope where ``t`` has no
+    spread, NaN error with fewer than 3 points."""
+    m, k = t.shape
+    b, e = np.full(m, np.nan), np.full(m, np.nan)
+    spread = (t.max(axis=1) - t.min(axis=1)) > 0
+    if not spread.any():
+        return b, e
+    t, y, ye = t[spread], y[spread], ye[spread]
     weighted = np.isfinite(floor)
-    sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.size)
+    sig = np.where(np.isfinite(ye) & (ye > 0), ye, floor) if weighted else np.ones(t.shape)
     wt = 1.0 / sig ** 2
-    sw = wt.sum()
-    tm = (wt * t).sum() / sw
-    ym = (wt * y).sum() / sw
-    stt = (wt * (t - tm) ** 2).sum()
-    b = (wt * (t - tm) * (y - ym)).sum() / stt
-    dof = t.size - 2
+    sw = wt.sum(axis=1)
+    tm = ((wt * t).sum(axis=1) / sw)[:, None]
+    ym = ((wt * y).sum(axis=1) / sw)[:, None]
+    stt = (wt * (t - tm) ** 2).sum(axis=1)
+    bb = (wt * (t - tm) * (y - ym)).sum(axis=1) / stt
+    b[spread] = bb
+    dof = k - 2
     if dof < 1:
-        return float(b), np.nan
-    chi2 = float((wt * (y - ym - b * (t - tm)) ** 2).sum())
+        return b, e
+    chi2 = (wt * (y - ym - bb[:, None] * (t - tm)) ** 2).sum(axis=1)
     red = chi2 / dof
-    scale = max(red, 1.0) if weighted else red
-    return float(b), float(np.sqrt(scale / stt))
+    scale = np.maximum(red, 1.0) if weighted else red
+    e[spread] = np.sqrt(scale / stt)
+    return b, e
 
 
 def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames: int = 3,
@@ -205,10 +324,13 @@ def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames
     from the scatter of the front positions about the window's straight line (NaN with
     fewer than 3 frames)."""
     err = np.full(len(frames_df), np.nan)
-    for row, tw, x in front_windows(frames_df, window=window, min_frames=min_frames,
-                                    h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
-                                    direction=direction):
-        err[row] = _wls_slope(tw, x, np.full(tw.size, np.nan), np.nan)[1]
+    wins = list(front_windows(frames_df, window=window, min_frames=min_frames,
+                              h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
+                              direction=direction))
+    if wins:
+        rows, ts, xs = zip(*wins)
+        _wls_windows(rows, ts, xs, [np.full(tw.size, np.nan) for tw in ts], np.nan,
+                     np.full(len(frames_df), np.nan), err)
     return err
 
 
