@@ -8,9 +8,10 @@ contrast counts relative to its surroundings) on a reduced copy; the strongest s
 ridges of each direction by a projection over a range of angles (the ridge sheared by
 each); the four that make a quadrilateral of the cell's aspect, at each line width and
 sign searched, the one whose lines are seen as thin lines at full resolution taken; each
-refined at full resolution (the centroid of the
-line's dip, or peak, on profiles across it, against a straight baseline) and fitted with
-the robust lines of :mod:`pilevision.calibrate.lines`; the corners as for the framed cell
+refined at full resolution (the midpoint of the line's two 50 % edges on profiles
+across it sized to the line's measured width, each edge against the level just outside
+it: what stands behind need not be evenly lit) and fitted with the robust lines of
+:mod:`pilevision.calibrate.lines`; the corners as for the framed cell
 (:func:`pilevision.calibrate.detect.find_cell`), hidden bottom corners inferred.
 """
 
@@ -43,6 +44,10 @@ SIDE_STEP_MAX = 0.12
 #: ... plus this much (log intensity: 3 %), for lines that saturate (a glinting edge on a
 #: bright background has little depth left) and the sides' noise on smooth backgrounds
 SIDE_STEP_FLOOR = 0.03
+#: each side's level is taken from this far (px) beyond the line's expected edge (its blur)
+SIDE_GAP_PX = 3.0
+#: the least line width (px) the profiles across a line are sized for
+MIN_WIDTH_PX = 1.5
 #: the tolerance (px) of the consensus on each edge's line centres (:func:`_consensus`)
 CONSENSUS_PX = 0.2
 #: the found quadrilateral's aspect may differ from the cell's by this factor (square
@@ -119,6 +124,7 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
 def _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order, response):
     """The calibration from the coarse lines (reduced px) refined at full resolution."""
     rows, cols = logi.shape
+    w_px = _measured_width(logi, coarse, f, w_px, sign)
     fits = detect._EdgeFits()
     floor = None
     for name in ("left", "right", "top", "bottom"):
@@ -147,6 +153,21 @@ def _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order, resp
                                residual_px=rms, H_cm2px=cal.H_cm2px, response=str(response),
                                corners_err_px=err,
                                corners_inferred=(False, False) + (inferred is not None,) * 2)
+
+
+def _measured_width(logi, coarse, f, w_px, sign):
+    """The lines' width (px) as seen at full resolution: the median of the 50 % widths
+    on the wall and top lines' profiles (searched with ``w_px``), at least
+    :data:`MIN_WIDTH_PX`; ``w_px`` when too few are seen. The ridge's scale-normalised
+    strength favours the widest width searched (8 px for lines of 3.5 px at 1280x720),
+    and profiles that wide take in what stands beside the line (a shape behind the box,
+    the pile on the floor), which moves the line's centre by tenths of a pixel."""
+    seen = [_line_points(logi, name, coarse, f, w_px, sign, widths=True)[3]
+            for name in ("left", "right", "top")]
+    seen = np.concatenate(seen)
+    if seen.size < 30:
+        return w_px
+    return max(float(np.median(seen)), MIN_WIDTH_PX)
 
 
 def _best_seen(found, logi, f):
@@ -292,9 +313,10 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
     return float(score[k]), {e: (float(a), float(b)) for e, (a, b) in lines.items()}
 
 
-def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True):
+def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True, widths=False):
     """The edge's line centre at full resolution on profiles across it: ``(t, s, span)``
-    (t along the edge, s across; image px; span its length between the coarse corners)."""
+    (t along the edge, s across; image px; span its length between the coarse corners),
+    and (``widths``) the line's width on each of those profiles (px)."""
     rows, cols = logi.shape
 
     def to_full(p):
@@ -320,28 +342,68 @@ def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True):
     base = np.round(s_c).astype(int)
     idx = base[:, None] + np.arange(-half, half + 1)[None, :]
     prof = logi[t[:, None], idx] if vert else logi[idx, t[:, None]]
-    pos = _line_centre(prof, w_px, sign, strict)
+    pos, width, depth, step = _line_centre(prof, w_px, sign, strict)
+    seen = np.isfinite(pos) & (np.abs(step) < SIDE_STEP_FLOOR)
+    if seen.sum() >= 20:
+        # the line's own depth (its contrast against what it covers: one for the whole
+        # line) where its two sides agree: each edge then found at half of it below its
+        # own side, which a step at the line's centre (the pile under half of the line)
+        # moves neither
+        pos, width, _, _ = _line_centre(prof, w_px, sign, strict,
+                                     depth=float(np.median(depth[seen])))
     good = np.isfinite(pos)
+    if widths:
+        return t[good].astype(float), (base - half + pos)[good], span, width[good]
     return t[good].astype(float), (base - half + pos)[good], span
 
 
-def _line_centre(prof, w_px, sign, strict=True):
-    """Centre (index units) of the line in each profile: the midpoint of its two edges,
-    each the 50 % crossing between the line's core and the level on its own side (a step
-    between the two sides, such as a reflection ending at the edge, then moves neither);
-    NaN where the line is weak, too wide or not alone, and (``strict``) where its two
-    sides differ (:data:`SIDE_STEP_MAX`) or one side is grainy."""
-    p = sign * prof                       # the line a dip of p whichever its sign
+def _sides(p, w_px):
+    """The levels on the two sides of the dip of each profile ``p``, just outside its
+    expected edges, with the samples they are taken from and the dip's core:
+    ``(yl, yr, side_l, side_r, core_j)``."""
     n = p.shape[1]
     k = max(2, n // 6)
     x = np.arange(n)
     rows = np.arange(p.shape[0])
-    yl = np.median(p[:, :k], axis=1)
-    yr = np.median(p[:, -k:], axis=1)
     core_j = np.argmin(np.where((x >= k) & (x < n - k), p, np.inf), axis=1)
+    gap = int(math.ceil(0.5 * w_px + SIDE_GAP_PX))
+    side = np.arange(k)
+    il_s = np.clip(core_j[:, None] - gap - side[None, ::-1], 0, n - 1)
+    ir_s = np.clip(core_j[:, None] + gap + side[None, :], 0, n - 1)
+    side_l, side_r = p[rows[:, None], il_s], p[rows[:, None], ir_s]
+    yl = np.median(side_l, axis=1)
+    yr = np.median(side_r, axis=1)
+    return yl, yr, side_l, side_r, core_j
+
+
+def _line_centre(prof, w_px, sign, strict=True, depth=None):
+    """Centre (index units) of the line in each profile: the midpoint of its two edges,
+    each the 50 % crossing between the line's core and the level on its own side (a step
+    between the two sides, such as a reflection ending at the edge, then moves neither);
+    NaN where the line is weak, too wide or not alone, and (``strict``) where its two
+    sides differ (:data:`SIDE_STEP_MAX`) or one side is grainy.
+
+    Each side's level is taken just outside the line (from :data:`SIDE_GAP_PX` beyond its
+    expected edge), not at the profile's end: what stands behind the box is not flat (the
+    light's falloff, the lens's vignetting, an out-of-focus shape's edge a few pixels
+    from the line), and a level taken further out put the 50 % crossing of a side off by
+    tenths of a pixel. With ``depth`` (the line's depth below its sides, log intensity)
+    each edge is the crossing half of it below its own side, which a step at the line's
+    centre moves neither; else half way between that side and the line's core.
+
+    Returns ``(centre, width, depth, step)`` per profile: the centre (NaN where none),
+    the 50 % width, the core's depth below the lower side and the right side's level
+    less the left's (``sign`` times log intensity)."""
+    p = sign * prof                       # the line a dip of p whichever its sign
+    n = p.shape[1]
+    x = np.arange(n)
+    rows = np.arange(p.shape[0])
+    yl, yr, side_l, side_r, core_j = _sides(p, w_px)
     core = p[rows, core_j]
-    lvl_l, lvl_r = 0.5 * (yl + core), 0.5 * (yr + core)
-    # left edge: the last point at or above its level left of the core
+    if depth is None:
+        lvl_l, lvl_r = 0.5 * (yl + core), 0.5 * (yr + core)
+    else:
+        lvl_l, lvl_r = yl - 0.5 * depth, yr - 0.5 * depth
     left = (x[None, :] < core_j[:, None]) & (p >= lvl_l[:, None])
     il = np.where(left.any(axis=1), n - 1 - np.argmax(left[:, ::-1], axis=1), -1)
     right = (x[None, :] > core_j[:, None]) & (p >= lvl_r[:, None])
@@ -356,12 +418,12 @@ def _line_centre(prof, w_px, sign, strict=True):
     pos_l = il_c + fl
     pos_r = ir_c - 1 + fr
     depth = np.minimum(yl, yr) - core
-    noise_l = 1.4826 * np.median(np.abs(np.diff(p[:, :k], axis=1)), axis=1) + 1e-3
-    noise_r = 1.4826 * np.median(np.abs(np.diff(p[:, -k:], axis=1)), axis=1) + 1e-3
+    noise_l = 1.4826 * np.median(np.abs(np.diff(side_l, axis=1)), axis=1) + 1e-3
+    noise_r = 1.4826 * np.median(np.abs(np.diff(side_r, axis=1)), axis=1) + 1e-3
     noise = np.maximum(noise_l, noise_r)
     width = pos_r - pos_l
     ok = okc & (depth > 6 * noise) & (width <= 2.5 * w_px + 4) & (width > 0.3)
     if strict:
         ok &= (np.abs(yr - yl) < SIDE_STEP_MAX * depth + SIDE_STEP_FLOOR) \
             & (noise < 2.5 * np.minimum(noise_l, noise_r) + SIDE_STEP_FLOOR)  # (grains)
-    return np.where(ok, 0.5 * (pos_l + pos_r), np.nan)
+    return np.where(ok, 0.5 * (pos_l + pos_r), np.nan), width, depth, yr - yl

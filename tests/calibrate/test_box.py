@@ -68,3 +68,41 @@ def test_a_room_behind_a_small_box_is_no_dark_frame():
     cal = find_cell(r.image, response="srgb", source="box.jpg")
     err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
     assert np.median(err) < 0.3, err
+
+
+def _vignetted(name, width, height, seed, vignetting):
+    scene, box = CASES[name]
+    cam = (Camera(width=width, height=height, fill=0.8, vignetting=vignetting)
+           if seed % 2 == 0 else
+           Camera(width=width, height=height, fill=0.8, vignetting=vignetting,
+                  rotation_deg=-2.0, keystone=(-0.02, 0.01)))
+    return render_box(scene, cam, box, seed=seed)
+
+
+@pytest.mark.parametrize("name", list(CASES))
+@pytest.mark.parametrize("seed", [2, 3])
+def test_a_vignetted_box_is_found_on_every_background(name, seed):
+    """A lens darkening the corners by a stop (vignetting 0.5) and a room behind whose
+    shapes end next to the lines: each line's edges are taken against the level just
+    outside it, on profiles sized to its measured width (a bottom corner before a room was
+    2.4 px off at 640x360 with levels taken at the ends of profiles sized for 8 px)."""
+    r = _vignetted(name, 640, 360, seed, 0.5)
+    cal = find_cell(r.image, response="srgb", source="box.jpg")
+    err = np.hypot(*(cal.corners_px - r.truth.corners_px).T)
+    assert np.median(err) < 0.3 and err.max() < 1.0, err
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("vignetting", [0.0, 0.3, 0.5])
+@pytest.mark.parametrize("name", list(CASES))
+def test_boxes_at_720p_under_every_vignetting(name, vignetting):
+    """Before a room the pile lies under half of the floor's line: the line's depth, one
+    for the whole line, sets each edge's level against its own side (with the core's
+    level instead the bottom corners were up to 0.7 px off at 1280x720)."""
+    errs = []
+    for seed in (0, 1):
+        r = _vignetted(name, 1280, 720, seed, vignetting)
+        cal = find_cell(r.image, response="srgb", source="box.jpg")
+        errs.append(np.hypot(*(cal.corners_px - r.truth.corners_px).T))
+    err = np.concatenate(errs)
+    assert np.median(err) < 0.3 and err.max() < 0.6, err
