@@ -46,6 +46,10 @@ SIDE_STEP_MAX = 0.12
 SIDE_STEP_FLOOR = 0.03
 #: each side's level is taken from this far (px) beyond the line's expected edge (its blur)
 SIDE_GAP_PX = 3.0
+#: a line seen with even sides (within :data:`SIDE_STEP_FLOOR`) on at least this many
+#: profiles spread over this share of its length is refined on those alone
+MIN_EVEN = 40
+EVEN_EXTENT = 0.3
 #: the least line width (px) the profiles across a line are sized for
 MIN_WIDTH_PX = 1.5
 #: the tolerance (px) of the consensus on each edge's line centres (:func:`_consensus`)
@@ -124,17 +128,20 @@ def find_box(image, *, cell_size_cm=(45.0, 22.0), source=None, response="auto",
 def _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order, response):
     """The calibration from the coarse lines (reduced px) refined at full resolution."""
     rows, cols = logi.shape
-    w_px = _measured_width(logi, coarse, f, w_px, sign)
+    w_px, depth = _measured_line(logi, coarse, f, w_px, sign)
     fits = detect._EdgeFits()
     floor = None
     for name in ("left", "right", "top", "bottom"):
-        tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign)
+        tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign, depth=depth)
+        if tt.size >= 20:
+            tt, ss = _consensus(tt, ss)
         if name != "bottom" and (tt.size < 20 or np.ptp(tt) < 0.2 * span):
             # a wall along an edge of what stands behind it (the sides differ all along):
             # its profiles taken whatever their sides, the consensus keeps the straight part
-            tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign, strict=False)
-        if tt.size >= 20:
-            tt, ss = _consensus(tt, ss)
+            tt, ss, span = _line_points(logi, name, coarse, f, w_px, sign, strict=False,
+                                        depth=depth)
+            if tt.size >= 20:
+                tt, ss = _consensus(tt, ss)
         if name == "bottom" and (tt.size < 20 or np.ptp(tt) <
                                  detect.INFER_BELOW_FLOOR_FRACTION * span):
             floor = (tt, ss)
@@ -155,19 +162,23 @@ def _refined(logi, coarse, f, w_px, sign, cell_size_cm, source, size_order, resp
                                corners_inferred=(False, False) + (inferred is not None,) * 2)
 
 
-def _measured_width(logi, coarse, f, w_px, sign):
-    """The lines' width (px) as seen at full resolution: the median of the 50 % widths
-    on the wall and top lines' profiles (searched with ``w_px``), at least
-    :data:`MIN_WIDTH_PX`; ``w_px`` when too few are seen. The ridge's scale-normalised
-    strength favours the widest width searched (8 px for lines of 3.5 px at 1280x720),
-    and profiles that wide take in what stands beside the line (a shape behind the box,
-    the pile on the floor), which moves the line's centre by tenths of a pixel."""
-    seen = [_line_points(logi, name, coarse, f, w_px, sign, widths=True)[3]
-            for name in ("left", "right", "top")]
-    seen = np.concatenate(seen)
+def _measured_line(logi, coarse, f, w_px, sign):
+    """The lines' width (px) and depth (log intensity) as seen at full resolution:
+    ``(width, depth)``, the medians of the 50 % widths on the wall and top lines'
+    profiles (searched with ``w_px``), at least :data:`MIN_WIDTH_PX`, and of their
+    lines' depths (:func:`_line_points`); ``w_px`` and None when too few are seen.
+    The ridge's scale-normalised strength favours the widest width searched (8 px for
+    lines of 3.5 px at 1280x720), and profiles that wide take in what stands beside the
+    line (a shape behind the box, the pile on the floor), which moves the line's centre
+    by tenths of a pixel."""
+    got = [_line_points(logi, name, coarse, f, w_px, sign, widths=True)
+           for name in ("left", "right", "top")]
+    seen = np.concatenate([g[3] for g in got])
+    depths = [g[4] for g in got if g[4] is not None]
+    depth = float(np.median(depths)) if depths else None
     if seen.size < 30:
-        return w_px
-    return max(float(np.median(seen)), MIN_WIDTH_PX)
+        return w_px, depth
+    return max(float(np.median(seen)), MIN_WIDTH_PX), depth
 
 
 def _best_seen(found, logi, f):
@@ -313,10 +324,13 @@ def _coarse_lines(small, sigma, sign, cell_size_cm):
     return float(score[k]), {e: (float(a), float(b)) for e, (a, b) in lines.items()}
 
 
-def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True, widths=False):
+def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True, widths=False,
+                 depth=None):
     """The edge's line centre at full resolution on profiles across it: ``(t, s, span)``
     (t along the edge, s across; image px; span its length between the coarse corners),
-    and (``widths``) the line's width on each of those profiles (px)."""
+    and (``widths``) the line's width on each of those profiles (px) and its depth (None
+    where too few profiles show it with even sides; ``depth`` is taken then, the box's
+    other lines' depth: the same plates' edges)."""
     rows, cols = logi.shape
 
     def to_full(p):
@@ -342,18 +356,25 @@ def _line_points(logi, name, coarse_small, f, w_px, sign, strict=True, widths=Fa
     base = np.round(s_c).astype(int)
     idx = base[:, None] + np.arange(-half, half + 1)[None, :]
     prof = logi[t[:, None], idx] if vert else logi[idx, t[:, None]]
-    pos, width, depth, step = _line_centre(prof, w_px, sign, strict)
+    pos, width, depths, step = _line_centre(prof, w_px, sign, strict)
     seen = np.isfinite(pos) & (np.abs(step) < SIDE_STEP_FLOOR)
-    if seen.sum() >= 20:
-        # the line's own depth (its contrast against what it covers: one for the whole
-        # line) where its two sides agree: each edge then found at half of it below its
-        # own side, which a step at the line's centre (the pile under half of the line)
-        # moves neither
-        pos, width, _, _ = _line_centre(prof, w_px, sign, strict,
-                                     depth=float(np.median(depth[seen])))
+    own = float(np.median(depths[seen])) if seen.sum() >= 20 else None
+    depth = own if own is not None else depth
+    if depth is not None:
+        # the line's depth (its contrast against what it covers: one for the whole line)
+        # where its two sides agree: each edge then found at half of it below its own
+        # side, which a step at the line's centre (the pile under half of the line, a
+        # wall along a shape's edge behind) moves neither
+        pos, width, _, step = _line_centre(prof, w_px, sign, strict, depth=depth)
+        # where enough of the line is seen with even sides, those profiles alone: beside
+        # the pile (grains against the wall) and a shape behind, a step the depth leaves
+        # out still moves a textured side's edge by tenths of a pixel
+        even = np.isfinite(pos) & (np.abs(step) < SIDE_STEP_FLOOR)
+        if even.sum() >= MIN_EVEN and np.ptp(t[even]) >= EVEN_EXTENT * span:
+            pos = np.where(even, pos, np.nan)
     good = np.isfinite(pos)
     if widths:
-        return t[good].astype(float), (base - half + pos)[good], span, width[good]
+        return t[good].astype(float), (base - half + pos)[good], span, width[good], own
     return t[good].astype(float), (base - half + pos)[good], span
 
 
