@@ -384,6 +384,18 @@ def with_outlet(image, calibration, *, response="auto", lighting="auto", ignore=
                                funnel_outlet=outlet_tuple(found))
 
 
+def outlet_once(image, calibration, *, options: dict, source=None):
+    """:func:`with_outlet` with a batch's frame options (``options``: the fields of
+    :class:`FrameOptions`: the response, the lighting and the pixels to ignore, as the
+    frames are measured): the funnel's outlet looked for on a source's first frame, for a
+    calibration given without one."""
+    image = np.asarray(image)
+    known = {f.name for f in fields(FrameOptions)}
+    opts = FrameOptions(**{k: v for k, v in options.items() if k in known})
+    return with_outlet(image, calibration, response=opts.response, lighting=opts.lighting,
+                       ignore=_ignored(image.shape, opts), source=source)
+
+
 def calibrate_frame(image, *, cell_size_cm=(45.0, 22.0), response="auto", lighting="auto",
                     funnel_outlet_cm=None, source=None, **_):
     """The calibration a batch finds on a source's first frame: the cell

@@ -157,9 +157,11 @@ class TaskFeed:
 
     def __init__(self, sources, sel: Selection, *, done: set, calibration,
                  calibrate_fn: Callable | None, need_cal: bool, recheck_every: int,
-                 workers: int, lazy: bool, split: bool, writer: RowWriter, stats: RunStats):
+                 workers: int, lazy: bool, split: bool, writer: RowWriter, stats: RunStats,
+                 outlet_fn: Callable | None = None):
         self.sources, self.sel, self.done = sources, sel, done
         self.calibration, self.calibrate_fn, self.need_cal = calibration, calibrate_fn, need_cal
+        self.outlet_fn = outlet_fn
         self.recheck_every, self.workers = recheck_every, workers
         self.lazy, self.split = lazy, split
         self.writer, self.stats = writer, stats
@@ -167,7 +169,7 @@ class TaskFeed:
     def __iter__(self) -> Iterator[dict]:
         sel = self.sel
         for src in self.sources:
-            state = {"cal": self.calibration, "since": 0}
+            state = {"cal": self.calibration, "since": 0, "outlet": self.outlet_fn is not None}
             count = [0]
             items = _counted(iter_source(src, start=sel.start, stop=sel.stop, step=sel.step,
                                          fps=sel.fps, lazy=self.lazy), count)
@@ -176,7 +178,7 @@ class TaskFeed:
                 yield from self._frame_tasks(src, items, state, False)
             else:
                 begin = sel.start or 0
-                if self.need_cal:
+                if self.need_cal or state["outlet"]:
                     found_at = yield from self._frame_tasks(src, items, state, True)
                     begin = None if found_at is None else found_at + 1
                 items.close()
@@ -219,12 +221,30 @@ class TaskFeed:
             return None
         self.stats.calibrations[src.name] = state["cal"]
         log.info("%s: cell found on frame %d", src.name, item.frame)
+        self._outlet_words(src, item, state)
+        return image
+
+    def _find_outlet(self, src: Source, item: FrameItem, state: dict):
+        """The frame's image, with the funnel's outlet looked for on it once for the
+        source's frames (a calibration given without one: ``outlet_fn``)."""
+        state["outlet"] = False
+        image = item.load()
+        try:
+            state["cal"] = self.outlet_fn(image, state["cal"], source=src.name)
+        except Exception as exc:       # the frames then look for it each (as without)
+            log.debug("%s: outlet not looked for on frame %d: %s", src.name, item.frame,
+                      one_line(exc))
+            return image
+        self._outlet_words(src, item, state)
+        return image
+
+    @staticmethod
+    def _outlet_words(src: Source, item: FrameItem, state: dict) -> None:
         outlet = getattr(state["cal"], "funnel_outlet", None)
         if outlet is not None and outlet[1] != outlet[1]:     # looked for there, not seen
             log.warning("%s: H = funnel outlet - h_m with the outlet assumed at the cell's "
                         "top edge (%g cm above the floor): not seen on frame %d, give "
                         "--funnel-outlet-cm", src.name, state["cal"].cell_h_cm, item.frame)
-        return image
 
     def _frame_tasks(self, src: Source, items, state: dict, until_calibrated: bool):
         """Tasks of single frames; with ``until_calibrated``, stop after the frame where
@@ -232,7 +252,8 @@ class TaskFeed:
         for item in self._timed(items):
             skip = (item.source, item.frame) in self.done
             uncalibrated = self.need_cal and state["cal"] is None
-            if skip and not uncalibrated:
+            pending = uncalibrated or state["outlet"]
+            if skip and not pending:
                 self.stats.skipped += 1
                 continue
             if item.error is not None:
@@ -246,13 +267,15 @@ class TaskFeed:
                 image = self._calibrate(src, item, state, skip)
                 if image is None:
                     continue
+            elif state["outlet"]:
+                image = self._find_outlet(src, item, state)
             if skip:
                 self.stats.skipped += 1
             else:
                 yield {"source": item.source, "frame": item.frame, "time_s": item.time_s,
                        "image": image, "path": item.path, "calibration": state["cal"],
                        "recheck": self._recheck(state, 1)}
-            if uncalibrated and until_calibrated:
+            if pending and until_calibrated:
                 return item.frame
         return None
 

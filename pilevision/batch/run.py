@@ -165,6 +165,21 @@ def _default_calibrate_fn(options: dict):
     return functools.partial(find_cell, **kw)
 
 
+def _outlet_fn(calibration, options: dict):
+    """For a calibration given without the funnel's outlet (``--corners``, ``--scale``, a
+    ``--pick`` file) and the pipeline's options without ``funnel_outlet_cm``:
+    :func:`pilevision.pipeline.outlet_once` with them (picklable partial), which a source's
+    first frame runs; else None (each frame then looks, as a still does)."""
+    from ..calibrate.calibration import Calibration
+
+    if not isinstance(calibration, Calibration) or calibration.funnel_outlet is not None:
+        return None
+    if "lighting" not in options or options.get("funnel_outlet_cm", 0.0) is not None:
+        return None
+    from ..pipeline import outlet_once
+    return functools.partial(outlet_once, options=options)
+
+
 def _check_given_calibration(calibration, sources, options, sel: Selection) -> None:
     """A calibration given for the run must fit each input: checked on its first frame
     (the cell's edges where the corners put them), before anything is written."""
@@ -461,7 +476,8 @@ def _work(job: _Job, stats: RunStats, calibrate_fn) -> tuple[dict, int, int]:
                     recheck_every=job.recheck_every, workers=job.workers,
                     lazy=job.executor != "dask",
                     split=job.split_videos and job.executor == "processes",
-                    writer=writer, stats=stats)
+                    writer=writer, stats=stats,
+                    outlet_fn=_outlet_fn(job.calibration, job.options))
     try:
         from contextlib import nullcontext
 

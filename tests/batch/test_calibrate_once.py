@@ -39,3 +39,34 @@ def test_a_box_and_its_funnel_are_found_once_per_source(tmp_path, monkeypatch):
     df = read_frames_table(tmp_path / "out" / "frames.csv")
     assert df["flag_codes"].str.contains("outlet_measured").all()
     assert np.allclose(df["H_cm"] + df["h_m_cm"], 23.0, atol=0.2)
+
+
+def test_a_given_calibration_gets_its_outlet_once_per_source(tmp_path, monkeypatch):
+    """Corners given (no outlet in them): the outlet is looked for on each source's first
+    frame only, and every frame's H uses it."""
+    from pilevision.calibrate.calibration import from_corners
+    from pilevision.synth import render
+
+    calls = []
+    fn = funnel.find_outlet
+
+    def wrapper(*a, **k):
+        calls.append(1)
+        return fn(*a, **k)
+    monkeypatch.setattr(funnel, "find_outlet", wrapper)
+    r = render(Scene(h_m_cm=12.0, funnel_outlet_h_cm=20.5, funnel_shape="cone"),
+               Camera(width=640, height=360), seed=2)
+    cal = from_corners(r.truth.corners_px, image_size=r.truth.image_size)
+    for name in ("a", "b"):
+        d = tmp_path / name
+        d.mkdir()
+        for i in range(3):
+            cv2.imwrite(str(d / f"f{i}.png"), cv2.cvtColor(r.image, cv2.COLOR_RGB2BGR))
+    s = run_batch([tmp_path / "a", tmp_path / "b"], tmp_path / "out", executor="serial",
+                  progress=False, report=False, calibration=cal,
+                  options={"response": "srgb", "gamma_per_s": 20.0})
+    assert s.n_ok == 6, s.counts
+    assert len(calls) == 2                   # once for each source
+    df = read_frames_table(tmp_path / "out" / "frames.csv")
+    assert df["flag_codes"].str.contains("outlet_measured").all()
+    assert np.allclose(df["H_cm"] + df["h_m_cm"], 20.5, atol=0.3)
