@@ -53,6 +53,7 @@ from ._kernels import (
     working_grey8,
 )
 from .apex import apex_error
+from .continuity import detached_stretches
 from .exclude import fill_columns, ignore_mask
 from .front import front_band
 from .segment import (
@@ -806,6 +807,13 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
     if valid.sum() < 10:
         flags.append(flag("few_surface_points"))
     noise = float(noise)
+    if seg.lighting == "front":
+        # the surface is one connected curve: what steps off it and back is not surface
+        # (a step: beyond two working pixels, what the segmentation resolves, and the noise)
+        tol = max(2.0 * step / cal.px_per_cm_h, 5 * noise if math.isfinite(noise) else 0.0)
+        detached = detached_stretches(x, h, valid, tol, 0.3)
+        if detached.any():
+            valid = valid & ~detached
     # stream: hidden columns near the top; the gap to skip near the apex
     gap = max(3.0 / cal.px_per_cm_x, 0.03)
     win = peak_window_cm(cal)
