@@ -207,21 +207,42 @@ class ProfileStore:
 
 
 # --------------------------------------------------------------------------- reading
+#: the last index read: ((path, inode, mtime_ns, size) of each part, (frames, parts))
+_INDEX_CACHE: list = [None, None]
+
+
 def _index(folder: Path):
     """``(frames, parts)``: the frames the store's parts list, one row a frame (that of
     the last part listing it), as a DataFrame with ``source``, ``frame``, ``part`` (an
     index into ``parts``, their paths) and row group ``rg`` (-1: listed without a
-    profile)."""
+    profile). The last store's index is kept while its parts stay as they are (same
+    paths, inodes, sizes and modification times): a report reading its profiles a block
+    at a time reads the footers once. Callers do not modify the frame returned."""
+    listing = _parts(folder)
+    stamp = []
+    for _, path in listing:
+        st = path.stat()
+        stamp.append((str(path), st.st_ino, st.st_mtime_ns, st.st_size))
+    stamp = (str(folder), tuple(stamp))
+    if _INDEX_CACHE[0] == stamp:
+        return _INDEX_CACHE[1]
+    got = _read_index(listing)
+    _INDEX_CACHE[:] = [stamp, got]
+    return got
+
+
+def _read_index(listing):
     import pandas as pd
     import pyarrow.parquet as pq
 
     srcs, frames, rgs, nums, parts = [], [], [], [], []
-    for _, path in _parts(folder):
+    names: dict = {}            # (one string object a source, not one a frame)
+    for _, path in listing:
         listed = json.loads((pq.read_schema(path).metadata or {}).get(_META_KEY, b"[]"))
         if not listed:
             continue
         s, f, rg = zip(*listed)
-        srcs.extend(s)
+        srcs.extend(names.setdefault(x, x) for x in s)
         frames.append(np.asarray(f, np.int64))
         rgs.append(np.asarray(rg, np.int32))
         nums.append(np.full(len(listed), len(parts), np.int32))

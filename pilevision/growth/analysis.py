@@ -218,6 +218,22 @@ def time_windows(frames_df: pd.DataFrame, usable, window: int, min_frames: int):
                     for k in range(n)]
 
 
+def time_window_positions(frames_df: pd.DataFrame, usable, window: int, min_frames: int):
+    """Per source, ``(rows, positions)``: the windows of :func:`time_windows` as one
+    integer array, ``positions[k]`` the rows of the window centred on ``rows[k]`` (all of
+    one source's windows have the same length, ``min(window, len(rows))``)."""
+    t = _num(frames_df, "time_s")
+    half = (window - 1) // 2
+    for idx in _groups(frames_df):
+        idx = idx[usable[idx]]
+        idx = idx[np.argsort(t[idx], kind="stable")]
+        n = len(idx)
+        if n < min_frames:
+            continue
+        starts = np.clip(np.arange(n) - half, 0, max(n - window, 0))
+        yield idx, idx[starts[:, None] + np.arange(min(window, n))]
+
+
 def add_growth_columns(frames_df: pd.DataFrame, *, growth_model: bool = False,
                        **kw) -> pd.DataFrame:
     """Copy of ``frames_df`` with ``u_cm_s`` and ``u_over_v`` filled.

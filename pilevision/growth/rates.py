@@ -27,10 +27,12 @@ Rolling layer
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pandas as pd
 
-from .analysis import _groups, _num, front_windows, ok_mask, time_windows
+from .analysis import _groups, _num, front_windows, ok_mask, time_window_positions
 
 __all__ = ["with_peak", "profile_area", "profile_areas", "local_slope",
            "front_velocity_error", "add_rate_columns"]
@@ -262,13 +264,17 @@ def local_slope(frames_df: pd.DataFrame, y, y_err=None, *, window: int = 5,
     t = _num(frames_df, "time_s")
     usable = ok_mask(frames_df) & np.isfinite(t) & np.isfinite(y)
     slope, err = np.full(y.size, np.nan), np.full(y.size, np.nan)
-    for idx, windows in time_windows(frames_df, usable, window, min_frames):
+    for idx, pos in time_window_positions(frames_df, usable, window, min_frames):
         good_e = ye[idx][np.isfinite(ye[idx]) & (ye[idx] > 0)]
         floor = float(np.median(good_e)) if good_e.size else np.nan
-        _wls_windows([row for row, _ in windows], [t[w] for _, w in windows],
-                     [y[w] for _, w in windows], [ye[w] for _, w in windows], floor,
-                     slope, err)
+        for a in range(0, idx.size, WLS_BLOCK_ROWS):     # (memory: a block's windows)
+            p, rows = pos[a:a + WLS_BLOCK_ROWS], idx[a:a + WLS_BLOCK_ROWS]
+            slope[rows], err[rows] = _wls_rows(t[p], y[p], ye[p], floor)
     return slope, err
+
+
+#: windows fitted at once by :func:`local_slope` (each row alone: any block, same bits)
+WLS_BLOCK_ROWS = 16384
 
 
 def _wls_windows(rows, ts, ys, yes, floor, slope, err) -> None:
@@ -324,11 +330,11 @@ def front_velocity_error(frames_df: pd.DataFrame, *, window: int = 5, min_frames
     from the scatter of the front positions about the window's straight line (NaN with
     fewer than 3 frames)."""
     err = np.full(len(frames_df), np.nan)
-    wins = list(front_windows(frames_df, window=window, min_frames=min_frames,
-                              h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
-                              direction=direction))
-    if wins:
-        rows, ts, xs = zip(*wins)
+    wins = front_windows(frames_df, window=window, min_frames=min_frames,
+                         h_ref_cm=h_ref_cm, h_ref_fraction=h_ref_fraction,
+                         direction=direction)
+    while block := list(itertools.islice(wins, WLS_BLOCK_ROWS)):  # (memory: a block)
+        rows, ts, xs = zip(*block)
         _wls_windows(rows, ts, xs, [np.full(tw.size, np.nan) for tw in ts], np.nan,
                      np.full(len(frames_df), np.nan), err)
     return err
