@@ -11,6 +11,7 @@ and Q against time; :func:`html_section` is their part of ``report.html``.
 from __future__ import annotations
 
 import base64
+import functools
 import html
 import io
 import json
@@ -79,11 +80,32 @@ AREA_BLOCK_FRAMES = 512
 
 
 def _release_arrow_memory() -> None:
-    """Hand the memory pyarrow's pool keeps from freed blocks back to the system (its
-    allocator holds it otherwise: some 30 MB over a long run's blocks)."""
-    import pyarrow as pa
+    """Hand the memory pyarrow's pool and the C library's allocator keep from freed
+    blocks back to the system (they hold it otherwise: some 30 MB over a long run's
+    blocks, as much after reading ``frames.csv``); glibc's ``malloc_trim`` where the C
+    library has it."""
+    import sys
 
-    pa.default_memory_pool().release_unused()
+    pa = sys.modules.get("pyarrow")
+    if pa is not None:
+        pa.default_memory_pool().release_unused()
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
+
+
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (ctypes), or None (another C library, another system)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        fn = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError, TypeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return fn
 
 
 def _with_areas(out_dir: Path, frames: pd.DataFrame, cell_w) -> pd.DataFrame:
@@ -225,8 +247,9 @@ def analyse(out_dir, frames: pd.DataFrame, run: dict, *, window: int = 5,
     between = aval.between_events_mask(new, events)
     summary["v_vs_H_frames"] = ("all ok frames" if len(events) == 0 else
                                 f"the {int(between.sum())} frames between avalanches")
-    return AvalancheReport(new, events, between, profiles, summary,
-                           _pour_summary(new, opts))
+    pour = _pour_summary(new, opts)
+    _release_arrow_memory()
+    return AvalancheReport(new, events, between, profiles, summary, pour)
 
 
 # --------------------------------------------------------------------------- figures
@@ -341,11 +364,15 @@ def _q_figure(frames):
 
 def figures(rep: AvalancheReport) -> dict[str, bytes]:
     """The PNGs of :data:`FIGURES` (event figures only when there are events)."""
-    out = {"angle": _png(_angle_figure(rep.frames, rep.events, rep.summary)),
-           "pour_rate": _png(_q_figure(rep.frames))}
+    makers = {"angle": lambda: _angle_figure(rep.frames, rep.events, rep.summary),
+              "pour_rate": lambda: _q_figure(rep.frames)}
     if len(rep.events):
-        out["event"] = _png(_event_figure(rep.events, rep.profiles, rep.frames))
-        out["distributions"] = _png(_dist_figure(rep.events))
+        makers["event"] = lambda: _event_figure(rep.events, rep.profiles, rep.frames)
+        makers["distributions"] = lambda: _dist_figure(rep.events)
+    out = {}
+    for k, make in makers.items():      # (one figure's memory at a time, given back)
+        out[k] = _png(make())
+        _release_arrow_memory()
     return out
 
 

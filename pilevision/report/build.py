@@ -650,6 +650,7 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
         raise PilevisionError(f"{out_dir}: not a folder")
     frames_path = out_dir / "frames.csv"
     frames = read_frames(frames_path, REPORT_FRAME_COLUMNS)
+    _aval._release_arrow_memory()        # (the CSV reader's buffers, given back)
     run = _read_run(out_dir / "run.json")
     growth_model = _run_options(run).get("model") == "bcre-growth"
     frames, u_cols = _fill_u_columns(frames, window=window, min_frames=min_frames,
@@ -670,6 +671,7 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
                                  groups=table["source"])
     if not fit.success:
         log.warning("%s: v^2/2 against H not fitted: %s", out_dir, fit.message)
+    _aval._release_arrow_memory()
     stage_keys = choose_stages(frames, have, stages, exclude=_rejected_keys(frames, table,
                                                                           fit))
     overlay_keys = choose_stages(frames, have, overlay)
