@@ -231,6 +231,11 @@ def _index(folder: Path):
     return got
 
 
+def forget_index() -> None:
+    """Drop the index :func:`_index` keeps (a long run's: some 10 MB)."""
+    _INDEX_CACHE[:] = [None, None]
+
+
 def _read_index(listing):
     import pandas as pd
     import pyarrow.parquet as pq

@@ -678,6 +678,11 @@ def build_report(out_dir, *, stages: int = 5, overlay: int = 10, window: int = 5
     # only the profiles the figures draw are read
     profiles = None if have is None else _read_profiles(
         out_dir, list(dict.fromkeys(stage_keys + overlay_keys)))
+    del have
+    from ..batch import profile_store
+
+    profile_store.forget_index()        # (the figures need no more profiles)
+    _aval._release_arrow_memory()
     figures = _figures(frames, table, fit, profiles, stage_keys, overlay_keys)
 
     fig_dir = out_dir / "figures"
