@@ -47,18 +47,23 @@ def surface_course(v_edge, valid, half):
     the valid ones (interpolated across the others) as a running median over
     ``2 half + 1`` columns, then a local quadratic over as many (a curved tail is followed,
     the grains' bumps are not); None with fewer than two valid edges."""
-    from scipy.ndimage import median_filter
-
     idx = np.arange(v_edge.size)
     vv = np.flatnonzero(valid & np.isfinite(v_edge))
     if vv.size < 2:
         return None
     v = np.interp(idx, vv, v_edge[vv])
     win = 2 * half + 1
-    v = median_filter(v, size=win, mode="nearest")
+    v = _running_median(v, half)
     if win >= 5 and v.size > win:
         v = _quadratic_smooth(v, win)
     return v
+
+
+def _running_median(v, half):
+    """The running median of ``v`` over ``2 half + 1`` samples, the ends repeated
+    (``scipy.ndimage.median_filter(v, 2 half + 1, mode="nearest")``)."""
+    p = np.pad(v, half, mode="edge")
+    return np.median(np.lib.stride_tricks.sliding_window_view(p, 2 * half + 1), axis=1)
 
 
 @functools.lru_cache(maxsize=16)
@@ -66,12 +71,11 @@ def _quadratic_weights(win):
     """The Savitzky-Golay weights of a local quadratic over ``win`` samples, and the
     matrix that evaluates the quadratic fitted to the first ``win`` samples at the first
     ``win // 2`` (read-only)."""
-    from scipy.signal import savgol_coeffs
-
     t = np.arange(win, dtype=float)
     V = np.vander(t, 3)
-    edge = V[:win // 2] @ np.linalg.pinv(V)
-    coeffs = savgol_coeffs(win, 2)
+    P = np.linalg.pinv(V)
+    edge = V[:win // 2] @ P
+    coeffs = V[win // 2] @ P        # the quadratic's value at the window's middle
     for a in (coeffs, edge):
         a.setflags(write=False)
     return coeffs, edge
@@ -80,11 +84,9 @@ def _quadratic_weights(win):
 def _quadratic_smooth(v, win):
     """``scipy.signal.savgol_filter(v, win, 2, mode="interp")`` (to rounding), with its
     weights and edge fits made once per window."""
-    from scipy.ndimage import convolve1d
-
     coeffs, edge = _quadratic_weights(win)
     half = win // 2
-    y = convolve1d(v, coeffs, mode="constant")
+    y = np.convolve(v, coeffs[::-1], mode="same")
     y[:half] = edge @ v[:win]
     y[-half:] = (edge @ v[-win:][::-1])[::-1]
     return y
