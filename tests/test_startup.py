@@ -66,3 +66,22 @@ def test_preload_blas_is_the_module_numba_and_scipy_use():
     res = json.loads(r.stdout.strip().splitlines()[-1])
     assert res == {"ok": True, "alone": True, "dot": 5.0, "attr": True, "same": True,
                    "eig": [1.0, 2.0], "again": True}
+
+
+def test_a_backlit_fit_loads_no_heavy_module_it_does_not_need():
+    """A backlit photograph through the whole pipeline (as ``pilevision fit``) imports
+    none of matplotlib, pandas, dask, scipy.signal, scipy.ndimage, scipy.stats (each costs
+    0.1-0.6 s of start-up)."""
+    code = (
+        "import sys, json\n"
+        "from pilevision.pipeline import analyze_image\n"
+        f"r = analyze_image({str(ROOT / 'data' / 'samples' / 'sugar.jpg')!r}, material='sugar')\n"
+        "heavy = ['matplotlib', 'pandas', 'dask', 'scipy.signal', 'scipy.ndimage',"
+        " 'scipy.stats']\n"
+        "print(json.dumps({'ok': bool(r.ok), 'loaded': [m for m in heavy if m in sys.modules]}))\n")
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True, cwd=ROOT)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["ok"]
+    assert got["loaded"] == []
