@@ -63,7 +63,8 @@ def _running_median(v, half):
     """The running median of ``v`` over ``2 half + 1`` samples, the ends repeated
     (``scipy.ndimage.median_filter(v, 2 half + 1, mode="nearest")``)."""
     p = np.pad(v, half, mode="edge")
-    return np.median(np.lib.stride_tricks.sliding_window_view(p, 2 * half + 1), axis=1)
+    w = np.lib.stride_tricks.sliding_window_view(p, 2 * half + 1)
+    return np.partition(w, half, axis=1)[:, half]     # an odd count: the middle one
 
 
 @functools.lru_cache(maxsize=16)
