@@ -206,16 +206,8 @@ def time_windows(frames_df: pd.DataFrame, usable, window: int, min_frames: int):
     ``(row, the positions of the window of window rows centred on it)`` (shifted inwards
     at the ends of the run); sources with fewer than ``min_frames`` usable rows are left
     out. What :func:`front_velocity` and the rates' slopes fit their lines over."""
-    t = _num(frames_df, "time_s")
-    half = (window - 1) // 2
-    for idx in _groups(frames_df):
-        idx = idx[usable[idx]]
-        idx = idx[np.argsort(t[idx], kind="stable")]
-        n = len(idx)
-        if n < min_frames:
-            continue
-        yield idx, [(idx[k], idx[min(max(k - half, 0), max(n - window, 0)):][:window])
-                    for k in range(n)]
+    for idx, pos in time_window_positions(frames_df, usable, window, min_frames):
+        yield idx, [(idx[k], pos[k]) for k in range(len(idx))]
 
 
 def time_window_positions(frames_df: pd.DataFrame, usable, window: int, min_frames: int):

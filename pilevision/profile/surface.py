@@ -659,18 +659,25 @@ def _front_gather(flat, idx, u, cols, response, cal, v_c=None, rows=None, along_
 def _back_gather(img, base, u, w, response, inside):
     """The search band of a backlit image in linear grey: column ``u[r]``, image rows
     ``base[r] - w`` to ``base[r] + w`` (clipped to the image unless ``inside``)."""
-    rows, cols = img.shape[:2]
     if inside and img.ndim == 2 and img.dtype in (np.uint8, np.uint16):
         # grey camera values: gathered and linearised in one compiled pass
         return band_gather(img, base, u, w, _lut(response, 8 * img.itemsize))
+    flat, idx = _band_index(img, base, u, w, inside)
+    return np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+
+
+def _band_index(img, base, u, w, inside):
+    """``(the image's pixels as one flat array, the flat index of the band's pixels)``:
+    column ``u[r]``, rows ``base[r] - w`` to ``base[r] + w`` (clipped unless ``inside``);
+    np.take on the flat array is several times faster than 2-D fancy indexing."""
+    rows, cols = img.shape[:2]
     if inside:
         idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
     else:
         offs = np.arange(-w, w + 1)
         idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
-    # np.take on the flat pixel array: several times faster than 2-D fancy indexing
     flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
-    return np.ascontiguousarray(_linearise(np.take(flat, idx, axis=0), response))
+    return flat, idx
 
 
 def _mean_occupancy_pass(img, lin, base, u, w, response, inside, obstructed, args,
@@ -746,13 +753,7 @@ def _profile_from(img, cal: Calibration, seg: Segmentation, response, band_px,
         lin = _front_gather(None, None, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
                             img, base, w, seg.front_weights)
     elif seg.lighting == "front":
-        if inside:
-            idx = ((base - w) * cols + u)[:, None] + (np.arange(2 * w + 1) * cols)[None, :]
-        else:
-            offs = np.arange(-w, w + 1)
-            idx = np.clip(base[:, None] + offs[None, :], 0, rows - 1) * cols + u[:, None]
-        # np.take on the flat pixel array: several times faster than 2-D fancy indexing
-        flat = img.reshape(rows * cols, -1) if img.ndim == 3 else img.reshape(-1)
+        flat, idx = _band_index(img, base, u, w, inside)
         lin = _front_gather(flat, idx, u, cols, response, cal, v_c, rows, FRONT_ALONG_CM,
                             img, base, w, seg.front_weights)
     else:
