@@ -30,6 +30,13 @@ def median(a) -> float:
     return math.nan if math.isnan(m) or np.isnan(part).any() else m
 
 
+def robust_sd(a) -> float:
+    """The standard deviation of ``a`` told by its median absolute deviation,
+    ``1.4826 MAD`` (NaN if empty or any NaN)."""
+    a = np.asarray(a, dtype=float).ravel()
+    return 1.4826 * median(np.abs(a - median(a)))
+
+
 def nanmedian(a) -> float:
     """Median of the finite values of ``a`` (NaN when there are none)."""
     a = np.asarray(a, dtype=float).ravel()

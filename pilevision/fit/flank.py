@@ -37,6 +37,7 @@ import math
 
 import numpy as np
 
+from .._stats import robust_sd
 from ..flags import codes
 from ._bootstrap import _bootstrap
 from ._core import _add_edge_systematic, _build, _fit_core
@@ -329,7 +330,7 @@ def _edge_roughness(main, x, h, seg) -> float:
     r = main["state"]["dh"]      # vertical residuals, as the heights' noise
     if r.size < MIN_POINTS:
         return 0.0
-    s_res = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    s_res = robust_sd(r)
     s_white = _noise_from_data(x, h, seg)
     if not (math.isfinite(s_res) and math.isfinite(s_white)):
         return 0.0

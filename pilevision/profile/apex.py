@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from .._stats import line_fit
+
 
 def _tau(r: np.ndarray) -> float:
     """Integrated autocorrelation time (in points) of residuals ``r`` in order along the
@@ -34,7 +36,7 @@ def _side(x, h, x_p):
     if x.size < 6:
         return None
     u = x - x_p
-    m, c = np.polyfit(u, h, 1)
+    m, c = line_fit(u, h)
     r = h - (m * u + c)
     n = x.size
     tau = _tau(r)

@@ -35,8 +35,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from .._stats import line_fit, true_runs
-from .._stats import median as _median
+from .._stats import line_fit, robust_sd, true_runs
 from ..calibrate.calibration import Calibration
 from ..errors import SegmentationError
 from ..flags import codes, flag
@@ -397,8 +396,7 @@ def _upper_trimmed_line(x, y, floor_cm, start, rounds=5, k_up=2.5, k_down=5.0):
             return math.nan, math.nan, keep
         m, c = line_fit(x[keep], y[keep])
         r = y - (m * x + c)
-        rk = r[keep]
-        sd = max(1.4826 * _median(np.abs(rk - _median(rk))), floor_cm)
+        sd = max(robust_sd(r[keep]), floor_cm)
         new = (r < k_up * sd) & (r > -k_down * sd)
         if np.array_equal(new, keep):
             break

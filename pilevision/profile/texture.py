@@ -31,7 +31,7 @@ import functools
 
 import numpy as np
 
-from .._stats import median
+from .._stats import robust_sd
 
 __all__ = ["surface_course", "surface_average", "edge_roughness_px", "ROUGH_PX"]
 
@@ -100,7 +100,7 @@ def edge_roughness_px(v_edge, valid, ref):
     if ok.sum() < 20:
         return float("nan")
     r = v_edge[ok] - ref[ok]
-    return float(1.4826 * median(np.abs(r - median(r))))
+    return float(robust_sd(r))
 
 
 def surface_average(band, base, obstructed, ref, half):
