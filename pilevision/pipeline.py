@@ -146,8 +146,13 @@ def check_options(**options) -> None:
     """Raise ``ValueError`` naming the option for options :func:`analyze_image` refuses
     (:class:`~pilevision.options.FrameOptions` does the checking; keywords that are not
     options, such as ``calibration``, are ignored)."""
+    _known_options(options)
+
+
+def _known_options(options: dict) -> FrameOptions:
+    """The :class:`FrameOptions` of the keywords in ``options`` that are its fields."""
     known = {f.name for f in fields(FrameOptions)}
-    FrameOptions(**{k: v for k, v in options.items() if k in known})
+    return FrameOptions(**{k: v for k, v in options.items() if k in known})
 
 
 def frame_options(options: FrameOptions | None = None, **kw) -> FrameOptions:
@@ -390,8 +395,7 @@ def outlet_once(image, calibration, *, options: dict, source=None):
     frames are measured): the funnel's outlet looked for on a source's first frame, for a
     calibration given without one."""
     image = np.asarray(image)
-    known = {f.name for f in fields(FrameOptions)}
-    opts = FrameOptions(**{k: v for k, v in options.items() if k in known})
+    opts = _known_options(options)
     return with_outlet(image, calibration, response=opts.response, lighting=opts.lighting,
                        ignore=_ignored(image.shape, opts), source=source)
 
