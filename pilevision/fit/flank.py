@@ -316,10 +316,11 @@ def _fit_profile(profile, *, flank="away", **kw) -> FitResult:
     return res
 
 
-def _edge_roughness(main, x, h, seg) -> float:
+def _edge_roughness(main, s_white) -> float:
     """The rough layer's thickness (cm): the residuals' robust spread about the fitted
-    curve beyond the point-to-point noise (:func:`_noise_from_data`, second differences,
-    blind to what is correlated over a grain), ``sqrt(max(0, s_res^2 - s_white^2))``.
+    curve beyond the point-to-point noise ``s_white`` (:func:`_noise_from_data`, second
+    differences, blind to what is correlated over a grain),
+    ``sqrt(max(0, s_res^2 - s_white^2))``.
 
     A surface of grains is a layer as thick as its roughness, and the traced edge lies
     somewhere in it (the grains' tops, their mean occupancy, a rolling layer's fringe):
@@ -331,7 +332,6 @@ def _edge_roughness(main, x, h, seg) -> float:
     if r.size < MIN_POINTS:
         return 0.0
     s_res = robust_sd(r)
-    s_white = _noise_from_data(x, h, seg)
     if not (math.isfinite(s_res) and math.isfinite(s_white)):
         return 0.0
     return math.sqrt(max(0.0, s_res * s_res - s_white * s_white))
@@ -426,7 +426,9 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
         return _failed(mdl, f"only {n_points} finite points on the flank (need {MIN_POINTS})",
                        flags | {"few_points"}, **common)
     est_noise = noise_cm is None or not np.isfinite(noise_cm)
-    sigma = _noise_from_data(x, h, seg) if est_noise else float(noise_cm)
+    # the point-to-point noise of the data (also what a rough edge's layer is beyond)
+    white = _noise_from_data(x, h, seg) if est_noise or rough_edge else _NAN
+    sigma = white if est_noise else float(noise_cm)
     if est_noise:
         flags.add("noise_estimated")
         if not (sigma > 0):
@@ -458,7 +460,7 @@ def _fit(flanks, *, h_m_cm, model="bcre", gamma_per_s=None, angle_deg=None,
                        flags | {"few_points"}, **common)
     if rough_edge:
         edge_systematic_cm = math.hypot(edge_systematic_cm or 0.0,
-                                        _edge_roughness(main, x, h, seg))
+                                        _edge_roughness(main, white))
     if edge_systematic_cm and edge_systematic_cm > 0:
         _add_edge_systematic(main, float(edge_systematic_cm))
     result = _build(mdl, main, x, h, seg, dirs, h_m, gamma, u, flags, common,
