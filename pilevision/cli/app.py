@@ -100,6 +100,15 @@ class Stopped(KeyboardInterrupt):
         self.signum = signum
 
 
+def _send_later(thread_id: int, signum: int, delay_s: float = 0.02) -> None:
+    """Signal ``signum`` to the thread ``thread_id`` after ``delay_s``."""
+    import signal
+    import time
+
+    time.sleep(delay_s)
+    signal.pthread_kill(thread_id, signum)
+
+
 def _stop_on_signals(process_ends: bool):
     """SIGINT and SIGTERM raise :class:`Stopped` in the main thread (the run then ends as
     an interrupted one); later ones are ignored while it stops. Returns the function that
@@ -121,10 +130,27 @@ def _stop_on_signals(process_ends: bool):
         came.append(signum)
         raise Stopped(signum)
 
+    saved_hook = sys.unraisablehook
+
+    def unraisable(hook_args):
+        # the signal landed in code whose exceptions cannot propagate (a weakref callback
+        # of an import's lock, a finaliser): sent again from a thread a moment later, so
+        # that it is raised once that code has returned, not lost (and no traceback
+        # printed); landing in such code again, it is sent again
+        if isinstance(hook_args.exc_value, Stopped):
+            signum = hook_args.exc_value.signum
+            signal.signal(signum, stop)
+            threading.Thread(target=_send_later, daemon=True,
+                             args=(threading.main_thread().ident, signum)).start()
+            return
+        saved_hook(hook_args)
+
     for s in sigs:
         signal.signal(s, stop)
+    sys.unraisablehook = unraisable
 
     def restore():
+        sys.unraisablehook = saved_hook
         if not (came and process_ends):
             for s, h in saved.items():
                 signal.signal(s, h if h is not None else signal.SIG_DFL)
